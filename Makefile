@@ -1,0 +1,46 @@
+# catplan: `make run` starts the service on a SQLite file; `make test` runs every check.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: run test lint typecheck pytest smoke bench openapi clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+$(STAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/pip install --quiet -e '.[dev,bench,postgres]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+run: $(STAMP)
+	mkdir -p data
+	CATPLAN_DATA_DIR=./data $(BIN)/catplan serve --host 127.0.0.1 --port 8000 --workers 1
+
+lint: $(STAMP)
+	$(BIN)/ruff check planner service tests bench
+	$(BIN)/ruff format --check planner service tests bench
+
+typecheck: $(STAMP)
+	$(BIN)/mypy planner service
+
+pytest: $(STAMP)
+	$(BIN)/pytest
+
+smoke: $(STAMP)
+	PATH="$(CURDIR)/$(BIN):$$PATH" bash tests/smoke.sh
+
+test: lint typecheck pytest smoke
+
+bench: $(STAMP)
+	$(BIN)/python -m bench.paper_case_study
+	$(BIN)/python -m bench.random_envs
+
+openapi: $(STAMP)
+	$(BIN)/catplan openapi > openapi.json
+
+clean:
+	rm -rf $(VENV) .mypy_cache .pytest_cache .ruff_cache

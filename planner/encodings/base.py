@@ -1,0 +1,92 @@
+"""What every encoding takes and returns, so :mod:`planner.solve` can treat them alike."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+RawStatus = Literal["optimal", "feasible", "infeasible", "unknown"]
+
+
+@dataclass(frozen=True)
+class Progress:
+    """An anytime report: the incumbent so far and the proven bound."""
+
+    objective: int | None
+    bound: float | None
+    gap: float | None
+    elapsed_s: float
+    solutions: int
+
+
+ProgressCallback = Callable[[Progress], None]
+StopCheck = Callable[[], bool]
+"""Polled by the encoding (at least every 0.2 s); returning True stops the search, keeping the incumbent."""
+
+
+@dataclass(frozen=True)
+class SolveParams:
+    """Solver parameters, already resolved (no None left) by :mod:`planner.solve`."""
+
+    time_limit_s: float
+    random_seed: int
+    num_workers: int
+    collaboration: bool
+    M: int
+
+
+@dataclass
+class RawSolution:
+    """An encoding's answer: node indices per agent (in problem.agents order) at times 0..T_p."""
+
+    status: RawStatus
+    trajectories: list[list[int]] | None
+    objective: int | None
+    bound: float | None
+    solutions: int
+    backend: str
+    parameters: dict[str, str | int | float | bool] = field(default_factory=dict)
+
+
+def gap_of(objective: int | None, bound: float | None) -> float | None:
+    """Relative gap ``(bound - objective) / max(1, |objective|)``, clipped at 0."""
+    if objective is None or bound is None:
+        return None
+    return max(0.0, (bound - objective) / max(1.0, abs(objective)))
+
+
+class StopWatcher:
+    """Runs ``on_stop`` from a daemon thread once ``stop()`` returns True (polled every ``interval`` s).
+
+    Solvers' own callbacks fire only on new solutions; a cooperative stop must also work while the search
+    finds nothing, so this polls on the side. Use as a context manager around the solve call.
+    """
+
+    def __init__(self, stop: StopCheck | None, on_stop: Callable[[], None], interval: float = 0.1) -> None:
+        self._stop = stop
+        self._on_stop = on_stop
+        self._interval = interval
+        self._done = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.triggered = False
+
+    def __enter__(self) -> StopWatcher:
+        if self._stop is not None:
+            self._thread = threading.Thread(target=self._run, name="catplan-stop-watcher", daemon=True)
+            self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        assert self._stop is not None
+        while not self._done.wait(self._interval):
+            if self._stop():
+                self.triggered = True
+                self._on_stop()
+                return
+
+    def __exit__(self, *exc: object) -> None:
+        self._done.set()
+        if self._thread is not None:
+            self._thread.join()

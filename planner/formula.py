@@ -1,0 +1,169 @@
+"""The CAT-MTL formula tree (DESIGN 3): plain immutable data, nothing else.
+
+Parsing and printing live in :mod:`planner.syntax`, the JSON tree form in :mod:`planner.formula_json`, the
+reference semantics in :mod:`planner.evaluator` and each encoding in :mod:`planner.encodings`: every one of
+them walks these classes, none of them mutates them.
+
+The node classes follow the paper's grammar (its equation for MTL plus Definition 1 for CATs)::
+
+    phi := true | false | CAT | !phi | phi & phi | phi | phi | phi -> phi
+         | F[a,b] phi | G[a,b] phi | phi U[a,b] phi
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Part:
+    """One part of a CAT: ``{capability, count}`` (the paper's ``{c_aug, m_aug}`` or ``{c_al, m_al}``)."""
+
+    capability: str
+    count: int
+
+
+@dataclass(frozen=True)
+class Cat:
+    """A Capability-Augmenting Task ``<pi, {c_aug, m_aug}, {c_al, m_al}>`` (paper, Definition 1).
+
+    ``negated`` is the paper's ``!pi``: a label on every node that does not carry ``pi``. ``aug`` missing
+    means the label alone decides; ``al`` missing means the augmenting agents are always available.
+    """
+
+    label: str
+    negated: bool = False
+    aug: Part | None = None
+    al: Part | None = None
+
+
+@dataclass(frozen=True)
+class TrueF:
+    """The constant ``true`` (the paper's top)."""
+
+
+@dataclass(frozen=True)
+class FalseF:
+    """The constant ``false``."""
+
+
+@dataclass(frozen=True)
+class Not:
+    child: Formula
+
+
+@dataclass(frozen=True)
+class And:
+    left: Formula
+    right: Formula
+
+
+@dataclass(frozen=True)
+class Or:
+    left: Formula
+    right: Formula
+
+
+@dataclass(frozen=True)
+class Implies:
+    """``left -> right``, i.e. ``!left | right``."""
+
+    left: Formula
+    right: Formula
+
+
+@dataclass(frozen=True)
+class Eventually:
+    """``F[a,b] child``: child holds at some k' in [k+a, k+b]."""
+
+    a: int
+    b: int
+    child: Formula
+
+
+@dataclass(frozen=True)
+class Always:
+    """``G[a,b] child``: child holds at every k' in [k+a, k+b]."""
+
+    a: int
+    b: int
+    child: Formula
+
+
+@dataclass(frozen=True)
+class Until:
+    """``left U[a,b] right``: right at some k' in [k+a, k+b], left at every k'' in [k, k'] (k' included)."""
+
+    a: int
+    b: int
+    left: Formula
+    right: Formula
+
+
+Formula = TrueF | FalseF | Cat | Not | And | Or | Implies | Eventually | Always | Until
+
+TRUE = TrueF()
+FALSE = FalseF()
+
+
+def children(formula: Formula) -> tuple[Formula, ...]:
+    """The direct sub-formulas, left to right."""
+    match formula:
+        case Not(child) | Eventually(_, _, child) | Always(_, _, child):
+            return (child,)
+        case And(left, right) | Or(left, right) | Implies(left, right) | Until(_, _, left, right):
+            return (left, right)
+        case _:
+            return ()
+
+
+def walk(formula: Formula) -> Iterator[Formula]:
+    """Every node of the tree, parents before children (iterative: safe on deep trees)."""
+    stack = [formula]
+    while stack:
+        node = stack.pop()
+        yield node
+        stack.extend(reversed(children(node)))
+
+
+def cats(formula: Formula) -> Iterator[Cat]:
+    """Every CAT occurrence in the tree."""
+    for node in walk(formula):
+        if isinstance(node, Cat):
+            yield node
+
+
+def size(formula: Formula) -> int:
+    """Number of nodes of the tree."""
+    return sum(1 for _ in walk(formula))
+
+
+def depth(formula: Formula) -> int:
+    """Height of the tree (an atom has depth 1); iterative, so safe on any tree."""
+    best = 0
+    stack: list[tuple[Formula, int]] = [(formula, 1)]
+    while stack:
+        node, level = stack.pop()
+        best = max(best, level)
+        stack.extend((child, level + 1) for child in children(node))
+    return best
+
+
+def horizon(formula: Formula) -> int:
+    """The horizon T_phi of DESIGN 3.2.
+
+    0 for atoms; the max over children for Boolean operators; ``b + T(child)`` for F and G;
+    ``b + max(T(left), T(right))`` for U. Computed bottom-up without recursion.
+    """
+    order = list(walk(formula))
+    value: dict[int, int] = {}
+    for node in reversed(order):
+        kids = [value[id(child)] for child in children(node)]
+        inner = max(kids, default=0)
+        match node:
+            case Eventually(_, b, _) | Always(_, b, _) | Until(b=b):
+                value[id(node)] = b + inner
+            case _:
+                value[id(node)] = inner
+    return value[id(formula)]

@@ -1,0 +1,64 @@
+"""The plan (DESIGN 5, contract) and the per-agent results of the reference evaluator."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+PlanStatus = Literal["optimal", "feasible", "infeasible", "unknown"]
+
+
+class Assist(BaseModel):
+    """A CAT instance the plan relies on that held through collaboration rather than through the label."""
+
+    model_config = ConfigDict(frozen=True)
+    time: int = Field(ge=0, description="Time step k at which the CAT held through collaboration.")
+    cat: str = Field(description="The CAT, printed as formula text.")
+    helpers: list[str] = Field(description="Ids of the agents in the same node holding the augmenting capability.")
+
+
+class AgentResult(BaseModel):
+    """How one agent's trajectory scores under the reference semantics."""
+
+    model_config = ConfigDict(frozen=True)
+    id: str
+    satisfied: bool
+    rho: Literal[1, -1]
+    motion_cost: int = Field(ge=0, description="J_j: moves that are not self-transitions.")
+    performance: int = Field(description="P_j = M * rho_j - J_j.")
+    assists: list[Assist] = Field(default_factory=list)
+
+
+class AgentPlan(AgentResult):
+    """One agent's part of a plan: its trajectory (times 0..T_p) and its scores."""
+
+    trajectory: list[str] = Field(description="Node id at every time 0..T_p.")
+
+
+class SolverInfo(BaseModel):
+    """The solver parameters actually used, so a plan can be reproduced."""
+
+    model_config = ConfigDict(frozen=True)
+    backend: str = Field(description="e.g. 'CP-SAT' or 'SCIP'.")
+    ortools_version: str
+    random_seed: int
+    num_workers: int
+    time_limit_s: float
+    parameters: dict[str, str | int | float | bool] = Field(default_factory=dict)
+
+
+class Plan(BaseModel):
+    """A group trajectory with its scores (DESIGN 5)."""
+
+    model_config = ConfigDict(frozen=True)
+    status: PlanStatus
+    objective: int | None = Field(description="Sum of P_j of the returned trajectory; null if no plan.")
+    bound: float | None = Field(description="Proven upper bound on the optimal objective.")
+    gap: float | None = Field(description="(bound - objective) / max(1, |objective|); 0 when optimal.")
+    horizon: int = Field(description="The planning horizon T_p.")
+    encoding: str
+    solve_seconds: float
+    agents: list[AgentPlan] = Field(default_factory=list)
+    solver: SolverInfo | None = None
+    collaboration: bool = True
