@@ -15,7 +15,9 @@ class Assist(BaseModel):
     model_config = ConfigDict(frozen=True)
     time: int = Field(ge=0, description="Time step k at which the CAT held through collaboration.")
     cat: str = Field(description="The CAT, printed as formula text.")
-    helpers: list[str] = Field(description="Ids of the agents in the same node holding the augmenting capability.")
+    helpers: list[str] = Field(
+        description="Ids of the agents in the same node holding the augmenting capability."
+    )
 
 
 class AgentResult(BaseModel):

@@ -45,7 +45,8 @@ class EnvironmentSpec(BaseModel):
     grid: GridSpec | None = None
     graph: GraphSpec | None = None
     labels: dict[str, list[str]] = Field(
-        default_factory=dict, description="Label name to the node ids that carry it; a node may carry several."
+        default_factory=dict,
+        description="Label name to the node ids that carry it; a node may carry several.",
     )
 
     @model_validator(mode="after")
@@ -178,7 +179,13 @@ def issues_from_validation_error(exc: ValidationError, prefix: str = "") -> list
         loc = [p for p in err["loc"] if not (isinstance(p, str) and p in {"str", "dict[str,any]"})]
         path = _loc(loc)
         if prefix:
-            path = prefix if path == "(root)" else f"{prefix}.{path}" if not path.startswith("[") else prefix + path
+            path = (
+                prefix
+                if path == "(root)"
+                else f"{prefix}.{path}"
+                if not path.startswith("[")
+                else prefix + path
+            )
         found.append(Issue(path, err["msg"]))
     return found
 
@@ -238,7 +245,9 @@ class _Compiler:
         if env.grid is not None:
             rows, cols = env.grid.rows, env.grid.cols
             if rows * cols > limit:
-                self.error("environment.grid", f"{rows} x {cols} = {rows * cols} nodes exceeds the limit {limit}")
+                self.error(
+                    "environment.grid", f"{rows} x {cols} = {rows * cols} nodes exceeds the limit {limit}"
+                )
                 return (), (), (rows, cols)
             nodes = tuple(f"{r},{c}" for r in range(rows) for c in range(cols))
             succ: list[tuple[int, ...]] = []
@@ -259,7 +268,8 @@ class _Compiler:
             return (), (), None
         if len(graph.edges) > self.limits.max_edges:
             self.error(
-                "environment.graph.edges", f"{len(graph.edges)} edges exceeds the limit {self.limits.max_edges}"
+                "environment.graph.edges",
+                f"{len(graph.edges)} edges exceeds the limit {self.limits.max_edges}",
             )
             return (), (), None
         index: dict[str, int] = {}
@@ -334,7 +344,11 @@ class _Compiler:
                     task = formula_from_json(spec.task, max_depth=self.limits.max_formula_depth)
                 except ProblemError as exc:
                     for issue in exc.issues:
-                        sub = issue.path if issue.path.startswith("[") or issue.path == "(root)" else "." + issue.path
+                        sub = (
+                            issue.path
+                            if issue.path.startswith("[") or issue.path == "(root)"
+                            else "." + issue.path
+                        )
                         self.error(f"{path}.task" + ("" if sub == "(root)" else sub), issue.message)
             if task is not None:
                 self._check_formula(path, task)
@@ -345,10 +359,14 @@ class _Compiler:
     def _check_formula(self, path: str, task: Formula) -> None:
         n = size(task)
         if n > self.limits.max_formula_size:
-            self.error(f"{path}.task", f"formula has {n} nodes, more than the limit {self.limits.max_formula_size}")
+            self.error(
+                f"{path}.task", f"formula has {n} nodes, more than the limit {self.limits.max_formula_size}"
+            )
         d = depth(task)
         if d > self.limits.max_formula_depth:
-            self.error(f"{path}.task", f"formula nests {d} deep, more than the limit {self.limits.max_formula_depth}")
+            self.error(
+                f"{path}.task", f"formula nests {d} deep, more than the limit {self.limits.max_formula_depth}"
+            )
         h = horizon(task)
         if h > self.limits.max_horizon:
             self.error(f"{path}.task", f"task horizon {h} exceeds the limit {self.limits.max_horizon}")

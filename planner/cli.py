@@ -1,0 +1,351 @@
+"""The planner half of the ``catplan`` command line (DESIGN 7, contract).
+
+``validate``, ``evaluate``, ``solve`` and ``render`` live here; ``service.cli`` adds ``serve``, ``worker``,
+``openapi`` and ``db`` and is the console script, so this module stays free of web and database code.
+
+Exit codes (the same for every command):
+
+    0  success
+    1  internal error (a bug: please report it)
+    2  bad input (unreadable file, invalid JSON, a problem or plan that fails validation)
+    3  no plan within the time limit (``solve`` only)
+
+Errors go to stderr as plain sentences, never as a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import threading
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+from planner.errors import FormulaSyntaxError, PlannerError, ProblemError, SolveError, TrajectoryError
+from planner.plan import AgentPlan, Plan
+from planner.problem import Problem, load_problem
+
+EXIT_OK = 0
+EXIT_INTERNAL = 1
+EXIT_BAD_INPUT = 2
+EXIT_NO_PLAN = 3
+
+log = logging.getLogger("catplan")
+
+
+class InputError(Exception):
+    """A file the user named cannot be read or is not the JSON it should be (exit 2)."""
+
+
+def _read_json(path: str, what: str) -> Any:
+    try:
+        text = Path(path).read_text(encoding="utf-8") if path != "-" else sys.stdin.read()
+    except OSError as exc:
+        raise InputError(f"cannot read {what} {path!r}: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{what} {path!r} is not UTF-8 text") from exc
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(
+            f"{what} {path!r} is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
+        ) from exc
+
+
+def _load_problem_file(path: str) -> Problem:
+    data = _read_json(path, "problem")
+    if not isinstance(data, dict):
+        raise InputError(f"problem {path!r} must be a JSON object")
+    return load_problem(data)
+
+
+def _warn(problem: Problem) -> None:
+    for issue in problem.warnings:
+        print(f"warning: {issue.render()}", file=sys.stderr)
+
+
+def _trajectories_from_plan(data: Any, path: str) -> dict[str, list[str]]:
+    """Only ``agents[].id`` and ``agents[].trajectory`` of a plan are read (DESIGN 7)."""
+    if not isinstance(data, dict) or not isinstance(data.get("agents"), list):
+        raise InputError(f"plan {path!r} must be a JSON object with an 'agents' list")
+    out: dict[str, list[str]] = {}
+    for i, agent in enumerate(data["agents"]):
+        if not isinstance(agent, dict):
+            raise InputError(f"plan {path!r}: agents[{i}] must be an object")
+        agent_id, trajectory = agent.get("id"), agent.get("trajectory")
+        if not isinstance(agent_id, str):
+            raise InputError(f"plan {path!r}: agents[{i}].id must be a string")
+        if not isinstance(trajectory, list) or not all(isinstance(n, str) for n in trajectory):
+            raise InputError(f"plan {path!r}: agents[{i}].trajectory must be a list of node ids")
+        if agent_id in out:
+            raise InputError(f"plan {path!r}: agents[{i}].id {agent_id!r} appears twice")
+        out[agent_id] = trajectory
+    return out
+
+
+# ---- commands -------------------------------------------------------------------------------------------
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    problem = _load_problem_file(args.problem)
+    _warn(problem)
+    print(
+        f"ok: {len(problem.agents)} agents, {len(problem.nodes)} nodes, planning horizon {problem.horizon}"
+        + (f", {len(problem.warnings)} warnings" if problem.warnings else "")
+    )
+    return EXIT_OK
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from planner.evaluator import evaluate
+
+    problem = _load_problem_file(args.problem)
+    trajectories = _trajectories_from_plan(_read_json(args.plan, "plan"), args.plan)
+    result = evaluate(problem, trajectories)
+    payload = {
+        "objective": result.objective,
+        "horizon": problem.horizon,
+        "agents": [agent.model_dump() for agent in result.agents],
+    }
+    print(json.dumps(payload, indent=2))
+    return EXIT_OK
+
+
+def _live_progress(enabled: bool) -> tuple[Callable[[Any], None] | None, Callable[[], None]]:
+    """A rich status line fed by progress reports, when stderr is a terminal; (callback, close)."""
+    if not enabled:
+        return None, lambda: None
+    from rich.console import Console
+    from rich.live import Live
+    from rich.text import Text
+
+    from planner.solve import progress_line
+
+    live = Live(Text("solving..."), console=Console(stderr=True), refresh_per_second=8, transient=True)
+    live.start()
+    lock = threading.Lock()
+
+    def update(progress: Any) -> None:
+        with lock:
+            live.update(Text(progress_line(progress)))
+
+    return update, live.stop
+
+
+def cmd_solve(args: argparse.Namespace) -> int:
+    from planner.solve import solve
+
+    problem = _load_problem_file(args.problem)
+    if not args.json:
+        _warn(problem)
+    changes: dict[str, Any] = {}
+    if args.encoding:
+        changes["encoding"] = args.encoding
+    if args.no_collaboration:
+        changes["collaboration"] = False
+    if args.time_limit is not None:
+        changes["time_limit_s"] = args.time_limit
+    if args.workers is not None:
+        changes["num_workers"] = args.workers
+    if changes:
+        problem = problem.with_options(**changes)
+    on_progress, close = _live_progress(not args.json and sys.stderr.isatty())
+    try:
+        plan = solve(problem, on_progress=on_progress)
+    finally:
+        close()
+    if args.svg:
+        from planner.render import render_svg
+
+        Path(args.svg).write_text(render_svg(problem, plan), encoding="utf-8")
+    if args.json:
+        print(plan.model_dump_json(indent=2))
+    else:
+        _report(plan)
+        if args.svg:
+            print(f"picture written to {args.svg}")
+    return EXIT_NO_PLAN if plan.objective is None else EXIT_OK
+
+
+def _report(plan: Plan) -> None:
+    """The readable report: a summary line, the agents table and the time-by-agent trajectory table."""
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console(highlight=False)
+    if plan.objective is None:
+        console.print(f"status {plan.status}: no plan within the time limit ({plan.solve_seconds:.2f} s)")
+        return
+    gap = "" if plan.gap is None else f", gap {100 * plan.gap:.2f}%"
+    console.print(
+        f"status {plan.status}, objective {plan.objective}, bound {plan.bound:g}{gap}, "
+        f"horizon {plan.horizon}, {plan.encoding} in {plan.solve_seconds:.3f} s"
+        + ("" if plan.collaboration else " (collaboration off)")
+    )
+    agents = Table(title="Agents")
+    for column in ("agent", "satisfied", "motion", "performance", "assists"):
+        agents.add_column(column)
+    for agent in plan.agents:
+        assists = "; ".join(f"t={a.time} {a.cat} by {', '.join(a.helpers)}" for a in agent.assists)
+        agents.add_row(
+            agent.id,
+            "yes" if agent.satisfied else "no",
+            str(agent.motion_cost),
+            str(agent.performance),
+            assists,
+        )
+    console.print(agents)
+    steps = Table(title="Trajectories")
+    steps.add_column("t", justify="right")
+    for agent in plan.agents:
+        steps.add_column(agent.id)
+    for t in range(plan.horizon + 1):
+        steps.add_row(str(t), *(agent.trajectory[t] for agent in plan.agents))
+    console.print(steps)
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from planner.evaluator import evaluate
+    from planner.render import render_svg
+
+    problem = _load_problem_file(args.problem)
+    data = _read_json(args.plan, "plan")
+    trajectories = _trajectories_from_plan(data, args.plan)
+    scored = evaluate(problem, trajectories)
+    status = data.get("status") if data.get("status") in ("optimal", "feasible") else "feasible"
+    plan = Plan(
+        status=status,
+        objective=scored.objective,
+        bound=None,
+        gap=None,
+        horizon=problem.horizon,
+        encoding=str(data.get("encoding", "given")),
+        solve_seconds=0.0,
+        agents=[AgentPlan(trajectory=trajectories[r.id], **r.model_dump()) for r in scored.agents],
+        collaboration=problem.options.collaboration,
+    )
+    Path(args.output).write_text(render_svg(problem, plan), encoding="utf-8")
+    print(f"picture written to {args.output}", file=sys.stderr)
+    return EXIT_OK
+
+
+# ---- parser and entry point ----------------------------------------------------------------------------
+
+EXAMPLES = {
+    "validate": "example:\n  catplan validate examples/case_study_3_agents.json",
+    "evaluate": "example:\n  catplan solve examples/case_study_3_agents.json --json > plan.json\n"
+    "  catplan evaluate examples/case_study_3_agents.json plan.json",
+    "solve": "examples:\n  catplan solve examples/case_study_3_agents.json\n"
+    "  catplan solve examples/case_study_5_agents.json --json --time-limit 10 > plan.json\n"
+    "  catplan solve examples/case_study_3_agents.json --encoding paper --no-collaboration --svg plan.svg",
+    "render": "example:\n  catplan render examples/case_study_3_agents.json plan.json -o plan.svg",
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that exits with 2 and a one-line message, as every other bad input does."""
+
+    def error(self, message: str) -> NoReturn:
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_BAD_INPUT, f"error: {message}\n")
+
+
+def _sub(subs: Any, name: str, help_text: str) -> argparse.ArgumentParser:
+    parser: argparse.ArgumentParser = subs.add_parser(
+        name,
+        help=help_text,
+        description=help_text,
+        epilog=EXAMPLES.get(name),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    return parser
+
+
+def add_planner_commands(subs: Any) -> None:
+    """Register validate, evaluate, solve and render on an argparse sub-parser group."""
+    p = _sub(subs, "validate", "Check a problem file; print warnings; exit 2 with every error.")
+    p.add_argument("problem", help="problem JSON file (DESIGN 2), or - for stdin")
+    p.set_defaults(func=cmd_validate)
+
+    p = _sub(subs, "evaluate", "Score a plan's trajectories with the reference semantics; prints JSON.")
+    p.add_argument("problem", help="problem JSON file")
+    p.add_argument("plan", help="plan JSON file (only agents[].id and agents[].trajectory are read)")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = _sub(subs, "solve", "Plan the whole team at once and print the plan.")
+    p.add_argument("problem", help="problem JSON file")
+    p.add_argument(
+        "--encoding", choices=["cpsat", "paper"], help="solver encoding (default: the problem's, cpsat)"
+    )
+    p.add_argument("--no-collaboration", action="store_true", help="judge every CAT by its label alone")
+    p.add_argument("--time-limit", type=float, metavar="S", help="solver time limit in seconds")
+    p.add_argument("--workers", type=int, metavar="N", help="solver threads")
+    p.add_argument("--json", action="store_true", help="print only the plan JSON (DESIGN 5)")
+    p.add_argument("--svg", metavar="OUT.svg", help="also write a picture of the plan")
+    p.set_defaults(func=cmd_solve)
+
+    p = _sub(subs, "render", "Draw a plan as SVG.")
+    p.add_argument("problem", help="problem JSON file")
+    p.add_argument("plan", help="plan JSON file")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.svg", help="where to write the SVG")
+    p.set_defaults(func=cmd_render)
+
+
+def build_parser(extra: Callable[[Any], None] | None = None) -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="catplan",
+        description="Plan heterogeneous robot teams with CAT-MTL tasks (capability augmentation).",
+        epilog="exit codes: 0 ok, 1 internal error, 2 bad input, 3 no plan within the time limit",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress to stderr")
+    subs = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
+    add_planner_commands(subs)
+    if extra is not None:
+        extra(subs)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run a parsed command, mapping every failure to its exit code and a message on stderr."""
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    try:
+        code: int = args.func(args)
+        return code
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except ProblemError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (FormulaSyntaxError, TrajectoryError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except SolveError as exc:
+        print(f"internal error: {exc}", file=sys.stderr)
+        return EXIT_INTERNAL
+    except PlannerError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_INTERNAL
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # the last line of defence: never a traceback on the terminal
+        log.debug("internal error", exc_info=True)
+        print(f"internal error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+def main(argv: Sequence[str] | None = None, extra: Callable[[Any], None] | None = None) -> int:
+    args = build_parser(extra).parse_args(argv)
+    return run(args)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

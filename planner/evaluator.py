@@ -1,0 +1,298 @@
+"""The reference evaluator: the oracle every solver result is checked against (DESIGN 3.2, STYLE 5).
+
+It scores a group trajectory under the semantics of DESIGN 3.2, read straight off the paper (the observation
+o_j(k) and n_j^c(k) of its Section II-B, the CAT semantics of its Definition 2, the rho / J_j / P_j of its
+Section II-D), and shares no code with any solver encoding: a plan a solver returns is a result only if the
+objective recomputed here equals the solver's. It is written to be obviously right, not fast: a direct
+recursion over the formula tree, memoised per (sub-formula, time) so nested temporal operators stay
+polynomial.
+
+Assists (DESIGN 5) are "the CAT instances, at the times the plan relies on them, that held through
+collaboration rather than through the label". "Relies on" is defined by witness extraction on a satisfied
+task, starting from the task at time 0:
+
+- ``true``, ``false``: nothing;
+- a CAT that holds at k: an assist if its label is false at k (so it holds through collaboration), nothing
+  if the label holds;
+- ``!phi``: nothing (a CAT under a negation is relied on being false, which is no assist);
+- ``phi1 & phi2``: the witnesses of both sides;
+- ``phi1 | phi2``: the witnesses of the first side that holds, left first;
+- ``phi1 -> phi2``: nothing if phi1 is false (satisfied vacuously), else the witnesses of phi2 (phi1 sits
+  under a negation);
+- ``F[a,b] phi``: the witnesses of phi at the earliest k' in [k+a, k+b] where it holds;
+- ``G[a,b] phi``: the witnesses of phi at every k' in [k+a, k+b];
+- ``phi1 U[a,b] phi2``: at the earliest k' in [k+a, k+b] where the until is met, the witnesses of phi2 at k'
+  and of phi1 at every k'' in [k, k'].
+
+An unsatisfied task has no assists. Assists are sorted by (time, CAT text) and deduplicated.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import assert_never
+
+from planner.errors import PlannerError, TrajectoryError
+from planner.formula import (
+    Always,
+    And,
+    Cat,
+    Eventually,
+    FalseF,
+    Formula,
+    Implies,
+    Not,
+    Or,
+    TrueF,
+    Until,
+)
+from planner.plan import AgentResult, Assist
+from planner.problem import Problem
+from planner.syntax import to_text
+
+Trajectories = Mapping[str, Sequence[str]] | Sequence[tuple[str, Sequence[str]]]
+"""Agent id -> node ids at times 0..T_p, as a mapping or as (id, trajectory) pairs (which may repeat an id).
+
+Error paths ``agents[i]`` count entries in the order given (a mapping's iteration order), so for a plan's
+``agents`` list turned into pairs they point at the plan's own entries.
+"""
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """The score of a group trajectory: one result per agent (in ``problem.agents`` order) and their sum."""
+
+    agents: list[AgentResult]
+    objective: int
+    """Sum over agents of P_j = M * rho_j - J_j (DESIGN 3.3)."""
+
+
+def check_trajectories(problem: Problem, trajectories: Trajectories) -> list[list[int]]:
+    """Validate a group trajectory; return it as node indices, one list per agent in ``problem.agents`` order.
+
+    Raises :class:`TrajectoryError` (with a field path such as ``agents[1].trajectory[3]``) for an unknown or
+    duplicate agent id, a missing agent, a trajectory that is not exactly T_p + 1 long, an unknown node id, a
+    first node other than the agent's start, or a step that is neither a stay nor along an edge (DESIGN 2;
+    the paper's motion constraint q_j(k+1) in adj(q_j(k))).
+    """
+    entries = list(trajectories.items()) if isinstance(trajectories, Mapping) else list(trajectories)
+    order = {agent.id: j for j, agent in enumerate(problem.agents)}
+    length = problem.horizon + 1
+    found: dict[str, int] = {}
+    result: list[list[int] | None] = [None] * len(problem.agents)
+    for i, (agent_id, nodes) in enumerate(entries):
+        path = f"agents[{i}]"
+        if agent_id not in order:
+            known = ", ".join(repr(a.id) for a in problem.agents)
+            raise TrajectoryError(
+                f"unknown agent id {agent_id!r}; the problem's agents are {known}", f"{path}.id"
+            )
+        if agent_id in found:
+            raise TrajectoryError(
+                f"duplicate agent id {agent_id!r} (first at agents[{found[agent_id]}])", f"{path}.id"
+            )
+        found[agent_id] = i
+        result[order[agent_id]] = _check_one(problem, order[agent_id], nodes, f"{path}.trajectory", length)
+    for j, agent in enumerate(problem.agents):
+        if result[j] is None:
+            raise TrajectoryError(f"no trajectory for agent {agent.id!r}", "agents")
+    return [positions for positions in result if positions is not None]
+
+
+def _check_one(problem: Problem, j: int, nodes: Sequence[str], path: str, length: int) -> list[int]:
+    """One agent's trajectory: shape, node ids, start, and every step a stay or along an edge."""
+    agent = problem.agents[j]
+    if isinstance(nodes, str):
+        raise TrajectoryError("must be a list of node ids, not a string", path)
+    if len(nodes) != length:
+        raise TrajectoryError(
+            f"has {len(nodes)} entries; expected T_p + 1 = {length} (times 0..{problem.horizon})", path
+        )
+    positions: list[int] = []
+    for k, name in enumerate(nodes):
+        q = problem.index.get(name) if isinstance(name, str) else None
+        if q is None:
+            raise TrajectoryError(f"unknown node id {name!r}", f"{path}[{k}]")
+        positions.append(q)
+    if positions[0] != agent.start:
+        raise TrajectoryError(
+            f"starts at {nodes[0]!r} but agent {agent.id!r} starts at {problem.nodes[agent.start]!r}",
+            f"{path}[0]",
+        )
+    for k in range(1, length):
+        before, after = positions[k - 1], positions[k]
+        # successors[q] holds q itself (the self-transition) and every node one edge away (DESIGN 2).
+        if after not in problem.successors[before]:
+            raise TrajectoryError(
+                f"step from {nodes[k - 1]!r} at time {k - 1} to {nodes[k]!r} at time {k} "
+                "is neither a stay nor along an edge",
+                f"{path}[{k}]",
+            )
+    return positions
+
+
+def evaluate(
+    problem: Problem, trajectories: Trajectories, *, collaboration: bool | None = None
+) -> Evaluation:
+    """Score a group trajectory under the reference semantics of DESIGN 3.2.
+
+    ``collaboration`` defaults to ``problem.options.collaboration``; with False every CAT is judged by its
+    label alone and there are no assists. The trajectory is validated first (see
+    :func:`check_trajectories`). Assists follow the witness rules of the module docstring.
+    """
+    positions = check_trajectories(problem, trajectories)
+    collab = problem.options.collaboration if collaboration is None else collaboration
+    results: list[AgentResult] = []
+    for j, agent in enumerate(problem.agents):
+        trace = _Trace(problem, positions, j, collab)
+        satisfied = trace.holds(agent.task, 0)  # a task is satisfied iff it holds at time 0
+        rho = 1 if satisfied else -1
+        own = positions[j]
+        motion = sum(1 for k in range(problem.horizon) if own[k + 1] != own[k])  # J_j: non-self transitions
+        assists = trace.assists(agent.task) if satisfied else []
+        results.append(
+            AgentResult(
+                id=agent.id,
+                satisfied=satisfied,
+                rho=rho,
+                motion_cost=motion,
+                performance=problem.options.M * rho - motion,  # P_j = M * rho_j - J_j
+                assists=assists,
+            )
+        )
+    return Evaluation(agents=results, objective=sum(r.performance for r in results))
+
+
+class _Trace:
+    """Agent j's trace o_j(0..T_p) in a group trajectory, and the semantics of formulas over it."""
+
+    def __init__(self, problem: Problem, positions: list[list[int]], j: int, collaboration: bool) -> None:
+        self.problem = problem
+        self.positions = positions
+        self.j = j
+        self.collaboration = collaboration
+        # Memo keyed by (id of the sub-formula object, time): the task tree stays alive during evaluation.
+        self._memo: dict[tuple[int, int], bool] = {}
+
+    # -- observations (paper Sect. II-B) --------------------------------------------------------------
+
+    def _node(self, k: int) -> int:
+        if not 0 <= k <= self.problem.horizon:
+            # The horizon T_p bounds every time a task reads (DESIGN 3.2); reaching here is a bug.
+            raise PlannerError(f"internal error: a formula read time {k} outside 0..{self.problem.horizon}")
+        return self.positions[self.j][k]
+
+    def _others_with(self, capability: str, k: int) -> list[int]:
+        """The OTHER agents with ``capability`` in agent j's node at time k (problem.agents order)."""
+        here = self._node(k)
+        return [
+            i
+            for i, agent in enumerate(self.problem.agents)
+            if i != self.j and capability in agent.capabilities and self.positions[i][k] == here
+        ]
+
+    def _n(self, capability: str, k: int) -> int:
+        """n_j^c(k): how many other agents with capability c share j's node at time k."""
+        return len(self._others_with(capability, k))
+
+    # -- CAT semantics (paper Definition 2) -------------------------------------------------------------
+
+    def _by_label(self, cat: Cat, k: int) -> bool:
+        """pi in L(q_j(k)); for the negated label !pi: pi not in L(q_j(k))."""
+        return self.problem.carries(self._node(k), cat.label) != cat.negated
+
+    def _by_collaboration(self, cat: Cat, k: int) -> bool:
+        """n^{c_aug} >= m_aug and n^{c_al} < m_al; a missing al part is always available, a missing aug
+        part means the label alone decides; with collaboration off no CAT holds this way."""
+        if not self.collaboration or cat.aug is None:
+            return False
+        augmented = self._n(cat.aug.capability, k) >= cat.aug.count
+        available = cat.al is None or self._n(cat.al.capability, k) < cat.al.count
+        return augmented and available
+
+    # -- MTL semantics (DESIGN 3.2) ------------------------------------------------------------------------
+
+    def holds(self, formula: Formula, k: int) -> bool:
+        """(O_j, k) |= formula."""
+        key = (id(formula), k)
+        if key not in self._memo:
+            self._memo[key] = self._holds(formula, k)
+        return self._memo[key]
+
+    def _holds(self, formula: Formula, k: int) -> bool:
+        match formula:
+            case TrueF():
+                return True
+            case FalseF():
+                return False
+            case Cat():
+                return self._by_label(formula, k) or self._by_collaboration(formula, k)
+            case Not(child):
+                return not self.holds(child, k)
+            case And(left, right):
+                return self.holds(left, k) and self.holds(right, k)
+            case Or(left, right):
+                return self.holds(left, k) or self.holds(right, k)
+            case Implies(left, right):
+                return not self.holds(left, k) or self.holds(right, k)
+            case Eventually(a, b, child):
+                return any(self.holds(child, t) for t in range(k + a, k + b + 1))
+            case Always(a, b, child):
+                return all(self.holds(child, t) for t in range(k + a, k + b + 1))
+            case Until(a, b):
+                return any(self._until_met(formula, k, t) for t in range(k + a, k + b + 1))
+            case _:
+                assert_never(formula)
+
+    def _until_met(self, until: Until, k: int, t: int) -> bool:
+        """phi2 at t and phi1 at every k'' in [k, t], t included (DESIGN 3.2, the paper's MIP Until rule)."""
+        return self.holds(until.right, t) and all(self.holds(until.left, s) for s in range(k, t + 1))
+
+    # -- assists (DESIGN 5): witness extraction, rules in the module docstring ----------------------------
+
+    def assists(self, task: Formula) -> list[Assist]:
+        """The assists a satisfied ``task`` relies on at time 0, sorted by (time, CAT text), deduplicated."""
+        found: dict[tuple[int, Cat], list[str]] = {}
+        self._witness(task, 0, found, set())
+        unique = {(k, to_text(cat)): helpers for (k, cat), helpers in found.items()}
+        return [Assist(time=k, cat=text, helpers=unique[k, text]) for k, text in sorted(unique)]
+
+    def _witness(
+        self, formula: Formula, k: int, found: dict[tuple[int, Cat], list[str]], seen: set[tuple[int, int]]
+    ) -> None:
+        """Collect into ``found`` the CAT instances, with helpers, that ``formula`` (true at k) relies on."""
+        key = (id(formula), k)
+        if key in seen:
+            return
+        seen.add(key)
+        match formula:
+            case TrueF() | FalseF() | Not():
+                return
+            case Cat(aug=aug):
+                # Held through collaboration rather than the label: the helpers are the other agents in
+                # j's node holding the augmenting capability (DESIGN 5).
+                if aug is not None and not self._by_label(formula, k) and self._by_collaboration(formula, k):
+                    helpers = self._others_with(aug.capability, k)
+                    found[k, formula] = [self.problem.agents[i].id for i in helpers]
+            case And(left, right):
+                self._witness(left, k, found, seen)
+                self._witness(right, k, found, seen)
+            case Or(left, right):
+                self._witness(left if self.holds(left, k) else right, k, found, seen)
+            case Implies(left, right):
+                if self.holds(left, k):
+                    self._witness(right, k, found, seen)
+            case Eventually(a, b, child):
+                first = next(t for t in range(k + a, k + b + 1) if self.holds(child, t))
+                self._witness(child, first, found, seen)
+            case Always(a, b, child):
+                for t in range(k + a, k + b + 1):
+                    self._witness(child, t, found, seen)
+            case Until(a, b, left, right):
+                first = next(t for t in range(k + a, k + b + 1) if self._until_met(formula, k, t))
+                self._witness(right, first, found, seen)
+                for s in range(k, first + 1):
+                    self._witness(left, s, found, seen)
+            case _:
+                assert_never(formula)

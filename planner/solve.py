@@ -1,0 +1,152 @@
+"""One entry point for solving: pick the encoding, run it anytime, verify the plan, build the Plan.
+
+Every plan an encoding returns is re-scored by the reference evaluator (DESIGN 4: "a plan that fails that
+check is a bug, never a result"); a disagreement raises :class:`VerificationError` with both numbers.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+
+import ortools
+
+from planner.encodings.base import (
+    Progress,
+    ProgressCallback,
+    RawSolution,
+    SolveParams,
+    StopCheck,
+    gap_of,
+)
+from planner.errors import SolveError, TrajectoryError, VerificationError
+from planner.evaluator import evaluate
+from planner.plan import AgentPlan, Plan, SolverInfo
+from planner.problem import Encoding, Options, Problem
+
+log = logging.getLogger(__name__)
+
+DEFAULT_NUM_WORKERS = 8
+"""CP-SAT threads when the problem does not say; see bench/README.md for the measurement behind it."""
+
+EncodingFn = Callable[[Problem, SolveParams, ProgressCallback | None, StopCheck | None], RawSolution]
+
+
+def _encoding(name: Encoding) -> EncodingFn:
+    if name == "cpsat":
+        from planner.encodings.cpsat import solve_cpsat
+
+        return solve_cpsat
+    from planner.encodings.paper import solve_paper
+
+    return solve_paper
+
+
+def resolve_params(problem: Problem, options: Options) -> SolveParams:
+    """Fill in every solver parameter so the plan can say exactly what was used."""
+    workers = options.num_workers
+    if workers is None:
+        workers = DEFAULT_NUM_WORKERS if options.encoding == "cpsat" else 1
+    return SolveParams(
+        time_limit_s=options.time_limit_s,
+        random_seed=options.random_seed,
+        num_workers=workers,
+        collaboration=options.collaboration,
+        M=options.M,
+    )
+
+
+def solve(
+    problem: Problem,
+    options: Options | None = None,
+    on_progress: ProgressCallback | None = None,
+    stop: StopCheck | None = None,
+) -> Plan:
+    """Solve ``problem`` and return a verified plan (DESIGN 5).
+
+    ``options`` overrides ``problem.options`` (M and collaboration included, so the plan is scored with the
+    options it was solved with). ``on_progress`` receives throttled incumbent reports; ``stop`` is polled
+    and, once it returns True, the search ends keeping the incumbent.
+    """
+    if options is not None and options != problem.options:
+        problem = problem.with_options(**options.model_dump())
+    opts = problem.options
+    params = resolve_params(problem, opts)
+    started = time.perf_counter()
+    raw = _encoding(opts.encoding)(problem, params, on_progress, stop)
+    elapsed = time.perf_counter() - started
+    info = SolverInfo(
+        backend=raw.backend,
+        ortools_version=ortools.__version__,
+        random_seed=params.random_seed,
+        num_workers=params.num_workers,
+        time_limit_s=params.time_limit_s,
+        parameters=raw.parameters,
+    )
+    if raw.trajectories is None:
+        if raw.status in ("optimal", "feasible"):
+            raise SolveError(f"{opts.encoding} reported status {raw.status} without a trajectory")
+        return Plan(
+            status=raw.status,
+            objective=None,
+            bound=raw.bound,
+            gap=None,
+            horizon=problem.horizon,
+            encoding=opts.encoding,
+            solve_seconds=round(elapsed, 4),
+            agents=[],
+            solver=info,
+            collaboration=opts.collaboration,
+        )
+    named = {
+        agent.id: [problem.nodes[q] for q in path]
+        for agent, path in zip(problem.agents, raw.trajectories, strict=True)
+    }
+    try:
+        scored = evaluate(problem, named)
+    except TrajectoryError as exc:
+        raise VerificationError(
+            f"{opts.encoding} returned a trajectory that breaks the motion rules: {exc}", raw.objective, None
+        ) from exc
+    if raw.objective != scored.objective:
+        raise VerificationError(
+            f"{opts.encoding} objective disagrees with the reference evaluator",
+            raw.objective,
+            scored.objective,
+        )
+    bound = raw.bound
+    if raw.status == "optimal":
+        bound = float(scored.objective)
+    gap = 0.0 if raw.status == "optimal" else gap_of(scored.objective, bound)
+    agents = [AgentPlan(trajectory=named[result.id], **result.model_dump()) for result in scored.agents]
+    log.info(
+        "solved with %s: status %s, objective %s, bound %s in %.3f s",
+        opts.encoding,
+        raw.status,
+        scored.objective,
+        bound,
+        elapsed,
+    )
+    return Plan(
+        status=raw.status,
+        objective=scored.objective,
+        bound=bound,
+        gap=gap,
+        horizon=problem.horizon,
+        encoding=opts.encoding,
+        solve_seconds=round(elapsed, 4),
+        agents=agents,
+        solver=info,
+        collaboration=opts.collaboration,
+    )
+
+
+def progress_line(progress: Progress) -> str:
+    """A one-line human summary of a progress report (for logs and the CLI)."""
+    obj = "-" if progress.objective is None else str(progress.objective)
+    bound = "-" if progress.bound is None else f"{progress.bound:g}"
+    gap = "-" if progress.gap is None else f"{100 * progress.gap:.1f}%"
+    return (
+        f"incumbent {obj}  bound {bound}  gap {gap}  {progress.elapsed_s:.2f} s  ({progress.solutions} sol.)"
+    )

@@ -1,0 +1,179 @@
+"""Problem validation (DESIGN 2): every error at once, each with its field path; warnings for legal oddities."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from planner.errors import ProblemError
+from planner.problem import Limits, load_problem
+
+from tests.conftest import FIXTURES
+
+
+def base() -> dict[str, Any]:
+    return {
+        "environment": {"grid": {"rows": 2, "cols": 3}, "labels": {"Goal": ["0,2"], "Water": ["1,1"]}},
+        "agents": [
+            {"id": "a", "capabilities": ["carry"], "start": "0,0", "task": "F[0,3] <Goal>"},
+            {"id": "g", "capabilities": ["wheels"], "start": "1,0", "task": "G[0,3] <!Water, {carry,1}>"},
+        ],
+    }
+
+
+def errors_of(data: dict[str, Any], limits: Limits | None = None) -> list[tuple[str, str]]:
+    with pytest.raises(ProblemError) as info:
+        load_problem(data, limits) if limits else load_problem(data)
+    return [(issue.path, issue.message) for issue in info.value.issues]
+
+
+def test_grid_compiles_with_neighbours_and_self_first() -> None:
+    problem = load_problem(base())
+    assert problem.nodes == ("0,0", "0,1", "0,2", "1,0", "1,1", "1,2")
+    assert problem.grid == (2, 3)
+    # "0,1" (index 1): itself first, then up/down/left/right neighbours that exist.
+    assert problem.successors[1] == (1, 4, 0, 2)
+    assert problem.horizon == 3
+    assert problem.carries(2, "Goal") and not problem.carries(2, "Water")
+    assert not problem.carries(0, "NoSuchLabel")
+    assert [a.start for a in problem.agents] == [0, 3]
+    assert problem.options.M == 50 and problem.options.collaboration is True
+    assert problem.warnings == ()
+
+
+def test_graph_edges_directed_and_undirected() -> None:
+    data = base()
+    data["environment"] = {"graph": {"nodes": ["x", "y", "z"], "edges": [["x", "y"], ["y", "z"]]}, "labels": {}}
+    data["agents"] = [{"id": "a", "start": "x", "task": "F[0,2] <Goal>"}]
+    problem = load_problem(data)
+    assert problem.successors == ((0, 1), (1, 2), (2,))
+    assert problem.grid is None
+    data["environment"]["graph"]["undirected"] = True
+    assert load_problem(data).successors == ((0, 1), (1, 0, 2), (2, 1))
+
+
+def test_every_semantic_error_reported_at_once_with_paths() -> None:
+    data = base()
+    data["environment"]["labels"]["Goal"].append("9,9")
+    data["agents"][1]["id"] = "a"
+    data["agents"][1]["start"] = "7,7"
+    data["agents"].append({"id": "b", "start": "0,0", "task": "F[0,3] (<Goal>"})
+    found = errors_of(data)
+    paths = [path for path, _ in found]
+    assert paths == ["environment.labels.Goal[1]", "agents[1].id", "agents[1].start", "agents[2].task"]
+    assert "unknown node '9,9'" in found[0][1]
+    assert "duplicate agent id 'a'" in found[1][1]
+
+
+def test_formula_error_carries_position_and_snippet() -> None:
+    data = base()
+    data["agents"][0]["task"] = "F[0,3] <Goal> &"
+    with pytest.raises(ProblemError) as info:
+        load_problem(data)
+    (issue,) = info.value.issues
+    assert issue.path == "agents[0].task"
+    assert issue.position == len("F[0,3] <Goal> &")
+    assert issue.snippet is not None and issue.snippet.splitlines()[1].endswith("^")
+
+
+def test_unknown_edge_endpoint_and_duplicate_graph_node() -> None:
+    data = base()
+    data["environment"] = {"graph": {"nodes": ["x", "x", "y"], "edges": [["x", "q"]]}}
+    data["agents"] = [{"id": "a", "start": "x", "task": "true"}]
+    assert errors_of(data) == [
+        ("environment.graph.nodes[1]", "duplicate node id 'x'"),
+        ("environment.graph.edges[0][1]", "unknown node 'q'"),
+    ]
+
+
+def test_empty_team() -> None:
+    data = base()
+    data["agents"] = []
+    assert errors_of(data) == [("agents", "the team is empty: give at least one agent")]
+
+
+@pytest.mark.parametrize(("m", "ok"), [(3, False), (4, True), (50, True)])
+def test_m_must_exceed_horizon(m: int, ok: bool) -> None:
+    data = base()
+    data["options"] = {"M": m}
+    if ok:
+        assert load_problem(data).options.M == m
+    else:
+        ((path, message),) = errors_of(data)
+        assert path == "options.M" and "T_p = 3" in message
+
+
+def test_schema_errors_have_field_paths() -> None:
+    data = base()
+    data["environment"]["grid"]["rows"] = 0
+    data["agents"][0]["capabilities"] = "carry"
+    data["options"] = {"encoding": "gurobi", "bogus": 1}
+    paths = {path for path, _ in errors_of(data)}
+    assert {"environment.grid.rows", "agents[0].capabilities", "options.encoding", "options.bogus"} <= paths
+
+
+def test_grid_and_graph_together_rejected() -> None:
+    data = base()
+    data["environment"]["graph"] = {"nodes": ["x"]}
+    ((path, message),) = errors_of(data)
+    assert path == "environment" and "exactly one of 'grid' or 'graph'" in message
+
+
+@pytest.mark.parametrize(
+    ("mutate", "limits", "path", "fragment"),
+    [
+        (lambda d: d["environment"].update(grid={"rows": 10_000, "cols": 10_000}), Limits(), "environment.grid",
+         "100000000 nodes exceeds the limit 10000"),
+        (lambda d: d["agents"].extend({"id": f"x{i}", "start": "0,0", "task": "true"} for i in range(3)),
+         Limits(max_agents=4), "agents", "5 agents exceeds the limit 4"),
+        (lambda d: d["agents"][0].update(task="F[0,1000] <Goal>"), Limits(), "agents[0].task",
+         "task horizon 1000 exceeds the limit 500"),
+        (lambda d: d["agents"][0].update(task="!" * 200 + "<Goal>"), Limits(), "agents[0].task", "deep"),
+        (lambda d: d["agents"][0].update(task="<Goal> & " * 30 + "true"), Limits(max_formula_size=20),
+         "agents[0].task", "more than the limit 20"),
+        (lambda d: d["agents"][0].update(task="<Goal>" + " " * 20_000), Limits(), "agents[0].task",
+         "characters exceeds the limit"),
+        (lambda d: None, Limits(max_cells=10), "(root)", "exceeds the limit 10"),
+    ],
+)
+def test_size_caps(mutate: Any, limits: Limits, path: str, fragment: str) -> None:
+    data = base()
+    data["options"] = {"M": 2000}
+    mutate(data)
+    found = errors_of(data, limits)
+    assert any(p == path and fragment in m for p, m in found), found
+
+
+def test_unused_label_and_missing_capability_are_warnings_not_errors() -> None:
+    data = base()
+    data["agents"][0]["task"] = "F[0,3] <Nowhere, {teleport,1}>"
+    problem = load_problem(data)
+    messages = [(w.path, w.message) for w in problem.warnings]
+    assert ("agents[0].task", "label 'Nowhere' is carried by no node: it never holds") in messages
+    assert any(p == "agents[0].task" and "capability 'teleport' is held by no agent" in m for p, m in messages)
+
+
+def test_json_tree_task_accepted() -> None:
+    data = base()
+    data["agents"][0]["task"] = {"op": "eventually", "interval": [0, 3], "arg": {"op": "cat", "label": "Goal"}}
+    problem = load_problem(data)
+    assert problem.agents[0].task == load_problem(base()).agents[0].task
+
+
+def test_with_options_revalidates_m() -> None:
+    problem = load_problem(base())
+    assert problem.with_options(collaboration=False).options.collaboration is False
+    with pytest.raises(ProblemError):
+        problem.with_options(M=2)
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in FIXTURES.glob("case_study_*_agents_*.json")))
+def test_fixtures_load(name: str) -> None:
+    data = json.loads((FIXTURES / name).read_text())
+    problem = load_problem(copy.deepcopy(data))
+    assert problem.horizon == 10
+    assert problem.warnings == ()
