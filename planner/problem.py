@@ -17,6 +17,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from planner.errors import FormulaSyntaxError, Issue, ProblemError
 from planner.formula import Formula, cats, depth, horizon, size
+from planner.formula_json import formula_from_json
+from planner.syntax import parse
 
 Encoding = Literal["cpsat", "paper"]
 
@@ -306,9 +308,6 @@ class _Compiler:
         return labels
 
     def _agents(self, index: Mapping[str, int]) -> list[Agent]:
-        from planner.formula_json import formula_from_json
-        from planner.syntax import parse
-
         specs = self.spec.agents
         if not specs:
             self.error("agents", "the team is empty: give at least one agent")

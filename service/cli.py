@@ -16,7 +16,7 @@ from typing import Any
 from planner import cli as planner_cli
 
 SERVICE_EXAMPLES = {
-    "serve": "examples:\n  catplan serve                      # API on 127.0.0.1:8000 and 1 worker, SQLite under ./data\n"
+    "serve": "examples:\n  catplan serve    # API on 127.0.0.1:8000 and 1 worker, SQLite under ./data\n"
     "  catplan serve --workers 4 --port 9000\n"
     "  DATABASE_URL=postgresql+psycopg://user@db/catplan catplan serve --workers 0",
     "worker": "example:\n  DATABASE_URL=postgresql+psycopg://user@db/catplan catplan worker --concurrency 2",
@@ -60,7 +60,9 @@ def add_service_commands(subs: Any) -> None:
     p = _sub(subs, "serve", "Run the REST API and N supervised worker processes (SQLite by default).")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8000, help="port (default 8000)")
-    p.add_argument("--workers", type=int, default=1, metavar="N", help="worker processes; 0 runs the API alone")
+    p.add_argument(
+        "--workers", type=int, default=1, metavar="N", help="worker processes; 0 runs the API alone"
+    )
     p.set_defaults(func=cmd_serve)
 
     p = _sub(subs, "worker", "Run worker processes only, against DATABASE_URL.")

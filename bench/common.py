@@ -1,0 +1,57 @@
+"""What every benchmark records beside its numbers: the machine, the command and the date."""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+import platform
+import statistics
+import sys
+from pathlib import Path
+from typing import Any
+
+import ortools
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def machine() -> dict[str, Any]:
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "command": " ".join([Path(sys.executable).name, "-m", *sys.argv]),
+        "cpu": cpu,
+        "cores": len(os.sched_getaffinity(0)),
+        "python": platform.python_version(),
+        "ortools": ortools.__version__,
+        "load_average": os.getloadavg()[0],
+    }
+
+
+def spread(times: list[float]) -> dict[str, float]:
+    """Median, quartiles and extremes of a sample of times (seconds)."""
+    ordered = sorted(times)
+    q = statistics.quantiles(ordered, n=4) if len(ordered) >= 2 else [ordered[0]] * 3
+    return {
+        "n": len(ordered),
+        "median": statistics.median(ordered),
+        "q1": q[0],
+        "q3": q[2],
+        "min": ordered[0],
+        "max": ordered[-1],
+    }
+
+
+def write(name: str, payload: dict[str, Any], markdown: str) -> None:
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / f"{name}.json").write_text(json.dumps(payload, indent=2) + "\n")
+    header = "\n".join(f"- {k}: {v}" for k, v in payload["machine"].items())
+    (RESULTS / f"{name}.md").write_text(f"{markdown}\n\n{header}\n")

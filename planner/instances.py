@@ -1,0 +1,125 @@
+"""Seeded random problem generators, for benchmarks and cross-checks between encodings.
+
+* :func:`figure3_problem` is the paper's Figure 3 experiment: a square grid with about 60% Water and 1% each
+  of Upload, Scenic and Goal (at least one of each), one aerial and two ground agents at random nodes, and
+  the case-study tasks.
+* :func:`random_small_problem` draws small instances that exercise every operator, CAT parts with counts
+  0 to 2, negation and both collaboration settings, small enough for the paper's MIP.
+
+Both return the problem as a plain dict in the JSON form of DESIGN 2, so they can be posted as they are.
+"""
+
+from __future__ import annotations
+
+import random
+from typing import Any
+
+AERIAL_TASK = "F[0,6] (<Scenic> & F[0,4] <Upload, {WiFi,1}>)"
+GROUND_TASK = "F[0,10] <Goal> & G[0,10] <!Water, {carry,1}, {wheels,1}>"
+
+
+def figure3_problem(size: int, seed: int, *, collaboration: bool = True) -> dict[str, Any]:
+    """A ``size`` x ``size`` random environment of the paper's Figure 3 with the case-study team.
+
+    Upload, Scenic and Goal are placed on distinct nodes (``max(1, round(1% of nodes))`` each); about 60% of
+    the remaining nodes are Water. Agents start on random dry nodes: the paper says only "random initial
+    nodes"; a ground agent starting in Water could not satisfy its always-task at time 0 whatever the plan,
+    which measures nothing.
+    """
+    rng = random.Random(seed)
+    nodes = [f"{r},{c}" for r in range(size) for c in range(size)]
+    rng.shuffle(nodes)
+    each = max(1, round(0.01 * len(nodes)))
+    upload, scenic, goal = nodes[:each], nodes[each : 2 * each], nodes[2 * each : 3 * each]
+    rest = nodes[3 * each :]
+    water = rest[: round(0.6 * len(nodes))]
+    dry = [n for n in nodes if n not in set(water)]
+    starts = [rng.choice(dry) for _ in range(3)]
+    return {
+        "environment": {
+            "grid": {"rows": size, "cols": size},
+            "labels": {
+                "Water": sorted(water),
+                "Goal": sorted(goal),
+                "Scenic": sorted(scenic),
+                "Upload": sorted(upload),
+            },
+        },
+        "agents": [
+            {"id": "aerial1", "capabilities": ["carry"], "start": starts[0], "task": AERIAL_TASK},
+            {"id": "ground1", "capabilities": ["WiFi", "wheels"], "start": starts[1], "task": GROUND_TASK},
+            {"id": "ground2", "capabilities": ["WiFi", "wheels"], "start": starts[2], "task": GROUND_TASK},
+        ],
+        "options": {"M": 50, "collaboration": collaboration},
+    }
+
+
+CAPABILITIES = ("carry", "wifi", "wheels")
+LABELS = ("A", "B", "C")
+
+
+def _random_cat(rng: random.Random) -> str:
+    label = ("!" if rng.random() < 0.3 else "") + rng.choice(LABELS)
+    parts = []
+    if rng.random() < 0.7:
+        parts.append(f"{{{rng.choice(CAPABILITIES)},{rng.randint(0, 2)}}}")
+        if rng.random() < 0.5:
+            parts.append(f"{{{rng.choice(CAPABILITIES)},{rng.randint(0, 2)}}}")
+    elif rng.random() < 0.2:
+        parts += ["{}", f"{{{rng.choice(CAPABILITIES)},{rng.randint(0, 2)}}}"]
+    return "<" + ", ".join([label, *parts]) + ">"
+
+
+def _random_formula(rng: random.Random, budget: int, max_horizon: int) -> str:
+    """Formula text with horizon at most ``max_horizon``, using every operator of DESIGN 3.1."""
+    if budget <= 1 or rng.random() < 0.2:
+        roll = rng.random()
+        return "true" if roll < 0.04 else "false" if roll < 0.08 else _random_cat(rng)
+    op = rng.choice(["!", "&", "|", "->", "F", "G", "U", "F", "G", "U"])
+    if op == "!":
+        return f"!({_random_formula(rng, budget - 1, max_horizon)})"
+    if op in ("&", "|", "->"):
+        left = _random_formula(rng, budget // 2, max_horizon)
+        right = _random_formula(rng, budget - budget // 2 - 1, max_horizon)
+        return f"({left}) {op} ({right})"
+    if max_horizon == 0:
+        return _random_formula(rng, budget - 1, 0)
+    b = rng.randint(0, min(3, max_horizon))
+    a = rng.randint(0, b)
+    if op == "U":
+        left = _random_formula(rng, budget // 2, max_horizon - b)
+        right = _random_formula(rng, budget - budget // 2 - 1, max_horizon - b)
+        return f"({left}) U[{a},{b}] ({right})"
+    return f"{op}[{a},{b}] ({_random_formula(rng, budget - 1, max_horizon - b)})"
+
+
+def random_small_problem(
+    seed: int,
+    *,
+    max_side: int = 5,
+    max_agents: int = 4,
+    max_horizon: int = 8,
+    budget: int = 7,
+) -> dict[str, Any]:
+    """A small random instance: a grid of 2x2 up to ``max_side`` squared, 2 to ``max_agents`` agents with
+    random capabilities and random formulas (horizon at most ``max_horizon``), collaboration on or off."""
+    rng = random.Random(seed)
+    rows, cols = rng.randint(2, max_side), rng.randint(2, max_side)
+    nodes = [f"{r},{c}" for r in range(rows) for c in range(cols)]
+    labels = {label: sorted(rng.sample(nodes, rng.randint(0, max(1, len(nodes) // 3)))) for label in LABELS}
+    agents = []
+    for i in range(rng.randint(2, max_agents)):
+        caps = sorted(c for c in CAPABILITIES if rng.random() < 0.5)
+        agents.append(
+            {
+                "id": f"r{i}",
+                "capabilities": caps,
+                "start": rng.choice(nodes),
+                "task": _random_formula(rng, rng.randint(2, budget), max_horizon),
+            }
+        )
+    return {
+        "environment": {"grid": {"rows": rows, "cols": cols}, "labels": labels},
+        "agents": agents,
+        "options": {"M": 50, "collaboration": rng.random() < 0.7},
+    }
