@@ -1,11 +1,11 @@
 """The reference evaluator: the oracle every solver result is checked against (DESIGN 3.2, STYLE 5).
 
-It scores a group trajectory under the semantics of DESIGN 3.2, read straight off the paper (the observation
-o_j(k) and n_j^c(k) of its Section II-B, the CAT semantics of its Definition 2, the rho / J_j / P_j of its
-Section II-D), and shares no code with any solver encoding: a plan a solver returns is a result only if the
-objective recomputed here equals the solver's. It is written to be obviously right, not fast: a direct
-recursion over the formula tree, memoised per (sub-formula, time) so nested temporal operators stay
-polynomial.
+It scores a group trajectory under the semantics of DESIGN 3.2, read straight off the paper: the observation
+o_j(k) and n_j^c(k) of its "MTL Specifications" subsection, the CAT semantics of its Definition 2, and rho,
+J_j and P_j of its "Problem Formulation". It shares no code with any solver encoding: a plan a solver returns
+is a result only if the objective recomputed here equals the solver's. It is written to be obviously right,
+not fast: a direct recursion over the formula tree (its depth is capped by the problem limits), memoised per
+(sub-formula, time) so nested temporal operators stay polynomial.
 
 Assists (DESIGN 5) are "the CAT instances, at the times the plan relies on them, that held through
 collaboration rather than through the label". "Relies on" is defined by witness extraction on a satisfied
@@ -94,10 +94,12 @@ def check_trajectories(problem: Problem, trajectories: Trajectories) -> list[lis
             )
         found[agent_id] = i
         result[order[agent_id]] = _check_one(problem, order[agent_id], nodes, f"{path}.trajectory", length)
-    for j, agent in enumerate(problem.agents):
-        if result[j] is None:
+    positions: list[list[int]] = []
+    for agent, checked in zip(problem.agents, result, strict=True):
+        if checked is None:
             raise TrajectoryError(f"no trajectory for agent {agent.id!r}", "agents")
-    return [positions for positions in result if positions is not None]
+        positions.append(checked)
+    return positions
 
 
 def _check_one(problem: Problem, j: int, nodes: Sequence[str], path: str, length: int) -> list[int]:
