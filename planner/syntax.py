@@ -218,9 +218,9 @@ class _Build(Transformer[Token, Any]):
     """
 
     @staticmethod
-    def _node(formula: Formula, position: int, *kids: _Built, parens: int | None = None) -> _Built:
+    def _node(formula: Formula, position: int, *kids: _Built) -> _Built:
         depth = 1 + max((kid.depth for kid in kids), default=0)
-        nesting = max((kid.parens for kid in kids), default=0) if parens is None else parens
+        nesting = max((kid.parens for kid in kids), default=0)
         limit = _max_depth.get()
         if depth > limit:
             raise _BuildError(f"formula nests more than {limit} deep", position)
@@ -339,7 +339,7 @@ def _translate(exc: UnexpectedInput, text: str) -> NoReturn:
         what = _describe_token(token)
         hint = ""
         if token.type in {"IDENT", "STRING"} and "a formula" in expected:
-            hint = f" (a label goes inside <...>, as in <{token}>)"
+            hint = f" (a label goes inside <...>, as in <{_shorten(str(token))}>)"
         raise FormulaSyntaxError(f"unexpected {what}: {expected}{hint}", text, _pos(token)) from exc
     if isinstance(exc, UnexpectedCharacters):
         position = exc.pos_in_stream if isinstance(exc.pos_in_stream, int) else 0
@@ -390,7 +390,8 @@ def _quoted_string_error(text: str, start: int, exc: Exception) -> NoReturn:
         i += 1
     else:
         raise FormulaSyntaxError("unterminated quoted string", text, start) from exc
-    # A well-formed quoted string where none may stand (labels and capabilities go inside <...> and {...}).
+    # pragma: no cover - unreachable: the scan above accepts exactly what the STRING terminal matches, and a
+    # matching string where none may stand is reported by the lexer as an unexpected token instead.
     raise FormulaSyntaxError("unexpected quoted string: a label goes inside <...>", text, start) from exc
 
 
@@ -427,6 +428,9 @@ def _word_order(name: str) -> tuple[int, str]:
 def _describe_token(token: Token) -> str:
     kind = _TOKEN_WORDS.get(token.type)
     shown = _shorten(str(token))
+    if token.type == "IDENT" and shown in KEYWORDS:
+        # The error-reporting lexer, which knows every terminal at once, reads a lone 'F' as a name.
+        return repr(shown)
     if token.type == "STRING":
         return f"{kind} {shown}"
     return f"{kind} {shown!r}" if kind else repr(shown)
