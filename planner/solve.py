@@ -9,8 +9,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-
-import ortools
+from importlib.metadata import version
 
 from planner.encodings.base import (
     Progress,
@@ -78,7 +77,7 @@ def solve(
     elapsed = time.perf_counter() - started
     info = SolverInfo(
         backend=raw.backend,
-        ortools_version=ortools.__version__,
+        ortools_version=version("ortools"),
         random_seed=params.random_seed,
         num_workers=params.num_workers,
         time_limit_s=params.time_limit_s,
