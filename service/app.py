@@ -1,0 +1,106 @@
+"""The FastAPI application: routes, error handlers, middleware and the store's lifetime.
+
+:func:`create_app` builds the app from one :class:`Settings` without touching the database (so
+``catplan openapi`` can call it anywhere); the database is opened, and its schema created, when the app
+starts (its lifespan), and closed when it stops. Workers are not started here: :mod:`service.server` runs
+them as separate processes beside uvicorn.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from importlib.metadata import PackageNotFoundError, version
+from typing import Any
+
+from fastapi import Depends, FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+from starlette.concurrency import run_in_threadpool
+
+from service import problems
+from service.db import create_schema, make_engine
+from service.deps import bearer_documented
+from service.metrics import HttpMetrics
+from service.middleware import GuardMiddleware, MetricsMiddleware
+from service.routes import health, jobs, tools
+from service.settings import Settings
+from service.store import Store
+
+log = logging.getLogger(__name__)
+
+DESCRIPTION = """\
+Plans for heterogeneous robot teams whose tasks are Metric Temporal Logic formulas over
+Capability-Augmenting Tasks (CATs), solved as one centralized optimisation.
+
+Submit a problem with `POST /v1/jobs`; a worker solves it and the job's plan gives every agent's node at
+every time step, which tasks are satisfied, how, and at what motion cost. Every error is
+`application/problem+json` (RFC 9457) with a stable `type` URI.
+"""
+
+TAGS: list[dict[str, Any]] = [
+    {"name": "jobs", "description": "Submit problems, follow jobs, read plans, cancel."},
+    {"name": "tools", "description": "Validate a problem or score trajectories without queueing a job."},
+    {"name": "operations", "description": "Health, readiness and metrics."},
+]
+
+
+def api_version() -> str:
+    """The installed catplan version (the API document's version)."""
+    try:
+        return version("catplan")
+    except PackageNotFoundError:  # pragma: no cover - running from a tree that is not installed
+        return "0.0.0"
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The catplan API for ``settings`` (read from the environment if not given)."""
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        engine = make_engine(settings)
+        await run_in_threadpool(create_schema, engine)
+        app.state.store = Store(engine, max_attempts=settings.max_attempts)
+        log.info("catplan API ready on %s", engine.url.render_as_string(hide_password=True))
+        try:
+            yield
+        finally:
+            engine.dispose()
+
+    app = FastAPI(
+        title="catplan",
+        version=api_version(),
+        description=DESCRIPTION,
+        openapi_tags=TAGS,
+        lifespan=lifespan,
+        docs_url="/docs",
+        redoc_url=None,
+    )
+    app.state.settings = settings
+    app.state.http_metrics = HttpMetrics()
+
+    problems.install(app)
+    guarded = [Depends(bearer_documented)]
+    app.include_router(jobs.router, dependencies=guarded)
+    app.include_router(tools.router, dependencies=guarded)
+    app.include_router(health.router)
+
+    # Outermost last: metrics see every answer, CORS headers reach refusals, the guard runs before routing.
+    app.add_middleware(
+        GuardMiddleware, max_body_bytes=settings.max_body_bytes, auth_token=settings.auth_token
+    )
+    if settings.cors_origins:
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.cors_origins,
+            allow_methods=["GET", "POST", "DELETE"],
+            allow_headers=["Authorization", "Content-Type", "Idempotency-Key", "Last-Event-ID"],
+            expose_headers=["Location", "Retry-After", "X-Request-ID"],
+        )
+    app.add_middleware(MetricsMiddleware, metrics=app.state.http_metrics)
+
+    from service.openapi import install_openapi
+
+    install_openapi(app)
+    return app

@@ -1,0 +1,177 @@
+"""ASGI middleware that guards every request before any route or body parser sees it.
+
+:class:`GuardMiddleware`, in order:
+
+1. gives the request an id (a sane ``X-Request-ID`` from the client, else a new one) and echoes it back;
+2. if a bearer token is configured, refuses ``/v1`` requests without it (401, compared in constant time) so
+   that no unauthenticated body is ever read;
+3. refuses a body over ``max_body_bytes`` with 413 *before parsing*: first by its ``Content-Length``, then by
+   counting the bytes actually streamed (a chunked body has no length), buffering at most the limit.
+
+:class:`MetricsMiddleware` counts requests and their latency by route template for ``/metrics``.
+
+Both are plain ASGI classes rather than ``BaseHTTPMiddleware``: cheaper per request, and they can answer
+without touching the application.
+"""
+
+from __future__ import annotations
+
+import hmac
+import json
+import logging
+import re
+import time
+import uuid
+from typing import Any
+
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from service.metrics import HttpMetrics
+from service.problems import PROBLEM_MEDIA_TYPE, problem_body
+
+log = logging.getLogger(__name__)
+
+_REQUEST_ID = re.compile(r"^[A-Za-z0-9._:-]{1,128}$")
+
+
+async def _send_problem(
+    scope: Scope, send: Send, status: int, slug: str, detail: str, headers: dict[str, str] | None = None
+) -> None:
+    body = json.dumps(
+        problem_body(
+            status, slug, detail, instance=scope.get("path"), request_id=scope.get("catplan.request_id")
+        )
+    ).encode()
+    raw_headers = [
+        (b"content-type", PROBLEM_MEDIA_TYPE.encode()),
+        (b"content-length", str(len(body)).encode()),
+    ]
+    if scope.get("catplan.request_id"):
+        raw_headers.append((b"x-request-id", str(scope["catplan.request_id"]).encode()))
+    for name, value in (headers or {}).items():
+        raw_headers.append((name.lower().encode(), value.encode()))
+    # A refused body is left unread: tell the client the connection will not be reused for it.
+    if status in (401, 413):
+        raw_headers.append((b"connection", b"close"))
+    await send({"type": "http.response.start", "status": status, "headers": raw_headers})
+    await send({"type": "http.response.body", "body": body})
+
+
+class GuardMiddleware:
+    """Request ids, bearer authentication and the body size limit (see module docstring)."""
+
+    def __init__(self, app: ASGIApp, *, max_body_bytes: int, auth_token: str | None) -> None:
+        self.app = app
+        self.max_body_bytes = max_body_bytes
+        self.token = auth_token.encode() if auth_token else None
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        headers = _headers(scope)
+        given = headers.get("x-request-id", "")
+        request_id = given if _REQUEST_ID.match(given) else uuid.uuid4().hex
+        scope["catplan.request_id"] = request_id
+
+        async def send_with_id(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                message["headers"] = [*message.get("headers", []), (b"x-request-id", request_id.encode())]
+            await send(message)
+
+        if self.token is not None and scope["path"].startswith("/v1") and not self._authorised(headers):
+            await _send_problem(
+                scope,
+                send,
+                401,
+                "unauthorized",
+                "this server requires `Authorization: Bearer <token>`",
+                {"WWW-Authenticate": 'Bearer realm="catplan"'},
+            )
+            return
+
+        length_text = headers.get("content-length")
+        if length_text is not None:
+            try:
+                length = int(length_text)
+            except ValueError:
+                await _send_problem(scope, send, 400, "malformed-json", "Content-Length is not a number")
+                return
+            if length > self.max_body_bytes:
+                await self._too_large(scope, send, f"a body of {length} bytes")
+                return
+        if scope["method"] in ("GET", "HEAD", "OPTIONS") and length_text is None:
+            await self.app(scope, receive, send_with_id)
+            return
+
+        chunks: list[bytes] = []
+        size = 0
+        while True:
+            message = await receive()
+            if message["type"] == "http.disconnect":
+                return
+            chunk = message.get("body", b"")
+            size += len(chunk)
+            if size > self.max_body_bytes:
+                await self._too_large(scope, send, "the streamed body")
+                return
+            chunks.append(chunk)
+            if not message.get("more_body", False):
+                break
+        body = b"".join(chunks)
+        replayed = False
+
+        async def replay() -> Message:
+            nonlocal replayed
+            if not replayed:
+                replayed = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()
+
+        await self.app(scope, replay, send_with_id)
+
+    def _authorised(self, headers: dict[str, str]) -> bool:
+        assert self.token is not None
+        scheme, _, credentials = headers.get("authorization", "").partition(" ")
+        if scheme.lower() != "bearer":
+            return False
+        return hmac.compare_digest(credentials.strip().encode(), self.token)
+
+    async def _too_large(self, scope: Scope, send: Send, what: str) -> None:
+        await _send_problem(
+            scope, send, 413, "payload-too-large", f"{what} exceeds the limit of {self.max_body_bytes} bytes"
+        )
+
+
+class MetricsMiddleware:
+    """Records each HTTP request's method, route template, status and latency in :class:`HttpMetrics`."""
+
+    def __init__(self, app: ASGIApp, *, metrics: HttpMetrics) -> None:
+        self.app = app
+        self.metrics = metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = time.perf_counter()
+        status = 500
+
+        async def send_status(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = int(message["status"])
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_status)
+        finally:
+            route: Any = scope.get("route")
+            template = getattr(route, "path", None) or "(unmatched)"
+            self.metrics.observe(scope["method"], template, status, time.perf_counter() - started)
+
+
+def _headers(scope: Scope) -> dict[str, str]:
+    return {
+        name.decode("latin-1").lower(): value.decode("latin-1") for name, value in scope.get("headers", [])
+    }

@@ -1,0 +1,105 @@
+"""What each route does, as plain functions over the store and the planner (so routes stay thin, STYLE 7).
+
+A submission is validated completely here, with the planner's own :func:`planner.problem.load_problem`
+(DESIGN 2: "nothing bad ever reaches the solver"), before it is stored; a worker reloads it from the store
+and validates it again, which cannot fail unless the limits changed in between.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from dataclasses import replace
+from typing import Any
+
+from planner.errors import Issue, ProblemError, TrajectoryError
+from planner.evaluator import evaluate
+from planner.problem import Options, ProblemSpec, load_problem
+from service.problems import issues_out
+from service.schemas import EvaluateRequest, EvaluationOut, IssueOut, ValidationResult
+from service.settings import Settings
+from service.store import NewJob, Store
+from service.tables import Job
+
+
+def canonical_json(value: Any) -> str:
+    """Compact JSON with sorted keys: equal values give equal text (and equal hashes)."""
+    return json.dumps(value, separators=(",", ":"), sort_keys=True, ensure_ascii=False)
+
+
+def effective_options(spec: ProblemSpec, settings: Settings) -> Options:
+    """The options a job is solved with: the request's, its time limit defaulted and capped by the server."""
+    options = spec.options
+    given = spec.options.model_fields_set if "options" in spec.model_fields_set else set()
+    limit = options.time_limit_s if "time_limit_s" in given else settings.default_time_limit_s
+    changes: dict[str, Any] = {"time_limit_s": min(limit, settings.max_time_limit_s)}
+    if settings.max_solver_threads is not None:
+        threads = options.num_workers or settings.max_solver_threads
+        changes["num_workers"] = min(threads, settings.max_solver_threads)
+    return options.model_copy(update=changes)
+
+
+def submit(
+    store: Store, settings: Settings, spec: ProblemSpec, idempotency_key: str | None
+) -> tuple[Job, bool]:
+    """Validate ``spec`` (raising :class:`ProblemError`), then persist and enqueue it; ``(job, created)``."""
+    problem = load_problem(spec, settings.limits)
+    request = canonical_json(spec.model_dump(mode="json"))
+    options = effective_options(spec, settings)
+    new = NewJob(
+        request=request,
+        request_hash=hashlib.sha256(request.encode()).hexdigest(),
+        options=options.model_dump_json(),
+        time_limit_s=options.time_limit_s,
+        encoding=options.encoding,
+        warnings=canonical_json([w.model_dump(mode="json") for w in issues_out(problem.warnings)]),
+    )
+    return store.create(new, idempotency_key=idempotency_key, queue_max=settings.queue_max)
+
+
+def validate(data: Any, settings: Settings) -> ValidationResult:
+    """Check a problem (any parsed JSON value) without solving it: every error and warning found."""
+    if not isinstance(data, dict):
+        error = IssueOut(path="(root)", message=f"a problem is a JSON object, not {type(data).__name__}")
+        return ValidationResult(valid=False, errors=[error], warnings=[], horizon=None)
+    try:
+        problem = load_problem(data, settings.limits)
+    except ProblemError as exc:
+        return ValidationResult(valid=False, errors=issues_out(exc.issues), warnings=[], horizon=None)
+    return ValidationResult(
+        valid=True, errors=[], warnings=issues_out(problem.warnings), horizon=problem.horizon
+    )
+
+
+def evaluate_plan(body: EvaluateRequest, settings: Settings) -> EvaluationOut:
+    """Score given trajectories with the reference evaluator; errors carry paths into the request body."""
+    try:
+        problem = load_problem(body.problem, settings.limits)
+    except ProblemError as exc:
+        raise ProblemError([_under("problem", issue) for issue in exc.issues]) from exc
+    try:
+        result = evaluate(problem, body.trajectories)
+    except TrajectoryError as exc:
+        raise TrajectoryError(exc.message, _trajectory_path(exc.path, body)) from exc
+    return EvaluationOut(objective=result.objective, agents=list(result.agents))
+
+
+def _under(prefix: str, issue: Issue) -> Issue:
+    path = issue.path
+    return replace(
+        issue, path=prefix if path == "(root)" else prefix + (path if path.startswith("[") else "." + path)
+    )
+
+
+def _trajectory_path(path: str, body: EvaluateRequest) -> str:
+    """The evaluator's ``agents[i]...`` path as a path into this request's ``trajectories`` mapping.
+
+    ``agents[i].id`` and ``agents[i].trajectory`` name the i-th entry of the mapping; ``[k]`` after them
+    is the time step.
+    """
+    match = re.fullmatch(r"agents\[(\d+)\](?:\.id|\.trajectory)?(.*)", path)
+    ids = list(body.trajectories)
+    if match is None or int(match.group(1)) >= len(ids):
+        return "trajectories"
+    return f"trajectories.{ids[int(match.group(1))]}{match.group(2)}"

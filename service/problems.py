@@ -1,0 +1,286 @@
+"""Every error the API returns, as RFC 9457 problem details, mapped in this one module (STYLE 3).
+
+Each kind of failure has a stable ``type`` URI (``https://catplan.dev/problems/<slug>``) that clients branch
+on, a fixed ``title`` and a ``detail`` about this request. Planner errors (:class:`ProblemError`,
+:class:`TrajectoryError`), store errors (:mod:`service.store`), FastAPI's request validation and Starlette's
+routing errors are all translated here; anything else becomes a 500 whose body says nothing about the code
+(the traceback goes to the log, never to the client).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeoutError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from planner.errors import Issue, ProblemError, TrajectoryError
+from service.schemas import IssueOut, ProblemDetails
+from service.store import IdempotencyConflict, InvalidCursor, JobNotFound, PlanNotAvailable, QueueFull
+
+log = logging.getLogger(__name__)
+
+PROBLEM_MEDIA_TYPE = "application/problem+json"
+PROBLEM_BASE = "https://catplan.dev/problems/"
+
+TITLES: dict[str, str] = {
+    "malformed-json": "The request body is not valid JSON",
+    "validation-error": "The request is invalid",
+    "trajectory-error": "The trajectories are invalid",
+    "idempotency-conflict": "The Idempotency-Key was used with another request",
+    "not-found": "No such resource",
+    "job-not-found": "No such job",
+    "method-not-allowed": "Method not allowed",
+    "plan-not-available": "The job has no plan",
+    "job-finished": "The job has finished",
+    "payload-too-large": "The request body is too large",
+    "unsupported-media-type": "Unsupported media type",
+    "unauthorized": "Authentication required",
+    "queue-full": "The job queue is full",
+    "database-unavailable": "The database is unavailable",
+    "not-ready": "The service is not ready",
+    "internal-error": "Internal server error",
+    "http-error": "HTTP error",
+}
+"""Every problem type the API uses, by slug, with its title."""
+
+_SLUG_OF_STATUS = {
+    400: "malformed-json",
+    401: "unauthorized",
+    404: "not-found",
+    405: "method-not-allowed",
+    413: "payload-too-large",
+    415: "unsupported-media-type",
+}
+
+
+def problem_type(slug: str) -> str:
+    """The ``type`` URI of a problem slug."""
+    return PROBLEM_BASE + slug
+
+
+class ApiProblem(Exception):
+    """Raise from a route or dependency to answer with a problem of ``slug``."""
+
+    def __init__(
+        self,
+        status: int,
+        slug: str,
+        detail: str,
+        *,
+        errors: Sequence[IssueOut] | None = None,
+        headers: Mapping[str, str] | None = None,
+        job_id: str | None = None,
+    ) -> None:
+        assert slug in TITLES, slug
+        self.status = status
+        self.slug = slug
+        self.detail = detail
+        self.errors = list(errors) if errors is not None else None
+        self.headers = dict(headers or {})
+        self.job_id = job_id
+        super().__init__(detail)
+
+
+def problem_body(
+    status: int,
+    slug: str,
+    detail: str,
+    *,
+    instance: str | None = None,
+    errors: Sequence[IssueOut] | None = None,
+    job_id: str | None = None,
+    request_id: str | None = None,
+) -> dict[str, Any]:
+    """The JSON body of a problem (the shape of :class:`service.schemas.ProblemDetails`)."""
+    body = ProblemDetails(
+        type=problem_type(slug),
+        title=TITLES[slug],
+        status=status,
+        detail=detail,
+        instance=instance,
+        errors=list(errors) if errors is not None else None,
+        job_id=job_id,
+        request_id=request_id,
+    )
+    return body.model_dump(mode="json", exclude_none=True)
+
+
+def problem_response(
+    request: Request | None,
+    status: int,
+    slug: str,
+    detail: str,
+    *,
+    errors: Sequence[IssueOut] | None = None,
+    headers: Mapping[str, str] | None = None,
+    job_id: str | None = None,
+) -> JSONResponse:
+    """A problem+json response for ``request``."""
+    instance = request.url.path if request is not None else None
+    request_id = request.scope.get("catplan.request_id") if request is not None else None
+    body = problem_body(
+        status, slug, detail, instance=instance, errors=errors, job_id=job_id, request_id=request_id
+    )
+    return JSONResponse(body, status_code=status, headers=dict(headers or {}), media_type=PROBLEM_MEDIA_TYPE)
+
+
+def issues_out(issues: Sequence[Issue], prefix: str = "") -> list[IssueOut]:
+    """Planner issues as public ones, their paths under ``prefix``."""
+    return [IssueOut.of(issue, prefix) for issue in issues]
+
+
+def _loc_path(loc: Sequence[int | str]) -> str:
+    """A Pydantic error location as a field path in the planner's style: ``agents[0].start``."""
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif _is_union_tag(part):
+            continue  # Pydantic names the union member it tried (``str``, ``dict[str,any]``): not a field
+        else:
+            out += ("." if out else "") + part
+    return out or "(root)"
+
+
+def _is_union_tag(part: str) -> bool:
+    return part in {"str", "int", "float", "bool", "list", "dict", "none"} or (
+        "[" in part and part.split("[", 1)[0] in {"dict", "list", "tuple", "set"}
+    )
+
+
+def request_validation_issues(exc: RequestValidationError) -> tuple[bool, list[IssueOut]]:
+    """Whether the body was malformed JSON, and FastAPI's validation errors as issues with field paths."""
+    malformed = False
+    issues: list[IssueOut] = []
+    for err in exc.errors():
+        loc = list(err.get("loc", ()))
+        kind = err.get("type", "")
+        if kind == "json_invalid":
+            malformed = True
+            position = loc[1] if len(loc) > 1 and isinstance(loc[1], int) else None
+            reason = (err.get("ctx") or {}).get("error", "invalid JSON")
+            issues.append(IssueOut(path="(body)", message=f"JSON decode error: {reason}", position=position))
+            continue
+        where = loc[0] if loc else "body"
+        rest = loc[1:] if where in ("body", "query", "path", "header") else loc
+        path = _loc_path(rest)
+        if where in ("query", "header", "path") and rest:
+            path = f"{where}.{path}"
+        issues.append(IssueOut(path=path, message=str(err.get("msg", "invalid"))))
+    return malformed, issues
+
+
+def install(app: FastAPI) -> None:
+    """Register the handlers that turn every error into a problem+json response."""
+
+    async def on_api_problem(request: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, ApiProblem)
+        return problem_response(
+            request,
+            exc.status,
+            exc.slug,
+            exc.detail,
+            errors=exc.errors,
+            headers=exc.headers,
+            job_id=exc.job_id,
+        )
+
+    async def on_http(request: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, StarletteHTTPException)
+        slug = _SLUG_OF_STATUS.get(exc.status_code, "http-error")
+        detail = exc.detail if isinstance(exc.detail, str) else TITLES[slug]
+        if exc.status_code == 404:
+            detail = f"no resource at {request.url.path}"
+        elif exc.status_code == 405:
+            detail = f"{request.method} is not allowed on {request.url.path}"
+        return problem_response(request, exc.status_code, slug, detail, headers=exc.headers)
+
+    async def on_request_validation(request: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, RequestValidationError)
+        malformed, issues = request_validation_issues(exc)
+        if malformed:
+            return problem_response(request, 400, "malformed-json", issues[0].message, errors=issues)
+        count = len(issues)
+        detail = f"{count} validation error{'s' if count != 1 else ''}: " + "; ".join(
+            f"{i.path}: {i.message}" for i in issues[:3]
+        )
+        return problem_response(request, 422, "validation-error", detail, errors=issues)
+
+    async def on_problem_error(request: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, ProblemError)
+        issues = issues_out(exc.issues)
+        return problem_response(request, 422, "validation-error", _summary(issues), errors=issues)
+
+    async def on_trajectory_error(request: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, TrajectoryError)
+        issue = IssueOut(path=exc.path or "trajectories", message=exc.message)
+        return problem_response(request, 422, "trajectory-error", str(exc), errors=[issue])
+
+    async def on_not_found(request: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, JobNotFound)
+        return problem_response(request, 404, "job-not-found", str(exc), job_id=exc.job_id)
+
+    async def on_idempotency(request: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, IdempotencyConflict)
+        issue = IssueOut(path="header.Idempotency-Key", message=str(exc))
+        return problem_response(
+            request, 422, "idempotency-conflict", str(exc), errors=[issue], job_id=exc.job_id
+        )
+
+    async def on_queue_full(request: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, QueueFull)
+        retry = str(request.app.state.settings.retry_after_s)
+        return problem_response(request, 429, "queue-full", str(exc), headers={"Retry-After": retry})
+
+    async def on_plan_missing(request: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, PlanNotAvailable)
+        return problem_response(request, 409, "plan-not-available", str(exc), job_id=exc.job_id)
+
+    async def on_cursor(request: Request, exc: Exception) -> JSONResponse:
+        issue = IssueOut(path="query.cursor", message=str(exc))
+        return problem_response(request, 422, "validation-error", str(exc), errors=[issue])
+
+    async def on_database(request: Request, exc: Exception) -> JSONResponse:
+        log.error("database error on %s %s: %s", request.method, request.url.path, exc.__class__.__name__)
+        return problem_response(
+            request,
+            503,
+            "database-unavailable",
+            "the database did not answer; try again shortly",
+            headers={"Retry-After": "1"},
+        )
+
+    async def on_unexpected(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
+        return problem_response(
+            request, 500, "internal-error", "an internal error occurred; it has been logged"
+        )
+
+    app.add_exception_handler(ApiProblem, on_api_problem)
+    app.add_exception_handler(StarletteHTTPException, on_http)
+    app.add_exception_handler(RequestValidationError, on_request_validation)
+    app.add_exception_handler(ProblemError, on_problem_error)
+    app.add_exception_handler(TrajectoryError, on_trajectory_error)
+    app.add_exception_handler(JobNotFound, on_not_found)
+    app.add_exception_handler(IdempotencyConflict, on_idempotency)
+    app.add_exception_handler(QueueFull, on_queue_full)
+    app.add_exception_handler(PlanNotAvailable, on_plan_missing)
+    app.add_exception_handler(InvalidCursor, on_cursor)
+    app.add_exception_handler(OperationalError, on_database)
+    app.add_exception_handler(PoolTimeoutError, on_database)
+    app.add_exception_handler(Exception, on_unexpected)
+
+
+def _summary(issues: Sequence[IssueOut]) -> str:
+    count = len(issues)
+    head = f"{count} problem error{'s' if count != 1 else ''}"
+    return (
+        head + ": " + "; ".join(f"{i.path}: {i.message}" for i in issues[:3]) + ("; ..." if count > 3 else "")
+    )

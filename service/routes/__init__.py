@@ -1,0 +1,25 @@
+"""The API's routes, one module per resource: a route parses, calls one function, returns a public model."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from service.schemas import ProblemDetails
+
+_DESCRIPTIONS = {
+    400: "The body is not valid JSON.",
+    401: "A bearer token is configured and the request lacks it or has another.",
+    404: "No such job.",
+    409: "The job is in a state that does not allow this.",
+    413: "The body is larger than the configured limit (refused before it is parsed).",
+    415: "The body is not `application/json`.",
+    422: "The request is well-formed JSON but invalid: every error is listed with its field path.",
+    429: "The job queue is full; retry after the number of seconds in `Retry-After`.",
+    500: "Internal error (details are in the server log, never in the response).",
+    503: "The database or the workers are unavailable.",
+}
+
+
+def problems(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` entries for problem+json errors (the media type is fixed in service.openapi)."""
+    return {code: {"model": ProblemDetails, "description": _DESCRIPTIONS[code]} for code in (*codes, 500)}

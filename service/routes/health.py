@@ -1,0 +1,56 @@
+"""``/healthz``, ``/readyz`` and ``/metrics``: for orchestrators and Prometheus (no authentication)."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+from fastapi.responses import PlainTextResponse
+
+from service import metrics
+from service.db import ping
+from service.deps import HttpMetricsDep, SettingsDep, StoreDep
+from service.problems import ApiProblem
+from service.routes import problems
+from service.schemas import Health, Readiness
+
+router = APIRouter(tags=["operations"])
+
+
+def worker_window_s(heartbeat_s: float) -> float:
+    """How recent a worker's heartbeat must be for it to count as alive."""
+    return 3 * heartbeat_s + 1
+
+
+@router.get("/healthz", operation_id="health", summary="Liveness", response_model=Health)
+async def health() -> Health:
+    """The API process is up (it checks nothing else, so it stays fast under load)."""
+    return Health(status="ok")
+
+
+@router.get(
+    "/readyz",
+    operation_id="readiness",
+    summary="Readiness",
+    response_model=Readiness,
+    responses=problems(503),
+)
+def readiness(store: StoreDep, settings: SettingsDep) -> Readiness:
+    """Ready when the database answers and (unless configured otherwise) a worker is alive."""
+    if not ping(store.engine):
+        raise ApiProblem(503, "not-ready", "the database does not answer")
+    workers = store.live_workers(worker_window_s(settings.heartbeat_s))
+    if workers == 0 and settings.ready_requires_workers:
+        raise ApiProblem(503, "not-ready", "no worker has sent a heartbeat recently")
+    return Readiness(status="ready", database=True, workers=workers, queue_depth=store.queue_depth())
+
+
+@router.get(
+    "/metrics",
+    operation_id="metrics",
+    summary="Prometheus metrics",
+    response_class=PlainTextResponse,
+    responses={200: {"content": {metrics.CONTENT_TYPE: {"schema": {"type": "string"}}}}},
+)
+def prometheus_metrics(store: StoreDep, settings: SettingsDep, http: HttpMetricsDep) -> PlainTextResponse:
+    """Jobs by status, queue depth, live workers, solver time histogram, HTTP request counts and latency."""
+    text = metrics.render(store, http, worker_window_s(settings.heartbeat_s))
+    return PlainTextResponse(text, media_type=metrics.CONTENT_TYPE)

@@ -1,0 +1,230 @@
+"""``/v1/jobs``: submit a problem, follow the job, read its plan, cancel it (DESIGN 6)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import AsyncIterator
+from typing import Annotated
+
+import anyio
+from fastapi import APIRouter, Body, Depends, Header, Path, Query, Response
+from fastapi.responses import StreamingResponse
+from starlette.concurrency import run_in_threadpool
+
+from planner.plan import Plan
+from planner.problem import ProblemSpec
+from service import operations
+from service.deps import SettingsDep, StoreDep, require_json
+from service.problems import ApiProblem
+from service.routes import problems
+from service.schemas import JobOut, JobPage, JobStatus, case_study
+from service.store import Store
+from service.tables import TERMINAL_STATUSES, Job
+
+router = APIRouter(prefix="/v1", tags=["jobs"])
+
+JobId = Annotated[str, Path(description="Job id, as returned by `POST /v1/jobs`.", max_length=64)]
+
+
+@router.post(
+    "/jobs",
+    operation_id="create_job",
+    summary="Submit a planning problem",
+    status_code=202,
+    response_model=JobOut,
+    dependencies=[Depends(require_json)],
+    responses={
+        200: {"model": JobOut, "description": "With `wait`: the job finished within the wait."},
+        **problems(400, 401, 413, 415, 422, 429),
+    },
+)
+async def create_job(
+    problem: Annotated[
+        ProblemSpec,
+        Body(
+            description="The problem (DESIGN 2): environment, agents with CAT-MTL tasks, options.",
+            openapi_examples={
+                "case_study": {
+                    "summary": "The paper's case study: 1 aerial and 2 ground agents, with CATs",
+                    "value": case_study(),
+                }
+            },
+        ),
+    ],
+    response: Response,
+    store: StoreDep,
+    settings: SettingsDep,
+    idempotency_key: Annotated[
+        str | None,
+        Header(
+            alias="Idempotency-Key",
+            max_length=255,
+            description="Same key and same body: the same job again. Same key, other body: 422.",
+        ),
+    ] = None,
+    wait: Annotated[
+        float | None,
+        Query(
+            ge=0, description="Block up to this many seconds (capped by the server) for the job to finish."
+        ),
+    ] = None,
+) -> JobOut:
+    """Validate the problem, persist it and queue it for a worker.
+
+    Answers 202 with the queued job and `Location: /v1/jobs/{id}`; with `wait` the request blocks until the
+    job finishes (200 with the finished job) or the wait ends (202). Invalid problems are refused with 422
+    listing every error with its field path; nothing invalid is ever queued.
+    """
+    job, created = await run_in_threadpool(operations.submit, store, settings, problem, idempotency_key)
+    if wait:
+        job = await _wait_for(store, job.id, min(wait, settings.max_wait_s))
+    response.headers["Location"] = f"/v1/jobs/{job.id}"
+    if not created:
+        response.headers["Idempotent-Replayed"] = "true"
+    response.status_code = 200 if job.status in TERMINAL_STATUSES else 202
+    return JobOut.of(job)
+
+
+async def _wait_for(store: Store, job_id: str, seconds: float) -> Job:
+    deadline = time.monotonic() + seconds
+    delay = 0.02
+    job = await run_in_threadpool(store.get, job_id)
+    while job.status not in TERMINAL_STATUSES:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            break
+        await anyio.sleep(min(delay, remaining))
+        delay = min(delay * 1.5, 0.5)
+        job = await run_in_threadpool(store.get, job_id)
+    return job
+
+
+@router.get(
+    "/jobs",
+    operation_id="list_jobs",
+    summary="List jobs, newest first",
+    response_model=JobPage,
+    responses=problems(401, 422),
+)
+def list_jobs(
+    store: StoreDep,
+    status: Annotated[list[JobStatus] | None, Query(description="Only jobs in these statuses.")] = None,
+    cursor: Annotated[str | None, Query(description="`next_cursor` of the previous page.")] = None,
+    limit: Annotated[int, Query(ge=1, le=200, description="Jobs per page.")] = 50,
+) -> JobPage:
+    """The jobs, newest first, optionally filtered by status, one page at a time."""
+    rows, next_cursor = store.list_jobs(status or (), cursor, limit)
+    return JobPage(items=[JobOut.of(row) for row in rows], next_cursor=next_cursor)
+
+
+@router.get(
+    "/jobs/{job_id}",
+    operation_id="get_job",
+    summary="Get a job's status and progress",
+    response_model=JobOut,
+    responses=problems(401, 404, 422),
+)
+def get_job(job_id: JobId, store: StoreDep) -> JobOut:
+    """The job: status, progress (incumbent, bound, gap, elapsed), timestamps, attempts, error."""
+    return JobOut.of(store.get(job_id))
+
+
+@router.get(
+    "/jobs/{job_id}/plan",
+    operation_id="get_plan",
+    summary="Get a job's plan",
+    response_model=Plan,
+    responses=problems(401, 404, 409, 422),
+)
+def get_plan(job_id: JobId, store: StoreDep) -> Response:
+    """The plan of DESIGN 5: every agent's trajectory, satisfaction, assists and motion cost.
+
+    409 while the job is queued or running, and for a job that ended without a plan. A job cancelled while
+    running returns the best plan found before it stopped.
+    """
+    return Response(content=store.plan_json(job_id), media_type="application/json")
+
+
+@router.get(
+    "/jobs/{job_id}/events",
+    operation_id="job_events",
+    summary="Follow a job as Server-Sent Events",
+    response_class=StreamingResponse,
+    responses={
+        200: {
+            "description": (
+                "An `text/event-stream`. Events: `status` (each status change), `progress` (new incumbents, "
+                "at most about one per second) and a final `end`; each has an `id` (resume with "
+                "`Last-Event-ID`) and JSON `data`. Comment lines keep idle connections open."
+            ),
+            "content": {"text/event-stream": {"schema": {"type": "string"}}},
+        },
+        **problems(401, 404, 422),
+    },
+)
+async def job_events(
+    job_id: JobId,
+    store: StoreDep,
+    settings: SettingsDep,
+    last_event_id: Annotated[
+        int | None,
+        Header(alias="Last-Event-ID", ge=0, description="Resume after this event id (sent by EventSource)."),
+    ] = None,
+) -> StreamingResponse:
+    """The job's history and live progress; the stream ends after the `end` event."""
+    await run_in_threadpool(store.get, job_id)  # 404 before the stream starts
+    stream = _events(store, job_id, last_event_id or 0, settings.sse_poll_s, settings.sse_keepalive_s)
+    return StreamingResponse(
+        stream,
+        media_type="text/event-stream",
+        headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+    )
+
+
+async def _events(
+    store: Store, job_id: str, after: int, poll_s: float, keepalive_s: float
+) -> AsyncIterator[str]:
+    """Events of ``job_id`` numbered above ``after``, read from the database (written by any process)."""
+    yield "retry: 2000\n\n"
+    last_sent = time.monotonic()
+    while True:
+        events = await run_in_threadpool(store.events_after, job_id, after)
+        for event in events:
+            after = event.seq
+            yield f"id: {event.seq}\nevent: {event.type}\ndata: {event.data}\n\n"
+            if event.type == "end":
+                return
+        now = time.monotonic()
+        if events:
+            last_sent = now
+            continue
+        job = await run_in_threadpool(store.get, job_id)
+        if job.status in TERMINAL_STATUSES and job.event_seq <= after:
+            return  # resumed after the end: nothing more will come
+        if now - last_sent >= keepalive_s:
+            yield ": keep-alive\n\n"
+            last_sent = now
+        await anyio.sleep(poll_s)
+
+
+@router.delete(
+    "/jobs/{job_id}",
+    operation_id="cancel_job",
+    summary="Cancel a job",
+    response_model=JobOut,
+    status_code=200,
+    responses={
+        202: {"model": JobOut, "description": "The job is running: its worker stops within 2 s."},
+        **problems(401, 404, 409, 422),
+    },
+)
+def cancel_job(job_id: JobId, store: StoreDep, response: Response) -> JobOut:
+    """Cancel: a queued job at once (200); a running one stops within 2 s keeping its best plan (202).
+
+    Cancelling a cancelled job is a no-op (200); a job that succeeded or failed cannot be cancelled (409).
+    """
+    job = store.cancel(job_id)
+    if job.status in ("succeeded", "failed"):
+        raise ApiProblem(409, "job-finished", f"job {job_id} already {job.status}", job_id=job_id)
+    response.status_code = 202 if job.status == "running" else 200
+    return JobOut.of(job)

@@ -1,0 +1,70 @@
+"""``/v1/validate`` and ``/v1/evaluate``: check a problem or score trajectories, without queueing anything."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body, Depends, Request
+from starlette.concurrency import run_in_threadpool
+
+from service import operations
+from service.deps import SettingsDep, require_json
+from service.problems import ApiProblem
+from service.routes import problems
+from service.schemas import EvaluateRequest, EvaluationOut, IssueOut, ValidationResult, case_study
+
+router = APIRouter(prefix="/v1", tags=["tools"])
+
+
+@router.post(
+    "/validate",
+    operation_id="validate_problem",
+    summary="Check a problem without solving it",
+    response_model=ValidationResult,
+    dependencies=[Depends(require_json)],
+    responses=problems(400, 401, 413, 415),
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "description": "A problem (DESIGN 2), as for `POST /v1/jobs`.",
+            "content": {
+                "application/json": {
+                    "schema": {"$ref": "#/components/schemas/ProblemSpec"},
+                    "examples": {"case_study": {"summary": "The paper's case study", "value": case_study()}},
+                }
+            },
+        }
+    },
+)
+async def validate_problem(request: Request, settings: SettingsDep) -> ValidationResult:
+    """Validate a problem: 200 with `valid`, every error (with field paths and formula positions) and the
+    warnings. Only a body that is not JSON at all is refused (400)."""
+    raw = await request.body()
+    try:
+        data: Any = json.loads(raw)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        position = getattr(exc, "pos", None)
+        issue = IssueOut(path="(body)", message=f"JSON decode error: {exc}", position=position)
+        raise ApiProblem(400, "malformed-json", issue.message, errors=[issue]) from exc
+    return await run_in_threadpool(operations.validate, data, settings)
+
+
+@router.post(
+    "/evaluate",
+    operation_id="evaluate_plan",
+    summary="Score trajectories with the reference semantics",
+    response_model=EvaluationOut,
+    dependencies=[Depends(require_json)],
+    responses=problems(400, 401, 413, 415, 422),
+)
+async def evaluate_plan(
+    body: Annotated[EvaluateRequest, Body(description="The problem and one trajectory per agent.")],
+    settings: SettingsDep,
+) -> EvaluationOut:
+    """Score a group trajectory under DESIGN 3.2: per-agent satisfaction, motion cost, performance, assists.
+
+    422 for an invalid problem (paths under `problem`) or trajectories that break the motion rules (paths
+    under `trajectories`, e.g. `trajectories.ground1[3]`).
+    """
+    return await run_in_threadpool(operations.evaluate_plan, body, settings)

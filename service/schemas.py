@@ -1,0 +1,252 @@
+"""The API's public Pydantic schemas (STYLE 6), separate from the tables in :mod:`service.tables`.
+
+What a client sends and receives is defined here, with a description on every field because the OpenAPI
+document is generated from these classes (and SDKs from that document). The problem itself is the planner's
+:class:`planner.problem.ProblemSpec` and the plan its :class:`planner.plan.Plan` (DESIGN 2 and 5, contract).
+"""
+
+from __future__ import annotations
+
+import json
+from datetime import datetime
+from functools import cache
+from importlib import resources
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from planner.errors import Issue
+from planner.plan import AgentResult
+from planner.problem import ProblemSpec
+from service.tables import Job
+
+JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+
+
+@cache
+def case_study() -> dict[str, Any]:
+    """The paper's 3-agent case study (with CATs), the example request of the OpenAPI document."""
+    text = resources.files("service").joinpath("static/case_study_3_agents_cat.json").read_text("utf-8")
+    data: dict[str, Any] = json.loads(text)
+    return data
+
+
+class IssueOut(BaseModel):
+    """One validation finding: where it is (a field path) and what is wrong."""
+
+    path: str = Field(
+        description="Field path in the request, such as `agents[1].task` or `environment.grid`."
+    )
+    message: str = Field(description="What is wrong, as a sentence.")
+    position: int | None = Field(
+        default=None, description="0-based character position inside a formula's text, for syntax errors."
+    )
+    snippet: str | None = Field(
+        default=None, description="The formula text around the error with a caret line under the position."
+    )
+
+    @classmethod
+    def of(cls, issue: Issue, prefix: str = "") -> IssueOut:
+        """An issue of the planner, its path optionally under ``prefix`` (e.g. ``problem``)."""
+        path = issue.path
+        if prefix:
+            path = prefix if path == "(root)" else prefix + (path if path.startswith("[") else "." + path)
+        return cls(path=path, message=issue.message, position=issue.position, snippet=issue.snippet)
+
+
+class ProgressOut(BaseModel):
+    """The solver's latest anytime report for a running (or finished) job."""
+
+    objective: int | None = Field(description="Objective of the best plan found so far (the incumbent).")
+    bound: float | None = Field(description="Proven upper bound on the optimal objective.")
+    gap: float | None = Field(description="(bound - objective) / max(1, |objective|).")
+    elapsed_s: float = Field(description="Seconds since the solve started.")
+    solutions: int = Field(description="Improving solutions found so far.")
+
+
+class JobLinks(BaseModel):
+    """Where to read more about the job."""
+
+    self: str = Field(description="This job.")
+    plan: str = Field(description="The job's plan, once it finished.")
+    events: str = Field(description="The job's progress as Server-Sent Events.")
+
+
+class JobOut(BaseModel):
+    """A planning job: its status, progress and, once finished, its result summary."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "id": "3f2b8c1e-4d7a-4d8e-9a53-0c6f1b2a7e90",
+                    "status": "succeeded",
+                    "created_at": "2025-01-01T12:00:00Z",
+                    "started_at": "2025-01-01T12:00:00.05Z",
+                    "finished_at": "2025-01-01T12:00:00.20Z",
+                    "attempts": 1,
+                    "cancel_requested": False,
+                    "time_limit_s": 30.0,
+                    "encoding": "cpsat",
+                    "progress": {
+                        "objective": 140,
+                        "bound": 140,
+                        "gap": 0.0,
+                        "elapsed_s": 0.1,
+                        "solutions": 3,
+                    },
+                    "objective": 140,
+                    "plan_status": "optimal",
+                    "error": None,
+                    "warnings": [],
+                    "links": {
+                        "self": "/v1/jobs/3f2b8c1e-4d7a-4d8e-9a53-0c6f1b2a7e90",
+                        "plan": "/v1/jobs/3f2b8c1e-4d7a-4d8e-9a53-0c6f1b2a7e90/plan",
+                        "events": "/v1/jobs/3f2b8c1e-4d7a-4d8e-9a53-0c6f1b2a7e90/events",
+                    },
+                }
+            ]
+        }
+    )
+
+    id: str = Field(description="Job id (a UUID).")
+    status: JobStatus = Field(
+        description="queued -> running -> succeeded | failed | cancelled (a lost worker's job runs again)."
+    )
+    created_at: datetime = Field(description="When the job was accepted (UTC).")
+    started_at: datetime | None = Field(description="When a worker first claimed it.")
+    finished_at: datetime | None = Field(description="When it reached its final status.")
+    attempts: int = Field(description="How many times a worker claimed it (more than 1 after a lost worker).")
+    cancel_requested: bool = Field(description="Cancellation was asked while the job ran.")
+    time_limit_s: float = Field(
+        description="Solver time limit in effect (the request's, capped by the server)."
+    )
+    encoding: str = Field(description="Solver encoding: `cpsat` or `paper`.")
+    progress: ProgressOut | None = Field(description="Latest solver progress, once the solver reported any.")
+    objective: int | None = Field(description="Objective of the final plan, once finished with a plan.")
+    plan_status: str | None = Field(description="Status of the final plan: optimal, feasible, unknown.")
+    error: str | None = Field(description="Why the job failed.")
+    warnings: list[IssueOut] = Field(description="Validation warnings (legal but suspicious input).")
+    links: JobLinks = Field(description="Related resources.")
+
+    @classmethod
+    def of(cls, job: Job) -> JobOut:
+        """The public view of a job row."""
+        base = f"/v1/jobs/{job.id}"
+        return cls(
+            id=job.id,
+            status=job.status,
+            created_at=job.created_at,
+            started_at=job.started_at,
+            finished_at=job.finished_at,
+            attempts=job.attempts,
+            cancel_requested=job.cancel_requested,
+            time_limit_s=job.time_limit_s,
+            encoding=job.encoding,
+            progress=ProgressOut.model_validate_json(job.progress) if job.progress else None,
+            objective=job.objective,
+            plan_status=job.plan_status,
+            error=job.error,
+            warnings=[IssueOut.model_validate(w) for w in json.loads(job.warnings)],
+            links=JobLinks(self=base, plan=f"{base}/plan", events=f"{base}/events"),
+        )
+
+
+class JobPage(BaseModel):
+    """One page of jobs, newest first."""
+
+    items: list[JobOut] = Field(description="The jobs of this page.")
+    next_cursor: str | None = Field(
+        description="Pass as `cursor` to get the next page; null on the last page."
+    )
+
+
+class ValidationResult(BaseModel):
+    """The outcome of checking a problem without solving it."""
+
+    valid: bool = Field(description="True if the problem can be submitted as it is.")
+    errors: list[IssueOut] = Field(description="Every error found, each with its field path.")
+    warnings: list[IssueOut] = Field(description="Legal but suspicious input (e.g. a label no node carries).")
+    horizon: int | None = Field(description="The planning horizon T_p, if the problem is valid.")
+
+
+class EvaluateRequest(BaseModel):
+    """A problem and a group trajectory to score with the reference semantics (DESIGN 3.2)."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "problem": {
+                        "environment": {"grid": {"rows": 1, "cols": 3}, "labels": {"Goal": ["0,2"]}},
+                        "agents": [{"id": "a", "capabilities": [], "start": "0,0", "task": "F[0,2] <Goal>"}],
+                    },
+                    "trajectories": {"a": ["0,0", "0,1", "0,2"]},
+                }
+            ]
+        },
+    )
+
+    problem: ProblemSpec = Field(description="The problem (DESIGN 2).")
+    trajectories: dict[str, list[str]] = Field(
+        description="Agent id to its node ids at times 0..T_p (T_p + 1 entries, starting at its start node)."
+    )
+
+
+class EvaluationOut(BaseModel):
+    """The score of a group trajectory: one result per agent and the objective."""
+
+    objective: int = Field(description="Sum over agents of P_j = M * rho_j - J_j.")
+    agents: list[AgentResult] = Field(description="Per-agent results, in the problem's agent order.")
+
+
+class ProblemDetails(BaseModel):
+    """An error, as RFC 9457 problem details (media type `application/problem+json`)."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "type": "https://catplan.dev/problems/validation-error",
+                    "title": "The problem is invalid",
+                    "status": 422,
+                    "detail": "1 problem error",
+                    "errors": [
+                        {
+                            "path": "agents[0].task",
+                            "message": "expected a formula",
+                            "position": 7,
+                            "snippet": "F[0,6] \n       ^",
+                        }
+                    ],
+                }
+            ]
+        }
+    )
+
+    type: str = Field(description="A stable URI naming the kind of error; clients branch on it.")
+    title: str = Field(description="A short summary of the kind of error.")
+    status: int = Field(description="The HTTP status code.")
+    detail: str = Field(description="What went wrong in this request.")
+    instance: str | None = Field(default=None, description="The request path.")
+    errors: list[IssueOut] | None = Field(
+        default=None, description="For validation errors: every issue found."
+    )
+    job_id: str | None = Field(default=None, description="The job concerned, where there is one.")
+    request_id: str | None = Field(default=None, description="Request id (also the X-Request-ID header).")
+
+
+class Health(BaseModel):
+    """Liveness: the API process answers."""
+
+    status: Literal["ok"] = Field(description="Always `ok`.")
+
+
+class Readiness(BaseModel):
+    """Readiness: the database answers and workers are alive to solve jobs."""
+
+    status: Literal["ready"] = Field(description="Always `ready` (otherwise the answer is a 503 problem).")
+    database: bool = Field(description="The database answered a query.")
+    workers: int = Field(description="Workers that sent a heartbeat recently.")
+    queue_depth: int | None = Field(description="Queued jobs (null if the database did not answer).")

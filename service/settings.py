@@ -1,0 +1,193 @@
+"""The service's configuration: one pydantic-settings class, read once from the environment (STYLE 8).
+
+Every knob the API, the job queue and the workers have lives here with its documentation. Variables are
+named ``CATPLAN_<FIELD>`` (``CATPLAN_LEASE_S=10``); the database URL also answers to the plain
+``DATABASE_URL`` that hosting platforms set. The process that starts the service builds one
+:class:`Settings` and passes it (or plain values taken from it) down; worker processes it spawns receive the
+same values through :meth:`Settings.to_env`, so a setting given in code reaches every process.
+
+The planner never sees this class: it receives only its solve options and a :class:`planner.problem.Limits`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import AliasChoices, Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from planner.problem import Limits
+
+LogLevel = Literal["debug", "info", "warning", "error", "critical"]
+
+
+class Settings(BaseSettings):
+    """catplan service settings (environment variables ``CATPLAN_*``; ``DATABASE_URL`` for the database)."""
+
+    model_config = SettingsConfigDict(env_prefix="CATPLAN_", extra="ignore", frozen=True)
+
+    # -- storage -----------------------------------------------------------------------------------------
+    data_dir: Path = Field(
+        default=Path("data"),
+        description="Directory of the default SQLite database file (created at start if missing).",
+    )
+    database_url: str | None = Field(
+        default=None,
+        validation_alias=AliasChoices("CATPLAN_DATABASE_URL", "DATABASE_URL"),
+        description=(
+            "SQLAlchemy URL of the job store. Unset: a SQLite file `catplan.db` under data_dir. "
+            "`postgresql://...` is read as `postgresql+psycopg://...` (psycopg 3)."
+        ),
+    )
+    sqlite_busy_timeout_ms: int = Field(
+        default=10_000, ge=0, description="SQLite busy_timeout: how long a writer waits for the write lock."
+    )
+    db_pool_size: int = Field(default=10, ge=1, description="Connections kept open per process.")
+    db_max_overflow: int = Field(
+        default=30, ge=0, description="Extra connections a process may open under load."
+    )
+
+    # -- HTTP ----------------------------------------------------------------------------------------------
+    max_body_bytes: int = Field(
+        default=1_048_576, ge=1024, description="Largest request body accepted; larger ones get 413 unread."
+    )
+    max_wait_s: float = Field(
+        default=60.0, ge=0, description="Cap on `POST /v1/jobs?wait=S`: the longest a submission blocks."
+    )
+    auth_token: str | None = Field(
+        default=None,
+        description=(
+            "If set, every /v1 request needs `Authorization: Bearer <token>` (compared in constant time)."
+        ),
+    )
+    cors_origins: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="Origins allowed by CORS, comma-separated or a JSON list. Empty (default): CORS is off.",
+    )
+    sse_poll_s: float = Field(
+        default=0.25, gt=0, description="How often an open event stream looks for new events in the database."
+    )
+    sse_keepalive_s: float = Field(
+        default=15.0, gt=0, description="Idle time after which an event stream sends a keep-alive comment."
+    )
+    ready_requires_workers: bool = Field(
+        default=True,
+        description="If true, /readyz answers 503 while no worker has sent a heartbeat recently.",
+    )
+    access_log: bool = Field(default=False, description="Log every HTTP request line (uvicorn's access log).")
+    log_level: LogLevel = Field(default="info", description="Log level of the API and the workers.")
+
+    # -- queue ---------------------------------------------------------------------------------------------
+    queue_max: int = Field(
+        default=10_000, ge=1, description="Most queued jobs; further submissions get 429 with Retry-After."
+    )
+    retry_after_s: int = Field(default=5, ge=1, description="Retry-After (seconds) sent with 429 queue-full.")
+    default_time_limit_s: float = Field(
+        default=30.0,
+        gt=0,
+        description="Solver time limit of a job whose problem does not set options.time_limit_s.",
+    )
+    max_time_limit_s: float = Field(
+        default=300.0,
+        gt=0,
+        description="Server cap on any job's solver time limit (larger requests are capped).",
+    )
+    max_solver_threads: int | None = Field(
+        default=None,
+        ge=1,
+        description="Cap on the solver threads one job may use (unset: the planner's default).",
+    )
+    lease_s: float = Field(
+        default=15.0,
+        gt=0,
+        description="A claimed job's lease: a job whose worker stops heartbeating is claimed again after it.",
+    )
+    heartbeat_s: float = Field(
+        default=2.0, gt=0, description="How often a worker extends its lease and reports that it is alive."
+    )
+    cancel_poll_s: float = Field(
+        default=0.5,
+        gt=0,
+        description="How often a busy worker checks for cancellation (cancel stops within 2 s).",
+    )
+    progress_interval_s: float = Field(
+        default=1.0,
+        ge=0,
+        description="Least time between two progress writes (and SSE progress events) of a job.",
+    )
+    max_attempts: int = Field(
+        default=3,
+        ge=1,
+        description="Claims a job may have; a job whose worker died this often fails with the reason.",
+    )
+    worker_poll_s: float = Field(
+        default=0.05, gt=0, description="How long an idle worker waits before looking for a queued job again."
+    )
+    shutdown_grace_s: float = Field(
+        default=10.0,
+        ge=0,
+        description="How long a stopping server waits for its workers before killing them.",
+    )
+
+    # -- problem size limits (planner.problem.Limits) ------------------------------------------------------
+    max_nodes: int = Field(
+        default=10_000, ge=1, description="Largest environment (nodes) a problem may have."
+    )
+    max_agents: int = Field(default=64, ge=1, description="Largest team a problem may have.")
+    max_horizon: int = Field(default=500, ge=1, description="Largest task horizon T_phi a problem may have.")
+    max_cells: int = Field(
+        default=5_000_000,
+        ge=1,
+        description="Cap on agents x nodes x (horizon + 1), the solver's position table.",
+    )
+
+    @field_validator("cors_origins", mode="before")
+    @classmethod
+    def _split_origins(cls, value: Any) -> Any:
+        if isinstance(value, str):
+            text = value.strip()
+            if text.startswith("["):
+                return json.loads(text)
+            return [part.strip() for part in text.split(",") if part.strip()]
+        return value
+
+    @property
+    def effective_database_url(self) -> str:
+        """The database URL in use: the configured one (psycopg 3 for PostgreSQL) or the SQLite default."""
+        url = self.database_url
+        if not url:
+            return f"sqlite:///{(self.data_dir / 'catplan.db').absolute().as_posix()}"
+        for plain in ("postgresql://", "postgres://"):
+            if url.startswith(plain):
+                return "postgresql+psycopg://" + url[len(plain) :]
+        return url
+
+    @property
+    def limits(self) -> Limits:
+        """The planner's size limits, as configured."""
+        return Limits(
+            max_nodes=self.max_nodes,
+            max_agents=self.max_agents,
+            max_horizon=self.max_horizon,
+            max_cells=self.max_cells,
+        )
+
+    def to_env(self) -> dict[str, str]:
+        """These settings as ``CATPLAN_*`` variables, for a child process to read back identically.
+
+        The bearer token is left out: workers serve no HTTP and need no secret.
+        """
+        env: dict[str, str] = {"CATPLAN_DATABASE_URL": self.effective_database_url}
+        for name, value in self.model_dump(mode="json").items():
+            if name in ("auth_token", "database_url") or value is None:
+                continue
+            key = f"CATPLAN_{name.upper()}"
+            if isinstance(value, list):
+                env[key] = json.dumps(value)
+            elif isinstance(value, bool):
+                env[key] = "true" if value else "false"
+            else:
+                env[key] = str(value)
+        return env

@@ -1,0 +1,633 @@
+"""All data access of the service (STYLE 7): the durable job queue, its leases, results and events.
+
+Routes and workers never write SQL; they call this module. Every write is one short transaction (see
+:func:`service.db.write_session`: BEGIN IMMEDIATE on SQLite, row locks on PostgreSQL), so each method is
+atomic across processes and hosts.
+
+The queue's guarantees (DESIGN 6):
+
+- **Claim.** :meth:`Store.claim_next` takes the oldest job whose lease expired (its worker died), else the
+  oldest queued job, locking the row (``FOR UPDATE SKIP LOCKED`` on PostgreSQL; the immediate transaction
+  on SQLite) so two workers never claim the same job. A claim increments ``attempts`` and sets the lease
+  owner and expiry. A job that already had ``max_attempts`` claims and lost its worker again fails with the
+  reason instead of being claimed.
+- **Fencing.** A worker's writes (heartbeat, progress, finish, fail, release) name the job, the worker and
+  the attempt number of its claim, and change the row only if all three still match a running job. A worker
+  that lost its lease (it stalled, the job was reclaimed) finds its writes refused, so a reclaimed job is
+  recorded as finished exactly once even if it was solved twice.
+- **Cancel.** A queued job is cancelled at once; a running one gets ``cancel_requested``, which the worker
+  sees in its next heartbeat; it stops the search and records the incumbent, and the job ends ``cancelled``
+  with its plan readable.
+- **Events.** Every status change, progress write and the terminal state append a numbered row to
+  ``job_events`` in the same transaction, which the SSE stream reads (and resumes from ``Last-Event-ID``).
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import json
+import logging
+import threading
+import time
+import uuid
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import AbstractContextManager, contextmanager, nullcontext
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+from typing import Any
+
+from sqlalchemy import Engine, and_, case, delete, func, or_
+from sqlalchemy.exc import IntegrityError
+from sqlmodel import Session, col, select
+
+from planner.plan import Plan
+from service.db import is_sqlite, read_session, write_session
+from service.tables import JOB_STATUSES, TERMINAL_STATUSES, Job, JobEvent, Trajectory, WorkerRow, utcnow
+
+log = logging.getLogger(__name__)
+
+Clock = Callable[[], datetime]
+
+
+# -- errors the API maps to problems (service.problems) ---------------------------------------------------
+
+
+class StoreError(Exception):
+    """Base of the store's expected failures (each maps to one HTTP problem)."""
+
+
+class JobNotFound(StoreError):
+    """No job has this id."""
+
+    def __init__(self, job_id: str) -> None:
+        self.job_id = job_id
+        super().__init__(f"no job with id {job_id!r}")
+
+
+class IdempotencyConflict(StoreError):
+    """An Idempotency-Key was reused with a different request body."""
+
+    def __init__(self, key: str, job_id: str) -> None:
+        self.key = key
+        self.job_id = job_id
+        super().__init__(f"Idempotency-Key {key!r} was already used for job {job_id} with a different body")
+
+
+class QueueFull(StoreError):
+    """The queue holds ``queue_max`` jobs already."""
+
+    def __init__(self, depth: int, limit: int) -> None:
+        self.depth = depth
+        self.limit = limit
+        super().__init__(f"the queue is full ({depth} queued jobs, limit {limit})")
+
+
+class PlanNotAvailable(StoreError):
+    """The job has no plan to show (yet, or ever)."""
+
+    def __init__(self, job_id: str, status: str, reason: str) -> None:
+        self.job_id = job_id
+        self.status = status
+        super().__init__(reason)
+
+
+class InvalidCursor(StoreError):
+    """A pagination cursor that this store did not issue."""
+
+
+# -- values passed in and out ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class NewJob:
+    """What the API hands the store for a new job (all JSON already serialised)."""
+
+    request: str
+    request_hash: str
+    options: str
+    time_limit_s: float
+    encoding: str
+    warnings: str = "[]"
+
+
+@dataclass(frozen=True)
+class Claim:
+    """A successful claim: the job to reload and the attempt number that fences this worker's writes."""
+
+    job_id: str
+    attempt: int
+
+
+@dataclass(frozen=True)
+class LeaseState:
+    """What a worker learns when it heartbeats or polls: does it still hold the job, is cancel asked."""
+
+    held: bool
+    cancel_requested: bool
+
+
+@dataclass(frozen=True)
+class Histogram:
+    """A cumulative histogram in Prometheus' shape: counts of observations <= each bound, sum and count."""
+
+    bounds: tuple[float, ...]
+    cumulative: tuple[int, ...]
+    total: float
+    count: int
+
+
+def _dumps(value: Any) -> str:
+    return json.dumps(value, separators=(",", ":"), sort_keys=True)
+
+
+class Store:
+    """The job store on one engine. ``clock`` is injectable so tests can expire leases without waiting."""
+
+    def __init__(self, engine: Engine, *, max_attempts: int = 3, clock: Clock = utcnow) -> None:
+        self.engine = engine
+        self.max_attempts = max_attempts
+        self.clock = clock
+        # SQLite has one writer at a time, and a writer that finds the lock taken sleeps in growing steps
+        # (its busy handler). Queueing this process's writers on a lock first keeps them from sleeping on
+        # each other; other processes still meet the busy timeout.
+        self._write_lock: AbstractContextManager[Any] = (
+            threading.Lock() if is_sqlite(engine) else nullcontext()
+        )
+        self._depth_lock = threading.Lock()
+        self._depth_cache = 0
+        self._depth_at = -1e9
+
+    @contextmanager
+    def _write(self) -> Iterator[Session]:
+        with self._write_lock, write_session(self.engine) as session:
+            yield session
+
+    # -- submitting and reading ------------------------------------------------------------------------
+
+    def create(
+        self, new: NewJob, idempotency_key: str | None = None, queue_max: int | None = None
+    ) -> tuple[Job, bool]:
+        """Persist and enqueue a job; returns ``(job, created)``.
+
+        With an ``idempotency_key`` already used for the same request hash, the earlier job is returned with
+        ``created`` False; with another hash, :class:`IdempotencyConflict`. Raises :class:`QueueFull` when
+        ``queue_max`` jobs are queued already.
+        """
+        try:
+            return self._create(new, idempotency_key, queue_max)
+        except IntegrityError:
+            # Two first uses of one key raced (possible on PostgreSQL): the loser reads the winner's job.
+            if idempotency_key is None:
+                raise
+            with read_session(self.engine) as session:
+                existing = self._by_key(session, idempotency_key)
+            if existing is None:
+                raise
+            return self._replay(existing, new, idempotency_key), False
+
+    def _create(self, new: NewJob, key: str | None, queue_max: int | None) -> tuple[Job, bool]:
+        with self._write() as session:
+            if key is not None:
+                existing = self._by_key(session, key)
+                if existing is not None:
+                    return self._replay(existing, new, key), False
+            if queue_max is not None:
+                depth = self._depth_estimate(session, queue_max)
+                if depth >= queue_max:
+                    raise QueueFull(depth, queue_max)
+            now = self.clock()
+            job = Job(
+                id=str(uuid.uuid4()),
+                status="queued",
+                request=new.request,
+                options=new.options,
+                time_limit_s=new.time_limit_s,
+                encoding=new.encoding,
+                warnings=new.warnings,
+                created_at=now,
+                updated_at=now,
+                idempotency_key=key,
+                request_hash=new.request_hash,
+            )
+            session.add(job)
+            self._event(session, job, "status", {"status": "queued"})
+        with self._depth_lock:
+            self._depth_cache += 1
+        return job, True
+
+    def _depth_estimate(self, session: Session, queue_max: int) -> int:
+        """The queue depth for the queue_max check, without counting the queue on every submission.
+
+        Counting queued rows costs time proportional to the queue, so the count is reused for a second,
+        plus the jobs this process queued since; near the limit it is counted exactly every time.
+        """
+        with self._depth_lock:
+            fresh = time.monotonic() - self._depth_at < 1.0
+            if fresh and self._depth_cache + 1 < queue_max:
+                return self._depth_cache
+        depth = self._queue_depth(session)
+        with self._depth_lock:
+            self._depth_cache, self._depth_at = depth, time.monotonic()
+        return depth
+
+    @staticmethod
+    def _by_key(session: Session, key: str) -> Job | None:
+        return session.exec(select(Job).where(Job.idempotency_key == key)).first()
+
+    @staticmethod
+    def _replay(existing: Job, new: NewJob, key: str) -> Job:
+        if existing.request_hash != new.request_hash:
+            raise IdempotencyConflict(key, existing.id)
+        return existing
+
+    def get(self, job_id: str) -> Job:
+        """The job, or :class:`JobNotFound`."""
+        with read_session(self.engine) as session:
+            job = session.get(Job, job_id)
+        if job is None:
+            raise JobNotFound(job_id)
+        return job
+
+    def list_jobs(
+        self, statuses: Iterable[str] = (), cursor: str | None = None, limit: int = 50
+    ) -> tuple[list[Job], str | None]:
+        """Jobs newest first, optionally only some statuses; returns a page and the cursor of the next one."""
+        query = select(Job)
+        wanted = list(dict.fromkeys(statuses))
+        if wanted:
+            query = query.where(col(Job.status).in_(wanted))
+        if cursor is not None:
+            created, last_id = _decode_cursor(cursor)
+            query = query.where(
+                or_(
+                    col(Job.created_at) < created, and_(col(Job.created_at) == created, col(Job.id) < last_id)
+                )
+            )
+        query = query.order_by(col(Job.created_at).desc(), col(Job.id).desc()).limit(limit + 1)
+        with read_session(self.engine) as session:
+            rows = list(session.exec(query).all())
+        if len(rows) <= limit:
+            return rows, None
+        page = rows[:limit]
+        return page, _encode_cursor(page[-1])
+
+    def trajectories(self, job_id: str) -> list[Trajectory]:
+        """The stored per-agent trajectories of a job's plan, in the problem's agent order."""
+        with read_session(self.engine) as session:
+            query = (
+                select(Trajectory).where(Trajectory.job_id == job_id).order_by(col(Trajectory.agent_index))
+            )
+            return list(session.exec(query).all())
+
+    def plan_json(self, job_id: str) -> str:
+        """The job's plan (JSON text), or :class:`PlanNotAvailable` saying why there is none."""
+        job = self.get(job_id)
+        if job.plan is not None and job.plan_status in ("optimal", "feasible"):
+            return job.plan
+        if job.status in ("queued", "running"):
+            reason = f"job {job_id} is {job.status}: its plan is available once it finishes"
+        elif job.status == "failed":
+            reason = f"job {job_id} failed without a plan: {job.error}"
+        elif job.status == "cancelled":
+            reason = f"job {job_id} was cancelled before the solver found a plan"
+        else:
+            reason = f"job {job_id} finished without a plan (solver status {job.plan_status})"
+        raise PlanNotAvailable(job_id, job.status, reason)
+
+    def events_after(self, job_id: str, seq: int = 0, limit: int = 200) -> list[JobEvent]:
+        """The job's events numbered above ``seq``, oldest first."""
+        query = (
+            select(JobEvent)
+            .where(JobEvent.job_id == job_id, col(JobEvent.seq) > seq)
+            .order_by(col(JobEvent.seq))
+            .limit(limit)
+        )
+        with read_session(self.engine) as session:
+            return list(session.exec(query).all())
+
+    # -- cancel ------------------------------------------------------------------------------------------
+
+    def cancel(self, job_id: str) -> Job:
+        """Cancel a job: a queued one at once, a running one by asking its worker; a finished one is left.
+
+        Returns the job as it is after the call (the caller tells the cases apart by ``status`` and
+        ``cancel_requested``).
+        """
+        with self._write() as session:
+            job = self._locked(session, job_id)
+            if job is None:
+                raise JobNotFound(job_id)
+            if job.status == "queued":
+                self._terminate(session, job, "cancelled", reason="cancelled before it started")
+            elif job.status == "running" and not job.cancel_requested:
+                job.cancel_requested = True
+                job.updated_at = self.clock()
+                self._event(session, job, "status", {"status": "running", "cancel_requested": True})
+            return job
+
+    # -- the worker's side -------------------------------------------------------------------------------
+
+    def claim_next(self, worker_id: str, lease_s: float) -> Claim | None:
+        """Claim the next job for ``worker_id`` with a lease of ``lease_s`` seconds (see module docstring)."""
+        if not self._claimable():
+            return None  # the common idle case, answered by a read that takes no write lock
+        with self._write() as session:
+            for _ in range(1000):  # each pass either claims or settles one abandoned job
+                now = self.clock()
+                job = self._next_candidate(session, now)
+                if job is None:
+                    return None
+                reclaimed = job.status == "running"
+                if reclaimed and job.cancel_requested:
+                    self._terminate(session, job, "cancelled", reason="cancelled; its worker was lost")
+                    continue
+                if reclaimed and job.attempts >= self.max_attempts:
+                    self._terminate(
+                        session,
+                        job,
+                        "failed",
+                        reason=(
+                            f"abandoned: its worker stopped heartbeating in each of {job.attempts} attempts "
+                            f"(max_attempts = {self.max_attempts})"
+                        ),
+                    )
+                    continue
+                job.status = "running"
+                job.attempts += 1
+                job.lease_owner = worker_id
+                job.lease_expires_at = now + timedelta(seconds=lease_s)
+                job.started_at = job.started_at or now
+                job.updated_at = now
+                data: dict[str, Any] = {"status": "running", "attempt": job.attempts}
+                if reclaimed:
+                    data["reclaimed"] = True
+                self._event(session, job, "status", data)
+                if reclaimed:
+                    log.warning("job %s reclaimed by %s (attempt %d)", job.id, worker_id, job.attempts)
+                return Claim(job.id, job.attempts)
+        return None  # pragma: no cover - a thousand abandoned jobs in one call: the next call goes on
+
+    def _claimable(self) -> bool:
+        now = self.clock()
+        queued = col(Job.status) == "queued"
+        expired = and_(col(Job.status) == "running", col(Job.lease_expires_at) < now)
+        with read_session(self.engine) as session:
+            return session.exec(select(Job.id).where(or_(queued, expired)).limit(1)).first() is not None
+
+    def _next_candidate(self, session: Session, now: datetime) -> Job | None:
+        expired = (
+            select(Job)
+            .where(Job.status == "running", col(Job.lease_expires_at) < now)
+            .order_by(col(Job.lease_expires_at))
+            .limit(1)
+            .with_for_update(skip_locked=True)
+        )
+        job = session.exec(expired).first()
+        if job is not None:
+            return job
+        queued = (
+            select(Job)
+            .where(Job.status == "queued")
+            .order_by(col(Job.created_at), col(Job.id))
+            .limit(1)
+            .with_for_update(skip_locked=True)
+        )
+        return session.exec(queued).first()
+
+    def heartbeat(self, job_id: str, worker_id: str, attempt: int, lease_s: float) -> LeaseState:
+        """Extend the lease if ``worker_id`` still holds this attempt; say whether cancel was requested."""
+        with self._write() as session:
+            job = self._fenced(session, job_id, worker_id, attempt)
+            if job is None:
+                return LeaseState(held=False, cancel_requested=self._cancel_flag(session, job_id))
+            now = self.clock()
+            job.lease_expires_at = now + timedelta(seconds=lease_s)
+            job.updated_at = now
+            return LeaseState(held=True, cancel_requested=job.cancel_requested)
+
+    def lease_state(self, job_id: str, worker_id: str, attempt: int) -> LeaseState:
+        """Like :meth:`heartbeat` but read-only: the cheap poll a busy worker does between heartbeats."""
+        with read_session(self.engine) as session:
+            job = session.get(Job, job_id)
+        if job is None:
+            return LeaseState(held=False, cancel_requested=False)
+        held = job.status == "running" and job.lease_owner == worker_id and job.attempts == attempt
+        return LeaseState(held=held, cancel_requested=job.cancel_requested)
+
+    def write_progress(self, job_id: str, worker_id: str, attempt: int, progress: dict[str, Any]) -> bool:
+        """Record the solver's latest progress (and an SSE event); False if the lease was lost."""
+        with self._write() as session:
+            job = self._fenced(session, job_id, worker_id, attempt)
+            if job is None:
+                return False
+            job.progress = _dumps(progress)
+            job.updated_at = self.clock()
+            self._event(session, job, "progress", progress)
+            return True
+
+    def finish(
+        self, job_id: str, worker_id: str, attempt: int, plan: Plan, progress: dict[str, Any] | None = None
+    ) -> str | None:
+        """Record the plan of a finished solve, fenced; returns the job's final status, or None if refused.
+
+        ``progress`` is the solve's last progress report, stored as the job's final progress. The job ends
+        ``cancelled`` if cancel was requested (its incumbent plan stays readable), else ``succeeded`` when
+        the plan has trajectories, else ``failed`` (no plan within the time limit).
+        """
+        with self._write() as session:
+            job = self._fenced(session, job_id, worker_id, attempt)
+            if job is None:
+                return None
+            job.plan = plan.model_dump_json()
+            if progress is not None:
+                job.progress = _dumps(progress)
+            job.objective = plan.objective
+            job.plan_status = plan.status
+            job.solve_seconds = plan.solve_seconds
+            for index, agent in enumerate(plan.agents):
+                session.add(
+                    Trajectory(
+                        job_id=job.id,
+                        agent_index=index,
+                        agent_id=agent.id,
+                        nodes=_dumps(agent.trajectory),
+                        satisfied=agent.satisfied,
+                        motion_cost=agent.motion_cost,
+                        performance=agent.performance,
+                    )
+                )
+            if job.cancel_requested:
+                status, reason = "cancelled", "cancelled while running; the best plan found is kept"
+            elif plan.agents:
+                status, reason = "succeeded", None
+            else:
+                status = "failed"
+                reason = (
+                    f"the solver found no plan within the time limit of {job.time_limit_s:g} s "
+                    f"(solver status {plan.status})"
+                )
+            self._terminate(session, job, status, reason=reason)
+            return status
+
+    def fail(self, job_id: str, worker_id: str, attempt: int, error: str) -> bool:
+        """Mark the job failed with ``error``, fenced; False if the lease was lost."""
+        with self._write() as session:
+            job = self._fenced(session, job_id, worker_id, attempt)
+            if job is None:
+                return False
+            self._terminate(session, job, "failed", reason=error)
+            return True
+
+    def release(self, job_id: str, worker_id: str, attempt: int) -> bool:
+        """Give a claimed job back to the queue (a worker shutting down), fenced; False if not held.
+
+        The attempt is handed back too (a clean shutdown is not a failed attempt); a job whose cancel was
+        requested is cancelled instead of being queued again.
+        """
+        with self._write() as session:
+            job = self._fenced(session, job_id, worker_id, attempt)
+            if job is None:
+                return False
+            if job.cancel_requested:
+                self._terminate(session, job, "cancelled", reason="cancelled while its worker shut down")
+                return True
+            job.status = "queued"
+            job.attempts = max(0, job.attempts - 1)
+            job.lease_owner = None
+            job.lease_expires_at = None
+            job.updated_at = self.clock()
+            self._event(session, job, "status", {"status": "queued", "released": True})
+            return True
+
+    # -- workers' liveness -------------------------------------------------------------------------------
+
+    def register_worker(self, worker_id: str, hostname: str, pid: int, prune_after_s: float = 3600) -> None:
+        """Record a starting worker, and forget workers silent for ``prune_after_s``."""
+        now = self.clock()
+        with self._write() as session:
+            cutoff = now - timedelta(seconds=prune_after_s)
+            session.execute(delete(WorkerRow).where(col(WorkerRow.heartbeat_at) < cutoff))
+            row = session.get(WorkerRow, worker_id)
+            if row is None:
+                row = WorkerRow(id=worker_id, hostname=hostname, pid=pid, started_at=now, heartbeat_at=now)
+            row.heartbeat_at = now
+            session.add(row)
+
+    def touch_worker(self, worker_id: str, job_id: str | None) -> None:
+        """A worker's heartbeat: it is alive and solving ``job_id`` (or idle)."""
+        with self._write() as session:
+            row = session.get(WorkerRow, worker_id)
+            if row is not None:
+                row.heartbeat_at = self.clock()
+                row.job_id = job_id
+
+    def remove_worker(self, worker_id: str) -> None:
+        """Forget a worker that exits cleanly."""
+        with self._write() as session:
+            session.execute(delete(WorkerRow).where(col(WorkerRow.id) == worker_id))
+
+    def live_workers(self, within_s: float) -> int:
+        """How many workers sent a heartbeat in the last ``within_s`` seconds."""
+        cutoff = self.clock() - timedelta(seconds=within_s)
+        with read_session(self.engine) as session:
+            query = select(func.count()).select_from(WorkerRow).where(col(WorkerRow.heartbeat_at) >= cutoff)
+            return int(session.exec(query).one())
+
+    # -- metrics -----------------------------------------------------------------------------------------
+
+    def counts(self) -> dict[str, int]:
+        """Number of jobs in each status (every status present, zero included)."""
+        with read_session(self.engine) as session:
+            query = select(Job.status, func.count()).group_by(col(Job.status))
+            found = {status: int(n) for status, n in session.exec(query).all()}
+        return {status: found.get(status, 0) for status in JOB_STATUSES}
+
+    def queue_depth(self) -> int:
+        """Number of queued jobs."""
+        with read_session(self.engine) as session:
+            return self._queue_depth(session)
+
+    @staticmethod
+    def _queue_depth(session: Session) -> int:
+        query = select(func.count()).select_from(Job).where(Job.status == "queued")
+        return int(session.exec(query).one())
+
+    def solve_time_histogram(self, bounds: Sequence[float]) -> Histogram:
+        """Solver wall time of finished jobs as a cumulative histogram over ``bounds`` (seconds)."""
+        seconds = col(Job.solve_seconds)
+        columns = [func.coalesce(func.sum(case((seconds <= b, 1), else_=0)), 0) for b in bounds]
+        query = select(func.count(seconds), func.coalesce(func.sum(seconds), 0.0), *columns).where(
+            seconds.is_not(None)
+        )
+        with read_session(self.engine) as session:
+            row = session.exec(query).one()
+        values = tuple(row)
+        cumulative = tuple(int(c) for c in values[2:])
+        return Histogram(tuple(bounds), cumulative, float(values[1]), int(values[0]))
+
+    # -- helpers -----------------------------------------------------------------------------------------
+
+    @staticmethod
+    def _locked(session: Session, job_id: str) -> Job | None:
+        return session.exec(select(Job).where(Job.id == job_id).with_for_update()).first()
+
+    def _fenced(self, session: Session, job_id: str, worker_id: str, attempt: int) -> Job | None:
+        """The job, locked, if ``worker_id`` holds the lease of ``attempt`` on it; else None."""
+        job = self._locked(session, job_id)
+        if job is None or job.status != "running" or job.lease_owner != worker_id or job.attempts != attempt:
+            return None
+        return job
+
+    @staticmethod
+    def _cancel_flag(session: Session, job_id: str) -> bool:
+        flag = session.exec(select(Job.cancel_requested).where(Job.id == job_id)).first()
+        return bool(flag)
+
+    def _terminate(self, session: Session, job: Job, status: str, reason: str | None) -> None:
+        assert status in TERMINAL_STATUSES
+        now = self.clock()
+        job.status = status
+        job.finished_at = now
+        job.updated_at = now
+        job.lease_owner = None
+        job.lease_expires_at = None
+        if status == "failed":
+            job.error = reason
+        data: dict[str, Any] = {"status": status}
+        if reason:
+            data["reason"] = reason
+        self._event(session, job, "status", data)
+        final: dict[str, Any] = {
+            "status": status,
+            "objective": job.objective,
+            "plan_status": job.plan_status,
+            "error": job.error,
+        }
+        self._event(session, job, "end", final)
+        log.info("job %s %s%s", job.id, status, f": {reason}" if reason and status == "failed" else "")
+
+    def _event(self, session: Session, job: Job, kind: str, data: dict[str, Any]) -> None:
+        """Append the job's next numbered event (the caller holds the row's lock or the write lock)."""
+        job.event_seq += 1
+        session.add(job)
+        session.add(
+            JobEvent(job_id=job.id, seq=job.event_seq, type=kind, data=_dumps(data), created_at=self.clock())
+        )
+
+
+def _encode_cursor(job: Job) -> str:
+    raw = _dumps([job.created_at.isoformat(), job.id]).encode()
+    return base64.urlsafe_b64encode(raw).decode().rstrip("=")
+
+
+def _decode_cursor(cursor: str) -> tuple[datetime, str]:
+    try:
+        raw = base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4))
+        created_text, job_id = json.loads(raw)
+        created = datetime.fromisoformat(created_text)
+    except (binascii.Error, ValueError, TypeError) as exc:
+        raise InvalidCursor("this cursor was not issued by GET /v1/jobs") from exc
+    if created.tzinfo is None or not isinstance(job_id, str):
+        raise InvalidCursor("this cursor was not issued by GET /v1/jobs")
+    return created, job_id

@@ -1,0 +1,134 @@
+"""The database tables behind the API (STYLE 6): SQLModel classes, separate from the public schemas.
+
+Four tables, the same on SQLite and PostgreSQL:
+
+- ``jobs``: one row per submitted problem: the request as JSON text (formulas stay text, never pickles),
+  its status, timestamps, the lease (owner, expiry, attempt number) that fences a worker's writes, the latest
+  progress, the error, and the plan as JSON with its summary columns.
+- ``trajectories``: one row per job and agent of a finished plan (DESIGN 6: "jobs and trajectories persist").
+- ``job_events``: the job's history as numbered events; the SSE stream reads it, so a client connected to any
+  API process sees what a worker in any other process wrote, and resumes after ``Last-Event-ID``.
+- ``workers``: one row per live worker process with its last heartbeat, for ``/readyz``.
+
+Timestamps are timezone-aware UTC in Python; SQLite stores them naive (in UTC) and :class:`UTCDateTime` puts
+the zone back on the way out, so comparisons such as "lease expired" are the same on both engines.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import DateTime, Index, Text, UniqueConstraint
+from sqlalchemy.engine import Dialect
+from sqlalchemy.types import TypeDecorator
+from sqlmodel import Field, SQLModel
+
+JOB_STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
+"""Every status a job can have (DESIGN 6); the last three are terminal."""
+TERMINAL_STATUSES = frozenset({"succeeded", "failed", "cancelled"})
+
+
+class UTCDateTime(TypeDecorator[datetime]):
+    """A timestamp stored in UTC and always read back timezone-aware."""
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value: datetime | None, dialect: Dialect) -> datetime | None:
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            raise ValueError("naive datetime given to a UTC column")
+        value = value.astimezone(UTC)
+        return value.replace(tzinfo=None) if dialect.name == "sqlite" else value
+
+    def process_result_value(self, value: Any, dialect: Dialect) -> datetime | None:
+        if value is None:
+            return None
+        assert isinstance(value, datetime)
+        return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
+
+
+def utcnow() -> datetime:
+    """The current time, timezone-aware UTC (the clock every lease and timestamp uses)."""
+    return datetime.now(UTC)
+
+
+class Job(SQLModel, table=True):
+    """A submitted problem and everything the queue knows about it."""
+
+    __tablename__ = "jobs"
+    __table_args__ = (
+        Index("ix_jobs_status_created", "status", "created_at"),
+        Index("ix_jobs_created_id", "created_at", "id"),
+        Index("ix_jobs_status_lease", "status", "lease_expires_at"),
+    )
+
+    id: str = Field(primary_key=True, max_length=36, description="Job id (a UUID, text).")
+    status: str = Field(max_length=16, description="queued | running | succeeded | failed | cancelled.")
+    request: str = Field(sa_type=Text, description="The problem as submitted (canonical JSON text).")
+    options: str = Field(sa_type=Text, description="The effective solve options (JSON), time limit capped.")
+    time_limit_s: float = Field(description="Effective solver time limit of this job.")
+    encoding: str = Field(max_length=16, description="Encoding the job is solved with.")
+    warnings: str = Field(default="[]", sa_type=Text, description="Validation warnings (JSON list).")
+    created_at: datetime = Field(sa_type=UTCDateTime, description="When the job was accepted.")
+    started_at: datetime | None = Field(default=None, sa_type=UTCDateTime, description="First claim.")
+    finished_at: datetime | None = Field(default=None, sa_type=UTCDateTime, description="Terminal status.")
+    updated_at: datetime = Field(sa_type=UTCDateTime, description="Last change of any column.")
+    attempts: int = Field(default=0, description="Claims so far; with lease_owner it fences result writes.")
+    lease_owner: str | None = Field(default=None, max_length=200, description="Worker holding the lease.")
+    lease_expires_at: datetime | None = Field(default=None, sa_type=UTCDateTime, description="Lease end.")
+    cancel_requested: bool = Field(default=False, description="DELETE was asked while the job ran.")
+    progress: str | None = Field(default=None, sa_type=Text, description="Latest solver progress (JSON).")
+    error: str | None = Field(default=None, sa_type=Text, description="Why the job failed.")
+    plan: str | None = Field(default=None, sa_type=Text, description="The plan of DESIGN 5 (JSON).")
+    objective: int | None = Field(default=None, description="The plan's objective (summary column).")
+    plan_status: str | None = Field(default=None, max_length=16, description="The plan's status.")
+    solve_seconds: float | None = Field(default=None, description="Solver wall time of the final attempt.")
+    idempotency_key: str | None = Field(
+        default=None, max_length=255, unique=True, description="Client's Idempotency-Key header, if any."
+    )
+    request_hash: str = Field(max_length=64, description="SHA-256 of the canonical request, for idempotency.")
+    event_seq: int = Field(default=0, description="Sequence number of the job's latest event.")
+
+
+class Trajectory(SQLModel, table=True):
+    """One agent's part of a finished plan."""
+
+    __tablename__ = "trajectories"
+    __table_args__ = (UniqueConstraint("job_id", "agent_id", name="uq_trajectories_job_agent"),)
+
+    id: int | None = Field(default=None, primary_key=True)
+    job_id: str = Field(foreign_key="jobs.id", ondelete="CASCADE", max_length=36, index=True)
+    agent_index: int = Field(description="Position of the agent in the problem's team.")
+    agent_id: str = Field(max_length=128)
+    nodes: str = Field(sa_type=Text, description="Node ids at times 0..T_p (JSON list).")
+    satisfied: bool
+    motion_cost: int
+    performance: int
+
+
+class JobEvent(SQLModel, table=True):
+    """One entry of a job's history, numbered from 1 per job (the SSE event id)."""
+
+    __tablename__ = "job_events"
+
+    job_id: str = Field(foreign_key="jobs.id", ondelete="CASCADE", primary_key=True, max_length=36)
+    seq: int = Field(primary_key=True)
+    type: str = Field(max_length=16, description="status | progress | end.")
+    data: str = Field(sa_type=Text, description="Event payload (JSON).")
+    created_at: datetime = Field(sa_type=UTCDateTime)
+
+
+class WorkerRow(SQLModel, table=True):
+    """A live worker process and its last heartbeat."""
+
+    __tablename__ = "workers"
+
+    id: str = Field(primary_key=True, max_length=200, description="host:pid:random, also the lease owner.")
+    hostname: str = Field(max_length=200)
+    pid: int
+    started_at: datetime = Field(sa_type=UTCDateTime)
+    heartbeat_at: datetime = Field(sa_type=UTCDateTime, index=True)
+    job_id: str | None = Field(default=None, max_length=36, description="Job being solved, if any.")

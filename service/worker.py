@@ -1,0 +1,365 @@
+"""Worker processes: claim a job, solve it under a lease, record the result fenced (DESIGN 6, STYLE 9).
+
+A worker is one OS process (``python -m service.worker``), spawned by :mod:`service.supervisor` as a fresh
+interpreter, never forked from the server. Its main thread loops: claim the next job
+(:meth:`Store.claim_next`), reload the job from the store by id, validate the problem again and run
+:func:`planner.solve.solve` under the job's time limit (capped by the server's maximum). A monitor thread
+beside it, every ``cancel_poll_s`` (0.5 s by default):
+
+- checks whether cancel was requested or the lease lost (the solve's ``stop`` callback then returns True,
+  and the planner stops within ~0.1 s keeping its incumbent, so a cancel takes well under 2 s);
+- every ``heartbeat_s`` extends the lease (fenced by worker id and attempt) and marks the worker alive;
+- writes the latest progress, at most once per ``progress_interval_s``, which also appends an SSE event.
+
+The result is written with :meth:`Store.finish`, fenced: a worker that lost its lease has its result refused,
+so a job is recorded once even if two workers solved it. SIGTERM (or SIGINT) makes the worker stop taking
+jobs, stop the current solve and give the job back to the queue (:meth:`Store.release`), then exit. A worker
+whose supervisor died (its parent pid changed, checked on every monitor tick) shuts down the same way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import asdict
+from types import FrameType
+from typing import Any
+
+from planner.encodings.base import Progress
+from planner.errors import PlannerError, ProblemError, SolveError
+from planner.plan import Plan
+from planner.problem import Options, Problem, load_problem
+from service.db import create_schema, make_engine
+from service.logs import configure_logging
+from service.settings import Settings
+from service.store import Claim, LeaseState, Store
+
+log = logging.getLogger("service.worker")  # not __name__: this module also runs as __main__
+
+PARENT_PID_ENV = "CATPLAN_WORKER_PARENT_PID"
+"""Set by the supervisor: the worker exits when its parent is no longer this process."""
+
+SolveFn = Callable[..., Plan]
+
+
+def new_worker_id() -> str:
+    """A worker id unique across hosts and restarts: ``host:pid:random``."""
+    return f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+
+
+class _ActiveJob:
+    """What the monitor thread and the solve share about the job being solved."""
+
+    def __init__(self, claim: Claim) -> None:
+        self.claim = claim
+        self.lock = threading.Lock()
+        self.stop_reason: str | None = None
+        self.latest: Progress | None = None
+        self.latest_version = 0
+        self.written_version = 0
+        self.last_write = 0.0
+
+    def on_progress(self, progress: Progress) -> None:
+        with self.lock:
+            self.latest = progress
+            self.latest_version += 1
+
+    def request_stop(self, reason: str) -> None:
+        with self.lock:
+            if self.stop_reason is None:
+                self.stop_reason = reason
+
+    def should_stop(self) -> bool:
+        return self.stop_reason is not None
+
+
+def progress_dict(progress: Progress) -> dict[str, Any]:
+    """A progress report as the JSON object stored on the job and sent as an SSE event."""
+    return asdict(progress)
+
+
+class Worker:
+    """One worker loop on a store. ``solve_fn`` is injectable so tests can run it with a stub solver."""
+
+    def __init__(
+        self,
+        store: Store,
+        settings: Settings,
+        *,
+        worker_id: str | None = None,
+        solve_fn: SolveFn | None = None,
+        parent_pid: int | None = None,
+    ) -> None:
+        self.store = store
+        self.settings = settings
+        self.id = worker_id or new_worker_id()
+        self._solve: SolveFn = solve_fn or _planner_solve
+        self._parent_pid = parent_pid
+        self._stopping = threading.Event()
+        self._monitor_done = threading.Event()
+        self._active: _ActiveJob | None = None
+
+    # -- lifecycle ---------------------------------------------------------------------------------------
+
+    def request_stop(self) -> None:
+        """Stop taking jobs; stop the current solve and release its job (safe from a signal handler)."""
+        self._stopping.set()
+        active = self._active
+        if active is not None:
+            active.request_stop("shutdown")
+
+    @property
+    def stopping(self) -> bool:
+        return self._stopping.is_set()
+
+    def run(self) -> None:
+        """Claim and solve jobs until :meth:`request_stop` (or the parent's death)."""
+        self.store.register_worker(self.id, socket.gethostname(), os.getpid())
+        monitor = threading.Thread(target=self._monitor, name="catplan-worker-monitor", daemon=True)
+        monitor.start()
+        log.info("worker %s started", self.id)
+        try:
+            while not self.stopping:
+                if self._orphaned():
+                    log.warning("worker %s: supervisor is gone, shutting down", self.id)
+                    self.request_stop()
+                    break
+                if not self.run_once():
+                    self._stopping.wait(self.settings.worker_poll_s)
+        finally:
+            self._monitor_done.set()
+            monitor.join(timeout=5)
+            try:
+                self.store.remove_worker(self.id)
+            except Exception:  # the database may be the reason we stop; the row then ages out
+                log.warning("worker %s could not deregister", self.id, exc_info=True)
+            log.info("worker %s stopped", self.id)
+
+    def run_once(self) -> bool:
+        """Claim one job and solve it; False if there was none to claim."""
+        try:
+            claim = self.store.claim_next(self.id, self.settings.lease_s)
+        except Exception:  # a database hiccup: log it and try again after the poll interval
+            log.warning("worker %s: claim failed", self.id, exc_info=True)
+            return False
+        if claim is None:
+            return False
+        try:
+            self.run_job(claim)
+        except Exception:  # e.g. the database went away mid-job: the lease lapses and the job is reclaimed
+            log.exception("worker %s: job %s was interrupted", self.id, claim.job_id)
+        return True
+
+    def _orphaned(self) -> bool:
+        return self._parent_pid is not None and os.getppid() != self._parent_pid
+
+    # -- one job -----------------------------------------------------------------------------------------
+
+    def run_job(self, claim: Claim) -> None:
+        """Solve the claimed job and record the outcome (fenced by the claim's attempt)."""
+        active = _ActiveJob(claim)
+        self._active = active
+        if self.stopping:
+            active.request_stop("shutdown")
+        job_id, attempt = claim.job_id, claim.attempt
+        log.info("worker %s solving job %s (attempt %d)", self.id, job_id, attempt)
+        try:
+            job = self.store.get(job_id)
+            try:
+                problem, options = self._reload(job.request, job.options)
+            except ProblemError as exc:
+                self._fail(claim, f"the problem is no longer valid: {exc}")
+                return
+            try:
+                plan = self._solve(problem, options, on_progress=active.on_progress, stop=active.should_stop)
+            except SolveError as exc:
+                self._fail(claim, f"solver error: {exc}")
+                return
+            except PlannerError as exc:
+                self._fail(claim, f"planner error: {exc}")
+                return
+            except Exception as exc:  # a bug: record it on the job rather than losing the worker
+                log.exception("worker %s: job %s crashed the solve", self.id, job_id)
+                self._fail(claim, f"internal error in the worker ({exc.__class__.__name__})")
+                return
+            self._record(active, plan)
+        finally:
+            self._active = None
+
+    def _reload(self, request: str, options_json: str) -> tuple[Problem, Options]:
+        problem = load_problem(json.loads(request), self.settings.limits)
+        options = Options.model_validate_json(options_json)
+        capped = min(options.time_limit_s, self.settings.max_time_limit_s)
+        if capped != options.time_limit_s:
+            options = options.model_copy(update={"time_limit_s": capped})
+        return problem, options
+
+    def _record(self, active: _ActiveJob, plan: Plan) -> None:
+        claim = active.claim
+        reason = active.stop_reason
+        if reason == "lost":
+            log.warning("worker %s lost the lease of job %s; its result is discarded", self.id, claim.job_id)
+            return
+        if reason == "shutdown":
+            released = self.store.release(claim.job_id, self.id, claim.attempt)
+            log.info("worker %s %s job %s", self.id, "released" if released else "lost", claim.job_id)
+            return
+        final = _final_progress(plan, active.latest)
+        status = self.store.finish(claim.job_id, self.id, claim.attempt, plan, final)
+        if status is None:
+            log.warning("worker %s: finishing job %s was refused (lease lost)", self.id, claim.job_id)
+        else:
+            log.info("worker %s: job %s %s (objective %s)", self.id, claim.job_id, status, plan.objective)
+
+    def _fail(self, claim: Claim, error: str) -> None:
+        if not self.store.fail(claim.job_id, self.id, claim.attempt, error):
+            log.warning("worker %s: failing job %s was refused (lease lost)", self.id, claim.job_id)
+
+    # -- the monitor thread ------------------------------------------------------------------------------
+
+    def _monitor(self) -> None:
+        settings = self.settings
+        tick = min(settings.cancel_poll_s, settings.heartbeat_s)
+        next_beat = 0.0
+        while not self._monitor_done.wait(tick):
+            if self._orphaned() and not self.stopping:
+                log.warning("worker %s: supervisor is gone, shutting down", self.id)
+                self.request_stop()
+            active = self._active
+            now = time.monotonic()
+            try:
+                if now >= next_beat:
+                    next_beat = now + settings.heartbeat_s
+                    self.store.touch_worker(self.id, active.claim.job_id if active else None)
+                    if active is not None:
+                        c = active.claim
+                        self._apply(
+                            active, self.store.heartbeat(c.job_id, self.id, c.attempt, settings.lease_s)
+                        )
+                elif active is not None:
+                    c = active.claim
+                    self._apply(active, self.store.lease_state(c.job_id, self.id, c.attempt))
+                if active is not None:
+                    self._flush_progress(active, now)
+            except Exception:  # the database hiccupped: keep the solve going, the next tick retries
+                log.warning("worker %s: heartbeat failed", self.id, exc_info=True)
+
+    def _apply(self, active: _ActiveJob, state: LeaseState) -> None:
+        if self._active is not active:
+            return  # the job finished while we asked
+        if not state.held:
+            active.request_stop("lost")
+        elif state.cancel_requested:
+            active.request_stop("cancel")
+
+    def _flush_progress(self, active: _ActiveJob, now: float) -> None:
+        with active.lock:
+            latest, version = active.latest, active.latest_version
+        if latest is None or version == active.written_version:
+            return
+        if now - active.last_write < self.settings.progress_interval_s:
+            return
+        c = active.claim
+        if self.store.write_progress(c.job_id, self.id, c.attempt, progress_dict(latest)):
+            active.written_version = version
+            active.last_write = now
+        elif self._active is active:
+            active.request_stop("lost")
+
+
+def _final_progress(plan: Plan, latest: Progress | None) -> dict[str, Any]:
+    return {
+        "objective": plan.objective,
+        "bound": plan.bound,
+        "gap": plan.gap,
+        "elapsed_s": plan.solve_seconds,
+        "solutions": latest.solutions if latest is not None else (1 if plan.agents else 0),
+    }
+
+
+def _planner_solve(problem: Problem, options: Options, **kwargs: Any) -> Plan:
+    from planner.solve import solve
+
+    return solve(problem, options, **kwargs)
+
+
+# -- processes ---------------------------------------------------------------------------------------------
+
+
+def run_worker_process(settings: Settings | None = None) -> None:
+    """Run one worker loop in this process until SIGTERM or SIGINT (the unit the supervisor spawns)."""
+    settings = settings or Settings()
+    configure_logging(settings.log_level, f"worker-{os.getpid()}")
+    engine = make_engine(settings)
+    create_schema(engine)
+    parent = os.environ.get(PARENT_PID_ENV)
+    worker = Worker(
+        Store(engine, max_attempts=settings.max_attempts),
+        settings,
+        parent_pid=int(parent) if parent and parent.isdigit() else None,
+    )
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        log.info("worker %s got %s: finishing up", worker.id, signal.Signals(signum).name)
+        worker.request_stop()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    try:
+        worker.run()
+    finally:
+        engine.dispose()
+
+
+def run_workers(concurrency: int, settings: Settings | None = None) -> None:
+    """Run ``concurrency`` supervised worker processes against the configured database until SIGTERM/SIGINT.
+
+    This is ``catplan worker``: no API, only workers (typically against PostgreSQL via ``DATABASE_URL``).
+    """
+    from service.supervisor import Supervisor
+
+    settings = settings or Settings()
+    configure_logging(settings.log_level, "supervisor")
+    engine = make_engine(settings)
+    create_schema(engine)
+    engine.dispose()
+    supervisor = Supervisor(settings, concurrency)
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        log.info("supervisor got %s: stopping workers", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    supervisor.start()
+    try:
+        while not stop.wait(0.5):
+            supervisor.poll()
+    finally:
+        supervisor.stop(settings.shutdown_grace_s)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m service.worker [--concurrency N]``: one worker here, or N supervised worker processes."""
+    parser = argparse.ArgumentParser(prog="python -m service.worker", description=main.__doc__)
+    parser.add_argument("--concurrency", type=int, default=0, help="supervise N processes (default: be one)")
+    args = parser.parse_args(argv)
+    if args.concurrency > 0:
+        run_workers(args.concurrency)
+    else:
+        run_worker_process()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

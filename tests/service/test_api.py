@@ -1,0 +1,442 @@
+"""The REST API against a real server (uvicorn + 2 worker processes + a SQLite file), driven with httpx."""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Any
+
+import httpx
+import pytest
+
+from service.openapi import openapi_document
+from tests.service.conftest import (
+    Server,
+    case_study,
+    finished,
+    long_problem,
+    tiny_problem,
+    wait_for,
+)
+
+PROBLEM_TYPE = "https://catplan.dev/problems/"
+
+
+def assert_problem(response: httpx.Response, status: int, slug: str) -> dict[str, Any]:
+    assert response.status_code == status, response.text
+    assert response.headers["content-type"].startswith("application/problem+json"), response.headers
+    body: dict[str, Any] = response.json()
+    assert body["type"] == PROBLEM_TYPE + slug, body
+    assert body["status"] == status
+    assert body["title"] and body["detail"]
+    assert "Traceback" not in response.text
+    return body
+
+
+# -- the whole lifecycle -------------------------------------------------------------------------------------
+
+
+def test_case_study_lifecycle(shared_server: Server) -> None:
+    with shared_server.client() as client:
+        response = client.post("/v1/jobs", json=case_study(3))
+        assert response.status_code == 202, response.text
+        job = response.json()
+        assert response.headers["location"] == f"/v1/jobs/{job['id']}"
+        assert job["status"] in ("queued", "running")
+        assert job["links"]["plan"] == f"/v1/jobs/{job['id']}/plan"
+
+        done = wait_for(client, job["id"], finished)
+        assert done["status"] == "succeeded", done
+        assert done["attempts"] == 1
+        assert done["objective"] == 140 and done["plan_status"] == "optimal"
+        assert done["started_at"] >= done["created_at"] and done["finished_at"] >= done["started_at"]
+        assert done["progress"]["objective"] == 140
+
+        plan = client.get(f"/v1/jobs/{job['id']}/plan").json()
+        assert plan["objective"] == 140
+        assert [a["id"] for a in plan["agents"]] == ["aerial1", "ground1", "ground2"]
+        assert all(a["satisfied"] for a in plan["agents"])
+        assert all(len(a["trajectory"]) == plan["horizon"] + 1 for a in plan["agents"])
+
+        # The stored plan passes the reference evaluator, through the API's own /v1/evaluate.
+        body = {"problem": case_study(3), "trajectories": {a["id"]: a["trajectory"] for a in plan["agents"]}}
+        scored = client.post("/v1/evaluate", json=body)
+        assert scored.status_code == 200, scored.text
+        assert scored.json()["objective"] == 140
+
+        listed = client.get("/v1/jobs", params={"status": "succeeded"}).json()
+        assert job["id"] in [j["id"] for j in listed["items"]]
+
+    rows = shared_server.query(
+        "SELECT agent_id, satisfied, motion_cost, performance, nodes FROM trajectories WHERE job_id = ?"
+        " ORDER BY agent_index",
+        job["id"],
+    )
+    assert [r[0] for r in rows] == ["aerial1", "ground1", "ground2"]
+    by_agent = {a["id"]: a for a in plan["agents"]}
+    for agent_id, satisfied, motion, performance, nodes in rows:
+        assert bool(satisfied) and motion == by_agent[agent_id]["motion_cost"]
+        assert performance == by_agent[agent_id]["performance"]
+        assert json.loads(nodes) == by_agent[agent_id]["trajectory"]
+
+
+def test_wait_returns_the_finished_job(shared_server: Server) -> None:
+    with shared_server.client() as client:
+        response = client.post("/v1/jobs", params={"wait": 30}, json=tiny_problem(1))
+    assert response.status_code == 200, response.text
+    assert response.json()["status"] == "succeeded"
+    assert response.json()["objective"] == 11 - 2  # M = 11, two moves to the Goal
+
+
+def test_wait_is_capped_by_the_server(shared_server: Server) -> None:
+    """max_wait_s is 3 here: a long job with wait=1000 comes back unfinished (202) after about 3 s."""
+    with shared_server.client(timeout=60) as client:
+        started = time.monotonic()
+        response = client.post("/v1/jobs", params={"wait": 1000}, json=long_problem(30))
+        waited = time.monotonic() - started
+        assert response.status_code == 202, response.text
+        assert 2.9 <= waited < 6, waited
+        assert response.json()["status"] in ("queued", "running")
+        client.delete(f"/v1/jobs/{response.json()['id']}")
+        wait_for(client, response.json()["id"], finished)
+
+
+# -- idempotency ---------------------------------------------------------------------------------------------
+
+
+def test_idempotency_key(shared_server: Server) -> None:
+    with shared_server.client() as client:
+        key = {"Idempotency-Key": f"key-{time.time_ns()}"}
+        first = client.post("/v1/jobs", json=tiny_problem(2), headers=key)
+        assert first.status_code == 202
+        # The same body, even with keys in another order and other whitespace, is the same job.
+        same = json.dumps(dict(reversed(list(tiny_problem(2).items()))), indent=3)
+        again = client.post("/v1/jobs", content=same, headers={**key, "Content-Type": "application/json"})
+        assert again.status_code in (200, 202)
+        assert again.json()["id"] == first.json()["id"]
+        assert again.headers["idempotent-replayed"] == "true"
+
+        other = client.post("/v1/jobs", json=tiny_problem(3), headers=key)
+        body = assert_problem(other, 422, "idempotency-conflict")
+        assert body["job_id"] == first.json()["id"]
+
+        # Without the key the same body is a new job.
+        fresh = client.post("/v1/jobs", json=tiny_problem(2))
+        assert fresh.json()["id"] != first.json()["id"]
+    count = shared_server.query("SELECT count(*) FROM jobs WHERE idempotency_key = ?", key["Idempotency-Key"])
+    assert count == [(1,)]
+
+
+# -- cancel --------------------------------------------------------------------------------------------------
+
+
+def test_cancel_a_running_job_keeps_its_best_plan(shared_server: Server) -> None:
+    with shared_server.client() as client:
+        job = client.post("/v1/jobs", json=long_problem(60)).json()
+        running = wait_for(
+            client,
+            job["id"],
+            lambda j: j["status"] == "running" and (j["progress"] or {}).get("objective") is not None,
+            timeout=60,
+        )
+        assert_problem(client.get(f"/v1/jobs/{job['id']}/plan"), 409, "plan-not-available")
+
+        asked = time.monotonic()
+        response = client.delete(f"/v1/jobs/{job['id']}")
+        assert response.status_code == 202, response.text
+        assert response.json()["cancel_requested"] is True
+        done = wait_for(client, job["id"], finished, timeout=10)
+        took = time.monotonic() - asked
+        assert done["status"] == "cancelled"
+        assert took < 2.0, f"the running solve took {took:.2f} s to stop"
+
+        plan = client.get(f"/v1/jobs/{job['id']}/plan")
+        assert plan.status_code == 200, plan.text
+        assert plan.json()["status"] == "feasible"
+        assert plan.json()["objective"] >= running["progress"]["objective"]
+        assert plan.json()["objective"] == done["objective"]
+        # Cancelling again changes nothing.
+        again = client.delete(f"/v1/jobs/{job['id']}")
+        assert again.status_code == 200 and again.json()["status"] == "cancelled"
+
+
+def test_cancel_a_queued_job_at_once(server_factory: Any) -> None:
+    server = server_factory(workers=0)
+    with server.client() as client:
+        job = client.post("/v1/jobs", json=tiny_problem(4)).json()
+        response = client.delete(f"/v1/jobs/{job['id']}")
+        assert response.status_code == 200
+        assert response.json()["status"] == "cancelled"
+        assert client.get(f"/v1/jobs/{job['id']}").json()["status"] == "cancelled"
+        assert_problem(client.get(f"/v1/jobs/{job['id']}/plan"), 409, "plan-not-available")
+
+
+def test_cancel_a_finished_job_is_a_conflict(shared_server: Server) -> None:
+    with shared_server.client() as client:
+        job = client.post("/v1/jobs", params={"wait": 20}, json=tiny_problem(5)).json()
+        assert job["status"] == "succeeded"
+        body = assert_problem(client.delete(f"/v1/jobs/{job['id']}"), 409, "job-finished")
+        assert body["job_id"] == job["id"]
+        assert client.get(f"/v1/jobs/{job['id']}/plan").status_code == 200
+
+
+# -- server-sent events --------------------------------------------------------------------------------------
+
+
+def read_events(response: httpx.Response, limit: float = 30.0) -> tuple[list[dict[str, Any]], list[str]]:
+    """Parse an SSE stream into events (id, event, data) and the comment lines, until it ends."""
+    events: list[dict[str, Any]] = []
+    comments: list[str] = []
+    current: dict[str, Any] = {}
+    deadline = time.monotonic() + limit
+    for line in response.iter_lines():
+        if time.monotonic() > deadline:
+            raise AssertionError("event stream did not end")
+        if line.startswith(":"):
+            comments.append(line)
+        elif line == "":
+            if "event" in current:
+                events.append(current)
+            current = {}
+        else:
+            name, _, value = line.partition(": ")
+            current[name] = json.loads(value) if name == "data" else value
+    return events, comments
+
+
+def test_events_stream_and_resume(shared_server: Server) -> None:
+    with shared_server.client() as client:
+        job = client.post("/v1/jobs", json=long_problem(5)).json()
+        received = time.monotonic()
+        with client.stream("GET", f"/v1/jobs/{job['id']}/events") as response:
+            assert response.status_code == 200
+            assert response.headers["content-type"].startswith("text/event-stream")
+            events, comments = read_events(response)
+            wall = time.monotonic() - received
+
+        ids = [int(e["id"]) for e in events]
+        assert ids == list(range(1, len(ids) + 1))
+        kinds = [e["event"] for e in events]
+        assert kinds[0] == "status" and events[0]["data"]["status"] == "queued"
+        assert {"status": "running", "attempt": 1} in [e["data"] for e in events if e["event"] == "status"]
+        assert kinds[-1] == "end" and events[-1]["data"]["status"] == "succeeded"
+        assert kinds.count("end") == 1
+        progress = [e for e in events if e["event"] == "progress"]
+        assert progress, kinds
+        assert all(e["data"]["objective"] is not None for e in progress)
+        # Incumbents at most about once a second (progress_interval_s = 1).
+        assert len(progress) <= wall + 2
+        assert comments, "expected keep-alive comments (sse_keepalive_s = 0.5) during a 5 s solve"
+
+        # Resume after event 2: the stream goes on from event 3 and ends the same way.
+        headers = {"Last-Event-ID": "2"}
+        with client.stream("GET", f"/v1/jobs/{job['id']}/events", headers=headers) as response:
+            resumed, _ = read_events(response)
+        assert [int(e["id"]) for e in resumed] == ids[2:]
+        assert resumed == events[2:]
+
+        # Resuming after the end returns at once with nothing more.
+        headers = {"Last-Event-ID": str(ids[-1])}
+        with client.stream("GET", f"/v1/jobs/{job['id']}/events", headers=headers) as response:
+            after_end, _ = read_events(response, limit=5)
+        assert after_end == []
+
+
+def test_events_of_an_unknown_job_is_404(shared_server: Server) -> None:
+    with shared_server.client() as client:
+        assert_problem(client.get("/v1/jobs/nope/events"), 404, "job-not-found")
+
+
+# -- bad requests --------------------------------------------------------------------------------------------
+
+BAD_AGENT = {"id": "a", "capabilities": [], "start": "9,9", "task": "F[0,2] <Goal"}
+BAD_STEP = {"a": ["0,0", "0,2", "0,2"]}
+VALIDATION = (422, "validation-error")
+
+
+def raw(body: bytes | Any, media_type: str = "application/json") -> dict[str, Any]:
+    return {"content": body, "headers": {"content-type": media_type}}
+
+
+def chunked(total: int) -> Any:
+    """A JSON body of about ``total`` bytes sent in chunks, without a Content-Length."""
+    half = b"1," * (total // 4)
+    return iter([b"[" + half, half + b"1]"])
+
+
+BAD_REQUESTS: list[tuple[str, str, str, dict[str, Any], tuple[int, str]]] = [
+    # (id, method, path, httpx request arguments, (expected status, problem type))
+    ("malformed-json", "POST", "/v1/jobs", raw(b'{"agents": ['), (400, "malformed-json")),
+    ("not-an-object", "POST", "/v1/jobs", {"json": [1, 2, 3]}, VALIDATION),
+    ("missing-fields", "POST", "/v1/jobs", {"json": {"agents": []}}, VALIDATION),
+    ("unknown-field", "POST", "/v1/jobs", {"json": {**tiny_problem(), "colour": "red"}}, VALIDATION),
+    ("semantic", "POST", "/v1/jobs", {"json": {**tiny_problem(), "agents": [BAD_AGENT]}}, VALIDATION),
+    ("M-too-small", "POST", "/v1/jobs", {"json": case_study(3, M=5)}, VALIDATION),
+    ("wrong-media-type", "POST", "/v1/jobs", raw(b"x", "text/plain"), (415, "unsupported-media-type")),
+    ("form-media-type", "POST", "/v1/validate", {"data": {"a": "b"}}, (415, "unsupported-media-type")),
+    ("too-large", "POST", "/v1/jobs", {"json": {"pad": "x" * 70_000}}, (413, "payload-too-large")),
+    ("too-large-chunked", "POST", "/v1/validate", raw(chunked(80_000)), (413, "payload-too-large")),
+    ("unknown-job", "GET", "/v1/jobs/00000000-0000-0000-0000-000000000000", {}, (404, "job-not-found")),
+    ("unknown-job-plan", "GET", "/v1/jobs/nope/plan", {}, (404, "job-not-found")),
+    ("unknown-job-cancel", "DELETE", "/v1/jobs/nope", {}, (404, "job-not-found")),
+    ("unknown-route", "GET", "/v1/nothing", {}, (404, "not-found")),
+    ("method", "PUT", "/v1/jobs", {"json": {}}, (405, "method-not-allowed")),
+    ("bad-status-filter", "GET", "/v1/jobs?status=done", {}, VALIDATION),
+    ("bad-limit", "GET", "/v1/jobs?limit=0", {}, VALIDATION),
+    ("bad-cursor", "GET", "/v1/jobs?cursor=not-a-cursor", {}, VALIDATION),
+    ("negative-wait", "POST", "/v1/jobs?wait=-1", {"json": tiny_problem()}, VALIDATION),
+    ("bad-last-event-id", "GET", "/v1/jobs/x/events", {"headers": {"Last-Event-ID": "abc"}}, VALIDATION),
+    (
+        "evaluate-bad-problem",
+        "POST",
+        "/v1/evaluate",
+        {"json": {"problem": {**tiny_problem(), "agents": [BAD_AGENT]}, "trajectories": {}}},
+        VALIDATION,
+    ),
+    (
+        "evaluate-bad-step",
+        "POST",
+        "/v1/evaluate",
+        {"json": {"problem": tiny_problem(), "trajectories": BAD_STEP}},
+        (422, "trajectory-error"),
+    ),
+    ("validate-malformed", "POST", "/v1/validate", raw(b"{"), (400, "malformed-json")),
+]
+
+
+@pytest.mark.parametrize(
+    ("method", "path", "kwargs", "expected"),
+    [case[1:] for case in BAD_REQUESTS],
+    ids=[case[0] for case in BAD_REQUESTS],
+)
+def test_bad_requests(
+    shared_server: Server, method: str, path: str, kwargs: dict[str, Any], expected: tuple[int, str]
+) -> None:
+    status, slug = expected
+    with shared_server.client() as client:
+        response = client.request(method, path, **kwargs)
+    body = assert_problem(response, status, slug)
+    assert body["instance"] == path.split("?")[0]
+    if status == 422 and slug in ("validation-error", "trajectory-error"):
+        assert body["errors"], body
+        assert all(e["path"] and e["message"] for e in body["errors"])
+    if status == 405:
+        assert "POST" in response.headers["allow"]
+
+
+def test_validation_errors_name_fields_and_formula_positions(shared_server: Server) -> None:
+    with shared_server.client() as client:
+        response = client.post("/v1/jobs", json={**tiny_problem(), "agents": [BAD_AGENT]})
+    errors = {e["path"]: e for e in assert_problem(response, 422, "validation-error")["errors"]}
+    assert "unknown node '9,9'" in errors["agents[0].start"]["message"]
+    assert errors["agents[0].task"]["position"] == len("F[0,2] <Goal")
+    assert "^" in errors["agents[0].task"]["snippet"]
+
+
+def test_evaluate_error_paths_point_into_the_request(shared_server: Server) -> None:
+    with shared_server.client() as client:
+        body = {"problem": tiny_problem(), "trajectories": BAD_STEP}
+        errors = assert_problem(client.post("/v1/evaluate", json=body), 422, "trajectory-error")["errors"]
+        assert errors[0]["path"] == "trajectories.a[1]"
+        body = {"problem": {**tiny_problem(), "agents": [BAD_AGENT]}, "trajectories": {}}
+        errors = assert_problem(client.post("/v1/evaluate", json=body), 422, "validation-error")["errors"]
+        assert "problem.agents[0].start" in [e["path"] for e in errors]
+
+
+def test_unauthenticated_requests_are_refused(shared_server: Server) -> None:
+    with shared_server.client(auth=False) as client:
+        for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": "Basic czNjcmV0LXRva2Vu"}):
+            response = client.post("/v1/jobs", json=tiny_problem(), headers=headers)
+            assert_problem(response, 401, "unauthorized")
+            assert response.headers["www-authenticate"].startswith("Bearer")
+        # A too-large body without credentials is refused as unauthenticated, without being read.
+        assert_problem(client.post("/v1/jobs", content=b"x" * 100_000), 401, "unauthorized")
+        # Operations endpoints stay open for probes and scrapers.
+        assert client.get("/healthz").status_code == 200
+        assert client.get("/readyz").status_code == 200
+        assert client.get("/metrics").status_code == 200
+    count = shared_server.query("SELECT count(*) FROM jobs")[0][0]
+    with shared_server.client(auth=False) as client:
+        client.post("/v1/jobs", json=tiny_problem(), headers={"Authorization": "Bearer s3cret-tokeX"})
+    assert shared_server.query("SELECT count(*) FROM jobs")[0][0] == count
+
+
+# -- validate, operations, documents -------------------------------------------------------------------------
+
+
+def test_validate(shared_server: Server) -> None:
+    with shared_server.client() as client:
+        good = client.post("/v1/validate", json=case_study(3)).json()
+        assert good == {"valid": True, "errors": [], "warnings": [], "horizon": 10}
+        bad = client.post("/v1/validate", json={**tiny_problem(), "agents": [BAD_AGENT]})
+        assert bad.status_code == 200
+        assert bad.json()["valid"] is False
+        assert {e["path"] for e in bad.json()["errors"]} == {"agents[0].start", "agents[0].task"}
+        warned = tiny_problem()
+        warned["agents"][0]["task"] = "F[0,2] <Nowhere>"
+        result = client.post("/v1/validate", json=warned).json()
+        assert result["valid"] is True
+        assert result["warnings"] and "Nowhere" in result["warnings"][0]["message"]
+        assert client.post("/v1/validate", json=[1]).json()["valid"] is False
+    assert shared_server.query("SELECT count(*) FROM jobs WHERE request LIKE '%Nowhere%'") == [(0,)]
+
+
+def test_health_readiness_metrics(shared_server: Server) -> None:
+    with shared_server.client() as client:
+        assert client.get("/healthz").json() == {"status": "ok"}
+        ready = client.get("/readyz").json()
+        assert ready["status"] == "ready" and ready["database"] is True and ready["workers"] == 2
+        client.post("/v1/jobs", params={"wait": 20}, json=tiny_problem(6))
+        text = client.get("/metrics").text
+    lines = text.splitlines()
+    succeeded = next(line for line in lines if line.startswith('catplan_jobs{status="succeeded"}'))
+    assert int(succeeded.split()[-1]) >= 1
+    assert any(line.startswith("catplan_queue_depth ") for line in lines)
+    assert "catplan_workers_alive 2" in lines
+    count = next(line for line in lines if line.startswith("catplan_solve_seconds_count"))
+    inf = next(line for line in lines if line.startswith('catplan_solve_seconds_bucket{le="+Inf"}'))
+    assert int(count.split()[-1]) == int(inf.split()[-1]) >= 1
+    assert any(
+        line.startswith('catplan_http_requests_total{method="POST",route="/v1/jobs",status="200"}')
+        for line in lines
+    )
+
+
+def test_served_openapi_equals_the_printed_document(shared_server: Server) -> None:
+    with shared_server.client() as client:
+        served = client.get("/openapi.json").json()
+    assert served == openapi_document()
+
+
+def test_request_ids(shared_server: Server) -> None:
+    with shared_server.client() as client:
+        given = client.get("/v1/jobs/nope", headers={"X-Request-ID": "abc-123"})
+        assert given.headers["x-request-id"] == "abc-123"
+        assert given.json()["request_id"] == "abc-123"
+        made = client.get("/healthz", headers={"X-Request-ID": "bad id with spaces"})
+        assert (
+            made.headers["x-request-id"] != "bad id with spaces" and len(made.headers["x-request-id"]) == 32
+        )
+
+
+def test_list_jobs_pages_newest_first(shared_server: Server) -> None:
+    with shared_server.client() as client:
+        for tag in range(100, 105):
+            client.post("/v1/jobs", json=tiny_problem(tag))
+        seen: list[str] = []
+        created: list[str] = []
+        cursor = None
+        while True:
+            params: dict[str, Any] = {"limit": 3}
+            if cursor:
+                params["cursor"] = cursor
+            page = client.get("/v1/jobs", params=params).json()
+            assert len(page["items"]) <= 3
+            seen += [j["id"] for j in page["items"]]
+            created += [j["created_at"] for j in page["items"]]
+            cursor = page["next_cursor"]
+            if cursor is None:
+                break
+    total = shared_server.query("SELECT count(*) FROM jobs")[0][0]
+    assert len(seen) == len(set(seen)) == total
+    assert created == sorted(created, reverse=True)

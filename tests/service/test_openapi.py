@@ -1,0 +1,97 @@
+"""The OpenAPI document: operation ids, problem+json errors, the case study as the example, descriptions."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import pytest
+
+from service.openapi import openapi_document
+from tests.conftest import EXAMPLES, fixture
+
+OPERATIONS = {
+    ("post", "/v1/jobs"): "create_job",
+    ("get", "/v1/jobs"): "list_jobs",
+    ("get", "/v1/jobs/{job_id}"): "get_job",
+    ("delete", "/v1/jobs/{job_id}"): "cancel_job",
+    ("get", "/v1/jobs/{job_id}/plan"): "get_plan",
+    ("get", "/v1/jobs/{job_id}/events"): "job_events",
+    ("post", "/v1/validate"): "validate_problem",
+    ("post", "/v1/evaluate"): "evaluate_plan",
+    ("get", "/healthz"): "health",
+    ("get", "/readyz"): "readiness",
+    ("get", "/metrics"): "metrics",
+}
+
+SERVICE_SCHEMAS = (
+    "JobOut",
+    "JobPage",
+    "JobLinks",
+    "ProgressOut",
+    "IssueOut",
+    "ValidationResult",
+    "EvaluateRequest",
+    "EvaluationOut",
+    "ProblemDetails",
+    "Health",
+    "Readiness",
+)
+
+
+@pytest.fixture(scope="module")
+def document() -> dict[str, Any]:
+    return openapi_document()
+
+
+def test_operation_ids(document: dict[str, Any]) -> None:
+    found = {
+        (method, path): op["operationId"]
+        for path, ops in document["paths"].items()
+        for method, op in ops.items()
+    }
+    assert found == OPERATIONS
+
+
+def test_errors_are_problem_json(document: dict[str, Any]) -> None:
+    for path, ops in document["paths"].items():
+        for method, op in ops.items():
+            for code, response in op["responses"].items():
+                if code[0] in "45":
+                    assert list(response["content"]) == ["application/problem+json"], (method, path, code)
+                    schema = response["content"]["application/problem+json"]["schema"]
+                    assert schema == {"$ref": "#/components/schemas/ProblemDetails"}
+    assert "HTTPValidationError" not in document["components"]["schemas"]
+    create = document["paths"]["/v1/jobs"]["post"]["responses"]
+    assert {"202", "400", "401", "413", "415", "422", "429", "500"} <= set(create)
+
+
+def test_the_case_study_is_the_request_example(document: dict[str, Any]) -> None:
+    body = document["paths"]["/v1/jobs"]["post"]["requestBody"]["content"]["application/json"]
+    assert body["schema"]["$ref"] == "#/components/schemas/ProblemSpec"
+    example = body["examples"]["case_study"]["value"]
+    assert example == fixture("case_study_3_agents_cat.json")
+    assert example == json.loads((EXAMPLES / "case_study_3_agents.json").read_text())
+    validate = document["paths"]["/v1/validate"]["post"]["requestBody"]["content"]["application/json"]
+    assert validate["schema"] == {"$ref": "#/components/schemas/ProblemSpec"}
+
+
+def test_bearer_scheme_is_declared_on_v1_only(document: dict[str, Any]) -> None:
+    assert document["components"]["securitySchemes"]["HTTPBearer"]["scheme"] == "bearer"
+    for path, ops in document["paths"].items():
+        for op in ops.values():
+            assert ("security" in op) == path.startswith("/v1"), path
+
+
+@pytest.mark.parametrize("name", SERVICE_SCHEMAS)
+def test_service_schemas_describe_every_field(document: dict[str, Any], name: str) -> None:
+    schema = document["components"]["schemas"][name]
+    assert schema.get("description"), name
+    for field, prop in schema["properties"].items():
+        assert prop.get("description"), f"{name}.{field} has no description"
+
+
+def test_every_operation_is_documented(document: dict[str, Any]) -> None:
+    for path, ops in document["paths"].items():
+        for method, op in ops.items():
+            assert op.get("summary") and op.get("description"), (method, path)

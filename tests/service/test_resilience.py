@@ -1,0 +1,221 @@
+"""What the queue guarantees under failure, against real processes: a worker killed with SIGKILL mid-solve,
+the API stopped and restarted (gracefully and with SIGKILL) with jobs queued and running, and 200 concurrent
+submissions. Every accepted job must finish exactly once, with a plan that passes the reference evaluator.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import httpx
+
+from tests.conftest import EXPECTED, ROOT
+from tests.service.conftest import (
+    FAST_ENV,
+    Server,
+    alive,
+    case_study,
+    children_of,
+    finished,
+    tiny_problem,
+    wait_for,
+)
+
+
+def lease_owner_pid(server: Server, job_id: str) -> int:
+    (owner,) = server.query("SELECT lease_owner FROM jobs WHERE id = ?", job_id)[0]
+    assert owner, f"job {job_id} has no lease owner"
+    return int(owner.split(":")[1])  # worker ids are host:pid:random
+
+
+def assert_finished_once(server: Server, job_id: str) -> None:
+    ends = server.query("SELECT count(*) FROM job_events WHERE job_id = ? AND type = 'end'", job_id)
+    assert ends == [(1,)], f"job {job_id} has {ends[0][0]} end events"
+    (agents,) = server.query(
+        "SELECT count(*), count(DISTINCT agent_id) FROM trajectories WHERE job_id = ?", job_id
+    )
+    assert agents[0] == agents[1], f"job {job_id} has duplicate trajectory rows"
+
+
+def assert_plan_passes_the_evaluator(
+    client: httpx.Client, job_id: str, problem: dict[str, Any]
+) -> dict[str, Any]:
+    plan: dict[str, Any] = client.get(f"/v1/jobs/{job_id}/plan").json()
+    body = {"problem": problem, "trajectories": {a["id"]: a["trajectory"] for a in plan["agents"]}}
+    scored = client.post("/v1/evaluate", json=body)
+    assert scored.status_code == 200, scored.text
+    assert scored.json()["objective"] == plan["objective"]
+    assert [a["satisfied"] for a in scored.json()["agents"]] == [a["satisfied"] for a in plan["agents"]]
+    return plan
+
+
+def test_kill_9_of_a_worker_mid_solve(server_factory: Callable[..., Server]) -> None:
+    """One worker: the supervisor restarts it, and the new one reclaims the job once the lease expires."""
+    server = server_factory(workers=1)
+    # Each attempt runs at most 4 s (the time limit), however fast or loaded the machine is.
+    problem = case_study(5, time_limit_s=4)
+    with server.client() as client:
+        job = client.post("/v1/jobs", json=problem).json()
+        wait_for(client, job["id"], lambda j: j["status"] == "running", timeout=30)
+        time.sleep(0.3)
+        victim = lease_owner_pid(server, job["id"])
+        assert victim in server.worker_pids()
+        os.kill(victim, signal.SIGKILL)
+        killed_at = time.monotonic()
+
+        during = client.get(f"/v1/jobs/{job['id']}").json()
+        assert during["status"] == "running" and during["attempts"] == 1, (
+            f"the job was no longer running when its worker was killed: {during}"
+        )
+        done = wait_for(client, job["id"], finished, timeout=90)
+        assert done["status"] == "succeeded", done
+        assert done["attempts"] == 2
+        optimum = EXPECTED["case_study_5_agents_cat.json"]["objective"]
+        assert done["objective"] <= optimum
+        assert done["plan_status"] != "optimal" or done["objective"] == optimum
+        assert time.monotonic() - killed_at > 1.5  # not before the 2 s lease expired
+        plan = assert_plan_passes_the_evaluator(client, job["id"], problem)
+        assert len(plan["agents"]) == 5
+
+    assert not alive(victim)
+    replacement = server.worker_pids()
+    assert len(replacement) == 1 and replacement[0] != victim
+    assert_finished_once(server, job["id"])
+    statuses = server.query("SELECT data FROM job_events WHERE job_id = ? AND type = 'status'", job["id"])
+    assert sum('"reclaimed":true' in data for (data,) in statuses) == 1
+
+    # SIGTERM instead: the worker stops the solve and gives the job back at once (no lease to wait out),
+    # then exits; the supervisor starts a new one, which solves the job as its first attempt.
+    with server.client() as client:
+        job = client.post("/v1/jobs", json=problem).json()
+        wait_for(client, job["id"], lambda j: j["status"] == "running", timeout=30)
+        worker = lease_owner_pid(server, job["id"])
+        os.kill(worker, signal.SIGTERM)
+        released = wait_for(client, job["id"], lambda j: j["status"] != "running", timeout=5)
+        assert released["status"] == "queued" and released["attempts"] == 0, released
+        done = wait_for(client, job["id"], finished, timeout=90)
+        assert done["status"] == "succeeded" and done["attempts"] == 1, done
+    assert not alive(worker)
+    assert_finished_once(server, job["id"])
+
+
+def test_restarts_keep_every_job(server_factory: Callable[..., Server]) -> None:
+    """Queued jobs survive a graceful restart; a running one survives the API being killed with SIGKILL."""
+    # 1. The API alone, a queue of five: the sixth submission is refused with 429.
+    first = server_factory(workers=0, env={"CATPLAN_QUEUE_MAX": "5", "CATPLAN_RETRY_AFTER_S": "7"})
+    problems = [tiny_problem(tag) for tag in range(5)]
+    with first.client() as client:
+        ids = [client.post("/v1/jobs", json=p).json()["id"] for p in problems]
+        refused = client.post("/v1/jobs", json=tiny_problem(99))
+        assert refused.status_code == 429 and refused.headers["retry-after"] == "7"
+        assert refused.json()["type"] == "https://catplan.dev/problems/queue-full"
+        not_ready = client.get("/readyz")
+        assert not_ready.status_code == 503 and not_ready.json()["type"].endswith("/not-ready")
+    assert first.stop() == 0
+
+    # 2. Restarted with one worker: a long job first, so it is running when the API is killed.
+    long = case_study(5, time_limit_s=4)
+    second = server_factory(workers=1, data_dir=first.data_dir)
+    with second.client() as client:
+        for job_id in ids:
+            assert wait_for(client, job_id, finished, timeout=60)["status"] == "succeeded"
+        long_id = client.post("/v1/jobs", json=long).json()["id"]
+        wait_for(client, long_id, lambda j: j["status"] == "running", timeout=30)
+    orphans = second.worker_pids()
+    second.process.send_signal(signal.SIGKILL)
+    second.process.wait()
+    deadline = time.monotonic() + 10
+    while any(alive(pid) for pid in orphans) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(alive(pid) for pid in orphans), "workers outlived their killed server"
+    (status,) = second.query("SELECT status FROM jobs WHERE id = ?", long_id)[0]
+    assert status == "queued"  # the orphaned worker gave the job back before exiting
+
+    # 3. Started again: the long job is solved, once.
+    third = server_factory(workers=1, data_dir=first.data_dir)
+    with third.client() as client:
+        done = wait_for(client, long_id, finished, timeout=60)
+        assert done["status"] == "succeeded", done
+        assert_plan_passes_the_evaluator(client, long_id, long)
+        for job_id, problem in zip(ids, problems, strict=True):
+            assert_plan_passes_the_evaluator(client, job_id, problem)
+    for job_id in [*ids, long_id]:
+        assert_finished_once(third, job_id)
+
+
+def test_200_concurrent_submissions(server_factory: Callable[..., Server]) -> None:
+    server = server_factory(workers=2)
+    count = 200
+
+    pool_limits = httpx.Limits(max_connections=32, max_keepalive_connections=32)
+    shared = httpx.Client(base_url=server.url, timeout=60, limits=pool_limits)
+
+    def submit(tag: int) -> tuple[int, str]:
+        response = shared.post("/v1/jobs", json=tiny_problem(tag), headers={"Idempotency-Key": f"k{tag}"})
+        assert response.status_code == 202, response.text
+        return tag, response.json()["id"]
+
+    started = time.monotonic()
+    with shared, ThreadPoolExecutor(max_workers=32) as pool:
+        submitted = dict(pool.map(submit, range(count)))
+    submit_s = time.monotonic() - started
+    assert len(set(submitted.values())) == count
+
+    with server.client() as client:
+        deadline = time.monotonic() + 120
+        while True:
+            pending = client.get("/v1/jobs", params={"status": ["queued", "running"], "limit": 1}).json()
+            if not pending["items"]:
+                break
+            assert time.monotonic() < deadline, "jobs still pending after 120 s"
+            time.sleep(0.2)
+        total_s = time.monotonic() - started
+        for tag in (0, count // 2, count - 1):
+            job = client.get(f"/v1/jobs/{submitted[tag]}").json()
+            assert job["objective"] == 10 + tag - 2  # M = 10 + tag, two moves: each job solved its own body
+
+    rows = server.query("SELECT id, status, attempts FROM jobs")
+    assert sorted(r[0] for r in rows) == sorted(submitted.values())
+    assert {(r[1], r[2]) for r in rows} == {("succeeded", 1)}
+    ends = server.query("SELECT job_id, count(*) FROM job_events WHERE type = 'end' GROUP BY job_id")
+    assert len(ends) == count and {n for _, n in ends} == {1}
+    assert server.query("SELECT count(*) FROM trajectories") == [(count,)]
+    print(f"200 submissions in {submit_s:.2f} s; all solved after {total_s:.2f} s")
+
+
+def test_workers_only_process(server_factory: Callable[..., Server]) -> None:
+    """``catplan worker``: run_workers(2) beside an API that has none, sharing only the database."""
+    api = server_factory(workers=0)
+    with api.client() as client:
+        ids = [client.post("/v1/jobs", json=tiny_problem(tag)).json()["id"] for tag in range(6)]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CATPLAN_") and k != "DATABASE_URL"}
+    env.update(FAST_ENV)
+    env["DATABASE_URL"] = f"sqlite:///{api.db_path}"
+    code = "from service.worker import run_workers; run_workers(2)"
+    log_path = api.data_dir / "workers.log"
+    with log_path.open("wb") as log:
+        workers = subprocess.Popen(
+            [sys.executable, "-c", code], cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT
+        )
+    try:
+        with api.client() as client:
+            for job_id in ids:
+                assert wait_for(client, job_id, finished, timeout=60)["status"] == "succeeded"
+            assert client.get("/readyz").json()["workers"] == 2
+        children = children_of(workers.pid)
+        assert len(children) == 2
+        workers.send_signal(signal.SIGTERM)
+        assert workers.wait(timeout=15) == 0, log_path.read_text()
+        assert not any(alive(pid) for pid in children)
+    finally:
+        if workers.poll() is None:
+            workers.kill()
+            workers.wait()
+    assert api.query("SELECT count(*) FROM workers") == [(0,)]  # both deregistered on the way out

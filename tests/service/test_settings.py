@@ -1,0 +1,75 @@
+"""Settings read from the environment, and handed to worker processes unchanged."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from service.settings import Settings
+
+
+@pytest.fixture(autouse=True)
+def clean_env(monkeypatch: pytest.MonkeyPatch) -> None:
+    for name in list(os.environ):
+        if name.startswith("CATPLAN_") or name == "DATABASE_URL":
+            monkeypatch.delenv(name)
+
+
+def test_defaults(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    settings = Settings()
+    assert settings.effective_database_url == f"sqlite:///{tmp_path}/data/catplan.db"
+    assert settings.auth_token is None and settings.cors_origins == []
+    assert settings.max_time_limit_s >= settings.default_time_limit_s
+    assert settings.heartbeat_s < settings.lease_s
+
+
+def test_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("CATPLAN_LEASE_S", "7.5")
+    monkeypatch.setenv("CATPLAN_CORS_ORIGINS", "https://a.example, https://b.example")
+    monkeypatch.setenv("DATABASE_URL", "postgresql://u:p@db/catplan")
+    settings = Settings()
+    assert settings.lease_s == 7.5
+    assert settings.cors_origins == ["https://a.example", "https://b.example"]
+    assert settings.effective_database_url == "postgresql+psycopg://u:p@db/catplan"
+    monkeypatch.setenv("CATPLAN_CORS_ORIGINS", '["https://c.example"]')
+    assert Settings().cors_origins == ["https://c.example"]
+
+
+def test_catplan_database_url_wins_over_the_plain_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("DATABASE_URL", "postgresql://plain/db")
+    monkeypatch.setenv("CATPLAN_DATABASE_URL", "sqlite:////tmp/x.db")
+    assert Settings().effective_database_url == "sqlite:////tmp/x.db"
+
+
+def test_invalid_values_are_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("CATPLAN_MAX_ATTEMPTS", "0")
+    with pytest.raises(ValueError, match="max_attempts"):
+        Settings()
+
+
+def test_to_env_round_trips(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    original = Settings(
+        data_dir=tmp_path,
+        lease_s=3,
+        cors_origins=["https://a.example"],
+        max_solver_threads=2,
+        ready_requires_workers=False,
+        auth_token="secret",
+    )
+    env = original.to_env()
+    assert "CATPLAN_AUTH_TOKEN" not in env  # workers need no secret
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    copy = Settings()
+    assert copy.model_dump(exclude={"auth_token", "database_url"}) == original.model_dump(
+        exclude={"auth_token", "database_url"}
+    )
+    assert copy.effective_database_url == original.effective_database_url
+
+
+def test_limits_reach_the_planner() -> None:
+    limits = Settings(max_agents=3, max_nodes=50).limits
+    assert limits.max_agents == 3 and limits.max_nodes == 50

@@ -1,0 +1,339 @@
+"""The job store, in-process on a temporary SQLite file: idempotency, claims, leases, fencing, paging."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from datetime import datetime, timedelta
+from pathlib import Path
+
+import pytest
+
+from planner.plan import AgentPlan, Plan
+from service.db import create_schema, make_engine
+from service.settings import Settings
+from service.store import (
+    IdempotencyConflict,
+    InvalidCursor,
+    JobNotFound,
+    NewJob,
+    PlanNotAvailable,
+    QueueFull,
+    Store,
+)
+from service.tables import utcnow
+
+
+class Clock:
+    """A clock the test moves by hand, so leases expire without waiting."""
+
+    def __init__(self) -> None:
+        self.now = utcnow()
+
+    def __call__(self) -> datetime:
+        return self.now
+
+    def advance(self, seconds: float) -> None:
+        self.now += timedelta(seconds=seconds)
+
+
+@pytest.fixture
+def clock() -> Clock:
+    return Clock()
+
+
+@pytest.fixture
+def make_store(tmp_path: Path, clock: Clock) -> Callable[..., Store]:
+    settings = Settings(data_dir=tmp_path)
+    engine = make_engine(settings)
+    create_schema(engine)
+
+    def make(max_attempts: int = 3) -> Store:
+        return Store(engine, max_attempts=max_attempts, clock=clock)
+
+    return make
+
+
+@pytest.fixture
+def store(make_store: Callable[..., Store]) -> Store:
+    return make_store()
+
+
+def new_job(tag: str = "a") -> NewJob:
+    return NewJob(
+        request=f'{{"tag":"{tag}"}}',
+        request_hash=f"hash-{tag}",
+        options="{}",
+        time_limit_s=5,
+        encoding="cpsat",
+    )
+
+
+def plan(objective: int = 9, status: str = "optimal", agents: int = 1) -> Plan:
+    members = [
+        AgentPlan(
+            id=f"a{i}", satisfied=True, rho=1, motion_cost=1, performance=objective, trajectory=["0,0", "0,1"]
+        )
+        for i in range(agents)
+    ]
+    return Plan(
+        status=status,
+        objective=objective if agents else None,
+        bound=float(objective),
+        gap=0.0,
+        horizon=1,
+        encoding="cpsat",
+        solve_seconds=0.3,
+        agents=members,
+    )
+
+
+def test_create_and_get(store: Store) -> None:
+    job, created = store.create(new_job())
+    assert created and job.status == "queued" and job.attempts == 0
+    assert store.get(job.id).request == '{"tag":"a"}'
+    with pytest.raises(JobNotFound):
+        store.get("missing")
+    assert [e.type for e in store.events_after(job.id)] == ["status"]
+
+
+def test_idempotency(store: Store) -> None:
+    first, created = store.create(new_job("a"), idempotency_key="k")
+    again, created_again = store.create(new_job("a"), idempotency_key="k")
+    assert created and not created_again and again.id == first.id
+    with pytest.raises(IdempotencyConflict) as info:
+        store.create(new_job("b"), idempotency_key="k")
+    assert info.value.job_id == first.id
+    other, created_other = store.create(new_job("a"), idempotency_key="k2")
+    assert created_other and other.id != first.id
+    assert store.counts()["queued"] == 2
+
+
+def test_queue_full(store: Store) -> None:
+    for tag in "ab":
+        store.create(new_job(tag), queue_max=2)
+    with pytest.raises(QueueFull):
+        store.create(new_job("c"), queue_max=2)
+    claim = store.claim_next("w", 10)
+    assert claim is not None
+    store.create(new_job("c"), queue_max=2)  # a running job does not count against the queue
+
+
+def test_claims_are_fifo_and_exclusive(store: Store, clock: Clock) -> None:
+    ids = []
+    for tag in "abc":
+        ids.append(store.create(new_job(tag))[0].id)
+        clock.advance(0.001)
+    claims = [store.claim_next(f"w{i}", 10) for i in range(4)]
+    assert [c.job_id for c in claims if c] == ids
+    assert claims[3] is None
+    job = store.get(ids[0])
+    assert job.status == "running" and job.attempts == 1 and job.lease_owner == "w0"
+    assert job.started_at is not None
+
+
+def test_fencing_after_reclaim(store: Store, clock: Clock) -> None:
+    job_id = store.create(new_job())[0].id
+    first = store.claim_next("w1", 5)
+    assert first is not None and first.attempt == 1
+    assert store.heartbeat(job_id, "w1", 1, 5).held
+    assert store.claim_next("w2", 5) is None  # the lease is still live
+
+    clock.advance(6)  # w1 stopped heartbeating: its lease expired
+    second = store.claim_next("w2", 5)
+    assert second is not None and second.job_id == job_id and second.attempt == 2
+
+    # Every write of the old claim is refused...
+    assert not store.heartbeat(job_id, "w1", 1, 5).held
+    assert not store.write_progress(job_id, "w1", 1, {"objective": 1})
+    assert store.finish(job_id, "w1", 1, plan(5)) is None
+    assert not store.fail(job_id, "w1", 1, "boom")
+    assert not store.release(job_id, "w1", 1)
+    # ...and so is a forged one with the right attempt but the wrong owner.
+    assert store.finish(job_id, "w1", 2, plan(5)) is None
+    assert store.get(job_id).status == "running"
+
+    assert store.finish(job_id, "w2", 2, plan(9)) == "succeeded"
+    assert store.finish(job_id, "w2", 2, plan(9)) is None  # never finished twice
+    done = store.get(job_id)
+    assert done.status == "succeeded" and done.objective == 9 and done.attempts == 2
+    assert len(store.trajectories(job_id)) == 1
+    events = store.events_after(job_id)
+    assert [e.type for e in events].count("end") == 1
+    assert '"reclaimed":true' in events[2].data
+
+
+def test_attempts_are_capped(make_store: Callable[..., Store], clock: Clock) -> None:
+    store = make_store(max_attempts=2)
+    job_id = store.create(new_job())[0].id
+    for attempt in (1, 2):
+        claim = store.claim_next(f"w{attempt}", 5)
+        assert claim is not None and claim.attempt == attempt
+        clock.advance(6)
+    assert store.claim_next("w3", 5) is None
+    job = store.get(job_id)
+    assert job.status == "failed"
+    assert job.error is not None and "2 attempts" in job.error and "max_attempts = 2" in job.error
+    with pytest.raises(PlanNotAvailable):
+        store.plan_json(job_id)
+
+
+def test_heartbeat_extends_the_lease(store: Store, clock: Clock) -> None:
+    job_id = store.create(new_job())[0].id
+    store.claim_next("w1", 5)
+    for _ in range(3):
+        clock.advance(4)
+        assert store.heartbeat(job_id, "w1", 1, 5).held
+    assert store.claim_next("w2", 5) is None
+    assert store.lease_state(job_id, "w1", 1).held
+    assert not store.lease_state(job_id, "w2", 1).held
+
+
+def test_cancel_queued_and_running(store: Store, clock: Clock) -> None:
+    running = store.create(new_job("r"))[0].id
+    clock.advance(0.001)
+    queued = store.create(new_job("q"))[0].id
+    assert store.claim_next("w", 5) is not None  # FIFO: claims `running`, the older one
+
+    cancelled = store.cancel(queued)
+    assert cancelled.status == "cancelled" and cancelled.finished_at is not None
+    assert store.claim_next("w2", 5) is None  # a cancelled job is never claimed
+
+    asked = store.cancel(running)
+    assert asked.status == "running" and asked.cancel_requested
+    state = store.heartbeat(running, "w", 1, 5)
+    assert state.held and state.cancel_requested
+    assert store.finish(running, "w", 1, plan(7, status="feasible")) == "cancelled"
+    job = store.get(running)
+    assert job.status == "cancelled" and job.objective == 7
+    assert '"objective":7' in store.plan_json(running)  # the incumbent stays readable
+    with pytest.raises(JobNotFound):
+        store.cancel("missing")
+
+
+def test_cancelled_without_incumbent_has_no_plan(store: Store) -> None:
+    job_id = store.create(new_job())[0].id
+    store.claim_next("w", 5)
+    store.cancel(job_id)
+    assert store.finish(job_id, "w", 1, plan(status="unknown", agents=0)) == "cancelled"
+    with pytest.raises(PlanNotAvailable, match="before the solver found a plan"):
+        store.plan_json(job_id)
+
+
+def test_no_plan_within_the_time_limit_fails(store: Store) -> None:
+    job_id = store.create(new_job())[0].id
+    store.claim_next("w", 5)
+    assert store.finish(job_id, "w", 1, plan(status="unknown", agents=0)) == "failed"
+    assert "no plan within the time limit" in (store.get(job_id).error or "")
+
+
+def test_release_requeues_without_spending_an_attempt(store: Store) -> None:
+    job_id = store.create(new_job())[0].id
+    store.claim_next("w1", 5)
+    assert store.release(job_id, "w1", 1)
+    job = store.get(job_id)
+    assert job.status == "queued" and job.attempts == 0 and job.lease_owner is None
+    claim = store.claim_next("w2", 5)
+    assert claim is not None and claim.attempt == 1
+    store.cancel(job_id)
+    assert store.release(job_id, "w2", 1)  # cancel requested: released means cancelled
+    assert store.get(job_id).status == "cancelled"
+
+
+def test_fail_records_the_reason(store: Store) -> None:
+    job_id = store.create(new_job())[0].id
+    store.claim_next("w", 5)
+    assert store.fail(job_id, "w", 1, "solver error: boom")
+    job = store.get(job_id)
+    assert job.status == "failed" and job.error == "solver error: boom"
+    assert [e.type for e in store.events_after(job_id)][-2:] == ["status", "end"]
+
+
+def test_progress_and_events(store: Store) -> None:
+    job_id = store.create(new_job())[0].id
+    store.claim_next("w", 5)
+    assert store.write_progress(job_id, "w", 1, {"objective": 3, "bound": 9.0})
+    assert store.write_progress(job_id, "w", 1, {"objective": 5, "bound": 9.0})
+    assert store.get(job_id).progress == '{"bound":9.0,"objective":5}'
+    events = store.events_after(job_id)
+    assert [e.seq for e in events] == [1, 2, 3, 4]
+    assert [e.type for e in events] == ["status", "status", "progress", "progress"]
+    assert [e.seq for e in store.events_after(job_id, 2)] == [3, 4]
+
+
+def test_cursor_pagination(store: Store, clock: Clock) -> None:
+    ids = []
+    for i in range(7):
+        ids.append(store.create(new_job(str(i)))[0].id)
+        if i % 3:
+            clock.advance(0.001)  # some jobs share a timestamp: the id breaks the tie
+    claim = store.claim_next("w", 5)
+    assert claim is not None and claim.job_id in ids[:2]  # the two oldest share a timestamp
+    pages = []
+    cursor = None
+    while True:
+        page, cursor = store.list_jobs(cursor=cursor, limit=3)
+        pages.append([j.id for j in page])
+        if cursor is None:
+            break
+    assert [len(p) for p in pages] == [3, 3, 1]
+    flat = [i for p in pages for i in p]
+    assert sorted(flat) == sorted(ids) and len(set(flat)) == 7
+    created = [store.get(i).created_at for i in flat]
+    assert created == sorted(created, reverse=True)
+
+    running, _ = store.list_jobs(statuses=["running"])
+    assert [j.id for j in running] == [claim.job_id]
+    both, _ = store.list_jobs(statuses=["running", "queued"], limit=100)
+    assert len(both) == 7
+    with pytest.raises(InvalidCursor):
+        store.list_jobs(cursor="garbage!")
+    with pytest.raises(InvalidCursor):
+        store.list_jobs(cursor="WyJ4Il0")  # base64 of '["x"]': well-formed, not ours
+
+
+def test_concurrent_claims_never_share_a_job(store: Store) -> None:
+    ids = {store.create(new_job(str(i)))[0].id for i in range(60)}
+    claimed: list[str] = []
+    lock = threading.Lock()
+
+    def work(name: str) -> None:
+        while (claim := store.claim_next(name, 30)) is not None:
+            with lock:
+                claimed.append(claim.job_id)
+
+    threads = [threading.Thread(target=work, args=(f"w{i}",)) for i in range(4)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert sorted(claimed) == sorted(ids)
+
+
+def test_workers_and_metrics(store: Store, clock: Clock) -> None:
+    store.register_worker("w1", "host", 1)
+    store.register_worker("w2", "host", 2)
+    assert store.live_workers(5) == 2
+    clock.advance(10)
+    store.touch_worker("w1", None)
+    assert store.live_workers(5) == 1
+    store.remove_worker("w1")
+    assert store.live_workers(60) == 1
+
+    for objective in (1, 2):
+        job_id = store.create(new_job(str(objective)))[0].id
+        claim = store.claim_next("w", 5)
+        assert claim is not None
+        store.finish(job_id, "w", claim.attempt, plan(objective))
+    store.create(new_job("queued"))
+    assert store.counts() == {"queued": 1, "running": 0, "succeeded": 2, "failed": 0, "cancelled": 0}
+    assert store.queue_depth() == 1
+    hist = store.solve_time_histogram([0.1, 0.5])
+    assert hist.cumulative == (0, 2) and hist.count == 2 and hist.total == pytest.approx(0.6)
+
+
+def test_sqlite_pragmas(store: Store) -> None:
+    with store.engine.connect() as conn:
+        assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+        assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
+        assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar() == 10_000

@@ -1,0 +1,240 @@
+"""The worker loop in-process, with its monitor thread, on a temporary SQLite file.
+
+The solver is the real one for the plain case, and a stub elsewhere, so that cancel, shutdown, a lost lease
+and solver failures happen at a moment the test controls.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from planner.encodings.base import Progress
+from planner.errors import SolveError
+from planner.plan import AgentPlan, Plan
+from planner.problem import Options, Problem, ProblemSpec, load_problem
+from service.db import create_schema, make_engine
+from service.operations import submit
+from service.settings import Settings
+from service.store import Store
+from service.worker import Worker
+from tests.service.conftest import tiny_problem
+
+
+@pytest.fixture
+def settings(tmp_path: Path) -> Settings:
+    return Settings(
+        data_dir=tmp_path,
+        lease_s=2,
+        heartbeat_s=0.1,
+        cancel_poll_s=0.05,
+        worker_poll_s=0.02,
+        progress_interval_s=0.1,
+        max_solver_threads=1,
+    )
+
+
+@pytest.fixture
+def store(settings: Settings) -> Store:
+    engine = make_engine(settings)
+    create_schema(engine)
+    return Store(engine, max_attempts=settings.max_attempts)
+
+
+def enqueue(store: Store, settings: Settings, tag: int = 0) -> str:
+    job, _ = submit(store, settings, ProblemSpec.model_validate(tiny_problem(tag)), None)
+    return job.id
+
+
+def stub_plan(problem: Problem, status: str = "feasible") -> Plan:
+    return Plan(
+        status=status,
+        objective=7,
+        bound=9.0,
+        gap=0.2,
+        horizon=problem.horizon,
+        encoding="cpsat",
+        solve_seconds=0.1,
+        agents=[
+            AgentPlan(
+                id="a", satisfied=True, rho=1, motion_cost=2, performance=7, trajectory=["0,0", "0,1", "0,2"]
+            )
+        ],
+    )
+
+
+class SlowSolver:
+    """Reports an incumbent every 20 ms until ``stop()`` says so (or 30 s pass), then returns a plan."""
+
+    def __init__(self) -> None:
+        self.started = threading.Event()
+        self.stopped_after: float | None = None
+        self.options: Options | None = None
+
+    def __call__(
+        self,
+        problem: Problem,
+        options: Options,
+        on_progress: Callable[[Progress], None],
+        stop: Callable[[], bool],
+    ) -> Plan:
+        self.options = options
+        began = time.monotonic()
+        self.started.set()
+        solutions = 0
+        while not stop() and time.monotonic() - began < 30:
+            solutions += 1
+            on_progress(
+                Progress(objective=solutions, bound=9.0, gap=None, elapsed_s=0.0, solutions=solutions)
+            )
+            time.sleep(0.02)
+        self.stopped_after = time.monotonic() - began
+        return stub_plan(problem)
+
+
+@pytest.fixture
+def run_worker() -> Iterator[Callable[[Worker], threading.Thread]]:
+    started: list[tuple[Worker, threading.Thread]] = []
+
+    def start(worker: Worker) -> threading.Thread:
+        thread = threading.Thread(target=worker.run, daemon=True)
+        thread.start()
+        started.append((worker, thread))
+        return thread
+
+    yield start
+    for worker, thread in started:
+        worker.request_stop()
+        thread.join(timeout=10)
+        assert not thread.is_alive()
+
+
+def wait_status(store: Store, job_id: str, statuses: set[str], timeout: float = 20) -> Any:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        job = store.get(job_id)
+        if job.status in statuses:
+            return job
+        time.sleep(0.02)
+    raise AssertionError(f"job {job_id} stayed {store.get(job_id).status}")
+
+
+def test_solves_a_job_with_the_real_solver(store: Store, settings: Settings, run_worker: Any) -> None:
+    job_id = enqueue(store, settings, tag=5)
+    worker = Worker(store, settings)
+    thread = run_worker(worker)
+    job = wait_status(store, job_id, {"succeeded", "failed"})
+    assert job.status == "succeeded", job.error
+    assert job.objective == 15 - 2 and job.attempts == 1 and job.lease_owner is None
+    assert store.live_workers(5) == 1
+    worker.request_stop()
+    thread.join(timeout=10)
+    assert store.live_workers(5) == 0  # deregistered on a clean exit
+
+
+def test_cancel_stops_the_solve_and_keeps_the_plan(store: Store, settings: Settings, run_worker: Any) -> None:
+    job_id = enqueue(store, settings)
+    solver = SlowSolver()
+    run_worker(Worker(store, settings, solve_fn=solver))
+    assert solver.started.wait(10)
+    time.sleep(0.3)
+    assert store.get(job_id).progress is not None  # progress was written while solving
+    store.cancel(job_id)
+    job = wait_status(store, job_id, {"cancelled", "succeeded", "failed"})
+    assert job.status == "cancelled"
+    assert solver.stopped_after is not None and solver.stopped_after < 30
+    assert '"objective":7' in store.plan_json(job_id)
+    kinds = [e.type for e in store.events_after(job_id)]
+    assert "progress" in kinds and kinds[-1] == "end"
+    # Progress writes are throttled: 20 ms incumbents, at most one write per 0.1 s.
+    assert kinds.count("progress") <= solver.stopped_after / 0.1 + 2
+
+
+def test_shutdown_releases_the_job(store: Store, settings: Settings, run_worker: Any) -> None:
+    job_id = enqueue(store, settings)
+    solver = SlowSolver()
+    worker = Worker(store, settings, solve_fn=solver)
+    thread = run_worker(worker)
+    assert solver.started.wait(10)
+    worker.request_stop()  # what SIGTERM does
+    thread.join(timeout=10)
+    job = store.get(job_id)
+    assert job.status == "queued" and job.attempts == 0 and job.lease_owner is None
+    assert solver.stopped_after is not None and solver.stopped_after < 2
+
+
+def test_a_worker_that_lost_its_lease_discards_its_result(
+    store: Store, settings: Settings, run_worker: Any
+) -> None:
+    slow = settings.model_copy(update={"lease_s": 0.3, "heartbeat_s": 60})  # the lease is never extended
+    job_id = enqueue(store, settings)
+    solver = SlowSolver()
+    run_worker(Worker(store, slow, worker_id="w1", solve_fn=solver))
+    assert solver.started.wait(10)
+    time.sleep(0.5)
+    claim = store.claim_next("w2", 30)  # the lease expired: another worker takes the job
+    assert claim is not None and claim.job_id == job_id and claim.attempt == 2
+    deadline = time.monotonic() + 5
+    while solver.stopped_after is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert solver.stopped_after is not None, "the old worker kept solving a job it lost"
+    time.sleep(0.2)
+    job = store.get(job_id)
+    assert job.status == "running" and job.lease_owner == "w2" and job.plan is None
+    assert store.finish(job_id, "w2", 2, stub_plan(solver_problem(store, job_id))) == "succeeded"
+
+
+def solver_problem(store: Store, job_id: str) -> Problem:
+    return load_problem(json.loads(store.get(job_id).request))
+
+
+def test_solver_errors_fail_the_job(store: Store, settings: Settings, run_worker: Any) -> None:
+    def broken(problem: Problem, options: Options, **_: Any) -> Plan:
+        raise SolveError("SCIP failed")
+
+    def buggy(problem: Problem, options: Options, **_: Any) -> Plan:
+        raise KeyError("oops")
+
+    first = enqueue(store, settings, 1)
+    worker = Worker(store, settings, solve_fn=broken)
+    thread = run_worker(worker)
+    assert wait_status(store, first, {"failed"}).error == "solver error: SCIP failed"
+    worker.request_stop()  # so that the next job goes to the next worker
+    thread.join(timeout=10)
+
+    second = enqueue(store, settings, 2)
+    run_worker(Worker(store, settings, solve_fn=buggy))
+    failed = wait_status(store, second, {"failed"})
+    assert failed.error == "internal error in the worker (KeyError)"
+
+
+def test_time_limit_is_capped_and_threads_limited(store: Store, settings: Settings, run_worker: Any) -> None:
+    capped = settings.model_copy(update={"max_time_limit_s": 4.0})
+    problem = tiny_problem()
+    problem["options"]["time_limit_s"] = 500
+    job, _ = submit(store, capped, ProblemSpec.model_validate(problem), None)
+    assert job.time_limit_s == 4.0
+    solver = SlowSolver()
+    run_worker(Worker(store, capped, solve_fn=solver))
+    assert solver.started.wait(10)
+    assert solver.options is not None
+    assert solver.options.time_limit_s == 4.0 and solver.options.num_workers == 1
+    store.cancel(job.id)
+    wait_status(store, job.id, {"cancelled"})
+
+
+def test_default_time_limit_applies_only_when_unset(store: Store, settings: Settings) -> None:
+    custom = settings.model_copy(update={"default_time_limit_s": 7.0})
+    problem = tiny_problem()
+    del problem["options"]["time_limit_s"]
+    job, _ = submit(store, custom, ProblemSpec.model_validate(problem), None)
+    assert job.time_limit_s == 7.0
+    problem["options"]["time_limit_s"] = 30
+    job, _ = submit(store, custom, ProblemSpec.model_validate(problem), None)
+    assert job.time_limit_s == 30
