@@ -24,12 +24,14 @@ class AgentResult(BaseModel):
     """How one agent's trajectory scores under the reference semantics."""
 
     model_config = ConfigDict(frozen=True)
-    id: str
-    satisfied: bool
-    rho: Literal[1, -1]
+    id: str = Field(description="The agent's id.")
+    satisfied: bool = Field(description="Whether the agent's task holds at time 0.")
+    rho: Literal[1, -1] = Field(description="+1 if satisfied, -1 otherwise (the paper's rho).")
     motion_cost: int = Field(ge=0, description="J_j: moves that are not self-transitions.")
     performance: int = Field(description="P_j = M * rho_j - J_j.")
-    assists: list[Assist] = Field(default_factory=list)
+    assists: list[Assist] = Field(
+        default_factory=list, description="CAT instances the plan relies on that held through collaboration."
+    )
 
 
 class AgentPlan(AgentResult):
@@ -43,24 +45,30 @@ class SolverInfo(BaseModel):
 
     model_config = ConfigDict(frozen=True)
     backend: str = Field(description="e.g. 'CP-SAT' or 'SCIP'.")
-    ortools_version: str
-    random_seed: int
-    num_workers: int
-    time_limit_s: float
-    parameters: dict[str, str | int | float | bool] = Field(default_factory=dict)
+    ortools_version: str = Field(description="OR-Tools version that solved the problem.")
+    random_seed: int = Field(description="Solver random seed used.")
+    num_workers: int = Field(description="Solver threads requested.")
+    time_limit_s: float = Field(description="Solver time limit in seconds.")
+    parameters: dict[str, str | int | float | bool] = Field(
+        default_factory=dict, description="Solver parameters set explicitly, by name."
+    )
 
 
 class Plan(BaseModel):
     """A group trajectory with its scores (DESIGN 5)."""
 
     model_config = ConfigDict(frozen=True)
-    status: PlanStatus
+    status: PlanStatus = Field(
+        description="optimal (proven), feasible (not proven optimal), infeasible, or unknown (none in time)."
+    )
     objective: int | None = Field(description="Sum of P_j of the returned trajectory; null if no plan.")
     bound: float | None = Field(description="Proven upper bound on the optimal objective.")
     gap: float | None = Field(description="(bound - objective) / max(1, |objective|); 0 when optimal.")
     horizon: int = Field(description="The planning horizon T_p.")
-    encoding: str
-    solve_seconds: float
-    agents: list[AgentPlan] = Field(default_factory=list)
-    solver: SolverInfo | None = None
-    collaboration: bool = True
+    encoding: str = Field(description="The encoding that solved it: 'cpsat' or 'paper'.")
+    solve_seconds: float = Field(description="Wall time of the solve, model building included.")
+    agents: list[AgentPlan] = Field(
+        default_factory=list, description="One entry per agent, in problem order."
+    )
+    solver: SolverInfo | None = Field(default=None, description="The solver parameters actually used.")
+    collaboration: bool = Field(default=True, description="Whether CATs could hold through collaboration.")

@@ -44,8 +44,8 @@ class EnvironmentSpec(BaseModel):
     """The environment: exactly one of ``grid`` or ``graph``, and the labels its nodes carry."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    grid: GridSpec | None = None
-    graph: GraphSpec | None = None
+    grid: GridSpec | None = Field(default=None, description="A rows x cols grid (give this or graph).")
+    graph: GraphSpec | None = Field(default=None, description="An explicit graph (give this or grid).")
     labels: dict[str, list[str]] = Field(
         default_factory=dict,
         description="Label name to the node ids that carry it; a node may carry several.",
@@ -86,9 +86,9 @@ class ProblemSpec(BaseModel):
     """A planning problem as clients send it (DESIGN 2)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    environment: EnvironmentSpec
-    agents: list[AgentSpec] = Field(description="The team; at least one agent.")
-    options: Options = Field(default_factory=Options)
+    environment: EnvironmentSpec = Field(description="The labelled grid or graph the agents move on.")
+    agents: list[AgentSpec] = Field(description="The team; at least one agent, ids unique.")
+    options: Options = Field(default_factory=Options, description="Solve options; every field has a default.")
 
 
 @dataclass(frozen=True)
