@@ -181,8 +181,9 @@ def _report(plan: Plan) -> None:
         console.print(f"status {plan.status}: no plan within the time limit ({plan.solve_seconds:.2f} s)")
         return
     gap = "" if plan.gap is None else f", gap {100 * plan.gap:.2f}%"
+    bound = "unknown" if plan.bound is None else f"{plan.bound:g}"
     console.print(
-        f"status {plan.status}, objective {plan.objective}, bound {plan.bound:g}{gap}, "
+        f"status {plan.status}, objective {plan.objective}, bound {bound}{gap}, "
         f"horizon {plan.horizon}, {plan.encoding} in {plan.solve_seconds:.3f} s"
         + ("" if plan.collaboration else " (collaboration off)")
     )

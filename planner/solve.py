@@ -117,6 +117,10 @@ def solve(
     bound = raw.bound
     if raw.status == "optimal":
         bound = float(scored.objective)
+    elif bound is None:
+        # No proven bound from the solver (stopped before it had one): every agent satisfied with no motion,
+        # M per agent, is always a valid upper bound.
+        bound = float(opts.M * len(problem.agents))
     gap = 0.0 if raw.status == "optimal" else gap_of(scored.objective, bound)
     agents = [AgentPlan(trajectory=named[result.id], **result.model_dump()) for result in scored.agents]
     log.info(

@@ -1,0 +1,372 @@
+"""The ``catplan`` console script as a user runs it (DESIGN 7, contract): real processes, real exit codes.
+
+Every command here runs ``.venv/bin/catplan`` (the installed ``service.cli:main``) in a subprocess, so the
+entry point, argument parsing, exit codes (0 ok, 1 internal, 2 bad input, 3 no plan within the time limit) and
+what lands on stdout versus stderr are tested exactly as a shell sees them. Only the small case-study problems
+are solved, to keep this module fast.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from planner.instances import figure3_problem
+from tests.conftest import EXAMPLES, EXPECTED, FIXTURES, ROOT, fixture
+from tests.planner.test_evaluator import FIGURE_4
+
+CAT3 = FIXTURES / "case_study_3_agents_cat.json"
+
+
+def catplan_path() -> Path:
+    """The console script installed next to the running interpreter (the project's venv), else on PATH."""
+    beside = Path(sys.executable).parent / "catplan"
+    if beside.exists():
+        return beside
+    found = shutil.which("catplan")
+    assert found is not None, "the catplan console script is not installed"
+    return Path(found)
+
+
+CATPLAN = catplan_path()
+
+
+def catplan(
+    *args: str | Path, stdin: str | None = None, timeout: float = 60.0
+) -> subprocess.CompletedProcess[str]:
+    # A wide terminal so rich does not wrap table cells; no colour codes in captured output anyway.
+    env = {**os.environ, "COLUMNS": "200"}
+    return subprocess.run(
+        [str(CATPLAN), *map(str, args)],
+        input=stdin,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=ROOT,
+        env=env,
+        check=False,
+    )
+
+
+def assert_bad_input(result: subprocess.CompletedProcess[str], *fragments: str) -> None:
+    """Exit 2, a plain error message naming each fragment on stderr, nothing on stdout, no traceback."""
+    assert result.returncode == 2, (result.returncode, result.stdout, result.stderr)
+    assert "error:" in result.stderr
+    assert "Traceback" not in result.stderr + result.stdout
+    assert result.stdout == ""
+    for fragment in fragments:
+        assert fragment in result.stderr, (fragment, result.stderr)
+
+
+def write_json(path: Path, data: Any) -> Path:
+    path.write_text(json.dumps(data), encoding="utf-8")
+    return path
+
+
+# -- validate ---------------------------------------------------------------------------------------------
+
+
+PROBLEM_FILES = sorted(EXAMPLES.glob("*.json")) + [FIXTURES / name for name in sorted(EXPECTED)]
+
+
+def test_every_example_and_fixture_is_a_problem_file() -> None:
+    assert len(PROBLEM_FILES) >= 8
+    assert {p.name for p in FIXTURES.glob("*.json")} == {*EXPECTED, "case_study_expected.json"}
+
+
+@pytest.mark.parametrize("path", PROBLEM_FILES, ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_validate_accepts_every_example_and_fixture(path: Path) -> None:
+    result = catplan("validate", path)
+    assert result.returncode == 0, result.stderr
+    agents = len(json.loads(path.read_text())["agents"])
+    assert result.stdout.startswith(f"ok: {agents} agents, ")
+    assert "planning horizon 10" in result.stdout
+    assert result.stderr == ""
+
+
+def test_validate_reports_every_error_with_its_path(tmp_path: Path) -> None:
+    problem = {
+        "environment": {"grid": {"rows": 3, "cols": 3}, "labels": {"A": ["0,0", "9,9"]}},
+        "agents": [
+            {"id": "r0", "capabilities": [], "start": "5,5", "task": "F[0,3] <A>"},
+            {"id": "r0", "capabilities": [], "start": "0,0", "task": "F[0,3] (<A> &"},
+        ],
+    }
+    result = catplan("validate", write_json(tmp_path / "bad.json", problem))
+    assert_bad_input(
+        result,
+        "4 problem errors",
+        "environment.labels.A[1]: unknown node '9,9'",
+        "agents[0].start: unknown node '5,5'",
+        "agents[1].id: duplicate agent id 'r0'",
+        "agents[1].task (position 13)",
+    )
+
+
+def test_validate_reports_a_missing_file(tmp_path: Path) -> None:
+    missing = tmp_path / "nope.json"
+    assert_bad_input(catplan("validate", missing), "cannot read problem", str(missing), "No such file")
+
+
+def test_validate_reports_invalid_json(tmp_path: Path) -> None:
+    path = tmp_path / "broken.json"
+    path.write_text('{"environment": {"grid": ', encoding="utf-8")
+    assert_bad_input(catplan("validate", path), "is not valid JSON", "line 1 column")
+
+
+@pytest.mark.parametrize("document", ["[1, 2]", '"a problem"', "42", "null"])
+def test_validate_reports_json_that_is_not_an_object(tmp_path: Path, document: str) -> None:
+    path = tmp_path / "scalar.json"
+    path.write_text(document, encoding="utf-8")
+    assert_bad_input(catplan("validate", path), "must be a JSON object")
+
+
+def test_validate_reads_stdin() -> None:
+    result = catplan("validate", "-", stdin=CAT3.read_text())
+    assert result.returncode == 0 and result.stdout.startswith("ok: 3 agents, 25 nodes")
+
+
+# -- evaluate ---------------------------------------------------------------------------------------------
+
+
+def figure_4_plan() -> dict[str, Any]:
+    """The paper's Figure 4 story for the 3-agent case (tests/planner/test_evaluator.py), as plan JSON."""
+    return {"agents": [{"id": agent, "trajectory": list(path)} for agent, path in FIGURE_4.items()]}
+
+
+def test_evaluate_scores_the_figure_4_story(tmp_path: Path) -> None:
+    result = catplan("evaluate", CAT3, write_json(tmp_path / "plan.json", figure_4_plan()))
+    assert result.returncode == 0, result.stderr
+    assert result.stderr == ""
+    scored = json.loads(result.stdout)
+    assert scored["objective"] == 140
+    assert scored["horizon"] == 10
+    assert [(a["id"], a["satisfied"], a["motion_cost"]) for a in scored["agents"]] == [
+        ("aerial1", True, 6),
+        ("ground1", True, 2),
+        ("ground2", True, 2),
+    ]
+
+
+def malformed(change: str) -> dict[str, Any]:
+    plan = figure_4_plan()
+    agents = plan["agents"]
+    if change == "wrong start":
+        agents[0]["trajectory"][0] = "2,3"
+    elif change == "bad step":
+        agents[1]["trajectory"][1] = "0,2"  # "2,2" to "0,2" is two rows at once
+    elif change == "missing agent":
+        del agents[2]
+    elif change == "duplicate agent":
+        agents[2]["id"] = "ground1"
+    elif change == "short trajectory":
+        agents[0]["trajectory"] = agents[0]["trajectory"][:5]
+    elif change == "unknown agent":
+        agents[0]["id"] = "drone9"
+    elif change == "trajectory not a list":
+        agents[0]["trajectory"] = "2,2"
+    elif change == "no agents list":
+        plan = {"agents": {"aerial1": []}}
+    return plan
+
+
+@pytest.mark.parametrize(
+    ("change", "fragments"),
+    [
+        ("wrong start", ["agents[0].trajectory[0]", "starts at '2,3' but agent 'aerial1' starts at '2,2'"]),
+        ("bad step", ["agents[1].trajectory[1]", "neither a stay nor along an edge"]),
+        ("missing agent", ["no trajectory for agent 'ground2'"]),
+        ("duplicate agent", ["agents[2].id", "'ground1' appears twice"]),
+        ("short trajectory", ["agents[0].trajectory", "has 5 entries; expected T_p + 1 = 11"]),
+        ("unknown agent", ["agents[0].id", "unknown agent id 'drone9'"]),
+        ("trajectory not a list", ["agents[0].trajectory must be a list of node ids"]),
+        ("no agents list", ["must be a JSON object with an 'agents' list"]),
+    ],
+)
+def test_evaluate_rejects_a_malformed_plan(tmp_path: Path, change: str, fragments: list[str]) -> None:
+    result = catplan("evaluate", CAT3, write_json(tmp_path / "plan.json", malformed(change)))
+    assert_bad_input(result, *fragments)
+
+
+# -- solve ------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def solved_json() -> subprocess.CompletedProcess[str]:
+    return catplan("solve", CAT3, "--json")
+
+
+def test_solve_json_prints_only_the_plan(solved_json: subprocess.CompletedProcess[str]) -> None:
+    assert solved_json.returncode == 0, solved_json.stderr
+    assert solved_json.stderr == ""
+    plan = json.loads(solved_json.stdout)  # the whole of stdout is one JSON document
+    assert (plan["status"], plan["objective"], plan["bound"], plan["gap"]) == ("optimal", 140, 140.0, 0.0)
+    assert (plan["encoding"], plan["horizon"], plan["collaboration"]) == ("cpsat", 10, True)
+    assert [a["id"] for a in plan["agents"]] == ["aerial1", "ground1", "ground2"]
+    assert all(len(a["trajectory"]) == 11 and a["trajectory"][0] == "2,2" for a in plan["agents"])
+    assert plan["solver"]["backend"] == "CP-SAT"
+
+
+def test_solve_json_then_evaluate_gives_the_same_scores(
+    tmp_path: Path, solved_json: subprocess.CompletedProcess[str]
+) -> None:
+    plan = json.loads(solved_json.stdout)
+    path = tmp_path / "plan.json"
+    path.write_text(solved_json.stdout, encoding="utf-8")
+    from_file = catplan("evaluate", CAT3, path)
+    from_pipe = catplan("evaluate", CAT3, "-", stdin=solved_json.stdout)  # solve --json | evaluate PROBLEM -
+    for result in (from_file, from_pipe):
+        assert result.returncode == 0, result.stderr
+        scored = json.loads(result.stdout)
+        assert scored["objective"] == plan["objective"] == 140
+        keys = ("id", "satisfied", "rho", "motion_cost", "performance", "assists")
+        assert scored["agents"] == [{k: a[k] for k in keys} for a in plan["agents"]]
+
+
+def table_rows(text: str, title: str) -> list[list[str]]:
+    """The body rows of the rich table titled ``title``, as lists of stripped cells."""
+    lines = text.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.strip() == title)
+    rows = []
+    for line in lines[start + 1 :]:
+        if line.startswith("└"):
+            break
+        if line.startswith("│"):
+            rows.append([cell.strip() for cell in line.strip().strip("│").split("│")])
+    return rows
+
+
+def test_solve_without_collaboration_prints_a_readable_report_and_writes_an_svg(tmp_path: Path) -> None:
+    # The paper's baseline: 44 (two ground agents on Goal by dry paths, 3 moves each; aerial1 fails).
+    svg = tmp_path / "plan.svg"
+    result = catplan("solve", CAT3, "--no-collaboration", "--svg", svg)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr == ""
+    out = result.stdout
+    assert re.search(r"status optimal, objective 44, bound 44\b.*\(collaboration off\)", out), out
+    agents = table_rows(out, "Agents")
+    assert [row[:2] for row in agents] == [["aerial1", "no"], ["ground1", "yes"], ["ground2", "yes"]]
+    assert [int(row[2]) for row in agents] == [0, 3, 3]
+    assert [int(row[3]) for row in agents] == [-50, 47, 47]
+    assert all(row[4] == "" for row in agents)  # no assists without collaboration
+    steps = table_rows(out, "Trajectories")
+    assert [row[0] for row in steps] == [str(t) for t in range(11)]
+    assert all(row[1] == "2,2" for row in steps)  # aerial1 stays: moving would only cost
+    assert steps[0][1:] == ["2,2", "2,2", "2,2"]
+    assert all(re.fullmatch(r"[0-4],[0-4]", node) for row in steps for node in row[1:])
+    assert f"picture written to {svg}" in out
+    picture = svg.read_text(encoding="utf-8")
+    assert "<svg" in picture and picture.rstrip().endswith("</svg>")
+    assert "aerial1" in picture
+
+
+def test_paper_encoding_without_collaboration_gives_the_paper_s_44_too() -> None:
+    result = catplan("solve", CAT3, "--encoding", "paper", "--no-collaboration", "--json")
+    assert result.returncode == 0, result.stderr
+    assert result.stderr == ""
+    plan = json.loads(result.stdout)
+    assert (plan["status"], plan["objective"], plan["encoding"]) == ("optimal", 44, "paper")
+    assert plan["collaboration"] is False
+    assert plan["solver"]["backend"] == "SCIP"
+    assert sum(a["satisfied"] for a in plan["agents"]) == 2
+
+
+def test_solve_with_a_tiny_time_limit_on_a_large_instance(tmp_path: Path) -> None:
+    # Documented outcome (cpsat as of this writing): the search gets CP-SAT's 0.01 s floor and finds nothing,
+    # so the encoding returns its fallback incumbent (everyone stays at the start): exit 0, status
+    # "feasible", bound null. Exit 3 (status "unknown", no agents) is the contract for an encoding with no
+    # incumbent at all, as the paper encoding answers. Never anything else, in either output mode.
+    problem = write_json(tmp_path / "big.json", figure3_problem(50, 0))
+    result = catplan("solve", problem, "--time-limit", "0.001", "--json")
+    assert "Traceback" not in result.stderr
+    plan = json.loads(result.stdout)
+    assert plan["solver"]["time_limit_s"] == 0.001
+    if result.returncode == 3:
+        assert (plan["status"], plan["objective"], plan["agents"]) == ("unknown", None, [])
+    else:
+        assert result.returncode == 0, result.stderr
+        assert plan["status"] in ("feasible", "optimal") and plan["objective"] is not None
+    readable = catplan("solve", problem, "--time-limit", "0.001")
+    assert readable.returncode in (0, 3)
+    if readable.returncode == 3:
+        assert "status unknown: no plan within the time limit" in readable.stdout
+
+
+@pytest.mark.parametrize("json_flag", [True, False], ids=["json", "readable"])
+def test_solve_exits_3_when_the_time_limit_leaves_no_plan(json_flag: bool) -> None:
+    # The paper encoding needs ~0.2 s to build the 3-agent MIP, leaving SCIP its 0.01 s floor: no incumbent
+    # (measured every time), so exit 3. Should SCIP ever find one that fast, exit 0 with a feasible plan.
+    args: list[str | Path] = ["solve", CAT3, "--encoding", "paper", "--time-limit", "0.001"]
+    if json_flag:
+        args.append("--json")
+    result = catplan(*args)
+    assert result.returncode in (0, 3), result.stderr
+    assert "Traceback" not in result.stderr
+    if json_flag:
+        plan = json.loads(result.stdout)
+        if result.returncode == 3:
+            assert (plan["status"], plan["objective"], plan["agents"]) == ("unknown", None, [])
+        else:
+            assert plan["status"] in ("feasible", "optimal") and plan["objective"] is not None
+    elif result.returncode == 3:
+        assert result.stdout.startswith("status unknown: no plan within the time limit")
+
+
+def test_render_draws_a_given_plan(tmp_path: Path) -> None:
+    svg = tmp_path / "story.svg"
+    result = catplan("render", CAT3, write_json(tmp_path / "plan.json", figure_4_plan()), "-o", svg)
+    assert result.returncode == 0, result.stderr
+    assert "<svg" in svg.read_text(encoding="utf-8")
+
+
+# -- help and usage errors -----------------------------------------------------------------------------------
+
+
+COMMANDS = ["validate", "evaluate", "solve", "render", "serve", "worker", "openapi"]
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_command_s_help_shows_an_example(command: str) -> None:
+    result = catplan(command, "--help")
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith(f"usage: catplan {command}")
+    assert "example" in result.stdout.lower()
+    assert f"catplan {command}" in result.stdout.split("example", 1)[1]
+
+
+def test_top_level_help_lists_every_command_and_the_exit_codes() -> None:
+    result = catplan("--help")
+    assert result.returncode == 0
+    for command in COMMANDS:
+        assert command in result.stdout
+    assert "exit codes: 0 ok, 1 internal error, 2 bad input, 3 no plan" in result.stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (["frobnicate"], "invalid choice: 'frobnicate'"),
+        ([], "the following arguments are required: COMMAND"),
+        (["solve", str(CAT3), "--bogus"], "unrecognized arguments: --bogus"),
+        (["solve", str(CAT3), "--encoding", "gurobi"], "invalid choice: 'gurobi'"),
+        (["solve", str(CAT3), "--time-limit", "soon"], "invalid float value: 'soon'"),
+        (["evaluate", str(CAT3)], "the following arguments are required: plan"),
+    ],
+)
+def test_usage_errors_exit_2_with_the_usage_line(args: list[str], fragment: str) -> None:
+    result = catplan(*args)
+    assert_bad_input(result, "usage: catplan", fragment)
+
+
+def test_a_problem_error_in_solve_is_bad_input(tmp_path: Path) -> None:
+    data = fixture(CAT3.name)
+    data["options"]["M"] = 5  # T_p = 10: M must exceed it
+    assert_bad_input(catplan("solve", write_json(tmp_path / "m.json", data)), "options.M", "M = 5")
