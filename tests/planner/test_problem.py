@@ -47,7 +47,10 @@ def test_grid_compiles_with_neighbours_and_self_first() -> None:
 
 def test_graph_edges_directed_and_undirected() -> None:
     data = base()
-    data["environment"] = {"graph": {"nodes": ["x", "y", "z"], "edges": [["x", "y"], ["y", "z"]]}, "labels": {}}
+    data["environment"] = {
+        "graph": {"nodes": ["x", "y", "z"], "edges": [["x", "y"], ["y", "z"]]},
+        "labels": {},
+    }
     data["agents"] = [{"id": "a", "start": "x", "task": "F[0,2] <Goal>"}]
     problem = load_problem(data)
     assert problem.successors == ((0, 1), (1, 2), (2,))
@@ -126,17 +129,37 @@ def test_grid_and_graph_together_rejected() -> None:
 @pytest.mark.parametrize(
     ("mutate", "limits", "path", "fragment"),
     [
-        (lambda d: d["environment"].update(grid={"rows": 10_000, "cols": 10_000}), Limits(), "environment.grid",
-         "100000000 nodes exceeds the limit 10000"),
-        (lambda d: d["agents"].extend({"id": f"x{i}", "start": "0,0", "task": "true"} for i in range(3)),
-         Limits(max_agents=4), "agents", "5 agents exceeds the limit 4"),
-        (lambda d: d["agents"][0].update(task="F[0,1000] <Goal>"), Limits(), "agents[0].task",
-         "task horizon 1000 exceeds the limit 500"),
+        (
+            lambda d: d["environment"].update(grid={"rows": 10_000, "cols": 10_000}),
+            Limits(),
+            "environment.grid",
+            "100000000 nodes exceeds the limit 10000",
+        ),
+        (
+            lambda d: d["agents"].extend({"id": f"x{i}", "start": "0,0", "task": "true"} for i in range(3)),
+            Limits(max_agents=4),
+            "agents",
+            "5 agents exceeds the limit 4",
+        ),
+        (
+            lambda d: d["agents"][0].update(task="F[0,1000] <Goal>"),
+            Limits(),
+            "agents[0].task",
+            "task horizon 1000 exceeds the limit 500",
+        ),
         (lambda d: d["agents"][0].update(task="!" * 200 + "<Goal>"), Limits(), "agents[0].task", "deep"),
-        (lambda d: d["agents"][0].update(task="<Goal> & " * 30 + "true"), Limits(max_formula_size=20),
-         "agents[0].task", "more than the limit 20"),
-        (lambda d: d["agents"][0].update(task="<Goal>" + " " * 20_000), Limits(), "agents[0].task",
-         "characters exceeds the limit"),
+        (
+            lambda d: d["agents"][0].update(task="<Goal> & " * 30 + "true"),
+            Limits(max_formula_size=20),
+            "agents[0].task",
+            "more than the limit 20",
+        ),
+        (
+            lambda d: d["agents"][0].update(task="<Goal>" + " " * 20_000),
+            Limits(),
+            "agents[0].task",
+            "characters exceeds the limit",
+        ),
         (lambda d: None, Limits(max_cells=10), "(root)", "exceeds the limit 10"),
     ],
 )
@@ -154,12 +177,18 @@ def test_unused_label_and_missing_capability_are_warnings_not_errors() -> None:
     problem = load_problem(data)
     messages = [(w.path, w.message) for w in problem.warnings]
     assert ("agents[0].task", "label 'Nowhere' is carried by no node: it never holds") in messages
-    assert any(p == "agents[0].task" and "capability 'teleport' is held by no agent" in m for p, m in messages)
+    assert any(
+        p == "agents[0].task" and "capability 'teleport' is held by no agent" in m for p, m in messages
+    )
 
 
 def test_json_tree_task_accepted() -> None:
     data = base()
-    data["agents"][0]["task"] = {"op": "eventually", "interval": [0, 3], "arg": {"op": "cat", "label": "Goal"}}
+    data["agents"][0]["task"] = {
+        "op": "eventually",
+        "interval": [0, 3],
+        "arg": {"op": "cat", "label": "Goal"},
+    }
     problem = load_problem(data)
     assert problem.agents[0].task == load_problem(base()).agents[0].task
 
