@@ -1,17 +1,15 @@
-"""Problem validation (DESIGN 2): every error at once, each with its field path; warnings for legal oddities."""
+"""Problem validation (DESIGN 2): every error at once, with field paths; warnings for legal oddities."""
 
 from __future__ import annotations
 
 import copy
 import json
-from pathlib import Path
 from typing import Any
 
 import pytest
 
 from planner.errors import ProblemError
 from planner.problem import Limits, load_problem
-
 from tests.conftest import FIXTURES
 
 
