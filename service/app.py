@@ -23,7 +23,7 @@ from service.db import create_schema, make_engine
 from service.deps import bearer_documented
 from service.metrics import HttpMetrics
 from service.middleware import GuardMiddleware, MetricsMiddleware
-from service.routes import health, jobs, tools
+from service.routes import health, jobs, tools, viewer
 from service.settings import Settings
 from service.store import Store
 
@@ -41,6 +41,7 @@ every time step, which tasks are satisfied, how, and at what motion cost. Every 
 TAGS: list[dict[str, Any]] = [
     {"name": "jobs", "description": "Submit problems, follow jobs, read plans, cancel."},
     {"name": "tools", "description": "Validate a problem or score trajectories without queueing a job."},
+    {"name": "examples", "description": "The example problems shipped with catplan, ready to submit."},
     {"name": "operations", "description": "Health, readiness and metrics."},
 ]
 
@@ -84,7 +85,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     guarded = [Depends(bearer_documented)]
     app.include_router(jobs.router, dependencies=guarded)
     app.include_router(tools.router, dependencies=guarded)
+    app.include_router(viewer.examples, dependencies=guarded)
     app.include_router(health.router)
+    app.include_router(viewer.pages)  # the viewer page at / and its files: not API, not in the document
 
     # Outermost last: metrics see every answer, CORS headers reach refusals, the guard runs before routing.
     app.add_middleware(

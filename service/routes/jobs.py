@@ -16,7 +16,8 @@ from planner.problem import ProblemSpec
 from service import operations
 from service.deps import SettingsDep, StoreDep, require_json
 from service.problems import ApiProblem
-from service.routes import problems
+from service.routes import problems, viewer
+from service.routes.viewer import SVG_MEDIA_TYPE, SvgResponse
 from service.schemas import JobOut, JobPage, JobStatus, case_study
 from service.store import Store
 from service.tables import TERMINAL_STATUSES, Job
@@ -143,6 +144,29 @@ def get_plan(job_id: JobId, store: StoreDep) -> Response:
     running returns the best plan found before it stopped.
     """
     return Response(content=store.plan_json(job_id), media_type="application/json")
+
+
+@router.get(
+    "/jobs/{job_id}/plan.svg",
+    operation_id="get_plan_svg",
+    summary="Get a job's plan as a picture",
+    response_class=Response,  # errors stay JSON (then problem+json) in the document; 200 is set below
+    responses={
+        200: {
+            "description": "The plan drawn on the environment (issue 6), as a standalone SVG document.",
+            "content": {SVG_MEDIA_TYPE: {"schema": {"type": "string"}}},
+        },
+        **problems(401, 404, 409, 422),
+    },
+)
+def get_plan_svg(job_id: JobId, store: StoreDep, settings: SettingsDep) -> SvgResponse:
+    """The plan as SVG, as `catplan render` draws it: labelled cells with a legend, every agent's path and
+    the time steps it spent at each node, and the collaboration events marked and listed.
+
+    409 (the same problem as `GET /v1/jobs/{job_id}/plan`) while the job has no plan.
+    """
+    svg = viewer.plan_svg(store, settings, job_id)
+    return SvgResponse(content=svg, headers={"Content-Security-Policy": viewer.SVG_CSP})
 
 
 @router.get(
