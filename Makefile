@@ -28,6 +28,7 @@ typecheck: $(STAMP)
 	$(BIN)/mypy planner service
 
 pytest: $(STAMP)
+	@bash tests/browser/install.sh || echo "make: could not install Chromium; the browser tests will skip (they fail under CI=true)"
 	$(BIN)/pytest
 
 smoke: $(STAMP)
