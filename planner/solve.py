@@ -26,8 +26,9 @@ from planner.problem import Encoding, Options, Problem
 
 log = logging.getLogger(__name__)
 
-DEFAULT_NUM_WORKERS = 8
-"""CP-SAT threads when the problem does not say; see bench/README.md for the measurement behind it."""
+DEFAULT_NUM_WORKERS = 1
+"""CP-SAT threads when the problem does not say. On the 2-core machine 2, 4 and 8 workers were 1.8 to 7 times
+slower to prove the case studies optimal than 1 (bench/tune_cpsat.py; bench/README.md)."""
 
 EncodingFn = Callable[[Problem, SolveParams, ProgressCallback | None, StopCheck | None], RawSolution]
 

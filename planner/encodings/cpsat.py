@@ -1,0 +1,936 @@
+"""The ``cpsat`` encoding (DESIGN 4): the CAT-MTL team planning problem as a CP-SAT model built for speed.
+
+The paper solves its problem (Sect. IV) as a MIP over transition variables, node indices and big-M
+co-location constraints; :mod:`planner.encodings.paper` reproduces that. This module encodes the same
+optimisation (DESIGN 3.3: maximise sum_j M * rho_j - J_j under the motion rules, with the semantics of
+DESIGN 3.2) as a Boolean model that CP-SAT propagates and learns on directly. Build steps, in order:
+
+1. reachability: one position literal ``x[j][k][q]`` per (agent, time, node), kept only where ``q`` is
+   within ``k`` moves of the agent's start (BFS distances); exactly-one per (agent, time);
+2. the motion rule (the paper's ``q_j(k+1) in adj(q_j(k))``): one clause per (agent, time, node);
+3. the motion cost J_j: a ``moved`` literal per (agent, step);
+4. redundant distance cuts: moves made by time k >= BFS distance of the node at k;
+5. tasks: every sub-formula reified once per (agent, structurally distinct sub-formula, time), constants
+   folded, polarity-aware (Plaisted-Greenbaum: a literal gets only the implication directions its
+   occurrences need; :class:`_Builder` argues why the optimum is unchanged, :func:`_exact_objective` makes
+   a non-proven incumbent's objective exact). CAT atoms (paper Definition 2) come from label literals
+   defined by binary implications from the position literals, co-location literals built from two agents'
+   position literals (never node indices), and counts of co-located helpers, each created lazily for the
+   (agent, time, part) a formula reads, with the paper's special cases folded to constants;
+6. the objective; 7. symmetry breaking between interchangeable agents; 8. a hint (everyone stays).
+
+Around the model: agents whose task is decided whatever the plan and whom no open task reads are frozen at
+their start (:meth:`_Builder.idle_agents`); and when M makes the objective lexicographic, the model is first
+solved with every task required (:func:`solve_with_config`).
+
+``bench/tune_cpsat.py`` measured each of these choices (numbers in its docstring); the defaults of
+:class:`CpsatConfig` are what paid. The public entry point is :func:`solve_cpsat`; :func:`solve_with_config`
+lets benchmarks and tests switch the choices.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal, TypeAlias
+
+from ortools.sat.python import cp_model
+
+from planner.encodings.base import (
+    Progress,
+    ProgressCallback,
+    RawSolution,
+    RawStatus,
+    SolveParams,
+    StopCheck,
+    StopWatcher,
+    gap_of,
+)
+from planner.errors import SolveError
+from planner.formula import (
+    Always,
+    And,
+    Cat,
+    Eventually,
+    FalseF,
+    Formula,
+    Implies,
+    Not,
+    Or,
+    Part,
+    TrueF,
+    Until,
+    children,
+    walk,
+)
+from planner.problem import Problem
+
+log = logging.getLogger(__name__)
+
+Lit: TypeAlias = Any
+"""A CP-SAT literal (a Boolean variable or its negation) or a Python ``bool`` for a folded constant."""
+
+ParamValue: TypeAlias = str | int | float | bool
+
+UP = 1
+"""Direction ``lit => phi``: the literal may be true only if the sub-formula holds."""
+DOWN = 2
+"""Direction ``phi => lit``: the literal must be true whenever the sub-formula holds."""
+BOTH = UP | DOWN
+
+PROGRESS_INTERVAL_S = 0.25
+"""At most ~4 progress reports per second (the first solution is always reported)."""
+
+BACKEND = "CP-SAT"
+
+
+@dataclass(frozen=True)
+class CpsatConfig:
+    """The model and search choices of the encoding. The defaults are the best measured by
+    ``bench/tune_cpsat.py`` (see its docstring for the numbers)."""
+
+    polarity: bool = True
+    """Reify sub-formulas only in the directions their occurrences need (else: full equivalence)."""
+    transitions: Literal["backward", "forward", "both"] = "backward"
+    """Motion-rule clauses: each position implies a predecessor one step earlier, a successor one step
+    later, or both (with exactly-one per time either alone is the paper's motion constraint)."""
+    symmetry: Literal["none", "performance"] = "performance"
+    """Order interchangeable agents by performance P_j (``bench/tune_cpsat.py`` also measured a
+    lexicographic order of their node indices and an order of their final nodes: both slower)."""
+    distance_bounds: bool = True
+    """Redundant cuts: the moves made by time k are at least the BFS distance of the node at k."""
+    freeze_idle: bool = True
+    """Give agents whose task is decided whatever the plan, and whom no open task reads, no variables."""
+    all_satisfied_first: bool = True
+    """When the objective is lexicographic, first solve with every task required (see solve_with_config)."""
+    all_satisfied_share: float = 0.2
+    """Share of the time limit after which that first solve is abandoned if it has found nothing."""
+    hint: bool = True
+    """Hint the solution in which every agent stays at its start."""
+    solver_parameters: Mapping[str, ParamValue] = field(
+        default_factory=lambda: {"linearization_level": 1, "cp_model_probing_level": 0}
+    )
+    """Extra CP-SAT ``SatParameters`` fields, set by name."""
+
+
+DEFAULT_CONFIG = CpsatConfig()
+
+
+@dataclass
+class SearchStats:
+    """What the CP-SAT solves of one call cost, summed over its phases (for benchmarks and logs)."""
+
+    phases: list[str] = field(default_factory=list)
+    """``all_satisfied`` and/or ``full``, with each phase's CP-SAT status, e.g. ``all_satisfied:OPTIMAL``."""
+    build_s: float = 0.0
+    wall_s: float = 0.0
+    deterministic_s: float = 0.0
+    conflicts: int = 0
+    branches: int = 0
+
+
+def solve_cpsat(
+    problem: Problem,
+    params: SolveParams,
+    on_progress: ProgressCallback | None = None,
+    stop: StopCheck | None = None,
+) -> RawSolution:
+    """Solve ``problem`` with the CP-SAT encoding of DESIGN 4 and the default model choices."""
+    return solve_with_config(problem, params, DEFAULT_CONFIG, on_progress, stop)
+
+
+def solve_with_config(
+    problem: Problem,
+    params: SolveParams,
+    config: CpsatConfig,
+    on_progress: ProgressCallback | None = None,
+    stop: StopCheck | None = None,
+    stats: SearchStats | None = None,
+) -> RawSolution:
+    """Build the model with ``config``, solve it anytime, and return the best group trajectory found.
+
+    The status is ``optimal`` when CP-SAT proved it, ``feasible`` for an unproven incumbent (time limit or
+    ``stop``), ``unknown`` when no solution was found in time. The objective is always the exact value of the
+    returned trajectory (DESIGN 4: the evaluator re-checks it).
+
+    With ``config.all_satisfied_first``, and when M is large enough for the objective to be lexicographic
+    (see :meth:`_Builder.lexicographic`), the model is first solved with every task required; only if that
+    is proven impossible (or finds nothing within its share of the time) is the full model solved.
+    ``stats``, if given, receives what the solves cost.
+    """
+    stats = SearchStats() if stats is None else stats
+    started = time.perf_counter()
+    builder, variables = _build(problem, params, config)
+    stats.build_s = time.perf_counter() - started
+    log.debug("cpsat model built in %.3f s: %s", stats.build_s, builder.stats())
+    parameters = _parameters(params, config)
+    deadline = started + params.time_limit_s
+    reporter = _ProgressReporter(on_progress, started)
+    run: _Run | None = None
+    if (
+        config.all_satisfied_first
+        and builder.lexicographic()
+        and all(sat is not False for sat in builder.sat)
+    ):
+        give_up = time.perf_counter() + config.all_satisfied_share * params.time_limit_s
+        model = builder.all_satisfied_model()
+        run = _solve("all_satisfied", model, parameters, deadline, reporter, stop, give_up, stats)
+        if run.status == cp_model.INFEASIBLE:
+            builder.forbid_all_satisfied()
+    stopped = run is not None and run.user_stopped
+    if (run is None or not run.has_solution) and not stopped and time.perf_counter() < deadline:
+        run = _solve("full", builder.model, parameters, deadline, reporter, stop, None, stats)
+    reporter.flush()
+
+    if run is None or not run.has_solution:
+        return _stay_put(builder, variables, reporter, parameters)
+    trajectories = variables.extract(run.solver)
+    objective = round(run.solver.objective_value)
+    if run.status == cp_model.OPTIMAL:
+        raw_status: RawStatus = "optimal"
+    else:
+        raw_status = "feasible"
+        if config.polarity:
+            exact = _exact_objective(builder, variables, trajectories, None)
+            objective = objective if exact is None else exact
+    return RawSolution(
+        status=raw_status,
+        trajectories=trajectories,
+        objective=objective,
+        bound=_bound(run.solver),
+        solutions=max(reporter.solutions, 1),
+        backend=BACKEND,
+        parameters=parameters,
+    )
+
+
+def _build(problem: Problem, params: SolveParams, config: CpsatConfig) -> tuple[_Builder, _Variables]:
+    """Build the model, freezing idle agents at their start and rebuilding until none is left."""
+    frozen: frozenset[int] = frozenset()
+    while True:
+        builder = _Builder(problem, params, config, frozen)
+        variables = builder.build()
+        idle = builder.idle_agents() if config.freeze_idle else frozenset()
+        if not idle:
+            return builder, variables
+        frozen |= idle
+
+
+@dataclass
+class _Run:
+    """One CP-SAT solve: its status, the solver holding the response, and whether the user stopped it."""
+
+    status: Any
+    solver: cp_model.CpSolver
+    user_stopped: bool
+
+    @property
+    def has_solution(self) -> bool:
+        return bool(self.status in (cp_model.OPTIMAL, cp_model.FEASIBLE))
+
+
+def _solve(
+    phase: str,
+    model: cp_model.CpModel,
+    parameters: Mapping[str, ParamValue],
+    deadline: float,
+    reporter: _ProgressReporter,
+    stop: StopCheck | None,
+    give_up: float | None,
+    stats: SearchStats,
+) -> _Run:
+    """Solve ``model`` until ``deadline``, ``stop``, or (``give_up``) a time with no solution found yet."""
+    solver = cp_model.CpSolver()
+    _apply(solver, {**parameters, "max_time_in_seconds": max(0.01, deadline - time.perf_counter())})
+    found_before = reporter.solutions
+    user_stopped = False
+
+    def should_stop() -> bool:
+        nonlocal user_stopped
+        if stop is not None and stop():
+            user_stopped = True
+            return True
+        return give_up is not None and reporter.solutions == found_before and time.perf_counter() > give_up
+
+    with StopWatcher(should_stop if (stop is not None or give_up is not None) else None, solver.stop_search):
+        status = solver.solve(model, reporter)
+    stats.phases.append(f"{phase}:{solver.status_name(status)}")
+    stats.wall_s += solver.wall_time
+    stats.deterministic_s += solver.deterministic_time
+    stats.conflicts += solver.num_conflicts
+    stats.branches += solver.num_branches
+    log.debug(
+        "cpsat %s phase: %s in %.3f s wall, %.3f deterministic, %d conflicts",
+        phase,
+        solver.status_name(status),
+        solver.wall_time,
+        solver.deterministic_time,
+        solver.num_conflicts,
+    )
+    if status == cp_model.MODEL_INVALID:
+        raise SolveError(f"internal error: invalid CP-SAT model: {model.validate()}")
+    return _Run(status, solver, user_stopped)
+
+
+def _stay_put(
+    builder: _Builder,
+    variables: _Variables,
+    reporter: _ProgressReporter,
+    parameters: dict[str, ParamValue],
+) -> RawSolution:
+    """No solve produced a solution (stopped or out of time early): every agent staying put is feasible."""
+    trajectories = [[agent.start] * (builder.horizon + 1) for agent in builder.problem.agents]
+    objective = _exact_objective(builder, variables, trajectories, None)
+    if objective is None:
+        return RawSolution("unknown", None, None, None, reporter.solutions, BACKEND, parameters)
+    return RawSolution("feasible", trajectories, objective, None, reporter.solutions + 1, BACKEND, parameters)
+
+
+def _bound(solver: cp_model.CpSolver) -> float | None:
+    bound = float(solver.best_objective_bound)
+    return bound if abs(bound) < 1e30 else None
+
+
+def _parameters(params: SolveParams, config: CpsatConfig) -> dict[str, ParamValue]:
+    """The CP-SAT parameters of a solve: time limit, workers and seed from ``params``, then the config's."""
+    chosen: dict[str, ParamValue] = {
+        "max_time_in_seconds": params.time_limit_s,
+        "num_workers": params.num_workers,
+        "random_seed": params.random_seed,
+    }
+    chosen.update(config.solver_parameters)
+    return chosen
+
+
+def _apply(solver: cp_model.CpSolver, parameters: Mapping[str, ParamValue]) -> None:
+    for name, value in parameters.items():
+        # The text format takes every field kind alike, enums by name (e.g. "search_branching: FIXED_SEARCH").
+        text = str(value).lower() if isinstance(value, bool) else str(value)
+        if not solver.parameters.merge_text_format(f"{name}: {text}"):
+            raise SolveError(f"invalid CP-SAT parameter {name} = {value!r}")
+
+
+# -- the model ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Variables:
+    """Every decision literal of the model, indexed by agent (problem.agents order), then time, then node."""
+
+    x: list[list[dict[int, Lit]]]
+    """x[j][k][q]: agent j is at node q at time k (only nodes within k moves of its start)."""
+    moved: list[list[Lit]]
+    """moved[j][k]: agent j does not stay put between k and k + 1 (J_j is their sum)."""
+    sat: list[Lit]
+    """sat[j]: agent j's task holds at time 0 (rho_j = 2 * sat_j - 1)."""
+
+    def extract(self, solver: cp_model.CpSolver) -> list[list[int]]:
+        """The node index of every agent at every time in the solver's solution."""
+        paths: list[list[int]] = []
+        for per_time in self.x:
+            path = []
+            for at in per_time:
+                path.append(next(q for q, lit in at.items() if _value(solver, lit)))
+            paths.append(path)
+        return paths
+
+
+def _value(solver: cp_model.CpSolver, lit: Lit) -> bool:
+    return lit if isinstance(lit, bool) else bool(solver.boolean_value(lit))
+
+
+def _neg(lit: Lit) -> Lit:
+    return (not lit) if isinstance(lit, bool) else lit.Not()
+
+
+def _flip(need: int) -> int:
+    """The directions a negated occurrence needs: ``lit => phi`` becomes ``!phi => !lit`` and vice versa."""
+    return ((need & UP) << 1) | ((need & DOWN) >> 1)
+
+
+@dataclass
+class _Entry:
+    lit: Lit
+    done: int
+    """The directions (UP / DOWN bits) whose constraints have been added."""
+
+
+class _Builder:
+    """Builds the CP-SAT model step by step (STYLE 4); each ``_step`` method adds one family of constraints.
+
+    Polarity (``config.polarity``): a literal standing for a sub-formula that occurs only positively under
+    the objective gets only ``lit => phi`` (UP), one that occurs only negatively only ``phi => lit`` (DOWN),
+    mixed ones both. Why the optimum is unchanged: for a FIXED group trajectory, (a) every assignment that
+    satisfies the one-directional constraints has sat_j = 1 only if task j truly holds (UP chains down to the
+    exact position literals, DOWN chains are their contrapositive under negation) and moved_jk = 1 whenever
+    agent j truly moves, so its objective is at most the trajectory's true score; (b) setting every literal to
+    its true value satisfies all constraints and attains that score. So max over the model = max over
+    trajectories of the true score: the optimum, the proven bound and an OPTIMAL incumbent's objective are
+    exact. Only a non-proven incumbent may carry an objective below its true score (the solver had no reason
+    to push its literals up yet); :func:`_exact_objective` re-solves that trajectory to get the exact value.
+    """
+
+    def __init__(
+        self, problem: Problem, params: SolveParams, config: CpsatConfig, frozen: frozenset[int] = frozenset()
+    ) -> None:
+        self.problem = problem
+        self.frozen = frozen
+        """Agents known to stay at their start in some optimum (see :meth:`idle_agents`): no variables."""
+        self.params = params
+        self.config = config
+        self.model = cp_model.CpModel()
+        self.horizon = problem.horizon
+        self.n_agents = len(problem.agents)
+        self.memo: dict[Hashable, _Entry] = {}
+        self.canon: dict[int, int] = {}
+        """id(sub-formula) -> structural id: identical sub-trees of one task share their literals."""
+        self._signatures: dict[Hashable, int] = {}
+        self.dist: list[dict[int, int]] = []
+        self.x: list[list[dict[int, Lit]]] = []
+        self.moved: list[list[Lit]] = []
+        self.sat: list[Lit] = []
+        self.reads: list[set[int]] = [set() for _ in problem.agents]
+        """reads[j]: the agents whose co-location with j some CAT of j's task reads (not folded away)."""
+        self.symmetry_switch = self.model.new_bool_var("symmetry_switch")
+        _fix(self.model, self.symmetry_switch, True)
+        self.counts = {"gates": 0, "colocations": 0, "counts": 0, "labels": 0}
+
+    def build(self) -> _Variables:
+        """Every build step in order; returns the variable container."""
+        self._step_reachability()
+        self._step_positions()
+        self._step_transitions()
+        self._step_motion_cost()
+        self._step_distance_bounds()
+        self._step_tasks()
+        self._step_objective()
+        self._step_symmetry_breaking()
+        self._step_hint()
+        return _Variables(self.x, self.moved, self.sat)
+
+    def idle_agents(self) -> frozenset[int]:
+        """Agents, not yet frozen, that can stay at their start in an optimal plan without loss.
+
+        An agent whose task literal folded to a constant has a performance that only its moves change, so
+        staying put is best for it, unless a task that still depends on the plan reads its co-location.
+        Freezing such agents and rebuilding can fold more tasks (their co-locations become fixed), so
+        :func:`_build` repeats until nothing changes.
+        """
+        live = {j for j, sat in enumerate(self.sat) if not isinstance(sat, bool)}
+        needed = live.union(*(self.reads[j] for j in live))
+        return frozenset(j for j in range(self.n_agents) if j not in needed and j not in self.frozen)
+
+    def lexicographic(self) -> bool:
+        """Whether every group trajectory satisfying all tasks beats every one that does not.
+
+        All satisfied scores at least n * M - n * T_p; at most n - 1 satisfied scores at most (n - 2) * M. So
+        2 * M >= n * T_p suffices (the paper's M = 50 with up to 10 agents over 10 steps).
+        """
+        return 2 * self.params.M >= self.n_agents * self.horizon
+
+    def all_satisfied_model(self) -> cp_model.CpModel:
+        """A copy of the model in which every task must hold at time 0."""
+        model = self.model.clone()
+        for sat in self.sat:
+            if not isinstance(sat, bool):
+                _fix(model, sat, True)
+        return model
+
+    def forbid_all_satisfied(self) -> None:
+        """Add the proven fact that the tasks cannot all hold together (a cut on the objective bound)."""
+        self.model.add(sum(_as_expr(sat) for sat in self.sat) <= self.n_agents - 1)
+
+    def stats(self) -> str:
+        """A one-line size summary for logs and benchmarks."""
+        proto = self.model.proto
+        return f"{len(proto.variables)} variables, {len(proto.constraints)} constraints, {self.counts}"
+
+    # -- low-level helpers: constant-folding clauses and reified gates ---------------------------------------
+
+    def clause(self, lits: Iterable[Lit]) -> None:
+        """Add the disjunction of ``lits`` with constants folded (a True member drops the clause)."""
+        keep = []
+        for lit in lits:
+            if lit is True:
+                return
+            if lit is not False:
+                keep.append(lit)
+        self.model.add_bool_or(keep)
+
+    def reified(
+        self, key: Hashable, need: int, up: Callable[[Lit], object], down: Callable[[Lit], object]
+    ) -> Lit:
+        """The literal memoised under ``key``, with the constraints of the directions in ``need`` added once.
+
+        ``up(g)`` must add ``g => phi`` and ``down(g)`` ``phi => g`` for the new literal ``g``.
+        """
+        entry = self.memo.get(key)
+        if entry is None:
+            entry = _Entry(self.model.new_bool_var(""), 0)
+            self.memo[key] = entry
+        missing = need & ~entry.done
+        entry.done |= need
+        if missing & UP:
+            up(entry.lit)
+        if missing & DOWN:
+            down(entry.lit)
+        return entry.lit
+
+    def gate(self, key: Hashable, conjunction: bool, kids: Sequence[Lit], need: int) -> Lit:
+        """A literal for the AND (``conjunction``) or OR of ``kids``, constants folded, memoised by key."""
+        absorbing = not conjunction  # True absorbs an OR, False absorbs an AND
+        rest = [lit for lit in kids if not isinstance(lit, bool)]
+        folded: Lit | None = None
+        if any(lit is absorbing for lit in kids):
+            folded = absorbing
+        elif not rest:
+            folded = conjunction  # empty AND is true, empty OR is false
+        if folded is not None or len(rest) == 1:
+            # Memoise folded results too: a constant needs nothing, an alias has had ``need`` requested of
+            # its only kid (without this, nested operators over a folded atom would be re-walked
+            # exponentially often).
+            entry = self.memo.setdefault(key, _Entry(rest[0] if folded is None else folded, 0))
+            entry.done |= BOTH if folded is not None else need
+            return entry.lit
+        self.counts["gates"] += key not in self.memo
+        if conjunction:
+            return self.reified(
+                key,
+                need,
+                lambda g: self.model.add_bool_and(rest).only_enforce_if(g),
+                lambda g: self.model.add_bool_or([_neg(lit) for lit in rest] + [g]),
+            )
+
+        def down_or(g: Lit) -> None:
+            for lit in rest:
+                self.model.add_implication(lit, g)
+
+        return self.reified(key, need, lambda g: self.model.add_bool_or([*rest, _neg(g)]), down_or)
+
+    def need(self, want: int) -> int:
+        """The directions to add: what the occurrence wants, or both without polarity."""
+        return want if self.config.polarity else BOTH
+
+    # -- step 1: reachability (DESIGN 4: keep only nodes reachable from the start by then) -------------------
+
+    def _step_reachability(self) -> None:
+        """BFS distances from each start along ``problem.successors`` (a frozen agent: its start only)."""
+        for j, agent in enumerate(self.problem.agents):
+            dist = {agent.start: 0}
+            if j in self.frozen:
+                self.dist.append(dist)
+                continue
+            queue = deque([agent.start])
+            while queue:
+                q = queue.popleft()
+                if dist[q] >= self.horizon:
+                    continue
+                for nxt in self.problem.successors[q]:
+                    if nxt not in dist:
+                        dist[nxt] = dist[q] + 1
+                        queue.append(nxt)
+            self.dist.append(dist)
+
+    # -- step 2: positions (the paper's q_j(k); exactly one node per agent and time) -------------------------
+
+    def _step_positions(self) -> None:
+        """One literal per (agent, time, reachable node); exactly one of them per (agent, time)."""
+        for j, dist in enumerate(self.dist):
+            start = self.problem.agents[j].start
+            by_distance = sorted(dist, key=lambda q: (dist[q], q))
+            per_time: list[dict[int, Lit]] = [{start: True}]
+            for k in range(1, self.horizon + 1):
+                nodes = [q for q in by_distance if dist[q] <= k]
+                if len(nodes) == 1:
+                    per_time.append({nodes[0]: True})
+                    continue
+                at = {q: self.model.new_bool_var(f"x[{j},{k},{q}]") for q in nodes}
+                self.model.add_exactly_one(at.values())
+                per_time.append(at)
+            self.x.append(per_time)
+
+    # -- step 3: motion rule (the paper's q_j(k+1) in adj(q_j(k))) -------------------------------------------
+
+    def _step_transitions(self) -> None:
+        """Clauses tying consecutive positions together along ``problem.successors`` (self-moves included)."""
+        predecessors: dict[int, list[int]] = {}
+        if self.config.transitions in ("backward", "both"):
+            for q, succ in enumerate(self.problem.successors):
+                for nxt in succ:
+                    predecessors.setdefault(nxt, []).append(q)
+        for per_time in self.x:
+            for k in range(self.horizon):
+                now, nxt_at = per_time[k], per_time[k + 1]
+                if self.config.transitions in ("backward", "both"):
+                    for q2, lit in nxt_at.items():
+                        self.clause([_neg(lit), *(now[q] for q in predecessors.get(q2, ()) if q in now)])
+                if self.config.transitions in ("forward", "both"):
+                    for q, lit in now.items():
+                        follow = (nxt_at.get(q2, False) for q2 in self.problem.successors[q])
+                        self.clause([_neg(lit), *follow])
+
+    # -- step 4: motion cost J_j (the paper's sum of non-self transitions) -----------------------------------
+
+    def _step_motion_cost(self) -> None:
+        """``moved[j][k]`` iff agent j's node at k + 1 differs from its node at k.
+
+        The cost is minimised, so only ``moved >= x[j,k,q] - x[j,k+1,q]`` is needed (DOWN); the converse is
+        added without polarity. Where the node at k is fixed (k = 0), moved is just the negated stay literal.
+        """
+        for per_time in self.x:
+            steps: list[Lit] = []
+            for k in range(self.horizon):
+                now, nxt_at = per_time[k], per_time[k + 1]
+                if len(now) == 1:
+                    (q,) = now
+                    steps.append(_neg(nxt_at[q]))
+                    continue
+                moved = self.model.new_bool_var("")
+                for q, lit in now.items():
+                    self.clause([_neg(lit), nxt_at[q], moved])
+                    if not self.config.polarity:
+                        self.clause([_neg(lit), _neg(nxt_at[q]), _neg(moved)])
+                steps.append(moved)
+            self.moved.append(steps)
+
+    def _step_distance_bounds(self) -> None:
+        """Redundant: ``sum_{k' < k} moved[j][k'] >= sum_q dist_j(q) * x[j][k][q]`` for every k.
+
+        Valid because every move changes the BFS distance from the start by at most one. It ties positions
+        to the motion cost directly, so a tight objective bound prunes far nodes by propagation alone.
+        """
+        if not self.config.distance_bounds:
+            return
+        for j, per_time in enumerate(self.x):
+            dist = self.dist[j]
+            for k in range(2, self.horizon + 1):
+                far = [(dist[q], lit) for q, lit in per_time[k].items() if dist[q] > 1]
+                if far:
+                    made = sum(_as_expr(lit) for lit in self.moved[j][:k])
+                    self.model.add(made >= sum(d * _as_expr(lit) for d, lit in far))
+
+    # -- step 5: tasks (DESIGN 3.2; rho of the paper's Sect. IV.B) -------------------------------------------
+
+    def _step_tasks(self) -> None:
+        """Reify every agent's task at time 0; the objective only rewards satisfaction, so UP suffices."""
+        for j, agent in enumerate(self.problem.agents):
+            self._intern(agent.task)
+            self.sat.append(self.formula(j, agent.task, 0, self.need(UP)))
+
+    def _intern(self, root: Formula) -> None:
+        """Give every node of ``root`` a structural id, bottom-up (no recursion, no repeated deep hashing)."""
+        for node in reversed(list(walk(root))):
+            if id(node) in self.canon:
+                continue
+            match node:
+                case Cat():
+                    params: Hashable = node
+                case Eventually(a, b) | Always(a, b) | Until(a, b):
+                    params = (a, b)
+                case _:
+                    params = ()
+            signature = (type(node).__name__, params, tuple(self.canon[id(c)] for c in children(node)))
+            self.canon[id(node)] = self._signatures.setdefault(signature, len(self._signatures))
+
+    def formula(self, j: int, f: Formula, k: int, need: int) -> Lit:
+        """The literal of ``(O_j, k) |= f`` with the directions ``need`` enforced (memoised per agent)."""
+        match f:
+            case TrueF():
+                return True
+            case FalseF():
+                return False
+            case Not(child):
+                return _neg(self.formula(j, child, k, _flip(need)))
+            case Cat():
+                return self.cat(j, f, k, need)
+        key = ("phi", j, self.canon[id(f)], k)
+        entry = self.memo.get(key)
+        if entry is not None and entry.done & need == need:
+            return entry.lit
+        match f:
+            case And(left, right):
+                return self.gate(
+                    key, True, [self.formula(j, left, k, need), self.formula(j, right, k, need)], need
+                )
+            case Or(left, right):
+                return self.gate(
+                    key, False, [self.formula(j, left, k, need), self.formula(j, right, k, need)], need
+                )
+            case Implies(left, right):
+                kids = [_neg(self.formula(j, left, k, _flip(need))), self.formula(j, right, k, need)]
+                return self.gate(key, False, kids, need)
+            case Eventually(a, b, child):
+                return self.gate(
+                    key, False, [self.formula(j, child, t, need) for t in range(k + a, k + b + 1)], need
+                )
+            case Always(a, b, child):
+                return self.gate(
+                    key, True, [self.formula(j, child, t, need) for t in range(k + a, k + b + 1)], need
+                )
+            case Until(a, b, left, right):
+                return self.gate(key, False, self._until_terms(j, f, k, need), need)
+        raise SolveError(f"internal error: unknown formula node {f!r}")
+
+    def _until_terms(self, j: int, until: Until, k: int, need: int) -> list[Lit]:
+        """For each t in [k+a, k+b]: ``right`` at t and ``left`` at every k'' in [k, t] (DESIGN 3.2, the
+        paper's Until rule). ``left`` on [k, t] is a chain of binary ANDs, so all terms share one prefix."""
+        left_id = self.canon[id(until.left)]
+        prefix = self.formula(j, until.left, k, need)
+        terms = []
+        for t in range(k, k + until.b + 1):
+            if t > k:
+                step = [prefix, self.formula(j, until.left, t, need)]
+                prefix = self.gate(("prefix", j, left_id, k, t), True, step, need)
+            if t >= k + until.a:
+                term = [self.formula(j, until.right, t, need), prefix]
+                terms.append(self.gate(("until", j, self.canon[id(until)], k, t), True, term, need))
+        return terms
+
+    # -- CAT atoms (paper Definition 2; DESIGN 3.2) ----------------------------------------------------------
+
+    def cat(self, j: int, cat: Cat, k: int, need: int) -> Lit:
+        """``pi in L(q_j(k)) or (n^{c_aug} >= m_aug and n^{c_al} < m_al)``, with the special cases folded."""
+        label = self.label(j, cat.label, k)
+        if cat.negated:
+            label = _neg(label)
+        if not self.params.collaboration or cat.aug is None:
+            return label  # the paper's baseline, or a missing aug part: the label alone decides
+        augmented = self.at_least(j, cat.aug, k, need)
+        # A missing al part means always available; n < m is NOT (n >= m), so it needs the flipped directions.
+        available = True if cat.al is None else _neg(self.at_least(j, cat.al, k, _flip(need)))
+        collaboration = self.gate(("collab", j, cat.aug, cat.al, k), True, [augmented, available], need)
+        return self.gate(("cat", j, cat, k), False, [label, collaboration], need)
+
+    def label(self, j: int, label: str, k: int) -> Lit:
+        """``label in L(q_j(k))`` as a literal L defined from the position literals at time k.
+
+        Every node decides L: ``x => L`` for a node carrying the label, ``x => !L`` for one that does not,
+        plus ``L => OR(carriers)`` and ``!L => OR(others)``. Under exactly-one half of this is redundant, but
+        the binary implications let unit propagation alone forbid every node on the wrong side once L is
+        known, which CP-SAT would otherwise need expensive probing to find (e.g. a ground agent's ``!Water``
+        everywhere). A label no reachable node carries (or every one does) folds to a constant, and a
+        single carrier (or non-carrier) is its own position literal.
+        """
+        at = self.x[j][k]
+        carriers = self.problem.labels.get(label, frozenset())
+        inside = [lit for q, lit in at.items() if q in carriers]
+        outside = [lit for q, lit in at.items() if q not in carriers]
+        if not inside or not outside:
+            return bool(inside)
+        if len(inside) == 1:
+            return inside[0]
+        if len(outside) == 1:
+            return _neg(outside[0])
+        key = ("label", j, label, k)
+        if key in self.memo:
+            return self.memo[key].lit
+        self.counts["labels"] += 1
+
+        def define(g: Lit) -> None:
+            for lit in inside:
+                self.model.add_implication(lit, g)
+            for lit in outside:
+                self.model.add_implication(lit, _neg(g))
+            self.model.add_bool_or([*inside, _neg(g)])
+            self.model.add_bool_or([*outside, g])
+
+        return self.reified(key, BOTH, define, lambda g: None)
+
+    def at_least(self, j: int, part: Part, k: int, need: int) -> Lit:
+        """``n_j^c(k) >= m``: at least ``m`` OTHER agents with capability ``c`` share agent j's node at k.
+
+        Folded: m <= 0 is always true, fewer candidate helpers than m never; m = 1 is an OR of co-location
+        literals and m = number of candidates an AND; otherwise a reified linear count.
+        """
+        m = part.count
+        helpers = [
+            i
+            for i, other in enumerate(self.problem.agents)
+            if i != j and part.capability in other.capabilities
+        ]
+        lits = [self.colocated(i, j, k, need) for i in helpers]
+        self.reads[j].update(i for i, lit in zip(helpers, lits, strict=True) if not isinstance(lit, bool))
+        m -= sum(1 for lit in lits if lit is True)
+        rest = [lit for lit in lits if not isinstance(lit, bool)]
+        if m <= 0:
+            return True
+        if len(rest) < m:
+            return False
+        key = ("atleast", j, part.capability, part.count, k)
+        if m == 1:
+            return self.gate(key, False, rest, need)
+        if m == len(rest):
+            return self.gate(key, True, rest, need)
+        self.counts["counts"] += key not in self.memo
+        total = sum(rest)
+        return self.reified(
+            key,
+            need,
+            lambda g: self.model.add(total >= m).only_enforce_if(g),
+            lambda g: self.model.add(total <= m - 1).only_enforce_if(_neg(g)),
+        )
+
+    def colocated(self, i: int, j: int, k: int, need: int) -> Lit:
+        """``q_i(k) = q_j(k)`` from the two agents' position literals (created lazily, shared by the pair).
+
+        UP: colocated and j at q imply i at q; DOWN: i and j both at q imply colocated.
+        """
+        a, b = min(i, j), max(i, j)
+        at_a, at_b = self.x[a][k], self.x[b][k]
+        common = at_a.keys() & at_b.keys()
+        if not common:
+            return False
+        if len(at_a) == 1 or len(at_b) == 1:
+            # One position is fixed (time 0, a frozen agent, an isolated start): the other agent's literal
+            # for that node is the co-location literal itself.
+            fixed, other = (at_a, at_b) if len(at_a) == 1 else (at_b, at_a)
+            (q,) = fixed
+            return other[q]
+        key = ("coloc", a, b, k)
+        self.counts["colocations"] += key not in self.memo
+        small, large = (at_a, at_b) if len(at_a) <= len(at_b) else (at_b, at_a)
+
+        def up(g: Lit) -> None:
+            for q, lit in small.items():
+                self.clause([_neg(g), _neg(lit), large.get(q, False)])
+
+        def down(g: Lit) -> None:
+            for q in common:
+                self.clause([_neg(at_a[q]), _neg(at_b[q]), g])
+
+        return self.reified(key, self.need(need), up, down)
+
+    # -- step 6: objective (DESIGN 3.3) ----------------------------------------------------------------------
+
+    def _step_objective(self) -> None:
+        """Maximise sum_j M * rho_j - J_j with rho_j = 2 * sat_j - 1 (the paper's P_j summed over agents)."""
+        m = self.params.M
+        terms: list[Any] = []
+        for sat, moved in zip(self.sat, self.moved, strict=True):
+            terms.append(2 * m * _as_expr(sat) - m)
+            terms.extend(-_as_expr(lit) for lit in moved)
+        self.model.maximize(sum(terms))
+
+    # -- step 7: symmetry breaking between interchangeable agents --------------------------------------------
+
+    def _step_symmetry_breaking(self) -> None:
+        """Order agents with the same capabilities, start and task (DESIGN 4).
+
+        Sound: swapping the trajectories of two such agents maps every group trajectory to one with the same
+        objective (their tasks, starts and the counts n^c other agents see are unchanged), so every optimum
+        has a permutation that meets the order; and true literal values always satisfy the model. The order
+        is enforced by ``symmetry_switch`` so that :func:`_exact_objective` can lift it: there the positions
+        are fixed and the order must not hold literals below their true values.
+        """
+        if self.config.symmetry == "none":
+            return
+        groups: dict[Hashable, list[int]] = {}
+        for j, agent in enumerate(self.problem.agents):
+            groups.setdefault((agent.capabilities, agent.start, self.canon[id(agent.task)]), []).append(j)
+        for members in groups.values():
+            for i, j in itertools.pairwise(members):
+                order = self.model.add(self._performance(i) >= self._performance(j))
+                order.only_enforce_if(self.symmetry_switch)
+
+    def _performance(self, j: int) -> Any:
+        return self.params.M * 2 * _as_expr(self.sat[j]) - sum(_as_expr(lit) for lit in self.moved[j])
+
+    # -- step 8: hint ----------------------------------------------------------------------------------------
+
+    def _step_hint(self) -> None:
+        """Hint the group trajectory in which every agent stays at its start (always feasible)."""
+        if not self.config.hint:
+            return
+        for j, per_time in enumerate(self.x):
+            start = self.problem.agents[j].start
+            for at in per_time:
+                for q, lit in at.items():
+                    if not isinstance(lit, bool):
+                        self.model.add_hint(lit, q == start)
+
+
+def _fix(model: cp_model.CpModel, lit: Lit, value: bool) -> None:
+    """Fix a literal of ``model`` (or of a model it was cloned from: indices carry over) by its domain."""
+    index = lit.index
+    if index < 0:  # a negated literal: fix its variable to the opposite value
+        index, value = -index - 1, not value
+    domain = model.proto.variables[index].domain
+    domain[0] = domain[1] = int(value)
+
+
+def _as_expr(lit: Lit) -> Any:
+    return int(lit) if isinstance(lit, bool) else lit
+
+
+def _exact_objective(
+    builder: _Builder, variables: _Variables, trajectories: list[list[int]], fallback: int | None
+) -> int | None:
+    """The exact objective of a given group trajectory, from the model itself.
+
+    With the positions fixed (and the symmetry order lifted) the model's optimum is the trajectory's true
+    score (see :class:`_Builder`); everything but the task and motion literals is then fixed by propagation,
+    so this solve is tiny. Needed for a non-proven incumbent under the polarity encoding.
+    """
+    fixed = builder.model.clone()
+    _fix(fixed, builder.symmetry_switch, False)
+    for path, per_time in zip(trajectories, variables.x, strict=True):
+        for k, at in enumerate(per_time):
+            for q, lit in at.items():
+                if not isinstance(lit, bool):
+                    _fix(fixed, lit, q == path[k])
+    fixed.proto.clear_solution_hint()
+    solver = cp_model.CpSolver()
+    solver.parameters.num_workers = 1
+    solver.parameters.max_time_in_seconds = 10.0
+    if solver.solve(fixed) != cp_model.OPTIMAL:
+        log.warning("could not recompute the incumbent's exact objective; reporting the solver's")
+        return fallback
+    return round(solver.objective_value)
+
+
+# -- anytime reporting ---------------------------------------------------------------------------------------
+
+
+class _ProgressReporter(cp_model.CpSolverSolutionCallback):
+    """Reports each new incumbent to ``on_progress``: the first at once, then at most every 0.25 s."""
+
+    def __init__(self, on_progress: ProgressCallback | None, started: float) -> None:
+        super().__init__()
+        self._on_progress = on_progress
+        self._started = started
+        self._last_report = -1.0
+        self._pending: Progress | None = None
+        self._lock = threading.Lock()
+        self.solutions = 0
+
+    def on_solution_callback(self) -> None:
+        objective = round(self.objective_value)
+        bound = float(self.best_objective_bound)
+        now = time.perf_counter()
+        with self._lock:
+            self.solutions += 1
+            progress = Progress(
+                objective, bound, gap_of(objective, bound), now - self._started, self.solutions
+            )
+            if self.solutions == 1 or now - self._last_report >= PROGRESS_INTERVAL_S:
+                self._last_report = now
+                self._pending = None
+                self._emit(progress)
+            else:
+                self._pending = progress
+
+    def flush(self) -> None:
+        """Report the last incumbent if throttling held it back, so the stream ends on the final one."""
+        with self._lock:
+            if self._pending is not None:
+                self._emit(self._pending)
+                self._pending = None
+
+    def _emit(self, progress: Progress) -> None:
+        if self._on_progress is not None:
+            self._on_progress(progress)
