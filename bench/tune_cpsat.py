@@ -12,7 +12,7 @@ Run::
     .venv/bin/python -m bench.tune_cpsat --reps 3 --settings default w1 w2
     .venv/bin/python -m bench.tune_cpsat --list
 
-Instances: the paper's case study (``/work/shared/fixtures``: 3 and 5 agents, with and without
+Instances: the paper's case study (``tests/fixtures``: 3 and 5 agents, with and without
 collaboration) and the paper's Figure 3 random environments (:func:`planner.instances.figure3_problem`:
 ~60% Water, at least one Upload, Scenic and Goal, one aerial and two ground agents at random starts).
 Targets (median wall time to proven optimality): 3-agent case <= 0.1 s, 5-agent case <= 0.3 s, 50x50
@@ -66,7 +66,7 @@ from planner.evaluator import evaluate
 from planner.instances import figure3_problem
 from planner.problem import Problem, load_problem
 
-FIXTURES = Path(os.environ.get("CATPLAN_FIXTURES", "/work/shared/fixtures"))
+FIXTURES = Path(os.environ.get("CATPLAN_FIXTURES", Path(__file__).resolve().parents[1] / "tests/fixtures"))
 
 
 def _fixture(name: str) -> Callable[[], Problem]:
