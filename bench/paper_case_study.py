@@ -62,9 +62,13 @@ def main() -> None:
     parser.add_argument("--paper-runs", type=int, default=1, help="paper-encoding runs per case")
     parser.add_argument("--paper-limit", type=float, default=120.0, help="paper-encoding time limit (s)")
     parser.add_argument("--skip-paper", action="store_true")
+    parser.add_argument("--cases", nargs="+", metavar="FILE", help="only these fixture files")
+    parser.add_argument("--tag", default="", help="suffix of the results file name")
     args = parser.parse_args()
     rows = []
     for name, paper_perf, paper_time in CASES:
+        if args.cases and name not in args.cases:
+            continue
         cp = run_case(name, "cpsat", args.runs, 60.0)
         rows.append((name, paper_perf, paper_time, cp, None))
         print(f"{name}: cpsat median {cp['time']['median']:.3f} s {cp['statuses']}", flush=True)
@@ -81,7 +85,7 @@ def main() -> None:
     for name, paper_perf, paper_time, cp, mip in rows:
         t = cp["time"]
         mip_time = "-" if mip is None else f"{mip['time']['median']:.2f}"
-        mip_status = "-" if mip is None else f"{mip['statuses']}, gap {mip['worst_gap']}"
+        mip_status = "-" if mip is None else f"{mip['statuses']}, gap {mip['worst_gap']:.3f}"
         ratio = "-" if mip is None else f"{mip['time']['median'] / t['median']:.0f}x"
         if mip is not None and mip["statuses"].get("optimal", 0) < mip["time"]["n"]:
             ratio = ">= " + ratio + " (MIP not proven)"
@@ -92,7 +96,8 @@ def main() -> None:
         )
     table = "\n".join(lines)
     print(table)
-    write("paper_case_study", {"machine": machine(), "rows": [r[3:] for r in rows]}, table)
+    name = "paper_case_study" + (f"_{args.tag}" if args.tag else "")
+    write(name, {"machine": machine(), "rows": [r[3:] for r in rows]}, table)
 
 
 if __name__ == "__main__":
