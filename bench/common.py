@@ -27,12 +27,12 @@ def machine() -> dict[str, Any]:
         pass
     return {
         "date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        "command": " ".join([Path(sys.executable).name, "-m", *sys.argv]),
+        "command": " ".join([".venv/bin/python -m", f"bench.{Path(sys.argv[0]).stem}", *sys.argv[1:]]),
         "cpu": cpu,
         "cores": len(os.sched_getaffinity(0)),
         "python": platform.python_version(),
         "ortools": ortools.__version__,
-        "load_average": os.getloadavg()[0],
+        "load_average_1min": round(os.getloadavg()[0], 2),
     }
 
 
