@@ -2,7 +2,8 @@
 
 The planner's half (``validate``, ``evaluate``, ``solve``, ``render``) lives in :mod:`planner.cli` so the
 domain package stays free of web and database code; this module adds the service's commands on top and
-shares its exit codes (0 ok, 1 internal error, 2 bad input, 3 no plan within the time limit).
+shares its exit codes (0 ok, 1 internal error, 2 bad input, 3 no plan within the time limit). A service
+that cannot start (data directory, database, schema revision) exits 1 with one ``error:`` line.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from planner import cli as planner_cli
@@ -21,21 +23,75 @@ SERVICE_EXAMPLES = {
     "  DATABASE_URL=postgresql+psycopg://user@db/catplan catplan serve --workers 0",
     "worker": "example:\n  DATABASE_URL=postgresql+psycopg://user@db/catplan catplan worker --concurrency 2",
     "openapi": "example:\n  catplan openapi > openapi.json",
+    "db": "examples:\n  DATABASE_URL=postgresql://user@db/catplan catplan db upgrade\n"
+    "  catplan db current --check    # exit 1 unless the schema is at the newest revision",
 }
 
 
+def _startup_error(error: Exception | str) -> int:
+    print(f"error: {error}", file=sys.stderr)
+    return planner_cli.EXIT_INTERNAL
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
+    from service.db import StartupError
     from service.server import serve
 
-    serve(host=args.host, port=args.port, workers=args.workers)
+    try:
+        serve(host=args.host, port=args.port, workers=args.workers)
+    except StartupError as error:
+        return _startup_error(error)
     return planner_cli.EXIT_OK
 
 
 def cmd_worker(args: argparse.Namespace) -> int:
+    from service.db import StartupError
     from service.worker import run_workers
 
-    run_workers(concurrency=args.concurrency)
+    try:
+        run_workers(concurrency=args.concurrency)
+    except StartupError as error:
+        return _startup_error(error)
     return planner_cli.EXIT_OK
+
+
+def cmd_db(args: argparse.Namespace) -> int:
+    """``catplan db upgrade`` / ``catplan db current``, against DATABASE_URL or the default SQLite file."""
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from service import migrations
+    from service.db import StartupError, check_storage, describe_error, make_engine, safe_url
+    from service.settings import Settings
+
+    settings = Settings()
+    url = make_url(settings.effective_database_url)
+    database = url.database if url.get_backend_name() == "sqlite" else None
+    if args.action == "current" and database and database != ":memory:" and not Path(database).exists():
+        print(f"{safe_url(str(url))}: (no database file) (the newest is {migrations.head()})")
+        return planner_cli.EXIT_INTERNAL if args.check else planner_cli.EXIT_OK
+    try:
+        check_storage(settings)
+        engine = make_engine(settings)
+    except StartupError as error:
+        return _startup_error(error)
+    where = safe_url(engine)
+    try:
+        if args.action == "upgrade":
+            done = migrations.upgrade(engine, args.revision)
+            if done.changed:
+                print(f"{where}: upgraded from {done.before or '(empty)'} to {done.after}")
+            else:
+                print(f"{where}: already at {done.after}")
+            return planner_cli.EXIT_OK
+        found, head = migrations.current(engine), migrations.head()
+        state = "(head)" if found == head else f"(behind: the newest is {head}; run `catplan db upgrade`)"
+        print(f"{where}: {found or '(empty)'} {state}")
+        return planner_cli.EXIT_INTERNAL if args.check and found != head else planner_cli.EXIT_OK
+    except SQLAlchemyError as error:
+        return _startup_error(f"cannot use the database {where}: {describe_error(error)}")
+    finally:
+        engine.dispose()
 
 
 def cmd_openapi(args: argparse.Namespace) -> int:
@@ -71,6 +127,16 @@ def add_service_commands(subs: Any) -> None:
 
     p = _sub(subs, "openapi", "Print the OpenAPI document the API serves.")
     p.set_defaults(func=cmd_openapi)
+
+    p = _sub(subs, "db", "Schema migrations of the job store (DATABASE_URL, or the SQLite file in ./data).")
+    actions = p.add_subparsers(dest="action", required=True, metavar="ACTION", parser_class=type(p))
+    upgrade = actions.add_parser(
+        "upgrade", help="apply the schema migrations (to the newest revision unless told)"
+    )
+    upgrade.add_argument("--revision", default="head", help="target revision (default: head)")
+    current = actions.add_parser("current", help="print the database's schema revision")
+    current.add_argument("--check", action="store_true", help="exit 1 unless it is the newest revision")
+    p.set_defaults(func=cmd_db)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -11,28 +11,42 @@ PostgreSQL (``postgresql+psycopg://``): write transactions are ordinary READ COM
 its row with ``SELECT ... FOR UPDATE SKIP LOCKED`` (see :mod:`service.store`), so concurrent workers on many
 hosts never claim the same job and never wait on each other.
 
-Schema creation lives in :func:`create_schema` alone (Alembic migrations take its place in issue 7).
+Both engines hide statement parameters in error messages (``hide_parameters``): a failed INSERT must not copy
+a submitted problem into the log. PostgreSQL connections are checked before use (``pool_pre_ping``), so
+after the server restarted or killed our sessions the pool reconnects by itself; while it cannot, each
+request fails fast (``connect_timeout``) with an error that :func:`is_transient` recognises, and the API
+answers 503.
+
+The schema is created and upgraded by the Alembic revisions of :mod:`service.migrations`;
+:func:`check_storage` is the part of the start-up check that looks at the SQLite data directory itself.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
+import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine, create_engine, event, text
+from sqlalchemy import Engine, create_engine, event, exc, text
 from sqlalchemy.engine import Connection, make_url
-from sqlmodel import Session, SQLModel
+from sqlmodel import Session
 
-from service import tables
 from service.settings import Settings
 
 log = logging.getLogger(__name__)
 
-_WRITE = "catplan_write"
+WRITE_OPTION = "catplan_write"
 """Execution option marking a connection whose transactions write (BEGIN IMMEDIATE on SQLite)."""
+_WRITE = WRITE_OPTION
+
+
+class StartupError(Exception):
+    """The process cannot start with this configuration; the message is one line for the operator."""
 
 
 def make_engine(settings: Settings) -> Engine:
@@ -40,12 +54,84 @@ def make_engine(settings: Settings) -> Engine:
     url = make_url(settings.effective_database_url)
     if url.get_backend_name() == "sqlite":
         return _sqlite_engine(url.render_as_string(hide_password=False), settings)
+    connect_args: dict[str, Any] = {}
+    if url.get_backend_name() == "postgresql":
+        connect_args["connect_timeout"] = settings.db_connect_timeout_s
     return create_engine(
         url,
         pool_size=settings.db_pool_size,
         max_overflow=settings.db_max_overflow,
         pool_pre_ping=True,
+        hide_parameters=True,
+        connect_args=connect_args,
     )
+
+
+def safe_url(engine_or_url: Engine | str) -> str:
+    """The database URL with its password masked, for messages and logs."""
+    url = engine_or_url.url if isinstance(engine_or_url, Engine) else make_url(engine_or_url)
+    return url.render_as_string(hide_password=True)
+
+
+def is_transient(error: BaseException) -> bool:
+    """Whether ``error`` means "the database is unreachable or busy right now" (worth a retry or a 503).
+
+    Covers a refused or dropped connection, a terminated session, SQLite's "database is locked" after the
+    busy timeout, and an exhausted connection pool; not integrity or programming errors.
+    """
+    if isinstance(error, exc.DBAPIError):
+        return error.connection_invalidated or isinstance(error, exc.OperationalError | exc.InterfaceError)
+    return isinstance(error, exc.TimeoutError | exc.DisconnectionError)
+
+
+def describe_error(error: BaseException) -> str:
+    """One line about a database error, without SQL, parameters or the driver's hints."""
+    cause = error.orig if isinstance(error, exc.DBAPIError) and error.orig is not None else error
+    lines = str(cause).strip().splitlines()
+    first = lines[0].strip() if lines else ""
+    return f"{type(cause).__name__}: {first}" if first else type(cause).__name__
+
+
+def check_storage(settings: Settings) -> None:
+    """For a SQLite file: its directory exists or can be created, can be written and has free space.
+
+    Raises :class:`StartupError` with one line saying which and where. Other engines: nothing to check.
+    """
+    url = make_url(settings.effective_database_url)
+    database = url.database
+    if url.get_backend_name() != "sqlite" or not database or database == ":memory:":
+        return
+    path = Path(database)
+    directory = path.parent
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise StartupError(
+            f"cannot create the data directory {directory}: {error.strerror or error}"
+        ) from error
+    if settings.min_free_bytes:
+        stats = os.statvfs(directory)
+        free = stats.f_bavail * stats.f_frsize
+        if free < settings.min_free_bytes:
+            raise StartupError(
+                f"the data directory {directory} is full: {free} bytes free, at least "
+                f"{settings.min_free_bytes} needed (CATPLAN_MIN_FREE_BYTES)"
+            )
+    probe = directory / f".catplan-write-probe-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    try:
+        with probe.open("wb") as handle:
+            handle.write(b"\0" * 4096)
+            handle.flush()
+            os.fsync(handle.fileno())
+    except OSError as error:
+        raise StartupError(
+            f"the data directory {directory} cannot be written: {error.strerror or error}"
+        ) from error
+    finally:
+        with contextlib.suppress(OSError):
+            probe.unlink()
+    if path.exists() and not os.access(path, os.R_OK | os.W_OK):
+        raise StartupError(f"the database file {path} cannot be read and written")
 
 
 def _sqlite_engine(url: str, settings: Settings) -> Engine:
@@ -57,6 +143,7 @@ def _sqlite_engine(url: str, settings: Settings) -> Engine:
         connect_args={"check_same_thread": False, "timeout": settings.sqlite_busy_timeout_ms / 1000},
         pool_size=settings.db_pool_size,
         max_overflow=settings.db_max_overflow,
+        hide_parameters=True,
     )
     busy_ms = settings.sqlite_busy_timeout_ms
 
@@ -114,16 +201,13 @@ def write_session(engine: Engine) -> Iterator[Session]:
 
 
 def create_schema(engine: Engine) -> None:
-    """Create every table that does not exist yet, safely when several processes start at once."""
-    _ = tables  # the table classes register themselves on SQLModel.metadata when imported
-    with engine.connect() as conn:
-        conn.execution_options(**{_WRITE: True})
-        with conn.begin():
-            if engine.dialect.name == "postgresql":
-                # Serialise concurrent starts: CREATE TABLE IF NOT EXISTS still races on PostgreSQL.
-                conn.execute(text("SELECT pg_advisory_xact_lock(7256001)"))
-            SQLModel.metadata.create_all(conn)
-    log.debug("schema ready on %s", engine.url.render_as_string(hide_password=True))
+    """Bring the schema to the newest revision (the migration path; kept for callers written before it).
+
+    New code calls :func:`service.migrations.upgrade`, or :func:`service.migrations.ensure_schema` at start.
+    """
+    from service.migrations import upgrade
+
+    upgrade(engine)
 
 
 def ping(engine: Engine) -> bool:
@@ -131,7 +215,7 @@ def ping(engine: Engine) -> bool:
     try:
         with engine.connect() as conn:
             conn.execute(text("SELECT 1"))
-    except Exception:  # any driver or network failure means "not reachable"
-        log.warning("database ping failed", exc_info=True)
+    except Exception as error:  # any driver or network failure means "not reachable"
+        log.warning("database ping failed: %s", describe_error(error))
         return False
     return True

@@ -7,6 +7,21 @@ named ``CATPLAN_<FIELD>`` (``CATPLAN_LEASE_S=10``); the database URL also answer
 same values through :meth:`Settings.to_env`, so a setting given in code reaches every process.
 
 The planner never sees this class: it receives only its solve options and a :class:`planner.problem.Limits`.
+
+**Schema migrations** (issue 7). The schema is versioned with Alembic (:mod:`service.migrations`) and
+``catplan db upgrade`` applies it. Every process checks at start that the database is at the newest
+revision, and what it does when it is not depends on where the database is:
+
+- the embedded default (``DATABASE_URL`` unset: a SQLite file under ``data_dir``) is upgraded
+  automatically, so ``make run`` stays one command;
+- an external ``DATABASE_URL`` (PostgreSQL, or an explicit SQLite URL) is never changed behind the
+  operator's back: the process refuses to start with one line telling them to run ``catplan db upgrade``,
+  because with several hosts the upgrade is a deliberate step (old workers must not meet a new schema);
+- ``CATPLAN_AUTO_MIGRATE=true`` upgrades any database at start (concurrent starts are serialised by a lock),
+  ``CATPLAN_AUTO_MIGRATE=false`` refuses even for the embedded default.
+
+A problem found at start (a data directory that cannot be created or written, a full disk, a database that
+does not answer, a schema that is behind) stops the process with exit code 1 and one readable line.
 """
 
 from __future__ import annotations
@@ -41,8 +56,30 @@ class Settings(BaseSettings):
             "`postgresql://...` is read as `postgresql+psycopg://...` (psycopg 3)."
         ),
     )
+    auto_migrate: bool | None = Field(
+        default=None,
+        description=(
+            "Upgrade the schema at start. Unset: only for the embedded SQLite default; an external "
+            "DATABASE_URL must be upgraded with `catplan db upgrade` first (see the module docstring)."
+        ),
+    )
     sqlite_busy_timeout_ms: int = Field(
-        default=10_000, ge=0, description="SQLite busy_timeout: how long a writer waits for the write lock."
+        default=10_000,
+        ge=0,
+        description=(
+            "SQLite busy_timeout: how long a writer waits for the write lock before the request fails "
+            "with 503 database-unavailable."
+        ),
+    )
+    min_free_bytes: int = Field(
+        default=1_048_576,
+        ge=0,
+        description="Least free space the SQLite data directory must have at start (0: not checked).",
+    )
+    db_connect_timeout_s: int = Field(
+        default=5,
+        ge=1,
+        description="How long opening a PostgreSQL connection may take before the request fails with 503.",
     )
     db_pool_size: int = Field(default=10, ge=1, description="Connections kept open per process.")
     db_max_overflow: int = Field(
@@ -152,6 +189,11 @@ class Settings(BaseSettings):
                 return json.loads(text)
             return [part.strip() for part in text.split(",") if part.strip()]
         return value
+
+    @property
+    def embedded_database(self) -> bool:
+        """Whether the database is the embedded default (no DATABASE_URL: a SQLite file under data_dir)."""
+        return not self.database_url
 
     @property
     def effective_database_url(self) -> str:

@@ -10,6 +10,10 @@ Four tables, the same on SQLite and PostgreSQL:
   API process sees what a worker in any other process wrote, and resumes after ``Last-Event-ID``.
 - ``workers``: one row per live worker process with its last heartbeat, for ``/readyz``.
 
+The schema is created and changed only by the Alembic revisions in :mod:`service.migrations`; a test checks
+that they produce exactly these classes' metadata on both engines. Constraints are named by
+:data:`NAMING_CONVENTION` so that a later revision can drop or alter them by the same name everywhere.
+
 Timestamps are timezone-aware UTC in Python; SQLite stores them naive (in UTC) and :class:`UTCDateTime` puts
 the zone back on the way out, so comparisons such as "lease expired" are the same on both engines.
 """
@@ -23,6 +27,16 @@ from sqlalchemy import DateTime, Index, Text, UniqueConstraint
 from sqlalchemy.engine import Dialect
 from sqlalchemy.types import TypeDecorator
 from sqlmodel import Field, SQLModel
+
+NAMING_CONVENTION = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+"""Constraint names, the same on SQLite and PostgreSQL (set before any table class is defined)."""
+SQLModel.metadata.naming_convention = NAMING_CONVENTION
 
 JOB_STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
 """Every status a job can have (DESIGN 6); the last three are terminal."""

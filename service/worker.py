@@ -15,6 +15,17 @@ The result is written with :meth:`Store.finish`, fenced: a worker that lost its 
 so a job is recorded once even if two workers solved it. SIGTERM (or SIGINT) makes the worker stop taking
 jobs, stop the current solve and give the job back to the queue (:meth:`Store.release`), then exit. A worker
 whose supervisor died (its parent pid changed, checked on every monitor tick) shuts down the same way.
+
+The database may go away under a running worker (PostgreSQL restarted, connections terminated, SQLite
+locked past its busy timeout). The worker then keeps its solve going, logs the outage once (one line, no
+traceback) and its end once, polls for jobs with a growing back-off, and retries the writes that matter:
+reloading the claimed job and recording its result, for up to :data:`FINAL_WRITE_RETRY_S`. Those retries
+are safe because every write is fenced: a retried result whose first try did commit is simply refused.
+A job whose result could not be written at all stays ``running`` until its lease expires and is solved
+again; no accepted job is lost.
+
+Before it claims anything a worker process checks its storage and schema
+(:func:`service.migrations.prepare_database`); a problem there ends it with exit code 1 and one line.
 """
 
 from __future__ import annotations
@@ -32,14 +43,15 @@ import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import asdict
 from types import FrameType
-from typing import Any
+from typing import Any, TypeVar
 
 from planner.encodings.base import Progress
 from planner.errors import PlannerError, ProblemError, SolveError
 from planner.plan import Plan
 from planner.problem import Options, Problem, load_problem
-from service.db import create_schema, make_engine
+from service.db import StartupError, describe_error, is_transient, make_engine
 from service.logs import configure_logging
+from service.migrations import prepare_database
 from service.settings import Settings
 from service.store import Claim, LeaseState, Store
 
@@ -49,6 +61,12 @@ PARENT_PID_ENV = "CATPLAN_WORKER_PARENT_PID"
 """Set by the supervisor: the worker exits when its parent is no longer this process."""
 
 SolveFn = Callable[..., Plan]
+T = TypeVar("T")
+
+FINAL_WRITE_RETRY_S = 30.0
+"""How long a worker retries reloading its job or recording its result while the database is away."""
+MAX_BACKOFF_S = 2.0
+"""Longest pause between two tries of an idle worker while the database is away."""
 
 
 def new_worker_id() -> str:
@@ -82,6 +100,25 @@ class _ActiveJob:
         return self.stop_reason is not None
 
 
+class _Outage:
+    """When one thread's database calls started failing (None: they work)."""
+
+    def __init__(self) -> None:
+        self.since: float | None = None
+
+    def failed(self) -> bool:
+        """Record a failure; True if it is the first of an outage."""
+        if self.since is None:
+            self.since = time.monotonic()
+            return True
+        return False
+
+    def ended(self) -> float | None:
+        """Record a success; the outage's length if one just ended."""
+        since, self.since = self.since, None
+        return None if since is None else time.monotonic() - since
+
+
 def progress_dict(progress: Progress) -> dict[str, Any]:
     """A progress report as the JSON object stored on the job and sent as an SSE event."""
     return asdict(progress)
@@ -107,6 +144,10 @@ class Worker:
         self._stopping = threading.Event()
         self._monitor_done = threading.Event()
         self._active: _ActiveJob | None = None
+        # The claim loop and the monitor thread each notice an outage (and its end) on their own.
+        self._loop_outage = _Outage()
+        self._monitor_outage = _Outage()
+        self._backoff = settings.worker_poll_s
 
     # -- lifecycle ---------------------------------------------------------------------------------------
 
@@ -123,7 +164,9 @@ class Worker:
 
     def run(self) -> None:
         """Claim and solve jobs until :meth:`request_stop` (or the parent's death)."""
-        self.store.register_worker(self.id, socket.gethostname(), os.getpid())
+        while not self._register():
+            if self._stopping.wait(self._backoff):
+                return
         monitor = threading.Thread(target=self._monitor, name="catplan-worker-monitor", daemon=True)
         monitor.start()
         log.info("worker %s started", self.id)
@@ -134,29 +177,48 @@ class Worker:
                     self.request_stop()
                     break
                 if not self.run_once():
-                    self._stopping.wait(self.settings.worker_poll_s)
+                    self._stopping.wait(self._backoff)
         finally:
             self._monitor_done.set()
             monitor.join(timeout=5)
             try:
                 self.store.remove_worker(self.id)
-            except Exception:  # the database may be the reason we stop; the row then ages out
-                log.warning("worker %s could not deregister", self.id, exc_info=True)
+            except Exception as error:  # the database may be the reason we stop; the row then ages out
+                log.warning("worker %s could not deregister: %s", self.id, describe_error(error))
             log.info("worker %s stopped", self.id)
+
+    def _register(self) -> bool:
+        try:
+            self.store.register_worker(self.id, socket.gethostname(), os.getpid())
+        except Exception as error:
+            self._db_failed(self._loop_outage, "register", error)
+            return False
+        self._db_ok(self._loop_outage)
+        return True
 
     def run_once(self) -> bool:
         """Claim one job and solve it; False if there was none to claim."""
         try:
             claim = self.store.claim_next(self.id, self.settings.lease_s)
-        except Exception:  # a database hiccup: log it and try again after the poll interval
-            log.warning("worker %s: claim failed", self.id, exc_info=True)
+        except Exception as error:  # the database is away: try again after the back-off
+            self._db_failed(self._loop_outage, "claim", error)
             return False
+        self._db_ok(self._loop_outage)
         if claim is None:
             return False
         try:
             self.run_job(claim)
-        except Exception:  # e.g. the database went away mid-job: the lease lapses and the job is reclaimed
-            log.exception("worker %s: job %s was interrupted", self.id, claim.job_id)
+        except Exception as error:  # the database stayed away: the lease lapses and the job is reclaimed
+            if is_transient(error):
+                log.warning(
+                    "worker %s: job %s interrupted, the database is away (%s); it is solved again once "
+                    "its lease expires",
+                    self.id,
+                    claim.job_id,
+                    describe_error(error),
+                )
+            else:
+                log.exception("worker %s: job %s was interrupted", self.id, claim.job_id)
         return True
 
     def _orphaned(self) -> bool:
@@ -173,7 +235,7 @@ class Worker:
         job_id, attempt = claim.job_id, claim.attempt
         log.info("worker %s solving job %s (attempt %d)", self.id, job_id, attempt)
         try:
-            job = self.store.get(job_id)
+            job = self._retrying("reload", lambda: self.store.get(job_id))
             try:
                 problem, options = self._reload(job.request, job.options)
             except ProblemError as exc:
@@ -210,19 +272,77 @@ class Worker:
             log.warning("worker %s lost the lease of job %s; its result is discarded", self.id, claim.job_id)
             return
         if reason == "shutdown":
-            released = self.store.release(claim.job_id, self.id, claim.attempt)
+            released = self._retrying(
+                "release", lambda: self.store.release(claim.job_id, self.id, claim.attempt)
+            )
             log.info("worker %s %s job %s", self.id, "released" if released else "lost", claim.job_id)
             return
         final = _final_progress(plan, active.latest)
-        status = self.store.finish(claim.job_id, self.id, claim.attempt, plan, final)
+        status = self._retrying(
+            "finish", lambda: self.store.finish(claim.job_id, self.id, claim.attempt, plan, final)
+        )
         if status is None:
-            log.warning("worker %s: finishing job %s was refused (lease lost)", self.id, claim.job_id)
+            log.warning(
+                "worker %s: finishing job %s was refused (lease lost, or recorded by an earlier try)",
+                self.id,
+                claim.job_id,
+            )
         else:
             log.info("worker %s: job %s %s (objective %s)", self.id, claim.job_id, status, plan.objective)
 
     def _fail(self, claim: Claim, error: str) -> None:
-        if not self.store.fail(claim.job_id, self.id, claim.attempt, error):
+        if not self._retrying("fail", lambda: self.store.fail(claim.job_id, self.id, claim.attempt, error)):
             log.warning("worker %s: failing job %s was refused (lease lost)", self.id, claim.job_id)
+
+    # -- database outages --------------------------------------------------------------------------------
+
+    def _retrying(self, what: str, call: Callable[[], T]) -> T:
+        """``call()``, retried while the database is away, for up to :data:`FINAL_WRITE_RETRY_S`.
+
+        The first failure is logged (one line), and the success after it; the tries between are not.
+        """
+        deadline = time.monotonic() + FINAL_WRITE_RETRY_S
+        pause = 0.05
+        tries = 0
+        while True:
+            tries += 1
+            try:
+                result = call()
+            except Exception as error:
+                if not is_transient(error) or time.monotonic() + pause > deadline:
+                    raise
+                if tries == 1:
+                    log.warning(
+                        "worker %s: database unavailable (%s): %s; retrying",
+                        self.id,
+                        what,
+                        describe_error(error),
+                    )
+                time.sleep(pause)
+                pause = min(pause * 2, 1.0)
+                continue
+            if tries > 1:
+                log.info("worker %s: %s went through after %d tries", self.id, what, tries)
+            return result
+
+    def _db_failed(self, outage: _Outage, what: str, error: Exception) -> None:
+        """Note a failed database call: an outage's first is logged (one line); the claim loop backs off."""
+        if not is_transient(error):
+            log.error("worker %s: %s failed", self.id, what, exc_info=error)
+            return
+        if outage.failed():
+            log.warning(
+                "worker %s: database unavailable (%s): %s; retrying", self.id, what, describe_error(error)
+            )
+        if outage is self._loop_outage:
+            self._backoff = min(max(self._backoff * 2, 0.1), MAX_BACKOFF_S)
+
+    def _db_ok(self, outage: _Outage) -> None:
+        lasted = outage.ended()
+        if outage is self._loop_outage:
+            self._backoff = self.settings.worker_poll_s
+        if lasted is not None:
+            log.info("worker %s: database reachable again after %.1f s", self.id, lasted)
 
     # -- the monitor thread ------------------------------------------------------------------------------
 
@@ -250,8 +370,9 @@ class Worker:
                     self._apply(active, self.store.lease_state(c.job_id, self.id, c.attempt))
                 if active is not None:
                     self._flush_progress(active, now)
-            except Exception:  # the database hiccupped: keep the solve going, the next tick retries
-                log.warning("worker %s: heartbeat failed", self.id, exc_info=True)
+                self._db_ok(self._monitor_outage)
+            except Exception as error:  # the database is away: keep the solve going, the next tick retries
+                self._db_failed(self._monitor_outage, "heartbeat", error)
 
     def _apply(self, active: _ActiveJob, state: LeaseState) -> None:
         if self._active is not active:
@@ -299,8 +420,8 @@ def run_worker_process(settings: Settings | None = None) -> None:
     """Run one worker loop in this process until SIGTERM or SIGINT (the unit the supervisor spawns)."""
     settings = settings or Settings()
     configure_logging(settings.log_level, f"worker-{os.getpid()}")
+    prepare_database(settings)
     engine = make_engine(settings)
-    create_schema(engine)
     parent = os.environ.get(PARENT_PID_ENV)
     worker = Worker(
         Store(engine, max_attempts=settings.max_attempts),
@@ -329,9 +450,7 @@ def run_workers(concurrency: int, settings: Settings | None = None) -> None:
 
     settings = settings or Settings()
     configure_logging(settings.log_level, "supervisor")
-    engine = make_engine(settings)
-    create_schema(engine)
-    engine.dispose()
+    prepare_database(settings)
     supervisor = Supervisor(settings, concurrency)
     stop = threading.Event()
 
@@ -354,10 +473,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m service.worker", description=main.__doc__)
     parser.add_argument("--concurrency", type=int, default=0, help="supervise N processes (default: be one)")
     args = parser.parse_args(argv)
-    if args.concurrency > 0:
-        run_workers(args.concurrency)
-    else:
-        run_worker_process()
+    try:
+        if args.concurrency > 0:
+            run_workers(args.concurrency)
+        else:
+            run_worker_process()
+    except StartupError as error:
+        log.error("cannot start: %s", error)
+        return 1
     return 0
 
 

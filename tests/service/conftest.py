@@ -2,8 +2,18 @@
 
 :func:`start_server` runs ``python -c "from service.server import serve; serve(...)"`` (the same function
 ``catplan serve`` calls) with a temporary data directory, so the API runs under uvicorn and the workers are
-real processes spawned by the supervisor. Tests drive it with httpx, read its SQLite file directly to check
+real processes spawned by the supervisor. Tests drive it with httpx, read its database directly to check
 what was stored, and kill its workers with SIGKILL. Every process a test starts is stopped at teardown.
+
+**Both engines.** The store, worker and API suites run on SQLite and on PostgreSQL: ``shared_server`` and
+the ``any_database`` fixture are parametrized over :data:`ENGINES`, and a test picks engines for
+``server_factory`` with ``@pytest.mark.parametrize("db_kind", ENGINES, indirect=True)`` (SQLite alone by
+default, for the heavy real-process tests). The PostgreSQL server is named by ``CATPLAN_TEST_POSTGRES_URL``
+(``.ci/run`` sets it); each test, or each module for ``shared_server``, gets its own database
+``catplan_test_<random>`` created from the ``postgres`` maintenance database, migrated with
+``service.migrations.upgrade`` (what an operator's ``catplan db upgrade`` does) and dropped afterwards, so
+tests run in any order. Without the variable the PostgreSQL cases are skipped with a reason; with CI=true,
+or with a URL that does not answer, they fail.
 """
 
 from __future__ import annotations
@@ -17,14 +27,20 @@ import sqlite3
 import subprocess
 import sys
 import time
+import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import httpx
+import psycopg
 import pytest
+from sqlalchemy.engine import make_url
 
+from service import migrations
+from service.db import make_engine
+from service.settings import Settings
 from tests.conftest import ROOT, fixture
 
 TERMINAL = {"succeeded", "failed", "cancelled"}
@@ -42,6 +58,149 @@ FAST_ENV = {
     "CATPLAN_MAX_SOLVER_THREADS": "1",
     "CATPLAN_LOG_LEVEL": "info",
 }
+
+
+# -- databases ---------------------------------------------------------------------------------------------
+
+POSTGRES_ENV = "CATPLAN_TEST_POSTGRES_URL"
+ENGINES = ("sqlite", pytest.param("postgresql", marks=pytest.mark.postgres))
+"""Parameters of the fixtures that run on both engines (PostgreSQL cases carry the ``postgres`` mark)."""
+
+_reachable: dict[str, str | None] = {}
+
+
+def postgres_server_url() -> str:
+    """``CATPLAN_TEST_POSTGRES_URL``, checked to answer; skips (or fails with CI=true) where it is unset."""
+    url = os.environ.get(POSTGRES_ENV, "").strip()
+    if not url:
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(f"{POSTGRES_ENV} is not set but CI=true: the PostgreSQL tests must run in CI")
+        pytest.skip(f"{POSTGRES_ENV} is not set: PostgreSQL tests skipped")
+    if url not in _reachable:
+        try:
+            with psycopg.connect(_libpq(url, "postgres"), connect_timeout=5, autocommit=True) as conn:
+                conn.execute("SELECT 1")
+            _reachable[url] = None
+        except psycopg.Error as exc:
+            _reachable[url] = str(exc).strip().splitlines()[0]
+    problem = _reachable[url]
+    if problem is not None:
+        pytest.fail(
+            f"{POSTGRES_ENV}={make_url(url).render_as_string(hide_password=True)} does not answer: {problem}"
+        )
+    return url
+
+
+def _libpq(url: str, database: str) -> str:
+    """A libpq URI (what psycopg takes) for ``database`` on the server of ``url``."""
+    parsed = make_url(url).set(drivername="postgresql", database=database)
+    return parsed.render_as_string(hide_password=False)
+
+
+def admin_connection(url: str | None = None) -> psycopg.Connection[Any]:
+    """An autocommit connection to the ``postgres`` maintenance database of the test server."""
+    return psycopg.connect(_libpq(url or postgres_server_url(), "postgres"), autocommit=True)
+
+
+@contextlib.contextmanager
+def postgres_database(*, migrate: bool = True) -> Iterator[str]:
+    """A fresh database ``catplan_test_<random>`` on the test server (its URL), dropped on exit."""
+    server = postgres_server_url()
+    name = f"catplan_test_{uuid.uuid4().hex[:12]}"
+    with admin_connection(server) as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+    url = _libpq(server, name)
+    try:
+        if migrate:
+            engine = make_engine(Settings(database_url=url))
+            try:
+                migrations.upgrade(engine)
+            finally:
+                engine.dispose()
+        yield url
+    finally:
+        with admin_connection(server) as conn:
+            conn.execute(f'ALTER DATABASE "{name}" ALLOW_CONNECTIONS true')
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+@dataclass(frozen=True)
+class Database:
+    """A test database: its kind, the URL the service is given (None: the embedded SQLite default under
+    ``data_dir``) and direct read access for assertions."""
+
+    kind: str
+    url: str | None
+    sqlite_path: Path | None = None
+
+    @property
+    def service_url(self) -> str:
+        """The URL a separate worker host would be given."""
+        if self.url is not None:
+            return self.url
+        assert self.sqlite_path is not None
+        return f"sqlite:///{self.sqlite_path}"
+
+    @property
+    def name(self) -> str:
+        """The PostgreSQL database name."""
+        assert self.url is not None and self.kind == "postgresql"
+        name = make_url(self.url).database
+        assert name
+        return name
+
+    def query(self, sql: str, *params: Any) -> list[tuple[Any, ...]]:
+        """Run one read-only query written with ``?`` placeholders, on either engine."""
+        if self.kind == "sqlite":
+            assert self.sqlite_path is not None
+            conn = sqlite3.connect(f"file:{self.sqlite_path}?mode=ro", uri=True, timeout=10)
+            try:
+                return list(conn.execute(sql, params).fetchall())
+            finally:
+                conn.close()
+        assert self.url is not None
+        with psycopg.connect(self.url, autocommit=True) as pg:
+            if params:
+                return list(pg.execute(sql.replace("%", "%%").replace("?", "%s"), params).fetchall())
+            return list(pg.execute(sql).fetchall())
+
+
+def sqlite_database(data_dir: Path) -> Database:
+    """The embedded SQLite default of a server whose data directory is ``data_dir``."""
+    return Database("sqlite", None, data_dir / "catplan.db")
+
+
+@pytest.fixture
+def db_kind(request: pytest.FixtureRequest) -> str:
+    """The engine ``server_factory`` uses: SQLite unless the test parametrizes ``db_kind`` indirectly."""
+    kind: str = getattr(request, "param", "sqlite")
+    return kind
+
+
+@pytest.fixture
+def any_database(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Database]:
+    """A migrated database of each kind in :data:`ENGINES` (parametrized): SQLite file or PostgreSQL db."""
+    kind: str = request.param
+    if kind == "sqlite":
+        path = tmp_path / "store" / "catplan.db"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        url = f"sqlite:///{path}"
+        engine = make_engine(Settings(database_url=url))
+        migrations.upgrade(engine)
+        engine.dispose()
+        yield Database("sqlite", url, path)
+        return
+    with postgres_database() as url:
+        yield Database("postgresql", url)
+
+
+def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
+    """Run every test that asks for ``any_database`` once per engine."""
+    if "any_database" in metafunc.fixturenames:
+        metafunc.parametrize("any_database", ENGINES, indirect=True)
+
+
+# -- processes ---------------------------------------------------------------------------------------------
 
 
 def free_port() -> int:
@@ -87,6 +246,15 @@ class Server:
     token: str | None = None
     workers: int = 0
     known_children: set[int] = field(default_factory=set)
+    database: Database | None = None
+
+    @property
+    def db(self) -> Database:
+        return self.database or sqlite_database(self.data_dir)
+
+    @property
+    def kind(self) -> str:
+        return self.db.kind
 
     @property
     def url(self) -> str:
@@ -106,12 +274,8 @@ class Server:
         return pids
 
     def query(self, sql: str, *params: Any) -> list[tuple[Any, ...]]:
-        """Read the server's SQLite database directly (read-only)."""
-        conn = sqlite3.connect(f"file:{self.db_path}?mode=ro", uri=True, timeout=10)
-        try:
-            return list(conn.execute(sql, params).fetchall())
-        finally:
-            conn.close()
+        """Read the server's database directly (``?`` placeholders, on either engine)."""
+        return self.db.query(sql, *params)
 
     def log_tail(self, lines: int = 60) -> str:
         try:
@@ -139,15 +303,32 @@ class Server:
         return self.process.returncode
 
 
+def service_env(data_dir: Path, database: Database | None = None) -> dict[str, str]:
+    """The environment of a service process: this one's without CATPLAN_*, plus FAST_ENV and the database."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CATPLAN_") and k != "DATABASE_URL"}
+    env.update(FAST_ENV)
+    env["CATPLAN_DATA_DIR"] = str(data_dir)
+    if database is not None and database.url is not None:
+        env["CATPLAN_DATABASE_URL"] = database.url
+    return env
+
+
 def start_server(
-    data_dir: Path, *, workers: int, env: dict[str, str] | None = None, token: str | None = None
+    data_dir: Path,
+    *,
+    workers: int,
+    env: dict[str, str] | None = None,
+    token: str | None = None,
+    database: Database | None = None,
+    port: int | None = None,
 ) -> Server:
-    """Start ``serve('127.0.0.1', port, workers)`` with ``data_dir`` and wait until it is ready."""
+    """Start ``serve('127.0.0.1', port, workers)`` with ``data_dir`` and wait until it is ready.
+
+    ``database`` (a PostgreSQL one) replaces the embedded SQLite file under ``data_dir``.
+    """
     data_dir.mkdir(parents=True, exist_ok=True)
-    port = free_port()
-    full_env = {k: v for k, v in os.environ.items() if not k.startswith("CATPLAN_") and k != "DATABASE_URL"}
-    full_env.update(FAST_ENV)
-    full_env["CATPLAN_DATA_DIR"] = str(data_dir)
+    port = port or free_port()
+    full_env = service_env(data_dir, database)
     if token:
         full_env["CATPLAN_AUTH_TOKEN"] = token
     full_env.update(env or {})
@@ -162,7 +343,7 @@ def start_server(
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
         )
-    server = Server(port, data_dir, process, log_path, token=token, workers=workers)
+    server = Server(port, data_dir, process, log_path, token=token, workers=workers, database=database)
     deadline = time.monotonic() + 60
     path = "/readyz" if workers else "/healthz"
     while True:
@@ -185,8 +366,21 @@ ServerFactory = Callable[..., Server]
 
 
 @pytest.fixture
-def server_factory(tmp_path: Path) -> Iterator[ServerFactory]:
-    """Start servers for one test (``factory(workers=N, env=..., data_dir=...)``); all stopped at teardown."""
+def test_database(db_kind: str, tmp_path: Path) -> Iterator[Database | None]:
+    """The PostgreSQL database of this test's servers (None for SQLite: each server's data directory)."""
+    if db_kind == "sqlite":
+        yield None
+        return
+    with postgres_database() as url:
+        yield Database("postgresql", url)
+
+
+@pytest.fixture
+def server_factory(tmp_path: Path, test_database: Database | None) -> Iterator[ServerFactory]:
+    """Start servers for one test (``factory(workers=N, env=..., data_dir=...)``); all stopped at teardown.
+
+    On PostgreSQL (``db_kind``) every server of the test shares one database, as a restarted API would.
+    """
     started: list[Server] = []
 
     def factory(
@@ -196,7 +390,9 @@ def server_factory(tmp_path: Path) -> Iterator[ServerFactory]:
         data_dir: Path | None = None,
         token: str | None = None,
     ) -> Server:
-        server = start_server(data_dir or tmp_path / "data", workers=workers, env=env, token=token)
+        server = start_server(
+            data_dir or tmp_path / "data", workers=workers, env=env, token=token, database=test_database
+        )
         started.append(server)
         return server
 
@@ -206,13 +402,23 @@ def server_factory(tmp_path: Path) -> Iterator[ServerFactory]:
         print(f"--- log of server on port {server.port} ---\n{server.log_tail(40)}")
 
 
-@pytest.fixture(scope="module")
-def shared_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    """One server with 2 workers, a bearer token and a 64 KiB body limit, shared by a module's tests."""
+@pytest.fixture(scope="module", params=ENGINES)
+def shared_server(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[Server]:
+    """One server with 2 workers, a bearer token and a 64 KiB body limit, shared by a module's tests;
+    once on SQLite and once on PostgreSQL."""
     env = {"CATPLAN_MAX_BODY_BYTES": "65536", "CATPLAN_SSE_KEEPALIVE_S": "0.5", "CATPLAN_MAX_WAIT_S": "3"}
-    server = start_server(tmp_path_factory.mktemp("shared"), workers=2, env=env, token="s3cret-token")
-    yield server
-    server.stop()
+    with contextlib.ExitStack() as stack:
+        database = None
+        if request.param == "postgresql":
+            database = Database("postgresql", stack.enter_context(postgres_database()))
+        data_dir = tmp_path_factory.mktemp(f"shared-{request.param}")
+        server = start_server(data_dir, workers=2, env=env, token="s3cret-token", database=database)
+        try:
+            yield server
+        finally:
+            server.stop()
 
 
 # -- problems ----------------------------------------------------------------------------------------------

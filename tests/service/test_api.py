@@ -259,9 +259,12 @@ def raw(body: bytes | Any, media_type: str = "application/json") -> dict[str, An
 
 
 def chunked(total: int) -> Any:
-    """A JSON body of about ``total`` bytes sent in chunks, without a Content-Length."""
+    """A JSON body of about ``total`` bytes sent in chunks, without a Content-Length.
+
+    A list, not an iterator: the table runs once per engine, and an iterator is empty the second time.
+    """
     half = b"1," * (total // 4)
-    return iter([b"[" + half, half + b"1]"])
+    return [b"[" + half, half + b"1]"]
 
 
 BAD_REQUESTS: list[tuple[str, str, str, dict[str, Any], tuple[int, str]]] = [

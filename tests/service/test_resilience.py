@@ -1,6 +1,9 @@
 """What the queue guarantees under failure, against real processes: a worker killed with SIGKILL mid-solve,
 the API stopped and restarted (gracefully and with SIGKILL) with jobs queued and running, and 200 concurrent
 submissions. Every accepted job must finish exactly once, with a plan that passes the reference evaluator.
+
+The kill -9 and restart scenarios run on SQLite here; on PostgreSQL they are exercised at scale by
+``test_many_hosts.py``. The 200 concurrent submissions and the workers-only deployment run on both engines.
 """
 
 from __future__ import annotations
@@ -15,9 +18,11 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import httpx
+import pytest
 
 from tests.conftest import EXPECTED, ROOT
 from tests.service.conftest import (
+    ENGINES,
     FAST_ENV,
     Server,
     alive,
@@ -150,6 +155,7 @@ def test_restarts_keep_every_job(server_factory: Callable[..., Server]) -> None:
         assert_finished_once(third, job_id)
 
 
+@pytest.mark.parametrize("db_kind", ENGINES, indirect=True)
 def test_200_concurrent_submissions(server_factory: Callable[..., Server]) -> None:
     server = server_factory(workers=2)
     count = 200
@@ -190,6 +196,7 @@ def test_200_concurrent_submissions(server_factory: Callable[..., Server]) -> No
     print(f"200 submissions in {submit_s:.2f} s; all solved after {total_s:.2f} s")
 
 
+@pytest.mark.parametrize("db_kind", ENGINES, indirect=True)
 def test_workers_only_process(server_factory: Callable[..., Server]) -> None:
     """``catplan worker``: run_workers(2) beside an API that has none, sharing only the database."""
     api = server_factory(workers=0)
@@ -197,7 +204,7 @@ def test_workers_only_process(server_factory: Callable[..., Server]) -> None:
         ids = [client.post("/v1/jobs", json=tiny_problem(tag)).json()["id"] for tag in range(6)]
     env = {k: v for k, v in os.environ.items() if not k.startswith("CATPLAN_") and k != "DATABASE_URL"}
     env.update(FAST_ENV)
-    env["DATABASE_URL"] = f"sqlite:///{api.db_path}"
+    env["DATABASE_URL"] = api.db.service_url
     code = "from service.worker import run_workers; run_workers(2)"
     log_path = api.data_dir / "workers.log"
     with log_path.open("wb") as log:

@@ -1,16 +1,22 @@
-"""The job store, in-process on a temporary SQLite file: idempotency, claims, leases, fencing, paging."""
+"""The job store, in-process: idempotency, claims, leases, fencing, paging.
+
+Every test runs twice, on a migrated SQLite file and on a fresh PostgreSQL database (``any_database``).
+"""
 
 from __future__ import annotations
 
+import multiprocessing
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from datetime import datetime, timedelta
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from planner.plan import AgentPlan, Plan
-from service.db import create_schema, make_engine
+from service import migrations
+from service.db import make_engine
 from service.settings import Settings
 from service.store import (
     IdempotencyConflict,
@@ -22,6 +28,7 @@ from service.store import (
     Store,
 )
 from service.tables import utcnow
+from tests.service.conftest import Database
 
 
 class Clock:
@@ -43,15 +50,14 @@ def clock() -> Clock:
 
 
 @pytest.fixture
-def make_store(tmp_path: Path, clock: Clock) -> Callable[..., Store]:
-    settings = Settings(data_dir=tmp_path)
-    engine = make_engine(settings)
-    create_schema(engine)
+def make_store(any_database: Database, clock: Clock) -> Iterator[Callable[..., Store]]:
+    engine = make_engine(Settings(database_url=any_database.url))
 
     def make(max_attempts: int = 3) -> Store:
         return Store(engine, max_attempts=max_attempts, clock=clock)
 
-    return make
+    yield make
+    engine.dispose()
 
 
 @pytest.fixture
@@ -107,6 +113,30 @@ def test_idempotency(store: Store) -> None:
     other, created_other = store.create(new_job("a"), idempotency_key="k2")
     assert created_other and other.id != first.id
     assert store.counts()["queued"] == 2
+
+
+def test_racing_first_uses_of_one_key_make_one_job(make_store: Callable[..., Store]) -> None:
+    """Eight submissions with one new Idempotency-Key at the same moment, each with its own store (as API
+    processes on several hosts would have): one job, and every caller gets it."""
+    stores = [make_store() for _ in range(8)]
+    barrier = threading.Barrier(len(stores))
+    results: list[tuple[str, bool]] = []
+    lock = threading.Lock()
+
+    def submit(store: Store) -> None:
+        barrier.wait()
+        job, created = store.create(new_job("same"), idempotency_key="race")
+        with lock:
+            results.append((job.id, created))
+
+    threads = [threading.Thread(target=submit, args=(s,)) for s in stores]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=30)
+    assert len(results) == 8 and len({job_id for job_id, _ in results}) == 1
+    assert sorted(created for _, created in results) == [False] * 7 + [True]
+    assert stores[0].counts()["queued"] == 1
 
 
 def test_queue_full(store: Store) -> None:
@@ -332,7 +362,58 @@ def test_workers_and_metrics(store: Store, clock: Clock) -> None:
     assert hist.cumulative == (0, 2) and hist.count == 2 and hist.total == pytest.approx(0.6)
 
 
-def test_sqlite_pragmas(store: Store) -> None:
+def _claim_all(url: str, name: str, start: Any, results: Any) -> None:
+    """A worker host: its own engine on ``url``; once ``start`` is set, claims until the queue is empty."""
+    engine = make_engine(Settings(database_url=url))
+    store = Store(engine)
+    store.queue_depth()  # connected and ready
+    results.put(("ready", name))
+    start.wait(60)
+    claimed = []
+    while (claim := store.claim_next(name, 60)) is not None:
+        claimed.append(claim.job_id)
+    engine.dispose()
+    results.put((name, claimed))
+
+
+def test_claims_from_several_processes_never_share_a_job(store: Store, any_database: Database) -> None:
+    """Three processes, each with its own engine and connections (as three hosts would), drain one queue
+    at the same moment."""
+    ids = {store.create(new_job(str(i)))[0].id for i in range(90)}
+    context = multiprocessing.get_context("spawn")
+    start = context.Event()
+    results = context.Queue()
+    assert any_database.url is not None
+    hosts = [
+        context.Process(target=_claim_all, args=(any_database.url, f"host{i}", start, results))
+        for i in range(3)
+    ]
+    for host in hosts:
+        host.start()
+    assert sorted(results.get(timeout=60) for _ in hosts) == [("ready", f"host{i}") for i in range(3)]
+    start.set()
+    claimed = dict(results.get(timeout=60) for _ in hosts)
+    for host in hosts:
+        host.join(timeout=30)
+        assert host.exitcode == 0
+    flat = [job_id for part in claimed.values() for job_id in part]
+    assert sorted(flat) == sorted(ids)  # every job claimed, none twice
+    assert sum(1 for part in claimed.values() if part) >= 2, "the hosts did not compete"
+    assert store.counts()["running"] == 90
+    owners = {row.lease_owner for row in store.list_jobs(limit=200)[0]}
+    assert owners == {name for name, part in claimed.items() if part}
+
+
+@pytest.fixture
+def sqlite_store(tmp_path: Path) -> Iterator[Store]:
+    engine = make_engine(Settings(data_dir=tmp_path))
+    migrations.upgrade(engine)
+    yield Store(engine)
+    engine.dispose()
+
+
+def test_sqlite_pragmas(sqlite_store: Store) -> None:
+    store = sqlite_store
     with store.engine.connect() as conn:
         assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
         assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1

@@ -1,12 +1,13 @@
-"""The worker loop in-process, with its monitor thread, on a temporary SQLite file.
+"""The worker loop in-process, with its monitor thread, on a SQLite file and on PostgreSQL.
 
-The solver is the real one for the plain case, and a stub elsewhere, so that cancel, shutdown, a lost lease
-and solver failures happen at a moment the test controls.
+The solver is the real one for the plain case, and a stub elsewhere, so that cancel, shutdown, a lost lease,
+solver failures and a database outage happen at a moment the test controls.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -14,23 +15,25 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from sqlalchemy.exc import OperationalError
 
 from planner.encodings.base import Progress
 from planner.errors import SolveError
 from planner.plan import AgentPlan, Plan
 from planner.problem import Options, Problem, ProblemSpec, load_problem
-from service.db import create_schema, make_engine
+from service.db import make_engine
 from service.operations import submit
 from service.settings import Settings
 from service.store import Store
 from service.worker import Worker
-from tests.service.conftest import tiny_problem
+from tests.service.conftest import Database, tiny_problem
 
 
 @pytest.fixture
-def settings(tmp_path: Path) -> Settings:
+def settings(tmp_path: Path, any_database: Database) -> Settings:
     return Settings(
         data_dir=tmp_path,
+        database_url=any_database.url,
         lease_s=2,
         heartbeat_s=0.1,
         cancel_poll_s=0.05,
@@ -41,10 +44,10 @@ def settings(tmp_path: Path) -> Settings:
 
 
 @pytest.fixture
-def store(settings: Settings) -> Store:
+def store(settings: Settings) -> Iterator[Store]:
     engine = make_engine(settings)
-    create_schema(engine)
-    return Store(engine, max_attempts=settings.max_attempts)
+    yield Store(engine, max_attempts=settings.max_attempts)
+    engine.dispose()
 
 
 def enqueue(store: Store, settings: Settings, tag: int = 0) -> str:
@@ -238,3 +241,64 @@ def test_default_time_limit_applies_only_when_unset(store: Store, settings: Sett
     problem["options"]["time_limit_s"] = 30
     job, _ = submit(store, custom, ProblemSpec.model_validate(problem), None)
     assert job.time_limit_s == 30
+
+
+def outage() -> OperationalError:
+    return OperationalError("UPDATE jobs ...", {}, Exception("server closed the connection unexpectedly"))
+
+
+class FlakyStore(Store):
+    """A store whose ``finish`` and ``claim_next`` fail as if the database were away, a given number of
+    times, before they reach the database."""
+
+    def __init__(self, engine: Any, *, finish_failures: int = 0, claim_failures: int = 0) -> None:
+        super().__init__(engine)
+        self.finish_failures = finish_failures
+        self.claim_failures = claim_failures
+        self.finish_calls = 0
+        self.claim_calls = 0
+
+    def finish(self, *args: Any, **kwargs: Any) -> str | None:
+        self.finish_calls += 1
+        if self.finish_calls <= self.finish_failures:
+            raise outage()
+        return super().finish(*args, **kwargs)
+
+    def claim_next(self, worker_id: str, lease_s: float) -> Any:
+        self.claim_calls += 1
+        if self.claim_calls <= self.claim_failures:
+            raise outage()
+        return super().claim_next(worker_id, lease_s)
+
+
+def test_the_result_is_written_once_the_database_is_back(
+    store: Store, settings: Settings, run_worker: Any, caplog: pytest.LogCaptureFixture
+) -> None:
+    flaky = FlakyStore(store.engine, finish_failures=3)
+    job_id = enqueue(store, settings, tag=3)
+    with caplog.at_level(logging.INFO, logger="service.worker"):
+        run_worker(Worker(flaky, settings, solve_fn=lambda problem, options, **_: stub_plan(problem)))
+        job = wait_status(store, job_id, {"succeeded", "failed"})
+    assert job.status == "succeeded" and job.attempts == 1  # retried, not reclaimed
+    assert flaky.finish_calls == 4
+    assert len(store.trajectories(job_id)) == 1
+    down = [r for r in caplog.records if "database unavailable (finish)" in r.getMessage()]
+    assert len(down) == 1, "an outage is logged once, not once per try"
+    assert down[0].exc_info is None and "server closed the connection" in down[0].getMessage()
+    assert any("finish went through after 4 tries" in r.getMessage() for r in caplog.records)
+
+
+def test_an_idle_worker_backs_off_while_the_database_is_away(
+    store: Store, settings: Settings, run_worker: Any
+) -> None:
+    flaky = FlakyStore(store.engine, claim_failures=4)
+    run_worker(Worker(flaky, settings, solve_fn=lambda problem, options, **_: stub_plan(problem)))
+    started = time.monotonic()
+    while flaky.claim_calls <= 4 and time.monotonic() - started < 10:
+        time.sleep(0.01)
+    took = time.monotonic() - started
+    # worker_poll_s is 0.02: without the back-off four failures would pass in about 0.08 s; with it the
+    # pauses grow 0.1, 0.2, 0.4, 0.8 s.
+    assert 1.0 < took < 5.0, took
+    job_id = enqueue(store, settings, tag=4)
+    assert wait_status(store, job_id, {"succeeded", "failed"}, timeout=10).status == "succeeded"
