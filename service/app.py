@@ -19,10 +19,11 @@ from fastapi.middleware.cors import CORSMiddleware
 from starlette.concurrency import run_in_threadpool
 
 from service import problems
-from service.db import create_schema, make_engine
+from service.db import make_engine
 from service.deps import bearer_documented
 from service.metrics import HttpMetrics
 from service.middleware import GuardMiddleware, MetricsMiddleware
+from service.migrations import ensure_schema
 from service.routes import health, jobs, tools, viewer
 from service.settings import Settings
 from service.store import Store
@@ -61,7 +62,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         engine = make_engine(settings)
-        await run_in_threadpool(create_schema, engine)
+        await run_in_threadpool(ensure_schema, engine, settings)
         app.state.store = Store(engine, max_attempts=settings.max_attempts)
         log.info("catplan API ready on %s", engine.url.render_as_string(hide_password=True))
         try:

@@ -200,16 +200,6 @@ def write_session(engine: Engine) -> Iterator[Session]:
                 raise
 
 
-def create_schema(engine: Engine) -> None:
-    """Bring the schema to the newest revision (the migration path; kept for callers written before it).
-
-    New code calls :func:`service.migrations.upgrade`, or :func:`service.migrations.ensure_schema` at start.
-    """
-    from service.migrations import upgrade
-
-    upgrade(engine)
-
-
 def ping(engine: Engine) -> bool:
     """Whether the database answers a trivial query."""
     try:

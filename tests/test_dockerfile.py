@@ -119,3 +119,5 @@ def test_install_command_works_in_a_fresh_venv_and_cmd_answers_healthz(tmp_path:
     finally:
         server.terminate()
         server.wait(timeout=30)
+        if server.stderr is not None:
+            server.stderr.close()
