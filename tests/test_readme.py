@@ -1,0 +1,50 @@
+"""The README stays true where a test can tell: settings, commands, files and make targets it names."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from service.settings import Settings
+from tests.conftest import ROOT
+
+README = (ROOT / "README.md").read_text()
+
+
+@pytest.mark.parametrize("name", sorted(Settings.model_fields))
+def test_every_setting_is_documented(name: str) -> None:
+    assert f"`CATPLAN_{name.upper()}`" in README
+
+
+def test_documented_variables_exist() -> None:
+    named = set(re.findall(r"`CATPLAN_([A-Z_]+)`", README))
+    assert named <= {n.upper() for n in Settings.model_fields}
+
+
+@pytest.mark.parametrize("command", ["solve", "evaluate", "validate", "render", "serve", "worker", "openapi"])
+def test_documented_commands_exist(command: str) -> None:
+    assert f"catplan {command}" in README
+    catplan = Path(sys.executable).parent / "catplan"
+    done = subprocess.run([str(catplan), command, "--help"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and "usage: catplan " + command in done.stdout
+
+
+def test_named_files_exist() -> None:
+    paths = re.findall(
+        r"`((?:planner|service|tests|bench|examples|docs)/[\w./-]+\.(?:py|md|json|png|sh))`", README
+    )
+    assert len(paths) >= 5, paths
+    for path in paths:
+        assert (ROOT / path).exists(), path
+    for image in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", README):
+        assert (ROOT / image).exists(), image
+
+
+def test_make_targets_exist() -> None:
+    makefile = (ROOT / "Makefile").read_text()
+    for target in set(re.findall(r"`make (\w+)`", README)):
+        assert re.search(rf"^{target}:", makefile, re.M), target
