@@ -17,19 +17,19 @@ from service.settings import Settings
 from service.store import Store
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     """The settings the app was created with."""
     settings: Settings = request.app.state.settings
     return settings
 
 
-def get_store(request: Request) -> Store:
+async def get_store(request: Request) -> Store:
     """The job store opened at start-up."""
     store: Store = request.app.state.store
     return store
 
 
-def get_http_metrics(request: Request) -> HttpMetrics:
+async def get_http_metrics(request: Request) -> HttpMetrics:
     """This process's HTTP metrics."""
     metrics: HttpMetrics = request.app.state.http_metrics
     return metrics
@@ -45,14 +45,14 @@ bearer = HTTPBearer(
 )
 
 
-def bearer_documented(
+async def bearer_documented(
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
 ) -> None:
     """Declares the bearer scheme in the OpenAPI document; :class:`GuardMiddleware` enforces it."""
     _ = credentials
 
 
-def require_json(request: Request) -> None:
+async def require_json(request: Request) -> None:
     """Refuse a body that is not JSON with 415 (a missing Content-Type is read as JSON)."""
     content_type = request.headers.get("content-type")
     if content_type is None:

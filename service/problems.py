@@ -177,6 +177,18 @@ def request_validation_issues(exc: RequestValidationError) -> tuple[bool, list[I
     return malformed, issues
 
 
+def too_deep_response(request: Request) -> JSONResponse:
+    """422 for a body nested deeper than Python's JSON decoder recurses (issue 7: deep input is a 4xx).
+
+    The JSON is well-formed, so this is not ``malformed-json``; no valid problem nests anywhere near this
+    deep (a formula may nest at most ``Limits.max_formula_depth`` levels). The planner checks formula depth
+    before it walks a tree, so a :class:`RecursionError` while serving a request comes from input this deep.
+    """
+    message = "the JSON nests too deeply to be read (a few hundred levels at most)"
+    issue = IssueOut(path="(body)", message=message)
+    return problem_response(request, 422, "validation-error", message, errors=[issue])
+
+
 def install(app: FastAPI) -> None:
     """Register the handlers that turn every error into a problem+json response."""
 
@@ -196,6 +208,13 @@ def install(app: FastAPI) -> None:
         assert isinstance(exc, StarletteHTTPException)
         slug = _SLUG_OF_STATUS.get(exc.status_code, "http-error")
         detail = exc.detail if isinstance(exc.detail, str) else TITLES[slug]
+        # FastAPI answers 400 for any failure to decode the body and keeps the reason as the cause.
+        if exc.status_code == 400 and isinstance(exc.__cause__, RecursionError):
+            return too_deep_response(request)
+        if exc.status_code == 400 and isinstance(exc.__cause__, UnicodeDecodeError):
+            detail = f"the body is not UTF-8 text: {exc.__cause__.reason} at byte {exc.__cause__.start}"
+            issue = IssueOut(path="(body)", message=detail, position=exc.__cause__.start)
+            return problem_response(request, 400, slug, detail, errors=[issue], headers=exc.headers)
         if exc.status_code == 404:
             detail = f"no resource at {request.url.path}"
         elif exc.status_code == 405:
@@ -257,6 +276,10 @@ def install(app: FastAPI) -> None:
             headers={"Retry-After": "1"},
         )
 
+    async def on_recursion(request: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, RecursionError)
+        return too_deep_response(request)
+
     async def on_unexpected(request: Request, exc: Exception) -> JSONResponse:
         log.exception("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
         return problem_response(
@@ -275,6 +298,7 @@ def install(app: FastAPI) -> None:
     app.add_exception_handler(InvalidCursor, on_cursor)
     app.add_exception_handler(OperationalError, on_database)
     app.add_exception_handler(PoolTimeoutError, on_database)
+    app.add_exception_handler(RecursionError, on_recursion)
     app.add_exception_handler(Exception, on_unexpected)
 
 

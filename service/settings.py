@@ -160,7 +160,12 @@ class Settings(BaseSettings):
         description="Claims a job may have; a job whose worker died this often fails with the reason.",
     )
     worker_poll_s: float = Field(
-        default=0.05, gt=0, description="How long an idle worker waits before looking for a queued job again."
+        default=0.01,
+        gt=0,
+        description=(
+            "How long an idle worker waits before looking for a queued job again (a cheap read that takes "
+            "no write lock; 10 ms keeps a trivial job's pick-up short, see bench/README.md)."
+        ),
     )
     shutdown_grace_s: float = Field(
         default=10.0,

@@ -22,4 +22,5 @@ _DESCRIPTIONS = {
 
 def problems(*codes: int) -> dict[int | str, dict[str, Any]]:
     """OpenAPI ``responses`` entries for problem+json errors (the media type is fixed in service.openapi)."""
-    return {code: {"model": ProblemDetails, "description": _DESCRIPTIONS[code]} for code in (*codes, 500)}
+    every = dict.fromkeys((*codes, 500, 503))  # any route can meet an internal error or a database outage
+    return {code: {"model": ProblemDetails, "description": _DESCRIPTIONS[code]} for code in every}

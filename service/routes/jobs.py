@@ -24,6 +24,18 @@ from service.tables import TERMINAL_STATUSES, Job
 
 router = APIRouter(prefix="/v1", tags=["jobs"])
 
+SSE_EVENT = {
+    "type": "object",
+    "description": "One Server-Sent Event; `data` is a JSON object as text.",
+    "properties": {
+        "id": {"type": "string", "description": "The event's sequence number (resume with Last-Event-ID)."},
+        "event": {"type": "string", "enum": ["status", "progress", "end"]},
+        "data": {"type": "string", "contentMediaType": "application/json"},
+        "retry": {"type": "integer", "description": "Reconnection delay (ms) for EventSource clients."},
+    },
+    "required": ["id", "event", "data"],
+}
+
 JobId = Annotated[str, Path(description="Job id, as returned by `POST /v1/jobs`.", max_length=64)]
 
 
@@ -88,14 +100,15 @@ async def create_job(
 
 async def _wait_for(store: Store, job_id: str, seconds: float) -> Job:
     deadline = time.monotonic() + seconds
-    delay = 0.02
+    started = time.monotonic()
     job = await run_in_threadpool(store.get, job_id)
     while job.status not in TERMINAL_STATUSES:
         remaining = deadline - time.monotonic()
         if remaining <= 0:
             break
+        # Every 10 ms for the first second (a trivial job finishes within it), then backing off to 0.5 s.
+        delay = 0.01 if time.monotonic() - started < 1.0 else 0.5
         await anyio.sleep(min(delay, remaining))
-        delay = min(delay * 1.5, 0.5)
         job = await run_in_threadpool(store.get, job_id)
     return job
 
@@ -181,7 +194,7 @@ def get_plan_svg(job_id: JobId, store: StoreDep, settings: SettingsDep) -> SvgRe
                 "at most about one per second) and a final `end`; each has an `id` (resume with "
                 "`Last-Event-ID`) and JSON `data`. Comment lines keep idle connections open."
             ),
-            "content": {"text/event-stream": {"schema": {"type": "string"}}},
+            "content": {"text/event-stream": {"schema": SSE_EVENT}},
         },
         **problems(401, 404, 422),
     },
@@ -192,7 +205,12 @@ async def job_events(
     settings: SettingsDep,
     last_event_id: Annotated[
         int | None,
-        Header(alias="Last-Event-ID", ge=0, description="Resume after this event id (sent by EventSource)."),
+        Header(
+            alias="Last-Event-ID",
+            ge=0,
+            le=2**31 - 1,
+            description="Resume after this event id (sent by EventSource).",
+        ),
     ] = None,
 ) -> StreamingResponse:
     """The job's history and live progress; the stream ends after the `end` event."""

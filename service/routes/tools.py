@@ -23,7 +23,7 @@ router = APIRouter(prefix="/v1", tags=["tools"])
     summary="Check a problem without solving it",
     response_model=ValidationResult,
     dependencies=[Depends(require_json)],
-    responses=problems(400, 401, 413, 415),
+    responses=problems(400, 401, 413, 415, 422),
     openapi_extra={
         "requestBody": {
             "required": True,
