@@ -48,7 +48,7 @@ def missing_browser() -> str | None:
     return None
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")  # closed after the module: its event loop must not outlive it
 def browser() -> Iterator[Browser]:
     reason = missing_browser()
     if reason is not None:

@@ -211,7 +211,7 @@ def test_many_hosts_on_one_postgres(tmp_path: Path) -> None:
         submitter = Submitter(servers[0].url, problems)
         submitter.start()
         rng = random.Random(11)
-        next_kill = started + 4.0
+        next_kill = started + 2.0
         while True:
             now = time.monotonic()
             assert now - started < DEADLINE_S, f"not done after {DEADLINE_S} s: {pending(db)} pending"
@@ -226,7 +226,7 @@ def test_many_hosts_on_one_postgres(tmp_path: Path) -> None:
                 )
                 restarted_api_at = now - started
             if len(kills) < KILLS and now >= next_kill:
-                next_kill = now + 2.5
+                next_kill = now + 1.5  # a worker restarts after ~1 s; kill again soon after
                 kill = kill_a_busy_worker(db, hosts, rng)
                 if kill is not None:
                     kills.append(kill)
