@@ -255,15 +255,20 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"error: {message}\n")
 
 
-def _sub(subs: Any, name: str, help_text: str) -> argparse.ArgumentParser:
+def add_command(subs: Any, name: str, help_text: str, epilog: str | None) -> argparse.ArgumentParser:
+    """One sub-command whose --help shows ``help_text`` and, below the options, ``epilog`` (its example)."""
     parser: argparse.ArgumentParser = subs.add_parser(
         name,
         help=help_text,
         description=help_text,
-        epilog=EXAMPLES.get(name),
+        epilog=epilog,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     return parser
+
+
+def _sub(subs: Any, name: str, help_text: str) -> argparse.ArgumentParser:
+    return add_command(subs, name, help_text, EXAMPLES.get(name))
 
 
 def add_planner_commands(subs: Any) -> None:

@@ -102,14 +102,7 @@ def cmd_openapi(args: argparse.Namespace) -> int:
 
 
 def _sub(subs: Any, name: str, help_text: str) -> argparse.ArgumentParser:
-    parser: argparse.ArgumentParser = subs.add_parser(
-        name,
-        help=help_text,
-        description=help_text,
-        epilog=SERVICE_EXAMPLES.get(name),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    return parser
+    return planner_cli.add_command(subs, name, help_text, SERVICE_EXAMPLES.get(name))
 
 
 def add_service_commands(subs: Any) -> None:
