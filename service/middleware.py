@@ -155,20 +155,26 @@ class MetricsMiddleware:
             await self.app(scope, receive, send)
             return
         started = time.perf_counter()
-        status = 500
-
-        async def send_status(message: Message) -> None:
-            nonlocal status
-            if message["type"] == "http.response.start":
-                status = int(message["status"])
-            await send(message)
-
+        recorder = StatusRecorder(send, default=500)
         try:
-            await self.app(scope, receive, send_status)
+            await self.app(scope, receive, recorder)
         finally:
             route: Any = scope.get("route")
             template = getattr(route, "path", None) or "(unmatched)"
-            self.metrics.observe(scope["method"], template, status, time.perf_counter() - started)
+            self.metrics.observe(scope["method"], template, recorder.status, time.perf_counter() - started)
+
+
+class StatusRecorder:
+    """Wraps an ASGI ``send`` and remembers the response status it passes on (``default`` until one is)."""
+
+    def __init__(self, send: Send, *, default: int) -> None:
+        self._send = send
+        self.status = default
+
+    async def __call__(self, message: Message) -> None:
+        if message["type"] == "http.response.start":
+            self.status = int(message["status"])
+        await self._send(message)
 
 
 def _headers(scope: Scope) -> dict[str, str]:

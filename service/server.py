@@ -26,10 +26,11 @@ from types import FrameType
 from typing import Any
 
 import uvicorn
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 from service.app import create_app
 from service.logs import configure_logging
+from service.middleware import StatusRecorder
 from service.migrations import prepare_database
 from service.settings import Settings
 from service.supervisor import Supervisor
@@ -79,23 +80,16 @@ class RequestLog:
             return
         token = _current_scope.set(scope)
         started = time.perf_counter()
-        status = 0
-
-        async def send_status(message: Message) -> None:
-            nonlocal status
-            if message["type"] == "http.response.start":
-                status = int(message["status"])
-            await send(message)
-
+        recorder = StatusRecorder(send, default=0)
         try:
-            await self.app(scope, receive, send_status)
+            await self.app(scope, receive, recorder)
         finally:
             if self.access:
                 access_log.info(
                     "%s %s %s %.1f ms",
                     scope.get("method", "?"),
                     scope.get("path", "?"),
-                    status or "-",
+                    recorder.status or "-",
                     (time.perf_counter() - started) * 1000,
                 )
             _current_scope.reset(token)
