@@ -26,6 +26,8 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import sqlite3
+import time
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -134,6 +136,26 @@ def check_storage(settings: Settings) -> None:
         raise StartupError(f"the database file {path} cannot be read and written")
 
 
+def _enable_wal(cursor: Any, busy_ms: int) -> None:
+    """Switch the file to WAL (persistent: usually it already is), retrying while another connection locks it.
+
+    Switching needs an exclusive lock, and SQLite answers "database is locked" at once, without its busy
+    handler, when connections race to switch a brand-new file (seen with four engines upgrading one empty
+    database together). Reading the mode takes no lock, so only the first switch ever waits here.
+    """
+    if str(cursor.execute("PRAGMA journal_mode").fetchone()[0]).lower() == "wal":
+        return
+    deadline = time.monotonic() + busy_ms / 1000
+    while True:
+        try:
+            cursor.execute("PRAGMA journal_mode=WAL")
+            return
+        except sqlite3.OperationalError as error:
+            if "locked" not in str(error) or time.monotonic() >= deadline:
+                raise
+            time.sleep(0.02)
+
+
 def _sqlite_engine(url: str, settings: Settings) -> Engine:
     database = make_url(url).database
     if database and database != ":memory:":
@@ -153,8 +175,8 @@ def _sqlite_engine(url: str, settings: Settings) -> Engine:
         dbapi_connection.isolation_level = None
         cursor = dbapi_connection.cursor()
         try:
-            cursor.execute("PRAGMA journal_mode=WAL")
             cursor.execute(f"PRAGMA busy_timeout={int(busy_ms)}")
+            _enable_wal(cursor, busy_ms)
             cursor.execute("PRAGMA foreign_keys=ON")
             # WAL + NORMAL: a commit is durable against a process crash (what kill -9 tests); only a power
             # loss can drop the last transactions.
