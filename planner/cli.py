@@ -325,13 +325,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         code: int = args.func(args)
         return code
-    except InputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except ProblemError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except (FormulaSyntaxError, TrajectoryError) as exc:
+    except (InputError, ProblemError, FormulaSyntaxError, TrajectoryError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except SolveError as exc:
