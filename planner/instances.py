@@ -123,3 +123,52 @@ def random_small_problem(
         "agents": agents,
         "options": {"M": 50, "collaboration": rng.random() < 0.7},
     }
+
+
+def team_problem(n_agents: int, size: int, horizon: int, seed: int) -> dict[str, Any]:
+    """A Figure-3-style world with a larger team: the benchmark family of ``bench/team_scale.py``.
+
+    The grid is ``size`` x ``size`` with about 60% Water and 1% each of Goal, Scenic and Upload (at least one
+    of each), as :func:`figure3_problem`. The team has one aerial carrier (``carry``) for every two ground
+    agents (``WiFi``, ``wheels``): ``round(n_agents / 3)`` aerial agents, at least one, and the rest ground.
+    The tasks are the case study's with their windows stretched to ``horizon``: aerial
+    ``F[0,a] (<Scenic> & F[0,u] <Upload, {WiFi,1}>)`` with ``a = 6 * horizon // 10`` and ``u = horizon - a``,
+    ground ``F[0,T] <Goal> & G[0,T] <!Water, {carry,1}, {wheels,1}>``. Starts are random dry nodes, M = 50.
+    """
+    if n_agents < 1 or size < 2 or horizon < 1:
+        raise ValueError("team_problem needs at least one agent, a 2x2 grid and a horizon of at least 1")
+    rng = random.Random(seed)
+    nodes = [f"{r},{c}" for r in range(size) for c in range(size)]
+    rng.shuffle(nodes)
+    each = max(1, round(0.01 * len(nodes)))
+    upload, scenic, goal = nodes[:each], nodes[each : 2 * each], nodes[2 * each : 3 * each]
+    water = set(nodes[3 * each : 3 * each + round(0.6 * len(nodes))])
+    dry = sorted(n for n in nodes if n not in water)
+    n_aerial = max(1, round(n_agents / 3))
+    a = 6 * horizon // 10
+    aerial_task = f"F[0,{a}] (<Scenic> & F[0,{horizon - a}] <Upload, {{WiFi,1}}>)"
+    ground_task = f"F[0,{horizon}] <Goal> & G[0,{horizon}] <!Water, {{carry,1}}, {{wheels,1}}>"
+    agents = []
+    for i in range(n_agents):
+        aerial = i < n_aerial
+        agents.append(
+            {
+                "id": f"aerial{i + 1}" if aerial else f"ground{i - n_aerial + 1}",
+                "capabilities": ["carry"] if aerial else ["WiFi", "wheels"],
+                "start": rng.choice(dry),
+                "task": aerial_task if aerial else ground_task,
+            }
+        )
+    return {
+        "environment": {
+            "grid": {"rows": size, "cols": size},
+            "labels": {
+                "Water": sorted(water),
+                "Goal": sorted(goal),
+                "Scenic": sorted(scenic),
+                "Upload": sorted(upload),
+            },
+        },
+        "agents": agents,
+        "options": {"M": 50},
+    }

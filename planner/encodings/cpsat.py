@@ -30,8 +30,10 @@ lets benchmarks and tests switch the choices.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -65,6 +67,7 @@ from planner.formula import (
     Part,
     TrueF,
     Until,
+    cats,
     children,
     walk,
 )
@@ -94,6 +97,19 @@ class CpsatConfig:
     """The model and search choices of the encoding. The defaults are the best measured by
     ``bench/tune_cpsat.py`` (see its docstring for the numbers)."""
 
+    helpers: Literal["count", "pairwise"] = "count"
+    """How a CAT reads its helpers. ``count``: one threshold literal "at least m agents with capability c
+    are at node q at time k" per (c, m, q, k) a formula reads, shared by every agent that reads it (CaTL's
+    counting abstraction; the model grows linearly with the team). ``pairwise``: a co-location literal per
+    pair of agents and time and a count over them (the first encoding; quadratic in the team)."""
+    relaxed_bounds: bool = True
+    """Before the team search, plan every agent alone with its helpers free (:mod:`planner.encodings.relax`):
+    agents that cannot be satisfied even then get no task model, the others a motion cut, and the sum is
+    an upper bound on the team objective."""
+    relaxed_share: float = 0.15
+    """Share of the time limit the relaxed single-agent solves may take together."""
+    decompose: bool = True
+    """Solve groups of agents that cannot interact separately (see :func:`solve_with_config`)."""
     polarity: bool = True
     """Reify sub-formulas only in the directions their occurrences need (else: full equivalence)."""
     transitions: Literal["backward", "forward", "both"] = "backward"
@@ -111,7 +127,9 @@ class CpsatConfig:
     all_satisfied_share: float = 0.2
     """Share of the time limit after which that first solve is abandoned if it has found nothing."""
     hint: bool = True
-    """Hint the solution in which every agent stays at its start."""
+    """Hint a first solution (see :meth:`_Builder._step_hint`)."""
+    hint_relaxed: bool = True
+    """Hint each agent's relaxed optimum (its own best path with free helpers) instead of staying put."""
     solver_parameters: Mapping[str, ParamValue] = field(
         default_factory=lambda: {"linearization_level": 1, "cp_model_probing_level": 0}
     )
@@ -121,13 +139,54 @@ class CpsatConfig:
 DEFAULT_CONFIG = CpsatConfig()
 
 
+class BuildInterrupted(Exception):
+    """Raised inside the model build when the time limit has passed or a stop was requested."""
+
+
+@dataclass(frozen=True)
+class AgentFacts:
+    """What planning each agent alone with free helpers proved about every team plan (:func:`relaxed_facts`).
+
+    Why it holds: in the relaxed model every CAT's collaboration part may take any value, so the values any
+    team plan gives them are among its choices; the relaxed optimum of agent j is therefore at least P_j in
+    every team plan, under negated CATs too.
+    """
+
+    unsatisfiable: frozenset[int] = frozenset()
+    """Agents whose task holds in no team plan (its relaxed optimum is below M - T_p)."""
+    motion_floor: Mapping[int, int] = field(default_factory=dict)
+    """floor_j = M - UB_j: the moves agent j makes in any team plan that satisfies it."""
+    upper_bounds: Mapping[int, float] = field(default_factory=dict)
+    """UB_j, the relaxed optimum (or its proven bound) of agent j's performance P_j."""
+    trajectories: Mapping[int, list[int]] = field(default_factory=dict)
+    """The relaxed optimum's trajectory of each agent (a motion-feasible hint for the team search)."""
+
+    def team_bound(self, n_agents: int, m: int, not_all: bool = False) -> float | None:
+        """sum_j UB_j (an agent without a relaxed solve is bounded by M, no motion).
+
+        With ``not_all`` (proven: the tasks cannot all hold together) some agent is unsatisfied, scoring at
+        most -M, so the agent that loses least by it, min_j (UB_j + M), is taken off.
+        """
+        if not self.upper_bounds:
+            return None
+        bounds = [self.upper_bounds.get(j, m) for j in range(n_agents)]
+        total = sum(bounds)
+        if not_all:
+            total -= min(b + m for b in bounds)
+        return float(total)
+
+
 @dataclass
 class SearchStats:
     """What the CP-SAT solves of one call cost, summed over its phases (for benchmarks and logs)."""
 
     phases: list[str] = field(default_factory=list)
     """``all_satisfied`` and/or ``full``, with each phase's CP-SAT status, e.g. ``all_satisfied:OPTIMAL``."""
+    relaxed_s: float = 0.0
+    """Time of the relaxed single-agent solves (:func:`relaxed_facts`), before the build."""
     build_s: float = 0.0
+    model: str = ""
+    """The team model's size (:meth:`_Builder.stats`)."""
     wall_s: float = 0.0
     deterministic_s: float = 0.0
     conflicts: int = 0
@@ -152,6 +211,119 @@ def solve_with_config(
     stop: StopCheck | None = None,
     stats: SearchStats | None = None,
 ) -> RawSolution:
+    """Solve ``problem`` with ``config``: each independent group of agents on its own (``config.decompose``).
+
+    Two agents interact when one's task reads a capability the other has and both can reach a common node
+    within the horizon; the connected groups of that relation share nothing (no count one reads can change
+    with the other's moves), so the team optimum is the sum of the groups' optima. Groups are solved one
+    after the other, each with a share of the remaining time in proportion to its agents; progress reports
+    the whole team's objective (groups not yet solved count as staying put).
+    """
+    stats = SearchStats() if stats is None else stats
+    groups = independent_groups(problem, params) if config.decompose else [list(range(len(problem.agents)))]
+    if len(groups) == 1:
+        return _solve_team(problem, params, config, on_progress, stop, stats)
+    started = time.perf_counter()
+    deadline = started + params.time_limit_s
+    subproblems = [dataclasses.replace(problem, agents=tuple(problem.agents[j] for j in g)) for g in groups]
+    pending = [_stay_put_score(sub, params, config) for sub in subproblems]
+    finished = 0
+    answers: list[RawSolution] = []
+    lock = threading.Lock()
+    for index, sub in enumerate(subproblems):
+        left_agents = sum(len(g) for g in groups[index:])
+        share = max(0.01, (deadline - time.perf_counter()) * len(groups[index]) / left_agents)
+        rest = sum(pending[index + 1 :])
+
+        def relay(progress: Progress, offset: int = finished + rest) -> None:
+            with lock:
+                objective = None if progress.objective is None else progress.objective + offset
+                if on_progress is not None:
+                    on_progress(dataclasses.replace(progress, objective=objective, bound=None, gap=None))
+
+        part = dataclasses.replace(params, time_limit_s=share)
+        answer = _solve_team(sub, part, dataclasses.replace(config, decompose=False), relay, stop, stats)
+        if answer.trajectories is None:
+            stay = [[agent.start] * (problem.horizon + 1) for agent in sub.agents]
+            answer = RawSolution("feasible", stay, pending[index], None, 1, BACKEND, answer.parameters)
+        answers.append(answer)
+        assert answer.objective is not None
+        finished += answer.objective
+    trajectories: list[list[int]] = [[] for _ in problem.agents]
+    for group, answer in zip(groups, answers, strict=True):
+        assert answer.trajectories is not None
+        for j, path in zip(group, answer.trajectories, strict=True):
+            trajectories[j] = path
+    optimal = all(a.status == "optimal" for a in answers)
+    bounds = [a.bound if a.status != "optimal" else a.objective for a in answers]
+    bound = None if any(b is None for b in bounds) else float(sum(b for b in bounds if b is not None))
+    return RawSolution(
+        status="optimal" if optimal else "feasible",
+        trajectories=trajectories,
+        objective=finished,
+        bound=bound,
+        solutions=sum(a.solutions for a in answers),
+        backend=BACKEND,
+        parameters={**answers[0].parameters, "groups": len(groups)},
+    )
+
+
+def independent_groups(problem: Problem, params: SolveParams) -> list[list[int]]:
+    """The connected groups of interacting agents (see :func:`solve_with_config`), in agent order."""
+    n = len(problem.agents)
+    reads: list[set[str]] = [set() for _ in range(n)]
+    if params.collaboration:
+        for j, agent in enumerate(problem.agents):
+            for cat in cats(agent.task):
+                reads[j].update(part.capability for part in (cat.aug, cat.al) if part is not None)
+    reach = [_reachable(problem, agent.start) for agent in problem.agents]
+    parent = list(range(n))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i in range(n):
+        for j in range(n):
+            if i != j and reads[j] & problem.agents[i].capabilities and reach[i] & reach[j]:
+                parent[root(i)] = root(j)
+    groups: dict[int, list[int]] = {}
+    for j in range(n):
+        groups.setdefault(root(j), []).append(j)
+    return sorted(groups.values())
+
+
+def _reachable(problem: Problem, start: int) -> set[int]:
+    """The nodes within ``problem.horizon`` moves of ``start``."""
+    seen = {start}
+    frontier = [start]
+    for _ in range(problem.horizon):
+        frontier = [nxt for q in frontier for nxt in problem.successors[q] if nxt not in seen]
+        seen.update(frontier)
+        if not frontier:
+            break
+    return seen
+
+
+def _stay_put_score(problem: Problem, params: SolveParams, config: CpsatConfig) -> int:
+    """The objective of every agent staying at its start: with all agents frozen every task folds."""
+    builder = _Builder(problem, params, config, frozenset(range(len(problem.agents))))
+    builder.build()
+    if not all(isinstance(sat, bool) for sat in builder.sat):
+        raise SolveError("internal error: a task did not fold with every agent at its start")
+    return sum(params.M * (2 * int(sat) - 1) for sat in builder.sat)
+
+
+def _solve_team(
+    problem: Problem,
+    params: SolveParams,
+    config: CpsatConfig,
+    on_progress: ProgressCallback | None,
+    stop: StopCheck | None,
+    stats: SearchStats,
+) -> RawSolution:
     """Build the model with ``config``, solve it anytime, and return the best group trajectory found.
 
     The status is ``optimal`` when CP-SAT proved it, ``feasible`` for an unproven incumbent (time limit or
@@ -161,17 +333,29 @@ def solve_with_config(
     With ``config.all_satisfied_first``, and when M is large enough for the objective to be lexicographic
     (see :meth:`_Builder.lexicographic`), the model is first solved with every task required; only if that
     is proven impossible (or finds nothing within its share of the time) is the full model solved.
-    ``stats``, if given, receives what the solves cost.
+    ``stats`` receives what the solves cost.
     """
-    stats = SearchStats() if stats is None else stats
     started = time.perf_counter()
-    builder, variables = _build(problem, params, config)
-    stats.build_s = time.perf_counter() - started
-    log.debug("cpsat model built in %.3f s: %s", stats.build_s, builder.stats())
-    parameters = _parameters(params, config)
     deadline = started + params.time_limit_s
+    parameters = _parameters(params, config)
+    check = _build_check(deadline, stop)
+    try:
+        facts = AgentFacts()
+        if config.relaxed_bounds:
+            budget = started + config.relaxed_share * params.time_limit_s
+            facts = relaxed_facts(problem, params, config, budget, check)
+        stats.relaxed_s = time.perf_counter() - started
+        builder, variables = _build(problem, params, config, facts, check)
+    except BuildInterrupted as interrupted:
+        log.info("cpsat model build stopped after %.3f s: %s", time.perf_counter() - started, interrupted)
+        return RawSolution("unknown", None, None, None, 0, BACKEND, parameters)
+    stats.build_s = time.perf_counter() - started - stats.relaxed_s
+    log.debug("cpsat model built in %.3f s: %s", stats.build_s, builder.stats())
+    stats.model = builder.stats()
     reporter = _ProgressReporter(on_progress, started)
     run: _Run | None = None
+    not_all = False
+    """Proven: the tasks cannot all hold together."""
     if (
         config.all_satisfied_first
         and builder.lexicographic()
@@ -182,6 +366,7 @@ def solve_with_config(
         run = _solve("all_satisfied", model, parameters, deadline, reporter, stop, give_up, stats)
         if run.status == cp_model.INFEASIBLE:
             builder.forbid_all_satisfied()
+            not_all = True
     stopped = run is not None and run.user_stopped
     if (run is None or not run.has_solution) and not stopped and time.perf_counter() < deadline:
         run = _solve("full", builder.model, parameters, deadline, reporter, stop, None, stats)
@@ -198,27 +383,130 @@ def solve_with_config(
         if config.polarity:
             exact = _exact_objective(builder, variables, trajectories, None)
             objective = objective if exact is None else exact
+    bound = _bound(run.solver)
+    relaxed_bound = facts.team_bound(len(problem.agents), params.M, not_all)
+    if relaxed_bound is not None:
+        bound = relaxed_bound if bound is None else min(bound, relaxed_bound)
     return RawSolution(
         status=raw_status,
         trajectories=trajectories,
         objective=objective,
-        bound=_bound(run.solver),
+        bound=bound,
         solutions=max(reporter.solutions, 1),
         backend=BACKEND,
         parameters=parameters,
     )
 
 
-def _build(problem: Problem, params: SolveParams, config: CpsatConfig) -> tuple[_Builder, _Variables]:
+def _build(
+    problem: Problem,
+    params: SolveParams,
+    config: CpsatConfig,
+    facts: AgentFacts | None = None,
+    check: Callable[[], None] | None = None,
+) -> tuple[_Builder, _Variables]:
     """Build the model, freezing idle agents at their start and rebuilding until none is left."""
     frozen: frozenset[int] = frozenset()
     while True:
-        builder = _Builder(problem, params, config, frozen)
+        builder = _Builder(problem, params, config, frozen, facts, check)
         variables = builder.build()
         idle = builder.idle_agents() if config.freeze_idle else frozenset()
         if not idle:
             return builder, variables
         frozen |= idle
+
+
+def _build_check(deadline: float, stop: StopCheck | None) -> Callable[[], None]:
+    """A check for the build loops: raises :class:`BuildInterrupted` past ``deadline`` or once ``stop()``.
+
+    ``stop`` is polled at most every 50 ms (it may take a lock); the clock on every call.
+    """
+    polled = [0.0]
+
+    def check() -> None:
+        now = time.perf_counter()
+        if now > deadline:
+            raise BuildInterrupted("time limit reached while building the model")
+        if stop is not None and now - polled[0] >= 0.05:
+            polled[0] = now
+            if stop():
+                raise BuildInterrupted("stop requested while building the model")
+
+    return check
+
+
+# -- the decoupled bound: every agent planned alone with free helpers --------------------------------------
+
+
+def relaxed_facts(
+    problem: Problem,
+    params: SolveParams,
+    config: CpsatConfig,
+    budget: float,
+    check: Callable[[], None],
+) -> AgentFacts:
+    """Plan every agent alone, each CAT's collaboration part free, within ``budget`` (a clock time).
+
+    The relaxed optimum UB_j bounds agent j's performance in every team plan (see :class:`AgentFacts`), so:
+    UB_j < M - T_p means no team plan satisfies j (a satisfied agent scores at least M - T_p); otherwise a
+    satisfied j moves at least M - UB_j times. Agents with the same start, capabilities and task share one
+    solve. An agent whose solve is cut short by the budget keeps the solver's proven bound, or no fact.
+    """
+    m, horizon = params.M, problem.horizon
+    team = [agent.capabilities for agent in problem.agents]
+    unsat: set[int] = set()
+    floors: dict[int, int] = {}
+    bounds: dict[int, float] = {}
+    paths: dict[int, list[int]] = {}
+    solved: dict[Hashable, tuple[float | None, list[int] | None]] = {}
+    for j, agent in enumerate(problem.agents):
+        check()
+        others = {c: sum(c in caps for i, caps in enumerate(team) if i != j) for c in set().union(*team)}
+        key = (agent.start, agent.capabilities, agent.task, tuple(sorted(others.items())))
+        if key not in solved:
+            left = budget - time.perf_counter()
+            if left <= 0:
+                break
+            share = left / max(1, len(problem.agents) - j)
+            solved[key] = _solve_relaxed(problem, j, others, params, config, share, check)
+        upper, path = solved[key]
+        if upper is None:
+            continue
+        bounds[j] = upper
+        if path is not None:
+            paths[j] = path
+        if upper < m - horizon:
+            unsat.add(j)
+        elif m - upper > 0:
+            floors[j] = math.ceil(m - upper - 1e-9)
+    log.debug("relaxed facts: %d unsatisfiable, floors %s", len(unsat), floors)
+    return AgentFacts(frozenset(unsat), floors, bounds, paths)
+
+
+def _solve_relaxed(
+    problem: Problem,
+    j: int,
+    others: Mapping[str, int],
+    params: SolveParams,
+    config: CpsatConfig,
+    time_limit_s: float,
+    check: Callable[[], None],
+) -> tuple[float | None, list[int] | None]:
+    """Agent j alone, helpers free: (UB_j, its trajectory), or (None, None) when nothing was proven."""
+    alone = dataclasses.replace(problem, agents=(problem.agents[j],))
+    single = dataclasses.replace(
+        config, relaxed_bounds=False, symmetry="none", freeze_idle=False, all_satisfied_first=False
+    )
+    builder = _Builder(alone, params, single, check=check, relaxed=others)
+    variables = builder.build()
+    solver = cp_model.CpSolver()
+    _apply(solver, {**_parameters(params, single), "num_workers": 1, "max_time_in_seconds": time_limit_s})
+    status = solver.solve(builder.model)
+    if status == cp_model.OPTIMAL:
+        return float(round(solver.objective_value)), variables.extract(solver)[0]
+    if status == cp_model.FEASIBLE:
+        return _bound(solver), variables.extract(solver)[0]
+    return None, None
 
 
 @dataclass
@@ -376,11 +664,26 @@ class _Builder:
     """
 
     def __init__(
-        self, problem: Problem, params: SolveParams, config: CpsatConfig, frozen: frozenset[int] = frozenset()
+        self,
+        problem: Problem,
+        params: SolveParams,
+        config: CpsatConfig,
+        frozen: frozenset[int] = frozenset(),
+        facts: AgentFacts | None = None,
+        check: Callable[[], None] | None = None,
+        relaxed: Mapping[str, int] | None = None,
     ) -> None:
         self.problem = problem
         self.frozen = frozen
         """Agents known to stay at their start in some optimum (see :meth:`idle_agents`): no variables."""
+        self.facts = AgentFacts() if facts is None else facts
+        """What the relaxed single-agent solves proved (unsatisfiable tasks, motion floors)."""
+        self.check = check if check is not None else (lambda: None)
+        """Raises :class:`BuildInterrupted` once the deadline has passed or a stop was requested."""
+        self.relaxed = relaxed
+        """Set for the relaxed single-agent model (:func:`relaxed_facts`): per capability, how many OTHER
+        agents of the team have it. Every CAT's collaboration part is then free
+        (:meth:`free_collaboration`)."""
         self.params = params
         self.config = config
         self.model = cp_model.CpModel()
@@ -398,7 +701,10 @@ class _Builder:
         """reads[j]: the agents whose co-location with j some CAT of j's task reads (not folded away)."""
         self.symmetry_switch = self.model.new_bool_var("symmetry_switch")
         _fix(self.model, self.symmetry_switch, True)
-        self.counts = {"gates": 0, "colocations": 0, "counts": 0, "labels": 0}
+        self.counts = {"gates": 0, "colocations": 0, "counts": 0, "labels": 0, "thresholds": 0}
+        self._helpers_at: dict[tuple[str, int], dict[int, list[tuple[int, Lit]]]] = {}
+        self._collab_cache: dict[Hashable, tuple[Lit, int, set[int]]] = {}
+        """(capability, time) -> node -> the (agent, position literal) pairs of agents with it there."""
 
     def build(self) -> _Variables:
         """Every build step in order; returns the variable container."""
@@ -408,6 +714,7 @@ class _Builder:
         self._step_motion_cost()
         self._step_distance_bounds()
         self._step_tasks()
+        self._step_motion_floor()
         self._step_objective()
         self._step_symmetry_breaking()
         self._step_hint()
@@ -545,6 +852,7 @@ class _Builder:
             by_distance = sorted(dist, key=lambda q: (dist[q], q))
             per_time: list[dict[int, Lit]] = [{start: True}]
             for k in range(1, self.horizon + 1):
+                self.check()
                 nodes = [q for q in by_distance if dist[q] <= k]
                 if len(nodes) == 1:
                     per_time.append({nodes[0]: True})
@@ -564,6 +872,7 @@ class _Builder:
                 for nxt in succ:
                     predecessors.setdefault(nxt, []).append(q)
         for per_time in self.x:
+            self.check()
             for k in range(self.horizon):
                 now, nxt_at = per_time[k], per_time[k + 1]
                 if self.config.transitions in ("backward", "both"):
@@ -619,8 +928,26 @@ class _Builder:
     def _step_tasks(self) -> None:
         """Reify every agent's task at time 0; the objective only rewards satisfaction, so UP suffices."""
         for j, agent in enumerate(self.problem.agents):
+            self.check()
             self._intern(agent.task)
+            if j in self.facts.unsatisfiable:
+                # Proven by the relaxed solve: no team plan satisfies it, so its task needs no model.
+                self.sat.append(False)
+                continue
             self.sat.append(self.formula(j, agent.task, 0, self.need(UP)))
+
+    def _step_motion_floor(self) -> None:
+        """``J_j >= floor_j * sat_j``: a satisfied agent moves at least as much as it had to alone.
+
+        The relaxed solve (helpers free) proved that satisfying agent j alone needs ``floor_j`` moves; helpers
+        in a team plan are never more than free, so the cut removes no team plan (:class:`AgentFacts`).
+        """
+        for j, floor in self.facts.motion_floor.items():
+            sat = self.sat[j]
+            if floor <= 0 or sat is False or j in self.frozen:
+                continue
+            moved = sum(_as_expr(lit) for lit in self.moved[j])
+            self.model.add(moved >= floor * _as_expr(sat))
 
     def _intern(self, root: Formula) -> None:
         """Give every node of ``root`` a structural id, bottom-up (no recursion, no repeated deep hashing)."""
@@ -700,6 +1027,10 @@ class _Builder:
             label = _neg(label)
         if not self.params.collaboration or cat.aug is None:
             return label  # the paper's baseline, or a missing aug part: the label alone decides
+        if self.relaxed is not None:
+            return self.gate(("cat", j, cat, k), False, [label, self.free_collaboration(cat, k)], need)
+        if self.config.helpers == "count":
+            return self.cat_by_counts(j, cat, k, need)
         augmented = self.at_least(j, cat.aug, k, need)
         # A missing al part means always available; n < m is NOT (n >= m), so it needs the flipped directions.
         available = True if cat.al is None else _neg(self.at_least(j, cat.al, k, _flip(need)))
@@ -740,6 +1071,141 @@ class _Builder:
             self.model.add_bool_or([*outside, g])
 
         return self.reified(key, BOTH, define, lambda g: None)
+
+    def free_collaboration(self, cat: Cat, k: int) -> Lit:
+        """The collaboration part of a CAT in the relaxed model: any value, unless the team settles it.
+
+        ``self.relaxed`` counts, per capability, the OTHER agents of the team that have it. Settled whatever
+        the plan: an aug part with m <= 0 holds and one with fewer such agents than m never does; an al part
+        with m <= 0 is never available and one with fewer such agents than m always is. Anything else is a
+        free literal, one per (CAT, time): a superset of every value a team plan can give it.
+        """
+        assert self.relaxed is not None and cat.aug is not None
+        if cat.aug.count > 0 and self.relaxed.get(cat.aug.capability, 0) < cat.aug.count:
+            return False
+        parts_settled = cat.aug.count <= 0
+        if cat.al is not None:
+            if cat.al.count <= 0:
+                return False
+            parts_settled = parts_settled and self.relaxed.get(cat.al.capability, 0) < cat.al.count
+        if parts_settled:
+            return True
+        key = ("free", cat, k)
+        entry = self.memo.get(key)
+        if entry is None:
+            entry = self.memo[key] = _Entry(self.model.new_bool_var(""), BOTH)
+        return entry.lit
+
+    def cat_by_counts(self, j: int, cat: Cat, k: int, need: int) -> Lit:
+        """The CAT with its helpers counted per node (``helpers = "count"``).
+
+        For each node q agent j can be at, the CAT's value there is a constant True where q decides the label
+        part, else the node's collaboration literal (:meth:`collaboration_at`). The CAT literal g then needs
+        ``g & x[j][k][q] => value_q`` (UP) and ``x[j][k][q] & value_q => g`` (DOWN): one clause per node,
+        never a pair of agents.
+        """
+        key = ("catc", j, cat, k)
+        entry = self.memo.get(key)
+        if entry is not None and entry.done & need == need:
+            return entry.lit
+        at = self.x[j][k]
+        carriers = self.problem.labels.get(cat.label, frozenset())
+        values: dict[int, Lit] = {}
+        for q in at:
+            holds = (q in carriers) != cat.negated
+            values[q] = True if holds else self.collaboration_at(j, cat, q, k, need)
+        if len(at) == 1:
+            (value,) = values.values()
+            return value
+        distinct = set(values.values())
+        if len(distinct) == 1 and isinstance(next(iter(distinct)), bool):
+            return next(iter(distinct))  # the same constant on every node
+        self.counts["gates"] += key not in self.memo
+
+        def up(g: Lit) -> None:
+            for q, value in values.items():
+                if value is not True:
+                    self.clause([_neg(g), _neg(at[q]), value])
+
+        def down(g: Lit) -> None:
+            for q, value in values.items():
+                if value is not False:
+                    self.clause([_neg(at[q]), _neg(value), g])
+
+        return self.reified(key, need, up, down)
+
+    def collaboration_at(self, j: int, cat: Cat, q: int, k: int, need: int) -> Lit:
+        """``n_j^{c_aug}(k) >= m_aug and n_j^{c_al}(k) < m_al`` for agent j standing at node q at time k.
+
+        n_j counts the OTHER agents, so for an agent that has the capability itself the threshold on the
+        node's count (which then includes j) is one higher. The literal is shared by every agent of the same
+        kind.
+        """
+        assert cat.aug is not None
+        caps = self.problem.agents[j].capabilities
+        m_aug = cat.aug.count + (cat.aug.capability in caps)
+        m_al = 0 if cat.al is None else cat.al.count + (cat.al.capability in caps)
+        # Agents of one kind ask for the same literal on every node: answer repeats from a flat cache, with
+        # the helpers it reads (for idle_agents).
+        fast = (cat.aug, cat.al, m_aug, m_al, q, k)
+        known = self._collab_cache.get(fast)
+        if known is not None and known[1] & need == need:
+            self.reads[j].update(known[2])
+            return known[0]
+        before = self.reads[j]
+        self.reads[j] = set()
+        augmented = self.threshold(j, cat.aug.capability, m_aug, q, k, need)
+        if cat.al is None:
+            lit = augmented
+        else:
+            available = _neg(self.threshold(j, cat.al.capability, m_al, q, k, _flip(need)))
+            key = ("collab@", cat.aug.capability, m_aug, cat.al.capability, m_al, q, k)
+            lit = self.gate(key, True, [augmented, available], need)
+        read = self.reads[j]
+        before |= read
+        self.reads[j] = before
+        done = need | (known[1] if known is not None else 0)
+        self._collab_cache[fast] = (lit, done, read | (known[2] if known is not None else set()))
+        return lit
+
+    def threshold(self, j: int, capability: str, m: int, q: int, k: int, need: int) -> Lit:
+        """``N^c(q, k) >= m``: at least ``m`` agents with capability c are at node q at time k (j may be one).
+
+        Folded: m <= 0 always holds, fewer candidates than m never; m = 1 is an OR of position literals,
+        m = the number of candidates an AND; otherwise a reified linear count. ``j`` only records whose
+        positions agent j's task reads (for :meth:`idle_agents`).
+        """
+        if m <= 0:
+            return True
+        here = self._helpers_at.get((capability, k))
+        if here is None:
+            here = {}
+            for i, other in enumerate(self.problem.agents):
+                if capability in other.capabilities:
+                    for node, lit in self.x[i][k].items():
+                        here.setdefault(node, []).append((i, lit))
+            self._helpers_at[(capability, k)] = here
+        candidates = here.get(q, ())
+        m -= sum(1 for _, lit in candidates if lit is True)
+        rest = [lit for _, lit in candidates if not isinstance(lit, bool)]
+        if m <= 0:
+            return True
+        if len(rest) < m:
+            return False
+        self.reads[j].update(i for i, lit in candidates if not isinstance(lit, bool))
+        key = ("thr", capability, m, q, k)
+        if m == 1:
+            return self.gate(key, False, rest, need)
+        if m == len(rest):
+            return self.gate(key, True, rest, need)
+        self.counts["thresholds"] += key not in self.memo
+        total = sum(rest)
+        return self.reified(
+            key,
+            need,
+            lambda g: self.model.add(total >= m).only_enforce_if(g),
+            lambda g: self.model.add(total <= m - 1).only_enforce_if(_neg(g)),
+        )
 
     def at_least(self, j: int, part: Part, k: int, need: int) -> Lit:
         """``n_j^c(k) >= m``: at least ``m`` OTHER agents with capability ``c`` share agent j's node at k.
@@ -843,15 +1309,22 @@ class _Builder:
     # -- step 8: hint ----------------------------------------------------------------------------------------
 
     def _step_hint(self) -> None:
-        """Hint the group trajectory in which every agent stays at its start (always feasible)."""
+        """Hint a group trajectory: each agent's relaxed optimum where one is known (``hint_relaxed``), else
+        staying at its start (always feasible).
+
+        Only the literal of the hinted node is hinted, per agent and time: exactly-one makes the others
+        false, and a hint per position literal cost a large share of the build on big teams.
+        """
         if not self.config.hint:
             return
         for j, per_time in enumerate(self.x):
-            start = self.problem.agents[j].start
-            for at in per_time:
-                for q, lit in at.items():
-                    if not isinstance(lit, bool):
-                        self.model.add_hint(lit, q == start)
+            path = self.facts.trajectories.get(j) if self.config.hint_relaxed else None
+            if path is None or j in self.frozen:
+                path = [self.problem.agents[j].start] * len(per_time)
+            for k, at in enumerate(per_time):
+                lit = at.get(path[k])
+                if lit is not None and not isinstance(lit, bool):
+                    self.model.add_hint(lit, True)
 
 
 def _fix(model: cp_model.CpModel, lit: Lit, value: bool) -> None:

@@ -76,8 +76,12 @@ ALTERNATIVES = {
         freeze_idle=False,
         all_satisfied_first=False,
         hint=False,
+        helpers="pairwise",
+        relaxed_bounds=False,
     ),
     "forward": replace(DEFAULT_CONFIG, transitions="forward"),
+    "pairwise": replace(DEFAULT_CONFIG, helpers="pairwise"),
+    "no-relaxed-bounds": replace(DEFAULT_CONFIG, relaxed_bounds=False),
 }
 """Every model switch of CpsatConfig the other way round from the defaults (each must keep the optimum)."""
 
@@ -452,13 +456,14 @@ def test_progress_is_throttled_and_monotone() -> None:
     assert raw.objective is not None and raw.objective >= objectives[-1]  # type: ignore[operator]
 
 
-def test_a_stop_requested_before_the_search_returns_at_once() -> None:
+def test_a_stop_requested_before_the_search_ends_the_build_with_no_plan() -> None:
+    """The build polls ``stop`` too: a stop that is already requested ends it before any search."""
     problem = hard_problem()
     started = time.perf_counter()
     raw = solve_cpsat(problem, params_for(problem, time_limit_s=60), None, lambda: True)
-    assert time.perf_counter() - started < 10
-    # Either an incumbent the search found in its first 0.1 s, or the always-feasible "everyone stays".
-    assert_valid_incumbent(problem, raw.status, raw.trajectories, raw.objective)
+    assert time.perf_counter() - started < 2
+    assert (raw.status, raw.trajectories, raw.objective, raw.solutions) == ("unknown", None, None, 0)
+
 
 
 def test_config_solver_parameters_reach_cp_sat() -> None:
