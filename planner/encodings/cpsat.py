@@ -143,6 +143,10 @@ class BuildInterrupted(Exception):
     """Raised inside the model build when the time limit has passed or a stop was requested."""
 
 
+class BudgetSpent(BuildInterrupted):
+    """Raised inside a relaxed single-agent build when the relaxed solves' share of the time is spent."""
+
+
 @dataclass(frozen=True)
 class AgentFacts:
     """What planning each agent alone with free helpers proved about every team plan (:func:`relaxed_facts`).
@@ -300,10 +304,11 @@ def _reachable(problem: Problem, start: int) -> set[int]:
     seen = {start}
     frontier = [start]
     for _ in range(problem.horizon):
-        frontier = [nxt for q in frontier for nxt in problem.successors[q] if nxt not in seen]
-        seen.update(frontier)
-        if not frontier:
+        step = {nxt for q in frontier for nxt in problem.successors[q]} - seen
+        if not step:
             break
+        seen |= step
+        frontier = list(step)
     return seen
 
 
@@ -343,7 +348,7 @@ def _solve_team(
         facts = AgentFacts()
         if config.relaxed_bounds:
             budget = started + config.relaxed_share * params.time_limit_s
-            facts = relaxed_facts(problem, params, config, budget, check)
+            facts = relaxed_facts(problem, params, config, budget, stop)
         stats.relaxed_s = time.perf_counter() - started
         builder, variables = _build(problem, params, config, facts, check)
     except BuildInterrupted as interrupted:
@@ -416,8 +421,10 @@ def _build(
         frozen |= idle
 
 
-def _build_check(deadline: float, stop: StopCheck | None) -> Callable[[], None]:
-    """A check for the build loops: raises :class:`BuildInterrupted` past ``deadline`` or once ``stop()``.
+def _build_check(
+    deadline: float, stop: StopCheck | None, late: type[BuildInterrupted] = BuildInterrupted
+) -> Callable[[], None]:
+    """A check for the build loops: raises ``late`` past ``deadline``, BuildInterrupted once ``stop()``.
 
     ``stop`` is polled at most every 50 ms (it may take a lock); the clock on every call.
     """
@@ -426,7 +433,7 @@ def _build_check(deadline: float, stop: StopCheck | None) -> Callable[[], None]:
     def check() -> None:
         now = time.perf_counter()
         if now > deadline:
-            raise BuildInterrupted("time limit reached while building the model")
+            raise late("time limit reached while building the model")
         if stop is not None and now - polled[0] >= 0.05:
             polled[0] = now
             if stop():
@@ -443,15 +450,17 @@ def relaxed_facts(
     params: SolveParams,
     config: CpsatConfig,
     budget: float,
-    check: Callable[[], None],
+    stop: StopCheck | None = None,
 ) -> AgentFacts:
-    """Plan every agent alone, each CAT's collaboration part free, within ``budget`` (a clock time).
+    """Plan every agent alone, each CAT's collaboration part free, until the clock time ``budget``.
 
     The relaxed optimum UB_j bounds agent j's performance in every team plan (see :class:`AgentFacts`), so:
     UB_j < M - T_p means no team plan satisfies j (a satisfied agent scores at least M - T_p); otherwise a
     satisfied j moves at least M - UB_j times. Agents with the same start, capabilities and task share one
-    solve. An agent whose solve is cut short by the budget keeps the solver's proven bound, or no fact.
+    solve. An agent whose solve is cut short by the budget keeps the solver's proven bound, or no fact; the
+    facts found when the budget is spent are kept. A ``stop`` raises :class:`BuildInterrupted`.
     """
+    check = _build_check(budget, stop, BudgetSpent)
     m, horizon = params.M, problem.horizon
     team = [agent.capabilities for agent in problem.agents]
     unsat: set[int] = set()
@@ -460,15 +469,15 @@ def relaxed_facts(
     paths: dict[int, list[int]] = {}
     solved: dict[Hashable, tuple[float | None, list[int] | None]] = {}
     for j, agent in enumerate(problem.agents):
-        check()
         others = {c: sum(c in caps for i, caps in enumerate(team) if i != j) for c in set().union(*team)}
         key = (agent.start, agent.capabilities, agent.task, tuple(sorted(others.items())))
         if key not in solved:
-            left = budget - time.perf_counter()
-            if left <= 0:
+            share = max(0.01, (budget - time.perf_counter()) / max(1, len(problem.agents) - j))
+            try:
+                check()
+                solved[key] = _solve_relaxed(problem, j, others, params, config, share, check)
+            except BudgetSpent:
                 break
-            share = left / max(1, len(problem.agents) - j)
-            solved[key] = _solve_relaxed(problem, j, others, params, config, share, check)
         upper, path = solved[key]
         if upper is None:
             continue
@@ -499,6 +508,7 @@ def _solve_relaxed(
     )
     builder = _Builder(alone, params, single, check=check, relaxed=others)
     variables = builder.build()
+    log.debug("relaxed model of agent %s built: %s", problem.agents[j].id, builder.stats())
     solver = cp_model.CpSolver()
     _apply(solver, {**_parameters(params, single), "num_workers": 1, "max_time_in_seconds": time_limit_s})
     status = solver.solve(builder.model)
@@ -871,13 +881,18 @@ class _Builder:
             for q, succ in enumerate(self.problem.successors):
                 for nxt in succ:
                     predecessors.setdefault(nxt, []).append(q)
+        add_or = self.model.add_bool_or
         for per_time in self.x:
-            self.check()
             for k in range(self.horizon):
+                self.check()
                 now, nxt_at = per_time[k], per_time[k + 1]
                 if self.config.transitions in ("backward", "both"):
-                    for q2, lit in nxt_at.items():
-                        self.clause([_neg(lit), *(now[q] for q in predecessors.get(q2, ()) if q in now)])
+                    if len(now) > 1 and len(nxt_at) > 1:  # no constants: the clauses go in as they are
+                        for q2, lit in nxt_at.items():
+                            add_or([lit.Not(), *[now[q] for q in predecessors.get(q2, ()) if q in now]])
+                    else:
+                        for q2, lit in nxt_at.items():
+                            self.clause([_neg(lit), *(now[q] for q in predecessors.get(q2, ()) if q in now)])
                 if self.config.transitions in ("forward", "both"):
                     for q, lit in now.items():
                         follow = (nxt_at.get(q2, False) for q2 in self.problem.successors[q])
@@ -891,9 +906,11 @@ class _Builder:
         The cost is minimised, so only ``moved >= x[j,k,q] - x[j,k+1,q]`` is needed (DOWN); the converse is
         added without polarity. Where the node at k is fixed (k = 0), moved is just the negated stay literal.
         """
+        add_or = self.model.add_bool_or
         for per_time in self.x:
             steps: list[Lit] = []
             for k in range(self.horizon):
+                self.check()
                 now, nxt_at = per_time[k], per_time[k + 1]
                 if len(now) == 1:
                     (q,) = now
@@ -901,9 +918,9 @@ class _Builder:
                     continue
                 moved = self.model.new_bool_var("")
                 for q, lit in now.items():
-                    self.clause([_neg(lit), nxt_at[q], moved])
+                    add_or([lit.Not(), nxt_at[q], moved])  # len(now) > 1, so no literal here is a constant
                     if not self.config.polarity:
-                        self.clause([_neg(lit), _neg(nxt_at[q]), _neg(moved)])
+                        add_or([lit.Not(), nxt_at[q].Not(), moved.Not()])
                 steps.append(moved)
             self.moved.append(steps)
 
@@ -918,6 +935,7 @@ class _Builder:
         for j, per_time in enumerate(self.x):
             dist = self.dist[j]
             for k in range(2, self.horizon + 1):
+                self.check()
                 far = [(dist[q], lit) for q, lit in per_time[k].items() if dist[q] > 1]
                 if far:
                     made = sum(_as_expr(lit) for lit in self.moved[j][:k])
@@ -979,6 +997,7 @@ class _Builder:
         entry = self.memo.get(key)
         if entry is not None and entry.done & need == need:
             return entry.lit
+        self.check()
         match f:
             case And(left, right):
                 return self.gate(
@@ -1060,6 +1079,7 @@ class _Builder:
         key = ("label", j, label, k)
         if key in self.memo:
             return self.memo[key].lit
+        self.check()
         self.counts["labels"] += 1
 
         def define(g: Lit) -> None:
@@ -1108,6 +1128,7 @@ class _Builder:
         entry = self.memo.get(key)
         if entry is not None and entry.done & need == need:
             return entry.lit
+        self.check()
         at = self.x[j][k]
         carriers = self.problem.labels.get(cat.label, frozenset())
         values: dict[int, Lit] = {}

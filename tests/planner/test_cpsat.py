@@ -465,7 +465,6 @@ def test_a_stop_requested_before_the_search_ends_the_build_with_no_plan() -> Non
     assert (raw.status, raw.trajectories, raw.objective, raw.solutions) == ("unknown", None, None, 0)
 
 
-
 def test_config_solver_parameters_reach_cp_sat() -> None:
     problem = line_problem(["F[0,3] <A>"], [[]])
     config = replace(

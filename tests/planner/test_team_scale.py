@@ -1,0 +1,213 @@
+"""The team-scale parts of the ``cpsat`` encoding: counted helpers, relaxed bounds, independent groups, and a
+build that honours the time limit and a stop.
+
+Evidence: brute force over every group trajectory on tiny instances (the relaxed per-agent bound is never
+below the agent's best performance in any team plan, an agent decided unsatisfiable is unsatisfied in every
+team plan, the team bound is never below the optimum, the counting model's optimum equals brute force on
+crowded instances with counts up to 2, negated CATs and availability parts); hand-made instances for the
+groups; a problem near the size caps for the time limit and the stop.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from dataclasses import replace
+from typing import Any
+
+import pytest
+
+from planner.encodings.cpsat import (
+    DEFAULT_CONFIG,
+    independent_groups,
+    relaxed_facts,
+    solve_cpsat,
+    solve_with_config,
+)
+from planner.evaluator import evaluate
+from planner.instances import team_problem
+from planner.problem import Problem, load_problem
+from tests.planner.test_cpsat import (
+    SEEDS,
+    brute_force_optimum,
+    count_group_trajectories,
+    group_trajectories,
+    named,
+    params_for,
+    score,
+    tiny_problem,
+)
+
+
+def best_per_agent(problem: Problem) -> tuple[list[int], list[bool]]:
+    """Over every group trajectory: each agent's best performance P_j, and whether any satisfies it."""
+    best = [-(10**9)] * len(problem.agents)
+    satisfiable = [False] * len(problem.agents)
+    for group in group_trajectories(problem):
+        for j, result in enumerate(evaluate(problem, named(problem, group)).agents):
+            best[j] = max(best[j], result.performance)
+            satisfiable[j] = satisfiable[j] or result.satisfied
+    return best, satisfiable
+
+
+def no_deadline() -> float:
+    return time.perf_counter() + 60
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_the_relaxed_bound_of_each_agent_is_never_below_its_best_team_performance(seed: int) -> None:
+    problem = tiny_problem(seed)
+    params = params_for(problem)
+    facts = relaxed_facts(problem, params, DEFAULT_CONFIG, no_deadline())
+    best, satisfiable = best_per_agent(problem)
+    assert set(facts.upper_bounds) == set(range(len(problem.agents)))
+    for j in range(len(problem.agents)):
+        assert facts.upper_bounds[j] >= best[j], (seed, j)
+        if j in facts.unsatisfiable:
+            assert not satisfiable[j], (seed, j)  # pruning an agent decided unsatisfied loses nothing
+        if satisfiable[j]:
+            # A satisfied agent's motion is at least its floor in every team plan.
+            assert problem.options.M - best[j] >= facts.motion_floor.get(j, 0), (seed, j)
+    bound = facts.team_bound(len(problem.agents), problem.options.M)
+    assert bound is not None and bound >= brute_force_optimum(problem)
+
+
+def test_an_agent_that_needs_a_helper_nobody_has_is_decided_unsatisfied() -> None:
+    # r0 needs two c1 helpers at A; only one other agent has c1: no team plan satisfies it.
+    problem = load_problem(
+        {
+            "environment": {"grid": {"rows": 1, "cols": 3}, "labels": {"A": ["0,2"]}},
+            "agents": [
+                {"id": "r0", "capabilities": [], "start": "0,0", "task": "F[0,2] <B, {c1,2}>"},
+                {"id": "r1", "capabilities": ["c1"], "start": "0,0", "task": "F[0,2] <A>"},
+            ],
+        }
+    )
+    facts = relaxed_facts(problem, params_for(problem), DEFAULT_CONFIG, no_deadline())
+    assert facts.unsatisfiable == {0}
+    assert facts.motion_floor == {1: 2}  # r1 must walk two steps to A
+    raw = solve_cpsat(problem, params_for(problem))
+    assert (raw.status, raw.objective) == ("optimal", -50 + 48)
+
+
+def crowded_problem(seed: int) -> Problem:
+    """Three agents (horizon 1-2) or four (horizon 1) on a 1x3 line or a 2x2 grid, CAT parts with counts
+    1-2, negation and availability parts: the counts the counting model thresholds on reach 2 and 3 here."""
+    rng = random.Random(seed)
+    rows, cols = rng.choice(((1, 3), (2, 2)))
+    nodes = [f"{r},{c}" for r in range(rows) for c in range(cols)]
+    n_agents = rng.choice((3, 4))
+    caps = [sorted(c for c in ("c1", "c2") if rng.random() < 0.7) for _ in range(n_agents)]
+
+    def cat() -> str:
+        parts = [f"{{{rng.choice(('c1', 'c2'))},{rng.randint(1, 2)}}}"]
+        if rng.random() < 0.6:
+            parts.append(f"{{{rng.choice(('c1', 'c2'))},{rng.randint(1, 2)}}}")
+        return f"<{'!' if rng.random() < 0.4 else ''}{rng.choice(('A', 'B'))}, {', '.join(parts)}>"
+
+    def task() -> str:
+        shape = rng.choice(("F[0,{h}] {c}", "G[0,{h}] {c}", "!F[0,{h}] {c}", "{c} U[0,{h}] {c2}"))
+        return shape.format(h=1 if n_agents == 4 else rng.randint(1, 2), c=cat(), c2=cat())
+
+    for _ in range(20):
+        agents = [
+            {"id": f"r{i}", "capabilities": caps[i], "start": rng.choice(nodes), "task": task()}
+            for i in range(n_agents)
+        ]
+        labels = {"A": rng.sample(nodes, 1), "B": rng.sample(nodes, 2)}
+        data: dict[str, Any] = {
+            "environment": {"grid": {"rows": rows, "cols": cols}, "labels": labels},
+            "agents": agents,
+        }
+        problem = load_problem(data)
+        if count_group_trajectories(problem) <= 4000:
+            return problem
+    raise AssertionError("no small enough instance drawn")
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_counting_model_equals_brute_force_on_crowded_instances(seed: int) -> None:
+    problem = crowded_problem(seed)
+    best = brute_force_optimum(problem)
+    for config in (DEFAULT_CONFIG, replace(DEFAULT_CONFIG, relaxed_bounds=False, polarity=False)):
+        raw = solve_with_config(problem, params_for(problem), config)
+        assert (raw.status, raw.objective, raw.bound) == ("optimal", best, best), config
+        assert raw.trajectories is not None and score(problem, raw.trajectories) == best
+
+
+def two_far_pairs(collaboration: bool = True) -> Problem:
+    """Two carrier/walker pairs at both ends of a 1x12 line with horizon 3: the pairs can never meet."""
+    water = [f"0,{c}" for c in (2, 9)]
+    walker = "F[0,3] <Goal> & G[0,3] <!Water, {carry,1}>"
+    return load_problem(
+        {
+            "environment": {
+                "grid": {"rows": 1, "cols": 12},
+                "labels": {"Water": water, "Goal": ["0,3", "0,8"]},
+            },
+            "agents": [
+                {"id": "carrier1", "capabilities": ["carry"], "start": "0,1", "task": "F[0,3] <Goal>"},
+                {"id": "walker1", "capabilities": [], "start": "0,1", "task": walker},
+                {"id": "carrier2", "capabilities": ["carry"], "start": "0,10", "task": "F[0,3] <Goal>"},
+                {"id": "walker2", "capabilities": [], "start": "0,10", "task": walker},
+            ],
+            "options": {"collaboration": collaboration},
+        }
+    )
+
+
+def test_agents_that_can_never_meet_form_independent_groups() -> None:
+    problem = two_far_pairs()
+    assert independent_groups(problem, params_for(problem)) == [[0, 1], [2, 3]]
+    without = two_far_pairs(collaboration=False)
+    assert independent_groups(without, params_for(without)) == [[0], [1], [2], [3]]
+
+
+def test_groups_solved_apart_give_the_team_optimum() -> None:
+    problem = two_far_pairs()
+    apart = solve_cpsat(problem, params_for(problem))
+    together = solve_with_config(problem, params_for(problem), replace(DEFAULT_CONFIG, decompose=False))
+    assert apart.parameters["groups"] == 2
+    assert (apart.status, apart.objective, apart.bound) == ("optimal", together.objective, together.objective)
+    assert apart.trajectories is not None and score(problem, apart.trajectories) == apart.objective
+    # Each carrier flies its walker over the water cell to the goal beyond it: 4 agents * (50 - 2 moves).
+    assert apart.objective == 4 * 48
+
+
+def test_progress_of_groups_solved_apart_reports_whole_team_objectives() -> None:
+    problem = two_far_pairs()
+    reports: list[int | None] = []
+    raw = solve_cpsat(problem, params_for(problem), lambda p: reports.append(p.objective))
+    assert reports and all(r is not None for r in reports)
+    # The first report is of the first group's first plan beside the second group staying put.
+    stay = score(problem, [[agent.start] * (problem.horizon + 1) for agent in problem.agents])
+    assert all(r is not None and stay <= r <= (raw.objective or 0) for r in reports)
+
+
+def big_problem() -> Problem:
+    """20 agents on 50x50 with horizon 98: the cell cap the API accepts (4.95M of 5M position cells)."""
+    data = team_problem(20, 50, 98, seed=1)
+    data["options"]["M"] = 200
+    return load_problem(data)
+
+
+@pytest.mark.slow
+def test_a_problem_at_the_caps_stops_within_its_time_limit() -> None:
+    problem = big_problem()
+    started = time.perf_counter()
+    raw = solve_cpsat(problem, params_for(problem, time_limit_s=3.0))
+    elapsed = time.perf_counter() - started
+    assert elapsed < 3.0 * 1.1 + 0.5, elapsed
+    assert raw.status in ("unknown", "feasible")
+
+
+@pytest.mark.slow
+def test_a_stop_during_the_build_at_the_caps_is_honoured_at_once() -> None:
+    problem = big_problem()
+    started = time.perf_counter()
+    stop_at = started + 1.0
+    raw = solve_cpsat(
+        problem, params_for(problem, time_limit_s=120), None, lambda: time.perf_counter() > stop_at
+    )
+    assert time.perf_counter() - stop_at < 0.5
+    assert (raw.status, raw.trajectories) == ("unknown", None)
