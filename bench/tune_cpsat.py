@@ -104,6 +104,11 @@ def _params(**changes: ParamValue) -> CpsatConfig:
 
 SETTINGS: dict[str, Setting] = {
     "default": Setting(DEFAULT_CONFIG, 1),
+    # The first wave's encoding: pairwise co-location, no relaxed bounds, no groups.
+    "pairwise": Setting(replace(DEFAULT_CONFIG, helpers="pairwise", relaxed_bounds=False, decompose=False), 1),
+    "no-relaxed": Setting(replace(DEFAULT_CONFIG, relaxed_bounds=False), 1),
+    "stay-hint": Setting(replace(DEFAULT_CONFIG, hint_relaxed=False), 1),
+    "no-groups": Setting(replace(DEFAULT_CONFIG, decompose=False), 1),
     "w2": Setting(DEFAULT_CONFIG, 2),
     "w4": Setting(DEFAULT_CONFIG, 4),
     "w8": Setting(DEFAULT_CONFIG, 8),
