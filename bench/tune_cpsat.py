@@ -1,10 +1,10 @@
 """Parameter study for the ``cpsat`` encoding: model choices and CP-SAT parameters side by side.
 
-Why: DESIGN 4 asks for a CP-SAT model "built for speed" with tuned search parameters, and the machine this
-runs on is small (2 cores) and shared, so settings must be compared in the same run, on the same instances,
-with repetitions. Each setting solves every instance ``--reps`` times to proven optimality (or the time
-limit) and the table reports medians of wall time (build + solve), CP-SAT's deterministic time (insensitive
-to machine load) and conflicts, plus the ratio of median wall time to the first setting.
+Why: docs/design.md §4.1 asks for a CP-SAT model built for speed with measured search parameters, and the
+machine this runs on is small (2 cores) and shared, so settings must be compared in the same run, on the
+same instances, with repetitions. Each setting solves every instance ``--reps`` times to proven optimality
+(or the time limit) and the table reports medians of wall time (build + solve), CP-SAT's deterministic
+time (insensitive to machine load) and conflicts, plus the ratio of median wall time to the first setting.
 
 Run::
 
@@ -105,10 +105,13 @@ def _params(**changes: ParamValue) -> CpsatConfig:
 SETTINGS: dict[str, Setting] = {
     "default": Setting(DEFAULT_CONFIG, 1),
     # The first wave's encoding: pairwise co-location, no relaxed bounds, no groups.
-    "pairwise": Setting(replace(DEFAULT_CONFIG, helpers="pairwise", relaxed_bounds=False, decompose=False), 1),
+    "pairwise": Setting(
+        replace(DEFAULT_CONFIG, helpers="pairwise", relaxed_bounds=False, decompose=False), 1
+    ),
     "no-relaxed": Setting(replace(DEFAULT_CONFIG, relaxed_bounds=False), 1),
-    "stay-hint": Setting(replace(DEFAULT_CONFIG, hint_relaxed=False), 1),
+    "relaxed-hint": Setting(replace(DEFAULT_CONFIG, hint_relaxed=True), 1),
     "no-groups": Setting(replace(DEFAULT_CONFIG, decompose=False), 1),
+    "pairwise-relaxed": Setting(replace(DEFAULT_CONFIG, helpers="pairwise"), 1),
     "w2": Setting(DEFAULT_CONFIG, 2),
     "w4": Setting(DEFAULT_CONFIG, 4),
     "w8": Setting(DEFAULT_CONFIG, 8),

@@ -6,7 +6,7 @@
 * :func:`random_small_problem` draws small instances that exercise every operator, CAT parts with counts
   0 to 2, negation and both collaboration settings, small enough for the paper's MIP.
 
-Both return the problem as a plain dict in the JSON form of DESIGN 2, so they can be posted as they are.
+They return the problem as a plain dict in the JSON form of docs/design.md §2, to be posted as it is.
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def _random_cat(rng: random.Random) -> str:
 
 
 def _random_formula(rng: random.Random, budget: int, max_horizon: int) -> str:
-    """Formula text with horizon at most ``max_horizon``, using every operator of DESIGN 3.1."""
+    """Formula text with horizon at most ``max_horizon``, using every operator of docs/design.md §3.1."""
     if budget <= 1 or rng.random() < 0.2:
         roll = rng.random()
         return "true" if roll < 0.04 else "false" if roll < 0.08 else _random_cat(rng)

@@ -1,7 +1,7 @@
 """One entry point for solving: pick the encoding, run it anytime, verify the plan, build the Plan.
 
-Every plan an encoding returns is re-scored by the reference evaluator (DESIGN 4: "a plan that fails that
-check is a bug, never a result"); a disagreement raises :class:`VerificationError` with both numbers.
+Every plan an encoding returns is re-scored by the reference evaluator (docs/design.md §4.3: "such a plan is
+a bug, never a result"); a disagreement raises :class:`VerificationError` with both numbers.
 """
 
 from __future__ import annotations
@@ -27,8 +27,18 @@ from planner.problem import Encoding, Options, Problem
 log = logging.getLogger(__name__)
 
 DEFAULT_NUM_WORKERS = 1
-"""CP-SAT threads when the problem does not say. On the 2-core machine 2, 4 and 8 workers were 1.8 to 7 times
-slower to prove the case studies optimal than 1 (bench/tune_cpsat.py; bench/README.md)."""
+"""CP-SAT threads when the problem does not say, for teams of up to :data:`SMALL_TEAM` agents. On the 2-core
+machine 2, 4 and 8 workers were 1.8 to 7 times slower to prove the case studies optimal than 1
+(bench/tune_cpsat.py; bench/README.md)."""
+SMALL_TEAM = 5
+LARGE_TEAM_WORKERS = 1
+"""CP-SAT threads for larger teams (bench/team_scale.py ``--workers``; see bench/README.md)."""
+
+
+def workers_for(problem: Problem) -> int:
+    """The number of CP-SAT workers for ``problem`` when its options do not set one (measured by size)."""
+    return DEFAULT_NUM_WORKERS if len(problem.agents) <= SMALL_TEAM else LARGE_TEAM_WORKERS
+
 
 EncodingFn = Callable[[Problem, SolveParams, ProgressCallback | None, StopCheck | None], RawSolution]
 
@@ -47,7 +57,7 @@ def resolve_params(problem: Problem, options: Options) -> SolveParams:
     """Fill in every solver parameter so the plan can say exactly what was used."""
     workers = options.num_workers
     if workers is None:
-        workers = DEFAULT_NUM_WORKERS if options.encoding == "cpsat" else 1
+        workers = workers_for(problem) if options.encoding == "cpsat" else 1
     return SolveParams(
         time_limit_s=options.time_limit_s,
         random_seed=options.random_seed,
@@ -63,7 +73,7 @@ def solve(
     on_progress: ProgressCallback | None = None,
     stop: StopCheck | None = None,
 ) -> Plan:
-    """Solve ``problem`` and return a verified plan (DESIGN 5).
+    """Solve ``problem`` and return a verified plan (docs/design.md §5).
 
     ``options`` overrides ``problem.options`` (M and collaboration included, so the plan is scored with the
     options it was solved with). ``on_progress`` receives throttled incumbent reports; ``stop`` is polled

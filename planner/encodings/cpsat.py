@@ -1,9 +1,10 @@
-"""The ``cpsat`` encoding (DESIGN 4): the CAT-MTL team planning problem as a CP-SAT model built for speed.
+"""The ``cpsat`` encoding (docs/design.md §4.1): the CAT-MTL team planning problem as a CP-SAT model.
 
 The paper solves its problem (Sect. IV) as a MIP over transition variables, node indices and big-M
 co-location constraints; :mod:`planner.encodings.paper` reproduces that. This module encodes the same
-optimisation (DESIGN 3.3: maximise sum_j M * rho_j - J_j under the motion rules, with the semantics of
-DESIGN 3.2) as a Boolean model that CP-SAT propagates and learns on directly. Build steps, in order:
+optimisation (docs/design.md §3.3: maximise sum_j M * rho_j - J_j under the motion rules, with the semantics
+of §3.2) as a Boolean model that CP-SAT propagates and learns on directly, built so that its size grows
+linearly with the team. Build steps, in order:
 
 1. reachability: one position literal ``x[j][k][q]`` per (agent, time, node), kept only where ``q`` is
    within ``k`` moves of the agent's start (BFS distances); exactly-one per (agent, time);
@@ -13,19 +14,32 @@ DESIGN 3.2) as a Boolean model that CP-SAT propagates and learns on directly. Bu
 5. tasks: every sub-formula reified once per (agent, structurally distinct sub-formula, time), constants
    folded, polarity-aware (Plaisted-Greenbaum: a literal gets only the implication directions its
    occurrences need; :class:`_Builder` argues why the optimum is unchanged, :func:`_exact_objective` makes
-   a non-proven incumbent's objective exact). CAT atoms (paper Definition 2) come from label literals
-   defined by binary implications from the position literals, co-location literals built from two agents'
-   position literals (never node indices), and counts of co-located helpers, each created lazily for the
-   (agent, time, part) a formula reads, with the paper's special cases folded to constants;
-6. the objective; 7. symmetry breaking between interchangeable agents; 8. a hint (everyone stays).
+   a non-proven incumbent's objective exact). CAT atoms (paper Definition 2) read the helpers through
+   counts per node (``helpers = "count"``, the default; CaTL's counting abstraction): one threshold literal
+   "at least m agents with capability c are at node q at time k" per (c, m, q, k) some formula reads,
+   shared by every agent that reads it, and one clause per (agent, time, node) tying the CAT to it
+   (:meth:`_Builder.cat_by_counts`). The first encoding's pairwise co-location literals (quadratic in the
+   team) remain as ``helpers = "pairwise"`` for comparison;
+6. motion floors from the relaxed solves (below); 7. the objective; 8. symmetry breaking between
+   interchangeable agents; 9. a hint (everyone stays).
 
-Around the model: agents whose task is decided whatever the plan and whom no open task reads are frozen at
-their start (:meth:`_Builder.idle_agents`); and when M makes the objective lexicographic, the model is first
-solved with every task required (:func:`solve_with_config`).
+Around the model (:func:`solve_with_config`):
 
-``bench/tune_cpsat.py`` measured each of these choices (numbers in its docstring); the defaults of
-:class:`CpsatConfig` are what paid. The public entry point is :func:`solve_cpsat`; :func:`solve_with_config`
-lets benchmarks and tests switch the choices.
+- independent groups: agents that cannot interact (no task reads a capability of the other, or they can
+  never share a node within the horizon) are solved apart, and the team optimum is the sum;
+- the decoupled bound (:func:`relaxed_facts`): each agent planned alone with every CAT's collaboration part
+  free bounds its performance in every team plan; agents that cannot be satisfied even so get no task
+  model, the others a cut ``J_j >= floor_j * sat_j``, and the sum bounds the team objective;
+- agents whose task is decided whatever the plan and whom no open task reads are frozen at their start
+  (:meth:`_Builder.idle_agents`); when M makes the objective lexicographic, the model is first solved with
+  every task required;
+- the time limit covers all of it: every build loop checks the clock and the stop request
+  (:func:`_build_check`), so a problem at the size caps ends within its limit, and a cancel during the
+  build is honoured at once.
+
+``bench/tune_cpsat.py`` and ``bench/team_scale.py`` measured each of these choices (numbers in their
+docstrings and bench/README.md); the defaults of :class:`CpsatConfig` are what paid. The public entry point
+is :func:`solve_cpsat`; :func:`solve_with_config` lets benchmarks and tests switch the choices.
 """
 
 from __future__ import annotations
@@ -128,8 +142,10 @@ class CpsatConfig:
     """Share of the time limit after which that first solve is abandoned if it has found nothing."""
     hint: bool = True
     """Hint a first solution (see :meth:`_Builder._step_hint`)."""
-    hint_relaxed: bool = True
-    """Hint each agent's relaxed optimum (its own best path with free helpers) instead of staying put."""
+    hint_relaxed: bool = False
+    """Hint each agent's relaxed optimum (its own best path with free helpers) instead of staying put
+    (measured: up to 40x more deterministic time on the Figure 3 worlds, whose relaxed paths count on help
+    that is not there; ``bench/tune_cpsat.py`` setting ``relaxed-hint``)."""
     solver_parameters: Mapping[str, ParamValue] = field(
         default_factory=lambda: {"linearization_level": 1, "cp_model_probing_level": 0}
     )
@@ -203,7 +219,7 @@ def solve_cpsat(
     on_progress: ProgressCallback | None = None,
     stop: StopCheck | None = None,
 ) -> RawSolution:
-    """Solve ``problem`` with the CP-SAT encoding of DESIGN 4 and the default model choices."""
+    """Solve ``problem`` with the CP-SAT encoding of docs/design.md §4 and the default model choices."""
     return solve_with_config(problem, params, DEFAULT_CONFIG, on_progress, stop)
 
 
@@ -333,7 +349,7 @@ def _solve_team(
 
     The status is ``optimal`` when CP-SAT proved it, ``feasible`` for an unproven incumbent (time limit or
     ``stop``), ``unknown`` when no solution was found in time. The objective is always the exact value of the
-    returned trajectory (DESIGN 4: the evaluator re-checks it).
+    returned trajectory (docs/design.md §4: the evaluator re-checks it).
 
     With ``config.all_satisfied_first``, and when M is large enough for the objective to be lexicographic
     (see :meth:`_Builder.lexicographic`), the model is first solved with every task required; only if that
@@ -659,7 +675,8 @@ class _Entry:
 
 
 class _Builder:
-    """Builds the CP-SAT model step by step (STYLE 4); each ``_step`` method adds one family of constraints.
+    """Builds the CP-SAT model step by step (docs/design.md §8.4); each ``_step`` method adds one family of
+    constraints.
 
     Polarity (``config.polarity``): a literal standing for a sub-formula that occurs only positively under
     the objective gets only ``lit => phi`` (UP), one that occurs only negatively only ``phi => lit`` (DOWN),
@@ -833,7 +850,7 @@ class _Builder:
         """The directions to add: what the occurrence wants, or both without polarity."""
         return want if self.config.polarity else BOTH
 
-    # -- step 1: reachability (DESIGN 4: keep only nodes reachable from the start by then) -------------------
+    # -- step 1: reachability (docs/design.md §4: keep only nodes reachable from the start by then) ----------
 
     def _step_reachability(self) -> None:
         """BFS distances from each start along ``problem.successors`` (a frozen agent: its start only)."""
@@ -941,7 +958,7 @@ class _Builder:
                     made = sum(_as_expr(lit) for lit in self.moved[j][:k])
                     self.model.add(made >= sum(d * _as_expr(lit) for d, lit in far))
 
-    # -- step 5: tasks (DESIGN 3.2; rho of the paper's Sect. IV.B) -------------------------------------------
+    # -- step 5: tasks (docs/design.md §3.2; rho of the paper's Sect. IV.B) ----------------------------------
 
     def _step_tasks(self) -> None:
         """Reify every agent's task at time 0; the objective only rewards satisfaction, so UP suffices."""
@@ -1023,8 +1040,9 @@ class _Builder:
         raise SolveError(f"internal error: unknown formula node {f!r}")
 
     def _until_terms(self, j: int, until: Until, k: int, need: int) -> list[Lit]:
-        """For each t in [k+a, k+b]: ``right`` at t and ``left`` at every k'' in [k, t] (DESIGN 3.2, the
-        paper's Until rule). ``left`` on [k, t] is a chain of binary ANDs, so all terms share one prefix."""
+        """For each t in [k+a, k+b]: ``right`` at t and ``left`` at every k'' in [k, t] (docs/design.md §3.2,
+        the paper's Until rule). ``left`` on [k, t] is a chain of binary ANDs, so all terms share one
+        prefix."""
         left_id = self.canon[id(until.left)]
         prefix = self.formula(j, until.left, k, need)
         terms = []
@@ -1037,7 +1055,7 @@ class _Builder:
                 terms.append(self.gate(("until", j, self.canon[id(until)], k, t), True, term, need))
         return terms
 
-    # -- CAT atoms (paper Definition 2; DESIGN 3.2) ----------------------------------------------------------
+    # -- CAT atoms (paper Definition 2; docs/design.md §3.2) -------------------------------------------------
 
     def cat(self, j: int, cat: Cat, k: int, need: int) -> Lit:
         """``pi in L(q_j(k)) or (n^{c_aug} >= m_aug and n^{c_al} < m_al)``, with the special cases folded."""
@@ -1063,8 +1081,9 @@ class _Builder:
         plus ``L => OR(carriers)`` and ``!L => OR(others)``. Under exactly-one half of this is redundant, but
         the binary implications let unit propagation alone forbid every node on the wrong side once L is
         known, which CP-SAT would otherwise need expensive probing to find (e.g. a ground agent's ``!Water``
-        everywhere). A label no reachable node carries (or every one does) folds to a constant, and a
-        single carrier (or non-carrier) is its own position literal.
+        everywhere). Where the carriers are few (under 1 in 9 of the nodes) only their side is written. A
+        label no reachable node carries (or every one does) folds to a constant, and a single carrier (or
+        non-carrier) is its own position literal.
         """
         at = self.x[j][k]
         carriers = self.problem.labels.get(label, frozenset())
@@ -1083,6 +1102,13 @@ class _Builder:
         self.counts["labels"] += 1
 
         def define(g: Lit) -> None:
+            if 8 * len(inside) < len(outside):
+                # Few carriers (a Goal among hundreds of nodes): L <=> OR(carriers) from that side alone;
+                # exactly-one then decides the others, and hundreds of implications per time are saved.
+                for lit in inside:
+                    self.model.add_implication(lit, g)
+                self.model.add_bool_or([*inside, _neg(g)])
+                return
             for lit in inside:
                 self.model.add_implication(lit, g)
             for lit in outside:
@@ -1292,7 +1318,7 @@ class _Builder:
 
         return self.reified(key, self.need(need), up, down)
 
-    # -- step 6: objective (DESIGN 3.3) ----------------------------------------------------------------------
+    # -- step 6: objective (docs/design.md §3.3) -------------------------------------------------------------
 
     def _step_objective(self) -> None:
         """Maximise sum_j M * rho_j - J_j with rho_j = 2 * sat_j - 1 (the paper's P_j summed over agents)."""
@@ -1306,7 +1332,7 @@ class _Builder:
     # -- step 7: symmetry breaking between interchangeable agents --------------------------------------------
 
     def _step_symmetry_breaking(self) -> None:
-        """Order agents with the same capabilities, start and task (DESIGN 4).
+        """Order agents with the same capabilities, start and task (docs/design.md §4).
 
         Sound: swapping the trajectories of two such agents maps every group trajectory to one with the same
         objective (their tasks, starts and the counts n^c other agents see are unchanged), so every optimum

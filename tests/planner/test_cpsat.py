@@ -1,6 +1,6 @@
-"""The ``cpsat`` encoding (DESIGN 4) against brute force, the paper's case study, and its anytime contract.
+"""The ``cpsat`` encoding (docs/design.md §4.1) against brute force, the case study, and its anytime contract.
 
-Evidence, in the three kinds of STYLE 10:
+Evidence, in the three kinds of docs/design.md §8.10:
 
 - property tests: on 30 seeded tiny random instances (every operator, negated CATs, aug/al parts with counts
   0..2, a label no node carries, a capability nobody has, collaboration on and off, M just above T_p or 50;
@@ -60,7 +60,7 @@ from planner.syntax import to_text
 from tests.conftest import EXPECTED, fixture
 
 LABELS = ("A", "B", "Z")
-"""Z is carried by no node: such a label never holds (DESIGN 2)."""
+"""Z is carried by no node: such a label never holds (docs/design.md §2)."""
 CAPABILITIES = ("c1", "c2", "c3")
 """c3 is held by no agent: its CAT parts follow the paper's special cases."""
 MAX_GROUP_TRAJECTORIES = 4000

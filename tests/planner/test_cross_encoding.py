@@ -1,10 +1,10 @@
-"""The two encodings against each other and against the reference evaluator (issue 3 item 8; DESIGN 4).
+"""The two encodings against each other and against the reference evaluator (docs/design.md §4).
 
-DESIGN 4 asks for two encodings "both returning the same optimal objective on every instance", and for every
-plan to pass the reference evaluator (STYLE 5: "the evaluator is the oracle"). This module checks both on
-seeded random instances from :func:`planner.instances.random_small_problem`, counts in the test that those
-instances really use every operator, every kind of CAT part and both collaboration settings (so a change of
-the generator cannot silently thin the cross-check), and pins the paper's case-study numbers
+docs/design.md §4 asks for two encodings that return the same optimal objective on every instance, and for
+every plan to pass the reference evaluator (§4.3, §8.5: "the evaluator is the oracle"). This module checks
+both on seeded random instances from :func:`planner.instances.random_small_problem`, counts in the test
+that those instances really use every operator, every kind of CAT part and both collaboration settings (so
+a change of the generator cannot silently thin the cross-check), and pins the paper's case-study numbers
 (``tests/fixtures/case_study_expected.json``) on both encodings.
 
 Sizes are chosen for the paper's MIP (SCIP, one thread): the 48 fast instances take about 10 s with ``paper``
@@ -134,7 +134,7 @@ def assert_verified_optimum(problem: Problem, plan: Plan, encoding: str) -> None
 
 
 def polarities(formula: Formula, positive: bool = True) -> Iterator[tuple[Cat, bool]]:
-    """Every CAT occurrence with its polarity: ``!`` and the left side of ``->`` flip it (DESIGN 3.2)."""
+    """Every CAT occurrence with its polarity: ``!`` and the left side of ``->`` flip it (§3.2)."""
     if isinstance(formula, Cat):
         yield formula, positive
     elif isinstance(formula, Not):
@@ -218,7 +218,7 @@ def test_both_encodings_prove_the_same_optimum_at_full_size(case: tuple[str, int
 
 
 def test_the_fast_set_relies_on_collaboration_in_many_plans() -> None:
-    # Agreement only tests CAT collaboration if optimal plans use it: count plans with assists (DESIGN 5).
+    # Agreement only tests CAT collaboration if optimal plans use it: count plans with assists (§5).
     with_assists = [
         case
         for case in cases(FAST)
@@ -231,7 +231,7 @@ def test_the_fast_set_relies_on_collaboration_in_many_plans() -> None:
 
 
 def monotone(problem: Problem) -> bool:
-    """Every CAT occurs positively, so collaboration can only make more of them hold (DESIGN 3.2)."""
+    """Every CAT occurs positively, so collaboration can only make more of them hold (docs/design.md §3.2)."""
     return all(positive for agent in problem.agents for _, positive in polarities(agent.task))
 
 

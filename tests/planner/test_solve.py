@@ -1,9 +1,9 @@
-"""planner.solve: options override, solver info, anytime stop and progress, and verification (DESIGN 4, 5).
+"""planner.solve: options override, solver info, anytime stop and progress, and verification (§4, §5).
 
-DESIGN 4: "Every plan a solver returns is re-checked by the reference evaluator ...; the objective it
-recomputes must equal the solver's. A plan that fails that check is a bug, never a result", and "Solves are
-anytime: a time limit, the best plan so far, its objective, the proven bound and the gap; cancellation stops
-the search and keeps the incumbent". The first half of this module replaces the encoding by a fake
+docs/design.md §4.3: every plan a solver returns is scored again by the reference evaluator, and a plan whose
+objective differs is a bug, never a result; §4.4: solves are anytime (time limit, best plan so far, its
+objective, the proven bound and the gap), and a stop ends the search keeping the incumbent.
+The first half of this module replaces the encoding by a fake
 (monkeypatching ``planner.solve._encoding``) to pin what :func:`planner.solve.solve` does with whatever an
 encoding returns; the second half runs the real encodings with stops, tiny time limits and progress callbacks.
 """
@@ -149,7 +149,7 @@ def test_default_worker_count_depends_on_the_encoding(
 def test_an_override_with_m_too_small_is_rejected_before_solving(monkeypatch: pytest.MonkeyPatch) -> None:
     fake = install(monkeypatch, trajectories=STAY, objective=0)
     with pytest.raises(ProblemError) as caught:
-        solve(tiny(), Options(M=2))  # T_p = 2: M must exceed it (DESIGN 3.3)
+        solve(tiny(), Options(M=2))  # T_p = 2: M must exceed it (docs/design.md §3.3)
     assert [issue.path for issue in caught.value.issues] == ["options.M"]
     assert fake.calls == []
 

@@ -1,0 +1,267 @@
+"""Team scale: the ``cpsat`` encoding on teams of 3 to 50 agents, beside the first wave's encoding.
+
+Why: fleet-management clients run tens of robots; the paper stops at five. The worlds are
+:func:`planner.instances.team_problem` (Figure-3-style grids, one aerial carrier for every two ground agents,
+the case-study tasks stretched to the horizon). Two parts, both in one run so that the machine's load hits
+every column alike:
+
+1. **solve**: for each (team, grid, horizon) and seed, the default encoding and the first wave's (pairwise
+   co-location literals, no relaxed bounds, no groups: the ``pairwise`` setting of ``bench/tune_cpsat.py``)
+   each solve with the size's time limit. Reported: relaxed-bound time, build time, model size, time to the
+   first plan, time to the proven optimum (or "-"), satisfied tasks, objective, bound and gap.
+2. **build**: the model build alone on a 30x30 grid with horizon 30 for 5 to 50 agents (the pairwise one up
+   to ``--pairwise-build-max`` agents), to show how the build grows with the team.
+
+Run::
+
+    .venv/bin/python -m bench.team_scale                      # everything (about 25 minutes)
+    .venv/bin/python -m bench.team_scale --sizes 6 10 --seeds 2
+    .venv/bin/python -m bench.team_scale --no-solve            # the build table only
+
+Every plan is re-scored by the reference evaluator (a mismatch raises). Results go to
+``bench/results/team_scale.{json,md}`` with the machine, command and date.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+from bench.common import machine, write
+from planner.encodings.base import Progress, SolveParams
+from planner.encodings.cpsat import DEFAULT_CONFIG, CpsatConfig, SearchStats, _build, solve_with_config
+from planner.evaluator import evaluate
+from planner.instances import team_problem
+from planner.problem import Problem, load_problem
+from planner.solve import workers_for
+
+
+@dataclass(frozen=True)
+class Size:
+    agents: int
+    grid: int
+    horizon: int
+    time_limit_s: float
+
+
+SIZES: dict[int, Size] = {
+    3: Size(3, 10, 15, 20),
+    6: Size(6, 10, 15, 30),
+    10: Size(10, 20, 20, 30),
+    15: Size(15, 20, 20, 30),
+    20: Size(20, 30, 30, 60),
+    30: Size(30, 30, 30, 30),
+    50: Size(50, 30, 30, 30),
+}
+"""The issue's sizes with the time limits its goals name (6 agents: proven within 5 s is the goal, 30 s the
+limit here so that a miss still reports its gap)."""
+
+ENCODINGS: dict[str, CpsatConfig] = {
+    "default": DEFAULT_CONFIG,
+    "pairwise": replace(DEFAULT_CONFIG, helpers="pairwise", relaxed_bounds=False, decompose=False),
+}
+
+
+@dataclass
+class Row:
+    size: str
+    seed: int
+    encoding: str
+    relaxed_s: float
+    build_s: float
+    model: str
+    first_plan_s: float | None
+    optimal_s: float | None
+    satisfied: int | None
+    agents: int
+    objective: int | None
+    bound: float | None
+    gap: float | None
+    status: str
+    workers: int
+
+
+def problem_for(size: Size, seed: int) -> Problem:
+    return load_problem(team_problem(size.agents, size.grid, size.horizon, seed))
+
+
+def solve_row(size: Size, seed: int, encoding: str, workers: int | None = None) -> Row:
+    problem = problem_for(size, seed)
+    workers = workers_for(problem) if workers is None else workers
+    params = SolveParams(
+        time_limit_s=size.time_limit_s,
+        random_seed=0,
+        num_workers=workers,
+        collaboration=True,
+        M=problem.options.M,
+    )
+    stats = SearchStats()
+    first: list[float] = []
+    started = time.perf_counter()
+
+    def on_progress(progress: Progress) -> None:
+        if not first:
+            first.append(time.perf_counter() - started)
+
+    raw = solve_with_config(problem, params, ENCODINGS[encoding], on_progress, None, stats)
+    wall = time.perf_counter() - started
+    satisfied = None
+    if raw.trajectories is not None:
+        named = {
+            a.id: [problem.nodes[q] for q in path]
+            for a, path in zip(problem.agents, raw.trajectories, strict=True)
+        }
+        scored = evaluate(problem, named)
+        if scored.objective != raw.objective:
+            raise AssertionError(f"objective {raw.objective} but the evaluator says {scored.objective}")
+        satisfied = sum(a.satisfied for a in scored.agents)
+        if not first:
+            first.append(wall)
+    gap = None
+    if raw.objective is not None and raw.bound is not None:
+        gap = max(0.0, (raw.bound - raw.objective) / max(1.0, abs(raw.objective)))
+    return Row(
+        size=f"{size.agents} agents {size.grid}x{size.grid} T={size.horizon}",
+        seed=seed,
+        encoding=encoding,
+        relaxed_s=round(stats.relaxed_s, 3),
+        build_s=round(stats.build_s, 3),
+        model=stats.model.split(", {")[0],
+        first_plan_s=round(first[0], 3) if first else None,
+        optimal_s=round(wall, 3) if raw.status == "optimal" else None,
+        satisfied=satisfied,
+        agents=size.agents,
+        objective=raw.objective,
+        bound=raw.bound,
+        gap=None if gap is None else round(gap, 4),
+        status=raw.status,
+        workers=workers,
+    )
+
+
+def build_row(agents: int, seed: int, encoding: str) -> dict[str, Any]:
+    problem = load_problem(team_problem(agents, 30, 30, seed))
+    params = SolveParams(time_limit_s=600, random_seed=0, num_workers=1, collaboration=True, M=50)
+    started = time.perf_counter()
+    builder, _ = _build(problem, params, ENCODINGS[encoding])
+    return {
+        "agents": agents,
+        "seed": seed,
+        "encoding": encoding,
+        "build_s": round(time.perf_counter() - started, 3),
+        "model": builder.stats().split(", {")[0],
+    }
+
+
+def _fmt(value: float | None, unit: str = "") -> str:
+    return "-" if value is None else f"{value:g}{unit}"
+
+
+def solve_table(rows: list[Row]) -> str:
+    lines = [
+        "| size | seed | encoding | workers | relaxed | build | model | first plan | proven | satisfied "
+        "| objective / bound | gap |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r.size} | {r.seed} | {r.encoding} | {r.workers} | {r.relaxed_s:.2f} s | {r.build_s:.2f} s "
+            f"| {r.model} | {_fmt(r.first_plan_s, ' s')} | {_fmt(r.optimal_s, ' s')} "
+            f"| {_fmt(r.satisfied)}/{r.agents} | {_fmt(r.objective)} / {_fmt(r.bound)} "
+            f"| {'-' if r.gap is None else f'{100 * r.gap:.1f}%'} |"
+        )
+    return "\n".join(lines)
+
+
+def summary_table(rows: list[Row]) -> str:
+    lines = [
+        "| size | encoding | workers | proven | median time to proven | median build | median gap |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    keys = sorted({(r.agents, r.size, r.encoding, r.workers) for r in rows})
+    for _, size, encoding, workers in keys:
+        mine = [r for r in rows if (r.size, r.encoding, r.workers) == (size, encoding, workers)]
+        proven = [r.optimal_s for r in mine if r.optimal_s is not None]
+        gaps = [r.gap for r in mine if r.gap is not None]
+        median_proven = f"{statistics.median(proven):.2f} s" if len(proven) * 2 > len(mine) else "-"
+        median_gap = f"{100 * statistics.median(gaps):.1f}%" if gaps else "-"
+        lines.append(
+            f"| {size} | {encoding} | {workers} | {len(proven)}/{len(mine)} | {median_proven} "
+            f"| {statistics.median(r.build_s for r in mine):.2f} s | {median_gap} |"
+        )
+    return "\n".join(lines)
+
+
+def build_table(rows: list[dict[str, Any]]) -> str:
+    lines = ["| agents | encoding | build | model |", "|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['agents']} | {r['encoding']} | {r['build_s']:.2f} s | {r['model']} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--sizes", nargs="*", type=int, default=list(SIZES), help="team sizes to solve")
+    parser.add_argument("--seeds", type=int, default=3, help="seeds per size")
+    parser.add_argument("--encodings", nargs="*", default=list(ENCODINGS), choices=list(ENCODINGS))
+    parser.add_argument("--pairwise-max", type=int, default=20, help="largest team the pairwise one solves")
+    parser.add_argument("--build-agents", nargs="*", type=int, default=[5, 10, 20, 30, 40, 50])
+    parser.add_argument("--pairwise-build-max", type=int, default=20)
+    parser.add_argument("--no-solve", action="store_true", help="only the build table")
+    parser.add_argument(
+        "--workers", nargs="*", type=int, default=None, help="CP-SAT workers to compare (default: by size)"
+    )
+    parser.add_argument("--tag", default="", help="suffix of the result files")
+    args = parser.parse_args(argv)
+    unknown = [s for s in args.sizes if s not in SIZES]
+    if unknown:
+        parser.error(f"unknown sizes {unknown}; known: {list(SIZES)}")
+
+    rows: list[Row] = []
+    if not args.no_solve:
+        for n in args.sizes:
+            for seed in range(args.seeds):
+                for encoding in args.encodings:
+                    if encoding == "pairwise" and n > args.pairwise_max:
+                        continue
+                    for workers in args.workers or [None]:
+                        row = solve_row(SIZES[n], seed, encoding, workers)
+                        rows.append(row)
+                        print(solve_table([row]).splitlines()[-1], flush=True)
+    builds: list[dict[str, Any]] = []
+    for n in args.build_agents:
+        for encoding in args.encodings:
+            if encoding == "pairwise" and n > args.pairwise_build_max:
+                continue
+            builds.append(build_row(n, 0, encoding))
+            print(builds[-1], flush=True)
+
+    markdown = "\n\n".join(
+        part
+        for part in (
+            "# Team scale (bench/team_scale.py)",
+            "## Summary" if rows else "",
+            summary_table(rows) if rows else "",
+            "## Every run" if rows else "",
+            solve_table(rows) if rows else "",
+            "## Model build on 30x30, T = 30",
+            build_table(builds),
+        )
+        if part
+    )
+    payload = {
+        "machine": machine(),
+        "solve": [r.__dict__ for r in rows],
+        "build": builds,
+    }
+    write(f"team_scale{args.tag}", payload, markdown)
+    print(markdown)
+
+
+if __name__ == "__main__":
+    main()
