@@ -140,14 +140,14 @@ def catplan_serve(
             env["DATABASE_URL"] = database_url
         # A fresh database gets its schema as an operator would give it one (PostgreSQL is not migrated
         # implicitly at start).
-        upgrade = "import sys; from service.cli import main; sys.exit(main(['db', 'upgrade']))"
+        upgrade = "import sys; from service.runtime.cli import main; sys.exit(main(['db', 'upgrade']))"
         with log_path.open("ab") as log:
             subprocess.run(
                 [sys.executable, "-c", upgrade], cwd=ROOT, env=env, stdout=log, stderr=log, check=True
             )
         argv = ["serve", "--host", "127.0.0.1", "--port", str(port), "--workers", str(workers)]
         prefix = PIN_ASYNCIO_H11 if http == "asyncio-h11" else ""
-        code = f"{prefix}import sys; from service.cli import main; sys.exit(main({argv!r}))"
+        code = f"{prefix}import sys; from service.runtime.cli import main; sys.exit(main({argv!r}))"
         with log_path.open("ab") as log:
             process = subprocess.Popen(
                 [sys.executable, "-c", code], cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT

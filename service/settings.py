@@ -8,7 +8,7 @@ same values through :meth:`Settings.to_env`, so a setting given in code reaches 
 
 The planner never sees this class: it receives only its solve options and a :class:`planner.problem.Limits`.
 
-**Schema migrations** (issue 7). The schema is versioned with Alembic (:mod:`service.migrations`) and
+**Schema migrations** (issue 7). The schema is versioned with Alembic (:mod:`service.jobs.migrations`) and
 ``catplan db upgrade`` applies it. Every process checks at start that the database is at the newest
 revision, and what it does when it is not depends on where the database is:
 

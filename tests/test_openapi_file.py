@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from service.openapi import openapi_document
+from service.http.app import openapi_document
 from tests.conftest import ROOT
 
 

@@ -1,9 +1,9 @@
 """The ``catplan`` console script as a user runs it (DESIGN 7, contract): real processes, real exit codes.
 
-Every command here runs ``.venv/bin/catplan`` (the installed ``service.cli:main``) in a subprocess, so the
-entry point, argument parsing, exit codes (0 ok, 1 internal, 2 bad input, 3 no plan within the time limit) and
-what lands on stdout versus stderr are tested exactly as a shell sees them. Only the small case-study problems
-are solved, to keep this module fast.
+Every command here runs ``.venv/bin/catplan`` (the installed ``service.runtime.cli:main``) in a subprocess,
+so the entry point, argument parsing, exit codes (0 ok, 1 internal, 2 bad input, 3 no plan within the time
+limit) and what lands on stdout versus stderr are tested exactly as a shell sees them. Only the small
+case-study problems are solved, to keep this module fast.
 """
 
 from __future__ import annotations

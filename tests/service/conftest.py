@@ -1,9 +1,10 @@
 """Real-process fixtures for the service tests: a ``serve()`` subprocess on a free port, its workers, its DB.
 
-:func:`start_server` runs ``python -c "from service.server import serve; serve(...)"`` (the same function
-``catplan serve`` calls) with a temporary data directory, so the API runs under uvicorn and the workers are
-real processes spawned by the supervisor. Tests drive it with httpx, read its database directly to check
-what was stored, and kill its workers with SIGKILL. Every process a test starts is stopped at teardown.
+:func:`start_server` runs ``python -c "from service.runtime.server import serve; serve(...)"`` (the same
+function ``catplan serve`` calls) with a temporary data directory, so the API runs under uvicorn and the
+workers are real processes spawned by the supervisor. Tests drive it with httpx, read its database directly
+to check what was stored, and kill its workers with SIGKILL. Every process a test starts is stopped at
+teardown.
 
 **Both engines.** The store, worker and API suites run on SQLite and on PostgreSQL: ``shared_server`` and
 the ``any_database`` fixture are parametrized over :data:`ENGINES`, and a test picks engines for
@@ -11,8 +12,8 @@ the ``any_database`` fixture are parametrized over :data:`ENGINES`, and a test p
 default, for the heavy real-process tests). The PostgreSQL server is named by ``CATPLAN_TEST_POSTGRES_URL``
 (``.ci/run`` sets it); each test, or each module for ``shared_server``, gets its own database
 ``catplan_test_<random>`` created from the ``postgres`` maintenance database, migrated with
-``service.migrations.upgrade`` (what an operator's ``catplan db upgrade`` does) and dropped afterwards, so
-tests run in any order. Without the variable the PostgreSQL cases are skipped with a reason; with CI=true,
+``service.jobs.migrations.upgrade`` (what an operator's ``catplan db upgrade`` does) and dropped afterwards,
+so tests run in any order. Without the variable the PostgreSQL cases are skipped with a reason; with CI=true,
 or with a URL that does not answer, they fail.
 """
 
@@ -38,8 +39,8 @@ import psycopg
 import pytest
 from sqlalchemy.engine import make_url
 
-from service import migrations
-from service.db import make_engine
+from service.jobs import migrations
+from service.jobs.db import make_engine
 from service.settings import Settings
 from tests.conftest import ROOT, fixture
 
@@ -333,7 +334,7 @@ def start_server(
         full_env["CATPLAN_AUTH_TOKEN"] = token
     full_env.update(env or {})
     log_path = data_dir / f"server-{port}.log"
-    code = f"from service.server import serve; serve('127.0.0.1', {port}, {workers})"
+    code = f"from service.runtime.server import serve; serve('127.0.0.1', {port}, {workers})"
     with log_path.open("wb") as log:
         process = subprocess.Popen(
             [sys.executable, "-c", code],

@@ -9,7 +9,7 @@ from typing import Any
 import httpx
 import pytest
 
-from service.openapi import openapi_document
+from service.http.app import openapi_document
 from tests.service.conftest import (
     Server,
     case_study,

@@ -12,8 +12,8 @@ import pytest
 from fastapi import FastAPI
 from sqlalchemy.exc import OperationalError
 
-from service.app import create_app
-from service.problems import TITLES, problem_type
+from service.http.app import create_app
+from service.http.errors import TITLES, problem_type
 from service.settings import Settings
 
 

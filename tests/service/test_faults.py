@@ -279,7 +279,7 @@ def start(command: str, env: dict[str, str]) -> subprocess.CompletedProcess[str]
     full.update(env)
     args = [command, "--workers", "1", "--port", str(free_port())] if command == "serve" else [command]
     return subprocess.run(
-        [sys.executable, "-m", "service.cli", *args],
+        [sys.executable, "-m", "service.runtime.cli", *args],
         cwd=ROOT,
         env=full,
         capture_output=True,

@@ -1,8 +1,8 @@
 """Many hosts on one PostgreSQL: the API and three worker processes that share nothing but the database.
 
 As separate machines would run them: the API is ``serve(..., workers=0)`` and each worker host is its own
-``python -m service.worker`` process with its own connection pool, all against one PostgreSQL database.
-The test submits 500 jobs of mixed size (random small problems from
+``python -m service.runtime.worker_main`` process with its own connection pool, all against one PostgreSQL
+database. The test submits 500 jobs of mixed size (random small problems from
 :func:`planner.instances.random_small_problem` and some of the paper's case studies) from eight client
 threads, kills a busy worker with SIGKILL every couple of seconds and starts it again (as a process manager
 would), and restarts the API once while clients keep submitting (they retry with the same Idempotency-Key).
@@ -37,7 +37,7 @@ import pytest
 from planner.evaluator import evaluate
 from planner.instances import random_small_problem
 from planner.problem import load_problem
-from service.tables import utcnow
+from service.jobs.tables import utcnow
 from tests.conftest import ROOT
 from tests.service.conftest import Database, alive, case_study, postgres_database, service_env, start_server
 
@@ -86,7 +86,8 @@ def workload(seed: int = 7) -> list[dict[str, Any]]:
 
 @dataclass
 class WorkerHost:
-    """One worker "machine": a ``python -m service.worker`` process, restarted after it is killed."""
+    """One worker "machine": a ``python -m service.runtime.worker_main`` process, restarted after it is
+    killed."""
 
     index: int
     env: dict[str, str]
@@ -97,7 +98,7 @@ class WorkerHost:
     def start(self) -> None:
         log = (self.log_dir / f"worker-host-{self.index}.log").open("ab")
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "service.worker"],
+            [sys.executable, "-m", "service.runtime.worker_main"],
             cwd=ROOT,
             env=self.env,
             stdout=log,

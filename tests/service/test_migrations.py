@@ -23,10 +23,10 @@ from sqlalchemy import Engine, inspect, text
 from sqlalchemy.exc import IntegrityError
 from sqlmodel import SQLModel
 
-from service import migrations
-from service.db import StartupError, make_engine
+from service.jobs import migrations
+from service.jobs.db import StartupError, make_engine
+from service.jobs.store import NewJob, Store
 from service.settings import Settings
-from service.store import NewJob, Store
 from tests.conftest import ROOT
 from tests.service.conftest import ENGINES, postgres_database
 
@@ -185,7 +185,7 @@ def catplan(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess[str]
     full = {k: v for k, v in os.environ.items() if not k.startswith("CATPLAN_") and k != "DATABASE_URL"}
     full.update(env)
     return subprocess.run(
-        [sys.executable, "-m", "service.cli", *args],
+        [sys.executable, "-m", "service.runtime.cli", *args],
         cwd=ROOT,
         env=full,
         capture_output=True,

@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 
-from service.openapi import openapi_document
+from service.http.app import openapi_document
 from tests.conftest import EXAMPLES, fixture
 
 OPERATIONS = {

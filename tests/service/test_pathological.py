@@ -2,13 +2,13 @@
 
 A 10,000 x 10,000 grid, a horizon of a million, 10,000 agents and formulas nested 10,000 deep (as text and as
 a JSON tree) are refused with 422 by the planner's size limits before anything is built; a 100 MB body is
-refused with 413 by :class:`service.middleware.GuardMiddleware` long before it has all arrived, both with a
-declared ``Content-Length`` and streamed in chunks; a body of another media type gets 415, one that is not
-JSON 400. Then the same attacks run from several threads at once while another thread polls ``/healthz``,
+refused with 413 by :class:`service.http.middleware.GuardMiddleware` long before it has all arrived, both
+with a declared ``Content-Length`` and streamed in chunks; a body of another media type gets 415, one that is
+not JSON 400. Then the same attacks run from several threads at once while another thread polls ``/healthz``,
 whose latency must stay low (the API answers liveness while it refuses garbage).
 
 Python's JSON decoder recurses, so a JSON document nested 10,000 deep cannot even be decoded: the server must
-still answer 422 (see :func:`service.problems.too_deep_response`), never 500.
+still answer 422 (see :func:`service.http.errors.too_deep_response`), never 500.
 
 The timings are printed (run with ``-s``); the bounds asserted are generous because the two cores are shared.
 """
@@ -27,7 +27,7 @@ from typing import Any
 import httpx
 import pytest
 
-from service.problems import PROBLEM_MEDIA_TYPE, problem_type
+from service.http.errors import PROBLEM_MEDIA_TYPE, problem_type
 from tests.service.conftest import Server, start_server, tiny_problem
 
 BODY_LIMIT = 1_048_576  # the server's default max_body_bytes

@@ -205,7 +205,7 @@ def test_workers_only_process(server_factory: Callable[..., Server]) -> None:
     env = {k: v for k, v in os.environ.items() if not k.startswith("CATPLAN_") and k != "DATABASE_URL"}
     env.update(FAST_ENV)
     env["DATABASE_URL"] = api.db.service_url
-    code = "from service.worker import run_workers; run_workers(2)"
+    code = "from service.runtime.supervisor import run_workers; run_workers(2)"
     log_path = api.data_dir / "workers.log"
     with log_path.open("wb") as log:
         workers = subprocess.Popen(

@@ -7,7 +7,7 @@ the negative cases that break the header. Each answer must pass schemathesis's c
 status code, the documented content type and headers, a body that matches the documented schema, and a
 refusal for negative data. On top of those, every error (4xx) must be ``application/problem+json`` whose body
 matches the documented ``ProblemDetails`` schema, with its ``status`` equal to the HTTP status and a ``type``
-the API documents in :data:`service.problems.TITLES` (RFC 9457, issue 4 item 2).
+the API documents in :data:`service.http.errors.TITLES` (RFC 9457, issue 4 item 2).
 
 Real job ids matter: random ids only ever reach the 404 path, so part of the campaign fixes ``job_id`` to a
 finished job that exists. Generation is derandomised (the same requests on every run) and bounded by the
@@ -41,7 +41,7 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
-from service.problems import PROBLEM_BASE, PROBLEM_MEDIA_TYPE, TITLES
+from service.http.errors import PROBLEM_BASE, PROBLEM_MEDIA_TYPE, TITLES
 from tests.conftest import ROOT
 from tests.service.conftest import Server, start_server, tiny_problem, wait_for
 

@@ -25,9 +25,9 @@ from sqlalchemy import text
 from sqlalchemy.exc import IntegrityError, InterfaceError, OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeoutError
 
-from service import migrations
-from service.app import create_app
-from service.db import describe_error, is_transient, make_engine
+from service.http.app import create_app
+from service.jobs import migrations
+from service.jobs.db import describe_error, is_transient, make_engine
 from service.settings import Settings
 from tests.service.conftest import (
     ENGINES,

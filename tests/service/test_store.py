@@ -15,10 +15,9 @@ from typing import Any
 import pytest
 
 from planner.plan import AgentPlan, Plan
-from service import migrations
-from service.db import make_engine
-from service.settings import Settings
-from service.store import (
+from service.jobs import migrations
+from service.jobs.db import make_engine
+from service.jobs.store import (
     IdempotencyConflict,
     InvalidCursor,
     JobNotFound,
@@ -27,7 +26,8 @@ from service.store import (
     QueueFull,
     Store,
 )
-from service.tables import utcnow
+from service.jobs.tables import utcnow
+from service.settings import Settings
 from tests.service.conftest import Database
 
 

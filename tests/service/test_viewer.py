@@ -26,12 +26,11 @@ from planner.plan import Plan
 from planner.problem import load_problem
 from planner.render import render_svg
 from planner.solve import solve
-from service.app import create_app
-from service.openapi import openapi_document
-from service.problems import problem_type
-from service.routes.viewer import static_files
+from service.http.app import create_app, openapi_document
+from service.http.errors import problem_type
+from service.http.routes.viewer import static_files
+from service.jobs.store import Store
 from service.settings import Settings
-from service.store import Store
 from tests.conftest import EXAMPLES, ROOT, fixture
 
 SVG = "{http://www.w3.org/2000/svg}"

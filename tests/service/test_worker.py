@@ -21,11 +21,11 @@ from planner.encodings.base import Progress
 from planner.errors import SolveError
 from planner.plan import AgentPlan, Plan
 from planner.problem import Options, Problem, ProblemSpec, load_problem
-from service.db import make_engine
-from service.operations import submit
+from service.jobs.db import make_engine
+from service.jobs.operations import submit
+from service.jobs.store import Store
+from service.runtime.worker import Worker
 from service.settings import Settings
-from service.store import Store
-from service.worker import Worker
 from tests.service.conftest import Database, tiny_problem
 
 
@@ -276,7 +276,7 @@ def test_the_result_is_written_once_the_database_is_back(
 ) -> None:
     flaky = FlakyStore(store.engine, finish_failures=3)
     job_id = enqueue(store, settings, tag=3)
-    with caplog.at_level(logging.INFO, logger="service.worker"):
+    with caplog.at_level(logging.INFO, logger="service.runtime.worker"):
         run_worker(Worker(flaky, settings, solve_fn=lambda problem, options, **_: stub_plan(problem)))
         job = wait_status(store, job_id, {"succeeded", "failed"})
     assert job.status == "succeeded" and job.attempts == 1  # retried, not reclaimed

@@ -1,4 +1,4 @@
-"""The API's public Pydantic schemas (STYLE 6), separate from the tables in :mod:`service.tables`.
+"""The API's public Pydantic schemas (STYLE 6), separate from the tables in :mod:`service.jobs.tables`.
 
 What a client sends and receives is defined here, with a description on every field because the OpenAPI
 document is generated from these classes (and SDKs from that document). The problem itself is the planner's
@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from planner.errors import Issue
 from planner.plan import AgentResult
 from planner.problem import ProblemSpec
-from service.tables import Job
+from service.jobs.tables import Job
 
 JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 

@@ -1,7 +1,7 @@
 """All data access of the service (STYLE 7): the durable job queue, its leases, results and events.
 
 Routes and workers never write SQL; they call this module. Every write is one short transaction (see
-:func:`service.db.write_session`: BEGIN IMMEDIATE on SQLite, row locks on PostgreSQL), so each method is
+:func:`service.jobs.db.write_session`: BEGIN IMMEDIATE on SQLite, row locks on PostgreSQL), so each method is
 atomic across processes and hosts.
 
 The queue's guarantees (DESIGN 6):
@@ -42,15 +42,15 @@ from sqlalchemy.exc import IntegrityError
 from sqlmodel import Session, col, select
 
 from planner.plan import Plan
-from service.db import is_sqlite, read_session, write_session
-from service.tables import JOB_STATUSES, TERMINAL_STATUSES, Job, JobEvent, Trajectory, WorkerRow, utcnow
+from service.jobs.db import is_sqlite, read_session, write_session
+from service.jobs.tables import JOB_STATUSES, TERMINAL_STATUSES, Job, JobEvent, Trajectory, WorkerRow, utcnow
 
 log = logging.getLogger(__name__)
 
 Clock = Callable[[], datetime]
 
 
-# -- errors the API maps to problems (service.problems) ---------------------------------------------------
+# -- errors the API maps to problems (service.http.errors) ---------------------------------------------------
 
 
 class StoreError(Exception):

@@ -8,8 +8,8 @@ writer got in between, without waiting out the busy timeout; an immediate one wa
 makes claim_next's "select a queued job, then mark it running" atomic across processes.
 
 PostgreSQL (``postgresql+psycopg://``): write transactions are ordinary READ COMMITTED ones; the claim locks
-its row with ``SELECT ... FOR UPDATE SKIP LOCKED`` (see :mod:`service.store`), so concurrent workers on many
-hosts never claim the same job and never wait on each other.
+its row with ``SELECT ... FOR UPDATE SKIP LOCKED`` (see :mod:`service.jobs.store`), so concurrent workers on
+many hosts never claim the same job and never wait on each other.
 
 Both engines hide statement parameters in error messages (``hide_parameters``): a failed INSERT must not copy
 a submitted problem into the log. PostgreSQL connections are checked before use (``pool_pre_ping``), so
@@ -17,7 +17,7 @@ after the server restarted or killed our sessions the pool reconnects by itself;
 request fails fast (``connect_timeout``) with an error that :func:`is_transient` recognises, and the API
 answers 503.
 
-The schema is created and upgraded by the Alembic revisions of :mod:`service.migrations`;
+The schema is created and upgraded by the Alembic revisions of :mod:`service.jobs.migrations`;
 :func:`check_storage` is the part of the start-up check that looks at the SQLite data directory itself.
 """
 

@@ -5,12 +5,12 @@ from __future__ import annotations
 from fastapi import APIRouter
 from fastapi.responses import PlainTextResponse
 
-from service import metrics
-from service.db import ping
-from service.deps import HttpMetricsDep, SettingsDep, StoreDep
-from service.problems import ApiProblem
-from service.routes import problems
-from service.schemas import Health, Readiness
+from service.http import metrics
+from service.http.deps import HttpMetricsDep, SettingsDep, StoreDep
+from service.http.errors import ApiProblem
+from service.http.routes import problems
+from service.http.schemas import Health, Readiness
+from service.jobs.db import ping
 
 router = APIRouter(tags=["operations"])
 

@@ -1,6 +1,6 @@
 """Alembic's entry script: runs the revisions of ``versions/`` on the connection the caller opened.
 
-:func:`service.migrations.upgrade` opens the connection itself (a write transaction holding the migration
+:func:`service.jobs.migrations.upgrade` opens the connection itself (a write transaction holding the migration
 lock, see its docstring) and hands it over in ``config.attributes["connection"]``, so the revisions run in
 that one transaction. Run from the plain ``alembic`` command instead, this script opens the database of the
 environment's ``DATABASE_URL`` the same way the service does.
@@ -12,7 +12,7 @@ from alembic import context
 from sqlalchemy.engine import Connection
 from sqlmodel import SQLModel
 
-from service import tables
+from service.jobs import tables
 
 _ = tables  # the table classes register themselves on SQLModel.metadata when imported
 
@@ -36,8 +36,8 @@ def main() -> None:
     if given is not None:
         run(given)
         return
-    from service.db import make_engine
-    from service.migrations import locked_connection
+    from service.jobs.db import make_engine
+    from service.jobs.migrations import locked_connection
     from service.settings import Settings
 
     engine = make_engine(Settings())

@@ -1,7 +1,7 @@
 """Prometheus metrics (``GET /metrics``), written in the text exposition format without a client library.
 
 Two sources: HTTP request counts and latencies, kept in this API process by :class:`HttpMetrics` (fed by
-:class:`service.middleware.MetricsMiddleware`); and the queue's state (jobs by status, queue depth, live
+:class:`service.http.middleware.MetricsMiddleware`); and the queue's state (jobs by status, queue depth, live
 workers, solver time of finished jobs), read from the database at scrape time so the figures are the same
 whichever API process is scraped and include work done by workers in other processes.
 """
@@ -13,7 +13,7 @@ import threading
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 
-from service.store import Histogram, Store
+from service.jobs.store import Histogram, Store
 
 CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
 

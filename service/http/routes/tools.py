@@ -8,11 +8,11 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Body, Depends, Request
 from starlette.concurrency import run_in_threadpool
 
-from service import operations
-from service.deps import SettingsDep, require_json
-from service.problems import ApiProblem
-from service.routes import problems
-from service.schemas import EvaluateRequest, EvaluationOut, IssueOut, ValidationResult, case_study
+from service.http.deps import SettingsDep, require_json
+from service.http.errors import ApiProblem
+from service.http.routes import problems
+from service.http.schemas import EvaluateRequest, EvaluationOut, IssueOut, ValidationResult, case_study
+from service.jobs import operations
 
 router = APIRouter(prefix="/v1", tags=["tools"])
 

@@ -2,8 +2,8 @@
 
 :func:`create_app` builds the app from one :class:`Settings` without touching the database (so
 ``catplan openapi`` can call it anywhere); the database is opened, and its schema created, when the app
-starts (its lifespan), and closed when it stops. Workers are not started here: :mod:`service.server` runs
-them as separate processes beside uvicorn.
+starts (its lifespan), and closed when it stops. Workers are not started here: :mod:`service.runtime.server`
+runs them as separate processes beside uvicorn.
 """
 
 from __future__ import annotations
@@ -17,16 +17,23 @@ from typing import Any
 from fastapi import Depends, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from starlette.concurrency import run_in_threadpool
+from starlette.types import ASGIApp
 
-from service import problems
-from service.db import make_engine
-from service.deps import bearer_documented
-from service.metrics import HttpMetrics
-from service.middleware import GuardMiddleware, MetricsMiddleware
-from service.migrations import ensure_schema
-from service.routes import health, jobs, tools, viewer
+from service.http import errors as problems
+from service.http.deps import bearer_documented
+from service.http.metrics import HttpMetrics
+from service.http.middleware import (
+    GuardMiddleware,
+    MetricsMiddleware,
+    RequestContextMiddleware,
+    install_request_ids,
+)
+from service.http.openapi import install_openapi
+from service.http.routes import health, jobs, tools, viewer
+from service.jobs.db import make_engine
+from service.jobs.migrations import ensure_schema
+from service.jobs.store import Store
 from service.settings import Settings
-from service.store import Store
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +54,14 @@ TAGS: list[dict[str, Any]] = [
 ]
 
 
+class _CatplanApp(FastAPI):
+    """FastAPI whose whole stack, its error handler included, runs inside the request's logging context."""
+
+    def build_middleware_stack(self) -> ASGIApp:
+        settings: Settings = self.state.settings
+        return RequestContextMiddleware(super().build_middleware_stack(), access=settings.access_log)
+
+
 def api_version() -> str:
     """The installed catplan version (the API document's version)."""
     try:
@@ -64,13 +79,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         engine = make_engine(settings)
         await run_in_threadpool(ensure_schema, engine, settings)
         app.state.store = Store(engine, max_attempts=settings.max_attempts)
+        install_request_ids()  # on the handlers configured by now (the server configures them first)
         log.info("catplan API ready on %s", engine.url.render_as_string(hide_password=True))
         try:
             yield
         finally:
             engine.dispose()
 
-    app = FastAPI(
+    app = _CatplanApp(
         title="catplan",
         version=api_version(),
         description=DESCRIPTION,
@@ -103,8 +119,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             expose_headers=["Location", "Retry-After", "X-Request-ID"],
         )
     app.add_middleware(MetricsMiddleware, metrics=app.state.http_metrics)
-
-    from service.openapi import install_openapi
-
     install_openapi(app)
     return app
+
+
+def openapi_document() -> dict[str, Any]:
+    """The OpenAPI document of the catplan API (identical to what a running server serves)."""
+    return create_app().openapi()

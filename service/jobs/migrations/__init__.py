@@ -30,7 +30,7 @@ from sqlalchemy import Engine, inspect, text
 from sqlalchemy.engine import Connection
 from sqlalchemy.exc import SQLAlchemyError
 
-from service.db import WRITE_OPTION, StartupError, check_storage, describe_error, make_engine, safe_url
+from service.jobs.db import WRITE_OPTION, StartupError, check_storage, describe_error, make_engine, safe_url
 from service.settings import Settings
 
 log = logging.getLogger(__name__)

@@ -16,11 +16,11 @@ from typing import Any
 from planner.errors import Issue, ProblemError, TrajectoryError
 from planner.evaluator import evaluate
 from planner.problem import Options, ProblemSpec, load_problem
-from service.problems import issues_out
-from service.schemas import EvaluateRequest, EvaluationOut, IssueOut, ValidationResult
+from service.http.errors import issues_out
+from service.http.schemas import EvaluateRequest, EvaluationOut, IssueOut, ValidationResult
+from service.jobs.store import NewJob, Store
+from service.jobs.tables import Job
 from service.settings import Settings
-from service.store import NewJob, Store
-from service.tables import Job
 
 
 def canonical_json(value: Any) -> str:

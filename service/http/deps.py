@@ -11,10 +11,10 @@ from typing import Annotated
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from service.metrics import HttpMetrics
-from service.problems import ApiProblem
+from service.http.errors import ApiProblem
+from service.http.metrics import HttpMetrics
+from service.jobs.store import Store
 from service.settings import Settings
-from service.store import Store
 
 
 async def get_settings(request: Request) -> Settings:

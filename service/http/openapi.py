@@ -12,7 +12,7 @@ from typing import Any
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 
-from service.problems import PROBLEM_MEDIA_TYPE
+from service.http.errors import PROBLEM_MEDIA_TYPE
 
 
 def _problem_media_types(document: dict[str, Any]) -> None:
@@ -42,10 +42,3 @@ def install_openapi(app: FastAPI) -> None:
         return app.openapi_schema
 
     app.openapi = build  # type: ignore[method-assign]  # FastAPI's documented way to customise the document
-
-
-def openapi_document() -> dict[str, Any]:
-    """The OpenAPI document of the catplan API (identical to what a running server serves)."""
-    from service.app import create_app
-
-    return create_app().openapi()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from service.schemas import ProblemDetails
+from service.http.schemas import ProblemDetails
 
 _DESCRIPTIONS = {
     400: "The body is not valid JSON.",
@@ -21,6 +21,7 @@ _DESCRIPTIONS = {
 
 
 def problems(*codes: int) -> dict[int | str, dict[str, Any]]:
-    """OpenAPI ``responses`` entries for problem+json errors (the media type is fixed in service.openapi)."""
+    """OpenAPI ``responses`` entries for problem+json errors (the media type is fixed in
+    service.http.openapi)."""
     every = dict.fromkeys((*codes, 500, 503))  # any route can meet an internal error or a database outage
     return {code: {"model": ProblemDetails, "description": _DESCRIPTIONS[code]} for code in every}

@@ -2,9 +2,9 @@
 
 Each kind of failure has a stable ``type`` URI (``https://catplan.dev/problems/<slug>``) that clients branch
 on, a fixed ``title`` and a ``detail`` about this request. Planner errors (:class:`ProblemError`,
-:class:`TrajectoryError`), store errors (:mod:`service.store`), FastAPI's request validation and Starlette's
-routing errors are all translated here; anything else becomes a 500 whose body says nothing about the code
-(the traceback goes to the log, never to the client).
+:class:`TrajectoryError`), store errors (:mod:`service.jobs.store`), FastAPI's request validation and
+Starlette's routing errors are all translated here; anything else becomes a 500 whose body says nothing about
+the code (the traceback goes to the log, never to the client).
 """
 
 from __future__ import annotations
@@ -21,12 +21,14 @@ from sqlalchemy.exc import TimeoutError as PoolTimeoutError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from planner.errors import Issue, ProblemError, TrajectoryError
-from service.schemas import IssueOut, ProblemDetails
-from service.store import IdempotencyConflict, InvalidCursor, JobNotFound, PlanNotAvailable, QueueFull
+from service.http.schemas import IssueOut, ProblemDetails
+from service.jobs.store import IdempotencyConflict, InvalidCursor, JobNotFound, PlanNotAvailable, QueueFull
 
 log = logging.getLogger(__name__)
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
+REQUEST_ID_KEY = "catplan.request_id"
+"""Where :class:`service.http.middleware.GuardMiddleware` leaves the request's id in the ASGI scope."""
 PROBLEM_BASE = "https://catplan.dev/problems/"
 
 TITLES: dict[str, str] = {
@@ -98,7 +100,7 @@ def problem_body(
     job_id: str | None = None,
     request_id: str | None = None,
 ) -> dict[str, Any]:
-    """The JSON body of a problem (the shape of :class:`service.schemas.ProblemDetails`)."""
+    """The JSON body of a problem (the shape of :class:`service.http.schemas.ProblemDetails`)."""
     body = ProblemDetails(
         type=problem_type(slug),
         title=TITLES[slug],
@@ -124,7 +126,7 @@ def problem_response(
 ) -> JSONResponse:
     """A problem+json response for ``request``."""
     instance = request.url.path if request is not None else None
-    request_id = request.scope.get("catplan.request_id") if request is not None else None
+    request_id = request.scope.get(REQUEST_ID_KEY) if request is not None else None
     body = problem_body(
         status, slug, detail, instance=instance, errors=errors, job_id=job_id, request_id=request_id
     )

@@ -34,8 +34,8 @@ def _startup_error(error: Exception | str) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from service.db import StartupError
-    from service.server import serve
+    from service.jobs.db import StartupError
+    from service.runtime.server import serve
 
     try:
         serve(host=args.host, port=args.port, workers=args.workers)
@@ -45,8 +45,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def cmd_worker(args: argparse.Namespace) -> int:
-    from service.db import StartupError
-    from service.worker import run_workers
+    from service.jobs.db import StartupError
+    from service.runtime.supervisor import run_workers
 
     try:
         run_workers(concurrency=args.concurrency)
@@ -60,8 +60,8 @@ def cmd_db(args: argparse.Namespace) -> int:
     from sqlalchemy.engine import make_url
     from sqlalchemy.exc import SQLAlchemyError
 
-    from service import migrations
-    from service.db import StartupError, check_storage, describe_error, make_engine, safe_url
+    from service.jobs import migrations
+    from service.jobs.db import StartupError, check_storage, describe_error, make_engine, safe_url
     from service.settings import Settings
 
     settings = Settings()
@@ -95,7 +95,7 @@ def cmd_db(args: argparse.Namespace) -> int:
 
 
 def cmd_openapi(args: argparse.Namespace) -> int:
-    from service.openapi import openapi_document
+    from service.http.app import openapi_document
 
     print(json.dumps(openapi_document(), indent=2, sort_keys=False))
     return planner_cli.EXIT_OK

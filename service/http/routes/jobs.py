@@ -13,14 +13,14 @@ from starlette.concurrency import run_in_threadpool
 
 from planner.plan import Plan
 from planner.problem import ProblemSpec
-from service import operations
-from service.deps import SettingsDep, StoreDep, require_json
-from service.problems import ApiProblem
-from service.routes import problems, viewer
-from service.routes.viewer import SVG_MEDIA_TYPE, SvgResponse
-from service.schemas import JobOut, JobPage, JobStatus, case_study
-from service.store import Store
-from service.tables import TERMINAL_STATUSES, Job
+from service.http.deps import SettingsDep, StoreDep, require_json
+from service.http.errors import ApiProblem
+from service.http.routes import problems, viewer
+from service.http.routes.viewer import SVG_MEDIA_TYPE, SvgResponse
+from service.http.schemas import JobOut, JobPage, JobStatus, case_study
+from service.jobs import operations
+from service.jobs.store import Store
+from service.jobs.tables import TERMINAL_STATUSES, Job
 
 router = APIRouter(prefix="/v1", tags=["jobs"])
 

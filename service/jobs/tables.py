@@ -10,8 +10,8 @@ Four tables, the same on SQLite and PostgreSQL:
   API process sees what a worker in any other process wrote, and resumes after ``Last-Event-ID``.
 - ``workers``: one row per live worker process with its last heartbeat, for ``/readyz``.
 
-The schema is created and changed only by the Alembic revisions in :mod:`service.migrations`; a test checks
-that they produce exactly these classes' metadata on both engines. Constraints are named by
+The schema is created and changed only by the Alembic revisions in :mod:`service.jobs.migrations`; a test
+checks that they produce exactly these classes' metadata on both engines. Constraints are named by
 :data:`NAMING_CONVENTION` so that a later revision can drop or alter them by the same name everywhere.
 
 Timestamps are timezone-aware UTC in Python; SQLite stores them naive (in UTC) and :class:`UTCDateTime` puts

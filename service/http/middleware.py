@@ -10,26 +10,36 @@
 
 :class:`MetricsMiddleware` counts requests and their latency by route template for ``/metrics``.
 
+Request ids in the log (issue 7, security): :class:`RequestContextMiddleware` wraps the whole app so that
+every record logged while a request is handled, in the event loop or in a worker thread, ends with
+``[request <id>]`` once :func:`install_request_ids` has put :class:`RequestIdFilter` on the log handlers
+(the app does so when it starts; the server again after it configured logging). With
+``CATPLAN_ACCESS_LOG=true`` it also logs one line per request: method, path, status and duration, never
+headers, query strings or bodies, so neither the bearer token nor a submitted problem reaches the log.
+
 Both are plain ASGI classes rather than ``BaseHTTPMiddleware``: cheaper per request, and they can answer
 without touching the application.
 """
 
 from __future__ import annotations
 
+import contextvars
 import hmac
 import json
 import logging
 import re
 import time
 import uuid
+from collections.abc import MutableMapping
 from typing import Any
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.metrics import HttpMetrics
-from service.problems import PROBLEM_MEDIA_TYPE, problem_body
+from service.http.errors import PROBLEM_MEDIA_TYPE, REQUEST_ID_KEY, problem_body
+from service.http.metrics import HttpMetrics
 
 log = logging.getLogger(__name__)
+access_log = logging.getLogger("service.access")
 
 _REQUEST_ID = re.compile(r"^[A-Za-z0-9._:-]{1,128}$")
 
@@ -38,16 +48,14 @@ async def _send_problem(
     scope: Scope, send: Send, status: int, slug: str, detail: str, headers: dict[str, str] | None = None
 ) -> None:
     body = json.dumps(
-        problem_body(
-            status, slug, detail, instance=scope.get("path"), request_id=scope.get("catplan.request_id")
-        )
+        problem_body(status, slug, detail, instance=scope.get("path"), request_id=scope.get(REQUEST_ID_KEY))
     ).encode()
     raw_headers = [
         (b"content-type", PROBLEM_MEDIA_TYPE.encode()),
         (b"content-length", str(len(body)).encode()),
     ]
-    if scope.get("catplan.request_id"):
-        raw_headers.append((b"x-request-id", str(scope["catplan.request_id"]).encode()))
+    if scope.get(REQUEST_ID_KEY):
+        raw_headers.append((b"x-request-id", str(scope[REQUEST_ID_KEY]).encode()))
     for name, value in (headers or {}).items():
         raw_headers.append((name.lower().encode(), value.encode()))
     # A refused body is left unread: tell the client the connection will not be reused for it.
@@ -72,7 +80,7 @@ class GuardMiddleware:
         headers = _headers(scope)
         given = headers.get("x-request-id", "")
         request_id = given if _REQUEST_ID.match(given) else uuid.uuid4().hex
-        scope["catplan.request_id"] = request_id
+        scope[REQUEST_ID_KEY] = request_id
 
         async def send_with_id(message: Message) -> None:
             if message["type"] == "http.response.start":
@@ -181,3 +189,68 @@ def _headers(scope: Scope) -> dict[str, str]:
     return {
         name.decode("latin-1").lower(): value.decode("latin-1") for name, value in scope.get("headers", [])
     }
+
+
+_current_scope: contextvars.ContextVar[MutableMapping[str, Any] | None] = contextvars.ContextVar(
+    "catplan_request_scope", default=None
+)
+
+
+def current_request_id() -> str | None:
+    """The id of the request being handled in this context, if any."""
+    scope = _current_scope.get()
+    if scope is None:
+        return None
+    value = scope.get(REQUEST_ID_KEY)
+    return str(value) if value else None
+
+
+class RequestIdFilter(logging.Filter):
+    """Appends ``[request <id>]`` to records logged while a request is handled."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        request_id = current_request_id()
+        if request_id is not None and not getattr(record, "catplan_request_tagged", False):
+            record.msg = f"{record.getMessage()} [request {request_id}]"
+            record.args = None
+            record.catplan_request_tagged = True
+        return True
+
+
+class RequestContextMiddleware:
+    """Makes the request's scope the logging context and (with ``access``) logs one line per request.
+
+    :func:`service.http.app.create_app` wraps its whole middleware stack in it, FastAPI's error handler
+    included, so records logged by any handler carry the request id and the access line has the final status.
+    """
+
+    def __init__(self, app: ASGIApp, *, access: bool) -> None:
+        self.app = app
+        self.access = access
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        token = _current_scope.set(scope)
+        started = time.perf_counter()
+        recorder = StatusRecorder(send, default=0)
+        try:
+            await self.app(scope, receive, recorder)
+        finally:
+            if self.access:
+                access_log.info(
+                    "%s %s %s %.1f ms",
+                    scope.get("method", "?"),
+                    scope.get("path", "?"),
+                    recorder.status or "-",
+                    (time.perf_counter() - started) * 1000,
+                )
+            _current_scope.reset(token)
+
+
+def install_request_ids() -> None:
+    """Tag records of every handler of the root logger with the current request id."""
+    for handler in logging.getLogger().handlers:
+        if not any(isinstance(f, RequestIdFilter) for f in handler.filters):
+            handler.addFilter(RequestIdFilter())

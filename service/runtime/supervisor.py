@@ -1,7 +1,7 @@
 """Keeps N worker processes alive: spawns them, restarts the ones that die, stops them all on shutdown.
 
-Each worker is a fresh interpreter (``python -m service.worker``), not a fork of the server, so it shares
-no state with the API but the database (issue 4: "spawned, not forked"); the settings reach it as
+Each worker is a fresh interpreter (``python -m service.runtime.worker_main``), not a fork of the server, so
+it shares no state with the API but the database (issue 4: "spawned, not forked"); the settings reach it as
 ``CATPLAN_*`` variables (:meth:`Settings.to_env`). A worker that dies (a crash, ``kill -9``, the OOM killer)
 is restarted after a back-off that doubles while workers keep dying young; the job it held is reclaimed by
 any worker once its lease expires. :meth:`Supervisor.stop` sends SIGTERM (workers release their jobs), waits
@@ -20,11 +20,18 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from types import FrameType
 
+from service.jobs.migrations import prepare_database
+from service.runtime.logs import configure_logging
 from service.settings import Settings
-from service.worker import PARENT_PID_ENV
 
 log = logging.getLogger(__name__)
+
+WORKER_MODULE = "service.runtime.worker_main"
+"""What a worker process runs: ``python -m service.runtime.worker_main``."""
+PARENT_PID_ENV = "CATPLAN_WORKER_PARENT_PID"
+"""Set for every spawned worker: it exits when its parent is no longer this process."""
 
 MIN_BACKOFF_S = 0.5
 MAX_BACKOFF_S = 30.0
@@ -49,7 +56,7 @@ class Supervisor:
     def __init__(self, settings: Settings, count: int, command: Sequence[str] | None = None) -> None:
         self.settings = settings
         self.count = count
-        self.command = list(command) if command else [sys.executable, "-m", "service.worker"]
+        self.command = list(command) if command else [sys.executable, "-m", WORKER_MODULE]
         self._slots = [_Slot(i) for i in range(count)]
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
@@ -142,3 +149,28 @@ class Supervisor:
                 proc.kill()
                 proc.wait()
         log.info("all workers stopped")
+
+
+def run_workers(concurrency: int, settings: Settings | None = None) -> None:
+    """Run ``concurrency`` supervised worker processes against the configured database until SIGTERM/SIGINT.
+
+    This is ``catplan worker``: no API, only workers (typically against PostgreSQL via ``DATABASE_URL``).
+    """
+    settings = settings or Settings()
+    configure_logging(settings.log_level, "supervisor")
+    prepare_database(settings)
+    supervisor = Supervisor(settings, concurrency)
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        log.info("supervisor got %s: stopping workers", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    supervisor.start()
+    try:
+        while not stop.wait(0.5):
+            supervisor.poll()
+    finally:
+        supervisor.stop(settings.shutdown_grace_s)

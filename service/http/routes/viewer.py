@@ -5,13 +5,13 @@ HTML, CSS and JavaScript in ``service/static/`` with no build step and nothing l
 it lists recent jobs, submits a problem (pasted, or one of the shipped examples), follows a job's progress
 over its Server-Sent Events and draws the finished plan with a time slider.
 
-Two routers, both included by :func:`service.app.create_app`, and the function behind the picture:
+Two routers, both included by :func:`service.http.app.create_app`, and the function behind the picture:
 
 - :data:`pages`: ``GET /`` and ``GET /static/{name}``, left out of the OpenAPI document (they are not API)
   and not behind the bearer token (the guard covers ``/v1`` only; the page asks for the token itself);
 - :data:`examples`: ``GET /v1/examples`` and ``GET /v1/examples/{name}``, the problems of the top-level
   ``examples/`` folder (shipped as ``planner/examples/``), documented API routes like any other;
-- :func:`plan_svg`, which ``GET /v1/jobs/{id}/plan.svg`` (in :mod:`service.routes.jobs`) calls: the job's
+- :func:`plan_svg`, which ``GET /v1/jobs/{id}/plan.svg`` (in :mod:`service.http.routes.jobs`) calls: the job's
   stored problem and plan drawn by :func:`planner.render.render_svg`.
 """
 
@@ -31,10 +31,10 @@ from pydantic import BaseModel, Field
 from planner.plan import Plan
 from planner.problem import ProblemSpec, load_problem
 from planner.render import render_svg
-from service.problems import ApiProblem
-from service.routes import problems
+from service.http.errors import ApiProblem
+from service.http.routes import problems
+from service.jobs.store import Store
 from service.settings import Settings
-from service.store import Store
 
 SVG_MEDIA_TYPE = "image/svg+xml"
 
@@ -69,9 +69,9 @@ class SvgResponse(Response):
 def plan_svg(store: Store, settings: Settings, job_id: str) -> str:
     """The job's plan drawn on its problem's environment, as SVG text.
 
-    Raises :class:`service.store.JobNotFound` (404) or :class:`service.store.PlanNotAvailable` (409, the
-    same problem as ``GET /v1/jobs/{id}/plan``). The problem is compiled again from the stored request with
-    the server's limits, as the worker did.
+    Raises :class:`service.jobs.store.JobNotFound` (404) or :class:`service.jobs.store.PlanNotAvailable`
+    (409, the same problem as ``GET /v1/jobs/{id}/plan``). The problem is compiled again from the stored
+    request with the server's limits, as the worker did.
     """
     plan = Plan.model_validate_json(store.plan_json(job_id))
     problem = load_problem(json.loads(store.get(job_id).request), settings.limits)

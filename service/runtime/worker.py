@@ -1,10 +1,10 @@
 """Worker processes: claim a job, solve it under a lease, record the result fenced (DESIGN 6, STYLE 9).
 
-A worker is one OS process (``python -m service.worker``), spawned by :mod:`service.supervisor` as a fresh
-interpreter, never forked from the server. Its main thread loops: claim the next job
-(:meth:`Store.claim_next`), reload the job from the store by id, validate the problem again and run
-:func:`planner.solve.solve` under the job's time limit (capped by the server's maximum). A monitor thread
-beside it, every ``cancel_poll_s`` (0.5 s by default):
+A worker is one OS process (``python -m service.runtime.worker_main``), spawned by
+:mod:`service.runtime.supervisor` as a fresh interpreter, never forked from the server. Its main thread
+loops: claim the next job (:meth:`Store.claim_next`), reload the job from the store by id, validate the
+problem again and run :func:`planner.solve.solve` under the job's time limit (capped by the server's
+maximum). A monitor thread beside it, every ``cancel_poll_s`` (0.5 s by default):
 
 - checks whether cancel was requested or the lease lost (the solve's ``stop`` callback then returns True,
   and the planner stops within ~0.1 s keeping its incumbent, so a cancel takes well under 2 s);
@@ -25,22 +25,20 @@ A job whose result could not be written at all stays ``running`` until its lease
 again; no accepted job is lost.
 
 Before it claims anything a worker process checks its storage and schema
-(:func:`service.migrations.prepare_database`); a problem there ends it with exit code 1 and one line.
+(:func:`service.jobs.migrations.prepare_database`); a problem there ends it with exit code 1 and one line.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import os
 import signal
 import socket
-import sys
 import threading
 import time
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import asdict
 from types import FrameType
 from typing import Any, TypeVar
@@ -49,16 +47,13 @@ from planner.encodings.base import Progress
 from planner.errors import PlannerError, ProblemError, SolveError
 from planner.plan import Plan
 from planner.problem import Options, Problem, load_problem
-from service.db import StartupError, describe_error, is_transient, make_engine
-from service.logs import configure_logging
-from service.migrations import prepare_database
+from service.jobs.db import describe_error, is_transient, make_engine
+from service.jobs.migrations import prepare_database
+from service.jobs.store import Claim, LeaseState, Store
+from service.runtime.logs import configure_logging
 from service.settings import Settings
-from service.store import Claim, LeaseState, Store
 
-log = logging.getLogger("service.worker")  # not __name__: this module also runs as __main__
-
-PARENT_PID_ENV = "CATPLAN_WORKER_PARENT_PID"
-"""Set by the supervisor: the worker exits when its parent is no longer this process."""
+log = logging.getLogger(__name__)
 
 SolveFn = Callable[..., Plan]
 T = TypeVar("T")
@@ -416,18 +411,16 @@ def _planner_solve(problem: Problem, options: Options, **kwargs: Any) -> Plan:
 # -- processes ---------------------------------------------------------------------------------------------
 
 
-def run_worker_process(settings: Settings | None = None) -> None:
-    """Run one worker loop in this process until SIGTERM or SIGINT (the unit the supervisor spawns)."""
+def run_worker_process(settings: Settings | None = None, parent_pid: int | None = None) -> None:
+    """Run one worker loop in this process until SIGTERM or SIGINT (the unit the supervisor spawns).
+
+    With ``parent_pid`` the worker also stops once its parent process is no longer that one.
+    """
     settings = settings or Settings()
     configure_logging(settings.log_level, f"worker-{os.getpid()}")
     prepare_database(settings)
     engine = make_engine(settings)
-    parent = os.environ.get(PARENT_PID_ENV)
-    worker = Worker(
-        Store(engine, max_attempts=settings.max_attempts),
-        settings,
-        parent_pid=int(parent) if parent and parent.isdigit() else None,
-    )
+    worker = Worker(Store(engine, max_attempts=settings.max_attempts), settings, parent_pid=parent_pid)
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
         log.info("worker %s got %s: finishing up", worker.id, signal.Signals(signum).name)
@@ -439,50 +432,3 @@ def run_worker_process(settings: Settings | None = None) -> None:
         worker.run()
     finally:
         engine.dispose()
-
-
-def run_workers(concurrency: int, settings: Settings | None = None) -> None:
-    """Run ``concurrency`` supervised worker processes against the configured database until SIGTERM/SIGINT.
-
-    This is ``catplan worker``: no API, only workers (typically against PostgreSQL via ``DATABASE_URL``).
-    """
-    from service.supervisor import Supervisor
-
-    settings = settings or Settings()
-    configure_logging(settings.log_level, "supervisor")
-    prepare_database(settings)
-    supervisor = Supervisor(settings, concurrency)
-    stop = threading.Event()
-
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        log.info("supervisor got %s: stopping workers", signal.Signals(signum).name)
-        stop.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
-    supervisor.start()
-    try:
-        while not stop.wait(0.5):
-            supervisor.poll()
-    finally:
-        supervisor.stop(settings.shutdown_grace_s)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m service.worker [--concurrency N]``: one worker here, or N supervised worker processes."""
-    parser = argparse.ArgumentParser(prog="python -m service.worker", description=main.__doc__)
-    parser.add_argument("--concurrency", type=int, default=0, help="supervise N processes (default: be one)")
-    args = parser.parse_args(argv)
-    try:
-        if args.concurrency > 0:
-            run_workers(args.concurrency)
-        else:
-            run_worker_process()
-    except StartupError as error:
-        log.error("cannot start: %s", error)
-        return 1
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

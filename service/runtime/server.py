@@ -1,0 +1,71 @@
+"""``catplan serve``: the API under uvicorn plus N supervised worker processes, in one command.
+
+Before anything starts, :func:`service.jobs.migrations.prepare_database` checks the data directory, the
+database connection and the schema revision (upgrading the embedded SQLite default, see
+:mod:`service.settings`); a problem there raises :class:`service.jobs.db.StartupError`, which the CLI prints
+as one line with exit code 1. Then the workers are spawned (not forked) by a :class:`Supervisor` whose restart
+loop runs on a thread of this process, and uvicorn serves the app on the main thread (it owns SIGINT and
+SIGTERM). When uvicorn stops, the workers get SIGTERM, release their jobs to the queue and exit; queued
+jobs stay in the database for the next start.
+
+Request ids in the log and the access line are the app's own (:mod:`service.http.middleware`); uvicorn's
+access log is off. This module only configures the process's logging before the app is built.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+from types import FrameType
+
+import uvicorn
+
+from service.http.app import create_app
+from service.http.middleware import install_request_ids
+from service.jobs.migrations import prepare_database
+from service.runtime.logs import configure_logging
+from service.runtime.supervisor import Supervisor
+from service.settings import Settings
+
+log = logging.getLogger(__name__)
+
+
+def serve(host: str, port: int, workers: int, settings: Settings | None = None) -> None:
+    """Run the API on ``host:port`` with ``workers`` worker processes (0: the API alone) until stopped.
+
+    Raises :class:`service.jobs.db.StartupError` before serving if the database cannot be used.
+    """
+    if workers < 0:
+        raise ValueError(f"workers must be >= 0, not {workers}")
+    settings = settings or Settings()
+    configure_logging(settings.log_level, "api")
+    install_request_ids()
+    prepare_database(settings)
+    config = uvicorn.Config(
+        create_app(settings),
+        host=host,
+        port=port,
+        log_config=None,
+        log_level=settings.log_level,
+        access_log=False,  # the app writes the access line, with the request id and without the query
+        timeout_graceful_shutdown=5,
+        server_header=False,
+    )
+    server = uvicorn.Server(config)
+    supervisor = Supervisor(settings, workers) if workers > 0 else None
+    if supervisor is not None:
+        supervisor.start_background()
+    log.info("serving on http://%s:%d with %d worker process(es)", host, port, workers)
+    # uvicorn re-raises the signal that stopped it once it has shut down, with the handler that was installed
+    # before it started; these no-op handlers turn that into a normal return, so the workers get stopped.
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, _note_signal)
+    try:
+        server.run()
+    finally:
+        if supervisor is not None:
+            supervisor.stop(settings.shutdown_grace_s)
+
+
+def _note_signal(signum: int, _frame: FrameType | None) -> None:
+    log.info("got %s after the API stopped: stopping the workers", signal.Signals(signum).name)
