@@ -29,7 +29,7 @@ from service.http.middleware import (
     install_request_ids,
 )
 from service.http.openapi import install_openapi
-from service.http.routes import health, jobs, tools, viewer
+from service.http.routes import examples, health, jobs, pages, tools
 from service.jobs.db import make_engine
 from service.jobs.migrations import ensure_schema
 from service.jobs.store import Store
@@ -102,9 +102,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     guarded = [Depends(bearer_documented)]
     app.include_router(jobs.router, dependencies=guarded)
     app.include_router(tools.router, dependencies=guarded)
-    app.include_router(viewer.examples, dependencies=guarded)
+    app.include_router(examples.router, dependencies=guarded)
     app.include_router(health.router)
-    app.include_router(viewer.pages)  # the viewer page at / and its files: not API, not in the document
+    app.include_router(pages.router)  # the viewer page at / and its files: not API, not in the document
 
     # Outermost last: metrics see every answer, CORS headers reach refusals, the guard runs before routing.
     app.add_middleware(

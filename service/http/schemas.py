@@ -250,3 +250,20 @@ class Readiness(BaseModel):
     database: bool = Field(description="The database answered a query.")
     workers: int = Field(description="Workers that sent a heartbeat recently.")
     queue_depth: int | None = Field(description="Queued jobs (null if the database did not answer).")
+
+
+class ExampleOut(BaseModel):
+    """One shipped example problem, summarised so a client can choose without downloading all of them."""
+
+    name: str = Field(description="The example's name: its file name in `examples/` without `.json`.")
+    agents: int = Field(description="Number of agents.")
+    environment: str = Field(description="The environment in words, e.g. `5x5 grid` or `graph, 12 nodes`.")
+    horizon: int = Field(description="The planning horizon T_p of its tasks.")
+    collaboration: bool = Field(description="Whether CATs may hold through collaboration.")
+    href: str = Field(description="Where to get the problem (`GET /v1/examples/{name}`).")
+
+
+class ExampleList(BaseModel):
+    """The shipped example problems, by name."""
+
+    items: list[ExampleOut] = Field(description="Every example, sorted by name.")

@@ -10,14 +10,15 @@ from __future__ import annotations
 import hashlib
 import json
 import re
-from dataclasses import replace
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
 from typing import Any
 
 from planner.errors import Issue, ProblemError, TrajectoryError
-from planner.evaluator import evaluate
+from planner.evaluator import Evaluation, evaluate
+from planner.plan import Plan
 from planner.problem import Options, ProblemSpec, load_problem
-from service.http.errors import issues_out
-from service.http.schemas import EvaluateRequest, EvaluationOut, IssueOut, ValidationResult
+from planner.render import render_svg
 from service.jobs.store import NewJob, Store
 from service.jobs.tables import Job
 from service.settings import Settings
@@ -53,36 +54,59 @@ def submit(
         options=options.model_dump_json(),
         time_limit_s=options.time_limit_s,
         encoding=options.encoding,
-        warnings=canonical_json([w.model_dump(mode="json") for w in issues_out(problem.warnings)]),
+        warnings=canonical_json([issue_json(w) for w in problem.warnings]),
     )
     return store.create(new, idempotency_key=idempotency_key, queue_max=settings.queue_max)
 
 
-def validate(data: Any, settings: Settings) -> ValidationResult:
+@dataclass(frozen=True)
+class Validation:
+    """What :func:`validate` found: every error, the warnings and (if valid) the planning horizon."""
+
+    errors: list[Issue]
+    warnings: list[Issue]
+    horizon: int | None
+
+    @property
+    def valid(self) -> bool:
+        return not self.errors
+
+
+def issue_json(issue: Issue) -> dict[str, Any]:
+    """An issue as the JSON object stored with a job and shown by the API (``IssueOut``'s fields)."""
+    return {
+        "path": issue.path,
+        "message": issue.message,
+        "position": issue.position,
+        "snippet": issue.snippet,
+    }
+
+
+def validate(data: Any, settings: Settings) -> Validation:
     """Check a problem (any parsed JSON value) without solving it: every error and warning found."""
     if not isinstance(data, dict):
-        error = IssueOut(path="(root)", message=f"a problem is a JSON object, not {type(data).__name__}")
-        return ValidationResult(valid=False, errors=[error], warnings=[], horizon=None)
+        error = Issue(path="(root)", message=f"a problem is a JSON object, not {type(data).__name__}")
+        return Validation(errors=[error], warnings=[], horizon=None)
     try:
         problem = load_problem(data, settings.limits)
     except ProblemError as exc:
-        return ValidationResult(valid=False, errors=issues_out(exc.issues), warnings=[], horizon=None)
-    return ValidationResult(
-        valid=True, errors=[], warnings=issues_out(problem.warnings), horizon=problem.horizon
-    )
+        return Validation(errors=list(exc.issues), warnings=[], horizon=None)
+    return Validation(errors=[], warnings=list(problem.warnings), horizon=problem.horizon)
 
 
-def evaluate_plan(body: EvaluateRequest, settings: Settings) -> EvaluationOut:
-    """Score given trajectories with the reference evaluator; errors carry paths into the request body."""
+def evaluate_plan(
+    spec: ProblemSpec, trajectories: Mapping[str, Sequence[str]], settings: Settings
+) -> Evaluation:
+    """Score given trajectories with the reference evaluator; errors carry paths into the request body
+    (``problem...`` for the problem, ``trajectories.<agent id>[k]`` for the trajectories)."""
     try:
-        problem = load_problem(body.problem, settings.limits)
+        problem = load_problem(spec, settings.limits)
     except ProblemError as exc:
         raise ProblemError([_under("problem", issue) for issue in exc.issues]) from exc
     try:
-        result = evaluate(problem, body.trajectories)
+        return evaluate(problem, trajectories)
     except TrajectoryError as exc:
-        raise TrajectoryError(exc.message, _trajectory_path(exc.path, body)) from exc
-    return EvaluationOut(objective=result.objective, agents=list(result.agents))
+        raise TrajectoryError(exc.message, _trajectory_path(exc.path, list(trajectories))) from exc
 
 
 def _under(prefix: str, issue: Issue) -> Issue:
@@ -92,14 +116,25 @@ def _under(prefix: str, issue: Issue) -> Issue:
     )
 
 
-def _trajectory_path(path: str, body: EvaluateRequest) -> str:
+def _trajectory_path(path: str, ids: list[str]) -> str:
     """The evaluator's ``agents[i]...`` path as a path into this request's ``trajectories`` mapping.
 
     ``agents[i].id`` and ``agents[i].trajectory`` name the i-th entry of the mapping; ``[k]`` after them
     is the time step.
     """
     match = re.fullmatch(r"agents\[(\d+)\](?:\.id|\.trajectory)?(.*)", path)
-    ids = list(body.trajectories)
     if match is None or int(match.group(1)) >= len(ids):
         return "trajectories"
     return f"trajectories.{ids[int(match.group(1))]}{match.group(2)}"
+
+
+def plan_svg(store: Store, settings: Settings, job_id: str) -> str:
+    """The job's plan drawn on its problem's environment, as SVG text.
+
+    Raises :class:`service.jobs.store.JobNotFound` (404) or :class:`service.jobs.store.PlanNotAvailable`
+    (409, the same problem as ``GET /v1/jobs/{id}/plan``). The problem is compiled again from the stored
+    request with the server's limits, as the worker did.
+    """
+    plan = Plan.model_validate_json(store.plan_json(job_id))
+    problem = load_problem(json.loads(store.get(job_id).request), settings.limits)
+    return render_svg(problem, plan)

@@ -28,7 +28,7 @@ from planner.render import render_svg
 from planner.solve import solve
 from service.http.app import create_app, openapi_document
 from service.http.errors import problem_type
-from service.http.routes.viewer import static_files
+from service.http.routes.pages import static_files
 from service.jobs.store import Store
 from service.settings import Settings
 from tests.conftest import EXAMPLES, ROOT, fixture

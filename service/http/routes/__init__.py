@@ -20,7 +20,7 @@ _DESCRIPTIONS = {
 }
 
 
-def problems(*codes: int) -> dict[int | str, dict[str, Any]]:
+def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     """OpenAPI ``responses`` entries for problem+json errors (the media type is fixed in
     service.http.openapi)."""
     every = dict.fromkeys((*codes, 500, 503))  # any route can meet an internal error or a database outage

@@ -8,7 +8,7 @@ from fastapi.responses import PlainTextResponse
 from service.http import metrics
 from service.http.deps import HttpMetricsDep, SettingsDep, StoreDep
 from service.http.errors import ApiProblem
-from service.http.routes import problems
+from service.http.routes import error_responses
 from service.http.schemas import Health, Readiness
 from service.jobs.db import ping
 
@@ -31,7 +31,7 @@ async def health() -> Health:
     operation_id="readiness",
     summary="Readiness",
     response_model=Readiness,
-    responses=problems(503),
+    responses=error_responses(503),
 )
 def readiness(store: StoreDep, settings: SettingsDep) -> Readiness:
     """Ready when the database answers and (unless configured otherwise) a worker is alive."""

@@ -15,8 +15,8 @@ from planner.plan import Plan
 from planner.problem import ProblemSpec
 from service.http.deps import SettingsDep, StoreDep, require_json
 from service.http.errors import ApiProblem
-from service.http.routes import problems, viewer
-from service.http.routes.viewer import SVG_MEDIA_TYPE, SvgResponse
+from service.http.responses import SVG_CSP, SVG_MEDIA_TYPE, SvgResponse
+from service.http.routes import error_responses
 from service.http.schemas import JobOut, JobPage, JobStatus, case_study
 from service.jobs import operations
 from service.jobs.store import Store
@@ -48,7 +48,7 @@ JobId = Annotated[str, Path(description="Job id, as returned by `POST /v1/jobs`.
     dependencies=[Depends(require_json)],
     responses={
         200: {"model": JobOut, "description": "With `wait`: the job finished within the wait."},
-        **problems(400, 401, 413, 415, 422, 429),
+        **error_responses(400, 401, 413, 415, 422, 429),
     },
 )
 async def create_job(
@@ -118,7 +118,7 @@ async def _wait_for(store: Store, job_id: str, seconds: float) -> Job:
     operation_id="list_jobs",
     summary="List jobs, newest first",
     response_model=JobPage,
-    responses=problems(401, 422),
+    responses=error_responses(401, 422),
 )
 def list_jobs(
     store: StoreDep,
@@ -136,7 +136,7 @@ def list_jobs(
     operation_id="get_job",
     summary="Get a job's status and progress",
     response_model=JobOut,
-    responses=problems(401, 404, 422),
+    responses=error_responses(401, 404, 422),
 )
 def get_job(job_id: JobId, store: StoreDep) -> JobOut:
     """The job: status, progress (incumbent, bound, gap, elapsed), timestamps, attempts, error."""
@@ -148,7 +148,7 @@ def get_job(job_id: JobId, store: StoreDep) -> JobOut:
     operation_id="get_plan",
     summary="Get a job's plan",
     response_model=Plan,
-    responses=problems(401, 404, 409, 422),
+    responses=error_responses(401, 404, 409, 422),
 )
 def get_plan(job_id: JobId, store: StoreDep) -> Response:
     """The plan of DESIGN 5: every agent's trajectory, satisfaction, assists and motion cost.
@@ -169,7 +169,7 @@ def get_plan(job_id: JobId, store: StoreDep) -> Response:
             "description": "The plan drawn on the environment (issue 6), as a standalone SVG document.",
             "content": {SVG_MEDIA_TYPE: {"schema": {"type": "string"}}},
         },
-        **problems(401, 404, 409, 422),
+        **error_responses(401, 404, 409, 422),
     },
 )
 def get_plan_svg(job_id: JobId, store: StoreDep, settings: SettingsDep) -> SvgResponse:
@@ -178,8 +178,8 @@ def get_plan_svg(job_id: JobId, store: StoreDep, settings: SettingsDep) -> SvgRe
 
     409 (the same problem as `GET /v1/jobs/{job_id}/plan`) while the job has no plan.
     """
-    svg = viewer.plan_svg(store, settings, job_id)
-    return SvgResponse(content=svg, headers={"Content-Security-Policy": viewer.SVG_CSP})
+    svg = operations.plan_svg(store, settings, job_id)
+    return SvgResponse(content=svg, headers={"Content-Security-Policy": SVG_CSP})
 
 
 @router.get(
@@ -196,7 +196,7 @@ def get_plan_svg(job_id: JobId, store: StoreDep, settings: SettingsDep) -> SvgRe
             ),
             "content": {"text/event-stream": {"schema": SSE_EVENT}},
         },
-        **problems(401, 404, 422),
+        **error_responses(401, 404, 422),
     },
 )
 async def job_events(
@@ -257,7 +257,7 @@ async def _events(
     status_code=200,
     responses={
         202: {"model": JobOut, "description": "The job is running: its worker stops within 2 s."},
-        **problems(401, 404, 409, 422),
+        **error_responses(401, 404, 409, 422),
     },
 )
 def cancel_job(job_id: JobId, store: StoreDep, response: Response) -> JobOut:

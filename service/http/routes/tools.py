@@ -9,8 +9,8 @@ from fastapi import APIRouter, Body, Depends, Request
 from starlette.concurrency import run_in_threadpool
 
 from service.http.deps import SettingsDep, require_json
-from service.http.errors import ApiProblem
-from service.http.routes import problems
+from service.http.errors import ApiProblem, issues_out
+from service.http.routes import error_responses
 from service.http.schemas import EvaluateRequest, EvaluationOut, IssueOut, ValidationResult, case_study
 from service.jobs import operations
 
@@ -23,7 +23,7 @@ router = APIRouter(prefix="/v1", tags=["tools"])
     summary="Check a problem without solving it",
     response_model=ValidationResult,
     dependencies=[Depends(require_json)],
-    responses=problems(400, 401, 413, 415, 422),
+    responses=error_responses(400, 401, 413, 415, 422),
     openapi_extra={
         "requestBody": {
             "required": True,
@@ -47,7 +47,13 @@ async def validate_problem(request: Request, settings: SettingsDep) -> Validatio
         position = getattr(exc, "pos", None)
         issue = IssueOut(path="(body)", message=f"JSON decode error: {exc}", position=position)
         raise ApiProblem(400, "malformed-json", issue.message, errors=[issue]) from exc
-    return await run_in_threadpool(operations.validate, data, settings)
+    found = await run_in_threadpool(operations.validate, data, settings)
+    return ValidationResult(
+        valid=found.valid,
+        errors=issues_out(found.errors),
+        warnings=issues_out(found.warnings),
+        horizon=found.horizon,
+    )
 
 
 @router.post(
@@ -56,7 +62,7 @@ async def validate_problem(request: Request, settings: SettingsDep) -> Validatio
     summary="Score trajectories with the reference semantics",
     response_model=EvaluationOut,
     dependencies=[Depends(require_json)],
-    responses=problems(400, 401, 413, 415, 422),
+    responses=error_responses(400, 401, 413, 415, 422),
 )
 async def evaluate_plan(
     body: Annotated[EvaluateRequest, Body(description="The problem and one trajectory per agent.")],
@@ -67,4 +73,5 @@ async def evaluate_plan(
     422 for an invalid problem (paths under `problem`) or trajectories that break the motion rules (paths
     under `trajectories`, e.g. `trajectories.ground1[3]`).
     """
-    return await run_in_threadpool(operations.evaluate_plan, body, settings)
+    result = await run_in_threadpool(operations.evaluate_plan, body.problem, body.trajectories, settings)
+    return EvaluationOut(objective=result.objective, agents=list(result.agents))

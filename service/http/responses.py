@@ -1,0 +1,31 @@
+"""Response classes and security headers shared by the routes: the SVG media type and the two CSPs."""
+
+from __future__ import annotations
+
+from fastapi import Response
+
+SVG_MEDIA_TYPE = "image/svg+xml"
+
+STATIC_TYPES = {
+    ".html": "text/html; charset=utf-8",
+    ".css": "text/css; charset=utf-8",
+    ".js": "text/javascript; charset=utf-8",
+    ".json": "application/json",
+    ".svg": SVG_MEDIA_TYPE,
+}
+"""Media type by file suffix, fixed here rather than guessed from the host's mime.types."""
+
+PAGE_CSP = (
+    "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self'; "
+    "connect-src 'self'; form-action 'none'; frame-ancestors 'none'; base-uri 'self'"
+)
+"""The page may load and talk to its own origin only: no CDN, no external fonts, no inline script."""
+
+SVG_CSP = "default-src 'none'; style-src 'unsafe-inline'; frame-ancestors 'self'"
+"""A plan picture opened on its own runs nothing (it has no script; this makes sure)."""
+
+
+class SvgResponse(Response):
+    """A response carrying an SVG document (``image/svg+xml``)."""
+
+    media_type = SVG_MEDIA_TYPE
