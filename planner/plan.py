@@ -8,6 +8,14 @@ from pydantic import BaseModel, ConfigDict, Field
 
 PlanStatus = Literal["optimal", "feasible", "infeasible", "unknown"]
 
+PLAN_STATUSES_WITH_TRAJECTORIES: frozenset[str] = frozenset({"optimal", "feasible"})
+"""The plan statuses that come with trajectories (a plan to show); viewer.js spells the same set."""
+
+
+def has_plan(status: str | None) -> bool:
+    """Whether a plan of this status has trajectories: ``optimal`` or ``feasible``."""
+    return status in PLAN_STATUSES_WITH_TRAJECTORIES
+
 
 class Assist(BaseModel):
     """A CAT instance the plan relies on that held through collaboration rather than through the label."""

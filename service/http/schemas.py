@@ -20,7 +20,9 @@ from planner.plan import AgentResult
 from planner.problem import ProblemSpec
 from service.jobs.tables import Job
 
-JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+JobStatusText = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+"""The values of :class:`service.jobs.status.JobStatus`, spelled out so the OpenAPI document shows them inline
+(a test checks that the two agree)."""
 
 
 @cache
@@ -110,7 +112,7 @@ class JobOut(BaseModel):
     )
 
     id: str = Field(description="Job id (a UUID).")
-    status: JobStatus = Field(
+    status: JobStatusText = Field(
         description="queued -> running -> succeeded | failed | cancelled (a lost worker's job runs again)."
     )
     created_at: datetime = Field(description="When the job was accepted (UTC).")

@@ -41,9 +41,10 @@ from sqlalchemy import Engine, and_, case, delete, func, or_
 from sqlalchemy.exc import IntegrityError
 from sqlmodel import Session, col, select
 
-from planner.plan import Plan
+from planner.plan import Plan, has_plan
 from service.jobs.db import is_sqlite, read_session, write_session
-from service.jobs.tables import JOB_STATUSES, TERMINAL_STATUSES, Job, JobEvent, Trajectory, WorkerRow, utcnow
+from service.jobs.status import JobStatus, check_move
+from service.jobs.tables import Job, JobEvent, Trajectory, WorkerRow, utcnow
 
 log = logging.getLogger(__name__)
 
@@ -199,7 +200,7 @@ class Store:
             now = self.clock()
             job = Job(
                 id=str(uuid.uuid4()),
-                status="queued",
+                status=JobStatus.QUEUED,
                 request=new.request,
                 options=new.options,
                 time_limit_s=new.time_limit_s,
@@ -211,7 +212,7 @@ class Store:
                 request_hash=new.request_hash,
             )
             session.add(job)
-            self._event(session, job, "status", {"status": "queued"})
+            self._event(session, job, "status", {"status": JobStatus.QUEUED})
         with self._depth_lock:
             self._depth_cache += 1
         return job, True
@@ -283,13 +284,13 @@ class Store:
     def plan_json(self, job_id: str) -> str:
         """The job's plan (JSON text), or :class:`PlanNotAvailable` saying why there is none."""
         job = self.get(job_id)
-        if job.plan is not None and job.plan_status in ("optimal", "feasible"):
+        if job.plan is not None and has_plan(job.plan_status):
             return job.plan
-        if job.status in ("queued", "running"):
+        if job.status in (JobStatus.QUEUED, JobStatus.RUNNING):
             reason = f"job {job_id} is {job.status}: its plan is available once it finishes"
-        elif job.status == "failed":
+        elif job.status == JobStatus.FAILED:
             reason = f"job {job_id} failed without a plan: {job.error}"
-        elif job.status == "cancelled":
+        elif job.status == JobStatus.CANCELLED:
             reason = f"job {job_id} was cancelled before the solver found a plan"
         else:
             reason = f"job {job_id} finished without a plan (solver status {job.plan_status})"
@@ -318,12 +319,12 @@ class Store:
             job = self._locked(session, job_id)
             if job is None:
                 raise JobNotFound(job_id)
-            if job.status == "queued":
-                self._terminate(session, job, "cancelled", reason="cancelled before it started")
-            elif job.status == "running" and not job.cancel_requested:
+            if job.status == JobStatus.QUEUED:
+                self._terminate(session, job, JobStatus.CANCELLED, reason="cancelled before it started")
+            elif job.status == JobStatus.RUNNING and not job.cancel_requested:
                 job.cancel_requested = True
                 job.updated_at = self.clock()
-                self._event(session, job, "status", {"status": "running", "cancel_requested": True})
+                self._event(session, job, "status", {"status": JobStatus.RUNNING, "cancel_requested": True})
             return job
 
     # -- the worker's side -------------------------------------------------------------------------------
@@ -338,28 +339,30 @@ class Store:
                 job = self._next_candidate(session, now)
                 if job is None:
                     return None
-                reclaimed = job.status == "running"
+                reclaimed = job.status == JobStatus.RUNNING
                 if reclaimed and job.cancel_requested:
-                    self._terminate(session, job, "cancelled", reason="cancelled; its worker was lost")
+                    self._terminate(
+                        session, job, JobStatus.CANCELLED, reason="cancelled; its worker was lost"
+                    )
                     continue
                 if reclaimed and job.attempts >= self.max_attempts:
                     self._terminate(
                         session,
                         job,
-                        "failed",
+                        JobStatus.FAILED,
                         reason=(
                             f"abandoned: its worker stopped heartbeating in each of {job.attempts} attempts "
                             f"(max_attempts = {self.max_attempts})"
                         ),
                     )
                     continue
-                job.status = "running"
+                job.status = check_move(job.id, job.status, JobStatus.RUNNING)
                 job.attempts += 1
                 job.lease_owner = worker_id
                 job.lease_expires_at = now + timedelta(seconds=lease_s)
                 job.started_at = job.started_at or now
                 job.updated_at = now
-                data: dict[str, Any] = {"status": "running", "attempt": job.attempts}
+                data: dict[str, Any] = {"status": JobStatus.RUNNING, "attempt": job.attempts}
                 if reclaimed:
                     data["reclaimed"] = True
                 self._event(session, job, "status", data)
@@ -370,15 +373,15 @@ class Store:
 
     def _claimable(self) -> bool:
         now = self.clock()
-        queued = col(Job.status) == "queued"
-        expired = and_(col(Job.status) == "running", col(Job.lease_expires_at) < now)
+        queued = col(Job.status) == JobStatus.QUEUED
+        expired = and_(col(Job.status) == JobStatus.RUNNING, col(Job.lease_expires_at) < now)
         with read_session(self.engine) as session:
             return session.exec(select(Job.id).where(or_(queued, expired)).limit(1)).first() is not None
 
     def _next_candidate(self, session: Session, now: datetime) -> Job | None:
         expired = (
             select(Job)
-            .where(Job.status == "running", col(Job.lease_expires_at) < now)
+            .where(Job.status == JobStatus.RUNNING, col(Job.lease_expires_at) < now)
             .order_by(col(Job.lease_expires_at))
             .limit(1)
             .with_for_update(skip_locked=True)
@@ -388,7 +391,7 @@ class Store:
             return job
         queued = (
             select(Job)
-            .where(Job.status == "queued")
+            .where(Job.status == JobStatus.QUEUED)
             .order_by(col(Job.created_at), col(Job.id))
             .limit(1)
             .with_for_update(skip_locked=True)
@@ -412,7 +415,7 @@ class Store:
             job = session.get(Job, job_id)
         if job is None:
             return LeaseState(held=False, cancel_requested=False)
-        held = job.status == "running" and job.lease_owner == worker_id and job.attempts == attempt
+        held = job.status == JobStatus.RUNNING and job.lease_owner == worker_id and job.attempts == attempt
         return LeaseState(held=held, cancel_requested=job.cancel_requested)
 
     def write_progress(self, job_id: str, worker_id: str, attempt: int, progress: dict[str, Any]) -> bool:
@@ -428,7 +431,7 @@ class Store:
 
     def finish(
         self, job_id: str, worker_id: str, attempt: int, plan: Plan, progress: dict[str, Any] | None = None
-    ) -> str | None:
+    ) -> JobStatus | None:
         """Record the plan of a finished solve, fenced; returns the job's final status, or None if refused.
 
         ``progress`` is the solve's last progress report, stored as the job's final progress. The job ends
@@ -458,11 +461,11 @@ class Store:
                     )
                 )
             if job.cancel_requested:
-                status, reason = "cancelled", "cancelled while running; the best plan found is kept"
+                status, reason = JobStatus.CANCELLED, "cancelled while running; the best plan found is kept"
             elif plan.agents:
-                status, reason = "succeeded", None
+                status, reason = JobStatus.SUCCEEDED, None
             else:
-                status = "failed"
+                status = JobStatus.FAILED
                 reason = (
                     f"the solver found no plan within the time limit of {job.time_limit_s:g} s "
                     f"(solver status {plan.status})"
@@ -476,7 +479,7 @@ class Store:
             job = self._fenced(session, job_id, worker_id, attempt)
             if job is None:
                 return False
-            self._terminate(session, job, "failed", reason=error)
+            self._terminate(session, job, JobStatus.FAILED, reason=error)
             return True
 
     def release(self, job_id: str, worker_id: str, attempt: int) -> bool:
@@ -490,14 +493,16 @@ class Store:
             if job is None:
                 return False
             if job.cancel_requested:
-                self._terminate(session, job, "cancelled", reason="cancelled while its worker shut down")
+                self._terminate(
+                    session, job, JobStatus.CANCELLED, reason="cancelled while its worker shut down"
+                )
                 return True
-            job.status = "queued"
+            job.status = check_move(job.id, job.status, JobStatus.QUEUED)
             job.attempts = max(0, job.attempts - 1)
             job.lease_owner = None
             job.lease_expires_at = None
             job.updated_at = self.clock()
-            self._event(session, job, "status", {"status": "queued", "released": True})
+            self._event(session, job, "status", {"status": JobStatus.QUEUED, "released": True})
             return True
 
     # -- workers' liveness -------------------------------------------------------------------------------
@@ -541,7 +546,7 @@ class Store:
         with read_session(self.engine) as session:
             query = select(Job.status, func.count()).group_by(col(Job.status))
             found = {status: int(n) for status, n in session.exec(query).all()}
-        return {status: found.get(status, 0) for status in JOB_STATUSES}
+        return {status.value: found.get(status, 0) for status in JobStatus}
 
     def queue_depth(self) -> int:
         """Number of queued jobs."""
@@ -550,7 +555,7 @@ class Store:
 
     @staticmethod
     def _queue_depth(session: Session) -> int:
-        query = select(func.count()).select_from(Job).where(Job.status == "queued")
+        query = select(func.count()).select_from(Job).where(Job.status == JobStatus.QUEUED)
         return int(session.exec(query).one())
 
     def solve_time_histogram(self, bounds: Sequence[float]) -> Histogram:
@@ -575,7 +580,12 @@ class Store:
     def _fenced(self, session: Session, job_id: str, worker_id: str, attempt: int) -> Job | None:
         """The job, locked, if ``worker_id`` holds the lease of ``attempt`` on it; else None."""
         job = self._locked(session, job_id)
-        if job is None or job.status != "running" or job.lease_owner != worker_id or job.attempts != attempt:
+        if (
+            job is None
+            or job.status != JobStatus.RUNNING
+            or job.lease_owner != worker_id
+            or job.attempts != attempt
+        ):
             return None
         return job
 
@@ -584,15 +594,16 @@ class Store:
         flag = session.exec(select(Job.cancel_requested).where(Job.id == job_id)).first()
         return bool(flag)
 
-    def _terminate(self, session: Session, job: Job, status: str, reason: str | None) -> None:
-        assert status in TERMINAL_STATUSES
+    def _terminate(self, session: Session, job: Job, status: JobStatus, reason: str | None) -> None:
+        if not status.terminal:
+            raise ValueError(f"{status} is not a terminal status")
         now = self.clock()
-        job.status = status
+        job.status = check_move(job.id, job.status, status)
         job.finished_at = now
         job.updated_at = now
         job.lease_owner = None
         job.lease_expires_at = None
-        if status == "failed":
+        if status == JobStatus.FAILED:
             job.error = reason
         data: dict[str, Any] = {"status": status}
         if reason:
@@ -605,7 +616,9 @@ class Store:
             "error": job.error,
         }
         self._event(session, job, "end", final)
-        log.info("job %s %s%s", job.id, status, f": {reason}" if reason and status == "failed" else "")
+        log.info(
+            "job %s %s%s", job.id, status, f": {reason}" if reason and status == JobStatus.FAILED else ""
+        )
 
     def _event(self, session: Session, job: Job, kind: str, data: dict[str, Any]) -> None:
         """Append the job's next numbered event (the caller holds the row's lock or the write lock)."""

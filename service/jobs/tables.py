@@ -38,10 +38,6 @@ NAMING_CONVENTION = {
 """Constraint names, the same on SQLite and PostgreSQL (set before any table class is defined)."""
 SQLModel.metadata.naming_convention = NAMING_CONVENTION
 
-JOB_STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
-"""Every status a job can have (DESIGN 6); the last three are terminal."""
-TERMINAL_STATUSES = frozenset({"succeeded", "failed", "cancelled"})
-
 
 class UTCDateTime(TypeDecorator[datetime]):
     """A timestamp stored in UTC and always read back timezone-aware."""
@@ -80,7 +76,7 @@ class Job(SQLModel, table=True):
     )
 
     id: str = Field(primary_key=True, max_length=36, description="Job id (a UUID, text).")
-    status: str = Field(max_length=16, description="queued | running | succeeded | failed | cancelled.")
+    status: str = Field(max_length=16, description="A JobStatus value (service.jobs.status).")
     request: str = Field(sa_type=Text, description="The problem as submitted (canonical JSON text).")
     options: str = Field(sa_type=Text, description="The effective solve options (JSON), time limit capped.")
     time_limit_s: float = Field(description="Effective solver time limit of this job.")

@@ -254,10 +254,10 @@ def test_db_commands_report_an_unreachable_database(tmp_path: Path) -> None:
 
 
 def test_revisions_are_package_files() -> None:
-    """The revisions live inside the ``service`` package (shipped as package data, not beside it)."""
+    """The revisions live inside the ``service.jobs`` package (shipped as package data, not beside it)."""
     from importlib import resources
 
-    root = resources.files("service") / "migrations"
+    root = resources.files("service.jobs") / "migrations"
     assert (root / "env.py").is_file() and (root / "script.py.mako").is_file()
     revisions = [p.name for p in (root / "versions").iterdir() if p.name.endswith(".py")]
     assert "0001_initial.py" in revisions

@@ -17,10 +17,11 @@ from service.http.deps import SettingsDep, StoreDep, require_json
 from service.http.errors import ApiProblem
 from service.http.responses import SVG_CSP, SVG_MEDIA_TYPE, SvgResponse
 from service.http.routes import error_responses
-from service.http.schemas import JobOut, JobPage, JobStatus, case_study
+from service.http.schemas import JobOut, JobPage, JobStatusText, case_study
 from service.jobs import operations
+from service.jobs.status import TERMINAL_STATUSES
 from service.jobs.store import Store
-from service.jobs.tables import TERMINAL_STATUSES, Job
+from service.jobs.tables import Job
 
 router = APIRouter(prefix="/v1", tags=["jobs"])
 
@@ -122,7 +123,7 @@ async def _wait_for(store: Store, job_id: str, seconds: float) -> Job:
 )
 def list_jobs(
     store: StoreDep,
-    status: Annotated[list[JobStatus] | None, Query(description="Only jobs in these statuses.")] = None,
+    status: Annotated[list[JobStatusText] | None, Query(description="Only jobs in these statuses.")] = None,
     cursor: Annotated[str | None, Query(description="`next_cursor` of the previous page.")] = None,
     limit: Annotated[int, Query(ge=1, le=200, description="Jobs per page.")] = 50,
 ) -> JobPage:
