@@ -22,7 +22,14 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from planner.errors import Issue, ProblemError, TrajectoryError
 from service.http.schemas import IssueOut, ProblemDetails
-from service.jobs.store import IdempotencyConflict, InvalidCursor, JobNotFound, PlanNotAvailable, QueueFull
+from service.jobs.store import (
+    IdempotencyConflict,
+    InvalidCursor,
+    JobNotFound,
+    PlanNotAvailable,
+    QueueFull,
+    StoreUnavailable,
+)
 
 log = logging.getLogger(__name__)
 
@@ -269,7 +276,8 @@ def install(app: FastAPI) -> None:
         return problem_response(request, 422, "validation-error", str(exc), errors=[issue])
 
     async def on_database(request: Request, exc: Exception) -> JSONResponse:
-        log.error("database error on %s %s: %s", request.method, request.url.path, exc.__class__.__name__)
+        cause = exc.__cause__ if isinstance(exc, StoreUnavailable) and exc.__cause__ is not None else exc
+        log.error("database error on %s %s: %s", request.method, request.url.path, cause.__class__.__name__)
         return problem_response(
             request,
             503,
@@ -298,7 +306,8 @@ def install(app: FastAPI) -> None:
     app.add_exception_handler(QueueFull, on_queue_full)
     app.add_exception_handler(PlanNotAvailable, on_plan_missing)
     app.add_exception_handler(InvalidCursor, on_cursor)
-    app.add_exception_handler(OperationalError, on_database)
+    app.add_exception_handler(StoreUnavailable, on_database)
+    app.add_exception_handler(OperationalError, on_database)  # outside the store: readiness, the lifespan
     app.add_exception_handler(PoolTimeoutError, on_database)
     app.add_exception_handler(RecursionError, on_recursion)
     app.add_exception_handler(Exception, on_unexpected)

@@ -2,7 +2,8 @@
 
 Routes and workers never write SQL; they call this module. Every write is one short transaction (see
 :func:`service.jobs.db.write_session`: BEGIN IMMEDIATE on SQLite, row locks on PostgreSQL), so each method is
-atomic across processes and hosts.
+atomic across processes and hosts. Its expected failures are the :class:`StoreError` subclasses below; a
+database that does not answer is one of them, :class:`StoreUnavailable`, whatever the driver raised.
 
 The queue's guarantees (DESIGN 6):
 
@@ -38,11 +39,11 @@ from datetime import datetime, timedelta
 from typing import Any
 
 from sqlalchemy import Engine, and_, case, delete, func, or_
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlmodel import Session, col, select
 
 from planner.plan import Plan, has_plan
-from service.jobs.db import is_sqlite, read_session, write_session
+from service.jobs.db import describe_error, is_sqlite, is_transient, read_session, write_session
 from service.jobs.status import JobStatus, check_move
 from service.jobs.tables import Job, JobEvent, Trajectory, WorkerRow, utcnow
 
@@ -95,6 +96,26 @@ class PlanNotAvailable(StoreError):
 
 class InvalidCursor(StoreError):
     """A pagination cursor that this store did not issue."""
+
+
+class StoreUnavailable(StoreError):
+    """The database is unreachable or busy right now (a retry may succeed; the API answers 503).
+
+    Every database error that :func:`service.jobs.db.is_transient` recognises (a refused or dropped
+    connection, a terminated session, SQLite locked past its busy timeout, an exhausted pool) leaves the
+    store as this one error, its message one line without SQL or parameters, the driver's error as its
+    ``__cause__``. Any other database error is a bug and leaves unchanged.
+    """
+
+
+@contextmanager
+def _unavailable_as_store_error() -> Iterator[None]:
+    try:
+        yield
+    except SQLAlchemyError as error:
+        if is_transient(error):
+            raise StoreUnavailable(describe_error(error)) from error
+        raise
 
 
 # -- values passed in and out ----------------------------------------------------------------------------
@@ -161,7 +182,12 @@ class Store:
 
     @contextmanager
     def _write(self) -> Iterator[Session]:
-        with self._write_lock, write_session(self.engine) as session:
+        with _unavailable_as_store_error(), self._write_lock, write_session(self.engine) as session:
+            yield session
+
+    @contextmanager
+    def _read(self) -> Iterator[Session]:
+        with _unavailable_as_store_error(), read_session(self.engine) as session:
             yield session
 
     # -- submitting and reading ------------------------------------------------------------------------
@@ -181,7 +207,7 @@ class Store:
             # Two first uses of one key raced (possible on PostgreSQL): the loser reads the winner's job.
             if idempotency_key is None:
                 raise
-            with read_session(self.engine) as session:
+            with self._read() as session:
                 existing = self._by_key(session, idempotency_key)
             if existing is None:
                 raise
@@ -244,7 +270,7 @@ class Store:
 
     def get(self, job_id: str) -> Job:
         """The job, or :class:`JobNotFound`."""
-        with read_session(self.engine) as session:
+        with self._read() as session:
             job = session.get(Job, job_id)
         if job is None:
             raise JobNotFound(job_id)
@@ -266,7 +292,7 @@ class Store:
                 )
             )
         query = query.order_by(col(Job.created_at).desc(), col(Job.id).desc()).limit(limit + 1)
-        with read_session(self.engine) as session:
+        with self._read() as session:
             rows = list(session.exec(query).all())
         if len(rows) <= limit:
             return rows, None
@@ -275,7 +301,7 @@ class Store:
 
     def trajectories(self, job_id: str) -> list[Trajectory]:
         """The stored per-agent trajectories of a job's plan, in the problem's agent order."""
-        with read_session(self.engine) as session:
+        with self._read() as session:
             query = (
                 select(Trajectory).where(Trajectory.job_id == job_id).order_by(col(Trajectory.agent_index))
             )
@@ -304,7 +330,7 @@ class Store:
             .order_by(col(JobEvent.seq))
             .limit(limit)
         )
-        with read_session(self.engine) as session:
+        with self._read() as session:
             return list(session.exec(query).all())
 
     # -- cancel ------------------------------------------------------------------------------------------
@@ -375,7 +401,7 @@ class Store:
         now = self.clock()
         queued = col(Job.status) == JobStatus.QUEUED
         expired = and_(col(Job.status) == JobStatus.RUNNING, col(Job.lease_expires_at) < now)
-        with read_session(self.engine) as session:
+        with self._read() as session:
             return session.exec(select(Job.id).where(or_(queued, expired)).limit(1)).first() is not None
 
     def _next_candidate(self, session: Session, now: datetime) -> Job | None:
@@ -411,7 +437,7 @@ class Store:
 
     def lease_state(self, job_id: str, worker_id: str, attempt: int) -> LeaseState:
         """Like :meth:`heartbeat` but read-only: the cheap poll a busy worker does between heartbeats."""
-        with read_session(self.engine) as session:
+        with self._read() as session:
             job = session.get(Job, job_id)
         if job is None:
             return LeaseState(held=False, cancel_requested=False)
@@ -535,7 +561,7 @@ class Store:
     def live_workers(self, within_s: float) -> int:
         """How many workers sent a heartbeat in the last ``within_s`` seconds."""
         cutoff = self.clock() - timedelta(seconds=within_s)
-        with read_session(self.engine) as session:
+        with self._read() as session:
             query = select(func.count()).select_from(WorkerRow).where(col(WorkerRow.heartbeat_at) >= cutoff)
             return int(session.exec(query).one())
 
@@ -543,14 +569,14 @@ class Store:
 
     def counts(self) -> dict[str, int]:
         """Number of jobs in each status (every status present, zero included)."""
-        with read_session(self.engine) as session:
+        with self._read() as session:
             query = select(Job.status, func.count()).group_by(col(Job.status))
             found = {status: int(n) for status, n in session.exec(query).all()}
         return {status.value: found.get(status, 0) for status in JobStatus}
 
     def queue_depth(self) -> int:
         """Number of queued jobs."""
-        with read_session(self.engine) as session:
+        with self._read() as session:
             return self._queue_depth(session)
 
     @staticmethod
@@ -565,7 +591,7 @@ class Store:
         query = select(func.count(seconds), func.coalesce(func.sum(seconds), 0.0), *columns).where(
             seconds.is_not(None)
         )
-        with read_session(self.engine) as session:
+        with self._read() as session:
             row = session.exec(query).one()
         values = tuple(row)
         cumulative = tuple(int(c) for c in values[2:])

@@ -47,9 +47,9 @@ from planner.encodings.base import Progress
 from planner.errors import PlannerError, ProblemError, SolveError
 from planner.plan import Plan
 from planner.problem import Options, Problem, load_problem
-from service.jobs.db import describe_error, is_transient, make_engine
+from service.jobs.db import make_engine
 from service.jobs.migrations import prepare_database
-from service.jobs.store import Claim, LeaseState, Store
+from service.jobs.store import Claim, LeaseState, Store, StoreUnavailable
 from service.runtime.logs import configure_logging
 from service.settings import Settings
 
@@ -178,14 +178,14 @@ class Worker:
             monitor.join(timeout=5)
             try:
                 self.store.remove_worker(self.id)
-            except Exception as error:  # the database may be the reason we stop; the row then ages out
-                log.warning("worker %s could not deregister: %s", self.id, describe_error(error))
+            except StoreUnavailable as error:  # the database may be the reason we stop; the row then ages out
+                log.warning("worker %s could not deregister: %s", self.id, error)
             log.info("worker %s stopped", self.id)
 
     def _register(self) -> bool:
         try:
             self.store.register_worker(self.id, socket.gethostname(), os.getpid())
-        except Exception as error:
+        except StoreUnavailable as error:
             self._db_failed(self._loop_outage, "register", error)
             return False
         self._db_ok(self._loop_outage)
@@ -195,7 +195,7 @@ class Worker:
         """Claim one job and solve it; False if there was none to claim."""
         try:
             claim = self.store.claim_next(self.id, self.settings.lease_s)
-        except Exception as error:  # the database is away: try again after the back-off
+        except StoreUnavailable as error:  # try again after the back-off
             self._db_failed(self._loop_outage, "claim", error)
             return False
         self._db_ok(self._loop_outage)
@@ -203,18 +203,24 @@ class Worker:
             return False
         try:
             self.run_job(claim)
-        except Exception as error:  # the database stayed away: the lease lapses and the job is reclaimed
-            if is_transient(error):
-                log.warning(
-                    "worker %s: job %s interrupted, the database is away (%s); it is solved again once "
-                    "its lease expires",
-                    self.id,
-                    claim.job_id,
-                    describe_error(error),
-                )
-            else:
-                log.exception("worker %s: job %s was interrupted", self.id, claim.job_id)
+        except StoreUnavailable as error:  # the database stayed away: the lease lapses, the job is reclaimed
+            log.warning(
+                "worker %s: job %s interrupted, the database is away (%s); it is solved again once its "
+                "lease expires",
+                self.id,
+                claim.job_id,
+                error,
+            )
+        except Exception as error:  # the outermost loop: a bug in the solver or here; record it on the job
+            log.exception("worker %s: job %s crashed", self.id, claim.job_id)
+            self._fail_after_crash(claim, f"internal error in the worker ({error.__class__.__name__})")
         return True
+
+    def _fail_after_crash(self, claim: Claim, error: str) -> None:
+        try:
+            self._fail(claim, error)
+        except StoreUnavailable as outage:
+            log.warning("worker %s: could not record the crash of job %s: %s", self.id, claim.job_id, outage)
 
     def _orphaned(self) -> bool:
         return self._parent_pid is not None and os.getppid() != self._parent_pid
@@ -243,10 +249,6 @@ class Worker:
                 return
             except PlannerError as exc:
                 self._fail(claim, f"planner error: {exc}")
-                return
-            except Exception as exc:  # a bug: record it on the job rather than losing the worker
-                log.exception("worker %s: job %s crashed the solve", self.id, job_id)
-                self._fail(claim, f"internal error in the worker ({exc.__class__.__name__})")
                 return
             self._record(active, plan)
         finally:
@@ -303,16 +305,11 @@ class Worker:
             tries += 1
             try:
                 result = call()
-            except Exception as error:
-                if not is_transient(error) or time.monotonic() + pause > deadline:
+            except StoreUnavailable as error:
+                if time.monotonic() + pause > deadline:
                     raise
                 if tries == 1:
-                    log.warning(
-                        "worker %s: database unavailable (%s): %s; retrying",
-                        self.id,
-                        what,
-                        describe_error(error),
-                    )
+                    log.warning("worker %s: database unavailable (%s): %s; retrying", self.id, what, error)
                 time.sleep(pause)
                 pause = min(pause * 2, 1.0)
                 continue
@@ -320,15 +317,10 @@ class Worker:
                 log.info("worker %s: %s went through after %d tries", self.id, what, tries)
             return result
 
-    def _db_failed(self, outage: _Outage, what: str, error: Exception) -> None:
+    def _db_failed(self, outage: _Outage, what: str, error: StoreUnavailable) -> None:
         """Note a failed database call: an outage's first is logged (one line); the claim loop backs off."""
-        if not is_transient(error):
-            log.error("worker %s: %s failed", self.id, what, exc_info=error)
-            return
         if outage.failed():
-            log.warning(
-                "worker %s: database unavailable (%s): %s; retrying", self.id, what, describe_error(error)
-            )
+            log.warning("worker %s: database unavailable (%s): %s; retrying", self.id, what, error)
         if outage is self._loop_outage:
             self._backoff = min(max(self._backoff * 2, 0.1), MAX_BACKOFF_S)
 
@@ -366,8 +358,10 @@ class Worker:
                 if active is not None:
                     self._flush_progress(active, now)
                 self._db_ok(self._monitor_outage)
-            except Exception as error:  # the database is away: keep the solve going, the next tick retries
+            except StoreUnavailable as error:  # keep the solve going, the next tick retries
                 self._db_failed(self._monitor_outage, "heartbeat", error)
+            except Exception:  # the monitor thread's outermost loop: a bug here must not stop the heartbeat
+                log.exception("worker %s: monitor tick failed", self.id)
 
     def _apply(self, active: _ActiveJob, state: LeaseState) -> None:
         if self._active is not active:

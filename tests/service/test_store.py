@@ -418,3 +418,17 @@ def test_sqlite_pragmas(sqlite_store: Store) -> None:
         assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
         assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
         assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar() == 10_000
+
+
+def test_a_database_that_does_not_answer_leaves_the_store_as_one_error(tmp_path: Path) -> None:
+    from sqlalchemy import create_engine
+    from sqlalchemy.exc import OperationalError
+
+    from service.jobs.store import StoreError, StoreUnavailable
+
+    unreachable = Store(create_engine(f"sqlite:///{tmp_path}/no/such/dir/catplan.db"))
+    with pytest.raises(StoreUnavailable) as info:
+        unreachable.get("some-job")
+    assert isinstance(info.value, StoreError)
+    assert isinstance(info.value.__cause__, OperationalError)
+    assert str(info.value) == "OperationalError: unable to open database file"

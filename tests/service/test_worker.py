@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from sqlalchemy.exc import OperationalError
 
 from planner.encodings.base import Progress
 from planner.errors import SolveError
@@ -23,7 +22,8 @@ from planner.plan import AgentPlan, Plan
 from planner.problem import Options, Problem, ProblemSpec, load_problem
 from service.jobs.db import make_engine
 from service.jobs.operations import submit
-from service.jobs.store import Store
+from service.jobs.status import JobStatus
+from service.jobs.store import Store, StoreUnavailable
 from service.runtime.worker import Worker
 from service.settings import Settings
 from tests.service.conftest import Database, tiny_problem
@@ -243,8 +243,9 @@ def test_default_time_limit_applies_only_when_unset(store: Store, settings: Sett
     assert job.time_limit_s == 30
 
 
-def outage() -> OperationalError:
-    return OperationalError("UPDATE jobs ...", {}, Exception("server closed the connection unexpectedly"))
+def outage() -> StoreUnavailable:
+    """What the store raises while the database is away (see :class:`StoreUnavailable`)."""
+    return StoreUnavailable("OperationalError: server closed the connection unexpectedly")
 
 
 class FlakyStore(Store):
@@ -258,7 +259,7 @@ class FlakyStore(Store):
         self.finish_calls = 0
         self.claim_calls = 0
 
-    def finish(self, *args: Any, **kwargs: Any) -> str | None:
+    def finish(self, *args: Any, **kwargs: Any) -> JobStatus | None:
         self.finish_calls += 1
         if self.finish_calls <= self.finish_failures:
             raise outage()
