@@ -1,4 +1,4 @@
-"""The planner half of the ``catplan`` command line (DESIGN 7, contract).
+"""The planner half of the ``catplan`` command line (docs/design.md §7, contract).
 
 ``validate``, ``evaluate``, ``solve`` and ``render`` live here; ``service.cli`` adds ``serve``, ``worker``,
 ``openapi`` and ``db`` and is the console script, so this module stays free of web and database code.
@@ -69,7 +69,7 @@ def _warn(problem: Problem) -> None:
 
 
 def _trajectories_from_plan(data: Any, path: str) -> dict[str, list[str]]:
-    """Only ``agents[].id`` and ``agents[].trajectory`` of a plan are read (DESIGN 7)."""
+    """Only ``agents[].id`` and ``agents[].trajectory`` of a plan are read (docs/design.md §7)."""
     if not isinstance(data, dict) or not isinstance(data.get("agents"), list):
         raise InputError(f"plan {path!r} must be a JSON object with an 'agents' list")
     out: dict[str, list[str]] = {}
@@ -274,7 +274,7 @@ def _sub(subs: Any, name: str, help_text: str) -> argparse.ArgumentParser:
 def add_planner_commands(subs: Any) -> None:
     """Register validate, evaluate, solve and render on an argparse sub-parser group."""
     p = _sub(subs, "validate", "Check a problem file; print warnings; exit 2 with every error.")
-    p.add_argument("problem", help="problem JSON file (DESIGN 2), or - for stdin")
+    p.add_argument("problem", help="problem JSON file (docs/design.md §2), or - for stdin")
     p.set_defaults(func=cmd_validate)
 
     p = _sub(subs, "evaluate", "Score a plan's trajectories with the reference semantics; prints JSON.")
@@ -290,7 +290,7 @@ def add_planner_commands(subs: Any) -> None:
     p.add_argument("--no-collaboration", action="store_true", help="judge every CAT by its label alone")
     p.add_argument("--time-limit", type=float, metavar="S", help="solver time limit in seconds")
     p.add_argument("--workers", type=int, metavar="N", help="solver threads")
-    p.add_argument("--json", action="store_true", help="print only the plan JSON (DESIGN 5)")
+    p.add_argument("--json", action="store_true", help="print only the plan JSON (docs/design.md §5)")
     p.add_argument("--svg", metavar="OUT.svg", help="also write a picture of the plan")
     p.set_defaults(func=cmd_solve)
 

@@ -21,7 +21,7 @@ class PlannerError(Exception):
 
 
 class FormulaSyntaxError(PlannerError):
-    """A formula's text is not in the language of DESIGN 3.1.
+    """A formula's text is not in the language of docs/design.md §3.1.
 
     ``position`` is the 0-based character offset of the offending character in ``text``; ``snippet`` is the
     text with a caret line under that character.

@@ -1,13 +1,13 @@
-"""The reference evaluator: the oracle every solver result is checked against (DESIGN 3.2, STYLE 5).
+"""The reference evaluator: the oracle every solver result is checked against (docs/design.md §3.2, §8.5).
 
-It scores a group trajectory under the semantics of DESIGN 3.2, read straight off the paper: the observation
+It scores a group trajectory under docs/design.md §3.2, read straight off the paper: the observation
 o_j(k) and n_j^c(k) of its "MTL Specifications" subsection, the CAT semantics of its Definition 2, and rho,
 J_j and P_j of its "Problem Formulation". It shares no code with any solver encoding: a plan a solver returns
 is a result only if the objective recomputed here equals the solver's. It is written to be obviously right,
 not fast: a direct recursion over the formula tree (its depth is capped by the problem limits), memoised per
 (sub-formula, time) so nested temporal operators stay polynomial.
 
-Assists (DESIGN 5) are "the CAT instances, at the times the plan relies on them, that held through
+Assists (docs/design.md §5) are "the CAT instances, at the times the plan relies on them, that held through
 collaboration rather than through the label". "Relies on" is defined by witness extraction on a satisfied
 task, starting from the task at time 0:
 
@@ -65,7 +65,7 @@ class Evaluation:
 
     agents: list[AgentResult]
     objective: int
-    """Sum over agents of P_j = M * rho_j - J_j (DESIGN 3.3)."""
+    """Sum over agents of P_j = M * rho_j - J_j (docs/design.md §3.3)."""
 
 
 def check_trajectories(problem: Problem, trajectories: Trajectories) -> list[list[int]]:
@@ -73,8 +73,8 @@ def check_trajectories(problem: Problem, trajectories: Trajectories) -> list[lis
 
     Raises :class:`TrajectoryError` (with a field path such as ``agents[1].trajectory[3]``) for an unknown or
     duplicate agent id, a missing agent, a trajectory that is not exactly T_p + 1 long, an unknown node id, a
-    first node other than the agent's start, or a step that is neither a stay nor along an edge (DESIGN 2;
-    the paper's motion constraint q_j(k+1) in adj(q_j(k))).
+    first node other than the agent's start, or a step that is neither a stay nor along an edge
+    (docs/design.md §2; the paper's motion constraint q_j(k+1) in adj(q_j(k))).
     """
     entries = list(trajectories.items()) if isinstance(trajectories, Mapping) else list(trajectories)
     order = {agent.id: j for j, agent in enumerate(problem.agents)}
@@ -124,7 +124,7 @@ def _check_one(problem: Problem, j: int, nodes: Sequence[str], path: str, length
         )
     for k in range(1, length):
         before, after = positions[k - 1], positions[k]
-        # successors[q] holds q itself (the self-transition) and every node one edge away (DESIGN 2).
+        # successors[q] holds q itself (the self-transition) and every node one edge away (docs/design.md §2).
         if after not in problem.successors[before]:
             raise TrajectoryError(
                 f"step from {nodes[k - 1]!r} at time {k - 1} to {nodes[k]!r} at time {k} "
@@ -137,7 +137,7 @@ def _check_one(problem: Problem, j: int, nodes: Sequence[str], path: str, length
 def evaluate(
     problem: Problem, trajectories: Trajectories, *, collaboration: bool | None = None
 ) -> Evaluation:
-    """Score a group trajectory under the reference semantics of DESIGN 3.2.
+    """Score a group trajectory under the reference semantics of docs/design.md §3.2.
 
     ``collaboration`` defaults to ``problem.options.collaboration``; with False every CAT is judged by its
     label alone and there are no assists. The trajectory is validated first (see
@@ -181,7 +181,7 @@ class _Trace:
 
     def _node(self, k: int) -> int:
         if not 0 <= k <= self.problem.horizon:
-            # The horizon T_p bounds every time a task reads (DESIGN 3.2); reaching here is a bug.
+            # The horizon T_p bounds every time a task reads (docs/design.md §3.2); reaching here is a bug.
             raise PlannerError(f"internal error: a formula read time {k} outside 0..{self.problem.horizon}")
         return self.positions[self.j][k]
 
@@ -213,7 +213,7 @@ class _Trace:
         available = cat.al is None or self._n(cat.al.capability, k) < cat.al.count
         return augmented and available
 
-    # -- MTL semantics (DESIGN 3.2) ------------------------------------------------------------------------
+    # -- MTL semantics (docs/design.md §3.2) ---------------------------------------------------------------
 
     def holds(self, formula: Formula, k: int) -> bool:
         """(O_j, k) |= formula."""
@@ -248,10 +248,10 @@ class _Trace:
                 assert_never(formula)
 
     def _until_met(self, until: Until, k: int, t: int) -> bool:
-        """phi2 at t and phi1 at every k'' in [k, t], t included (DESIGN 3.2, the paper's MIP Until rule)."""
+        """phi2 at t and phi1 at every k'' in [k, t], t included (docs/design.md §3.2, the MIP's Until)."""
         return self.holds(until.right, t) and all(self.holds(until.left, s) for s in range(k, t + 1))
 
-    # -- assists (DESIGN 5): witness extraction, rules in the module docstring ----------------------------
+    # -- assists (docs/design.md §5): witness extraction, rules in the module docstring -------------------
 
     def assists(self, task: Formula) -> list[Assist]:
         """The assists a satisfied ``task`` relies on at time 0, sorted by (time, CAT text), deduplicated."""
@@ -273,7 +273,7 @@ class _Trace:
                 return
             case Cat(aug=aug):
                 # Held through collaboration rather than the label: the helpers are the other agents in
-                # j's node holding the augmenting capability (DESIGN 5).
+                # j's node holding the augmenting capability (docs/design.md §5).
                 if aug is not None and not self._by_label(formula, k) and self._by_collaboration(formula, k):
                     helpers = self._others_with(aug.capability, k)
                     found[k, formula] = [self.problem.agents[i].id for i in helpers]

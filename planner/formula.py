@@ -1,4 +1,4 @@
-"""The CAT-MTL formula tree (DESIGN 3): plain immutable data, nothing else.
+"""The CAT-MTL formula tree (docs/design.md §3): plain immutable data, nothing else.
 
 Parsing and printing live in :mod:`planner.syntax`, the JSON tree form in :mod:`planner.formula_json`, the
 reference semantics in :mod:`planner.evaluator` and each encoding in :mod:`planner.encodings`: every one of
@@ -151,7 +151,7 @@ def depth(formula: Formula) -> int:
 
 
 def horizon(formula: Formula) -> int:
-    """The horizon T_phi of DESIGN 3.2.
+    """The horizon T_phi of docs/design.md §3.2.
 
     0 for atoms; the max over children for Boolean operators; ``b + T(child)`` for F and G;
     ``b + max(T(left), T(right))`` for U. Computed bottom-up without recursion.

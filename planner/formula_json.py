@@ -1,4 +1,4 @@
-"""The JSON tree form of a formula (DESIGN 2: a task is formula text "or the same formula as a JSON tree").
+"""The JSON tree form of a formula (docs/design.md §2: a task may be "the same formula as a JSON tree").
 
 Clients that build formulas programmatically send this form instead of text; :func:`formula_to_json` and
 :func:`formula_from_json` convert both ways, and ``formula_from_json(formula_to_json(f)) == f`` for every

@@ -1,4 +1,4 @@
-"""The plan (DESIGN 5, contract) and the per-agent results of the reference evaluator."""
+"""The plan (docs/design.md §5, contract) and the per-agent results of the reference evaluator."""
 
 from __future__ import annotations
 
@@ -63,7 +63,7 @@ class SolverInfo(BaseModel):
 
 
 class Plan(BaseModel):
-    """A group trajectory with its scores (DESIGN 5)."""
+    """A group trajectory with its scores (docs/design.md §5)."""
 
     model_config = ConfigDict(frozen=True)
     status: PlanStatus = Field(

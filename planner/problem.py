@@ -1,4 +1,4 @@
-"""The planning problem (DESIGN 2): Pydantic schemas at the boundary, a compiled, validated value behind.
+"""The planning problem (docs/design.md §2): Pydantic schemas at the boundary, a validated value behind.
 
 :class:`ProblemSpec` is the JSON a client sends, checked for shape by Pydantic. :func:`load_problem` turns it
 into a :class:`Problem` (node indices, successor lists, label sets, parsed tasks, the planning horizon),
@@ -65,7 +65,9 @@ class AgentSpec(BaseModel):
     id: str = Field(min_length=1, max_length=128, description="Unique agent id.")
     capabilities: list[str] = Field(default_factory=list, description="Capability names, e.g. 'carry'.")
     start: str = Field(description="Start node id.")
-    task: str | dict[str, Any] = Field(description="CAT-MTL task: formula text (DESIGN 3.1) or JSON tree.")
+    task: str | dict[str, Any] = Field(
+        description="CAT-MTL task: formula text (docs/design.md §3.1) or JSON tree."
+    )
 
 
 class Options(BaseModel):
@@ -83,7 +85,7 @@ class Options(BaseModel):
 
 
 class ProblemSpec(BaseModel):
-    """A planning problem as clients send it (DESIGN 2)."""
+    """A planning problem as clients send it (docs/design.md §2)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     environment: EnvironmentSpec = Field(description="The labelled grid or graph the agents move on.")

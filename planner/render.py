@@ -12,12 +12,12 @@ and oval, we specify the exact time steps that the agent occupied the node."). :
 - at each visited node, the time steps the agent occupied it ("0-1,4") in the agent's marker shape (ovals
   for aerial agents, rectangles for ground agents); thinned out on large maps, where only the start
   ("S") and the final node (a filled marker) remain;
-- the collaboration events of the plan (DESIGN 5 ``assists``) as rings on the map and as a list below it;
+- the plan's collaboration events (``assists``, docs/design.md §5) as rings on the map and as a list below it;
 - a ``<title>`` and a ``<desc>`` that summarise the plan in words, for readers who cannot see the picture.
 
 The function is pure and deterministic (no randomness, no clock, fixed float formatting), so its output
 can be compared with a golden file. It uses only the standard library (``xml.etree.ElementTree`` does all
-the escaping) and never imports web code (STYLE 1).
+the escaping) and never imports web code (docs/design.md §8.1).
 """
 
 from __future__ import annotations
@@ -657,7 +657,7 @@ class _Renderer:
         for a, succ in enumerate(self.problem.successors):
             for b in succ:
                 if a == b:
-                    continue  # self-transitions always exist (DESIGN 2) and are not drawn
+                    continue  # self-transitions always exist (docs/design.md §2) and are not drawn
                 both = a in self.problem.successors[b]
                 if both and b < a:
                     continue  # a two-way pair is one line without arrowheads

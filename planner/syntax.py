@@ -1,6 +1,6 @@
-"""The formula text syntax of DESIGN 3.1: :func:`parse` text into a formula tree, :func:`to_text` back.
+"""Formula text (docs/design.md §3.1): :func:`parse` text into a formula tree, :func:`to_text` back.
 
-Grammar (DESIGN 3.1, the paper's MTL grammar plus its Definition 1 for CATs)::
+Grammar (docs/design.md §3.1, the paper's MTL grammar plus its Definition 1 for CATs)::
 
     phi  := 'true' | 'false' | cat | '!' phi | phi '&' phi | phi '|' phi | phi '->' phi
           | 'F' '[' a ',' b ']' phi | 'G' '[' a ',' b ']' phi | phi 'U' '[' a ',' b ']' phi | '(' phi ')'
@@ -83,7 +83,7 @@ KEYWORDS = frozenset({"true", "false", "F", "G", "U"})
 _IDENTIFIER = re.compile(r"[^\W\d]\w*")
 """A plain name: a letter or ``_`` first, then letters, digits and ``_`` (Unicode letters included)."""
 
-# The grammar of DESIGN 3.1, one rule per precedence level (loosest first). Every terminal is named so the
+# Grammar of docs/design.md §3.1, one rule per precedence level (loosest first). Each terminal is named so the
 # parser's "expected" sets can be turned into plain words (see _TERMINAL_WORDS) and so the callbacks see the
 # operator tokens, whose positions they need.
 _GRAMMAR = r"""
@@ -305,7 +305,7 @@ def _parser() -> Lark:
 
 
 def parse(text: str, *, max_depth: int = DEFAULT_MAX_DEPTH) -> Formula:
-    """Parse formula text (DESIGN 3.1) into a formula tree.
+    """Parse formula text (docs/design.md §3.1) into a formula tree.
 
     ``max_depth`` caps the tree's height (an atom has height 1) and, separately, how deep parentheses nest.
     Raises :class:`~planner.errors.FormulaSyntaxError`, with the exact 0-based character position, for every
@@ -438,7 +438,7 @@ def _describe_token(token: Token) -> str:
 
 # --- printing -----------------------------------------------------------------------------------------------
 
-# Binding strength of each operator (DESIGN 3.1, loosest first); atoms bind tightest of all.
+# Binding strength of each operator (docs/design.md §3.1, loosest first); atoms bind tightest of all.
 _IMPLIES, _OR, _AND, _UNTIL, _PREFIX, _ATOM = range(1, 7)
 
 
@@ -478,7 +478,7 @@ def _strength(formula: Formula) -> int:
 
 
 def to_text(formula: Formula) -> str:
-    """The canonical text of a formula (DESIGN 3.1), which :func:`parse` reads back to an equal tree.
+    """The canonical text of a formula (docs/design.md §3.1), which :func:`parse` reads back to an equal tree.
 
     Format: ``true``, ``false``, ``<Water>``, ``<!Water, {carry,1}, {wheels,1}>``,
     ``<Goal, {}, {wheels,1}>``, ``<"Village 1">``, ``!<a>``, ``<a> & <b>``, ``<a> | <b>``, ``<a> -> <b>``,

@@ -1,4 +1,4 @@
-"""The service's configuration: one pydantic-settings class, read once from the environment (STYLE 8).
+"""The service's settings: one pydantic-settings class, read once from the environment (docs/design.md §8.8).
 
 Every knob the API, the job queue and the workers have lives here with its documentation. Variables are
 named ``CATPLAN_<FIELD>`` (``CATPLAN_LEASE_S=10``); the database URL also answers to the plain

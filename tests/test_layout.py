@@ -1,4 +1,7 @@
-"""Project-wide rules: planner/ is free of web and database code; fixtures copies are faithful."""
+"""Project-wide rules: planner/ is free of web and database code; case-study copies equal their source.
+
+The rules for service/'s layers are in ``tests/test_service_layers.py``.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import FIXTURES, ROOT, SHARED_FIXTURES
+from tests.conftest import CASE_STUDY_SOURCES, FIXTURES, ROOT
 
 FORBIDDEN = ("fastapi", "sqlmodel", "sqlalchemy", "starlette", "uvicorn", "service", "psycopg", "httpx")
 
@@ -50,7 +53,11 @@ def test_no_print_in_library_code() -> None:
     assert not offenders
 
 
-@pytest.mark.skipif(not SHARED_FIXTURES.is_dir(), reason="../shared/fixtures is not beside this clone")
-def test_fixture_copies_match_shared() -> None:
-    for original in SHARED_FIXTURES.glob("*.json"):
-        assert (FIXTURES / original.name).read_bytes() == original.read_bytes(), original.name
+@pytest.mark.parametrize("copy", sorted(CASE_STUDY_SOURCES), ids=lambda p: str(p.relative_to(ROOT)))
+def test_case_study_copies_equal_their_source_in_examples(copy: Path) -> None:
+    source = CASE_STUDY_SOURCES[copy]
+    assert copy.read_bytes() == source.read_bytes(), f"copy {source.relative_to(ROOT)} over it again"
+
+
+def test_every_case_study_fixture_has_a_source() -> None:
+    assert set(FIXTURES.glob("case_study_*_agents_*.json")) <= set(CASE_STUDY_SOURCES)

@@ -1,5 +1,5 @@
-"""The paper's mixed-integer program, as written (DESIGN 4; paper section IV.B, "Mixed Integer Program
-Formulation").
+"""The paper's mixed-integer program, as written (docs/design.md §4.2; the paper, Sect. IV.B, "Mixed Integer
+Program Formulation").
 
 This encoding exists to reproduce the paper faithfully and to serve as the side-by-side baseline of the fast
 CP-SAT encoding: every variable family and every constraint of section IV.B is built by its own small step
@@ -24,14 +24,14 @@ Where the text cannot be typed in literally, the smallest faithful reading is us
 - ``||ind - ind'||_1`` is not linear: :func:`add_colocation` introduces d = |diff| exactly (argued there).
 - determine-CAT-vars divides by ``|I_c \\ j|`` and by ``m``: multiplied through where both are positive, and
   the paper's special cases (a part dropped when ``m > |I_c|``) plus the two divisions by zero handled by
-  fixing the binary to the value DESIGN 3.2 gives it (:func:`resolve_cat`).
+  fixing the binary to the value docs/design.md §3.2 gives it (:func:`resolve_cat`).
 - rho in {-1, +1} is carried as a truth binary t with rho = 2t - 1, so max/min of rho are max/min of t and
   negation is 1 - t (the paper's rho(!CAT) = -rho(CAT)).
 - MIP-Cost-Evaluation sums z over k = 0..T_p-1, but in the paper's own convention z_{j,(q,q'),k} = 1 means
   q_j(k) = q' (the move *ending* at k), so that sum misses the last move and counts the forced
   self-transition at k = 0. :func:`add_costs` sums k = 1..T_p, which is the paper's eq. individual-cost
-  (every move (q_j(k), q_j(k+1)), k = 0..T_p-1) and DESIGN 2 ("every move that is not a self-transition
-  costs 1").
+  (every move (q_j(k), q_j(k+1)), k = 0..T_p-1) and docs/design.md §2 ("every move that is not a
+  self-transition costs 1").
 
 Backend: SCIP through pywraplp (``pywraplp.Solver.CreateSolver("SCIP")``). MathOpt's gSCIP was measured as
 the alternative: it does deliver incumbents to a callback (``Event.MIP_SOLUTION``), but its
@@ -139,7 +139,7 @@ def holders(problem: Problem, capability: str) -> tuple[int, ...]:
 def resolve_cat(problem: Problem, j: int, cat: Cat, collaboration: bool) -> CatRule:
     """Apply the paper's special cases (its section II.C, after Definition 2) to ``cat`` as read by agent j.
 
-    The result keeps DESIGN 3.2 exactly: CAT = label or (n_aug >= m_aug and n_al < m_al), a missing al part
+    The result keeps docs/design.md §3.2: CAT = label or (n_aug >= m_aug and n_al < m_al), a missing al part
     always available, a missing aug part meaning the label alone.
 
     - Without collaboration (the paper's baseline), or with no aug part: the label alone.

@@ -1,4 +1,4 @@
-"""Typed dependencies of the routes (STYLE 7): the settings and the store, overridable in tests.
+"""Typed dependencies of the routes (docs/design.md §8.7): the settings and the store, overridable in tests.
 
 The app builds one :class:`Settings` and, at start-up, one :class:`Store`; routes receive them through these
 aliases instead of reaching for globals, so a test can swap either with ``app.dependency_overrides``.

@@ -1,4 +1,4 @@
-"""Every error the API returns, as RFC 9457 problem details, mapped in this one module (STYLE 3).
+"""Every error the API returns, as RFC 9457 problem details, mapped in this one module (docs/design.md §8.3).
 
 Each kind of failure has a stable ``type`` URI (``https://catplan.dev/problems/<slug>``) that clients branch
 on, a fixed ``title`` and a ``detail`` about this request. Planner errors (:class:`ProblemError`,

@@ -1,8 +1,9 @@
-"""The API's public Pydantic schemas (STYLE 6), separate from the tables in :mod:`service.jobs.tables`.
+"""The API's public Pydantic schemas (docs/design.md §8.6), apart from the tables
+(:mod:`service.jobs.tables`).
 
 What a client sends and receives is defined here, with a description on every field because the OpenAPI
 document is generated from these classes (and SDKs from that document). The problem itself is the planner's
-:class:`planner.problem.ProblemSpec` and the plan its :class:`planner.plan.Plan` (DESIGN 2 and 5, contract).
+:class:`planner.problem.ProblemSpec` and the plan its :class:`planner.plan.Plan` (docs/design.md §2, §5).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ JobStatusText = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 @cache
 def case_study() -> dict[str, Any]:
     """The paper's 3-agent case study (with CATs), the example request of the OpenAPI document."""
-    text = resources.files("service").joinpath("static/case_study_3_agents_cat.json").read_text("utf-8")
+    text = resources.files("planner").joinpath("examples/case_study_3_agents.json").read_text("utf-8")
     data: dict[str, Any] = json.loads(text)
     return data
 
@@ -173,7 +174,7 @@ class ValidationResult(BaseModel):
 
 
 class EvaluateRequest(BaseModel):
-    """A problem and a group trajectory to score with the reference semantics (DESIGN 3.2)."""
+    """A problem and a group trajectory to score with the reference semantics (docs/design.md §3.2)."""
 
     model_config = ConfigDict(
         extra="forbid",
@@ -190,7 +191,7 @@ class EvaluateRequest(BaseModel):
         },
     )
 
-    problem: ProblemSpec = Field(description="The problem (DESIGN 2).")
+    problem: ProblemSpec = Field(description="The problem (docs/design.md §2).")
     trajectories: dict[str, list[str]] = Field(
         description="Agent id to its node ids at times 0..T_p (T_p + 1 entries, starting at its start node)."
     )

@@ -1,6 +1,6 @@
 """Engines and transactions for the job store: SQLite (the default) and PostgreSQL through one interface.
 
-SQLite (DESIGN 6: "SQLite (WAL) by default"): every connection runs in WAL mode with a busy timeout and
+SQLite (the default, docs/design.md §6.5): every connection runs in WAL mode with a busy timeout and
 foreign keys on. Python's sqlite3 driver is told to leave transactions alone, and the ``begin`` event below
 issues ``BEGIN`` itself: ``BEGIN IMMEDIATE`` for write transactions, which take the database's write lock
 up front. A deferred transaction that reads and then writes can fail at once with SQLITE_BUSY when another

@@ -1,8 +1,8 @@
-"""What each route does, as plain functions over the store and the planner (so routes stay thin, STYLE 7).
+"""What the routes do, as plain functions over the store and the planner (thin routes, docs/design.md §8.7).
 
 A submission is validated completely here, with the planner's own :func:`planner.problem.load_problem`
-(DESIGN 2: "nothing bad ever reaches the solver"), before it is stored; a worker reloads it from the store
-and validates it again, which cannot fail unless the limits changed in between.
+(docs/design.md §2: "nothing invalid reaches a solver"), before it is stored; a worker reloads it from the
+store and validates it again, which cannot fail unless the limits changed in between.
 """
 
 from __future__ import annotations

@@ -1,11 +1,11 @@
-"""All data access of the service (STYLE 7): the durable job queue, its leases, results and events.
+"""All data access of the service (docs/design.md §8.7): the durable job queue, leases, results and events.
 
 Routes and workers never write SQL; they call this module. Every write is one short transaction (see
 :func:`service.jobs.db.write_session`: BEGIN IMMEDIATE on SQLite, row locks on PostgreSQL), so each method is
 atomic across processes and hosts. Its expected failures are the :class:`StoreError` subclasses below; a
 database that does not answer is one of them, :class:`StoreUnavailable`, whatever the driver raised.
 
-The queue's guarantees (DESIGN 6):
+The queue's guarantees (docs/design.md §6.4):
 
 - **Claim.** :meth:`Store.claim_next` takes the oldest job whose lease expired (its worker died), else the
   oldest queued job, locking the row (``FOR UPDATE SKIP LOCKED`` on PostgreSQL; the immediate transaction

@@ -1,11 +1,11 @@
-"""The database tables behind the API (STYLE 6): SQLModel classes, separate from the public schemas.
+"""The database tables behind the API (docs/design.md §8.6): SQLModel classes, apart from the public schemas.
 
 Four tables, the same on SQLite and PostgreSQL:
 
 - ``jobs``: one row per submitted problem: the request as JSON text (formulas stay text, never pickles),
   its status, timestamps, the lease (owner, expiry, attempt number) that fences a worker's writes, the latest
   progress, the error, and the plan as JSON with its summary columns.
-- ``trajectories``: one row per job and agent of a finished plan (DESIGN 6: "jobs and trajectories persist").
+- ``trajectories``: one row per job and agent of a finished plan (docs/design.md §6.5).
 - ``job_events``: the job's history as numbered events; the SSE stream reads it, so a client connected to any
   API process sees what a worker in any other process wrote, and resumes after ``Last-Event-ID``.
 - ``workers``: one row per live worker process with its last heartbeat, for ``/readyz``.
@@ -92,7 +92,7 @@ class Job(SQLModel, table=True):
     cancel_requested: bool = Field(default=False, description="DELETE was asked while the job ran.")
     progress: str | None = Field(default=None, sa_type=Text, description="Latest solver progress (JSON).")
     error: str | None = Field(default=None, sa_type=Text, description="Why the job failed.")
-    plan: str | None = Field(default=None, sa_type=Text, description="The plan of DESIGN 5 (JSON).")
+    plan: str | None = Field(default=None, sa_type=Text, description="The plan of docs/design.md §5 (JSON).")
     objective: int | None = Field(default=None, description="The plan's objective (summary column).")
     plan_status: str | None = Field(default=None, max_length=16, description="The plan's status.")
     solve_seconds: float | None = Field(default=None, description="Solver wall time of the final attempt.")

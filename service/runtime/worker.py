@@ -1,4 +1,4 @@
-"""Worker processes: claim a job, solve it under a lease, record the result fenced (DESIGN 6, STYLE 9).
+"""Worker processes: claim a job, solve it under a lease, record the result fenced (docs/design.md §6.4).
 
 A worker is one OS process (``python -m service.runtime.worker_main``), spawned by
 :mod:`service.runtime.supervisor` as a fresh interpreter, never forked from the server. Its main thread

@@ -1,4 +1,4 @@
-"""The ``catplan`` console script as a user runs it (DESIGN 7, contract): real processes, real exit codes.
+"""The ``catplan`` console script as a user runs it (docs/design.md §7): real processes, real exit codes.
 
 Every command here runs ``.venv/bin/catplan`` (the installed ``service.runtime.cli:main``) in a subprocess,
 so the entry point, argument parsing, exit codes (0 ok, 1 internal, 2 bad input, 3 no plan within the time

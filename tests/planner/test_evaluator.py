@@ -1,4 +1,5 @@
-"""The reference evaluator (planner.evaluator) against cases worked by hand from the paper and DESIGN 3.2.
+"""The reference evaluator (planner.evaluator) against cases worked by hand from the paper and §3.2 of
+docs/design.md.
 
 Every expected value below is derived in the comment next to it, not read off the evaluator. The case-study
 problems are the repository's copies of the paper's fixtures (examples/case_study_*.json): a 5x5 grid, row 0
@@ -57,7 +58,7 @@ FIGURE_4 = {
 
 
 def result(agent_id: str, satisfied: bool, motion: int, assists: Sequence[Assist] = ()) -> AgentResult:
-    """The AgentResult the DESIGN 3.3 arithmetic gives: rho = +-1, P = 50 * rho - J (M = 50 in every case)."""
+    """The AgentResult of docs/design.md §3.3: rho = +-1, P = 50 * rho - J (M = 50 in every case)."""
     rho = 1 if satisfied else -1
     return AgentResult(
         id=agent_id,
@@ -220,7 +221,7 @@ def test_window_edges(task: str, times: set[int], expected: bool) -> None:
     assert evaluation.agents[0].satisfied is expected
 
 
-# Until, inclusive of k' (DESIGN 3.2): phi1 must hold at every k'' in [k, k'], k' itself included.
+# Until, inclusive of k' (docs/design.md §3.2): phi1 must hold at every k'' in [k, k'], k' itself included.
 @pytest.mark.parametrize(
     ("labels", "task", "path", "expected"),
     [

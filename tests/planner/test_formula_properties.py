@@ -1,5 +1,5 @@
-"""Hypothesis properties of the formula forms: text and JSON round trips, the horizon rules of DESIGN 3.2,
-and a parser fuzz (nothing but a FormulaSyntaxError with a valid position ever escapes ``parse``)."""
+"""Hypothesis properties of the formula forms: text and JSON round trips, the horizon rules of docs/design.md
+§3.2, and a parser fuzz (nothing but a FormulaSyntaxError with a valid position ever escapes ``parse``)."""
 
 from __future__ import annotations
 

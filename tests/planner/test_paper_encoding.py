@@ -1,5 +1,6 @@
 """Tests of the paper's MIP (planner.encodings.paper): brute force against the reference evaluator,
-per-constraint tests that pin variables (STYLE 10), the case-study fixtures, and the anytime contract."""
+per-constraint tests that pin variables (docs/design.md §8.10), the case-study fixtures, the anytime
+contract."""
 
 from __future__ import annotations
 

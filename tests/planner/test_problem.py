@@ -1,4 +1,4 @@
-"""Problem validation (DESIGN 2): every error at once, with field paths; warnings for legal oddities."""
+"""Problem validation (docs/design.md §2): every error at once, with field paths; warnings for oddities."""
 
 from __future__ import annotations
 

@@ -64,7 +64,7 @@ def make_plan(
     satisfied: Mapping[str, bool] | None = None,
     m: int = 50,
 ) -> Plan:
-    """A plan around given trajectories; scores follow DESIGN 3.3 (P = M * rho - J, J = non-stay moves)."""
+    """A plan around given trajectories; scores follow docs/design.md §3.3 (P = M * rho - J, J = moves)."""
     agents: list[dict[str, Any]] = []
     objective = 0
     for agent_id, path in trajectories.items():

@@ -1,4 +1,4 @@
-"""Tables for the formula text syntax (DESIGN 3.1): every operator and alias, names, precedence,
+"""Tables for the formula text syntax (docs/design.md §3.1): every operator and alias, names, precedence,
 associativity, whitespace, the printer's exact output, and every error kind with its exact position."""
 
 from __future__ import annotations

@@ -1,10 +1,10 @@
 """A Python SDK generated from the committed ``openapi.json`` by openapi-python-client, run on a live server.
 
-Why: the OpenAPI document is a contract for client authors (DESIGN 6), and the test of a contract is that a
-mainstream generator turns it into a working client with clean names. Here the generator must parse every
-operation without a warning (``--fail-on-warning``), produce one module per operation id (the SDK's method
-names), and the generated client alone, with its own models and no hand-written HTTP, must run the paper's
-case study end to end and get the problem-details errors back typed.
+Why: the OpenAPI document is a contract for client authors (docs/design.md §6.1), and the test of a contract
+is that a mainstream generator turns it into a working client with clean names. Here the generator must parse
+every operation without a warning (``--fail-on-warning``), produce one module per operation id (the SDK's
+method names), and the generated client alone, with its own models and no hand-written HTTP, must run the
+paper's case study end to end and get the problem-details errors back typed.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``/v1/jobs``: submit a problem, follow the job, read its plan, cancel it (DESIGN 6)."""
+"""``/v1/jobs``: submit a problem, follow the job, read its plan, cancel it (docs/design.md §6.1)."""
 
 from __future__ import annotations
 
@@ -56,7 +56,7 @@ async def create_job(
     problem: Annotated[
         ProblemSpec,
         Body(
-            description="The problem (DESIGN 2): environment, agents with CAT-MTL tasks, options.",
+            description="The problem (docs/design.md §2): environment, agents with CAT-MTL tasks, options.",
             openapi_examples={
                 "case_study": {
                     "summary": "The paper's case study: 1 aerial and 2 ground agents, with CATs",
@@ -152,7 +152,7 @@ def get_job(job_id: JobId, store: StoreDep) -> JobOut:
     responses=error_responses(401, 404, 409, 422),
 )
 def get_plan(job_id: JobId, store: StoreDep) -> Response:
-    """The plan of DESIGN 5: every agent's trajectory, satisfaction, assists and motion cost.
+    """The plan of docs/design.md §5: every agent's trajectory, satisfaction, assists and motion cost.
 
     409 while the job is queued or running, and for a job that ended without a plan. A job cancelled while
     running returns the best plan found before it stopped.

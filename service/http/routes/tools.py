@@ -27,7 +27,7 @@ router = APIRouter(prefix="/v1", tags=["tools"])
     openapi_extra={
         "requestBody": {
             "required": True,
-            "description": "A problem (DESIGN 2), as for `POST /v1/jobs`.",
+            "description": "A problem (docs/design.md §2), as for `POST /v1/jobs`.",
             "content": {
                 "application/json": {
                     "schema": {"$ref": "#/components/schemas/ProblemSpec"},
@@ -68,10 +68,10 @@ async def evaluate_plan(
     body: Annotated[EvaluateRequest, Body(description="The problem and one trajectory per agent.")],
     settings: SettingsDep,
 ) -> EvaluationOut:
-    """Score a group trajectory under DESIGN 3.2: per-agent satisfaction, motion cost, performance, assists.
+    """Score a group trajectory: per-agent satisfaction, motion cost, performance, assists.
 
-    422 for an invalid problem (paths under `problem`) or trajectories that break the motion rules (paths
-    under `trajectories`, e.g. `trajectories.ground1[3]`).
+    The semantics are those of docs/design.md §3.2. 422 for an invalid problem (paths under `problem`) or
+    trajectories that break the motion rules (paths under `trajectories`, e.g. `trajectories.ground1[3]`).
     """
     result = await run_in_threadpool(operations.evaluate_plan, body.problem, body.trajectories, settings)
     return EvaluationOut(objective=result.objective, agents=list(result.agents))
