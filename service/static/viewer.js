@@ -4,12 +4,13 @@
 // works behind a reverse proxy that serves the API under a prefix.
 //
 // Text that comes from the server (ids, formulas, error messages) is only ever set as textContent; the
-// one piece of markup taken from the server is the plan's SVG, drawn by planner/render.py, which is parsed
+// one piece of markup taken from the server is the plan's SVG, drawn by planner/render/, which is parsed
 // as XML and imported as a DOM tree.
 //
-// The time slider uses the SVG's documented hooks: `path.trajectory[data-agent]` (one point per node the
-// agent moves through, stays removed), `g.visit` / `text.visit-time` with data-agent, data-node and
-// data-times ("0-1,4"), and `g.assist[data-node]` (a node where collaboration happens).
+// The time slider reads only the hooks that planner/render/contract.py states (a test checks this script
+// names each of them): `g.map`; `path.trajectory[data-agent]` with `data-points` ("x,y x,y ...", one point
+// per run of equal nodes, stays removed); `g.visit` / `text.visit-time` with data-agent, data-node and
+// data-times ("0-1,4"); and `g.assist[data-node]` / `g.assist-tag[data-node]` (collaboration).
 "use strict";
 
 (() => {
@@ -448,11 +449,12 @@
     }
   }
 
-  /** Node coordinates of a path's "M x,y L x,y ..." data, in the map's coordinates. */
-  function pathPoints(d) {
+  /** Node coordinates of a trajectory's data-points ("x,y x,y ..."), in the map's coordinates. */
+  function pathPoints(text) {
     const points = [];
-    for (const match of (d || "").matchAll(/[ML]\s*(-?[\d.]+)[ ,](-?[\d.]+)/g)) {
-      points.push([Number(match[1]), Number(match[2])]);
+    for (const pair of (text || "").split(" ")) {
+      const [x, y] = pair.split(",").map(Number);
+      if (pair && !Number.isNaN(x) && !Number.isNaN(y)) points.push([x, y]);
     }
     return points;
   }
@@ -515,7 +517,7 @@
       const colour = (path && path.getAttribute("stroke")) || "#333333";
       const width = Number(path && path.getAttribute("stroke-width")) || 2;
       // The path has one point per run of equal nodes (a stay adds no segment), so run k is point k.
-      const points = pathPoints(path && path.getAttribute("d"));
+      const points = pathPoints(path && path.getAttribute("data-points"));
       const runs = [];
       agent.trajectory.forEach((node, t) => {
         if (t === 0 || node !== agent.trajectory[t - 1]) runs.push(t);

@@ -30,6 +30,16 @@ from planner.evaluator import evaluate
 from planner.plan import Plan
 from planner.problem import Problem, load_problem
 from planner.render import render_svg
+from planner.render.contract import (
+    ASSIST_SELECTORS,
+    DATA_ATTRIBUTES,
+    MAP_SELECTOR,
+    POINTS_ATTRIBUTE,
+    TRAJECTORY_CLASS,
+    TRAJECTORY_SELECTOR,
+    VIEWER_HOOKS,
+    VISIT_SELECTORS,
+)
 from tests.conftest import ROOT, fixture
 
 NS = {"s": "http://www.w3.org/2000/svg"}
@@ -579,3 +589,44 @@ def test_case_study_picture_matches_the_golden_file(target: Path) -> None:
         f"the case-study picture differs from {target}; if intended, rerun with CATPLAN_UPDATE_GOLDEN=1, "
         "look at it, and redraw docs/case_study_plan.png (see this module's docstring)"
     )
+
+
+# -- the picture's contract with the viewer page (planner/render/contract.py) ------------------------------
+
+
+def test_every_trajectory_carries_one_data_point_per_run_of_equal_nodes() -> None:
+    problem, plan = case_study()
+    root = ET.fromstring(render_svg(problem, plan))
+    paths = {
+        p.get("data-agent"): p for p in root.iter(f"{{{NS['s']}}}path") if p.get("class") == TRAJECTORY_CLASS
+    }
+    assert set(paths) == {a.id for a in plan.agents}
+    for agent in plan.agents:
+        element = paths[agent.id]
+        points = [
+            tuple(map(float, pair.split(","))) for pair in (element.get(POINTS_ATTRIBUTE) or "").split()
+        ]
+        runs = [node for node, _ in itertools.groupby(agent.trajectory)]
+        assert len(points) == len(runs), agent.id
+        drawn = [
+            tuple(map(float, m)) for m in re.findall(r"[ML](-?[\d.]+),(-?[\d.]+)", element.get("d") or "")
+        ]
+        assert points == drawn, "the path draws exactly the contract's points"
+
+
+def test_the_case_study_picture_has_every_hook_the_viewer_reads() -> None:
+    problem, plan = case_study()
+    root = ET.fromstring(render_svg(problem, plan))
+    found = {(e.tag.split("}")[1], c) for e in root.iter() for c in (e.get("class") or "").split()}
+    attributes = {name for e in root.iter() for name in e.attrib}
+    for selector in (MAP_SELECTOR, TRAJECTORY_SELECTOR, *VISIT_SELECTORS, *ASSIST_SELECTORS):
+        tag, _, rest = selector.partition(".")
+        assert (tag, rest.split("[")[0]) in found, selector
+    assert set(DATA_ATTRIBUTES) <= attributes
+
+
+def test_the_viewer_script_reads_exactly_the_contract_hooks() -> None:
+    script = (ROOT / "service" / "static" / "viewer.js").read_text(encoding="utf-8")
+    for hook in VIEWER_HOOKS:
+        assert hook in script, f"viewer.js no longer reads {hook}"
+    assert 'getAttribute("d")' not in script, "the path syntax is not part of the contract"
