@@ -1,10 +1,11 @@
-# catplan: `make run` starts the service on a SQLite file; `make test` runs every check.
+# catplan: `make run` starts the service on a SQLite file; `make test` runs every check;
+# `make test-fast` is the inner loop: lint, types and the tests that start no process.
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test lint typecheck pytest smoke bench openapi clean
+.PHONY: run test test-fast lint typecheck pytest pytest-fast smoke bench openapi clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -34,7 +35,12 @@ pytest: $(STAMP)
 smoke: $(STAMP)
 	PATH="$(CURDIR)/$(BIN):$$PATH" bash tests/smoke.sh
 
+pytest-fast: $(STAMP)
+	$(BIN)/pytest -m "not processes"
+
 test: lint typecheck pytest smoke
+
+test-fast: lint typecheck pytest-fast
 
 bench: $(STAMP)
 	$(BIN)/python -m bench.paper_case_study

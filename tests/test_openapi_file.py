@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from service.http.app import openapi_document
 from tests.conftest import ROOT
 
@@ -16,6 +18,7 @@ def test_committed_openapi_json_equals_the_served_document() -> None:
     assert committed == openapi_document(), "openapi.json is stale: run `make openapi` and commit it"
 
 
+@pytest.mark.processes
 def test_catplan_openapi_prints_the_same_document() -> None:
     catplan = Path(sys.executable).parent / "catplan"
     done = subprocess.run([str(catplan), "openapi"], capture_output=True, text=True, check=True, timeout=60)

@@ -25,6 +25,7 @@ def test_documented_variables_exist() -> None:
     assert named <= {n.upper() for n in Settings.model_fields}
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize("command", ["solve", "evaluate", "validate", "render", "serve", "worker", "openapi"])
 def test_documented_commands_exist(command: str) -> None:
     assert f"catplan {command}" in README

@@ -36,6 +36,7 @@ def assert_problem(response: httpx.Response, status: int, slug: str) -> dict[str
 # -- the whole lifecycle -------------------------------------------------------------------------------------
 
 
+@pytest.mark.processes
 def test_case_study_lifecycle(shared_server: Server) -> None:
     with shared_server.client() as client:
         response = client.post("/v1/jobs", json=case_study(3))
@@ -80,6 +81,7 @@ def test_case_study_lifecycle(shared_server: Server) -> None:
         assert json.loads(nodes) == by_agent[agent_id]["trajectory"]
 
 
+@pytest.mark.processes
 def test_wait_returns_the_finished_job(shared_server: Server) -> None:
     with shared_server.client() as client:
         response = client.post("/v1/jobs", params={"wait": 30}, json=tiny_problem(1))
@@ -88,6 +90,7 @@ def test_wait_returns_the_finished_job(shared_server: Server) -> None:
     assert response.json()["objective"] == 11 - 2  # M = 11, two moves to the Goal
 
 
+@pytest.mark.processes
 def test_wait_is_capped_by_the_server(shared_server: Server) -> None:
     """max_wait_s is 3 here: a long job with wait=1000 comes back unfinished (202) after about 3 s."""
     with shared_server.client(timeout=60) as client:
@@ -104,6 +107,7 @@ def test_wait_is_capped_by_the_server(shared_server: Server) -> None:
 # -- idempotency ---------------------------------------------------------------------------------------------
 
 
+@pytest.mark.processes
 def test_idempotency_key(shared_server: Server) -> None:
     with shared_server.client() as client:
         key = {"Idempotency-Key": f"key-{time.time_ns()}"}
@@ -130,6 +134,7 @@ def test_idempotency_key(shared_server: Server) -> None:
 # -- cancel --------------------------------------------------------------------------------------------------
 
 
+@pytest.mark.processes
 def test_cancel_a_running_job_keeps_its_best_plan(shared_server: Server) -> None:
     with shared_server.client() as client:
         job = client.post("/v1/jobs", json=long_problem(60)).json()
@@ -160,6 +165,7 @@ def test_cancel_a_running_job_keeps_its_best_plan(shared_server: Server) -> None
         assert again.status_code == 200 and again.json()["status"] == "cancelled"
 
 
+@pytest.mark.processes
 def test_cancel_a_queued_job_at_once(server_factory: Any) -> None:
     server = server_factory(workers=0)
     with server.client() as client:
@@ -171,6 +177,7 @@ def test_cancel_a_queued_job_at_once(server_factory: Any) -> None:
         assert_problem(client.get(f"/v1/jobs/{job['id']}/plan"), 409, "plan-not-available")
 
 
+@pytest.mark.processes
 def test_cancel_a_finished_job_is_a_conflict(shared_server: Server) -> None:
     with shared_server.client() as client:
         job = client.post("/v1/jobs", params={"wait": 20}, json=tiny_problem(5)).json()
@@ -204,6 +211,7 @@ def read_events(response: httpx.Response, limit: float = 30.0) -> tuple[list[dic
     return events, comments
 
 
+@pytest.mark.processes
 def test_events_stream_and_resume(shared_server: Server) -> None:
     with shared_server.client() as client:
         job = client.post("/v1/jobs", json=long_problem(5)).json()
@@ -242,6 +250,7 @@ def test_events_stream_and_resume(shared_server: Server) -> None:
         assert after_end == []
 
 
+@pytest.mark.processes
 def test_events_of_an_unknown_job_is_404(shared_server: Server) -> None:
     with shared_server.client() as client:
         assert_problem(client.get("/v1/jobs/nope/events"), 404, "job-not-found")
@@ -307,6 +316,7 @@ BAD_REQUESTS: list[tuple[str, str, str, dict[str, Any], tuple[int, str]]] = [
 ]
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize(
     ("method", "path", "kwargs", "expected"),
     [case[1:] for case in BAD_REQUESTS],
@@ -327,6 +337,7 @@ def test_bad_requests(
         assert "POST" in response.headers["allow"]
 
 
+@pytest.mark.processes
 def test_validation_errors_name_fields_and_formula_positions(shared_server: Server) -> None:
     with shared_server.client() as client:
         response = client.post("/v1/jobs", json={**tiny_problem(), "agents": [BAD_AGENT]})
@@ -336,6 +347,7 @@ def test_validation_errors_name_fields_and_formula_positions(shared_server: Serv
     assert "^" in errors["agents[0].task"]["snippet"]
 
 
+@pytest.mark.processes
 def test_evaluate_error_paths_point_into_the_request(shared_server: Server) -> None:
     with shared_server.client() as client:
         body = {"problem": tiny_problem(), "trajectories": BAD_STEP}
@@ -346,6 +358,7 @@ def test_evaluate_error_paths_point_into_the_request(shared_server: Server) -> N
         assert "problem.agents[0].start" in [e["path"] for e in errors]
 
 
+@pytest.mark.processes
 def test_unauthenticated_requests_are_refused(shared_server: Server) -> None:
     with shared_server.client(auth=False) as client:
         for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": "Basic czNjcmV0LXRva2Vu"}):
@@ -367,6 +380,7 @@ def test_unauthenticated_requests_are_refused(shared_server: Server) -> None:
 # -- validate, operations, documents -------------------------------------------------------------------------
 
 
+@pytest.mark.processes
 def test_validate(shared_server: Server) -> None:
     with shared_server.client() as client:
         good = client.post("/v1/validate", json=case_study(3)).json()
@@ -384,6 +398,7 @@ def test_validate(shared_server: Server) -> None:
     assert shared_server.query("SELECT count(*) FROM jobs WHERE request LIKE '%Nowhere%'") == [(0,)]
 
 
+@pytest.mark.processes
 def test_health_readiness_metrics(shared_server: Server) -> None:
     with shared_server.client() as client:
         assert client.get("/healthz").json() == {"status": "ok"}
@@ -405,12 +420,14 @@ def test_health_readiness_metrics(shared_server: Server) -> None:
     )
 
 
+@pytest.mark.processes
 def test_served_openapi_equals_the_printed_document(shared_server: Server) -> None:
     with shared_server.client() as client:
         served = client.get("/openapi.json").json()
     assert served == openapi_document()
 
 
+@pytest.mark.processes
 def test_request_ids(shared_server: Server) -> None:
     with shared_server.client() as client:
         given = client.get("/v1/jobs/nope", headers={"X-Request-ID": "abc-123"})
@@ -422,6 +439,7 @@ def test_request_ids(shared_server: Server) -> None:
         )
 
 
+@pytest.mark.processes
 def test_list_jobs_pages_newest_first(shared_server: Server) -> None:
     with shared_server.client() as client:
         for tag in range(100, 105):

@@ -202,6 +202,7 @@ def with_password(url: str, password: str) -> str:
     return f"{scheme}://{user}:{password}@{host}"
 
 
+@pytest.mark.processes
 def test_db_commands_and_serve_refusing_an_old_schema(empty_url: str, tmp_path: Path) -> None:
     secret = "pw-that-must-not-show"
     url = with_password(empty_url, secret) if empty_url.startswith("postgresql") else empty_url
@@ -237,6 +238,7 @@ def test_db_commands_and_serve_refusing_an_old_schema(empty_url: str, tmp_path: 
     assert current.returncode == 0 and f"{migrations.head()} (head)" in current.stdout
 
 
+@pytest.mark.processes
 def test_db_commands_report_an_unreachable_database(tmp_path: Path) -> None:
     with contextlib.closing(socket.socket()) as sock:
         sock.bind(("127.0.0.1", 0))

@@ -82,6 +82,7 @@ def logged_server(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Se
         yield server
 
 
+@pytest.mark.processes
 def test_the_log_has_request_ids_and_no_secrets_or_payloads(logged_server: Server) -> None:
     server = logged_server
     with server.client() as client:
