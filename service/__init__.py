@@ -1,7 +1,15 @@
 """catplan's REST service: the FastAPI app, the durable job queue in the database, and the worker processes.
 
-The planner (``planner/``) does the solving and knows nothing of this package; here live the HTTP surface
-(:mod:`service.http.app`), the settings (:mod:`service.settings`), the tables and all data access
-(:mod:`service.jobs.tables`, :mod:`service.jobs.store`), and the processes that solve queued jobs
-(:mod:`service.runtime.worker`, :mod:`service.runtime.supervisor`, :mod:`service.runtime.server`).
+The planner (``planner/``) does the solving and knows nothing of this package. The service is three
+layers whose imports point one way (docs/design.md §6.6; ``tests/test_service_layers.py`` checks it):
+
+- :mod:`service.http`: the FastAPI app, routes per resource, dependencies, middleware, RFC 9457 errors,
+  the public schemas and the OpenAPI document;
+- :mod:`service.jobs`: the tables, engines and migrations, the store (the durable queue and all data
+  access), the job statuses and the use cases the routes call;
+- :mod:`service.runtime`: the processes: the server (uvicorn), the supervisor and its workers, and the
+  ``catplan`` console script.
+
+``http`` and ``runtime`` both use ``jobs``; ``runtime`` also builds the app. :mod:`service.settings`, read
+by all three, imports none of them.
 """

@@ -79,7 +79,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         engine = make_engine(settings)
         await run_in_threadpool(ensure_schema, engine, settings)
         app.state.store = Store(engine, max_attempts=settings.max_attempts)
-        install_request_ids()  # on the handlers configured by now (the server configures them first)
         log.info("catplan API ready on %s", engine.url.render_as_string(hide_password=True))
         try:
             yield
@@ -97,6 +96,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.http_metrics = HttpMetrics()
+    install_request_ids()
 
     problems.install(app)
     guarded = [Depends(bearer_documented)]

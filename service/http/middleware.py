@@ -12,8 +12,8 @@
 
 Request ids in the log (issue 7, security): :class:`RequestContextMiddleware` wraps the whole app so that
 every record logged while a request is handled, in the event loop or in a worker thread, ends with
-``[request <id>]`` once :func:`install_request_ids` has put :class:`RequestIdFilter` on the log handlers
-(the app does so when it starts; the server again after it configured logging). With
+``[request <id>]``: :func:`install_request_ids`, which :func:`service.http.app.create_app` calls, makes
+the process's log records do so, whatever handlers are configured before or after. With
 ``CATPLAN_ACCESS_LOG=true`` it also logs one line per request: method, path, status and duration, never
 headers, query strings or bodies, so neither the bearer token nor a submitted problem reaches the log.
 
@@ -30,7 +30,7 @@ import logging
 import re
 import time
 import uuid
-from collections.abc import MutableMapping
+from collections.abc import Callable, MutableMapping
 from typing import Any
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -205,16 +205,24 @@ def current_request_id() -> str | None:
     return str(value) if value else None
 
 
-class RequestIdFilter(logging.Filter):
-    """Appends ``[request <id>]`` to records logged while a request is handled."""
+class RequestIdRecordFactory:
+    """A log record factory that appends ``[request <id>]`` to records made while a request is handled.
 
-    def filter(self, record: logging.LogRecord) -> bool:
+    Installed once for the process by :func:`install_request_ids`, it wraps the factory that was there
+    before, so it tags what every handler sees (the server's stderr handler, a test's capture) whichever
+    was configured first.
+    """
+
+    def __init__(self, wrapped: Callable[..., logging.LogRecord]) -> None:
+        self.wrapped = wrapped
+
+    def __call__(self, *args: Any, **kwargs: Any) -> logging.LogRecord:
+        record = self.wrapped(*args, **kwargs)
         request_id = current_request_id()
-        if request_id is not None and not getattr(record, "catplan_request_tagged", False):
+        if request_id is not None:
             record.msg = f"{record.getMessage()} [request {request_id}]"
             record.args = None
-            record.catplan_request_tagged = True
-        return True
+        return record
 
 
 class RequestContextMiddleware:
@@ -250,7 +258,7 @@ class RequestContextMiddleware:
 
 
 def install_request_ids() -> None:
-    """Tag records of every handler of the root logger with the current request id."""
-    for handler in logging.getLogger().handlers:
-        if not any(isinstance(f, RequestIdFilter) for f in handler.filters):
-            handler.addFilter(RequestIdFilter())
+    """Make every log record of this process carry the id of the request it was logged for (idempotent)."""
+    current = logging.getLogRecordFactory()
+    if not isinstance(current, RequestIdRecordFactory):
+        logging.setLogRecordFactory(RequestIdRecordFactory(current))

@@ -21,7 +21,6 @@ from types import FrameType
 import uvicorn
 
 from service.http.app import create_app
-from service.http.middleware import install_request_ids
 from service.jobs.migrations import prepare_database
 from service.runtime.logs import configure_logging
 from service.runtime.supervisor import Supervisor
@@ -39,7 +38,6 @@ def serve(host: str, port: int, workers: int, settings: Settings | None = None) 
         raise ValueError(f"workers must be >= 0, not {workers}")
     settings = settings or Settings()
     configure_logging(settings.log_level, "api")
-    install_request_ids()
     prepare_database(settings)
     config = uvicorn.Config(
         create_app(settings),
