@@ -19,7 +19,7 @@ from service.http.responses import SVG_CSP, SVG_MEDIA_TYPE, SvgResponse
 from service.http.routes import error_responses
 from service.http.schemas import JobOut, JobPage, JobStatusText, case_study
 from service.jobs import operations
-from service.jobs.status import TERMINAL_STATUSES
+from service.jobs.status import TERMINAL_STATUSES, JobStatus
 from service.jobs.store import Store
 from service.jobs.tables import Job
 
@@ -267,7 +267,7 @@ def cancel_job(job_id: JobId, store: StoreDep, response: Response) -> JobOut:
     Cancelling a cancelled job is a no-op (200); a job that succeeded or failed cannot be cancelled (409).
     """
     job = store.cancel(job_id)
-    if job.status in ("succeeded", "failed"):
+    if job.status in (JobStatus.SUCCEEDED, JobStatus.FAILED):
         raise ApiProblem(409, "job-finished", f"job {job_id} already {job.status}", job_id=job_id)
-    response.status_code = 202 if job.status == "running" else 200
+    response.status_code = 202 if job.status == JobStatus.RUNNING else 200
     return JobOut.of(job)
