@@ -1,4 +1,4 @@
-"""The plan (DESIGN 5, contract) and the per-agent results of the reference evaluator."""
+"""The plan (docs/design.md §5, contract) and the per-agent results of the reference evaluator."""
 
 from __future__ import annotations
 
@@ -7,6 +7,14 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 PlanStatus = Literal["optimal", "feasible", "infeasible", "unknown"]
+
+PLAN_STATUSES_WITH_TRAJECTORIES: frozenset[str] = frozenset({"optimal", "feasible"})
+"""The plan statuses that come with trajectories (a plan to show); viewer.js spells the same set."""
+
+
+def has_plan(status: str | None) -> bool:
+    """Whether a plan of this status has trajectories: ``optimal`` or ``feasible``."""
+    return status in PLAN_STATUSES_WITH_TRAJECTORIES
 
 
 class Assist(BaseModel):
@@ -55,7 +63,7 @@ class SolverInfo(BaseModel):
 
 
 class Plan(BaseModel):
-    """A group trajectory with its scores (DESIGN 5)."""
+    """A group trajectory with its scores (docs/design.md §5)."""
 
     model_config = ConfigDict(frozen=True)
     status: PlanStatus = Field(

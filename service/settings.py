@@ -1,4 +1,4 @@
-"""The service's configuration: one pydantic-settings class, read once from the environment (STYLE 8).
+"""The service's settings: one pydantic-settings class, read once from the environment (docs/design.md §8.8).
 
 Every knob the API, the job queue and the workers have lives here with its documentation. Variables are
 named ``CATPLAN_<FIELD>`` (``CATPLAN_LEASE_S=10``); the database URL also answers to the plain
@@ -8,7 +8,7 @@ same values through :meth:`Settings.to_env`, so a setting given in code reaches 
 
 The planner never sees this class: it receives only its solve options and a :class:`planner.problem.Limits`.
 
-**Schema migrations** (issue 7). The schema is versioned with Alembic (:mod:`service.migrations`) and
+**Schema migrations** (issue 7). The schema is versioned with Alembic (:mod:`service.jobs.migrations`) and
 ``catplan db upgrade`` applies it. Every process checks at start that the database is at the newest
 revision, and what it does when it is not depends on where the database is:
 

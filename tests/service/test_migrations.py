@@ -23,10 +23,10 @@ from sqlalchemy import Engine, inspect, text
 from sqlalchemy.exc import IntegrityError
 from sqlmodel import SQLModel
 
-from service import migrations
-from service.db import StartupError, make_engine
+from service.jobs import migrations
+from service.jobs.db import StartupError, make_engine
+from service.jobs.store import NewJob, Store
 from service.settings import Settings
-from service.store import NewJob, Store
 from tests.conftest import ROOT
 from tests.service.conftest import ENGINES, postgres_database
 
@@ -185,7 +185,7 @@ def catplan(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess[str]
     full = {k: v for k, v in os.environ.items() if not k.startswith("CATPLAN_") and k != "DATABASE_URL"}
     full.update(env)
     return subprocess.run(
-        [sys.executable, "-m", "service.cli", *args],
+        [sys.executable, "-m", "service.runtime.cli", *args],
         cwd=ROOT,
         env=full,
         capture_output=True,
@@ -202,6 +202,7 @@ def with_password(url: str, password: str) -> str:
     return f"{scheme}://{user}:{password}@{host}"
 
 
+@pytest.mark.processes
 def test_db_commands_and_serve_refusing_an_old_schema(empty_url: str, tmp_path: Path) -> None:
     secret = "pw-that-must-not-show"
     url = with_password(empty_url, secret) if empty_url.startswith("postgresql") else empty_url
@@ -237,6 +238,7 @@ def test_db_commands_and_serve_refusing_an_old_schema(empty_url: str, tmp_path: 
     assert current.returncode == 0 and f"{migrations.head()} (head)" in current.stdout
 
 
+@pytest.mark.processes
 def test_db_commands_report_an_unreachable_database(tmp_path: Path) -> None:
     with contextlib.closing(socket.socket()) as sock:
         sock.bind(("127.0.0.1", 0))
@@ -254,10 +256,10 @@ def test_db_commands_report_an_unreachable_database(tmp_path: Path) -> None:
 
 
 def test_revisions_are_package_files() -> None:
-    """The revisions live inside the ``service`` package (shipped as package data, not beside it)."""
+    """The revisions live inside the ``service.jobs`` package (shipped as package data, not beside it)."""
     from importlib import resources
 
-    root = resources.files("service") / "migrations"
+    root = resources.files("service.jobs") / "migrations"
     assert (root / "env.py").is_file() and (root / "script.py.mako").is_file()
     revisions = [p.name for p in (root / "versions").iterdir() if p.name.endswith(".py")]
     assert "0001_initial.py" in revisions

@@ -25,9 +25,9 @@ from sqlalchemy import text
 from sqlalchemy.exc import IntegrityError, InterfaceError, OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeoutError
 
-from service import migrations
-from service.app import create_app
-from service.db import describe_error, is_transient, make_engine
+from service.http.app import create_app
+from service.jobs import migrations
+from service.jobs.db import describe_error, is_transient, make_engine
 from service.settings import Settings
 from tests.service.conftest import (
     ENGINES,
@@ -82,6 +82,7 @@ def logged_server(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Se
         yield server
 
 
+@pytest.mark.processes
 def test_the_log_has_request_ids_and_no_secrets_or_payloads(logged_server: Server) -> None:
     server = logged_server
     with server.client() as client:

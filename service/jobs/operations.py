@@ -1,0 +1,140 @@
+"""What the routes do, as plain functions over the store and the planner (thin routes, docs/design.md §8.7).
+
+A submission is validated completely here, with the planner's own :func:`planner.problem.load_problem`
+(docs/design.md §2: "nothing invalid reaches a solver"), before it is stored; a worker reloads it from the
+store and validates it again, which cannot fail unless the limits changed in between.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+from planner.errors import Issue, ProblemError, TrajectoryError
+from planner.evaluator import Evaluation, evaluate
+from planner.plan import Plan
+from planner.problem import Options, ProblemSpec, load_problem
+from planner.render import render_svg
+from service.jobs.store import NewJob, Store
+from service.jobs.tables import Job
+from service.settings import Settings
+
+
+def canonical_json(value: Any) -> str:
+    """Compact JSON with sorted keys: equal values give equal text (and equal hashes)."""
+    return json.dumps(value, separators=(",", ":"), sort_keys=True, ensure_ascii=False)
+
+
+def effective_options(spec: ProblemSpec, settings: Settings) -> Options:
+    """The options a job is solved with: the request's, its time limit defaulted and capped by the server."""
+    options = spec.options
+    given = spec.options.model_fields_set if "options" in spec.model_fields_set else set()
+    limit = options.time_limit_s if "time_limit_s" in given else settings.default_time_limit_s
+    changes: dict[str, Any] = {"time_limit_s": min(limit, settings.max_time_limit_s)}
+    if settings.max_solver_threads is not None:
+        threads = options.num_workers or settings.max_solver_threads
+        changes["num_workers"] = min(threads, settings.max_solver_threads)
+    return options.model_copy(update=changes)
+
+
+def submit(
+    store: Store, settings: Settings, spec: ProblemSpec, idempotency_key: str | None
+) -> tuple[Job, bool]:
+    """Validate ``spec`` (raising :class:`ProblemError`), then persist and enqueue it; ``(job, created)``."""
+    problem = load_problem(spec, settings.limits)
+    request = canonical_json(spec.model_dump(mode="json"))
+    options = effective_options(spec, settings)
+    new = NewJob(
+        request=request,
+        request_hash=hashlib.sha256(request.encode()).hexdigest(),
+        options=options.model_dump_json(),
+        time_limit_s=options.time_limit_s,
+        encoding=options.encoding,
+        warnings=canonical_json([issue_json(w) for w in problem.warnings]),
+    )
+    return store.create(new, idempotency_key=idempotency_key, queue_max=settings.queue_max)
+
+
+@dataclass(frozen=True)
+class Validation:
+    """What :func:`validate` found: every error, the warnings and (if valid) the planning horizon."""
+
+    errors: list[Issue]
+    warnings: list[Issue]
+    horizon: int | None
+
+    @property
+    def valid(self) -> bool:
+        return not self.errors
+
+
+def issue_json(issue: Issue) -> dict[str, Any]:
+    """An issue as the JSON object stored with a job and shown by the API (``IssueOut``'s fields)."""
+    return {
+        "path": issue.path,
+        "message": issue.message,
+        "position": issue.position,
+        "snippet": issue.snippet,
+    }
+
+
+def validate(data: Any, settings: Settings) -> Validation:
+    """Check a problem (any parsed JSON value) without solving it: every error and warning found."""
+    if not isinstance(data, dict):
+        error = Issue(path="(root)", message=f"a problem is a JSON object, not {type(data).__name__}")
+        return Validation(errors=[error], warnings=[], horizon=None)
+    try:
+        problem = load_problem(data, settings.limits)
+    except ProblemError as exc:
+        return Validation(errors=list(exc.issues), warnings=[], horizon=None)
+    return Validation(errors=[], warnings=list(problem.warnings), horizon=problem.horizon)
+
+
+def evaluate_plan(
+    spec: ProblemSpec, trajectories: Mapping[str, Sequence[str]], settings: Settings
+) -> Evaluation:
+    """Score given trajectories with the reference evaluator; errors carry paths into the request body
+    (``problem...`` for the problem, ``trajectories.<agent id>[k]`` for the trajectories)."""
+    try:
+        problem = load_problem(spec, settings.limits)
+    except ProblemError as exc:
+        raise ProblemError([_under("problem", issue) for issue in exc.issues]) from exc
+    try:
+        return evaluate(problem, trajectories)
+    except TrajectoryError as exc:
+        raise TrajectoryError(exc.message, _trajectory_path(exc.path, list(trajectories))) from exc
+
+
+def _under(prefix: str, issue: Issue) -> Issue:
+    path = issue.path
+    return replace(
+        issue, path=prefix if path == "(root)" else prefix + (path if path.startswith("[") else "." + path)
+    )
+
+
+def _trajectory_path(path: str, ids: list[str]) -> str:
+    """The evaluator's ``agents[i]...`` path as a path into this request's ``trajectories`` mapping.
+
+    ``agents[i].id`` and ``agents[i].trajectory`` name the i-th entry of the mapping; ``[k]`` after them
+    is the time step.
+    """
+    match = re.fullmatch(r"agents\[(\d+)\](?:\.id|\.trajectory)?(.*)", path)
+    if match is None or int(match.group(1)) >= len(ids):
+        return "trajectories"
+    return f"trajectories.{ids[int(match.group(1))]}{match.group(2)}"
+
+
+def plan_svg(store: Store, settings: Settings, job_id: str) -> str:
+    """The job's plan drawn on its problem's environment, as SVG text.
+
+    Raises :class:`service.jobs.store.JobNotFound` (404) or :class:`service.jobs.store.PlanNotAvailable`
+    (409, the same problem as ``GET /v1/jobs/{id}/plan``). The problem is compiled again from the stored
+    request with the server's limits, as the worker did.
+    """
+    plan = Plan.model_validate_json(store.plan_json(job_id))
+    problem = load_problem(json.loads(store.get(job_id).request), settings.limits)
+    return render_svg(problem, plan)
