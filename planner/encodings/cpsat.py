@@ -120,8 +120,17 @@ class CpsatConfig:
     """Before the team search, plan every agent alone with its helpers free (:mod:`planner.encodings.relax`):
     agents that cannot be satisfied even then get no task model, the others a motion cut, and the sum is
     an upper bound on the team objective."""
-    relaxed_share: float = 0.15
+    relaxed_max_cells: int = 50_000
+    """Only for problems of at most this many position cells (agents x nodes x (T_p + 1)). Measured with
+    ``bench/team_scale.py``: on 6 agents, 10x10, T = 15 (9.6k cells) the solves take 0.8 s and give the bound
+    its motion floors (173 beside 200 without); on 10 agents, 20x20, T = 20 (84k cells) the team search
+    found 141-150 with them and 229 without in the same 30 s, for a bound of 498 instead of 500."""
+    relaxed_share: float = 0.1
     """Share of the time limit the relaxed single-agent solves may take together."""
+    relaxed_agent_s: float = 0.3
+    """Cap on one relaxed single-agent solve: past it, its proven bound is kept. (On 20x20 worlds a single
+    agent took CP-SAT 1.5-7 s to prove, and the team search did better with that time; on 10x10 and the
+    case study each takes about 0.1 s.)"""
     decompose: bool = True
     """Solve groups of agents that cannot interact separately (see :func:`solve_with_config`)."""
     polarity: bool = True
@@ -362,7 +371,8 @@ def _solve_team(
     check = _build_check(deadline, stop)
     try:
         facts = AgentFacts()
-        if config.relaxed_bounds:
+        cells = len(problem.agents) * len(problem.nodes) * (problem.horizon + 1)
+        if config.relaxed_bounds and cells <= config.relaxed_max_cells:
             budget = started + config.relaxed_share * params.time_limit_s
             facts = relaxed_facts(problem, params, config, budget, stop)
         stats.relaxed_s = time.perf_counter() - started
@@ -489,6 +499,7 @@ def relaxed_facts(
         key = (agent.start, agent.capabilities, agent.task, tuple(sorted(others.items())))
         if key not in solved:
             share = max(0.01, (budget - time.perf_counter()) / max(1, len(problem.agents) - j))
+            share = min(share, config.relaxed_agent_s)
             try:
                 check()
                 solved[key] = _solve_relaxed(problem, j, others, params, config, share, check)
