@@ -43,6 +43,15 @@ def workers_for(problem: Problem) -> int:
 EncodingFn = Callable[[Problem, SolveParams, ProgressCallback | None, StopCheck | None], RawSolution]
 
 
+def load_encodings() -> None:
+    """Import both encodings now (OR-Tools takes about a second to import on a loaded 2-core machine).
+
+    A worker process calls this at start so that its first job's time limit is not spent importing.
+    """
+    _encoding("cpsat")
+    _encoding("paper")
+
+
 def _encoding(name: Encoding) -> EncodingFn:
     if name == "cpsat":
         from planner.encodings.cpsat import solve_cpsat

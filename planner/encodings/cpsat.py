@@ -105,6 +105,9 @@ PROGRESS_INTERVAL_S = 0.25
 
 BACKEND = "CP-SAT"
 
+BUILD_SHARE = 0.9
+"""The share of the time limit after which an unfinished model build is abandoned (see _solve_team)."""
+
 
 @dataclass(frozen=True)
 class CpsatConfig:
@@ -368,7 +371,9 @@ def _solve_team(
     started = time.perf_counter()
     deadline = started + params.time_limit_s
     parameters = _parameters(params, config)
-    check = _build_check(deadline, stop)
+    # The build stops at 90% of the limit: freeing a partial model at the size caps took another 15% of the
+    # time it had been building (0.6 s after 4 s), and the answer must come within the limit.
+    check = _build_check(started + BUILD_SHARE * params.time_limit_s, stop)
     try:
         facts = AgentFacts()
         cells = len(problem.agents) * len(problem.nodes) * (problem.horizon + 1)

@@ -47,6 +47,7 @@ from planner.encodings.base import Progress
 from planner.errors import PlannerError, ProblemError, SolveError
 from planner.plan import Plan
 from planner.problem import Options, Problem, load_problem
+from planner.solve import load_encodings, solve
 from service.jobs.db import make_engine
 from service.jobs.migrations import prepare_database
 from service.jobs.store import Claim, LeaseState, Store, StoreUnavailable
@@ -397,8 +398,6 @@ def _final_progress(plan: Plan, latest: Progress | None) -> dict[str, Any]:
 
 
 def _planner_solve(problem: Problem, options: Options, **kwargs: Any) -> Plan:
-    from planner.solve import solve
-
     return solve(problem, options, **kwargs)
 
 
@@ -412,6 +411,7 @@ def run_worker_process(settings: Settings | None = None, parent_pid: int | None 
     """
     settings = settings or Settings()
     configure_logging(settings.log_level, f"worker-{os.getpid()}")
+    load_encodings()  # before the first claim, so that no job's time limit pays for importing OR-Tools
     prepare_database(settings)
     engine = make_engine(settings)
     worker = Worker(Store(engine, max_attempts=settings.max_attempts), settings, parent_pid=parent_pid)
