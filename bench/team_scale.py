@@ -62,6 +62,8 @@ limit here so that a miss still reports its gap)."""
 ENCODINGS: dict[str, CpsatConfig] = {
     "default": DEFAULT_CONFIG,
     "pairwise": replace(DEFAULT_CONFIG, helpers="pairwise", relaxed_bounds=False, decompose=False),
+    # The default with CP-SAT's presolve kept on every model size.
+    "presolve": replace(DEFAULT_CONFIG, presolve_max_variables=None),
 }
 
 
@@ -208,7 +210,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--sizes", nargs="*", type=int, default=list(SIZES), help="team sizes to solve")
     parser.add_argument("--seeds", type=int, default=3, help="seeds per size")
-    parser.add_argument("--encodings", nargs="*", default=list(ENCODINGS), choices=list(ENCODINGS))
+    parser.add_argument("--encodings", nargs="*", default=["default", "pairwise"], choices=list(ENCODINGS))
     parser.add_argument("--pairwise-max", type=int, default=20, help="largest team the pairwise one solves")
     parser.add_argument("--build-agents", nargs="*", type=int, default=[5, 10, 20, 30, 40, 50])
     parser.add_argument("--pairwise-build-max", type=int, default=20)

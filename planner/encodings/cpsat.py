@@ -158,6 +158,10 @@ class CpsatConfig:
     """Hint each agent's relaxed optimum (its own best path with free helpers) instead of staying put
     (measured: up to 40x more deterministic time on the Figure 3 worlds, whose relaxed paths count on help
     that is not there; ``bench/tune_cpsat.py`` setting ``relaxed-hint``)."""
+    presolve_max_variables: int | None = 150_000
+    """Above this many model variables CP-SAT's presolve is switched off. Measured on 20 agents, 30x30,
+    T = 30 (270k variables): presolve alone took 38 s of a 60 s limit, and the search without it reached
+    -587 in 40 s where with it only the stay-put -1000 was found (``bench/team_scale.py``)."""
     solver_parameters: Mapping[str, ParamValue] = field(
         default_factory=lambda: {"linearization_level": 1, "cp_model_probing_level": 0}
     )
@@ -388,6 +392,9 @@ def _solve_team(
     stats.build_s = time.perf_counter() - started - stats.relaxed_s
     log.debug("cpsat model built in %.3f s: %s", stats.build_s, builder.stats())
     stats.model = builder.stats()
+    if config.presolve_max_variables is not None:
+        if len(builder.model.proto.variables) > config.presolve_max_variables:
+            parameters["cp_model_presolve"] = False
     reporter = _ProgressReporter(on_progress, started)
     run: _Run | None = None
     not_all = False
