@@ -392,9 +392,9 @@ def _solve_team(
     stats.build_s = time.perf_counter() - started - stats.relaxed_s
     log.debug("cpsat model built in %.3f s: %s", stats.build_s, builder.stats())
     stats.model = builder.stats()
-    if config.presolve_max_variables is not None:
-        if len(builder.model.proto.variables) > config.presolve_max_variables:
-            parameters["cp_model_presolve"] = False
+    limit = config.presolve_max_variables
+    if limit is not None and len(builder.model.proto.variables) > limit:
+        parameters["cp_model_presolve"] = False
     reporter = _ProgressReporter(on_progress, started)
     run: _Run | None = None
     not_all = False
