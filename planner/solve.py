@@ -92,8 +92,9 @@ def solve(
         problem = problem.with_options(**options.model_dump())
     opts = problem.options
     params = resolve_params(problem, opts)
+    encoding = _encoding(opts.encoding)  # importing OR-Tools the first time is not part of the solve
     started = time.perf_counter()
-    raw = _encoding(opts.encoding)(problem, params, on_progress, stop)
+    raw = encoding(problem, params, on_progress, stop)
     elapsed = time.perf_counter() - started
     info = SolverInfo(
         backend=raw.backend,

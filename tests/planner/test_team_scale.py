@@ -10,9 +10,13 @@ groups; a problem near the size caps for the time limit and the stop.
 
 from __future__ import annotations
 
+import json
 import random
+import subprocess
+import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -211,3 +215,35 @@ def test_a_stop_during_the_build_at_the_caps_is_honoured_at_once() -> None:
     )
     assert time.perf_counter() - stop_at < 0.5
     assert (raw.status, raw.trajectories) == ("unknown", None)
+
+
+@pytest.mark.slow
+@pytest.mark.processes
+def test_the_cli_at_the_caps_ends_within_its_time_limit(tmp_path: Path) -> None:
+    data = team_problem(20, 50, 98, seed=1)
+    data["options"]["M"] = 200
+    problem_file = tmp_path / "caps.json"
+    problem_file.write_text(json.dumps(data))
+    started = time.perf_counter()
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "service.runtime.cli",
+            "solve",
+            str(problem_file),
+            "--time-limit",
+            "3",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    wall = time.perf_counter() - started
+    assert done.returncode == 3, done.stderr  # no plan within the limit: exit code 3, the plan JSON says why
+    plan = json.loads(done.stdout)
+    assert (plan["status"], plan["agents"]) == ("unknown", [])
+    assert plan["solve_seconds"] < 3.0 * 1.1, plan["solve_seconds"]
+    # Beyond the solve: the interpreter's start and the imports (OR-Tools), a few seconds on a loaded machine.
+    assert wall < 3.0 + 8.0, wall
