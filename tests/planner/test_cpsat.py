@@ -408,13 +408,23 @@ def test_stop_after_the_first_solution_keeps_a_valid_incumbent() -> None:
 
 
 def test_stop_while_no_new_solution_comes() -> None:
+    """A stop one second after the first incumbent (the search goes on finding nothing better) keeps it."""
     problem = hard_problem()
-    deadline = time.perf_counter() + 1.0
+    first: list[float] = []
+
+    def on_progress(_: Progress) -> None:
+        if not first:
+            first.append(time.perf_counter())
+
     started = time.perf_counter()
     raw = solve_cpsat(
-        problem, params_for(problem, time_limit_s=60), None, lambda: time.perf_counter() > deadline
+        problem,
+        params_for(problem, time_limit_s=60),
+        on_progress,
+        lambda: bool(first) and time.perf_counter() > first[0] + 1.0,
     )
-    assert time.perf_counter() - started < 10
+    assert first and time.perf_counter() - first[0] < 5
+    assert time.perf_counter() - started < 20
     assert_valid_incumbent(problem, raw.status, raw.trajectories, raw.objective)
 
 
