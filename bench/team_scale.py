@@ -147,13 +147,15 @@ def solve_row(size: Size, seed: int, encoding: str, workers: int | None = None) 
 def build_row(agents: int, seed: int, encoding: str) -> dict[str, Any]:
     problem = load_problem(team_problem(agents, 30, 30, seed))
     params = SolveParams(time_limit_s=600, random_seed=0, num_workers=1, collaboration=True, M=50)
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), time.process_time()
     builder, _ = _build(problem, params, ENCODINGS[encoding])
     return {
         "agents": agents,
         "seed": seed,
         "encoding": encoding,
         "build_s": round(time.perf_counter() - started, 3),
+        # CPU time of this process: what the build costs, less what other work on the machine takes from it.
+        "build_cpu_s": round(time.process_time() - cpu, 3),
         "model": builder.stats().split(", {")[0],
     }
 
@@ -198,9 +200,12 @@ def summary_table(rows: list[Row]) -> str:
 
 
 def build_table(rows: list[dict[str, Any]]) -> str:
-    lines = ["| agents | encoding | build | model |", "|---|---|---|---|"]
+    lines = ["| agents | encoding | build (wall) | build (CPU) | model |", "|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['agents']} | {r['encoding']} | {r['build_s']:.2f} s | {r['model']} |")
+        lines.append(
+            f"| {r['agents']} | {r['encoding']} | {r['build_s']:.2f} s | {r['build_cpu_s']:.2f} s "
+            f"| {r['model']} |"
+        )
     return "\n".join(lines)
 
 

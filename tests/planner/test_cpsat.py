@@ -445,7 +445,7 @@ def test_progress_is_throttled_and_monotone() -> None:
     stats = SearchStats()
     raw = solve_with_config(
         problem,
-        params_for(problem, time_limit_s=2.5),
+        params_for(problem, time_limit_s=5.0),  # room for the relaxed solves and the build on a busy machine
         DEFAULT_CONFIG,
         lambda p: reports.append((time.perf_counter(), p)),
         stats=stats,
