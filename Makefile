@@ -45,6 +45,7 @@ test-fast: lint typecheck pytest-fast
 bench: $(STAMP)
 	$(BIN)/python -m bench.paper_case_study
 	$(BIN)/python -m bench.random_envs
+	$(BIN)/python -m bench.team_scale
 
 openapi: $(STAMP)
 	$(BIN)/catplan openapi > openapi.json
