@@ -128,6 +128,9 @@ class CpsatConfig:
     ``bench/team_scale.py``: on 6 agents, 10x10, T = 15 (9.6k cells) the solves take 0.8 s and give the bound
     its motion floors (173 beside 200 without); on 10 agents, 20x20, T = 20 (84k cells) the team search
     found 141-150 with them and 229 without in the same 30 s, for a bound of 498 instead of 500."""
+    quick_solve_s: float = 1.0
+    """Where the relaxed bounds would be used: the time of the first solve without them (see
+    :func:`_solve_escalating`)."""
     relaxed_share: float = 0.1
     """Share of the time limit the relaxed single-agent solves may take together."""
     relaxed_agent_s: float = 0.3
@@ -196,6 +199,8 @@ class AgentFacts:
     """UB_j, the relaxed optimum (or its proven bound) of agent j's performance P_j."""
     trajectories: Mapping[int, list[int]] = field(default_factory=dict)
     """The relaxed optimum's trajectory of each agent (a motion-feasible hint for the team search)."""
+    hint: Mapping[int, list[int]] = field(default_factory=dict)
+    """A team plan found before (the quick first solve, :func:`_solve_escalating`), hinted first."""
 
     def team_bound(self, n_agents: int, m: int, not_all: bool = False) -> float | None:
         """sum_j UB_j (an agent without a relaxed solve is bounded by M, no motion).
@@ -300,7 +305,11 @@ def solve_with_config(
         bound=bound,
         solutions=sum(a.solutions for a in answers),
         backend=BACKEND,
-        parameters={**answers[0].parameters, "groups": len(groups)},
+        parameters={
+            **answers[0].parameters,
+            "max_time_in_seconds": params.time_limit_s,
+            "groups": len(groups),
+        },
     )
 
 
@@ -353,6 +362,74 @@ def _stay_put_score(problem: Problem, params: SolveParams, config: CpsatConfig) 
     return sum(params.M * (2 * int(sat) - 1) for sat in builder.sat)
 
 
+def _solve_escalating(
+    problem: Problem,
+    params: SolveParams,
+    config: CpsatConfig,
+    on_progress: ProgressCallback | None,
+    stop: StopCheck | None,
+    stats: SearchStats,
+) -> RawSolution:
+    """A quick solve without the relaxed bounds first; only if it proves nothing, the relaxed solves and a
+    second solve that starts from the first one's plan.
+
+    Measured (``bench/tune_cpsat.py``): the relaxed solves halve the case study's time to proof but made the
+    Figure 3 worlds, which CP-SAT proves at once, 3-4x slower. The answer is the better plan of the two
+    solves; progress reports only improvements, so it stays monotone across them.
+    """
+    started = time.perf_counter()
+    best: list[int] = []
+    offset = {"solutions": 0, "elapsed_s": 0.0}
+    """What the second solve's own reports do not count: the first's solutions and the time before it."""
+
+    def improving(progress: Progress) -> None:
+        if progress.objective is not None and (not best or progress.objective > best[0]):
+            best[:] = [progress.objective]
+            if on_progress is not None:
+                on_progress(
+                    dataclasses.replace(
+                        progress,
+                        solutions=progress.solutions + int(offset["solutions"]),
+                        elapsed_s=progress.elapsed_s + offset["elapsed_s"],
+                    )
+                )
+
+    quick = dataclasses.replace(params, time_limit_s=min(config.quick_solve_s, params.time_limit_s))
+    plain = dataclasses.replace(config, relaxed_bounds=False)
+    first = _solve_team(problem, quick, plain, improving, stop, stats)
+    left = params.time_limit_s - (time.perf_counter() - started)
+    # The parameters that reproduce the run are the call's: its time limit, not a phase's share.
+    first = dataclasses.replace(
+        first, parameters={**first.parameters, "max_time_in_seconds": params.time_limit_s}
+    )
+    if first.status == "optimal" or left <= 0 or (stop is not None and stop()):
+        return first
+    relaxed_started = time.perf_counter()
+    budget = relaxed_started + config.relaxed_share * params.time_limit_s
+    try:
+        facts = relaxed_facts(problem, params, config, budget, stop)
+    except BuildInterrupted:
+        return first
+    stats.relaxed_s = time.perf_counter() - relaxed_started
+    if first.trajectories is not None:
+        facts = dataclasses.replace(facts, hint=dict(enumerate(first.trajectories)))
+    rest = dataclasses.replace(params, time_limit_s=params.time_limit_s - (time.perf_counter() - started))
+    if rest.time_limit_s <= 0:
+        return first
+    offset.update(solutions=first.solutions, elapsed_s=time.perf_counter() - started)
+    second = _solve_team(problem, rest, plain, improving, stop, stats, facts)
+    found = [a for a in (second, first) if a.trajectories is not None and a.objective is not None]
+    if not found:
+        return second
+    chosen = max(found, key=lambda a: (a.objective or 0, a.status == "optimal"))
+    bounds = [b for b in (first.bound, second.bound) if b is not None]
+    bound = min(bounds) if bounds else None
+    parameters = {**chosen.parameters, "max_time_in_seconds": params.time_limit_s}
+    return dataclasses.replace(
+        chosen, bound=bound, solutions=first.solutions + second.solutions, parameters=parameters
+    )
+
+
 def _solve_team(
     problem: Problem,
     params: SolveParams,
@@ -360,6 +437,7 @@ def _solve_team(
     on_progress: ProgressCallback | None,
     stop: StopCheck | None,
     stats: SearchStats,
+    facts: AgentFacts | None = None,
 ) -> RawSolution:
     """Build the model with ``config``, solve it anytime, and return the best group trajectory found.
 
@@ -373,23 +451,22 @@ def _solve_team(
     ``stats`` receives what the solves cost.
     """
     started = time.perf_counter()
+    cells = len(problem.agents) * len(problem.nodes) * (problem.horizon + 1)
+    if config.relaxed_bounds and cells <= config.relaxed_max_cells:
+        return _solve_escalating(problem, params, config, on_progress, stop, stats)
     deadline = started + params.time_limit_s
     parameters = _parameters(params, config)
     # The build stops at 90% of the limit: freeing a partial model at the size caps took another 15% of the
     # time it had been building (0.6 s after 4 s), and the answer must come within the limit.
     check = _build_check(started + BUILD_SHARE * params.time_limit_s, stop)
     try:
-        facts = AgentFacts()
-        cells = len(problem.agents) * len(problem.nodes) * (problem.horizon + 1)
-        if config.relaxed_bounds and cells <= config.relaxed_max_cells:
-            budget = started + config.relaxed_share * params.time_limit_s
-            facts = relaxed_facts(problem, params, config, budget, stop)
-        stats.relaxed_s = time.perf_counter() - started
+        if facts is None:
+            facts = AgentFacts()
         builder, variables = _build(problem, params, config, facts, check)
     except BuildInterrupted as interrupted:
         log.info("cpsat model build stopped after %.3f s: %s", time.perf_counter() - started, interrupted)
         return RawSolution("unknown", None, None, None, 0, BACKEND, parameters)
-    stats.build_s = time.perf_counter() - started - stats.relaxed_s
+    stats.build_s += time.perf_counter() - started
     log.debug("cpsat model built in %.3f s: %s", stats.build_s, builder.stats())
     stats.model = builder.stats()
     limit = config.presolve_max_variables
@@ -1388,7 +1465,9 @@ class _Builder:
         if not self.config.hint:
             return
         for j, per_time in enumerate(self.x):
-            path = self.facts.trajectories.get(j) if self.config.hint_relaxed else None
+            path = self.facts.hint.get(j)
+            if path is None and self.config.hint_relaxed:
+                path = self.facts.trajectories.get(j)
             if path is None or j in self.frozen:
                 path = [self.problem.agents[j].start] * len(per_time)
             for k, at in enumerate(per_time):
