@@ -37,6 +37,9 @@ from planner.problem import Limits
 
 LogLevel = Literal["debug", "info", "warning", "error", "critical"]
 
+SECRET_FIELDS = frozenset({"auth_token", "webhook_secret"})
+"""Settings never handed to worker processes (:meth:`Settings.to_env`)."""
+
 
 class Settings(BaseSettings):
     """catplan service settings (environment variables ``CATPLAN_*``; ``DATABASE_URL`` for the database)."""
@@ -173,6 +176,50 @@ class Settings(BaseSettings):
         description="How long a stopping server waits for its workers before killing them.",
     )
 
+    worker_memory_mb: int = Field(
+        default=4096,
+        ge=0,
+        description=(
+            "Resident memory (MiB) a worker process may use; the supervisor kills a worker above it and its "
+            "job is retried, then fails with the reason after max_attempts (0: unbounded)."
+        ),
+    )
+
+    # -- webhooks (service.jobs.webhooks) ------------------------------------------------------------------
+    webhook_allowed_hosts: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description=(
+            "Hosts a job's Callback-URL may name, comma-separated or a JSON list; `*.example.com` matches "
+            "its subdomains. Empty (default): webhooks are refused at submission."
+        ),
+    )
+    webhook_secret: str | None = Field(
+        default=None,
+        description=(
+            "Key that signs webhook deliveries (Standard Webhooks): `whsec_<base64>` or any text. "
+            "Required for webhooks."
+        ),
+    )
+    webhook_timeout_s: float = Field(
+        default=10.0, gt=0, description="How long one webhook attempt may take before it counts as failed."
+    )
+    webhook_backoff_s: float = Field(
+        default=5.0,
+        gt=0,
+        description="Pause after a delivery's first failed attempt; it doubles after each (at most 1 h).",
+    )
+    webhook_retry_for_s: float = Field(
+        default=86_400.0,
+        gt=0,
+        description="How long a delivery is retried after the job finished before it is given up.",
+    )
+    webhook_poll_s: float = Field(
+        default=0.5, gt=0, description="How often an idle webhook sender looks for deliveries that are due."
+    )
+    webhook_senders: int = Field(
+        default=4, ge=1, description="Deliveries one process sends at the same time (its sender threads)."
+    )
+
     # -- problem size limits (planner.problem.Limits) ------------------------------------------------------
     max_nodes: int = Field(
         default=10_000, ge=1, description="Largest environment (nodes) a problem may have."
@@ -185,7 +232,7 @@ class Settings(BaseSettings):
         description="Cap on agents x nodes x (horizon + 1), the solver's position table.",
     )
 
-    @field_validator("cors_origins", mode="before")
+    @field_validator("cors_origins", "webhook_allowed_hosts", mode="before")
     @classmethod
     def _split_origins(cls, value: Any) -> Any:
         if isinstance(value, str):
@@ -224,11 +271,11 @@ class Settings(BaseSettings):
     def to_env(self) -> dict[str, str]:
         """These settings as ``CATPLAN_*`` variables, for a child process to read back identically.
 
-        The bearer token is left out: workers serve no HTTP and need no secret.
+        The bearer token and the webhook secret are left out: workers serve no HTTP and send no webhooks.
         """
         env: dict[str, str] = {"CATPLAN_DATABASE_URL": self.effective_database_url}
         for name, value in self.model_dump(mode="json").items():
-            if name in ("auth_token", "database_url") or value is None:
+            if name in SECRET_FIELDS or name == "database_url" or value is None:
                 continue
             key = f"CATPLAN_{name.upper()}"
             if isinstance(value, list):

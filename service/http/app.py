@@ -78,7 +78,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         engine = make_engine(settings)
         await run_in_threadpool(ensure_schema, engine, settings)
-        app.state.store = Store(engine, max_attempts=settings.max_attempts)
+        app.state.store = Store(
+            engine, max_attempts=settings.max_attempts, webhook_retry_for_s=settings.webhook_retry_for_s
+        )
         log.info("catplan API ready on %s", engine.url.render_as_string(hide_password=True))
         try:
             yield

@@ -30,6 +30,7 @@ from service.jobs.store import (
     QueueFull,
     StoreUnavailable,
 )
+from service.jobs.webhooks import WebhookRefused
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +44,7 @@ TITLES: dict[str, str] = {
     "validation-error": "The request is invalid",
     "trajectory-error": "The trajectories are invalid",
     "idempotency-conflict": "The Idempotency-Key was used with another request",
+    "webhook-not-allowed": "The callback URL is not allowed",
     "not-found": "No such resource",
     "job-not-found": "No such job",
     "method-not-allowed": "Method not allowed",
@@ -262,6 +264,10 @@ def install(app: FastAPI) -> None:
             request, 422, "idempotency-conflict", str(exc), errors=[issue], job_id=exc.job_id
         )
 
+    async def on_webhook_refused(request: Request, exc: Exception) -> JSONResponse:
+        issue = IssueOut(path="header.Callback-URL", message=str(exc))
+        return problem_response(request, 422, "webhook-not-allowed", str(exc), errors=[issue])
+
     async def on_queue_full(request: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, QueueFull)
         retry = str(request.app.state.settings.retry_after_s)
@@ -303,6 +309,7 @@ def install(app: FastAPI) -> None:
     app.add_exception_handler(TrajectoryError, on_trajectory_error)
     app.add_exception_handler(JobNotFound, on_not_found)
     app.add_exception_handler(IdempotencyConflict, on_idempotency)
+    app.add_exception_handler(WebhookRefused, on_webhook_refused)
     app.add_exception_handler(QueueFull, on_queue_full)
     app.add_exception_handler(PlanNotAvailable, on_plan_missing)
     app.add_exception_handler(InvalidCursor, on_cursor)

@@ -19,7 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from planner.errors import Issue
 from planner.plan import AgentResult
 from planner.problem import ProblemSpec
-from service.jobs.tables import Job
+from service.jobs.tables import Job, WebhookAttempt, WebhookDelivery
 
 JobStatusText = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 """The values of :class:`service.jobs.status.JobStatus`, spelled out so the OpenAPI document shows them inline
@@ -73,6 +73,58 @@ class JobLinks(BaseModel):
     self: str = Field(description="This job.")
     plan: str = Field(description="The job's plan, once it finished.")
     events: str = Field(description="The job's progress as Server-Sent Events.")
+
+
+# -- webhooks (issue 13, docs/design.md §6.7) ------------------------------------------------------------
+
+
+class WebhookAttemptOut(BaseModel):
+    """One attempt to deliver a job's webhook."""
+
+    number: int = Field(description="1 for the first attempt.")
+    started_at: datetime = Field(description="When the attempt started (UTC).")
+    duration_s: float = Field(description="Seconds until the receiver answered, or the attempt failed.")
+    status_code: int | None = Field(description="The receiver's HTTP status; null if it did not answer.")
+    error: str | None = Field(description="Why the attempt failed; null for a 2xx answer.")
+
+
+class WebhookOut(BaseModel):
+    """The job's webhook: where it goes and how its delivery is going."""
+
+    url: str = Field(description="The callback URL given as `Callback-URL` when the job was submitted.")
+    status: Literal["waiting", "pending", "delivered", "failed"] = Field(
+        description=(
+            "`waiting` until the job finishes; then `pending` while it is sent and retried, `delivered` "
+            "after a 2xx answer, `failed` once the retries ran out."
+        )
+    )
+    delivery_id: str | None = Field(
+        description="The `webhook-id` header, the same on every attempt (null while `waiting`)."
+    )
+    next_attempt_at: datetime | None = Field(description="When the next attempt is due, while `pending`.")
+    attempts: list[WebhookAttemptOut] = Field(description="Every attempt so far, oldest first.")
+
+    @classmethod
+    def of(cls, url: str, delivery: WebhookDelivery | None, attempts: list[WebhookAttempt]) -> WebhookOut:
+        """The public view of a job's callback URL, its delivery row and attempt rows."""
+        if delivery is None:
+            return cls(url=url, status="waiting", delivery_id=None, next_attempt_at=None, attempts=[])
+        return cls(
+            url=url,
+            status=delivery.status,
+            delivery_id=delivery.id,
+            next_attempt_at=delivery.next_attempt_at if delivery.status == "pending" else None,
+            attempts=[
+                WebhookAttemptOut(
+                    number=a.number,
+                    started_at=a.started_at,
+                    duration_s=a.duration_s,
+                    status_code=a.status_code,
+                    error=a.error,
+                )
+                for a in attempts
+            ],
+        )
 
 
 class JobOut(BaseModel):
@@ -131,10 +183,15 @@ class JobOut(BaseModel):
     error: str | None = Field(description="Why the job failed.")
     warnings: list[IssueOut] = Field(description="Validation warnings (legal but suspicious input).")
     links: JobLinks = Field(description="Related resources.")
+    webhook: WebhookOut | None = Field(
+        default=None, description="The job's webhook, if it was submitted with a `Callback-URL`."
+    )
 
     @classmethod
-    def of(cls, job: Job) -> JobOut:
-        """The public view of a job row."""
+    def of(
+        cls, job: Job, delivery: WebhookDelivery | None = None, attempts: list[WebhookAttempt] | None = None
+    ) -> JobOut:
+        """The public view of a job row (with its webhook delivery and attempts, if it has a callback)."""
         base = f"/v1/jobs/{job.id}"
         return cls(
             id=job.id,
@@ -152,6 +209,7 @@ class JobOut(BaseModel):
             error=job.error,
             warnings=[IssueOut.model_validate(w) for w in json.loads(job.warnings)],
             links=JobLinks(self=base, plan=f"{base}/plan", events=f"{base}/events"),
+            webhook=WebhookOut.of(job.callback_url, delivery, attempts or []) if job.callback_url else None,
         )
 
 

@@ -21,6 +21,7 @@ from planner.problem import Options, ProblemSpec, load_problem
 from planner.render import render_svg
 from service.jobs.store import NewJob, Store
 from service.jobs.tables import Job
+from service.jobs.webhooks import check_callback_url
 from service.settings import Settings
 
 
@@ -42,15 +43,28 @@ def effective_options(spec: ProblemSpec, settings: Settings) -> Options:
 
 
 def submit(
-    store: Store, settings: Settings, spec: ProblemSpec, idempotency_key: str | None
+    store: Store,
+    settings: Settings,
+    spec: ProblemSpec,
+    idempotency_key: str | None,
+    callback_url: str | None = None,
 ) -> tuple[Job, bool]:
-    """Validate ``spec`` (raising :class:`ProblemError`), then persist and enqueue it; ``(job, created)``."""
+    """Validate ``spec`` (raising :class:`ProblemError`) and ``callback_url`` (raising
+    :class:`WebhookRefused`), then persist and enqueue the job; ``(job, created)``.
+
+    The callback URL is part of what an Idempotency-Key stands for: the same body with another callback is
+    another request.
+    """
+    if callback_url is not None:
+        check_callback_url(callback_url, settings.webhook_allowed_hosts, settings.webhook_secret)
     problem = load_problem(spec, settings.limits)
     request = canonical_json(spec.model_dump(mode="json"))
     options = effective_options(spec, settings)
+    hashed = request if callback_url is None else f"{request}\ncallback: {callback_url}"
     new = NewJob(
         request=request,
-        request_hash=hashlib.sha256(request.encode()).hexdigest(),
+        request_hash=hashlib.sha256(hashed.encode()).hexdigest(),
+        callback_url=callback_url,
         options=options.model_dump_json(),
         time_limit_s=options.time_limit_s,
         encoding=options.encoding,

@@ -21,6 +21,12 @@ The queue's guarantees (docs/design.md §6.4):
   with its plan readable.
 - **Events.** Every status change, progress write and the terminal state append a numbered row to
   ``job_events`` in the same transaction, which the SSE stream reads (and resumes from ``Last-Event-ID``).
+- **Webhooks.** The terminal state of a job that carries a callback URL queues its webhook delivery in the
+  same transaction, so no finished job loses its webhook. A sender claims a due delivery as a worker claims
+  a job (row locked, ``SKIP LOCKED``, a lease, an attempt number that fences its record of the attempt), so
+  two senders never send one delivery at once; a sender that dies mid-attempt leaves the delivery to be
+  claimed again when its lease expires, and the receiver sees the same ``webhook-id`` again: delivery is
+  at least once, duplicates recognisable by the id (docs/design.md §6.7).
 """
 
 from __future__ import annotations
@@ -45,7 +51,15 @@ from sqlmodel import Session, col, select
 from planner.plan import Plan, has_plan
 from service.jobs.db import describe_error, is_sqlite, is_transient, read_session, write_session
 from service.jobs.status import JobStatus, check_move
-from service.jobs.tables import Job, JobEvent, Trajectory, WorkerRow, utcnow
+from service.jobs.tables import (
+    Job,
+    JobEvent,
+    Trajectory,
+    WebhookAttempt,
+    WebhookDelivery,
+    WorkerRow,
+    utcnow,
+)
 
 log = logging.getLogger(__name__)
 
@@ -131,6 +145,7 @@ class NewJob:
     time_limit_s: float
     encoding: str
     warnings: str = "[]"
+    callback_url: str | None = None
 
 
 @dataclass(frozen=True)
@@ -159,6 +174,32 @@ class Histogram:
     count: int
 
 
+@dataclass(frozen=True)
+class WebhookClaim:
+    """A sender's claim of one due delivery: what to send where, and the attempt that fences its record."""
+
+    delivery_id: str
+    job_id: str
+    url: str
+    event: str
+    attempt: int
+    payload: str | None
+
+
+@dataclass(frozen=True)
+class AttemptResult:
+    """How one webhook attempt went: a status code if the receiver answered, else the error."""
+
+    started_at: datetime
+    duration_s: float
+    status_code: int | None = None
+    error: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.status_code is not None and 200 <= self.status_code < 300
+
+
 def _dumps(value: Any) -> str:
     return json.dumps(value, separators=(",", ":"), sort_keys=True)
 
@@ -166,9 +207,17 @@ def _dumps(value: Any) -> str:
 class Store:
     """The job store on one engine. ``clock`` is injectable so tests can expire leases without waiting."""
 
-    def __init__(self, engine: Engine, *, max_attempts: int = 3, clock: Clock = utcnow) -> None:
+    def __init__(
+        self,
+        engine: Engine,
+        *,
+        max_attempts: int = 3,
+        webhook_retry_for_s: float = 86_400.0,
+        clock: Clock = utcnow,
+    ) -> None:
         self.engine = engine
         self.max_attempts = max_attempts
+        self.webhook_retry_for_s = webhook_retry_for_s
         self.clock = clock
         # SQLite has one writer at a time, and a writer that finds the lock taken sleeps in growing steps
         # (its busy handler). Queueing this process's writers on a lock first keeps them from sleeping on
@@ -236,6 +285,7 @@ class Store:
                 updated_at=now,
                 idempotency_key=key,
                 request_hash=new.request_hash,
+                callback_url=new.callback_url,
             )
             session.add(job)
             self._event(session, job, "status", {"status": JobStatus.QUEUED})
@@ -456,11 +506,18 @@ class Store:
             return True
 
     def finish(
-        self, job_id: str, worker_id: str, attempt: int, plan: Plan, progress: dict[str, Any] | None = None
+        self,
+        job_id: str,
+        worker_id: str,
+        attempt: int,
+        plan: Plan,
+        progress: dict[str, Any] | None = None,
+        model_cells: int | None = None,
     ) -> JobStatus | None:
         """Record the plan of a finished solve, fenced; returns the job's final status, or None if refused.
 
-        ``progress`` is the solve's last progress report, stored as the job's final progress. The job ends
+        ``progress`` is the solve's last progress report, stored as the job's final progress, and
+        ``model_cells`` the model's size (agents x nodes x (horizon + 1)) for ``/metrics``. The job ends
         ``cancelled`` if cancel was requested (its incumbent plan stays readable), else ``succeeded`` when
         the plan has trajectories, else ``failed`` (no plan within the time limit).
         """
@@ -474,6 +531,8 @@ class Store:
             job.objective = plan.objective
             job.plan_status = plan.status
             job.solve_seconds = plan.solve_seconds
+            job.final_gap = plan.gap
+            job.model_cells = model_cells
             for index, agent in enumerate(plan.agents):
                 session.add(
                     Trajectory(
@@ -531,6 +590,162 @@ class Store:
             self._event(session, job, "status", {"status": JobStatus.QUEUED, "released": True})
             return True
 
+    def abandon_worker_jobs(self, worker_prefix: str, reason: str) -> list[str]:
+        """Settle the running jobs of a worker process the supervisor killed; returns their ids.
+
+        ``worker_prefix`` is ``host:pid:`` of the dead process (its worker ids start so). Each of its jobs
+        goes back to the queue at once, the attempt spent, or fails with ``reason`` once it had
+        ``max_attempts`` claims; unlike a lapsed lease, nobody waits, and the reason is kept.
+        """
+        query = (
+            select(Job)
+            .where(Job.status == JobStatus.RUNNING, col(Job.lease_owner).startswith(worker_prefix))
+            .with_for_update()
+        )
+        settled = []
+        with self._write() as session:
+            for job in session.exec(query).all():
+                settled.append(job.id)
+                if job.cancel_requested:
+                    self._terminate(session, job, JobStatus.CANCELLED, reason=f"cancelled; {reason}")
+                elif job.attempts >= self.max_attempts:
+                    self._terminate(
+                        session,
+                        job,
+                        JobStatus.FAILED,
+                        reason=(
+                            f"{reason}, in each of {job.attempts} attempts "
+                            f"(max_attempts = {self.max_attempts})"
+                        ),
+                    )
+                else:
+                    job.status = check_move(job.id, job.status, JobStatus.QUEUED)
+                    job.lease_owner = None
+                    job.lease_expires_at = None
+                    job.updated_at = self.clock()
+                    self._event(session, job, "status", {"status": JobStatus.QUEUED, "reason": reason})
+                    log.warning("job %s queued again: %s (attempt %d)", job.id, reason, job.attempts)
+        return settled
+
+    # -- webhooks (docs/design.md §6.7) ------------------------------------------------------------------
+
+    def claim_webhook(self, sender_id: str, lease_s: float) -> WebhookClaim | None:
+        """Claim the delivery that has been due longest for ``sender_id``, with a lease of ``lease_s``."""
+        now = self.clock()
+        due = and_(
+            col(WebhookDelivery.status) == "pending",
+            col(WebhookDelivery.next_attempt_at) <= now,
+            or_(
+                col(WebhookDelivery.lease_owner).is_(None),
+                col(WebhookDelivery.lease_expires_at) < now,
+            ),
+        )
+        with self._read() as session:
+            if session.exec(select(WebhookDelivery.id).where(due).limit(1)).first() is None:
+                return None  # the idle case, a read without the write lock
+        with self._write() as session:
+            query = (
+                select(WebhookDelivery)
+                .where(due)
+                .order_by(col(WebhookDelivery.next_attempt_at))
+                .limit(1)
+                .with_for_update(skip_locked=True)
+            )
+            row = session.exec(query).first()
+            if row is None:
+                return None
+            row.attempts += 1
+            row.lease_owner = sender_id
+            row.lease_expires_at = now + timedelta(seconds=lease_s)
+            session.add(row)
+            return WebhookClaim(row.id, row.job_id, row.url, row.event, row.attempts, row.payload)
+
+    def record_webhook_attempt(
+        self,
+        claim: WebhookClaim,
+        sender_id: str,
+        result: AttemptResult,
+        payload: str,
+        retry_in_s: float | None,
+    ) -> str | None:
+        """Record one attempt, fenced by the claim; returns the delivery's new status, None if refused.
+
+        A 2xx answer marks it ``delivered``. Otherwise it is due again in ``retry_in_s`` seconds, or
+        ``failed`` when that is past its deadline or ``retry_in_s`` is None (no retry). ``payload`` is kept
+        from the first recorded attempt on, so every retry sends the same body.
+        """
+        with self._write() as session:
+            row = session.exec(
+                select(WebhookDelivery).where(WebhookDelivery.id == claim.delivery_id).with_for_update()
+            ).first()
+            if (
+                row is None
+                or row.status != "pending"
+                or row.lease_owner != sender_id
+                or row.attempts != claim.attempt
+            ):
+                return None
+            session.add(
+                WebhookAttempt(
+                    delivery_id=row.id,
+                    number=claim.attempt,
+                    started_at=result.started_at,
+                    duration_s=result.duration_s,
+                    status_code=result.status_code,
+                    error=result.error,
+                )
+            )
+            now = self.clock()
+            row.payload = row.payload or payload
+            row.lease_owner = None
+            row.lease_expires_at = None
+            if result.ok:
+                row.status, row.finished_at, row.last_error = "delivered", now, None
+            else:
+                row.last_error = result.error or f"HTTP {result.status_code}"
+                retry_at = None if retry_in_s is None else now + timedelta(seconds=retry_in_s)
+                if retry_at is None or retry_at > row.deadline_at:
+                    row.status, row.finished_at = "failed", now
+                else:
+                    row.next_attempt_at = retry_at
+            session.add(row)
+            log.log(
+                logging.INFO if row.status != "failed" else logging.WARNING,
+                "webhook %s of job %s: attempt %d %s, delivery %s",
+                row.id,
+                row.job_id,
+                claim.attempt,
+                "ok" if result.ok else f"failed ({row.last_error})",
+                row.status,
+            )
+            return row.status
+
+    def webhook(self, job_id: str) -> tuple[WebhookDelivery | None, list[WebhookAttempt]]:
+        """The job's webhook delivery (None before it finished, or without a callback) and its attempts."""
+        return self.webhooks([job_id]).get(job_id, (None, []))
+
+    def webhooks(
+        self, job_ids: Sequence[str]
+    ) -> dict[str, tuple[WebhookDelivery | None, list[WebhookAttempt]]]:
+        """:meth:`webhook` of several jobs in two queries (a page of ``GET /v1/jobs``)."""
+        if not job_ids:
+            return {}
+        with self._read() as session:
+            query = select(WebhookDelivery).where(col(WebhookDelivery.job_id).in_(list(job_ids)))
+            deliveries = {d.id: d for d in session.exec(query).all()}
+            found: dict[str, tuple[WebhookDelivery | None, list[WebhookAttempt]]] = {
+                d.job_id: (d, []) for d in deliveries.values()
+            }
+            if deliveries:
+                attempts = session.exec(
+                    select(WebhookAttempt)
+                    .where(col(WebhookAttempt.delivery_id).in_(list(deliveries)))
+                    .order_by(col(WebhookAttempt.delivery_id), col(WebhookAttempt.number))
+                ).all()
+                for attempt in attempts:
+                    found[deliveries[attempt.delivery_id].job_id][1].append(attempt)
+            return found
+
     # -- workers' liveness -------------------------------------------------------------------------------
 
     def register_worker(self, worker_id: str, hostname: str, pid: int, prune_after_s: float = 3600) -> None:
@@ -586,7 +801,34 @@ class Store:
 
     def solve_time_histogram(self, bounds: Sequence[float]) -> Histogram:
         """Solver wall time of finished jobs as a cumulative histogram over ``bounds`` (seconds)."""
-        seconds = col(Job.solve_seconds)
+        return self._histogram(Job.solve_seconds, bounds)
+
+    def gap_histogram(self, bounds: Sequence[float]) -> Histogram:
+        """The optimality gap of finished jobs' plans as a cumulative histogram over ``bounds``."""
+        return self._histogram(Job.final_gap, bounds)
+
+    def model_size_histogram(self, bounds: Sequence[float]) -> Histogram:
+        """The model size (agents x nodes x (horizon + 1)) of finished jobs over ``bounds``."""
+        return self._histogram(Job.model_cells, bounds)
+
+    def webhook_counts(self) -> dict[str, int]:
+        """Webhook deliveries by status (pending, delivered, failed; zero included)."""
+        with self._read() as session:
+            query = select(WebhookDelivery.status, func.count()).group_by(col(WebhookDelivery.status))
+            found = {status: int(n) for status, n in session.exec(query).all()}
+        return {status: found.get(status, 0) for status in ("pending", "delivered", "failed")}
+
+    def webhook_attempt_counts(self) -> dict[str, int]:
+        """Webhook attempts by outcome: ``ok`` (2xx), ``http_error`` (another status), ``error`` (none)."""
+        code = col(WebhookAttempt.status_code)
+        outcome = case((code.is_(None), "error"), (and_(code >= 200, code < 300), "ok"), else_="http_error")
+        with self._read() as session:
+            query = select(outcome, func.count()).select_from(WebhookAttempt).group_by(outcome)
+            found = {str(kind): int(n) for kind, n in session.exec(query).all()}
+        return {kind: found.get(kind, 0) for kind in ("ok", "http_error", "error")}
+
+    def _histogram(self, column: Any, bounds: Sequence[float]) -> Histogram:
+        seconds = col(column)
         columns = [func.coalesce(func.sum(case((seconds <= b, 1), else_=0)), 0) for b in bounds]
         query = select(func.count(seconds), func.coalesce(func.sum(seconds), 0.0), *columns).where(
             seconds.is_not(None)
@@ -642,6 +884,19 @@ class Store:
             "error": job.error,
         }
         self._event(session, job, "end", final)
+        if job.callback_url:
+            session.add(
+                WebhookDelivery(
+                    id=f"msg_{uuid.uuid4().hex}",
+                    job_id=job.id,
+                    url=job.callback_url,
+                    event=f"job.{status.value}",
+                    status="pending",
+                    created_at=now,
+                    next_attempt_at=now,
+                    deadline_at=now + timedelta(seconds=self.webhook_retry_for_s),
+                )
+            )
         log.info(
             "job %s %s%s", job.id, status, f": {reason}" if reason and status == JobStatus.FAILED else ""
         )

@@ -1,6 +1,6 @@
 """The database tables behind the API (docs/design.md §8.6): SQLModel classes, apart from the public schemas.
 
-Four tables, the same on SQLite and PostgreSQL:
+Six tables, the same on SQLite and PostgreSQL:
 
 - ``jobs``: one row per submitted problem: the request as JSON text (formulas stay text, never pickles),
   its status, timestamps, the lease (owner, expiry, attempt number) that fences a worker's writes, the latest
@@ -9,6 +9,10 @@ Four tables, the same on SQLite and PostgreSQL:
 - ``job_events``: the job's history as numbered events; the SSE stream reads it, so a client connected to any
   API process sees what a worker in any other process wrote, and resumes after ``Last-Event-ID``.
 - ``workers``: one row per live worker process with its last heartbeat, for ``/readyz``.
+- ``webhook_deliveries``: one row per job that carries a callback URL and reached a terminal status: the
+  delivery's stable id (the ``webhook-id`` header), its state, when it is next due, and a lease like a
+  job's so that two senders never send it at once (docs/design.md §6.7).
+- ``webhook_attempts``: one row per attempt of a delivery: when, how long, the status code or the error.
 
 The schema is created and changed only by the Alembic revisions in :mod:`service.jobs.migrations`; a test
 checks that they produce exactly these classes' metadata on both engines. Constraints are named by
@@ -96,6 +100,13 @@ class Job(SQLModel, table=True):
     objective: int | None = Field(default=None, description="The plan's objective (summary column).")
     plan_status: str | None = Field(default=None, max_length=16, description="The plan's status.")
     solve_seconds: float | None = Field(default=None, description="Solver wall time of the final attempt.")
+    final_gap: float | None = Field(default=None, description="The plan's optimality gap when it finished.")
+    model_cells: int | None = Field(
+        default=None, description="Model size: agents x nodes x (horizon + 1), the solver's position table."
+    )
+    callback_url: str | None = Field(
+        default=None, sa_type=Text, description="Where a webhook goes when the job finishes (Callback-URL)."
+    )
     idempotency_key: str | None = Field(
         default=None, max_length=255, unique=True, description="Client's Idempotency-Key header, if any."
     )
@@ -142,3 +153,42 @@ class WorkerRow(SQLModel, table=True):
     started_at: datetime = Field(sa_type=UTCDateTime)
     heartbeat_at: datetime = Field(sa_type=UTCDateTime, index=True)
     job_id: str | None = Field(default=None, max_length=36, description="Job being solved, if any.")
+
+
+class WebhookDelivery(SQLModel, table=True):
+    """The webhook of one finished job: its stable id, state, schedule and the lease of its sender."""
+
+    __tablename__ = "webhook_deliveries"
+    __table_args__ = (Index("ix_webhook_deliveries_status_next", "status", "next_attempt_at"),)
+
+    id: str = Field(primary_key=True, max_length=64, description="The webhook-id header (msg_<hex>).")
+    job_id: str = Field(foreign_key="jobs.id", ondelete="CASCADE", max_length=36, unique=True)
+    url: str = Field(sa_type=Text, description="The job's callback URL.")
+    event: str = Field(max_length=32, description="job.succeeded | job.failed | job.cancelled.")
+    status: str = Field(max_length=16, description="pending | delivered | failed.")
+    attempts: int = Field(default=0, description="Attempts claimed so far; fences the sender's record.")
+    created_at: datetime = Field(sa_type=UTCDateTime, description="When the job finished.")
+    next_attempt_at: datetime = Field(sa_type=UTCDateTime, description="When the next attempt is due.")
+    deadline_at: datetime = Field(sa_type=UTCDateTime, description="No attempt starts after this.")
+    finished_at: datetime | None = Field(default=None, sa_type=UTCDateTime, description="Delivered/given up.")
+    lease_owner: str | None = Field(default=None, max_length=200, description="Sender sending it now.")
+    lease_expires_at: datetime | None = Field(default=None, sa_type=UTCDateTime, description="Lease end.")
+    payload: str | None = Field(
+        default=None, sa_type=Text, description="The body sent (fixed at the first attempt, resent as is)."
+    )
+    last_error: str | None = Field(default=None, sa_type=Text, description="Why the last attempt failed.")
+
+
+class WebhookAttempt(SQLModel, table=True):
+    """One attempt to deliver a webhook."""
+
+    __tablename__ = "webhook_attempts"
+
+    delivery_id: str = Field(
+        foreign_key="webhook_deliveries.id", ondelete="CASCADE", primary_key=True, max_length=64
+    )
+    number: int = Field(primary_key=True, description="1 for the first attempt.")
+    started_at: datetime = Field(sa_type=UTCDateTime)
+    duration_s: float = Field(description="Seconds until the answer (or the error).")
+    status_code: int | None = Field(default=None, description="The receiver's HTTP status, if it answered.")
+    error: str | None = Field(default=None, sa_type=Text, description="Why no 2xx answer came, if none did.")

@@ -5,8 +5,9 @@ database connection and the schema revision (upgrading the embedded SQLite defau
 :mod:`service.settings`); a problem there raises :class:`service.jobs.db.StartupError`, which the CLI prints
 as one line with exit code 1. Then the workers are spawned (not forked) by a :class:`Supervisor` whose restart
 loop runs on a thread of this process, and uvicorn serves the app on the main thread (it owns SIGINT and
-SIGTERM). When uvicorn stops, the workers get SIGTERM, release their jobs to the queue and exit; queued
-jobs stay in the database for the next start.
+SIGTERM). With webhooks configured, :class:`WebhookSender` threads deliver finished jobs' webhooks from this
+process (never from a worker). When uvicorn stops, the workers get SIGTERM, release their jobs to the queue
+and exit; queued jobs and pending webhook deliveries stay in the database for the next start.
 
 Request ids in the log and the access line are the app's own (:mod:`service.http.middleware`); uvicorn's
 access log is off. This module only configures the process's logging before the app is built.
@@ -21,9 +22,12 @@ from types import FrameType
 import uvicorn
 
 from service.http.app import create_app
+from service.jobs.db import make_engine
 from service.jobs.migrations import prepare_database
+from service.jobs.store import Store
 from service.runtime.logs import configure_logging
 from service.runtime.supervisor import Supervisor
+from service.runtime.webhooks import WebhookSender
 from service.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -53,6 +57,7 @@ def serve(host: str, port: int, workers: int, settings: Settings | None = None) 
     supervisor = Supervisor(settings, workers) if workers > 0 else None
     if supervisor is not None:
         supervisor.start_background()
+    sender = _webhook_sender(settings)
     log.info("serving on http://%s:%d with %d worker process(es)", host, port, workers)
     # uvicorn re-raises the signal that stopped it once it has shut down, with the handler that was installed
     # before it started; these no-op handlers turn that into a normal return, so the workers get stopped.
@@ -61,8 +66,25 @@ def serve(host: str, port: int, workers: int, settings: Settings | None = None) 
     try:
         server.run()
     finally:
+        if sender is not None:
+            sender.stop()
+            sender.store.engine.dispose()
         if supervisor is not None:
             supervisor.stop(settings.shutdown_grace_s)
+
+
+def _webhook_sender(settings: Settings) -> WebhookSender | None:
+    """The webhook sender threads of this process (docs/design.md §6.7), if webhooks are configured."""
+    if not settings.webhook_allowed_hosts or not settings.webhook_secret:
+        return None
+    store = Store(
+        make_engine(settings),
+        max_attempts=settings.max_attempts,
+        webhook_retry_for_s=settings.webhook_retry_for_s,
+    )
+    sender = WebhookSender(store, settings)
+    sender.start()
+    return sender
 
 
 def _note_signal(signum: int, _frame: FrameType | None) -> None:

@@ -24,7 +24,7 @@ from types import FrameType
 
 from service.jobs.migrations import prepare_database
 from service.runtime.logs import configure_logging
-from service.settings import Settings
+from service.settings import SECRET_FIELDS, Settings
 
 log = logging.getLogger(__name__)
 
@@ -64,7 +64,8 @@ class Supervisor:
         self._stopped = False
 
     def _env(self) -> dict[str, str]:
-        env = {k: v for k, v in os.environ.items() if k != "CATPLAN_AUTH_TOKEN"}
+        secrets = {f"CATPLAN_{name.upper()}" for name in SECRET_FIELDS}
+        env = {k: v for k, v in os.environ.items() if k not in secrets}
         env.update(self.settings.to_env())
         env[PARENT_PID_ENV] = str(os.getpid())
         return env

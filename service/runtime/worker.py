@@ -250,7 +250,7 @@ class Worker:
             except PlannerError as exc:
                 self._fail(claim, f"planner error: {exc}")
                 return
-            self._record(active, plan)
+            self._record(active, plan, len(problem.agents) * len(problem.nodes) * (problem.horizon + 1))
         finally:
             self._active = None
 
@@ -262,7 +262,7 @@ class Worker:
             options = options.model_copy(update={"time_limit_s": capped})
         return problem, options
 
-    def _record(self, active: _ActiveJob, plan: Plan) -> None:
+    def _record(self, active: _ActiveJob, plan: Plan, model_cells: int) -> None:
         claim = active.claim
         reason = active.stop_reason
         if reason == "lost":
@@ -276,7 +276,8 @@ class Worker:
             return
         final = _final_progress(plan, active.latest)
         status = self._retrying(
-            "finish", lambda: self.store.finish(claim.job_id, self.id, claim.attempt, plan, final)
+            "finish",
+            lambda: self.store.finish(claim.job_id, self.id, claim.attempt, plan, final, model_cells),
         )
         if status is None:
             log.warning(
@@ -414,7 +415,10 @@ def run_worker_process(settings: Settings | None = None, parent_pid: int | None 
     configure_logging(settings.log_level, f"worker-{os.getpid()}")
     prepare_database(settings)
     engine = make_engine(settings)
-    worker = Worker(Store(engine, max_attempts=settings.max_attempts), settings, parent_pid=parent_pid)
+    store = Store(
+        engine, max_attempts=settings.max_attempts, webhook_retry_for_s=settings.webhook_retry_for_s
+    )
+    worker = Worker(store, settings, parent_pid=parent_pid)
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
         log.info("worker %s got %s: finishing up", worker.id, signal.Signals(signum).name)

@@ -30,7 +30,7 @@ from service.settings import Settings
 from tests.conftest import ROOT
 from tests.service.conftest import ENGINES, postgres_database
 
-CATPLAN_TABLES = {"jobs", "trajectories", "job_events", "workers"}
+CATPLAN_TABLES = {"jobs", "trajectories", "job_events", "workers", "webhook_deliveries", "webhook_attempts"}
 
 
 @pytest.fixture(params=ENGINES)
@@ -127,15 +127,27 @@ def test_concurrent_upgrades_apply_the_schema_once(empty_url: str) -> None:
 
 
 def test_a_database_from_before_migrations_is_adopted(tmp_path: Path) -> None:
-    """A SQLite file made by issue 4's create_all (tables, rows, no version table) keeps its rows."""
+    """A SQLite file made by issue 4's create_all (tables, rows, no version table) keeps its rows.
+
+    Issue 4's schema is revision 0001's; its version table is dropped to make the file look that old.
+    """
     engine = make_engine(Settings(data_dir=tmp_path))
     try:
-        SQLModel.metadata.create_all(engine)
-        job, _ = Store(engine).create(NewJob("{}", "h", "{}", 1.0, "cpsat"))
+        migrations.upgrade(engine, migrations.INITIAL_REVISION)
+        with engine.begin() as connection:
+            connection.execute(text("DROP TABLE alembic_version"))
+            connection.execute(
+                text(
+                    "INSERT INTO jobs (id, status, request, options, time_limit_s, encoding, warnings, "
+                    "created_at, updated_at, attempts, cancel_requested, request_hash, event_seq) VALUES "
+                    "('old-job', 'queued', '{}', '{}', 1.0, 'cpsat', '[]', '2025-01-01 00:00:00', "
+                    "'2025-01-01 00:00:00', 0, 0, 'h', 0)"
+                )
+            )
         assert migrations.current(engine) is None
         done = migrations.upgrade(engine)
         assert done.after == migrations.head()
-        assert Store(engine).get(job.id).status == "queued"
+        assert Store(engine).get("old-job").status == "queued"
     finally:
         engine.dispose()
 
@@ -262,5 +274,5 @@ def test_revisions_are_package_files() -> None:
     root = resources.files("service.jobs") / "migrations"
     assert (root / "env.py").is_file() and (root / "script.py.mako").is_file()
     revisions = [p.name for p in (root / "versions").iterdir() if p.name.endswith(".py")]
-    assert "0001_initial.py" in revisions
+    assert {"0001_initial.py", "0002_webhooks_and_metrics.py"} <= set(revisions)
     assert Path(str(root)).resolve() == migrations.SCRIPT_LOCATION

@@ -58,15 +58,16 @@ def test_to_env_round_trips(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> 
         max_solver_threads=2,
         ready_requires_workers=False,
         auth_token="secret",
+        webhook_secret="whsec_c2VjcmV0",
+        webhook_allowed_hosts=["hooks.example", "*.fleet.example"],
     )
     env = original.to_env()
-    assert "CATPLAN_AUTH_TOKEN" not in env  # workers need no secret
+    assert "CATPLAN_AUTH_TOKEN" not in env and "CATPLAN_WEBHOOK_SECRET" not in env  # workers need neither
     for name, value in env.items():
         monkeypatch.setenv(name, value)
     copy = Settings()
-    assert copy.model_dump(exclude={"auth_token", "database_url"}) == original.model_dump(
-        exclude={"auth_token", "database_url"}
-    )
+    secrets = {"auth_token", "webhook_secret", "database_url"}
+    assert copy.model_dump(exclude=secrets) == original.model_dump(exclude=secrets)
     assert copy.effective_database_url == original.effective_database_url
 
 

@@ -82,6 +82,18 @@ async def create_job(
             ge=0, description="Block up to this many seconds (capped by the server) for the job to finish."
         ),
     ] = None,
+    callback_url: Annotated[
+        str | None,
+        Header(
+            alias="Callback-URL",
+            max_length=2048,
+            description=(
+                "POST the job resource to this URL when the job finishes, signed per Standard Webhooks "
+                "(docs/design.md §6.7). Its host must be in the server's CATPLAN_WEBHOOK_ALLOWED_HOSTS "
+                "(empty by default: 422 `webhook-not-allowed`)."
+            ),
+        ),
+    ] = None,
 ) -> JobOut:
     """Validate the problem, persist it and queue it for a worker.
 
@@ -89,14 +101,23 @@ async def create_job(
     job finishes (200 with the finished job) or the wait ends (202). Invalid problems are refused with 422
     listing every error with its field path; nothing invalid is ever queued.
     """
-    job, created = await run_in_threadpool(operations.submit, store, settings, problem, idempotency_key)
+    job, created = await run_in_threadpool(
+        operations.submit, store, settings, problem, idempotency_key, callback_url
+    )
     if wait:
         job = await _wait_for(store, job.id, min(wait, settings.max_wait_s))
     response.headers["Location"] = f"/v1/jobs/{job.id}"
     if not created:
         response.headers["Idempotent-Replayed"] = "true"
     response.status_code = 200 if job.status in TERMINAL_STATUSES else 202
-    return JobOut.of(job)
+    return await run_in_threadpool(_job_out, store, job)
+
+
+def _job_out(store: Store, job: Job) -> JobOut:
+    """The job resource, with its webhook's delivery read when it has a callback URL."""
+    if not job.callback_url:
+        return JobOut.of(job)
+    return JobOut.of(job, *store.webhook(job.id))
 
 
 async def _wait_for(store: Store, job_id: str, seconds: float) -> Job:
@@ -129,7 +150,9 @@ def list_jobs(
 ) -> JobPage:
     """The jobs, newest first, optionally filtered by status, one page at a time."""
     rows, next_cursor = store.list_jobs(status or (), cursor, limit)
-    return JobPage(items=[JobOut.of(row) for row in rows], next_cursor=next_cursor)
+    hooks = store.webhooks([row.id for row in rows if row.callback_url])
+    items = [JobOut.of(row, *hooks.get(row.id, (None, []))) for row in rows]
+    return JobPage(items=items, next_cursor=next_cursor)
 
 
 @router.get(
@@ -140,8 +163,8 @@ def list_jobs(
     responses=error_responses(401, 404, 422),
 )
 def get_job(job_id: JobId, store: StoreDep) -> JobOut:
-    """The job: status, progress (incumbent, bound, gap, elapsed), timestamps, attempts, error."""
-    return JobOut.of(store.get(job_id))
+    """The job: status, progress (incumbent, bound, gap, elapsed), timestamps, attempts, error, webhook."""
+    return _job_out(store, store.get(job_id))
 
 
 @router.get(
@@ -270,4 +293,4 @@ def cancel_job(job_id: JobId, store: StoreDep, response: Response) -> JobOut:
     if job.status in (JobStatus.SUCCEEDED, JobStatus.FAILED):
         raise ApiProblem(409, "job-finished", f"job {job_id} already {job.status}", job_id=job_id)
     response.status_code = 202 if job.status == JobStatus.RUNNING else 200
-    return JobOut.of(job)
+    return _job_out(store, job)
