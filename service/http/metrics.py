@@ -2,8 +2,11 @@
 
 Two sources: HTTP request counts and latencies, kept in this API process by :class:`HttpMetrics` (fed by
 :class:`service.http.middleware.MetricsMiddleware`); and the queue's state (jobs by status, queue depth, live
-workers, solver time of finished jobs), read from the database at scrape time so the figures are the same
-whichever API process is scraped and include work done by workers in other processes.
+workers), the solver's figures of finished jobs (solve time, gap at finish, model size) and the webhook
+deliveries (by status, attempts by outcome), read from the database at scrape time. Workers record a job's
+figures in its row when it finishes, so the figures are the same whichever API process is scraped, include
+work done by workers in other processes and on other hosts, and survive restarts; Prometheus derives rates
+from the cumulative counts as usual.
 """
 
 from __future__ import annotations
@@ -19,6 +22,10 @@ CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
 
 SOLVE_BUCKETS: tuple[float, ...] = (0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60, 120, 300)
 """Bounds (seconds) of the solver time histogram."""
+GAP_BUCKETS: tuple[float, ...] = (0.0, 0.01, 0.05, 0.1, 0.25, 0.5, 1.0)
+"""Bounds of the histogram of the optimality gap at finish (0: proven optimal)."""
+MODEL_BUCKETS: tuple[float, ...] = (1e3, 1e4, 1e5, 1e6, 5e6, 1e7)
+"""Bounds of the model size histogram (agents x nodes x (horizon + 1), the solver's position table)."""
 REQUEST_BUCKETS: tuple[float, ...] = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10)
 """Bounds (seconds) of the request latency histogram."""
 
@@ -120,5 +127,27 @@ def render(store: Store, http: HttpMetrics, worker_window_s: float) -> str:
         "Solver wall time of finished jobs (final attempt).",
         store.solve_time_histogram(SOLVE_BUCKETS),
     )
+    lines += _histogram_lines(
+        "catplan_solve_gap",
+        "Optimality gap of finished jobs' plans, (bound - objective) / max(1, |objective|).",
+        store.gap_histogram(GAP_BUCKETS),
+    )
+    lines += _histogram_lines(
+        "catplan_model_cells",
+        "Model size of finished jobs: agents x nodes x (horizon + 1).",
+        store.model_size_histogram(MODEL_BUCKETS),
+    )
+    lines += [
+        "# HELP catplan_webhook_deliveries Webhook deliveries, by status.",
+        "# TYPE catplan_webhook_deliveries gauge",
+    ]
+    for status, n in store.webhook_counts().items():
+        lines.append(f"catplan_webhook_deliveries{_labels([('status', status)])} {n}")
+    lines += [
+        "# HELP catplan_webhook_attempts_total Webhook attempts, by outcome (ok, http_error, error).",
+        "# TYPE catplan_webhook_attempts_total counter",
+    ]
+    for outcome, n in store.webhook_attempt_counts().items():
+        lines.append(f"catplan_webhook_attempts_total{_labels([('outcome', outcome)])} {n}")
     lines += http.render()
     return "\n".join(lines) + "\n"

@@ -51,6 +51,7 @@ def readiness(store: StoreDep, settings: SettingsDep) -> Readiness:
     responses={200: {"content": {metrics.CONTENT_TYPE: {"schema": {"type": "string"}}}}},
 )
 def prometheus_metrics(store: StoreDep, settings: SettingsDep, http: HttpMetricsDep) -> PlainTextResponse:
-    """Jobs by status, queue depth, live workers, solver time histogram, HTTP request counts and latency."""
+    """Jobs by status, queue depth, live workers, solve time, gap at finish and model size of finished jobs,
+    webhook deliveries and attempts, HTTP request counts and latency."""
     text = metrics.render(store, http, worker_window_s(settings.heartbeat_s))
     return PlainTextResponse(text, media_type=metrics.CONTENT_TYPE)
