@@ -6,6 +6,18 @@ it shares no state with the API but the database (issue 4: "spawned, not forked"
 is restarted after a back-off that doubles while workers keep dying young; the job it held is reclaimed by
 any worker once its lease expires. :meth:`Supervisor.stop` sends SIGTERM (workers release their jobs), waits
 ``grace`` seconds, then kills what is left.
+
+**Memory bound** (``CATPLAN_WORKER_MEMORY_MB``, issue 13). A watchdog thread reads every worker's resident
+set size from ``/proc/<pid>/statm`` every :data:`WATCH_INTERVAL_S`; a worker above the bound is killed with
+SIGKILL and the supervisor settles its job at once (:meth:`Store.abandon_worker_jobs`): queued again, the
+attempt spent, or failed with the reason ("exceeded the worker memory bound ...") once it had
+``max_attempts`` claims. The host and the other workers carry on, and the slot is restarted without
+back-off. A watchdog rather than ``setrlimit(RLIMIT_AS)`` in the worker: the address-space limit counts
+what OR-Tools' solver threads reserve but never touch (a glibc arena of 64 MiB per thread, thread stacks),
+so a bound tight enough to protect the host refuses harmless reservations, and an allocation that fails
+inside the solver's C++ code aborts the process without a reason anyone can read; ``RLIMIT_RSS`` is not
+enforced by Linux, and cgroups need privileges the service does not have. The resident size is what
+actually takes a host down, and only the supervisor can kill a process and still record why.
 """
 
 from __future__ import annotations
@@ -14,6 +26,7 @@ import contextlib
 import logging
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -22,7 +35,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from types import FrameType
 
+from service.jobs.db import make_engine
 from service.jobs.migrations import prepare_database
+from service.jobs.store import Store, StoreUnavailable
 from service.runtime.logs import configure_logging
 from service.settings import SECRET_FIELDS, Settings
 
@@ -37,6 +52,18 @@ MIN_BACKOFF_S = 0.5
 MAX_BACKOFF_S = 30.0
 HEALTHY_AFTER_S = 30.0
 """A worker that ran this long before dying is restarted without back-off."""
+WATCH_INTERVAL_S = 0.1
+"""How often the memory watchdog reads the workers' resident size (a model build can grow 50 MiB/s)."""
+PAGE_SIZE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
+
+
+def resident_bytes(pid: int) -> int | None:
+    """The resident set size of process ``pid`` (None if it is gone or /proc is not there)."""
+    try:
+        with open(f"/proc/{pid}/statm", encoding="ascii") as statm:
+            return int(statm.read().split()[1]) * PAGE_SIZE
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 @dataclass
@@ -48,6 +75,7 @@ class _Slot:
     restart_at: float = 0.0
     restarts: int = 0
     history: list[int] = field(default_factory=list)
+    memory_killed: bool = False
 
 
 class Supervisor:
@@ -62,6 +90,8 @@ class Supervisor:
         self._thread: threading.Thread | None = None
         self._done = threading.Event()
         self._stopped = False
+        self._watchdog: threading.Thread | None = None
+        self._store: Store | None = None
 
     def _env(self) -> dict[str, str]:
         secrets = {f"CATPLAN_{name.upper()}" for name in SECRET_FIELDS}
@@ -77,10 +107,68 @@ class Supervisor:
         log.info("worker slot %d: started pid %d", slot.index, slot.process.pid)
 
     def start(self) -> None:
-        """Spawn every worker."""
+        """Spawn every worker (and the memory watchdog, if the memory is bounded)."""
         with self._lock:
             for slot in self._slots:
                 self._spawn(slot)
+        if self.settings.worker_memory_mb > 0 and self._watchdog is None:
+            self._watchdog = threading.Thread(target=self._watch, name="catplan-memory-watchdog", daemon=True)
+            self._watchdog.start()
+
+    # -- the memory bound ----------------------------------------------------------------------------------
+
+    def _watch(self) -> None:
+        while not self._done.wait(WATCH_INTERVAL_S):
+            try:
+                self.check_memory()
+            except Exception:  # the watchdog's outermost loop: keep watching whatever one check did
+                log.exception("memory watchdog check failed")
+
+    def check_memory(self) -> list[int]:
+        """Kill the workers above the memory bound and settle their jobs; the pids killed."""
+        limit = self.settings.worker_memory_mb * 2**20
+        over: list[tuple[int, int]] = []
+        with self._lock:
+            if self._stopped:
+                return []
+            for slot in self._slots:
+                proc = slot.process
+                if proc is None or proc.poll() is not None:
+                    continue
+                rss = resident_bytes(proc.pid)
+                if rss is not None and rss > limit:
+                    with contextlib.suppress(ProcessLookupError):
+                        proc.kill()
+                    proc.wait()
+                    slot.memory_killed = True
+                    over.append((proc.pid, rss))
+        for pid, rss in over:
+            reason = (
+                f"the worker exceeded the memory bound of {self.settings.worker_memory_mb} MiB "
+                f"(CATPLAN_WORKER_MEMORY_MB): killed at {rss // 2**20} MiB"
+            )
+            log.warning("worker pid %d killed: %s", pid, reason)
+            self._settle(pid, reason)
+        return [pid for pid, _ in over]
+
+    def _settle(self, pid: int, reason: str) -> None:
+        """Queue again (or fail) the job the killed worker ``pid`` held, without waiting for its lease."""
+        try:
+            if self._store is None:
+                settings = self.settings
+                self._store = Store(
+                    make_engine(settings),
+                    max_attempts=settings.max_attempts,
+                    webhook_retry_for_s=settings.webhook_retry_for_s,
+                )
+            settled = self._store.abandon_worker_jobs(f"{socket.gethostname()}:{pid}:", reason)
+        except (
+            StoreUnavailable
+        ) as error:  # its lease lapses instead and the job is reclaimed as after a crash
+            log.warning("could not record why worker pid %d was killed: %s", pid, error)
+            return
+        for job_id in settled:
+            log.warning("job %s: %s", job_id, reason)
 
     def poll(self) -> None:
         """Restart workers that exited (after their back-off)."""
@@ -94,9 +182,11 @@ class Supervisor:
                     continue
                 if proc is not None:
                     lived = now - slot.started
-                    slot.backoff = (
-                        MIN_BACKOFF_S if lived >= HEALTHY_AFTER_S else min(slot.backoff * 2, MAX_BACKOFF_S)
-                    )
+                    healthy = (
+                        lived >= HEALTHY_AFTER_S or slot.memory_killed
+                    )  # the job's fault, not the worker's
+                    slot.memory_killed = False
+                    slot.backoff = MIN_BACKOFF_S if healthy else min(slot.backoff * 2, MAX_BACKOFF_S)
                     slot.restart_at = now + slot.backoff
                     log.warning(
                         "worker slot %d: pid %d exited with %s after %.1f s; restarting in %.1f s",
@@ -137,6 +227,8 @@ class Supervisor:
         self._done.set()
         if self._thread is not None:
             self._thread.join(timeout=5)
+        if self._watchdog is not None:
+            self._watchdog.join(timeout=5)
         running = [s.process for s in self._slots if s.process is not None and s.process.poll() is None]
         for proc in running:
             with contextlib.suppress(ProcessLookupError):
@@ -149,6 +241,8 @@ class Supervisor:
                 log.warning("worker pid %d did not stop within %.1f s: killing it", proc.pid, grace)
                 proc.kill()
                 proc.wait()
+        if self._store is not None:
+            self._store.engine.dispose()
         log.info("all workers stopped")
 
 
