@@ -599,7 +599,10 @@ class Store:
         """
         query = (
             select(Job)
-            .where(Job.status == JobStatus.RUNNING, col(Job.lease_owner).startswith(worker_prefix))
+            .where(
+                Job.status == JobStatus.RUNNING,
+                col(Job.lease_owner).startswith(worker_prefix, autoescape=True),
+            )
             .with_for_update()
         )
         settled = []
