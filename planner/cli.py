@@ -327,6 +327,8 @@ def run(args: argparse.Namespace) -> int:
         return code
     except (InputError, ProblemError, FormulaSyntaxError, TrajectoryError) as exc:
         print(f"error: {exc}", file=sys.stderr)
+        for issue in exc.warnings if isinstance(exc, ProblemError) else ():
+            print(f"warning: {issue.render()}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except SolveError as exc:
         print(f"internal error: {exc}", file=sys.stderr)

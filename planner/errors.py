@@ -65,9 +65,13 @@ class Issue:
 
 @dataclass
 class ProblemError(PlannerError):
-    """A problem failed validation; ``issues`` lists every error found, not just the first."""
+    """A problem failed validation; ``issues`` lists every error found, not just the first.
+
+    ``warnings`` are the warnings found in the same pass (legal oddities), so that one answer carries both.
+    """
 
     issues: list[Issue] = field(default_factory=list)
+    warnings: list[Issue] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         super().__init__(self.__str__())

@@ -1,19 +1,28 @@
 """The planning problem (docs/design.md §2): Pydantic schemas at the boundary, a validated value behind.
 
-:class:`ProblemSpec` is the JSON a client sends, checked for shape by Pydantic. :func:`load_problem` turns it
-into a :class:`Problem` (node indices, successor lists, label sets, parsed tasks, the planning horizon),
-collecting *every* semantic error with its field path before raising one :class:`ProblemError`. Nothing that
-fails here ever reaches a solver. Legal-but-suspicious input (a label no node carries, a capability no agent
-has) becomes a warning on the problem instead.
+:class:`ProblemSpec` is the JSON a client sends; its field descriptions and examples are the reference of
+the format (they reach ``openapi.json``, and ``docs/problem-format.md`` is generated from there by
+:mod:`planner.problem_docs`). :func:`load_problem` turns the JSON into a :class:`Problem` (node indices,
+successor lists, label sets, parsed tasks, the planning horizon).
+
+Validation answers once, completely: it checks every part of the problem it can read, even when another
+part is broken (a missing field does not hide a bad formula or an unknown node elsewhere), and raises one
+:class:`ProblemError` with every error, each with its field path, and every warning. Nothing that fails here
+ever reaches a solver. Legal-but-suspicious input (a label no node carries, a capability no agent has)
+becomes a warning on the problem instead. Names that differ only in case or separators from a name used
+elsewhere (``wifi`` and ``WiFi``) are errors unless ``options.allow_similar_names`` says they are meant.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+import difflib
+import re
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar, get_args
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
+from pydantic_core import ErrorDetails
 
 from planner.errors import FormulaSyntaxError, Issue, ProblemError
 from planner.formula import Formula, cats, depth, horizon, size
@@ -22,33 +31,73 @@ from planner.syntax import parse
 
 Encoding = Literal["cpsat", "paper"]
 
+DEFAULT_M = 50
+"""The paper's M; an omitted M is this, or T_p + 1 where the planning horizon T_p is 50 or more."""
+
+
+def default_m(planning_horizon: int) -> int:
+    """The M a problem that does not set one is solved with: the smallest valid value at least 50."""
+    return max(DEFAULT_M, planning_horizon + 1)
+
+
+TASK_DESCRIPTION = """\
+The agent's task, a CAT-MTL formula: text, or the same formula as a JSON tree.
+
+Text grammar, loosest to tightest binding: `phi -> phi` (right-associative), `phi | phi`, `phi & phi`,
+`phi U[a,b] phi` (right-associative), then the prefix operators `!phi`, `F[a,b] phi`, `G[a,b] phi`; also
+`true`, `false` and `(phi)`. A CAT is `<label>`, `<label, {capability,count}>` or
+`<label, {capability,count}, {capability,count}>`; `<!label, ...>` negates the label; `{}` leaves a part out.
+Labels and capabilities are identifiers or double-quoted strings (`<"Village 1">`). Aliases: `&&` `∧`,
+`||` `∨`, `~` `¬`, `=>` `→`, `◇` for F, `□` for G.
+
+JSON tree: every node is an object with an `op`: `{"op": "true"}`, `{"op": "false"}`,
+`{"op": "cat", "label": L, "negated": false, "aug": {"capability": C, "count": N}, "al": {...}}`,
+`{"op": "not", "arg": X}`, `{"op": "and" | "or", "args": [X, Y, ...]}`, `{"op": "implies", "args": [X, Y]}`,
+`{"op": "eventually" | "always", "interval": [a, b], "arg": X}`,
+`{"op": "until", "interval": [a, b], "args": [X, Y]}`."""
+
 
 class GridSpec(BaseModel):
     """A ``rows`` x ``cols`` grid; node ids are ``"row,col"`` (0-based); moves go to the 4 neighbours."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    rows: int = Field(ge=1, description="Number of rows.")
-    cols: int = Field(ge=1, description="Number of columns.")
+    rows: int = Field(ge=1, description='Number of rows; node ids are `"row,col"`, 0-based.', examples=[5])
+    cols: int = Field(ge=1, description="Number of columns.", examples=[5])
 
 
 class GraphSpec(BaseModel):
     """An explicit graph: string node ids and directed edges (self-transitions are always present)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    nodes: list[str] = Field(min_length=1, description="Node ids, unique.")
-    edges: list[tuple[str, str]] = Field(default_factory=list, description="Directed edges [from, to].")
-    undirected: bool = Field(default=False, description="If true every edge also gets its reverse.")
+    nodes: list[str] = Field(min_length=1, description="Node ids, unique.", examples=[["depot", "a", "b"]])
+    edges: list[tuple[str, str]] = Field(
+        default_factory=list,
+        description="Directed edges `[from, to]`; staying at a node is always allowed and needs no edge.",
+        examples=[[["depot", "a"], ["a", "b"]]],
+    )
+    undirected: bool = Field(
+        default=False, description="If true every edge also gets its reverse.", examples=[True]
+    )
 
 
 class EnvironmentSpec(BaseModel):
     """The environment: exactly one of ``grid`` or ``graph``, and the labels its nodes carry."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    grid: GridSpec | None = Field(default=None, description="A rows x cols grid (give this or graph).")
-    graph: GraphSpec | None = Field(default=None, description="An explicit graph (give this or grid).")
+    grid: GridSpec | None = Field(
+        default=None,
+        description="A rows x cols grid with moves to the 4 neighbours (give this or `graph`).",
+        examples=[{"rows": 5, "cols": 5}],
+    )
+    graph: GraphSpec | None = Field(
+        default=None,
+        description="An explicit graph (give this or `grid`).",
+        examples=[{"nodes": ["depot", "a", "b"], "edges": [["depot", "a"], ["a", "b"]], "undirected": True}],
+    )
     labels: dict[str, list[str]] = Field(
         default_factory=dict,
         description="Label name to the node ids that carry it; a node may carry several.",
+        examples=[{"Goal": ["0,2", "0,3"], "Water": ["1,2"], "Scenic": ["0,0"]}],
     )
 
     @model_validator(mode="after")
@@ -62,25 +111,72 @@ class AgentSpec(BaseModel):
     """One agent: its id, capabilities, start node and task (formula text or JSON tree)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    id: str = Field(min_length=1, max_length=128, description="Unique agent id.")
-    capabilities: list[str] = Field(default_factory=list, description="Capability names, e.g. 'carry'.")
-    start: str = Field(description="Start node id.")
+    id: str = Field(min_length=1, max_length=128, description="Unique agent id.", examples=["ground1"])
+    capabilities: list[str] = Field(
+        default_factory=list,
+        description="Capability names, matched exactly (case matters) against the CATs of every task.",
+        examples=[["WiFi", "wheels"]],
+    )
+    start: str = Field(description="Start node id (the agent's node at time 0).", examples=["2,2"])
     task: str | dict[str, Any] = Field(
-        description="CAT-MTL task: formula text (docs/design.md §3.1) or JSON tree."
+        description=TASK_DESCRIPTION,
+        examples=[
+            "F[0,10] <Goal> & G[0,10] <!Water, {carry,1}, {wheels,1}>",
+            {"op": "eventually", "interval": [0, 10], "arg": {"op": "cat", "label": "Goal"}},
+        ],
     )
 
 
-class Options(BaseModel):
-    """Solve options carried by a problem; every field has a default."""
+class _SolveOptions(BaseModel):
+    """The options a problem sent and a problem solved share (every one has a default)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    M: int = Field(default=50, ge=1, description="Weight of satisfaction; must exceed the planning horizon.")
-    collaboration: bool = Field(default=True, description="If false, every CAT is judged by its label alone.")
-    time_limit_s: float = Field(default=30.0, gt=0, le=86_400, description="Solver time limit in seconds.")
-    encoding: Encoding = Field(default="cpsat", description="'cpsat' (fast) or 'paper' (the paper's MIP).")
-    random_seed: int = Field(default=0, ge=0, le=2**31 - 1, description="Solver random seed.")
+    collaboration: bool = Field(
+        default=True,
+        description="If false, every CAT is judged by its label alone (the paper's baseline).",
+        examples=[True],
+    )
+    time_limit_s: float = Field(
+        default=30.0,
+        gt=0,
+        le=86_400,
+        description="Solver time limit in seconds; the best plan found by then is returned.",
+        examples=[10],
+    )
+    encoding: Encoding = Field(
+        default="cpsat", description="'cpsat' (fast) or 'paper' (the paper's MIP).", examples=["cpsat"]
+    )
+    random_seed: int = Field(default=0, ge=0, le=2**31 - 1, description="Solver random seed.", examples=[0])
     num_workers: int | None = Field(
-        default=None, ge=1, le=64, description="Solver threads; default chosen for the machine."
+        default=None, ge=1, le=64, description="Solver threads; default chosen for the machine.", examples=[1]
+    )
+    allow_similar_names: bool = Field(
+        default=False,
+        description="Allow capability or label names that differ only in case or separators (`_`, `-`, "
+        "spaces) from another name in the problem, such as `WiFi` and `wifi`. Off: such a name is an error "
+        "with a did-you-mean, since it is almost always a typo.",
+        examples=[False],
+    )
+
+
+class OptionsSpec(_SolveOptions):
+    """Solve options as a problem sends them; every field has a default."""
+
+    M: int | None = Field(
+        default=None,
+        ge=1,
+        description="Weight of satisfaction in each agent's performance `M * rho - J`; must exceed the "
+        "planning horizon T_p. Omitted: the smallest valid value at least 50, `max(50, T_p + 1)` (the plan "
+        "reports the M used).",
+        examples=[50],
+    )
+
+
+class Options(_SolveOptions):
+    """Solve options as a problem is solved with them: M decided (see :func:`default_m`)."""
+
+    M: int = Field(
+        default=DEFAULT_M, ge=1, description="Weight of satisfaction; exceeds the planning horizon."
     )
 
 
@@ -90,7 +186,9 @@ class ProblemSpec(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     environment: EnvironmentSpec = Field(description="The labelled grid or graph the agents move on.")
     agents: list[AgentSpec] = Field(description="The team; at least one agent, ids unique.")
-    options: Options = Field(default_factory=Options, description="Solve options; every field has a default.")
+    options: OptionsSpec = Field(
+        default_factory=OptionsSpec, description="Solve options; every field has a default."
+    )
 
 
 @dataclass(frozen=True)
@@ -162,7 +260,7 @@ class Problem:
 def _m_message(m: int, horizon_value: int) -> str:
     return (
         f"M = {m} must be larger than the planning horizon T_p = {horizon_value} "
-        "(M must exceed any possible motion cost)"
+        f"(M must exceed any possible motion cost; leave M out to get {default_m(horizon_value)})"
     )
 
 
@@ -176,78 +274,249 @@ def _loc(parts: Iterable[int | str]) -> str:
     return out or "(root)"
 
 
-def issues_from_validation_error(exc: ValidationError, prefix: str = "") -> list[Issue]:
-    """Pydantic's errors as Issues with dotted field paths such as ``agents[0].start``."""
+def _under(prefix: str, path: str) -> str:
+    if not prefix:
+        return path
+    if path == "(root)":
+        return prefix
+    return prefix + path if path.startswith("[") else f"{prefix}.{path}"
+
+
+# ---- messages: did-you-mean, and Pydantic's errors in the planner's words -------------------------------
+
+_SEPARATORS = re.compile(r"[\s_\-]+")
+
+
+def name_key(name: str) -> str:
+    """What two names that differ only in case or separators (``_``, ``-``, spaces) have in common."""
+    return _SEPARATORS.sub("", name).casefold()
+
+
+def closest(name: str, candidates: Iterable[str]) -> str | None:
+    """The candidate ``name`` was most likely meant to be, or None (same key first, then spelling)."""
+    pool = [c for c in dict.fromkeys(candidates) if c != name]
+    same = [c for c in pool if name_key(c) == name_key(name)]
+    if same:
+        return same[0]
+    found = difflib.get_close_matches(name, pool, n=1, cutoff=0.6)
+    return found[0] if found else None
+
+
+def unknown_field_message(name: str, fields: Sequence[str]) -> str:
+    """``unknown field 'time_limit': did you mean 'time_limit_s'?`` (or the fields allowed there)."""
+    guess = closest(name, fields)
+    if guess is not None:
+        return f"unknown field {name!r}: did you mean {guess!r}?"
+    return f"unknown field {name!r} (allowed here: {', '.join(fields)})"
+
+
+def _submodel(annotation: Any) -> type[BaseModel] | None:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in get_args(annotation):
+        found = _submodel(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def _model_at(model: type[BaseModel] | None, loc: Sequence[int | str]) -> type[BaseModel] | None:
+    """The model whose fields sit at ``loc`` below ``model`` (list indices and union tags skipped)."""
+    current = model
+    for part in loc:
+        if current is None:
+            return None
+        if isinstance(part, str) and part in current.model_fields:
+            current = _submodel(current.model_fields[part].annotation)
+    return current
+
+
+def validation_message(error: ErrorDetails, model: type[BaseModel] | None = None) -> str:
+    """One Pydantic error as a sentence: no library prefix, a did-you-mean for an unknown field.
+
+    ``model`` is the model that was validated (to know which fields an unknown one may have meant).
+    """
+    kind = error["type"]
+    loc = error["loc"]
+    if kind == "extra_forbidden" and loc:
+        owner = _model_at(model, loc[:-1])
+        fields = list(owner.model_fields) if owner is not None else []
+        return unknown_field_message(str(loc[-1]), fields)
+    if kind in ("value_error", "assertion_error"):
+        cause = (error.get("ctx") or {}).get("error")
+        if cause is not None:
+            return str(cause)
+    if kind == "missing":
+        return "required field is missing"
+    return error["msg"]
+
+
+_UNION_TAGS = {"str", "dict[str,any]"}
+
+
+def issues_from_validation_error(
+    exc: ValidationError, prefix: str = "", model: type[BaseModel] | None = None
+) -> list[Issue]:
+    """Pydantic's errors as Issues with dotted field paths such as ``agents[0].start``, under ``prefix``."""
     found = []
     for err in exc.errors(include_url=False):
-        loc = [p for p in err["loc"] if not (isinstance(p, str) and p in {"str", "dict[str,any]"})]
-        path = _loc(loc)
-        if prefix:
-            path = (
-                prefix
-                if path == "(root)"
-                else f"{prefix}.{path}"
-                if not path.startswith("[")
-                else prefix + path
-            )
-        found.append(Issue(path, err["msg"]))
+        loc = [p for p in err["loc"] if not (isinstance(p, str) and p in _UNION_TAGS)]
+        found.append(Issue(_under(prefix, _loc(loc)), validation_message(err, model)))
     return found
+
+
+# ---- loading -------------------------------------------------------------------------------------------
 
 
 def load_problem(data: ProblemSpec | Mapping[str, Any], limits: Limits = DEFAULT_LIMITS) -> Problem:
     """Validate a problem (a dict from JSON, or a :class:`ProblemSpec`) and compile it.
 
-    Raises :class:`ProblemError` listing every error found, each with its field path.
+    Raises :class:`ProblemError` listing every error found, each with its field path, and the warnings.
     """
-    if isinstance(data, ProblemSpec):
-        spec = data
-    else:
-        try:
-            spec = ProblemSpec.model_validate(data)
-        except ValidationError as exc:
-            raise ProblemError(issues_from_validation_error(exc)) from exc
-    return _Compiler(spec, limits).compile()
+    raw = data.model_dump() if isinstance(data, ProblemSpec) else data
+    return _Compiler(raw, limits).compile()
+
+
+@dataclass
+class _AgentDraft:
+    """What could be read of one agent: each field None where it is missing or invalid."""
+
+    id: str | None
+    capabilities: list[str] | None
+    start: str | None
+    task: str | dict[str, Any] | None
+
+
+_M = TypeVar("_M", bound=BaseModel)
+_LABELS: TypeAdapter[dict[str, list[str]]] = TypeAdapter(dict[str, list[str]])
 
 
 class _Compiler:
-    """Checks one ProblemSpec field by field, recording every issue, then builds the Problem."""
+    """Reads every part of a problem it can, recording every issue, then builds the Problem."""
 
-    def __init__(self, spec: ProblemSpec, limits: Limits) -> None:
-        self.spec = spec
+    def __init__(self, data: Mapping[str, Any], limits: Limits) -> None:
+        self.data = data
         self.limits = limits
         self.errors: list[Issue] = []
         self.warnings: list[Issue] = []
+        self.graph_ids = False
+        self.similar: set[str] = set()
+        """Names already reported as differing only in case or separators (no second warning for them)."""
 
     def error(self, path: str, message: str, position: int | None = None, snippet: str | None = None) -> None:
         self.errors.append(Issue(path, message, position, snippet))
 
+    # -- reading the JSON, part by part
+
+    def _read(self, model: type[_M], value: Any, path: str) -> tuple[_M | None, set[str]]:
+        """``value`` as ``model``, or None and the names of its fields that are wrong (errors recorded)."""
+        try:
+            return model.model_validate(value), set()
+        except ValidationError as exc:
+            self.errors.extend(issues_from_validation_error(exc, path, model))
+            return None, {str(e["loc"][0]) for e in exc.errors() if e["loc"]}
+
+    def _top(self) -> None:
+        for key in self.data:
+            if key not in ProblemSpec.model_fields:
+                self.error(str(key), unknown_field_message(str(key), list(ProblemSpec.model_fields)))
+        for key in ("environment", "agents"):
+            if key not in self.data:
+                self.error(key, "required field is missing")
+
+    def _read_environment(self) -> tuple[GridSpec | GraphSpec | None, dict[str, list[str]] | None]:
+        raw = self.data.get("environment")
+        if raw is None and "environment" not in self.data:
+            return None, None
+        env, bad = self._read(EnvironmentSpec, raw, "environment")
+        if env is not None:
+            return env.grid or env.graph, env.labels
+        if not isinstance(raw, Mapping):
+            return None, None
+        labels = _quiet(_LABELS.validate_python, raw.get("labels", {})) if "labels" not in bad else None
+        given = [key for key in ("grid", "graph") if raw.get(key) is not None]
+        if len(given) != 1 or given[0] in bad:
+            return None, labels
+        shape: GridSpec | GraphSpec | None = _quiet(
+            (GridSpec if given[0] == "grid" else GraphSpec).model_validate, raw[given[0]]
+        )
+        return shape, labels
+
+    def _read_agents(self) -> list[_AgentDraft]:
+        raw = self.data.get("agents")
+        if "agents" not in self.data:
+            return []
+        if not isinstance(raw, list):
+            self.error("agents", f"should be a list of agents, not {_json_type(raw)}")
+            return []
+        drafts = []
+        for i, item in enumerate(raw):
+            spec, bad = self._read(AgentSpec, item, f"agents[{i}]")
+            if spec is not None:
+                drafts.append(_AgentDraft(spec.id, list(spec.capabilities), spec.start, spec.task))
+                continue
+            fields = item if isinstance(item, Mapping) else {}
+
+            def ok(name: str, fields: Mapping[str, Any] = fields, bad: set[str] = bad) -> Any:
+                return fields.get(name) if name in fields and name not in bad else None
+
+            capabilities = [] if "capabilities" not in fields else ok("capabilities")
+            drafts.append(_AgentDraft(ok("id"), capabilities, ok("start"), ok("task")))
+        return drafts
+
+    def _read_options(self) -> OptionsSpec:
+        """The options, with defaults in place of the fields that are wrong (their errors recorded)."""
+        raw = self.data.get("options", {})
+        options, bad = self._read(OptionsSpec, raw, "options")
+        if options is not None:
+            return options
+        fields = raw if isinstance(raw, Mapping) else {}
+        usable = {k: v for k, v in fields.items() if k in OptionsSpec.model_fields and k not in bad}
+        return _quiet(OptionsSpec.model_validate, usable) or OptionsSpec()
+
+    # -- compiling
+
     def compile(self) -> Problem:
-        nodes, successors, grid = self._environment()
-        index = {name: i for i, name in enumerate(nodes)}
-        labels = self._labels(index) if nodes else {}
-        agents = self._agents(index)
-        tasks_horizon = max((horizon(a.task) for a in agents), default=0)
-        self._check_sizes(len(nodes), tasks_horizon)
+        self._top()
+        shape, raw_labels = self._read_environment()
+        self.graph_ids = isinstance(shape, GraphSpec)
+        nodes, successors, grid = self._environment(shape)
+        index: dict[str, int] | None = {name: i for i, name in enumerate(nodes)} if shape else None
+        labels = self._labels(raw_labels, index)
+        drafts = self._read_agents()
+        agents, tasks = self._agents(drafts, index)
+        options = self._read_options()
+        tasks_horizon = max((horizon(task) for _, task in tasks), default=0)
+        self._check_sizes(options, len(drafts), len(nodes), tasks_horizon)
+        if not options.allow_similar_names:
+            self._similar_names(raw_labels, drafts, tasks)
+        self._warnings(drafts, tasks, labels if index is not None else None)
         if self.errors:
-            raise ProblemError(self.errors)
-        self._warnings(agents, labels)
+            raise ProblemError(self.errors, self.warnings)
+        m = options.M if options.M is not None else default_m(tasks_horizon)
         return Problem(
             nodes=nodes,
             successors=successors,
             labels=labels,
             agents=tuple(agents),
-            options=self.spec.options,
+            options=Options(**options.model_dump(exclude={"M"}), M=m),
             horizon=tasks_horizon,
             grid=grid,
             warnings=tuple(self.warnings),
-            index=index,
+            index=index or {},
         )
 
-    def _environment(self) -> tuple[tuple[str, ...], tuple[tuple[int, ...], ...], tuple[int, int] | None]:
-        env = self.spec.environment
+    def _unknown_node(self, name: str, index: Mapping[str, int]) -> str:
+        # A close match is offered among an explicit graph's ids, not among a grid's "row,col" ones.
+        guess = closest(name, index) if self.graph_ids and len(index) <= 2_000 else None
+        return f"unknown node {name!r}" + (f": did you mean {guess!r}?" if guess is not None else "")
+
+    def _environment(
+        self, shape: GridSpec | GraphSpec | None
+    ) -> tuple[tuple[str, ...], tuple[tuple[int, ...], ...], tuple[int, int] | None]:
         limit = self.limits.max_nodes
-        if env.grid is not None:
-            rows, cols = env.grid.rows, env.grid.cols
+        if isinstance(shape, GridSpec):
+            rows, cols = shape.rows, shape.cols
             if rows * cols > limit:
                 self.error(
                     "environment.grid", f"{rows} x {cols} = {rows * cols} nodes exceeds the limit {limit}"
@@ -265,8 +534,9 @@ class _Compiler:
                             out.append(rr * cols + cc)
                     succ.append(tuple(out))
             return nodes, tuple(succ), (rows, cols)
-        assert env.graph is not None  # guaranteed by EnvironmentSpec._one_shape
-        graph = env.graph
+        if shape is None:
+            return (), (), None
+        graph = shape
         if len(graph.nodes) > limit:
             self.error("environment.graph.nodes", f"{len(graph.nodes)} nodes exceeds the limit {limit}")
             return (), (), None
@@ -288,7 +558,7 @@ class _Compiler:
             bad = False
             for j, end in enumerate((a, b)):
                 if end not in index:
-                    self.error(f"environment.graph.edges[{i}][{j}]", f"unknown node {end!r}")
+                    self.error(f"environment.graph.edges[{i}][{j}]", self._unknown_node(end, index))
                     bad = True
             if bad:
                 continue
@@ -297,65 +567,78 @@ class _Compiler:
                 out_sets[index[b]][index[a]] = None
         return nodes, tuple(tuple(s) for s in out_sets), None
 
-    def _labels(self, index: Mapping[str, int]) -> dict[str, frozenset[int]]:
+    def _labels(
+        self, raw: Mapping[str, list[str]] | None, index: Mapping[str, int] | None
+    ) -> dict[str, frozenset[int]]:
         labels: dict[str, frozenset[int]] = {}
-        for label, members in self.spec.environment.labels.items():
+        if raw is None or index is None:
+            return labels
+        for label, members in raw.items():
             found = set()
             for i, name in enumerate(members):
                 if name in index:
                     found.add(index[name])
-                else:
-                    self.error(f"environment.labels.{label}[{i}]", f"unknown node {name!r}")
+                elif index:
+                    self.error(f"environment.labels.{label}[{i}]", self._unknown_node(name, index))
             labels[label] = frozenset(found)
         return labels
 
-    def _agents(self, index: Mapping[str, int]) -> list[Agent]:
-        specs = self.spec.agents
-        if not specs:
+    def _agents(
+        self, drafts: list[_AgentDraft], index: Mapping[str, int] | None
+    ) -> tuple[list[Agent], list[tuple[str, Formula]]]:
+        """The agents that compiled, and every task that parsed with its path (for the horizon and checks)."""
+        if "agents" in self.data and isinstance(self.data["agents"], list) and not drafts:
             self.error("agents", "the team is empty: give at least one agent")
-        if len(specs) > self.limits.max_agents:
-            self.error("agents", f"{len(specs)} agents exceeds the limit {self.limits.max_agents}")
-            return []
+        if len(drafts) > self.limits.max_agents:
+            self.error("agents", f"{len(drafts)} agents exceeds the limit {self.limits.max_agents}")
+            return [], []
         seen: dict[str, int] = {}
         agents = []
-        for i, spec in enumerate(specs):
+        tasks: list[tuple[str, Formula]] = []
+        for i, draft in enumerate(drafts):
             path = f"agents[{i}]"
-            if spec.id in seen:
-                self.error(f"{path}.id", f"duplicate agent id {spec.id!r} (first at agents[{seen[spec.id]}])")
-            else:
-                seen[spec.id] = i
-            start = index.get(spec.start)
-            if start is None and index:
-                self.error(f"{path}.start", f"unknown node {spec.start!r}")
-            task: Formula | None = None
-            if isinstance(spec.task, str):
-                if len(spec.task) > self.limits.max_formula_chars:
-                    self.error(
-                        f"{path}.task",
-                        f"formula text of {len(spec.task)} characters exceeds the limit "
-                        f"{self.limits.max_formula_chars}",
-                    )
-                else:
-                    try:
-                        task = parse(spec.task, max_depth=self.limits.max_formula_depth)
-                    except FormulaSyntaxError as exc:
-                        self.error(f"{path}.task", exc.message, exc.position, exc.snippet)
-            else:
-                try:
-                    task = formula_from_json(spec.task, max_depth=self.limits.max_formula_depth)
-                except ProblemError as exc:
-                    for issue in exc.issues:
-                        sub = (
-                            issue.path
-                            if issue.path.startswith("[") or issue.path == "(root)"
-                            else "." + issue.path
-                        )
-                        self.error(f"{path}.task" + ("" if sub == "(root)" else sub), issue.message)
+            if draft.id is not None and draft.id in seen:
+                self.error(
+                    f"{path}.id", f"duplicate agent id {draft.id!r} (first at agents[{seen[draft.id]}])"
+                )
+            elif draft.id is not None:
+                seen[draft.id] = i
+            start = None
+            if draft.start is not None and index is not None:
+                start = index.get(draft.start)
+                if start is None and index:
+                    self.error(f"{path}.start", self._unknown_node(draft.start, index))
+            task = self._task(path, draft.task)
             if task is not None:
+                tasks.append((f"{path}.task", task))
                 self._check_formula(path, task)
-                if start is not None:
-                    agents.append(Agent(spec.id, frozenset(spec.capabilities), start, task))
-        return agents
+            if None not in (task, start, draft.id, draft.capabilities):
+                assert task is not None and start is not None and draft.id is not None
+                agents.append(Agent(draft.id, frozenset(draft.capabilities or ()), start, task))
+        return agents, tasks
+
+    def _task(self, path: str, text_or_tree: str | dict[str, Any] | None) -> Formula | None:
+        if text_or_tree is None:
+            return None
+        if isinstance(text_or_tree, str):
+            if len(text_or_tree) > self.limits.max_formula_chars:
+                self.error(
+                    f"{path}.task",
+                    f"formula text of {len(text_or_tree)} characters exceeds the limit "
+                    f"{self.limits.max_formula_chars}",
+                )
+                return None
+            try:
+                return parse(text_or_tree, max_depth=self.limits.max_formula_depth)
+            except FormulaSyntaxError as exc:
+                self.error(f"{path}.task", exc.message, exc.position, exc.snippet)
+                return None
+        try:
+            return formula_from_json(text_or_tree, max_depth=self.limits.max_formula_depth)
+        except ProblemError as exc:
+            for issue in exc.issues:
+                self.error(_under(f"{path}.task", issue.path), issue.message)
+            return None
 
     def _check_formula(self, path: str, task: Formula) -> None:
         n = size(task)
@@ -372,39 +655,109 @@ class _Compiler:
         if h > self.limits.max_horizon:
             self.error(f"{path}.task", f"task horizon {h} exceeds the limit {self.limits.max_horizon}")
 
-    def _check_sizes(self, n_nodes: int, tasks_horizon: int) -> None:
-        if self.errors:
-            return
-        if self.spec.options.M <= tasks_horizon:
-            self.error("options.M", _m_message(self.spec.options.M, tasks_horizon))
-        cells = len(self.spec.agents) * n_nodes * (tasks_horizon + 1)
+    def _check_sizes(self, options: OptionsSpec, n_agents: int, n_nodes: int, tasks_horizon: int) -> None:
+        if options.M is not None and options.M <= tasks_horizon:
+            self.error("options.M", _m_message(options.M, tasks_horizon))
+        cells = n_agents * n_nodes * (tasks_horizon + 1)
         if cells > self.limits.max_cells:
             self.error(
                 "(root)",
                 f"agents x nodes x (horizon + 1) = {cells} exceeds the limit {self.limits.max_cells}",
             )
 
-    def _warnings(self, agents: list[Agent], labels: Mapping[str, frozenset[int]]) -> None:
-        team_caps = set().union(*(a.capabilities for a in agents)) if agents else set()
-        for i, agent in enumerate(agents):
+    def _similar_names(
+        self,
+        raw_labels: Mapping[str, list[str]] | None,
+        drafts: list[_AgentDraft],
+        tasks: list[tuple[str, Formula]],
+    ) -> None:
+        """Names that differ from another name of their kind only in case or separators are errors."""
+        label_uses: list[tuple[str, str]] = [
+            (name, f"environment.labels.{name}") for name in raw_labels or {}
+        ]
+        cap_uses: list[tuple[str, str]] = [
+            (cap, f"agents[{i}].capabilities[{k}]")
+            for i, draft in enumerate(drafts)
+            for k, cap in enumerate(draft.capabilities or ())
+        ]
+        for path, task in tasks:
+            for cat in cats(task):
+                label_uses.append((cat.label, path))
+                cap_uses.extend((part.capability, path) for part in (cat.aug, cat.al) if part is not None)
+        self._report_similar("label", label_uses)
+        self._report_similar("capability", cap_uses)
+
+    def _report_similar(self, kind: str, uses: list[tuple[str, str]]) -> None:
+        groups: dict[str, dict[str, list[str]]] = {}
+        for name, path in uses:
+            groups.setdefault(name_key(name), {}).setdefault(name, [])
+            if path not in groups[name_key(name)][name]:
+                groups[name_key(name)][name].append(path)
+        for spellings in groups.values():
+            if len(spellings) < 2:
+                continue
+            # The spelling used most is the one meant (the first one given, on a tie).
+            meant = max(spellings, key=lambda name: len(spellings[name]))
+            for name, paths in spellings.items():
+                if name == meant:
+                    continue
+                self.similar.add(name)
+                where = ", ".join(spellings[meant][:3]) + (", ..." if len(spellings[meant]) > 3 else "")
+                for path in paths:
+                    self.error(
+                        path,
+                        f"{kind} {name!r} differs only in case or separators from {meant!r} (used at "
+                        f"{where}): did you mean {meant!r}? Names are matched exactly; set "
+                        "options.allow_similar_names to true if both are meant",
+                    )
+
+    def _warnings(
+        self,
+        drafts: list[_AgentDraft],
+        tasks: list[tuple[str, Formula]],
+        labels: Mapping[str, frozenset[int]] | None,
+    ) -> None:
+        """Labels no node carries and capabilities no agent has (each only where it can be known)."""
+        complete_team = all(d.capabilities is not None for d in drafts)
+        team_caps = {cap for d in drafts for cap in d.capabilities or ()}
+        for path, task in tasks:
             named_labels: dict[str, None] = {}
             named_caps: dict[str, None] = {}
-            for cat in cats(agent.task):
+            for cat in cats(task):
                 named_labels[cat.label] = None
                 for part in (cat.aug, cat.al):
                     if part is not None:
                         named_caps[part.capability] = None
             for label in named_labels:
-                if not labels.get(label):
+                if labels is not None and not labels.get(label) and label not in self.similar:
+                    hint = _hint(label, [name for name, members in labels.items() if members])
                     self.warnings.append(
-                        Issue(f"agents[{i}].task", f"label {label!r} is carried by no node: it never holds")
+                        Issue(path, f"label {label!r} is carried by no node: it never holds{hint}")
                     )
             for cap in named_caps:
-                if cap not in team_caps:
+                if complete_team and cap not in team_caps and cap not in self.similar:
                     self.warnings.append(
                         Issue(
-                            f"agents[{i}].task",
-                            f"capability {cap!r} is held by no agent: CAT parts with it follow the paper's "
-                            "special cases (an aug part never met, an al part never binding)",
+                            path,
+                            f"capability {cap!r} is held by no agent: no helper can ever meet a "
+                            f"{{{cap},m}} part, and a {{{cap},m}} limit never binds{_hint(cap, team_caps)}",
                         )
                     )
+
+
+def _hint(name: str, candidates: Iterable[str]) -> str:
+    guess = closest(name, candidates)
+    return f" (did you mean {guess!r}?)" if guess is not None else ""
+
+
+def _quiet(read: Callable[[Any], Any], value: Any) -> Any:
+    """``read(value)``, or None where it fails (its errors were recorded already)."""
+    try:
+        return read(value)
+    except ValidationError:
+        return None
+
+
+def _json_type(value: Any) -> str:
+    names = {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}
+    return names.get(type(value), "a number")

@@ -29,9 +29,9 @@ def canonical_json(value: Any) -> str:
     return json.dumps(value, separators=(",", ":"), sort_keys=True, ensure_ascii=False)
 
 
-def effective_options(spec: ProblemSpec, settings: Settings) -> Options:
-    """The options a job is solved with: the request's, its time limit defaulted and capped by the server."""
-    options = spec.options
+def effective_options(spec: ProblemSpec, settings: Settings, options: Options) -> Options:
+    """The options a job is solved with: the problem's (``options``, M decided), its time limit defaulted
+    and capped by the server."""
     given = spec.options.model_fields_set if "options" in spec.model_fields_set else set()
     limit = options.time_limit_s if "time_limit_s" in given else settings.default_time_limit_s
     changes: dict[str, Any] = {"time_limit_s": min(limit, settings.max_time_limit_s)}
@@ -47,7 +47,7 @@ def submit(
     """Validate ``spec`` (raising :class:`ProblemError`), then persist and enqueue it; ``(job, created)``."""
     problem = load_problem(spec, settings.limits)
     request = canonical_json(spec.model_dump(mode="json"))
-    options = effective_options(spec, settings)
+    options = effective_options(spec, settings, problem.options)
     new = NewJob(
         request=request,
         request_hash=hashlib.sha256(request.encode()).hexdigest(),
@@ -90,7 +90,7 @@ def validate(data: Any, settings: Settings) -> Validation:
     try:
         problem = load_problem(data, settings.limits)
     except ProblemError as exc:
-        return Validation(errors=list(exc.issues), warnings=[], horizon=None)
+        return Validation(errors=list(exc.issues), warnings=list(exc.warnings), horizon=None)
     return Validation(errors=[], warnings=list(problem.warnings), horizon=problem.horizon)
 
 

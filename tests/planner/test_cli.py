@@ -111,6 +111,29 @@ def test_validate_reports_every_error_with_its_path(tmp_path: Path) -> None:
     )
 
 
+def test_validate_reports_errors_of_every_kind_and_the_warnings_together(tmp_path: Path) -> None:
+    problem = {
+        "environment": {"grid": {"rows": 3, "cols": 3}, "labels": {"A": ["0,0"]}},
+        "agents": [
+            {"id": "r0", "task": "F[0,3] <A>"},
+            {"id": "r1", "start": "0,0", "task": "F[0,3] (<A> &"},
+            {"id": "r2", "start": "7,7", "task": "F[0,3] <Nowhere>"},
+        ],
+        "options": {"time_limit": 5},
+    }
+    result = catplan("validate", write_json(tmp_path / "bad.json", problem))
+    assert_bad_input(
+        result,
+        "4 problem errors",
+        "agents[0].start: required field is missing",
+        "agents[1].task (position 13)",
+        "agents[2].start: unknown node '7,7'",
+        "options.time_limit: unknown field 'time_limit': did you mean 'time_limit_s'?",
+        "warning: agents[2].task: label 'Nowhere' is carried by no node",
+    )
+    assert "Value error" not in result.stderr
+
+
 def test_validate_reports_a_missing_file(tmp_path: Path) -> None:
     missing = tmp_path / "nope.json"
     assert_bad_input(catplan("validate", missing), "cannot read problem", str(missing), "No such file")

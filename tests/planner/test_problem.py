@@ -204,3 +204,145 @@ def test_fixtures_load(name: str) -> None:
     problem = load_problem(copy.deepcopy(data))
     assert problem.horizon == 10
     assert problem.warnings == ()
+
+
+# -- one answer with everything; did-you-mean -----------------------------------------------------------
+
+
+def test_three_kinds_of_errors_and_the_warnings_in_one_answer() -> None:
+    data = base()
+    del data["agents"][0]["start"]  # a missing field (the shape)
+    data["agents"][1]["task"] = "G[0,3] (<!Water>"  # a formula that does not parse
+    data["environment"]["labels"]["Goal"].append("9,9")  # an unknown node
+    data["agents"].append({"id": "b", "start": "0,1", "task": "F[0,3] <Nowhere>"})  # a warning
+    with pytest.raises(ProblemError) as info:
+        load_problem(data)
+    assert [issue.path for issue in info.value.issues] == [
+        "environment.labels.Goal[1]",
+        "agents[0].start",
+        "agents[1].task",
+    ]
+    assert [(w.path, w.message) for w in info.value.warnings] == [
+        ("agents[2].task", "label 'Nowhere' is carried by no node: it never holds")
+    ]
+
+
+def _grid_and_graph(d: dict[str, Any]) -> None:
+    d["environment"]["graph"] = {"nodes": ["x"]}
+
+
+def _water_zone_twice(d: dict[str, Any]) -> None:
+    """A label declared once as water_zone and used twice as "Water Zone": the spelling used most wins."""
+    d["environment"]["labels"]["water_zone"] = ["1,2"]
+    d["agents"] += [{"id": f"w{i}", "start": "0,0", "task": 'G[0,3] <!"Water Zone">'} for i in range(2)]
+
+
+DID_YOU_MEAN = [
+    # (what is wrong, field path, message)
+    (
+        lambda d: d.update(options={"time_limit": 5}),
+        "options.time_limit",
+        "unknown field 'time_limit': did you mean 'time_limit_s'?",
+    ),
+    (
+        lambda d: d["environment"]["grid"].update(row=2),
+        "environment.grid.row",
+        "unknown field 'row': did you mean 'rows'?",
+    ),
+    (
+        lambda d: d["agents"][0].update(capabilites=["carry"]),
+        "agents[0].capabilites",
+        "unknown field 'capabilites': did you mean 'capabilities'?",
+    ),
+    (lambda d: d.update(agent=[]), "agent", "unknown field 'agent': did you mean 'agents'?"),
+    (
+        lambda d: d["agents"][0].update(colour="red"),
+        "agents[0].colour",
+        "unknown field 'colour' (allowed here: id, capabilities, start, task)",
+    ),
+    (
+        lambda d: d["agents"][1].update(task="G[0,3] <!Water, {Carry,1}>"),
+        "agents[1].task",
+        "capability 'Carry' differs only in case or separators from 'carry' (used at "
+        "agents[0].capabilities[0]): did you mean 'carry'?",
+    ),
+    (
+        lambda d: d["agents"][0].update(task="F[0,3] <goal>"),
+        "agents[0].task",
+        "label 'goal' differs only in case or separators from 'Goal' (used at environment.labels.Goal): "
+        "did you mean 'Goal'?",
+    ),
+    (
+        _water_zone_twice,
+        "environment.labels.water_zone",
+        "label 'water_zone' differs only in case or separators from 'Water Zone' (used at "
+        "agents[2].task, agents[3].task): did you mean 'Water Zone'?",
+    ),
+    (lambda d: d["agents"][0].update(start="O,0"), "agents[0].start", "unknown node 'O,0'"),
+    (_grid_and_graph, "environment", "give exactly one of 'grid' or 'graph'"),
+    (lambda d: d["agents"][0].pop("task"), "agents[0].task", "required field is missing"),
+]
+
+
+@pytest.mark.parametrize(("mutate", "path", "message"), DID_YOU_MEAN)
+def test_mistakes_are_named_with_a_did_you_mean(mutate: Any, path: str, message: str) -> None:
+    data = base()
+    mutate(data)
+    found = errors_of(data)
+    assert [p for p, _ in found] == [path], found
+    assert found[0][1].startswith(message), found[0][1]
+    assert not found[0][1].lower().startswith(("value error", "assertion failed"))
+
+
+def test_a_capability_typo_on_one_agent_is_an_error_not_a_silent_zero() -> None:
+    # The issue's case: one ground agent carries 'wifi' where the task and the other agent say 'WiFi'.
+    data = json.loads((FIXTURES / "case_study_3_agents_cat.json").read_text())
+    data["agents"][1]["capabilities"] = [
+        "wifi" if c == "WiFi" else c for c in data["agents"][1]["capabilities"]
+    ]
+    ((path, message),) = errors_of(data)
+    assert path.startswith("agents[1].capabilities[") and "did you mean 'WiFi'?" in message
+
+
+def test_an_unknown_graph_node_gets_a_did_you_mean() -> None:
+    data = base()
+    data["environment"] = {"graph": {"nodes": ["depot", "field"], "edges": [["depot", "feild"]]}}
+    data["agents"] = [{"id": "a", "start": "depot", "task": "true"}]
+    assert errors_of(data) == [
+        ("environment.graph.edges[0][1]", "unknown node 'feild': did you mean 'field'?")
+    ]
+
+
+def test_similar_names_are_allowed_when_the_problem_says_so() -> None:
+    data = base()
+    data["agents"][1]["task"] = "G[0,3] <!Water, {Carry,1}>"
+    data["options"] = {"allow_similar_names": True}
+    problem = load_problem(data)
+    assert problem.agents[1].task != load_problem(base()).agents[1].task
+    assert any("'Carry' is held by no agent" in w.message for w in problem.warnings)
+
+
+def test_a_near_miss_label_warning_suggests_the_label_meant() -> None:
+    data = base()
+    data["agents"][0]["task"] = "F[0,3] <Gaol>"
+    (warning,) = load_problem(data).warnings
+    assert warning.message.endswith("(did you mean 'Goal'?)")
+
+
+# -- M when it is left out ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("task_horizon", "expected_m"), [(3, 50), (49, 50), (50, 51), (60, 61)])
+def test_an_omitted_m_is_the_smallest_valid_value_at_least_50(task_horizon: int, expected_m: int) -> None:
+    data = base()
+    data["agents"][0]["task"] = f"F[0,{task_horizon}] <Goal>"
+    problem = load_problem(data)
+    assert problem.horizon == task_horizon and problem.options.M == expected_m
+
+
+def test_an_explicit_m_at_or_below_the_horizon_stays_an_error() -> None:
+    data = base()
+    data["agents"][0]["task"] = "F[0,60] <Goal>"
+    data["options"] = {"M": 50}
+    ((path, message),) = errors_of(data)
+    assert path == "options.M" and "T_p = 60" in message and "leave M out to get 61" in message

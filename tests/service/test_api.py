@@ -395,6 +395,17 @@ def test_validate(shared_server: Server) -> None:
         assert result["valid"] is True
         assert result["warnings"] and "Nowhere" in result["warnings"][0]["message"]
         assert client.post("/v1/validate", json=[1]).json()["valid"] is False
+        # Errors of every kind and the warnings, in one answer; no library prefix on any message.
+        mixed = tiny_problem()
+        mixed["agents"] = [BAD_AGENT, {"id": "b", "task": "F[0,2] <Nowhere>"}]
+        mixed["options"] = {"time_limit": 5}
+        result = client.post("/v1/validate", json=mixed).json()
+        assert result["valid"] is False
+        errors = {e["path"]: e["message"] for e in result["errors"]}
+        assert set(errors) == {"agents[0].start", "agents[0].task", "agents[1].start", "options.time_limit"}
+        assert errors["agents[1].start"] == "required field is missing"
+        assert errors["options.time_limit"] == "unknown field 'time_limit': did you mean 'time_limit_s'?"
+        assert [w["path"] for w in result["warnings"]] == ["agents[1].task"]
     assert shared_server.query("SELECT count(*) FROM jobs WHERE request LIKE '%Nowhere%'") == [(0,)]
 
 
