@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 PlanStatus = Literal["optimal", "feasible", "infeasible", "unknown"]
 
@@ -80,3 +80,22 @@ class Plan(BaseModel):
     )
     solver: SolverInfo | None = Field(default=None, description="The solver parameters actually used.")
     collaboration: bool = Field(default=True, description="Whether CATs could hold through collaboration.")
+    M: int | None = Field(
+        default=None,
+        description="The M the plan was scored with (`P_j = M * rho_j - J_j`): the problem's, or "
+        "`max(50, T_p + 1)` where it set none; null only when there is no plan.",
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _m_from_the_scores(cls, data: Any) -> Any:
+        """M need not be given: the scores determine it, since ``P_j + J_j = M * rho_j`` for every agent."""
+        if not isinstance(data, dict) or data.get("M") is not None or not data.get("agents"):
+            return data
+        first = data["agents"][0]
+        try:
+            score = first if isinstance(first, dict) else first.model_dump()
+            m = (int(score["performance"]) + int(score["motion_cost"])) * int(score["rho"])
+        except (AttributeError, KeyError, TypeError, ValueError):
+            return data  # a malformed agent: its own validation reports it
+        return {**data, "M": m}

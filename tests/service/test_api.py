@@ -91,6 +91,18 @@ def test_wait_returns_the_finished_job(shared_server: Server) -> None:
 
 
 @pytest.mark.processes
+def test_a_horizon_60_problem_without_m_is_solved_with_m_61(shared_server: Server) -> None:
+    problem = tiny_problem()
+    problem["agents"][0]["task"] = "F[0,60] <Goal>"
+    del problem["options"]["M"]
+    with shared_server.client() as client:
+        job = client.post("/v1/jobs", params={"wait": 30}, json=problem).json()
+        assert job["status"] == "succeeded", job
+        plan = client.get(f"/v1/jobs/{job['id']}/plan").json()
+    assert plan["horizon"] == 60 and plan["M"] == 61 and plan["objective"] == 61 - 2
+
+
+@pytest.mark.processes
 def test_wait_is_capped_by_the_server(shared_server: Server) -> None:
     """max_wait_s is 3 here: a long job with wait=1000 comes back unfinished (202) after about 3 s."""
     with shared_server.client(timeout=60) as client:
