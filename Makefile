@@ -49,6 +49,7 @@ bench: $(STAMP)
 
 openapi: $(STAMP)
 	$(BIN)/catplan openapi > openapi.json
+	$(BIN)/python -m planner.problem_docs openapi.json docs/problem-format.md
 
 clean:
 	rm -rf $(VENV) .mypy_cache .pytest_cache .ruff_cache
