@@ -20,9 +20,34 @@ def test_every_setting_is_documented(name: str) -> None:
     assert f"`CATPLAN_{name.upper()}`" in README
 
 
+TEST_VARIABLES = {"TEST_POSTGRES_URL"}
+"""Variables the tests read (not the service): the README names them under "Running the tests"."""
+
+
 def test_documented_variables_exist() -> None:
     named = set(re.findall(r"`CATPLAN_([A-Z_]+)`", README))
-    assert named <= {n.upper() for n in Settings.model_fields}
+    assert named - TEST_VARIABLES <= {n.upper() for n in Settings.model_fields}
+
+
+def test_skip_reasons_name_what_the_readme_explains(monkeypatch: pytest.MonkeyPatch) -> None:
+    from tests.browser import conftest as browser
+    from tests.service import conftest as service
+
+    monkeypatch.delenv(service.POSTGRES_ENV, raising=False)
+    monkeypatch.delenv("CI", raising=False)
+    with pytest.raises(pytest.skip.Exception) as skipped:
+        service.postgres_server_url()
+    assert service.POSTGRES_ENV in str(skipped.value) and "README" in str(skipped.value)
+    assert f"`{service.POSTGRES_ENV}`" in README and "## Running the tests" in README
+    monkeypatch.setattr(browser, "CHROMIUM", Path("/nonexistent/chromium"))
+    reason = browser.missing_browser()
+    assert reason is not None and "tests/browser/install.sh" in reason and "README" in reason
+    assert "sudo bash tests/browser/install.sh" in README
+    # No skip names a folder outside the repository (written in two pieces so this line does not).
+    outside = ".." + "/"
+    for path in (ROOT / "tests").rglob("*.py"):
+        for line in path.read_text(encoding="utf-8").splitlines():
+            assert not ("skip" in line and outside in line), f"{path.relative_to(ROOT)}: {line.strip()}"
 
 
 @pytest.mark.processes

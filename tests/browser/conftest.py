@@ -42,7 +42,10 @@ VIEWPORT = {"width": 1440, "height": 1000}
 def missing_browser() -> str | None:
     """Why the browser tests cannot run here, or None."""
     if not CHROMIUM.exists():
-        return f"{CHROMIUM} is missing: `bash tests/browser/install.sh` (as root) installs Debian's chromium"
+        return (
+            f"{CHROMIUM} is missing: `sudo bash tests/browser/install.sh` installs Debian's chromium "
+            "(README: Running the tests)"
+        )
     if importlib.util.find_spec("playwright") is None:
         return "the playwright package is missing: install the dev extras (`pip install -e '.[dev]'`)"
     return None

@@ -76,7 +76,7 @@ def postgres_server_url() -> str:
     if not url:
         if os.environ.get("CI", "").lower() == "true":
             pytest.fail(f"{POSTGRES_ENV} is not set but CI=true: the PostgreSQL tests must run in CI")
-        pytest.skip(f"{POSTGRES_ENV} is not set: PostgreSQL tests skipped")
+        pytest.skip(f"{POSTGRES_ENV} is not set: PostgreSQL tests skipped (README: Running the tests)")
     if url not in _reachable:
         try:
             with psycopg.connect(_libpq(url, "postgres"), connect_timeout=5, autocommit=True) as conn:
