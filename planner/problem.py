@@ -492,7 +492,7 @@ class _Compiler:
             self._similar_names(raw_labels, drafts, tasks)
         self._warnings(drafts, tasks, labels if index is not None else None)
         if self.errors:
-            raise ProblemError(self.errors, self.warnings)
+            raise ProblemError(_in_file_order(self.errors), _in_file_order(self.warnings))
         m = options.M if options.M is not None else default_m(tasks_horizon)
         return Problem(
             nodes=nodes,
@@ -743,6 +743,21 @@ class _Compiler:
                             f"{{{cap},m}} part, and a {{{cap},m}} limit never binds{_hint(cap, team_caps)}",
                         )
                     )
+
+
+def _in_file_order(issues: list[Issue]) -> list[Issue]:
+    """The issues sorted by where they point: unknown top-level fields, the environment, each agent in
+    turn, the options, the problem as a whole (stable, so each part keeps the order it was checked in)."""
+    sections = {name: i for i, name in enumerate(ProblemSpec.model_fields)}
+
+    def key(issue: Issue) -> tuple[int, int]:
+        match = re.match(r"(\w+)(?:\[(\d+)\])?", issue.path)
+        if match is None:  # "(root)": limits on the whole problem
+            return len(sections), 0
+        section = sections.get(match.group(1), -1)
+        return section, int(match.group(2) or 0)
+
+    return sorted(issues, key=key)
 
 
 def _hint(name: str, candidates: Iterable[str]) -> str:

@@ -346,3 +346,17 @@ def test_an_explicit_m_at_or_below_the_horizon_stays_an_error() -> None:
     data["options"] = {"M": 50}
     ((path, message),) = errors_of(data)
     assert path == "options.M" and "T_p = 60" in message and "leave M out to get 61" in message
+
+
+def test_errors_are_listed_in_the_order_of_the_file() -> None:
+    data = base()
+    data["options"] = {"time_limit": 5}
+    data["agents"][0]["task"] = "F[0,3] <goal>"  # found last (it needs every name), listed with agents[0]
+    del data["agents"][1]["start"]
+    data["extra"] = 1
+    assert [path for path, _ in errors_of(data)] == [
+        "extra",
+        "agents[0].task",
+        "agents[1].start",
+        "options.time_limit",
+    ]
