@@ -73,6 +73,7 @@ def test_the_output_comparison(expected: str, actual: str, ok: bool) -> None:
     assert matches(expected, actual) is ok
 
 
+@pytest.mark.processes
 def test_the_walkthrough_runs_as_written(server_factory: ServerFactory, tmp_path: Path) -> None:
     server = server_factory(workers=1)
     scratch = tmp_path / "clone"
