@@ -84,14 +84,16 @@ class Picture:
             self._axes(root, map_x, map_y)
         else:
             self._graph(world)
-        # Layers, bottom to top: rings under everything of the plan, the agents' markers, the paths over
-        # the markers (so a move is never hidden behind another agent's box), the time text with a halo
-        # over the paths, and the start and assist badges last.
+        # Layers, bottom to top: rings under everything of the plan, the paths, the agents' opaque markers
+        # over them (where several agents share a cell for many steps, no line crosses their time text),
+        # the time text, the arrowheads (placed between the markers, where the move is visible), and the
+        # start and assist badges last.
         badges = self._assist_layer(world)
+        arrows = self._trajectory_layer(world)
         marks = svg.el(world, "g", {"class": "visits"})
-        self._trajectory_layer(world)
         times = svg.el(world, "g", {"class": "visit-times", "text-anchor": "middle"})
         self._visit_layer(marks, times)
+        world.append(arrows)
         self._start_marks(world)
         if badges is not None:
             world.append(badges)
@@ -326,17 +328,58 @@ class Picture:
     def _stroke_width(self) -> float:
         return max(1.5, min(4.0, self.scene.layout.cell * 0.045))
 
-    def _trajectory_layer(self, world: ET.Element) -> None:
+    def _stacks(self) -> dict[int, list[int]]:
+        """Which agents visit each node, in team order: their markers are stacked top to bottom there."""
+        stacked: dict[int, list[int]] = {}
+        for k, agent_visits in enumerate(self._visits()):
+            for node in agent_visits:
+                stacked.setdefault(node, []).append(k)
+        return stacked
+
+    def _stack_height(self, team_size: int) -> float:
+        """The height of one marker in a node's stack of ``team_size`` markers."""
+        cell = self.scene.layout.cell
+        return min(cell * 0.25, cell * 0.78 / team_size)
+
+    def _clear_of_stacks(self, a: int, b: int, stacks: dict[int, list[int]]) -> tuple[float, float, float]:
+        """Where the arrowhead of a move from node ``a`` to ``b`` goes, relative to the nodes' centres: the
+        middle of the part of the move between the two nodes' marker stacks, so that it covers no time text
+        (the move's middle where the stacks leave no room), and the length of that part."""
+        (x1, y1), (x2, y2) = self.scene.layout.centres[a], self.scene.layout.centres[b]
+        length = max(math.hypot(x2 - x1, y2 - y1), 1e-9)
+        ux, uy = (x2 - x1) / length, (y2 - y1) / length
+
+        def reach(node: int) -> float:
+            """How far from the node's centre a line in direction (ux, uy) leaves its stack."""
+            if not self.scene.show_times:
+                return 0.0  # no stacks of time text, only a final marker
+            half_w = self.scene.layout.cell * 0.84 / 2
+            half_h = self._stack_height(len(stacks[node])) * len(stacks[node]) / 2
+            return min(half_w / abs(ux) if ux else math.inf, half_h / abs(uy) if uy else math.inf)
+
+        leave, enter = reach(a), length - reach(b)
+        if enter <= leave:
+            return (x1 + x2) / 2, (y1 + y2) / 2, length
+        centre = (leave + enter) / 2
+        return x1 + ux * centre, y1 + uy * centre, enter - leave
+
+    def _trajectory_layer(self, world: ET.Element) -> ET.Element:
+        """The agents' paths, drawn into ``world``; their arrowheads are returned detached, for the caller
+        to put over the markers."""
         svg, lay = self.svg, self.scene.layout
         layer = svg.el(world, "g", {"class": "trajectories", "fill": "none", "stroke-linecap": "round"})
+        heads = ET.Element("g", {"class": "arrowheads"})
+        stacks = self._stacks()
         width = self._stroke_width()
         for agent, path in zip(self.scene.agents, self.scene.paths, strict=True):
             off = self._offset(agent)
             points: list[tuple[float, float]] = []
+            nodes: list[int] = []
             for node in path:
                 point = (lay.centres[node][0] + off, lay.centres[node][1] + off)
                 if not points or points[-1] != point:
                     points.append(point)  # a stay (self-transition) adds no segment
+                    nodes.append(node)
             d = " ".join(f"{'M' if i == 0 else 'L'}{num(x)},{num(y)}" for i, (x, y) in enumerate(points))
             attrs: dict[str, str | float] = {
                 "class": TRAJECTORY_CLASS,
@@ -351,13 +394,18 @@ class Picture:
                 attrs["stroke-dasharray"] = agent.dash
             element = svg.el(layer, "path", attrs)
             svg.el(element, "title", None, f"{agent.id}: {route_text(self.scene, path)}")
-            # One arrowhead at the middle of every move shows the direction of travel.
-            arrows = svg.el(layer, "g", {"class": "arrows", "data-agent": agent.id, "fill": agent.colour})
-            size = width * 2.2
-            for (x1, y1), (x2, y2) in itertools.pairwise(points):
-                mx, my = (x1 + x2) / 2, (y1 + y2) / 2
+            # One arrowhead on every move, between the markers, shows the direction of travel.
+            arrows = svg.el(heads, "g", {"class": "arrows", "data-agent": agent.id, "fill": agent.colour})
+            for (a, b), ((x1, y1), (x2, y2)) in zip(
+                itertools.pairwise(nodes), itertools.pairwise(points), strict=True
+            ):
+                mx, my, room = self._clear_of_stacks(a, b, stacks)
+                # Onto this agent's shifted path, across it rather than along it (so it stays in the gap).
                 d_len = max(math.hypot(x2 - x1, y2 - y1), 1e-9)
                 ux, uy = (x2 - x1) / d_len, (y2 - y1) / d_len
+                along = ux * off + uy * off
+                mx, my = mx + off - ux * along, my + off - uy * along
+                size = max(width * 1.2, min(width * 2.2, room / 2.4))  # the head fits between the stacks
                 tip = (mx + ux * size, my + uy * size)
                 left = (mx - ux * size - uy * size, my - uy * size + ux * size)
                 right = (mx - ux * size + uy * size, my - uy * size - ux * size)
@@ -369,6 +417,7 @@ class Picture:
                         f"L{num(right[0])},{num(right[1])} Z"
                     },
                 )
+        return heads
 
     def _assist_layer(self, world: ET.Element) -> ET.Element | None:
         """A ring around every node where collaboration happened, and a badge with the assists' list tags.
@@ -437,7 +486,7 @@ class Picture:
     def _visit_layer(self, marks: ET.Element, times: ET.Element) -> None:
         """Time steps per visited node in the agent's marker shape (the paper's Figure 4).
 
-        Shapes go into ``marks`` (under the paths), the text into ``times`` (over them, with a halo). On
+        Shapes go into ``marks`` (over the paths), the text into ``times`` (over them, with a halo). On
         large maps there is no time text: each agent's final node gets a filled marker instead.
         """
         svg, lay = self.svg, self.scene.layout
@@ -455,16 +504,12 @@ class Picture:
                 side = max(6.0, cell * 0.55)
                 self._marker(group, agent, cx + off, cy + off, side, side * 0.7, filled=True)
             return
-        # Which agents visit each node, in team order: their markers are stacked top to bottom.
-        stacked: dict[int, list[int]] = {}
-        for k, agent_visits in enumerate(visits):
-            for node in agent_visits:
-                stacked.setdefault(node, []).append(k)
+        stacked = self._stacks()
         width = cell * 0.84
         for node in sorted(stacked):
             team = stacked[node]
             name = self.scene.problem.nodes[node]
-            height = min(cell * 0.25, cell * 0.78 / len(team))
+            height = self._stack_height(len(team))
             cx, cy = lay.centres[node]
             top = cy - height * len(team) / 2
             for row, k in enumerate(team):
@@ -511,7 +556,7 @@ class Picture:
         """The agent's shape (the paper's Figure 4: ovals for aerial agents, rectangles for ground agents)."""
         paint: dict[str, str | float] = {
             "fill": agent.colour if filled else "#ffffff",
-            "fill-opacity": 1 if filled else 0.92,
+            "fill-opacity": 1,  # opaque: the paths under a marker do not show through its time text
             "stroke": agent.colour,
             "stroke-width": max(1.0, min(2.2, h * 0.1)),
         }

@@ -630,3 +630,45 @@ def test_the_viewer_script_reads_exactly_the_contract_hooks() -> None:
     for hook in VIEWER_HOOKS:
         assert hook in script, f"viewer.js no longer reads {hook}"
     assert 'getAttribute("d")' not in script, "the path syntax is not part of the contract"
+
+
+def _marker_boxes(root: ET.Element) -> list[tuple[float, float, float, float]]:
+    """The box (left, top, right, bottom) of every visit marker: the shapes that carry the time text."""
+    boxes = []
+    for group in groups(root, "visit"):
+        for shape in group:
+            tag = shape.tag.split("}")[1]
+            if tag == "rect":
+                x, y = float(shape.get("x", 0)), float(shape.get("y", 0))
+                boxes.append((x, y, x + float(shape.get("width", 0)), y + float(shape.get("height", 0))))
+            elif tag == "ellipse":
+                cx, cy = float(shape.get("cx", 0)), float(shape.get("cy", 0))
+                rx, ry = float(shape.get("rx", 0)), float(shape.get("ry", 0))
+                boxes.append((cx - rx, cy - ry, cx + rx, cy + ry))
+    return boxes
+
+
+def test_where_agents_share_a_cell_no_line_or_arrowhead_crosses_their_time_text() -> None:
+    # The case study's column 2: all three agents in "2,2", "1,2" and "0,2", for many steps.
+    problem, plan = case_study()
+    root = parse(render_svg(problem, plan))
+    (world,) = groups(root, "map")
+    layers = [child.get("class") for child in world]
+    # The paths lie under the opaque markers; the arrowheads go over them, between the stacks.
+    assert layers.index("trajectories") < layers.index("visits") < layers.index("arrowheads")
+    for group in groups(root, "visit"):
+        assert all(
+            shape.get("fill-opacity") == "1" for shape in group if shape.tag.endswith(("rect", "ellipse"))
+        )
+    boxes = _marker_boxes(root)
+    heads = [p for g in groups(root, "arrows") for p in g if p.tag.endswith("path")]
+    assert len(heads) == sum(
+        sum(1 for a, b in itertools.pairwise(agent.trajectory) if a != b) for agent in plan.agents
+    )
+    for head in heads:
+        corners = [
+            tuple(map(float, xy.split(","))) for xy in re.findall(r"[-\d.]+,[-\d.]+", head.get("d", ""))
+        ]
+        for x, y in corners:
+            inside = [b for b in boxes if b[0] + 0.5 < x < b[2] - 0.5 and b[1] + 0.5 < y < b[3] - 0.5]
+            assert not inside, f"an arrowhead corner ({x}, {y}) lies on a time label's marker {inside}"
