@@ -93,6 +93,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
         docs_url="/docs",
         redoc_url=None,
+        # No 307 to the path without the slash: `/v1/jobs/` gets a 404 problem that names `/v1/jobs`.
+        redirect_slashes=False,
     )
     app.state.settings = settings
     app.state.http_metrics = HttpMetrics()

@@ -19,6 +19,7 @@ from fastapi.responses import JSONResponse
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeoutError
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from planner.errors import Issue, ProblemError, TrajectoryError
 from service.http.schemas import IssueOut, ProblemDetails
@@ -186,6 +187,20 @@ def request_validation_issues(exc: RequestValidationError) -> tuple[bool, list[I
     return malformed, issues
 
 
+def path_meant(request: Request) -> str | None:
+    """The path a request that matched no route most likely meant: the same without a trailing slash,
+    under ``/v1``, or both, where one of the app's routes answers it (for any method); None if none does."""
+    path = request.url.path
+    bare = path.rstrip("/") or "/"
+    candidates = [bare] if path.startswith("/v1/") else [bare, "/v1" + bare]
+    for candidate in dict.fromkeys(c for c in candidates if c != path):
+        scope = {**request.scope, "path": candidate, "raw_path": candidate.encode()}
+        for route in request.app.router.routes:
+            if route.matches(scope)[0] is not Match.NONE:
+                return candidate
+    return None
+
+
 def too_deep_response(request: Request) -> JSONResponse:
     """422 for a body nested deeper than Python's JSON decoder recurses (issue 7: deep input is a 4xx).
 
@@ -226,6 +241,9 @@ def install(app: FastAPI) -> None:
             return problem_response(request, 400, slug, detail, errors=[issue], headers=exc.headers)
         if exc.status_code == 404:
             detail = f"no resource at {request.url.path}"
+            meant = path_meant(request)
+            if meant is not None:
+                detail += f": did you mean {meant}?"
         elif exc.status_code == 405:
             detail = f"{request.method} is not allowed on {request.url.path}"
         return problem_response(request, exc.status_code, slug, detail, headers=exc.headers)
