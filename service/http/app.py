@@ -29,7 +29,7 @@ from service.http.middleware import (
     install_request_ids,
 )
 from service.http.openapi import install_openapi
-from service.http.routes import examples, health, jobs, pages, tools
+from service.http.routes import docs, examples, health, jobs, pages, tools
 from service.jobs.db import make_engine
 from service.jobs.migrations import ensure_schema
 from service.jobs.store import Store
@@ -91,7 +91,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         description=DESCRIPTION,
         openapi_tags=TAGS,
         lifespan=lifespan,
-        docs_url="/docs",
+        docs_url=None,  # /docs is service.http.routes.docs: Swagger UI from this host, not a CDN
         redoc_url=None,
         # No 307 to the path without the slash: `/v1/jobs/` gets a 404 problem that names `/v1/jobs`.
         redirect_slashes=False,
@@ -106,6 +106,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(tools.router, dependencies=guarded)
     app.include_router(examples.router, dependencies=guarded)
     app.include_router(health.router)
+    app.include_router(docs.router)
     app.include_router(pages.router)  # the viewer page at / and its files: not API, not in the document
 
     # Outermost last: metrics see every answer, CORS headers reach refusals, the guard runs before routing.

@@ -1,4 +1,4 @@
-"""Response classes and security headers shared by the routes: the SVG media type and the two CSPs."""
+"""Response classes and security headers shared by the routes: the SVG media type and the three CSPs."""
 
 from __future__ import annotations
 
@@ -20,6 +20,12 @@ PAGE_CSP = (
     "connect-src 'self'; form-action 'none'; frame-ancestors 'none'; base-uri 'self'"
 )
 """The page may load and talk to its own origin only: no CDN, no external fonts, no inline script."""
+
+DOCS_CSP = (
+    "default-src 'none'; script-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data:; "
+    "connect-src 'self'; form-action 'none'; frame-ancestors 'none'; base-uri 'self'"
+)
+"""/docs loads Swagger UI from this origin only (which sets inline styles and draws icons as data: URIs)."""
 
 SVG_CSP = "default-src 'none'; style-src 'unsafe-inline'; frame-ancestors 'self'"
 """A plan picture opened on its own runs nothing (it has no script; this makes sure)."""
