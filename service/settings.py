@@ -12,11 +12,12 @@ The planner never sees this class: it receives only its solve options and a :cla
 ``catplan db upgrade`` applies it. Every process checks at start that the database is at the newest
 revision, and what it does when it is not depends on where the database is:
 
-- the embedded default (``DATABASE_URL`` unset: a SQLite file under ``data_dir``) is upgraded
-  automatically, so ``make run`` stays one command;
-- an external ``DATABASE_URL`` (PostgreSQL, or an explicit SQLite URL) is never changed behind the
-  operator's back: the process refuses to start with one line telling them to run ``catplan db upgrade``,
-  because with several hosts the upgrade is a deliberate step (old workers must not meet a new schema);
+- the embedded engine, SQLite (``DATABASE_URL`` unset: a file under ``data_dir``; or an explicit
+  ``sqlite:///path.db``, the natural way to move that file), is upgraded automatically, so ``make run``
+  stays one command: a SQLite file serves one host, so there are no old workers elsewhere to protect;
+- an external database (a PostgreSQL ``DATABASE_URL``) is never changed behind the operator's back: the
+  process refuses to start with one line telling them to run ``catplan db upgrade``, because with several
+  hosts the upgrade is a deliberate step (old workers must not meet a new schema);
 - ``CATPLAN_AUTO_MIGRATE=true`` upgrades any database at start (concurrent starts are serialised by a lock),
   ``CATPLAN_AUTO_MIGRATE=false`` refuses even for the embedded default.
 
@@ -59,8 +60,9 @@ class Settings(BaseSettings):
     auto_migrate: bool | None = Field(
         default=None,
         description=(
-            "Upgrade the schema at start. Unset: only for the embedded SQLite default; an external "
-            "DATABASE_URL must be upgraded with `catplan db upgrade` first (see the module docstring)."
+            "Upgrade the schema at start. Unset: only for SQLite (the default file or a `sqlite:` "
+            "DATABASE_URL); a PostgreSQL DATABASE_URL must be upgraded with `catplan db upgrade` first "
+            "(see the module docstring)."
         ),
     )
     sqlite_busy_timeout_ms: int = Field(
@@ -197,8 +199,9 @@ class Settings(BaseSettings):
 
     @property
     def embedded_database(self) -> bool:
-        """Whether the database is the embedded default (no DATABASE_URL: a SQLite file under data_dir)."""
-        return not self.database_url
+        """Whether the database is the embedded engine, SQLite: the default file under data_dir, or a file
+        an explicit ``sqlite:`` DATABASE_URL names (one host only, so it is upgraded at start)."""
+        return not self.database_url or self.database_url.startswith("sqlite")
 
     @property
     def effective_database_url(self) -> str:

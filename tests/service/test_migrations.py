@@ -28,7 +28,7 @@ from service.jobs.db import StartupError, make_engine
 from service.jobs.store import NewJob, Store
 from service.settings import Settings
 from tests.conftest import ROOT
-from tests.service.conftest import ENGINES, postgres_database
+from tests.service.conftest import ENGINES, postgres_database, start_server, tiny_problem
 
 CATPLAN_TABLES = {"jobs", "trajectories", "job_events", "workers"}
 
@@ -39,6 +39,13 @@ def empty_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
     if request.param == "sqlite":
         yield f"sqlite:///{tmp_path / 'empty.db'}"
         return
+    with postgres_database(migrate=False) as url:
+        yield url
+
+
+@pytest.fixture(params=[pytest.param("postgresql", marks=pytest.mark.postgres)])
+def external_url(request: pytest.FixtureRequest) -> Iterator[str]:
+    """The URL of an empty PostgreSQL database: the external kind, which is never upgraded implicitly."""
     with postgres_database(migrate=False) as url:
         yield url
 
@@ -143,18 +150,53 @@ def test_a_database_from_before_migrations_is_adopted(tmp_path: Path) -> None:
 # -- the start-up policy ------------------------------------------------------------------------------------
 
 
-def test_an_external_database_behind_is_refused(engine: Engine, empty_url: str) -> None:
-    external = Settings(database_url=empty_url)
-    with pytest.raises(StartupError) as info:
-        migrations.ensure_schema(engine, external)
-    message = str(info.value)
-    assert "run `catplan db upgrade`" in message and "CATPLAN_AUTO_MIGRATE" in message
-    assert "\n" not in message
-    assert migrations.current(engine) is None  # refused means untouched
+def test_an_external_database_behind_is_refused(external_url: str) -> None:
+    external = Settings(database_url=external_url)
+    assert not external.embedded_database
+    engine = make_engine(external)
+    try:
+        with pytest.raises(StartupError) as info:
+            migrations.ensure_schema(engine, external)
+        message = str(info.value)
+        assert "run `catplan db upgrade`" in message and "CATPLAN_AUTO_MIGRATE" in message
+        assert "\n" not in message
+        assert migrations.current(engine) is None  # refused means untouched
 
-    migrations.ensure_schema(engine, Settings(database_url=empty_url, auto_migrate=True))
-    assert migrations.current(engine) == migrations.head()
-    migrations.ensure_schema(engine, external)  # at head: accepted
+        migrations.ensure_schema(engine, Settings(database_url=external_url, auto_migrate=True))
+        assert migrations.current(engine) == migrations.head()
+        migrations.ensure_schema(engine, external)  # at head: accepted
+    finally:
+        engine.dispose()
+
+
+def test_an_explicit_sqlite_url_is_the_embedded_engine_upgraded_at_start(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'moved' / 'jobs.db'}"
+    explicit = Settings(database_url=url, data_dir=tmp_path / "unused")
+    assert explicit.embedded_database
+    migrations.prepare_database(explicit)  # creates the directory, upgrades the empty file
+    engine = make_engine(explicit)
+    try:
+        assert migrations.current(engine) == migrations.head()
+    finally:
+        engine.dispose()
+    assert not (tmp_path / "unused" / "catplan.db").exists()
+    with pytest.raises(StartupError, match="catplan db upgrade"):  # CATPLAN_AUTO_MIGRATE=false still refuses
+        migrations.prepare_database(
+            Settings(database_url=f"sqlite:///{tmp_path / 'other.db'}", auto_migrate=False)
+        )
+
+
+@pytest.mark.processes
+def test_a_server_on_an_explicit_sqlite_url_answers(tmp_path: Path) -> None:
+    database = tmp_path / "elsewhere" / "catplan.db"
+    server = start_server(tmp_path / "data", workers=1, env={"DATABASE_URL": f"sqlite:///{database}"})
+    try:
+        with server.client() as client:
+            job = client.post("/v1/jobs", params={"wait": 30}, json=tiny_problem()).json()
+        assert job["status"] == "succeeded", server.log_tail()
+    finally:
+        server.stop()
+    assert database.exists() and not (tmp_path / "data" / "catplan.db").exists()
 
 
 def test_the_embedded_default_is_upgraded_unless_told_not_to(tmp_path: Path) -> None:
@@ -203,9 +245,9 @@ def with_password(url: str, password: str) -> str:
 
 
 @pytest.mark.processes
-def test_db_commands_and_serve_refusing_an_old_schema(empty_url: str, tmp_path: Path) -> None:
+def test_db_commands_and_serve_refusing_an_old_schema(external_url: str, tmp_path: Path) -> None:
     secret = "pw-that-must-not-show"
-    url = with_password(empty_url, secret) if empty_url.startswith("postgresql") else empty_url
+    url = with_password(external_url, secret)
     env = {"DATABASE_URL": url, "CATPLAN_DATA_DIR": str(tmp_path / "data")}
 
     # Read-only commands first, side by side (each is a fresh interpreter).
