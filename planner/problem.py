@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 from typing import Any, Literal, TypeVar, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
-from pydantic_core import ErrorDetails
 
 from planner.errors import FormulaSyntaxError, Issue, ProblemError
 from planner.formula import Formula, cats, depth, horizon, size
@@ -307,7 +306,7 @@ def unknown_field_message(name: str, fields: Sequence[str]) -> str:
     guess = closest(name, fields)
     if guess is not None:
         return f"unknown field {name!r}: did you mean {guess!r}?"
-    return f"unknown field {name!r} (allowed here: {', '.join(fields)})"
+    return f"unknown field {name!r}" + (f" (allowed here: {', '.join(fields)})" if fields else "")
 
 
 def _submodel(annotation: Any) -> type[BaseModel] | None:
@@ -331,13 +330,13 @@ def _model_at(model: type[BaseModel] | None, loc: Sequence[int | str]) -> type[B
     return current
 
 
-def validation_message(error: ErrorDetails, model: type[BaseModel] | None = None) -> str:
+def validation_message(error: Mapping[str, Any], model: type[BaseModel] | None = None) -> str:
     """One Pydantic error as a sentence: no library prefix, a did-you-mean for an unknown field.
 
     ``model`` is the model that was validated (to know which fields an unknown one may have meant).
     """
-    kind = error["type"]
-    loc = error["loc"]
+    kind = error.get("type", "")
+    loc = tuple(error.get("loc", ()))
     if kind == "extra_forbidden" and loc:
         owner = _model_at(model, loc[:-1])
         fields = list(owner.model_fields) if owner is not None else []
@@ -348,7 +347,7 @@ def validation_message(error: ErrorDetails, model: type[BaseModel] | None = None
             return str(cause)
     if kind == "missing":
         return "required field is missing"
-    return error["msg"]
+    return str(error.get("msg", "invalid"))
 
 
 _UNION_TAGS = {"str", "dict[str,any]"}

@@ -16,12 +16,15 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from pydantic import BaseModel
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeoutError
+from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
 from planner.errors import Issue, ProblemError, TrajectoryError
+from planner.problem import ProblemSpec, load_problem, validation_message
 from service.http.schemas import IssueOut, ProblemDetails
 from service.jobs.store import (
     IdempotencyConflict,
@@ -165,8 +168,11 @@ def _is_union_tag(part: str) -> bool:
     )
 
 
-def request_validation_issues(exc: RequestValidationError) -> tuple[bool, list[IssueOut]]:
-    """Whether the body was malformed JSON, and FastAPI's validation errors as issues with field paths."""
+def request_validation_issues(
+    exc: RequestValidationError, body_model: type[BaseModel] | None = None
+) -> tuple[bool, list[IssueOut]]:
+    """Whether the body was malformed JSON, and FastAPI's validation errors as issues with field paths, in
+    the planner's words (no library prefix; an unknown field of ``body_model`` names the field meant)."""
     malformed = False
     issues: list[IssueOut] = []
     for err in exc.errors():
@@ -183,8 +189,17 @@ def request_validation_issues(exc: RequestValidationError) -> tuple[bool, list[I
         path = _loc_path(rest)
         if where in ("query", "header", "path") and rest:
             path = f"{where}.{path}"
-        issues.append(IssueOut(path=path, message=str(err.get("msg", "invalid"))))
+        model = body_model if where == "body" else None
+        message = validation_message({**err, "loc": tuple(rest)}, model)
+        issues.append(IssueOut(path=path, message=message))
     return malformed, issues
+
+
+def body_model(request: Request) -> type[BaseModel] | None:
+    """The model the body of the request's route is read into, if it is one."""
+    field = getattr(request.scope.get("route"), "body_field", None)
+    annotation = getattr(getattr(field, "field_info", None), "annotation", None)
+    return annotation if isinstance(annotation, type) and issubclass(annotation, BaseModel) else None
 
 
 def path_meant(request: Request) -> str | None:
@@ -250,9 +265,20 @@ def install(app: FastAPI) -> None:
 
     async def on_request_validation(request: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, RequestValidationError)
-        malformed, issues = request_validation_issues(exc)
+        model = body_model(request)
+        malformed, issues = request_validation_issues(exc, model)
         if malformed:
             return problem_response(request, 400, "malformed-json", issues[0].message, errors=issues)
+        if model is ProblemSpec and isinstance(exc.body, dict):
+            # A problem is answered as `POST /v1/validate` answers: every error at once (a missing field
+            # does not hide a bad formula or an unknown node), in the planner's words.
+            others = [
+                i for e, i in zip(exc.errors(), issues, strict=True) if e.get("loc", ())[:1] != ("body",)
+            ]
+            try:
+                await run_in_threadpool(load_problem, exc.body, request.app.state.settings.limits)
+            except ProblemError as error:
+                issues = others + issues_out(error.issues)
         count = len(issues)
         detail = f"{count} validation error{'s' if count != 1 else ''}: " + "; ".join(
             f"{i.path}: {i.message}" for i in issues[:3]

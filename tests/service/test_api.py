@@ -360,6 +360,36 @@ def test_validation_errors_name_fields_and_formula_positions(shared_server: Serv
 
 
 @pytest.mark.processes
+def test_a_submission_gets_every_error_at_once_in_plain_words(shared_server: Server) -> None:
+    problem = tiny_problem()
+    problem["agents"] = [{"id": "a", "task": "F[0,2] (<Goal>"}, {"id": "b", "start": "9,9", "task": "true"}]
+    problem["options"] = {"time_limit": 5}
+    with shared_server.client() as client:
+        response = client.post("/v1/jobs", params={"wait": -1}, json=problem)
+        errors = {
+            e["path"]: e["message"] for e in assert_problem(response, 422, "validation-error")["errors"]
+        }
+        assert errors == {
+            "query.wait": "Input should be greater than or equal to 0",
+            "agents[0].start": "required field is missing",
+            "agents[0].task": "unexpected end of input: expected an operator or ')'",
+            "agents[1].start": "unknown node '9,9'",
+            "options.time_limit": "unknown field 'time_limit': did you mean 'time_limit_s'?",
+        }
+        both = tiny_problem()
+        both["environment"]["graph"] = {"nodes": ["x"]}
+        errors = assert_problem(client.post("/v1/jobs", json=both), 422, "validation-error")["errors"]
+        assert [(e["path"], e["message"]) for e in errors] == [
+            ("environment", "give exactly one of 'grid' or 'graph'")
+        ]
+        body = {"problem": {**tiny_problem(), "options": {"time_limit": 5}}, "trajectories": {}}
+        errors = assert_problem(client.post("/v1/evaluate", json=body), 422, "validation-error")["errors"]
+        assert [(e["path"], e["message"]) for e in errors] == [
+            ("problem.options.time_limit", "unknown field 'time_limit': did you mean 'time_limit_s'?")
+        ]
+
+
+@pytest.mark.processes
 def test_evaluate_error_paths_point_into_the_request(shared_server: Server) -> None:
     with shared_server.client() as client:
         body = {"problem": tiny_problem(), "trajectories": BAD_STEP}
