@@ -118,6 +118,7 @@ def solve(
             agents=[],
             solver=info,
             collaboration=opts.collaboration,
+            M=opts.M,
         )
     named = {
         agent.id: [problem.nodes[q] for q in path]
@@ -163,6 +164,7 @@ def solve(
         agents=agents,
         solver=info,
         collaboration=opts.collaboration,
+        M=opts.M,
     )
 
 

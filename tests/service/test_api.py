@@ -91,6 +91,18 @@ def test_wait_returns_the_finished_job(shared_server: Server) -> None:
 
 
 @pytest.mark.processes
+def test_a_horizon_60_problem_without_m_is_solved_with_m_61(shared_server: Server) -> None:
+    problem = tiny_problem()
+    problem["agents"][0]["task"] = "F[0,60] <Goal>"
+    del problem["options"]["M"]
+    with shared_server.client() as client:
+        job = client.post("/v1/jobs", params={"wait": 30}, json=problem).json()
+        assert job["status"] == "succeeded", job
+        plan = client.get(f"/v1/jobs/{job['id']}/plan").json()
+    assert plan["horizon"] == 60 and plan["M"] == 61 and plan["objective"] == 61 - 2
+
+
+@pytest.mark.processes
 def test_wait_is_capped_by_the_server(shared_server: Server) -> None:
     """max_wait_s is 3 here: a long job with wait=1000 comes back unfinished (202) after about 3 s."""
     with shared_server.client(timeout=60) as client:
@@ -348,6 +360,36 @@ def test_validation_errors_name_fields_and_formula_positions(shared_server: Serv
 
 
 @pytest.mark.processes
+def test_a_submission_gets_every_error_at_once_in_plain_words(shared_server: Server) -> None:
+    problem = tiny_problem()
+    problem["agents"] = [{"id": "a", "task": "F[0,2] (<Goal>"}, {"id": "b", "start": "9,9", "task": "true"}]
+    problem["options"] = {"time_limit": 5}
+    with shared_server.client() as client:
+        response = client.post("/v1/jobs", params={"wait": -1}, json=problem)
+        errors = {
+            e["path"]: e["message"] for e in assert_problem(response, 422, "validation-error")["errors"]
+        }
+        assert errors == {
+            "query.wait": "Input should be greater than or equal to 0",
+            "agents[0].start": "required field is missing",
+            "agents[0].task": "unexpected end of input: expected an operator or ')'",
+            "agents[1].start": "unknown node '9,9'",
+            "options.time_limit": "unknown field 'time_limit': did you mean 'time_limit_s'?",
+        }
+        both = tiny_problem()
+        both["environment"]["graph"] = {"nodes": ["x"]}
+        errors = assert_problem(client.post("/v1/jobs", json=both), 422, "validation-error")["errors"]
+        assert [(e["path"], e["message"]) for e in errors] == [
+            ("environment", "give exactly one of 'grid' or 'graph'")
+        ]
+        body = {"problem": {**tiny_problem(), "options": {"time_limit": 5}}, "trajectories": {}}
+        errors = assert_problem(client.post("/v1/evaluate", json=body), 422, "validation-error")["errors"]
+        assert [(e["path"], e["message"]) for e in errors] == [
+            ("problem.options.time_limit", "unknown field 'time_limit': did you mean 'time_limit_s'?")
+        ]
+
+
+@pytest.mark.processes
 def test_evaluate_error_paths_point_into_the_request(shared_server: Server) -> None:
     with shared_server.client() as client:
         body = {"problem": tiny_problem(), "trajectories": BAD_STEP}
@@ -395,6 +437,17 @@ def test_validate(shared_server: Server) -> None:
         assert result["valid"] is True
         assert result["warnings"] and "Nowhere" in result["warnings"][0]["message"]
         assert client.post("/v1/validate", json=[1]).json()["valid"] is False
+        # Errors of every kind and the warnings, in one answer; no library prefix on any message.
+        mixed = tiny_problem()
+        mixed["agents"] = [BAD_AGENT, {"id": "b", "task": "F[0,2] <Nowhere>"}]
+        mixed["options"] = {"time_limit": 5}
+        result = client.post("/v1/validate", json=mixed).json()
+        assert result["valid"] is False
+        errors = {e["path"]: e["message"] for e in result["errors"]}
+        assert set(errors) == {"agents[0].start", "agents[0].task", "agents[1].start", "options.time_limit"}
+        assert errors["agents[1].start"] == "required field is missing"
+        assert errors["options.time_limit"] == "unknown field 'time_limit': did you mean 'time_limit_s'?"
+        assert [w["path"] for w in result["warnings"]] == ["agents[1].task"]
     assert shared_server.query("SELECT count(*) FROM jobs WHERE request LIKE '%Nowhere%'") == [(0,)]
 
 
