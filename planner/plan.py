@@ -83,7 +83,7 @@ class Plan(BaseModel):
     M: int | None = Field(
         default=None,
         description="The M the plan was scored with (`P_j = M * rho_j - J_j`): the problem's, or "
-        "`max(50, T_p + 1)` where it set none; null only when there is no plan.",
+        "`max(50, T_p + 1)` where it set none; null only in plans stored before this field existed.",
     )
 
     @model_validator(mode="before")
