@@ -112,6 +112,8 @@ SETTINGS: dict[str, Setting] = {
     "relaxed-hint": Setting(replace(DEFAULT_CONFIG, hint_relaxed=True), 1),
     "no-groups": Setting(replace(DEFAULT_CONFIG, decompose=False), 1),
     "pairwise-relaxed": Setting(replace(DEFAULT_CONFIG, helpers="pairwise"), 1),
+    "quick0.3": Setting(replace(DEFAULT_CONFIG, quick_solve_s=0.3), 1),
+    "relaxed-first": Setting(replace(DEFAULT_CONFIG, quick_solve_s=0.0), 1),
     "w2": Setting(DEFAULT_CONFIG, 2),
     "w4": Setting(DEFAULT_CONFIG, 4),
     "w8": Setting(DEFAULT_CONFIG, 8),

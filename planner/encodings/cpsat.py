@@ -130,7 +130,7 @@ class CpsatConfig:
     found 141-150 with them and 229 without in the same 30 s, for a bound of 498 instead of 500."""
     quick_solve_s: float = 1.0
     """Where the relaxed bounds would be used: the time of the first solve without them (see
-    :func:`_solve_escalating`)."""
+    :func:`_solve_escalating`); 0 computes them first."""
     relaxed_share: float = 0.1
     """Share of the time limit the relaxed single-agent solves may take together."""
     relaxed_agent_s: float = 0.3
@@ -396,7 +396,10 @@ def _solve_escalating(
 
     quick = dataclasses.replace(params, time_limit_s=min(config.quick_solve_s, params.time_limit_s))
     plain = dataclasses.replace(config, relaxed_bounds=False)
-    first = _solve_team(problem, quick, plain, improving, stop, stats)
+    if config.quick_solve_s <= 0:  # the relaxed solves first, then one solve
+        first = RawSolution("unknown", None, None, None, 0, BACKEND, _parameters(params, config))
+    else:
+        first = _solve_team(problem, quick, plain, improving, stop, stats)
     left = params.time_limit_s - (time.perf_counter() - started)
     # The parameters that reproduce the run are the call's: its time limit, not a phase's share.
     first = dataclasses.replace(
