@@ -22,11 +22,11 @@ run: $(STAMP)
 	CATPLAN_DATA_DIR=./data $(BIN)/catplan serve --host 127.0.0.1 --port 8000 --workers 1
 
 lint: $(STAMP)
-	$(BIN)/ruff check planner service tests bench
-	$(BIN)/ruff format --check planner service tests bench
+	$(BIN)/ruff check planner service catplan_client tests bench
+	$(BIN)/ruff format --check planner service catplan_client tests bench
 
 typecheck: $(STAMP)
-	$(BIN)/mypy planner service
+	$(BIN)/mypy planner service catplan_client
 
 pytest: $(STAMP)
 	@bash tests/browser/install.sh || echo "make: could not install Chromium; the browser tests will skip (they fail under CI=true)"

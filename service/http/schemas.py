@@ -12,14 +12,16 @@ import json
 from datetime import datetime
 from functools import cache
 from importlib import resources
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from planner.errors import Issue
 from planner.plan import AgentResult
 from planner.problem import ProblemSpec
-from service.jobs.tables import Job
+
+if TYPE_CHECKING:  # the table only types JobOut.of: importing the schemas loads no database code
+    from service.jobs.tables import Job  # (catplan_client imports them; tests/client/test_imports.py)
 
 JobStatusText = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 """The values of :class:`service.jobs.status.JobStatus`, spelled out so the OpenAPI document shows them inline

@@ -1,0 +1,520 @@
+"""``Client`` and ``AsyncClient``: the catplan API (docs/design.md §6.1) from Python, on httpx.
+
+Each public method builds one :class:`_Call` (method, path, parameters and how to read the answer), which
+the blocking and the asyncio client run the same way, so the two cannot drift apart; only the event
+stream's reconnection loop is written twice (a generator and an async generator), around one shared
+:class:`_Follow` that keeps its state.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import builtins
+import time
+from collections.abc import AsyncIterator, Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
+from typing import Any, Generic, TypeVar
+
+import httpx
+from pydantic import BaseModel
+
+from catplan_client.errors import CatplanError, check
+from catplan_client.sse import EndEvent, JobEvent, SSEDecoder, job_event
+from planner.plan import Plan
+from planner.problem import ProblemSpec
+from service.http.schemas import EvaluationOut, JobOut, JobPage, ValidationResult
+from service.jobs.status import JobStatus
+
+DEFAULT_SERVER = "http://127.0.0.1:8000"
+DEFAULT_TIMEOUT_S = 30.0
+RETRYABLE_STATUSES = frozenset({502, 503, 504})
+"""Answers after which the event stream reconnects (a proxy or the database briefly away)."""
+MAX_RECONNECT_DELAY_S = 30.0
+
+Problem = ProblemSpec | Mapping[str, Any]
+"""A problem as a :class:`ProblemSpec` or as the JSON object of docs/design.md §2 (sent as it is, so the
+server reports every error with its field path)."""
+Trajectories = Mapping[str, Sequence[str]] | Plan
+
+T = TypeVar("T")
+
+try:
+    _VERSION = version("catplan")
+except PackageNotFoundError:  # pragma: no cover - running from a source tree that was never installed
+    _VERSION = "0"
+USER_AGENT = f"catplan-client/{_VERSION}"
+
+
+def _body(problem: Problem) -> Any:
+    if isinstance(problem, BaseModel):
+        return problem.model_dump(mode="json", exclude_unset=True)
+    return dict(problem)
+
+
+def _parse_json(model: type[BaseModel]) -> Callable[[httpx.Response], Any]:
+    return lambda response: model.model_validate_json(response.content)
+
+
+@dataclass(frozen=True)
+class _Call(Generic[T]):
+    """One request and how to read its 2xx answer."""
+
+    method: str
+    path: str
+    parse: Callable[[httpx.Response], T]
+    params: Any = None
+    json: Any = None
+    headers: Mapping[str, str] = field(default_factory=dict)
+    extra_read_s: float = 0.0
+
+
+class _Calls:
+    """The API's operations as :class:`_Call` values (both clients run these)."""
+
+    @staticmethod
+    def submit(problem: Problem, idempotency_key: str | None, wait: float | None) -> _Call[JobOut]:
+        headers = {"Idempotency-Key": idempotency_key} if idempotency_key is not None else {}
+        params = {"wait": wait} if wait else None
+        return _Call(
+            "POST",
+            "/v1/jobs",
+            _parse_json(JobOut),
+            params=params,
+            json=_body(problem),
+            headers=headers,
+            extra_read_s=wait or 0.0,
+        )
+
+    @staticmethod
+    def get(job_id: str) -> _Call[JobOut]:
+        return _Call("GET", f"/v1/jobs/{job_id}", _parse_json(JobOut))
+
+    @staticmethod
+    def list(status: Sequence[str] | str | None, limit: int | None, cursor: str | None) -> _Call[JobPage]:
+        params: dict[str, Any] = {}
+        if status:
+            params["status"] = [status] if isinstance(status, str) else builtins.list(status)
+        if limit is not None:
+            params["limit"] = limit
+        if cursor is not None:
+            params["cursor"] = cursor
+        return _Call("GET", "/v1/jobs", _parse_json(JobPage), params=params)
+
+    @staticmethod
+    def plan(job_id: str) -> _Call[Plan]:
+        return _Call("GET", f"/v1/jobs/{job_id}/plan", _parse_json(Plan))
+
+    @staticmethod
+    def plan_raw(job_id: str) -> _Call[bytes]:
+        return _Call("GET", f"/v1/jobs/{job_id}/plan", lambda response: response.content)
+
+    @staticmethod
+    def plan_svg(job_id: str) -> _Call[str]:
+        return _Call("GET", f"/v1/jobs/{job_id}/plan.svg", lambda response: response.text)
+
+    @staticmethod
+    def cancel(job_id: str) -> _Call[JobOut]:
+        return _Call("DELETE", f"/v1/jobs/{job_id}", _parse_json(JobOut))
+
+    @staticmethod
+    def validate(problem: Problem) -> _Call[ValidationResult]:
+        return _Call("POST", "/v1/validate", _parse_json(ValidationResult), json=_body(problem))
+
+    @staticmethod
+    def evaluate(problem: Problem, trajectories: Trajectories) -> _Call[EvaluationOut]:
+        if isinstance(trajectories, Plan):
+            paths = {agent.id: builtins.list(agent.trajectory) for agent in trajectories.agents}
+        else:
+            paths = {agent: builtins.list(nodes) for agent, nodes in trajectories.items()}
+        body = {"problem": _body(problem), "trajectories": paths}
+        return _Call("POST", "/v1/evaluate", _parse_json(EvaluationOut), json=body)
+
+
+def _timeout(timeout: float | httpx.Timeout | None) -> httpx.Timeout:
+    return timeout if isinstance(timeout, httpx.Timeout) else httpx.Timeout(timeout)
+
+
+def _longer(timeout: httpx.Timeout, extra_read_s: float) -> httpx.Timeout:
+    read = None if timeout.read is None else timeout.read + extra_read_s
+    return httpx.Timeout(connect=timeout.connect, read=read, write=timeout.write, pool=timeout.pool)
+
+
+def _headers(token: str | None, headers: Mapping[str, str] | None) -> dict[str, str]:
+    out = {"User-Agent": USER_AGENT, "Accept": "application/json, application/problem+json"}
+    if token:
+        out["Authorization"] = f"Bearer {token}"
+    out.update(headers or {})
+    return out
+
+
+def _terminal(job: JobOut) -> bool:
+    return JobStatus(job.status).terminal
+
+
+@dataclass
+class _Follow:
+    """The state of one ``events()`` call across reconnections: where to resume, how long to wait."""
+
+    job_id: str
+    last_event_id: int | None
+    reconnect_delay: float | None
+    max_reconnects: int
+    failures: int = 0
+    retry_ms: int | None = None
+    done: bool = False
+    decoder: SSEDecoder = field(default_factory=SSEDecoder)
+
+    @property
+    def path(self) -> str:
+        return f"/v1/jobs/{self.job_id}/events"
+
+    def connect(self) -> dict[str, str]:
+        """The headers of the next connection; a fresh decoder (a partial event is not carried over)."""
+        self.decoder = SSEDecoder(retry=self.retry_ms)
+        headers = {"Accept": "text/event-stream", "Cache-Control": "no-cache"}
+        if self.last_event_id is not None:
+            headers["Last-Event-ID"] = str(self.last_event_id)
+        return headers
+
+    def feed(self, text: str) -> builtins.list[JobEvent]:
+        events = [job_event(raw) for raw in self.decoder.feed(text)]
+        self.retry_ms = self.decoder.retry
+        if events:
+            self.failures = 0
+            self.last_event_id = events[-1].id
+        for i, event in enumerate(events):
+            if isinstance(event, EndEvent):
+                self.done = True
+                return events[: i + 1]
+        return events
+
+    def failed(self, error: Exception) -> float:
+        """Count a failed or dropped connection; the delay before the next one, or raise ``error``."""
+        self.failures += 1
+        if self.failures > self.max_reconnects:
+            raise error
+        if self.reconnect_delay is not None:
+            base = self.reconnect_delay
+        else:
+            base = self.retry_ms / 1000 if self.retry_ms is not None else 1.0
+        return float(min(base * 2 ** (self.failures - 1), MAX_RECONNECT_DELAY_S))
+
+
+class _Dropped(Exception):
+    """The stream ended before its ``end`` event while the job is still going."""
+
+
+class _Base:
+    def __init__(self, base_url: str, token: str | None, timeout: float | httpx.Timeout | None) -> None:
+        self.base_url = base_url.rstrip("/")
+        self.timeout = _timeout(timeout)
+        self._token = token
+
+    def _request_kwargs(self, call: _Call[Any]) -> dict[str, Any]:
+        kwargs: dict[str, Any] = {"params": call.params, "headers": dict(call.headers)}
+        if call.json is not None:
+            kwargs["json"] = call.json
+        if call.extra_read_s:
+            kwargs["timeout"] = _longer(self.timeout, call.extra_read_s)
+        return kwargs
+
+
+class Client(_Base):
+    """The catplan API, blocking. Use as a context manager (or call :meth:`close`).
+
+    ``base_url`` is the server (``http://127.0.0.1:8000``); ``token`` the bearer token the server requires
+    (``CATPLAN_AUTH_TOKEN`` there); ``timeout`` seconds for connecting and for each read (an
+    :class:`httpx.Timeout` for finer control); ``transport`` replaces httpx's (tests, proxies). Every
+    non-2xx answer raises :class:`CatplanError`; a failed connection raises :class:`httpx.TransportError`.
+    """
+
+    def __init__(
+        self,
+        base_url: str = DEFAULT_SERVER,
+        *,
+        token: str | None = None,
+        timeout: float | httpx.Timeout | None = DEFAULT_TIMEOUT_S,
+        headers: Mapping[str, str] | None = None,
+        transport: httpx.BaseTransport | None = None,
+    ) -> None:
+        super().__init__(base_url, token, timeout)
+        self._http = httpx.Client(
+            base_url=self.base_url,
+            headers=_headers(token, headers),
+            timeout=self.timeout,
+            transport=transport,
+        )
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._http.close()
+
+    def _run(self, call: _Call[T]) -> T:
+        response = self._http.request(call.method, call.path, **self._request_kwargs(call))
+        return call.parse(check(response))
+
+    def submit(
+        self, problem: Problem, *, idempotency_key: str | None = None, wait: float | None = None
+    ) -> JobOut:
+        """Submit a problem; the queued job (``POST /v1/jobs``).
+
+        ``idempotency_key``: the same key and body give the same job again, so a submission may be retried
+        safely. ``wait``: block up to this many seconds (the server caps it, 60 s by default) and return the
+        job finished if it finished by then; :meth:`wait_for` waits longer.
+        """
+        return self._run(_Calls.submit(problem, idempotency_key, wait))
+
+    def get(self, job_id: str) -> JobOut:
+        """The job: status, progress, timestamps, attempts, error."""
+        return self._run(_Calls.get(job_id))
+
+    def list(
+        self,
+        status: Sequence[str] | str | None = None,
+        *,
+        limit: int | None = None,
+        cursor: str | None = None,
+    ) -> JobPage:
+        """One page of jobs, newest first (pass ``page.next_cursor`` as ``cursor`` for the next)."""
+        return self._run(_Calls.list(status, limit, cursor))
+
+    def iter_jobs(
+        self, status: Sequence[str] | str | None = None, *, page_size: int = 50
+    ) -> Iterator[JobOut]:
+        """Every job, newest first, following the cursors page by page."""
+        cursor: str | None = None
+        while True:
+            page = self.list(status, limit=page_size, cursor=cursor)
+            yield from page.items
+            if page.next_cursor is None:
+                return
+            cursor = page.next_cursor
+
+    def plan(self, job_id: str) -> Plan:
+        """The job's plan (docs/design.md §5); :class:`CatplanError` 409 while it has none."""
+        return self._run(_Calls.plan(job_id))
+
+    def plan_raw(self, job_id: str) -> bytes:
+        """The job's plan JSON exactly as the server sends it."""
+        return self._run(_Calls.plan_raw(job_id))
+
+    def plan_svg(self, job_id: str) -> str:
+        """The job's plan drawn as an SVG document."""
+        return self._run(_Calls.plan_svg(job_id))
+
+    def cancel(self, job_id: str) -> JobOut:
+        """Cancel: a queued job at once, a running one within 2 s (keeping its best plan)."""
+        return self._run(_Calls.cancel(job_id))
+
+    def validate(self, problem: Problem) -> ValidationResult:
+        """Check a problem without solving it: every error and warning."""
+        return self._run(_Calls.validate(problem))
+
+    def evaluate(self, problem: Problem, trajectories: Trajectories) -> EvaluationOut:
+        """Score trajectories (agent id -> nodes, or a :class:`Plan`) with the reference semantics."""
+        return self._run(_Calls.evaluate(problem, trajectories))
+
+    def wait_for(self, job_id: str, timeout: float | None = None, *, poll_s: float = 1.0) -> JobOut:
+        """Poll the job until it is finished; :class:`TimeoutError` after ``timeout`` seconds."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        delay = 0.05
+        while True:
+            job = self.get(job_id)
+            if _terminal(job):
+                return job
+            if deadline is not None:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError(f"job {job_id} is still {job.status} after {timeout} s")
+                delay = min(delay, left)
+            time.sleep(delay)
+            delay = min(delay * 2, poll_s)
+
+    def events(
+        self,
+        job_id: str,
+        last_event_id: int | None = None,
+        *,
+        reconnect_delay: float | None = None,
+        max_reconnects: int = 10,
+    ) -> Iterator[JobEvent]:
+        """The job's events (``GET /v1/jobs/{id}/events``), typed, until its final ``end`` event.
+
+        ``last_event_id`` resumes after that event. A dropped connection (or a 502/503/504) is reopened
+        with ``Last-Event-ID`` after the server's ``retry`` delay (or ``reconnect_delay`` seconds), doubling
+        on each failure in a row up to 30 s; after ``max_reconnects`` failures in a row the last error is
+        raised. Other error answers (404) raise :class:`CatplanError` at once.
+        """
+        follow = _Follow(job_id, last_event_id, reconnect_delay, max_reconnects)
+        while True:
+            try:
+                with self._http.stream("GET", follow.path, headers=follow.connect()) as response:
+                    if response.status_code in RETRYABLE_STATUSES:
+                        response.read()
+                        raise CatplanError.of(response)
+                    if not response.is_success:
+                        response.read()
+                        check(response)
+                    for chunk in response.iter_text():
+                        yield from follow.feed(chunk)
+                        if follow.done:
+                            return
+                if _terminal(self.get(job_id)):
+                    return  # resumed after the end: nothing more will come
+                raise _Dropped(f"the event stream of job {job_id} ended early")
+            except (httpx.TransportError, _Dropped) as error:
+                delay = follow.failed(error)
+            except CatplanError as error:
+                if error.status not in RETRYABLE_STATUSES:
+                    raise
+                delay = follow.failed(error)
+            time.sleep(delay)
+
+
+class AsyncClient(_Base):
+    """The catplan API for asyncio: the same methods as :class:`Client`, to be awaited (``events`` is an
+    async iterator). Use as an async context manager (or await :meth:`aclose`)."""
+
+    def __init__(
+        self,
+        base_url: str = DEFAULT_SERVER,
+        *,
+        token: str | None = None,
+        timeout: float | httpx.Timeout | None = DEFAULT_TIMEOUT_S,
+        headers: Mapping[str, str] | None = None,
+        transport: httpx.AsyncBaseTransport | None = None,
+    ) -> None:
+        super().__init__(base_url, token, timeout)
+        self._http = httpx.AsyncClient(
+            base_url=self.base_url,
+            headers=_headers(token, headers),
+            timeout=self.timeout,
+            transport=transport,
+        )
+
+    async def __aenter__(self) -> AsyncClient:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()
+
+    async def aclose(self) -> None:
+        await self._http.aclose()
+
+    async def _run(self, call: _Call[T]) -> T:
+        response = await self._http.request(call.method, call.path, **self._request_kwargs(call))
+        return call.parse(check(response))
+
+    async def submit(
+        self, problem: Problem, *, idempotency_key: str | None = None, wait: float | None = None
+    ) -> JobOut:
+        """See :meth:`Client.submit`."""
+        return await self._run(_Calls.submit(problem, idempotency_key, wait))
+
+    async def get(self, job_id: str) -> JobOut:
+        """See :meth:`Client.get`."""
+        return await self._run(_Calls.get(job_id))
+
+    async def list(
+        self,
+        status: Sequence[str] | str | None = None,
+        *,
+        limit: int | None = None,
+        cursor: str | None = None,
+    ) -> JobPage:
+        """See :meth:`Client.list`."""
+        return await self._run(_Calls.list(status, limit, cursor))
+
+    async def iter_jobs(
+        self, status: Sequence[str] | str | None = None, *, page_size: int = 50
+    ) -> AsyncIterator[JobOut]:
+        """See :meth:`Client.iter_jobs`."""
+        cursor: str | None = None
+        while True:
+            page = await self.list(status, limit=page_size, cursor=cursor)
+            for job in page.items:
+                yield job
+            if page.next_cursor is None:
+                return
+            cursor = page.next_cursor
+
+    async def plan(self, job_id: str) -> Plan:
+        """See :meth:`Client.plan`."""
+        return await self._run(_Calls.plan(job_id))
+
+    async def plan_raw(self, job_id: str) -> bytes:
+        """See :meth:`Client.plan_raw`."""
+        return await self._run(_Calls.plan_raw(job_id))
+
+    async def plan_svg(self, job_id: str) -> str:
+        """See :meth:`Client.plan_svg`."""
+        return await self._run(_Calls.plan_svg(job_id))
+
+    async def cancel(self, job_id: str) -> JobOut:
+        """See :meth:`Client.cancel`."""
+        return await self._run(_Calls.cancel(job_id))
+
+    async def validate(self, problem: Problem) -> ValidationResult:
+        """See :meth:`Client.validate`."""
+        return await self._run(_Calls.validate(problem))
+
+    async def evaluate(self, problem: Problem, trajectories: Trajectories) -> EvaluationOut:
+        """See :meth:`Client.evaluate`."""
+        return await self._run(_Calls.evaluate(problem, trajectories))
+
+    async def wait_for(self, job_id: str, timeout: float | None = None, *, poll_s: float = 1.0) -> JobOut:
+        """See :meth:`Client.wait_for`."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        delay = 0.05
+        while True:
+            job = await self.get(job_id)
+            if _terminal(job):
+                return job
+            if deadline is not None:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError(f"job {job_id} is still {job.status} after {timeout} s")
+                delay = min(delay, left)
+            await asyncio.sleep(delay)
+            delay = min(delay * 2, poll_s)
+
+    async def events(
+        self,
+        job_id: str,
+        last_event_id: int | None = None,
+        *,
+        reconnect_delay: float | None = None,
+        max_reconnects: int = 10,
+    ) -> AsyncIterator[JobEvent]:
+        """See :meth:`Client.events`."""
+        follow = _Follow(job_id, last_event_id, reconnect_delay, max_reconnects)
+        while True:
+            try:
+                async with self._http.stream("GET", follow.path, headers=follow.connect()) as response:
+                    if response.status_code in RETRYABLE_STATUSES:
+                        await response.aread()
+                        raise CatplanError.of(response)
+                    if not response.is_success:
+                        await response.aread()
+                        check(response)
+                    async for chunk in response.aiter_text():
+                        for event in follow.feed(chunk):
+                            yield event
+                        if follow.done:
+                            return
+                if _terminal(await self.get(job_id)):
+                    return
+                raise _Dropped(f"the event stream of job {job_id} ended early")
+            except (httpx.TransportError, _Dropped) as error:
+                delay = follow.failed(error)
+            except CatplanError as error:
+                if error.status not in RETRYABLE_STATUSES:
+                    raise
+                delay = follow.failed(error)
+            await asyncio.sleep(delay)
