@@ -2,11 +2,20 @@
 
 from __future__ import annotations
 
+from enum import StrEnum
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-PlanStatus = Literal["optimal", "feasible", "infeasible", "unknown"]
+
+class PlanStatus(StrEnum):
+    """How a solve ended (docs/design.md §4.4); one named enum in the OpenAPI document, values as before."""
+
+    OPTIMAL = "optimal"
+    FEASIBLE = "feasible"
+    INFEASIBLE = "infeasible"
+    UNKNOWN = "unknown"
+
 
 PLAN_STATUSES_WITH_TRAJECTORIES: frozenset[str] = frozenset({"optimal", "feasible"})
 """The plan statuses that come with trajectories (a plan to show); viewer.js spells the same set."""

@@ -17,15 +17,15 @@ from typing import TYPE_CHECKING, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from planner.errors import Issue
-from planner.plan import AgentResult
+from planner.plan import AgentResult, PlanStatus
 from planner.problem import ProblemSpec
+from service.jobs.status import JobStatus
 
 if TYPE_CHECKING:  # the table only types JobOut.of: importing the schemas loads no database code
     from service.jobs.tables import Job  # (catplan_client imports them; tests/client/test_imports.py)
 
-JobStatusText = Literal["queued", "running", "succeeded", "failed", "cancelled"]
-"""The values of :class:`service.jobs.status.JobStatus`, spelled out so the OpenAPI document shows them inline
-(a test checks that the two agree)."""
+# JobStatus (service.jobs.status) and PlanStatus (planner.plan) are the public types of every status field
+# and parameter, so the OpenAPI document has one named enum component of each that SDKs share.
 
 
 @cache
@@ -115,7 +115,7 @@ class JobOut(BaseModel):
     )
 
     id: str = Field(description="Job id (a UUID).")
-    status: JobStatusText = Field(
+    status: JobStatus = Field(
         description="queued -> running -> succeeded | failed | cancelled (a lost worker's job runs again)."
     )
     created_at: datetime = Field(description="When the job was accepted (UTC).")
@@ -129,7 +129,9 @@ class JobOut(BaseModel):
     encoding: str = Field(description="Solver encoding: `cpsat` or `paper`.")
     progress: ProgressOut | None = Field(description="Latest solver progress, once the solver reported any.")
     objective: int | None = Field(description="Objective of the final plan, once finished with a plan.")
-    plan_status: str | None = Field(description="Status of the final plan: optimal, feasible, unknown.")
+    plan_status: PlanStatus | None = Field(
+        description="Status of the final plan: optimal, feasible, infeasible, unknown."
+    )
     error: str | None = Field(description="Why the job failed.")
     warnings: list[IssueOut] = Field(description="Validation warnings (legal but suspicious input).")
     links: JobLinks = Field(description="Related resources.")

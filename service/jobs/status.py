@@ -10,8 +10,8 @@
 
 A terminal status never changes again. :class:`service.jobs.store.Store` moves a job only through
 :func:`check_move`, so a move this table does not list is a bug that fails loudly rather than a job in a
-state no client expects. The public schema spells the same five values (``JobStatusText`` in
-:mod:`service.http.schemas`; a test checks they agree).
+state no client expects. The public schemas (:mod:`service.http.schemas`) use this enum itself, so the
+OpenAPI document has one ``JobStatus`` component.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from enum import StrEnum
 
 
 class JobStatus(StrEnum):
-    """Where a job is in its life (stored as its value, e.g. ``"queued"``)."""
+    """Where a job is in its life: queued, running, then succeeded, failed or cancelled (stored as the value)."""
 
     QUEUED = "queued"
     RUNNING = "running"

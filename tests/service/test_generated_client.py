@@ -10,6 +10,7 @@ paper's case study end to end and get the problem-details errors back typed.
 from __future__ import annotations
 
 import importlib
+import inspect
 import json
 import subprocess
 import sys
@@ -149,13 +150,14 @@ def test_generated_client_runs_the_case_study(sdk: Any, server_factory: ServerFa
         job = submitted.parsed
         assert isinstance(job, models.JobOut)
         assert submitted.headers["location"] == f"/v1/jobs/{job.id}"
-        assert job.status in (models.JobOutStatus.QUEUED, models.JobOutStatus.RUNNING)
+        # One named enum per status (components JobStatus and PlanStatus), shared by every operation.
+        assert job.status in (models.JobStatus.QUEUED, models.JobStatus.RUNNING)
 
         deadline = time.monotonic() + 45
         while job.status not in (
-            models.JobOutStatus.SUCCEEDED,
-            models.JobOutStatus.FAILED,
-            models.JobOutStatus.CANCELLED,
+            models.JobStatus.SUCCEEDED,
+            models.JobStatus.FAILED,
+            models.JobStatus.CANCELLED,
         ):
             assert time.monotonic() < deadline, f"job still {job.status} after 45 s:\n{server.log_tail()}"
             time.sleep(0.1)
@@ -163,13 +165,15 @@ def test_generated_client_runs_the_case_study(sdk: Any, server_factory: ServerFa
             assert polled.status_code == 200, polled.content
             job = polled.parsed
             assert isinstance(job, models.JobOut)
-        assert job.status == models.JobOutStatus.SUCCEEDED, job.error
+        assert job.status == models.JobStatus.SUCCEEDED, job.error
+        assert job.plan_status == models.PlanStatus.OPTIMAL
 
         expected = EXPECTED["case_study_3_agents_cat.json"]
         fetched = get_plan.sync_detailed(job.id, client=client)
         assert fetched.status_code == 200, fetched.content
         plan = fetched.parsed
         assert isinstance(plan, models.Plan)
+        assert plan.status == models.PlanStatus.OPTIMAL
         assert plan.objective == job.objective == expected["objective"] == 140
         assert [a.id for a in plan.agents] == ["aerial1", "ground1", "ground2"]
         assert sum(a.satisfied for a in plan.agents) == expected["satisfied"] == 3
@@ -185,13 +189,31 @@ def test_generated_client_runs_the_case_study(sdk: Any, server_factory: ServerFa
         assert isinstance(scored.parsed, models.EvaluationOut)
         assert scored.parsed.objective == 140 and all(a.satisfied for a in scored.parsed.agents)
 
-        # The repeated `status` query parameter, built from the generated enum.
-        page = list_jobs.sync_detailed(client=client, status=[models.ListJobsStatusType0Item.SUCCEEDED])
+        # The repeated `status` query parameter, built from the same generated enum.
+        page = list_jobs.sync_detailed(client=client, status=[models.JobStatus.SUCCEEDED])
         assert page.status_code == 200, page.content
         assert isinstance(page.parsed, models.JobPage)
         assert [j.id for j in page.parsed.items] == [job.id]
-        empty = list_jobs.sync_detailed(client=client, status=[models.ListJobsStatusType0Item.QUEUED])
+        empty = list_jobs.sync_detailed(client=client, status=[models.JobStatus.QUEUED])
         assert isinstance(empty.parsed, models.JobPage) and empty.parsed.items == []
+
+        # Last-Event-ID is an optional integer, not nullable: left out unless given (never `None`), so the
+        # request the SDK builds streams from the first event, or resumes after the one given. (Reading
+        # the stream itself needs an SSE client: the generated parser cannot.)
+        job_events = endpoint(sdk, "job_events")
+        assert "None" not in str(inspect.signature(job_events.sync_detailed).parameters["last_event_id"])
+        for after, first in ((None, "id: 1\n"), (2, "id: 3\n")):
+            kwargs = (
+                job_events._get_kwargs(job.id)
+                if after is None
+                else job_events._get_kwargs(job.id, last_event_id=after)
+            )
+            assert ("Last-Event-ID" in kwargs.get("headers", {})) == (after is not None), kwargs
+            stream = client.get_httpx_client().request(**kwargs)
+            assert stream.status_code == 200, stream.text
+            assert stream.headers["content-type"].startswith("text/event-stream")
+            assert first in stream.text and "event: end" in stream.text
+            assert ("id: 1\n" in stream.text) == (after is None)
 
         # Error answers come back as the generated ProblemDetails, with their extension members.
         finished = assert_problem(sdk, cancel_job.sync_detailed(job.id, client=client), 409, "job-finished")

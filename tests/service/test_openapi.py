@@ -7,7 +7,9 @@ from typing import Any
 
 import pytest
 
+from planner.plan import PlanStatus
 from service.http.app import openapi_document
+from service.jobs.status import JobStatus
 from tests.conftest import EXAMPLES, fixture
 
 OPERATIONS = {
@@ -98,3 +100,46 @@ def test_every_operation_is_documented(document: dict[str, Any]) -> None:
     for path, ops in document["paths"].items():
         for method, op in ops.items():
             assert op.get("summary") and op.get("description"), (method, path)
+
+
+def _nodes(node: Any, where: str = "") -> list[tuple[str, Any]]:
+    """Every dict in the document with its JSON path."""
+    found: list[tuple[str, Any]] = []
+    if isinstance(node, dict):
+        found.append((where, node))
+        for key, value in node.items():
+            found += _nodes(value, f"{where}/{key}")
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            found += _nodes(value, f"{where}/{i}")
+    return found
+
+
+@pytest.mark.parametrize("enum", [JobStatus, PlanStatus], ids=lambda e: e.__name__)
+def test_each_status_is_one_named_enum_referenced_everywhere(document: dict[str, Any], enum: Any) -> None:
+    """SDK generators make one type per inline enum: the statuses are spelled once, as a component."""
+    values = [member.value for member in enum]
+    assert document["components"]["schemas"][enum.__name__]["enum"] == values
+    inline = [path for path, node in _nodes(document) if node.get("enum") == values]
+    assert inline == [f"/components/schemas/{enum.__name__}"]
+    ref = {"$ref": f"#/components/schemas/{enum.__name__}"}
+    users = {path for path, node in _nodes(document) if node == ref or node.get("$ref") == ref["$ref"]}
+    assert users, f"nothing references {enum.__name__}"
+
+
+def test_every_status_field_and_parameter_uses_the_enums(document: dict[str, Any]) -> None:
+    schemas = document["components"]["schemas"]
+    job_status = {"$ref": "#/components/schemas/JobStatus"}
+    plan_status = {"$ref": "#/components/schemas/PlanStatus"}
+    assert schemas["JobOut"]["properties"]["status"]["$ref"] == job_status["$ref"]
+    assert plan_status in schemas["JobOut"]["properties"]["plan_status"]["anyOf"]
+    assert schemas["Plan"]["properties"]["status"]["$ref"] == plan_status["$ref"]
+    (status,) = [p for p in document["paths"]["/v1/jobs"]["get"]["parameters"] if p["name"] == "status"]
+    assert {"type": "array", "items": job_status} in status["schema"]["anyOf"]
+
+
+def test_last_event_id_is_an_optional_integer_without_null(document: dict[str, Any]) -> None:
+    params = document["paths"]["/v1/jobs/{job_id}/events"]["get"]["parameters"]
+    (header,) = [p for p in params if p["name"] == "Last-Event-ID"]
+    assert header["in"] == "header" and header["required"] is False
+    assert header["schema"]["type"] == "integer" and "null" not in json.dumps(header["schema"])

@@ -8,13 +8,14 @@ from typing import get_args
 import pytest
 
 from planner.plan import PLAN_STATUSES_WITH_TRAJECTORIES, PlanStatus, has_plan
-from service.http.schemas import JobStatusText
+from service.http.schemas import JobOut
 from service.jobs.status import TERMINAL_STATUSES, TRANSITIONS, InvalidTransition, JobStatus, check_move
 from tests.conftest import ROOT
 
 
-def test_the_public_schema_spells_exactly_the_enum_values() -> None:
-    assert list(get_args(JobStatusText)) == [status.value for status in JobStatus]
+def test_the_public_schema_uses_the_enums_themselves() -> None:
+    assert JobOut.model_fields["status"].annotation is JobStatus
+    assert get_args(JobOut.model_fields["plan_status"].annotation) == (PlanStatus, type(None))
 
 
 def test_every_status_has_a_row_in_the_transition_table() -> None:
@@ -43,7 +44,7 @@ def test_a_queued_job_cannot_finish_without_running() -> None:
 
 
 def test_has_a_plan_means_optimal_or_feasible() -> None:
-    assert [s for s in get_args(PlanStatus) if has_plan(s)] == ["optimal", "feasible"]
+    assert [s for s in PlanStatus if has_plan(s)] == ["optimal", "feasible"]
     assert not has_plan(None)
 
 

@@ -9,6 +9,7 @@ from typing import Annotated
 import anyio
 from fastapi import APIRouter, Body, Depends, Header, Path, Query, Response
 from fastapi.responses import StreamingResponse
+from pydantic import WithJsonSchema
 from starlette.concurrency import run_in_threadpool
 
 from planner.plan import Plan
@@ -17,7 +18,7 @@ from service.http.deps import SettingsDep, StoreDep, require_json
 from service.http.errors import ApiProblem
 from service.http.responses import SVG_CSP, SVG_MEDIA_TYPE, SvgResponse
 from service.http.routes import error_responses
-from service.http.schemas import JobOut, JobPage, JobStatusText, case_study
+from service.http.schemas import JobOut, JobPage, case_study
 from service.jobs import operations
 from service.jobs.status import TERMINAL_STATUSES, JobStatus
 from service.jobs.store import Store
@@ -36,6 +37,8 @@ SSE_EVENT = {
     },
     "required": ["id", "event", "data"],
 }
+
+LAST_EVENT_ID_SCHEMA = {"type": "integer", "minimum": 0, "maximum": 2**31 - 1, "title": "Last-Event-Id"}
 
 JobId = Annotated[str, Path(description="Job id, as returned by `POST /v1/jobs`.", max_length=64)]
 
@@ -123,7 +126,7 @@ async def _wait_for(store: Store, job_id: str, seconds: float) -> Job:
 )
 def list_jobs(
     store: StoreDep,
-    status: Annotated[list[JobStatusText] | None, Query(description="Only jobs in these statuses.")] = None,
+    status: Annotated[list[JobStatus] | None, Query(description="Only jobs in these statuses.")] = None,
     cursor: Annotated[str | None, Query(description="`next_cursor` of the previous page.")] = None,
     limit: Annotated[int, Query(ge=1, le=200, description="Jobs per page.")] = 50,
 ) -> JobPage:
@@ -210,8 +213,11 @@ async def job_events(
             alias="Last-Event-ID",
             ge=0,
             le=2**31 - 1,
-            description="Resume after this event id (sent by EventSource).",
+            description="Resume after this event id (sent by EventSource). Leave it out to start at the first.",
         ),
+        # An optional header, typed without `null`: absent means "from the start", and generated SDKs then
+        # leave it out instead of sending `Last-Event-ID: None` (issue 13).
+        WithJsonSchema(LAST_EVENT_ID_SCHEMA),
     ] = None,
 ) -> StreamingResponse:
     """The job's history and live progress; the stream ends after the `end` event."""
