@@ -4,10 +4,10 @@ interpretation") and the typed events of ``GET /v1/jobs/{id}/events`` (docs/desi
 :class:`SSEDecoder` is pure: it is fed text in chunks of any size and returns the events each chunk
 completes, so the same code serves the blocking and the asyncio client and is tested without a network.
 It follows the standard where it matters for resuming: lines end with CRLF, LF or CR (a CR at the end of a
-chunk ends its line, and a LF starting the next chunk is then skipped), a line starting with ``:`` is a comment (the server's keep-alives), ``data``
-lines are joined with LF, the last ``id`` persists across events (an ``id`` containing NUL is ignored),
-``retry`` is honoured only if it is all ASCII digits, and a blank line dispatches an event unless its data
-is empty. A leading byte order mark is dropped.
+chunk ends its line, and a LF starting the next chunk is then skipped), a line starting with ``:`` is a
+comment (the server's keep-alives), ``data`` lines are joined with LF, the last ``id`` persists across events
+(an ``id`` containing NUL is ignored), ``retry`` is honoured only if it is all ASCII digits, and a blank line
+dispatches an event if a ``data`` line came. A leading byte order mark is dropped.
 """
 
 from __future__ import annotations

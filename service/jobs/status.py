@@ -20,7 +20,7 @@ from enum import StrEnum
 
 
 class JobStatus(StrEnum):
-    """Where a job is in its life: queued, running, then succeeded, failed or cancelled (stored as the value)."""
+    """Where a job is in its life: queued, running, then succeeded, failed or cancelled."""
 
     QUEUED = "queued"
     RUNNING = "running"

@@ -213,7 +213,9 @@ async def job_events(
             alias="Last-Event-ID",
             ge=0,
             le=2**31 - 1,
-            description="Resume after this event id (sent by EventSource). Leave it out to start at the first.",
+            description=(
+                "Resume after this event id (sent by EventSource). Leave it out to start at the first."
+            ),
         ),
         # An optional header, typed without `null`: absent means "from the start", and generated SDKs then
         # leave it out instead of sending `Last-Event-ID: None` (issue 13).
