@@ -34,6 +34,7 @@ pytest: $(STAMP)
 
 smoke: $(STAMP)
 	PATH="$(CURDIR)/$(BIN):$$PATH" bash tests/smoke.sh
+	PATH="$(CURDIR)/$(BIN):$$PATH" bash tests/smoke_cli.sh
 
 pytest-fast: $(STAMP)
 	$(BIN)/pytest -m "not processes"

@@ -1,4 +1,6 @@
-"""The ``catplan`` console script: the planner's commands plus ``serve``, ``worker``, ``openapi`` and ``db``.
+"""The ``catplan`` console script: the planner's commands plus ``serve``, ``worker``, ``openapi`` and ``db``,
+and the remote commands of :mod:`service.runtime.remote_cli` (``submit``, ``status``, ``watch``, ``plan``,
+``cancel``, ``jobs``).
 
 The planner's half (``validate``, ``evaluate``, ``solve``, ``render``) lives in :mod:`planner.cli` so the
 domain package stays free of web and database code; this module adds the service's commands on top and
@@ -16,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from planner import cli as planner_cli
+from service.runtime.remote_cli import add_remote_commands
 
 SERVICE_EXAMPLES = {
     "serve": "examples:\n  catplan serve    # API on 127.0.0.1:8000 and 1 worker, SQLite under ./data\n"
@@ -130,6 +133,8 @@ def add_service_commands(subs: Any) -> None:
     current = actions.add_parser("current", help="print the database's schema revision")
     current.add_argument("--check", action="store_true", help="exit 1 unless it is the newest revision")
     p.set_defaults(func=cmd_db)
+
+    add_remote_commands(subs)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

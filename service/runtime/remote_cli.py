@@ -1,0 +1,285 @@
+"""The remote half of the ``catplan`` command line: a running server's jobs, through :mod:`catplan_client`.
+
+``submit``, ``status``, ``watch``, ``plan``, ``cancel`` and ``jobs`` talk to the server named by
+``--server`` or ``CATPLAN_SERVER`` (default ``http://127.0.0.1:8000``), with the bearer token of ``--token``
+or ``CATPLAN_TOKEN``. They keep the exit codes of every other command (docs/design.md §7) and map the
+server's answers onto them:
+
+    0  success
+    1  internal error, the server cannot be reached, or it failed (5xx, 429 queue full)
+    2  bad input: an unreadable or invalid file, or a request the server refused (4xx: an invalid problem,
+       an unknown job, a wrong token, a job with no plan yet, a finished job to cancel)
+    3  the job ended without succeeding (``submit --wait`` and ``watch``: no plan within its time limit,
+       failed or cancelled)
+
+An error answer is printed as ``error: <status> <title>: <detail>`` with one line per field issue.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+from catplan_client import CatplanError, Client, EndEvent, JobOut, ProgressEvent, ProgressOut, StatusEvent
+from catplan_client.client import DEFAULT_SERVER
+from planner import cli as planner_cli
+from service.jobs.status import JobStatus
+
+SERVER_ENV = "CATPLAN_SERVER"
+TOKEN_ENV = "CATPLAN_TOKEN"
+CLIENT_ENV = (SERVER_ENV, TOKEN_ENV)
+"""The environment variables of the remote commands (the server's own settings are in service/settings.py)."""
+
+EXIT_CODES = (
+    "exit codes: 0 ok; 1 internal error, server unreachable or failing (5xx, 429 queue full); 2 bad input:\n"
+    "an unreadable or invalid file, or a request the server refused (4xx: invalid problem, unknown job,\n"
+    "wrong token, no plan yet); 3 the job ended without succeeding (submit --wait, watch)"
+)
+
+EXAMPLES = {
+    "submit": "examples:\n  catplan submit examples/case_study_3_agents.json            # prints the job id\n"
+    "  catplan submit examples/case_study_3_agents.json --wait     # and, once it finished, the outcome\n"
+    "  CATPLAN_SERVER=http://planner.internal:8000 CATPLAN_TOKEN=... catplan submit problem.json",
+    "status": "example:\n  catplan status 3f2b8c1e-4d7a-4d8e-9a53-0c6f1b2a7e90",
+    "watch": "example:\n  catplan watch 3f2b8c1e-4d7a-4d8e-9a53-0c6f1b2a7e90",
+    "plan": "examples:\n  catplan plan JOB_ID                 # the agents and trajectories tables\n"
+    "  catplan plan JOB_ID --json > plan.json   # the plan JSON exactly as GET /v1/jobs/{id}/plan serves it\n"
+    "  catplan plan JOB_ID --svg plan.svg",
+    "cancel": "example:\n  catplan cancel JOB_ID",
+    "jobs": "examples:\n  catplan jobs\n  catplan jobs --status running --status queued --limit 100",
+}
+
+
+def _client(args: argparse.Namespace) -> Client:
+    return Client(args.server, token=args.token or None, timeout=args.timeout)
+
+
+def _remote(func: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """Run a remote command, turning the server's error answers and network failures into exit codes."""
+
+    @functools.wraps(func)
+    def wrapper(args: argparse.Namespace) -> int:
+        try:
+            return func(args)
+        except CatplanError as error:
+            print(f"error: {error}", file=sys.stderr)
+            for issue in error.errors:
+                print(f"  {issue.path}: {issue.message}", file=sys.stderr)
+                if issue.snippet:
+                    print("    " + issue.snippet.replace("\n", "\n    "), file=sys.stderr)
+            refused = 400 <= error.status < 500 and error.status != 429
+            return planner_cli.EXIT_BAD_INPUT if refused else planner_cli.EXIT_INTERNAL
+        except httpx.TransportError as error:
+            print(
+                f"error: cannot talk to the server at {args.server}: {error or type(error).__name__}",
+                file=sys.stderr,
+            )
+            return planner_cli.EXIT_INTERNAL
+
+    return wrapper
+
+
+def _outcome(job: JobOut) -> str:
+    text = f"job {job.id} {job.status}"
+    if job.plan_status is not None:
+        text += f": plan {job.plan_status}, objective {job.objective}"
+    if job.error:
+        text += f" ({job.error})"
+    return text
+
+
+def _exit_of(job: JobOut) -> int:
+    return planner_cli.EXIT_OK if job.status == JobStatus.SUCCEEDED else planner_cli.EXIT_NO_PLAN
+
+
+def _follow(client: Client, job_id: str) -> None:
+    """Show the job's events until it ends: the live progress line of ``catplan solve`` on a terminal,
+    one line per event on stderr otherwise."""
+    live = sys.stderr.isatty()
+    update, close = planner_cli._live_progress(live)
+    try:
+        for event in client.events(job_id):
+            if isinstance(event, ProgressEvent):
+                if update is not None:
+                    update(event.progress)
+                else:
+                    print(_progress_line(event.progress), file=sys.stderr)
+            elif isinstance(event, StatusEvent) and not live:
+                extra = f" (attempt {event.attempt})" if event.attempt else ""
+                print(f"status {event.status}{extra}", file=sys.stderr)
+            elif isinstance(event, EndEvent):
+                break
+    finally:
+        close()
+
+
+def _progress_line(progress: ProgressOut) -> str:
+    """The line ``catplan solve`` shows for a progress report."""
+    from planner.encodings.base import Progress
+    from planner.solve import progress_line
+
+    return progress_line(Progress(**progress.model_dump()))
+
+
+def _read_problem(path: str) -> Any:
+    data = planner_cli._read_json(path, "problem")
+    if not isinstance(data, dict):
+        raise planner_cli.InputError(f"problem {path!r} must be a JSON object")
+    return data
+
+
+@_remote
+def cmd_submit(args: argparse.Namespace) -> int:
+    problem = _read_problem(args.problem)
+    with _client(args) as client:
+        job = client.submit(problem, idempotency_key=args.idempotency_key)
+        print(job.id, flush=True)
+        if not args.wait:
+            return planner_cli.EXIT_OK
+        _follow(client, job.id)
+        job = client.wait_for(job.id)
+    print(_outcome(job))
+    return _exit_of(job)
+
+
+@_remote
+def cmd_status(args: argparse.Namespace) -> int:
+    with _client(args) as client:
+        job = client.get(args.job_id)
+    if args.json:
+        print(job.model_dump_json(indent=2))
+        return planner_cli.EXIT_OK
+    print(_outcome(job))
+    times = [("created", job.created_at), ("started", job.started_at), ("finished", job.finished_at)]
+    print("  " + ", ".join(f"{name} {when.isoformat()}" for name, when in times if when is not None))
+    print(
+        f"  attempts {job.attempts}, encoding {job.encoding}, time limit {job.time_limit_s:g} s"
+        + (", cancel requested" if job.cancel_requested else "")
+    )
+    if job.progress is not None:
+        print("  " + _progress_line(job.progress))
+    for issue in job.warnings:
+        print(f"  warning: {issue.path}: {issue.message}")
+    return planner_cli.EXIT_OK
+
+
+@_remote
+def cmd_watch(args: argparse.Namespace) -> int:
+    with _client(args) as client:
+        _follow(client, args.job_id)
+        job = client.get(args.job_id)
+        if job.plan_status in ("optimal", "feasible"):
+            planner_cli._report(client.plan(job.id))
+    print(_outcome(job))
+    return _exit_of(job)
+
+
+@_remote
+def cmd_plan(args: argparse.Namespace) -> int:
+    with _client(args) as client:
+        raw = client.plan_raw(args.job_id)
+        svg = client.plan_svg(args.job_id) if args.svg else None
+    if svg is not None:
+        Path(args.svg).write_text(svg, encoding="utf-8")
+    if args.json:
+        sys.stdout.buffer.write(raw)  # byte for byte what the API served
+        if sys.stdout.isatty():
+            sys.stdout.buffer.write(b"\n")
+        sys.stdout.flush()
+        if svg is not None:
+            print(f"picture written to {args.svg}", file=sys.stderr)
+        return planner_cli.EXIT_OK
+    from planner.plan import Plan
+
+    planner_cli._report(Plan.model_validate_json(raw))
+    if svg is not None:
+        print(f"picture written to {args.svg}")
+    return planner_cli.EXIT_OK
+
+
+@_remote
+def cmd_cancel(args: argparse.Namespace) -> int:
+    with _client(args) as client:
+        job = client.cancel(args.job_id)
+    if job.status == JobStatus.RUNNING:
+        print(f"job {job.id} is running: cancel requested, it stops within 2 s keeping its best plan")
+    else:
+        print(f"job {job.id} {job.status}")
+    return planner_cli.EXIT_OK
+
+
+@_remote
+def cmd_jobs(args: argparse.Namespace) -> int:
+    with _client(args) as client:
+        page = client.list(args.status, limit=args.limit, cursor=args.cursor)
+    print(f"{'id':<36}  {'status':<9}  {'created (UTC)':<19}  {'objective':>9}  plan")
+    for job in page.items:
+        objective = "" if job.objective is None else str(job.objective)
+        created = job.created_at.strftime("%Y-%m-%d %H:%M:%S")
+        print(f"{job.id:<36}  {job.status:<9}  {created:<19}  {objective:>9}  {job.plan_status or ''}")
+    if page.next_cursor is not None:
+        print(f"(more: catplan jobs --cursor {page.next_cursor})")
+    return planner_cli.EXIT_OK
+
+
+def _sub(subs: Any, name: str, help_text: str) -> argparse.ArgumentParser:
+    parser = planner_cli.add_command(subs, name, help_text, EXAMPLES[name] + "\n\n" + EXIT_CODES)
+    parser.add_argument(
+        "--server",
+        default=os.environ.get(SERVER_ENV) or DEFAULT_SERVER,
+        metavar="URL",
+        help=f"the catplan server (default: ${SERVER_ENV}, else {DEFAULT_SERVER})",
+    )
+    parser.add_argument(
+        "--token",
+        default=os.environ.get(TOKEN_ENV),
+        help=f"bearer token, if the server requires one (default: ${TOKEN_ENV})",
+    )
+    parser.add_argument("--timeout", type=float, default=30.0, metavar="S", help="seconds per request (30)")
+    return parser
+
+
+def add_remote_commands(subs: Any) -> None:
+    """Register submit, status, watch, plan, cancel and jobs on an argparse sub-parser group."""
+    p = _sub(subs, "submit", "Submit a problem to a server; print the job id (with --wait, the outcome).")
+    p.add_argument("problem", help="problem JSON file (docs/design.md §2), or - for stdin")
+    p.add_argument("--wait", action="store_true", help="follow the job until it ends and print the outcome")
+    p.add_argument("--idempotency-key", metavar="KEY", help="the same key and file give the same job again")
+    p.set_defaults(func=cmd_submit)
+
+    p = _sub(subs, "status", "Print a job's status, progress and result summary.")
+    p.add_argument("job_id", metavar="ID", help="job id (as printed by submit)")
+    p.add_argument("--json", action="store_true", help="print the job resource as JSON")
+    p.set_defaults(func=cmd_status)
+
+    p = _sub(subs, "watch", "Follow a job's live progress until it ends, then print its plan.")
+    p.add_argument("job_id", metavar="ID", help="job id")
+    p.set_defaults(func=cmd_watch)
+
+    p = _sub(subs, "plan", "Print a finished job's plan.")
+    p.add_argument("job_id", metavar="ID", help="job id")
+    p.add_argument("--json", action="store_true", help="print the plan JSON exactly as the API serves it")
+    p.add_argument("--svg", metavar="OUT.svg", help="also write a picture of the plan")
+    p.set_defaults(func=cmd_plan)
+
+    p = _sub(subs, "cancel", "Cancel a job: a queued one at once, a running one within 2 s.")
+    p.add_argument("job_id", metavar="ID", help="job id")
+    p.set_defaults(func=cmd_cancel)
+
+    p = _sub(subs, "jobs", "List a server's jobs, newest first.")
+    p.add_argument(
+        "--status",
+        action="append",
+        choices=[s.value for s in JobStatus],
+        help="only this status (repeatable)",
+    )
+    p.add_argument("--limit", type=int, default=20, metavar="N", help="jobs to list (1-200, default 20)")
+    p.add_argument("--cursor", help="continue after a previous listing")
+    p.set_defaults(func=cmd_jobs)

@@ -1,0 +1,129 @@
+"""The remote commands of ``catplan`` (submit, status, watch, plan, cancel, jobs) against a real server.
+
+Each command runs the installed console script in a subprocess, as a shell or a CI job would, with the
+server and token from ``CATPLAN_SERVER`` and ``CATPLAN_TOKEN`` (or the flags), and is checked for its
+output and its exit code (0 ok, 1 server unreachable or failing, 2 bad input or refused, 3 the job did not
+succeed).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.conftest import ROOT
+from tests.service.conftest import ServerFactory, free_port, long_problem, wait_for
+
+pytestmark = pytest.mark.processes
+
+CATPLAN = Path(sys.executable).parent / "catplan"
+TOKEN = "cli-token"
+CASE_STUDY = ROOT / "examples" / "case_study_3_agents.json"
+
+
+def env_for(url: str | None, token: str | None = TOKEN) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("CATPLAN_SERVER", "CATPLAN_TOKEN")}
+    env["COLUMNS"] = "200"
+    if url is not None:
+        env["CATPLAN_SERVER"] = url
+    if token is not None:
+        env["CATPLAN_TOKEN"] = token
+    return env
+
+
+def run(env: dict[str, str], *args: str | Path, timeout: float = 90) -> subprocess.CompletedProcess[bytes]:
+    return subprocess.run(
+        [str(CATPLAN), *map(str, args)], capture_output=True, timeout=timeout, cwd=ROOT, env=env, check=False
+    )
+
+
+def test_remote_commands_end_to_end(server_factory: ServerFactory, tmp_path: Path) -> None:
+    server = server_factory(workers=1, token=TOKEN)
+    env = env_for(server.url)
+
+    submitted = run(env, "submit", CASE_STUDY, "--wait")
+    assert submitted.returncode == 0, submitted.stderr
+    job_id, outcome = submitted.stdout.decode().splitlines()
+    assert outcome == f"job {job_id} succeeded: plan optimal, objective 140"
+    assert b"status running (attempt 1)" in submitted.stderr  # the events, one line each off a terminal
+
+    status = run(env, "status", job_id)
+    assert status.returncode == 0 and f"job {job_id} succeeded".encode() in status.stdout
+    as_json = json.loads(run(env, "status", job_id, "--json").stdout)
+    assert as_json["id"] == job_id and as_json["objective"] == 140
+
+    with httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {TOKEN}"}) as http:
+        served = http.get(f"/v1/jobs/{job_id}/plan").content
+    printed = run(env, "plan", job_id, "--json")
+    assert printed.returncode == 0 and printed.stdout == served  # byte for byte
+
+    svg = tmp_path / "plan.svg"
+    drawn = run(env, "plan", job_id, "--svg", svg)
+    assert drawn.returncode == 0 and b"Agents" in drawn.stdout and b"Trajectories" in drawn.stdout
+    assert "<svg" in svg.read_text()
+
+    watched = run(env, "watch", job_id)  # a finished job: its whole history, then the plan's tables
+    assert watched.returncode == 0, watched.stderr
+    assert b"status queued" in watched.stderr and b"status succeeded" in watched.stderr
+    assert b"Trajectories" in watched.stdout and watched.stdout.decode().splitlines()[-1] == outcome
+
+    listed = run(env, "jobs")
+    assert listed.returncode == 0 and f"{job_id}  succeeded".encode() in listed.stdout
+    assert job_id.encode() not in run(env, "jobs", "--status", "queued").stdout
+
+    finished = run(env, "cancel", job_id)
+    assert finished.returncode == 2 and b"409 The job has finished" in finished.stderr
+
+    # watch a running job, cancel it from another command: watch ends with exit 3 (did not succeed).
+    problem = tmp_path / "long.json"
+    problem.write_text(json.dumps(long_problem(30)))
+    long_id = run(env, "submit", problem).stdout.decode().strip()
+    with subprocess.Popen(
+        [str(CATPLAN), "watch", long_id], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    ) as watcher:
+        with server.client() as http:
+            wait_for(http, long_id, lambda job: job["status"] == "running")
+        time.sleep(0.5)
+        cancelled = run(env, "cancel", long_id)
+        assert cancelled.returncode == 0 and b"cancel requested" in cancelled.stdout, cancelled.stderr
+        out, err = watcher.communicate(timeout=60)
+    assert watcher.returncode == 3, err
+    assert b"status running (attempt 1)" in err and b"status cancelled" in err
+    assert out.decode().splitlines()[-1].startswith(f"job {long_id} cancelled")
+
+    # Flags instead of the environment; a wrong token and an unknown job are refused (2).
+    flags = run(env_for(None, None), "jobs", "--server", server.url, "--token", TOKEN)
+    assert flags.returncode == 0 and long_id.encode() in flags.stdout
+    wrong = run(env_for(server.url, "wrong"), "jobs")
+    assert wrong.returncode == 2 and b"401 Authentication required" in wrong.stderr
+    missing = run(env, "status", "no-such-job")
+    assert missing.returncode == 2 and b"404 No such job" in missing.stderr
+
+    invalid = tmp_path / "invalid.json"
+    bad = json.loads(CASE_STUDY.read_text())
+    bad["agents"][0]["task"] = "F[0,6] (<Scenic> &"
+    invalid.write_text(json.dumps(bad))
+    refused = run(env, "submit", invalid)
+    assert refused.returncode == 2 and b"422 The request is invalid" in refused.stderr
+    assert b"agents[0].task:" in refused.stderr and b"Traceback" not in refused.stderr
+
+
+def test_bad_files_and_an_unreachable_server(tmp_path: Path) -> None:
+    env = env_for(f"http://127.0.0.1:{free_port()}")
+    not_json = tmp_path / "notes.txt"
+    not_json.write_text("not json")
+    for args in (("submit", tmp_path / "missing.json"), ("submit", not_json)):
+        done = run(env, *args)
+        assert done.returncode == 2 and done.stderr.startswith(b"error: ") and not done.stdout, done
+    unreachable = run(env, "submit", CASE_STUDY)
+    assert unreachable.returncode == 1 and b"cannot talk to the server" in unreachable.stderr
+    assert b"Traceback" not in unreachable.stderr
+    helped = run(env, "submit", "--help")
+    assert helped.returncode == 0 and b"CATPLAN_SERVER" in helped.stdout and b"exit codes" in helped.stdout
