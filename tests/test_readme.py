@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from service.runtime.remote_cli import CLIENT_ENV
 from service.settings import Settings
 from tests.conftest import ROOT
 
@@ -21,12 +22,23 @@ def test_every_setting_is_documented(name: str) -> None:
 
 
 def test_documented_variables_exist() -> None:
-    named = set(re.findall(r"`CATPLAN_([A-Z_]+)`", README))
-    assert named <= {n.upper() for n in Settings.model_fields}
+    named = set(re.findall(r"`(CATPLAN_[A-Z_]+)`", README))
+    assert named <= {f"CATPLAN_{n.upper()}" for n in Settings.model_fields} | set(CLIENT_ENV)
+
+
+@pytest.mark.parametrize("name", CLIENT_ENV)
+def test_the_remote_commands_variables_are_documented(name: str) -> None:
+    assert f"`{name}`" in README
 
 
 @pytest.mark.processes
-@pytest.mark.parametrize("command", ["solve", "evaluate", "validate", "render", "serve", "worker", "openapi"])
+@pytest.mark.parametrize(
+    "command",
+    [
+        *("solve", "evaluate", "validate", "render", "serve", "worker", "openapi"),
+        *("submit", "status", "watch", "plan", "cancel", "jobs"),
+    ],
+)
 def test_documented_commands_exist(command: str) -> None:
     assert f"catplan {command}" in README
     catplan = Path(sys.executable).parent / "catplan"
@@ -49,3 +61,24 @@ def test_make_targets_exist() -> None:
     makefile = (ROOT / "Makefile").read_text()
     for target in set(re.findall(r"`make (\w+)`", README)):
         assert re.search(rf"^{target}:", makefile, re.M), target
+
+
+@pytest.mark.processes
+def test_the_python_example_runs_against_a_live_server(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from tests.service.conftest import start_server
+
+    (example,) = re.findall(r"```python\n(.*?)```", README, re.S)
+    assert len(example.strip().splitlines()) <= 12, "the README promises a short example"
+    url = "http://127.0.0.1:8000"
+    assert example.count(url) == 1
+    server = start_server(tmp_path / "data", workers=1)
+    try:
+        monkeypatch.chdir(ROOT)
+        exec(compile(example.replace(url, server.url), "README.md", "exec"), {})
+    finally:
+        server.stop()
+    printed = capsys.readouterr().out.splitlines()
+    assert printed[-1] == "optimal 140 ['aerial1', 'ground1', 'ground2']"
+    assert printed[0].startswith("incumbent ")
