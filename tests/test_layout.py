@@ -42,9 +42,9 @@ def test_import_rule_detects_a_violation(tmp_path: Path) -> None:
 
 def test_no_print_in_library_code() -> None:
     offenders = []
-    for package in ("planner", "service"):
+    for package in ("planner", "service", "catplan_client"):
         for path in (ROOT / package).rglob("*.py"):
-            if path.name == "cli.py":
+            if path.name in ("cli.py", "remote_cli.py"):  # the command lines own the terminal
                 continue
             tree = ast.parse(path.read_text(encoding="utf-8"))
             for node in ast.walk(tree):
