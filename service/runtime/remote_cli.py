@@ -140,6 +140,8 @@ def cmd_submit(args: argparse.Namespace) -> int:
     problem = _read_problem(args.problem)
     with _client(args) as client:
         job = client.submit(problem, idempotency_key=args.idempotency_key)
+        for issue in job.warnings:
+            print(f"warning: {issue.path}: {issue.message}", file=sys.stderr)
         print(job.id, flush=True)
         if not args.wait:
             return planner_cli.EXIT_OK

@@ -19,7 +19,7 @@ import httpx
 import pytest
 
 from tests.conftest import ROOT
-from tests.service.conftest import ServerFactory, free_port, long_problem, wait_for
+from tests.service.conftest import ServerFactory, free_port, long_problem, tiny_problem, wait_for
 
 pytestmark = pytest.mark.processes
 
@@ -105,6 +105,14 @@ def test_remote_commands_end_to_end(server_factory: ServerFactory, tmp_path: Pat
     assert wrong.returncode == 2 and b"401 Authentication required" in wrong.stderr
     missing = run(env, "status", "no-such-job")
     assert missing.returncode == 2 and b"404 No such job" in missing.stderr
+
+    suspicious = tmp_path / "suspicious.json"
+    legal = tiny_problem(7)
+    legal["agents"][0]["task"] = "F[0,2] <Goal> | F[0,2] <Nowhere>"
+    suspicious.write_text(json.dumps(legal))
+    warned = run(env, "submit", suspicious)
+    assert warned.returncode == 0 and b"warning: agents[0].task" in warned.stderr, warned.stderr
+    assert b"Nowhere" in warned.stderr and len(warned.stdout.split()) == 1
 
     invalid = tmp_path / "invalid.json"
     bad = json.loads(CASE_STUDY.read_text())
