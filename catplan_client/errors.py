@@ -82,7 +82,7 @@ class CatplanError(Exception):
         except ValidationError:
             errors = []
         return cls(
-            int(body.get("status", response.status_code)),
+            status if isinstance(status := body.get("status"), int) else response.status_code,
             body["title"],
             str(body.get("detail", "")),
             type=str(body.get("type", "about:blank")),
