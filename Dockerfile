@@ -20,6 +20,7 @@ RUN mkdir -p planner service \
 # The application itself (no dev tools: no tests, no bench, no dev extras).
 COPY planner ./planner
 COPY service ./service
+COPY catplan_client ./catplan_client
 COPY examples ./examples
 RUN pip install --no-compile --no-deps '.[postgres]'
 

@@ -13,6 +13,7 @@ import shutil
 import socket
 import subprocess
 import time
+import tomllib
 import venv
 from pathlib import Path
 
@@ -67,6 +68,22 @@ def test_no_dev_tools_non_root_port_volume_healthcheck_and_cmd() -> None:
     assert shlex.split(one("CMD").strip("[]").replace(",", " ")) == ["catplan", "serve", "--host", "0.0.0.0"]
 
 
+def application_copies() -> list[str]:
+    """The directories the Dockerfile copies into /app after its dependency layer."""
+    return [
+        args.split()[0]
+        for word, args in instructions()
+        if word == "COPY" and (ROOT / args.split()[0]).is_dir()
+    ]
+
+
+def test_the_image_copies_every_installed_package() -> None:
+    """Each package pyproject.toml installs (``packages.find`` ``include``) is copied into the image."""
+    include = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]
+    packages = {pattern.rstrip("*") for pattern in include["include"]}
+    assert packages <= set(application_copies()), packages - set(application_copies())
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -83,7 +100,7 @@ def test_install_command_works_in_a_fresh_venv_and_cmd_answers_healthz(tmp_path:
     app.mkdir()
     for name in ("pyproject.toml", "README.md"):
         shutil.copy(ROOT / name, app / name)
-    for name in ("planner", "service", "examples"):
+    for name in application_copies():
         shutil.copytree(ROOT / name, app / name, symlinks=True, ignore=shutil.ignore_patterns("__pycache__"))
     run_steps = [a for w, a in instructions() if w == "RUN" and "pip install" in a]
     assert len(run_steps) == 2, "expected a dependency layer and an application install"
