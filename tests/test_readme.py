@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from service.runtime.remote_cli import CLIENT_ENV
 from service.settings import Settings
 from tests.conftest import ROOT
 
@@ -26,7 +27,8 @@ TEST_VARIABLES = {"TEST_POSTGRES_URL"}
 
 def test_documented_variables_exist() -> None:
     named = set(re.findall(r"`CATPLAN_([A-Z_]+)`", README))
-    assert named - TEST_VARIABLES <= {n.upper() for n in Settings.model_fields}
+    client = {name.removeprefix("CATPLAN_") for name in CLIENT_ENV}
+    assert named - TEST_VARIABLES - client <= {n.upper() for n in Settings.model_fields}
 
 
 def test_skip_reasons_name_what_the_readme_explains(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -50,8 +52,19 @@ def test_skip_reasons_name_what_the_readme_explains(monkeypatch: pytest.MonkeyPa
             assert not ("skip" in line and outside in line), f"{path.relative_to(ROOT)}: {line.strip()}"
 
 
+@pytest.mark.parametrize("name", CLIENT_ENV)
+def test_the_remote_commands_variables_are_documented(name: str) -> None:
+    assert f"`{name}`" in README
+
+
 @pytest.mark.processes
-@pytest.mark.parametrize("command", ["solve", "evaluate", "validate", "render", "serve", "worker", "openapi"])
+@pytest.mark.parametrize(
+    "command",
+    [
+        *("solve", "evaluate", "validate", "render", "serve", "worker", "openapi"),
+        *("submit", "status", "watch", "plan", "cancel", "jobs"),
+    ],
+)
 def test_documented_commands_exist(command: str) -> None:
     assert f"catplan {command}" in README
     catplan = Path(sys.executable).parent / "catplan"
@@ -74,3 +87,24 @@ def test_make_targets_exist() -> None:
     makefile = (ROOT / "Makefile").read_text()
     for target in set(re.findall(r"`make (\w+)`", README)):
         assert re.search(rf"^{target}:", makefile, re.M), target
+
+
+@pytest.mark.processes
+def test_the_python_example_runs_against_a_live_server(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from tests.service.conftest import start_server
+
+    (example,) = re.findall(r"```python\n(.*?)```", README, re.S)
+    assert len(example.strip().splitlines()) <= 12, "the README promises a short example"
+    url = "http://127.0.0.1:8000"
+    assert example.count(url) == 1
+    server = start_server(tmp_path / "data", workers=1)
+    try:
+        monkeypatch.chdir(ROOT)
+        exec(compile(example.replace(url, server.url), "README.md", "exec"), {})
+    finally:
+        server.stop()
+    printed = capsys.readouterr().out.splitlines()
+    assert printed[-1] == "optimal 140 ['aerial1', 'ground1', 'ground2']"
+    assert printed[0].startswith("incumbent ")
