@@ -27,24 +27,10 @@ def figure3_problem(size: int, seed: int, *, collaboration: bool = True) -> dict
     which measures nothing.
     """
     rng = random.Random(seed)
-    nodes = [f"{r},{c}" for r in range(size) for c in range(size)]
-    rng.shuffle(nodes)
-    each = max(1, round(0.01 * len(nodes)))
-    upload, scenic, goal = nodes[:each], nodes[each : 2 * each], nodes[2 * each : 3 * each]
-    rest = nodes[3 * each :]
-    water = rest[: round(0.6 * len(nodes))]
-    dry = [n for n in nodes if n not in set(water)]
+    environment, dry = _figure3_world(rng, size)
     starts = [rng.choice(dry) for _ in range(3)]
     return {
-        "environment": {
-            "grid": {"rows": size, "cols": size},
-            "labels": {
-                "Water": sorted(water),
-                "Goal": sorted(goal),
-                "Scenic": sorted(scenic),
-                "Upload": sorted(upload),
-            },
-        },
+        "environment": environment,
         "agents": [
             {"id": "aerial1", "capabilities": ["carry"], "start": starts[0], "task": AERIAL_TASK},
             {"id": "ground1", "capabilities": ["WiFi", "wheels"], "start": starts[1], "task": GROUND_TASK},
@@ -52,6 +38,30 @@ def figure3_problem(size: int, seed: int, *, collaboration: bool = True) -> dict
         ],
         "options": {"M": 50, "collaboration": collaboration},
     }
+
+
+def _figure3_world(rng: random.Random, size: int) -> tuple[dict[str, Any], list[str]]:
+    """The grid of the paper's Figure 3 drawn from ``rng``, and its dry nodes (in shuffled order).
+
+    Upload, Scenic and Goal on distinct nodes (``max(1, round(1% of nodes))`` each); about 60% of the
+    remaining nodes are Water.
+    """
+    nodes = [f"{r},{c}" for r in range(size) for c in range(size)]
+    rng.shuffle(nodes)
+    each = max(1, round(0.01 * len(nodes)))
+    upload, scenic, goal = nodes[:each], nodes[each : 2 * each], nodes[2 * each : 3 * each]
+    water = nodes[3 * each : 3 * each + round(0.6 * len(nodes))]
+    wet = set(water)
+    environment = {
+        "grid": {"rows": size, "cols": size},
+        "labels": {
+            "Water": sorted(water),
+            "Goal": sorted(goal),
+            "Scenic": sorted(scenic),
+            "Upload": sorted(upload),
+        },
+    }
+    return environment, [n for n in nodes if n not in wet]
 
 
 CAPABILITIES = ("carry", "wifi", "wheels")
@@ -138,12 +148,8 @@ def team_problem(n_agents: int, size: int, horizon: int, seed: int) -> dict[str,
     if n_agents < 1 or size < 2 or horizon < 1:
         raise ValueError("team_problem needs at least one agent, a 2x2 grid and a horizon of at least 1")
     rng = random.Random(seed)
-    nodes = [f"{r},{c}" for r in range(size) for c in range(size)]
-    rng.shuffle(nodes)
-    each = max(1, round(0.01 * len(nodes)))
-    upload, scenic, goal = nodes[:each], nodes[each : 2 * each], nodes[2 * each : 3 * each]
-    water = set(nodes[3 * each : 3 * each + round(0.6 * len(nodes))])
-    dry = sorted(n for n in nodes if n not in water)
+    environment, unsorted_dry = _figure3_world(rng, size)
+    dry = sorted(unsorted_dry)
     n_aerial = max(1, round(n_agents / 3))
     a = 6 * horizon // 10
     aerial_task = f"F[0,{a}] (<Scenic> & F[0,{horizon - a}] <Upload, {{WiFi,1}}>)"
@@ -160,15 +166,7 @@ def team_problem(n_agents: int, size: int, horizon: int, seed: int) -> dict[str,
             }
         )
     return {
-        "environment": {
-            "grid": {"rows": size, "cols": size},
-            "labels": {
-                "Water": sorted(water),
-                "Goal": sorted(goal),
-                "Scenic": sorted(scenic),
-                "Upload": sorted(upload),
-            },
-        },
+        "environment": environment,
         "agents": agents,
         "options": {"M": 50},
     }

@@ -1343,12 +1343,16 @@ class _Builder:
         if len(rest) < m:
             return False
         self.reads[j].update(i for i, lit in candidates if not isinstance(lit, bool))
-        key = ("thr", capability, m, q, k)
+        return self.count_at_least(("thr", capability, m, q, k), rest, m, need, "thresholds")
+
+    def count_at_least(self, key: Hashable, rest: Sequence[Lit], m: int, need: int, counter: str) -> Lit:
+        """At least ``m`` of the literals ``rest`` hold (1 <= m <= len(rest)): an OR for m = 1, an AND for
+        m = len(rest), else a reified linear count (tallied under ``counter`` in :meth:`stats`)."""
         if m == 1:
             return self.gate(key, False, rest, need)
         if m == len(rest):
             return self.gate(key, True, rest, need)
-        self.counts["thresholds"] += key not in self.memo
+        self.counts[counter] += key not in self.memo
         total = sum(rest)
         return self.reified(
             key,
@@ -1377,19 +1381,7 @@ class _Builder:
             return True
         if len(rest) < m:
             return False
-        key = ("atleast", j, part.capability, part.count, k)
-        if m == 1:
-            return self.gate(key, False, rest, need)
-        if m == len(rest):
-            return self.gate(key, True, rest, need)
-        self.counts["counts"] += key not in self.memo
-        total = sum(rest)
-        return self.reified(
-            key,
-            need,
-            lambda g: self.model.add(total >= m).only_enforce_if(g),
-            lambda g: self.model.add(total <= m - 1).only_enforce_if(_neg(g)),
-        )
+        return self.count_at_least(("atleast", j, part.capability, part.count, k), rest, m, need, "counts")
 
     def colocated(self, i: int, j: int, k: int, need: int) -> Lit:
         """``q_i(k) = q_j(k)`` from the two agents' position literals (created lazily, shared by the pair).
