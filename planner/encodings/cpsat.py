@@ -462,9 +462,8 @@ def _solve_team(
     # The build stops at 90% of the limit: freeing a partial model at the size caps took another 15% of the
     # time it had been building (0.6 s after 4 s), and the answer must come within the limit.
     check = _build_check(started + BUILD_SHARE * params.time_limit_s, stop)
+    facts = AgentFacts() if facts is None else facts
     try:
-        if facts is None:
-            facts = AgentFacts()
         builder, variables = _build(problem, params, config, facts, check)
     except BuildInterrupted as interrupted:
         log.info("cpsat model build stopped after %.3f s: %s", time.perf_counter() - started, interrupted)
