@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import base64
 import re
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -89,13 +91,30 @@ def test_make_targets_exist() -> None:
         assert re.search(rf"^{target}:", makefile, re.M), target
 
 
+PYTHON_BLOCKS = re.findall(r"```python\n(.*?)```", README, re.S)
+
+
+def test_the_webhook_verifier_accepts_what_the_service_signs_and_nothing_else() -> None:
+    from service.jobs.webhooks import sign, signing_key
+
+    (snippet,) = [block for block in PYTHON_BLOCKS if "def verified" in block]
+    scope: dict[str, Any] = {}
+    exec(compile(snippet, "README.md", "exec"), scope)
+    secret = "whsec_" + base64.b64encode(b"a 24-byte test secret!!!").decode()
+    body = b'{"id": "job-1", "status": "succeeded"}'
+    headers = {"webhook-id": "msg_1", "webhook-timestamp": "1700000000"}
+    signature = sign(signing_key(secret), "msg_1", 1700000000, body)
+    assert scope["verified"](secret, {**headers, "webhook-signature": signature}, body)
+    assert not scope["verified"](secret, {**headers, "webhook-signature": signature}, body + b" ")
+
+
 @pytest.mark.processes
 def test_the_python_example_runs_against_a_live_server(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     from tests.service.conftest import start_server
 
-    (example,) = re.findall(r"```python\n(.*?)```", README, re.S)
+    (example,) = [block for block in PYTHON_BLOCKS if "catplan_client" in block]
     assert len(example.strip().splitlines()) <= 12, "the README promises a short example"
     url = "http://127.0.0.1:8000"
     assert example.count(url) == 1
