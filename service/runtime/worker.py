@@ -412,7 +412,9 @@ def run_worker_process(settings: Settings | None = None, parent_pid: int | None 
     """
     settings = settings or Settings()
     configure_logging(settings.log_level, f"worker-{os.getpid()}")
-    load_encodings()  # before the first claim, so that no job's time limit pays for importing OR-Tools
+    # Import the encodings (OR-Tools: about a second) beside registering, so that the first job's time
+    # limit does not pay for it and readiness is not delayed by it; a job claimed sooner waits for it.
+    threading.Thread(target=load_encodings, name="catplan-preload", daemon=True).start()
     prepare_database(settings)
     engine = make_engine(settings)
     store = Store(
