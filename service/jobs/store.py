@@ -527,7 +527,12 @@ class Store:
                 return None
             job.plan = plan.model_dump_json()
             if progress is not None:
-                job.progress = _dumps(progress)
+                final = _dumps(progress)
+                if final != job.progress:
+                    # The stream ends on the final incumbent even when the solve was over before the
+                    # worker's next progress write (a quick solve otherwise left the stream without any).
+                    self._event(session, job, "progress", progress)
+                job.progress = final
             job.objective = plan.objective
             job.plan_status = plan.status
             job.solve_seconds = plan.solve_seconds

@@ -5,6 +5,7 @@ Every test runs twice, on a migrated SQLite file and on a fresh PostgreSQL datab
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import threading
 from collections.abc import Callable, Iterator
@@ -289,6 +290,23 @@ def test_progress_and_events(store: Store) -> None:
     assert [e.seq for e in events] == [1, 2, 3, 4]
     assert [e.type for e in events] == ["status", "status", "progress", "progress"]
     assert [e.seq for e in store.events_after(job_id, 2)] == [3, 4]
+
+
+def test_the_event_stream_ends_on_the_final_progress(store: Store) -> None:
+    """A solve that ended before the worker wrote any progress still leaves one progress event, before the
+    end; a final progress equal to the last one written adds none."""
+    quick = store.create(new_job("quick"))[0].id
+    store.claim_next("w", 5)
+    assert store.finish(quick, "w", 1, plan(5), {"objective": 5, "bound": 5.0}) == "succeeded"
+    types = [e.type for e in store.events_after(quick)]
+    assert types[types.index("progress") :] == ["progress", "status", "end"]
+    assert json.loads(store.events_after(quick)[types.index("progress")].data)["objective"] == 5
+
+    slow = store.create(new_job("slow"))[0].id
+    store.claim_next("w", 5)
+    assert store.write_progress(slow, "w", 1, {"objective": 5, "bound": 5.0})
+    assert store.finish(slow, "w", 1, plan(5), {"objective": 5, "bound": 5.0}) == "succeeded"
+    assert [e.type for e in store.events_after(slow)].count("progress") == 1
 
 
 def test_cursor_pagination(store: Store, clock: Clock) -> None:
