@@ -38,7 +38,7 @@ from planner.problem import Limits
 
 LogLevel = Literal["debug", "info", "warning", "error", "critical"]
 
-SECRET_FIELDS = frozenset({"auth_token", "webhook_secret"})
+SECRET_FIELDS = frozenset({"auth_token", "metrics_token", "webhook_secret"})
 """Settings never handed to worker processes (:meth:`Settings.to_env`)."""
 
 
@@ -101,8 +101,19 @@ class Settings(BaseSettings):
     auth_token: str | None = Field(
         default=None,
         description=(
-            "If set, every /v1 request needs `Authorization: Bearer <token>` (compared in constant time)."
+            "If set, every /v1 request needs `Authorization: Bearer <token>` or an API key; the token "
+            "acts as one admin key of the tenant `default` (compared in constant time)."
         ),
+    )
+    metrics_access: Literal["open", "token", "admin"] = Field(
+        default="admin",
+        description=(
+            "Who may read /metrics: `open` (anyone), `token` (Bearer CATPLAN_METRICS_TOKEN, or an admin "
+            "key), `admin` (an admin key or CATPLAN_AUTH_TOKEN). A service without keys or token is open."
+        ),
+    )
+    metrics_token: str | None = Field(
+        default=None, description="The bearer token of /metrics when metrics_access is `token`."
     )
     cors_origins: Annotated[list[str], NoDecode] = Field(
         default_factory=list,
@@ -126,6 +137,11 @@ class Settings(BaseSettings):
         default=10_000, ge=1, description="Most queued jobs; further submissions get 429 with Retry-After."
     )
     retry_after_s: int = Field(default=5, ge=1, description="Retry-After (seconds) sent with 429 queue-full.")
+    tenant_max_jobs: int = Field(
+        default=0,
+        ge=0,
+        description="Most queued and running jobs one tenant may have; more get 429 (0: no limit).",
+    )
     default_time_limit_s: float = Field(
         default=30.0,
         gt=0,

@@ -44,7 +44,7 @@ def test_no_print_in_library_code() -> None:
     offenders = []
     for package in ("planner", "service"):
         for path in (ROOT / package).rglob("*.py"):
-            if path.name == "cli.py":
+            if path.name in ("cli.py", "keys_cli.py"):  # the command lines own the terminal
                 continue
             tree = ast.parse(path.read_text(encoding="utf-8"))
             for node in ast.walk(tree):

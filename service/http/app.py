@@ -29,7 +29,7 @@ from service.http.middleware import (
     install_request_ids,
 )
 from service.http.openapi import install_openapi
-from service.http.routes import docs, examples, health, jobs, pages, tools
+from service.http.routes import docs, examples, health, jobs, keys, pages, tools
 from service.jobs.db import make_engine
 from service.jobs.migrations import ensure_schema
 from service.jobs.store import Store
@@ -50,6 +50,7 @@ TAGS: list[dict[str, Any]] = [
     {"name": "jobs", "description": "Submit problems, follow jobs, read plans, cancel."},
     {"name": "tools", "description": "Validate a problem or score trajectories without queueing a job."},
     {"name": "examples", "description": "The example problems shipped with catplan, ready to submit."},
+    {"name": "keys", "description": "API keys and the audit trail (admin keys only)."},
     {"name": "operations", "description": "Health, readiness and metrics."},
 ]
 
@@ -82,6 +83,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             engine, max_attempts=settings.max_attempts, webhook_retry_for_s=settings.webhook_retry_for_s
         )
         log.info("catplan API ready on %s", engine.url.render_as_string(hide_password=True))
+        log.info("%s", await run_in_threadpool(access_summary, app.state.store, settings))
         try:
             yield
         finally:
@@ -107,14 +109,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(jobs.router, dependencies=guarded)
     app.include_router(tools.router, dependencies=guarded)
     app.include_router(examples.router, dependencies=guarded)
+    app.include_router(keys.router, dependencies=guarded)
     app.include_router(health.router)
     app.include_router(docs.router)
     app.include_router(pages.router)  # the viewer page at / and its files: not API, not in the document
 
     # Outermost last: metrics see every answer, CORS headers reach refusals, the guard runs before routing.
-    app.add_middleware(
-        GuardMiddleware, max_body_bytes=settings.max_body_bytes, auth_token=settings.auth_token
-    )
+    app.add_middleware(GuardMiddleware, settings=settings)
     if settings.cors_origins:
         app.add_middleware(
             CORSMiddleware,
@@ -126,6 +127,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(MetricsMiddleware, metrics=app.state.http_metrics)
     install_openapi(app)
     return app
+
+
+def access_summary(store: Store, settings: Settings) -> str:
+    """The start-up log line saying who may call the API (issue 16): keys, the token, or anyone."""
+    keys = store.any_keys()
+    if not keys and not settings.auth_token:
+        return (
+            "authentication: OFF, the API is open to anyone who can reach it (no API keys in the database "
+            "and no CATPLAN_AUTH_TOKEN; create a key with `catplan keys create`)"
+        )
+    parts = (["API keys"] if keys else []) + (["CATPLAN_AUTH_TOKEN (admin)"] if settings.auth_token else [])
+    return f"authentication: on ({' and '.join(parts)}); /metrics: {settings.metrics_access}"
 
 
 def openapi_document() -> dict[str, Any]:

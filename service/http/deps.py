@@ -1,11 +1,25 @@
-"""Typed dependencies of the routes (docs/design.md §8.7): the settings and the store, overridable in tests.
+"""Typed dependencies of the routes (docs/design.md §8.7): the settings, the store and the caller.
 
 The app builds one :class:`Settings` and, at start-up, one :class:`Store`; routes receive them through these
 aliases instead of reaching for globals, so a test can swap either with ``app.dependency_overrides``.
+
+**Who is calling** (issue 16, docs/design.md §6.9). :func:`authenticate` turns the ``Authorization`` header
+into a :class:`Principal`; :class:`service.http.middleware.GuardMiddleware` calls it before any body is read
+and leaves the principal in the request's state, and the ``Reader``/``Submitter``/``Admin`` aliases give it
+to a route after checking its scope (403 otherwise). An API key is read from the database on every request,
+with no cache, so a revoked or expired key is refused at once by every API process. Whether the service has
+keys at all (else it runs open, or on ``CATPLAN_AUTH_TOKEN`` alone) is cached by :class:`KeyGate`: once
+any key exists it is remembered for good; while none does it is asked again at most every
+:data:`NO_KEYS_RECHECK_S` seconds, so the first key created (by the CLI in another process) closes an open
+service within half a second.
 """
 
 from __future__ import annotations
 
+import hmac
+import threading
+import time
+from collections.abc import Awaitable, Callable
 from typing import Annotated
 
 from fastapi import Depends, Request
@@ -13,8 +27,101 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from service.http.errors import ApiProblem
 from service.http.metrics import HttpMetrics
+from service.jobs.keys import OPEN, Principal, Scope, hash_matches, key_hash, parse_key, token_principal
 from service.jobs.store import Store
+from service.jobs.tables import utcnow
 from service.settings import Settings
+
+NO_KEYS_RECHECK_S = 0.5
+"""How long an API process without keys trusts that there are still none (see the module docstring)."""
+
+_DUMMY_HASH = key_hash("cpk_000000000000_not-a-key")
+
+
+class KeyGate:
+    """Whether the database holds any API key: remembered once true, re-read every 0.5 s while false."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._seen = False
+        self._checked_at = -1e9
+
+    def keys_exist(self, store: Store | None) -> bool:
+        if store is None:
+            return False
+        with self._lock:
+            if self._seen or time.monotonic() - self._checked_at < NO_KEYS_RECHECK_S:
+                return self._seen
+        seen = store.any_keys()
+        with self._lock:
+            self._seen = self._seen or seen
+            self._checked_at = time.monotonic()
+            return self._seen
+
+
+def bearer_token(authorization: str | None) -> str | None:
+    """The credentials of an ``Authorization: Bearer ...`` header, if it is one."""
+    scheme, _, credentials = (authorization or "").partition(" ")
+    if scheme.lower() != "bearer" or not credentials.strip():
+        return None
+    return credentials.strip()
+
+
+def authenticate(
+    store: Store | None, settings: Settings, gate: KeyGate, authorization: str | None
+) -> Principal | None:
+    """The principal of a request's ``Authorization`` header; None if it must be refused (401).
+
+    Without a token setting and without keys the service is open: every request is :data:`OPEN`. Raises
+    :class:`service.jobs.store.StoreUnavailable` when the database does not answer (503).
+    """
+    token = bearer_token(authorization)
+    if (
+        settings.auth_token
+        and token is not None
+        and hmac.compare_digest(token.encode(), settings.auth_token.encode())
+    ):
+        return token_principal()
+    key_id = parse_key(token) if token is not None else None
+    if key_id is not None and store is not None:
+        row = store.key(key_id)
+        matches = hash_matches(token or "", row.key_hash if row is not None else _DUMMY_HASH)
+        if row is not None and matches:
+            now = utcnow()
+            live = row.revoked_at is None and (row.expires_at is None or row.expires_at > now)
+            if live:
+                return Principal(name=row.name, tenant=row.tenant, scope=Scope(row.scope), key_id=row.id)
+            return None
+    if not settings.auth_token and not gate.keys_exist(store):
+        return OPEN
+    return None
+
+
+PRINCIPAL_KEY = "principal"
+"""Where the guard leaves the request's :class:`Principal` in ``request.state``."""
+
+
+def get_principal(request: Request) -> Principal:
+    """The caller, as the guard authenticated it."""
+    principal = getattr(request.state, PRINCIPAL_KEY, None)
+    if not isinstance(principal, Principal):
+        raise ApiProblem(401, "unauthorized", "this server requires `Authorization: Bearer <key>`")
+    return principal
+
+
+def require(scope: Scope) -> Callable[[Principal], Awaitable[Principal]]:
+    """A dependency giving the caller if its key has ``scope`` (or a wider one), else 403."""
+
+    async def check(principal: Annotated[Principal, Depends(get_principal)]) -> Principal:
+        if not principal.scope.allows(scope):
+            raise ApiProblem(
+                403,
+                "forbidden",
+                f"this needs a key with scope `{scope}`; the key `{principal.name}` has `{principal.scope}`",
+            )
+        return principal
+
+    return check
 
 
 async def get_settings(request: Request) -> Settings:
@@ -38,10 +145,16 @@ async def get_http_metrics(request: Request) -> HttpMetrics:
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[Store, Depends(get_store)]
 HttpMetricsDep = Annotated[HttpMetrics, Depends(get_http_metrics)]
+Reader = Annotated[Principal, Depends(require(Scope.READ))]
+Submitter = Annotated[Principal, Depends(require(Scope.SUBMIT))]
+Admin = Annotated[Principal, Depends(require(Scope.ADMIN))]
 
 bearer = HTTPBearer(
     auto_error=False,
-    description="Required only when the server sets CATPLAN_AUTH_TOKEN (checked before the body is read).",
+    description=(
+        "An API key (`cpk_...`, created with `catplan keys create`) or the server's CATPLAN_AUTH_TOKEN; "
+        "not needed by a server that has neither (it runs open). Checked before the body is read."
+    ),
 )
 
 

@@ -30,9 +30,11 @@ from service.jobs.store import (
     IdempotencyConflict,
     InvalidCursor,
     JobNotFound,
+    KeyNotFound,
     PlanNotAvailable,
     QueueFull,
     StoreUnavailable,
+    TenantQuotaFull,
 )
 from service.jobs.webhooks import WebhookRefused
 
@@ -57,6 +59,9 @@ TITLES: dict[str, str] = {
     "payload-too-large": "The request body is too large",
     "unsupported-media-type": "Unsupported media type",
     "unauthorized": "Authentication required",
+    "forbidden": "The key's scope does not allow this",
+    "key-not-found": "No such API key",
+    "tenant-quota-full": "The tenant has too many queued and running jobs",
     "queue-full": "The job queue is full",
     "database-unavailable": "The database is unavailable",
     "not-ready": "The service is not ready",
@@ -68,6 +73,7 @@ TITLES: dict[str, str] = {
 _SLUG_OF_STATUS = {
     400: "malformed-json",
     401: "unauthorized",
+    403: "forbidden",
     404: "not-found",
     405: "method-not-allowed",
     413: "payload-too-large",
@@ -317,6 +323,15 @@ def install(app: FastAPI) -> None:
         retry = str(request.app.state.settings.retry_after_s)
         return problem_response(request, 429, "queue-full", str(exc), headers={"Retry-After": retry})
 
+    async def on_tenant_quota(request: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, TenantQuotaFull)
+        retry = str(request.app.state.settings.retry_after_s)
+        return problem_response(request, 429, "tenant-quota-full", str(exc), headers={"Retry-After": retry})
+
+    async def on_key_not_found(request: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, KeyNotFound)
+        return problem_response(request, 404, "key-not-found", str(exc))
+
     async def on_plan_missing(request: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, PlanNotAvailable)
         return problem_response(request, 409, "plan-not-available", str(exc), job_id=exc.job_id)
@@ -356,6 +371,8 @@ def install(app: FastAPI) -> None:
     app.add_exception_handler(WebhookRefused, on_webhook_refused)
     app.add_exception_handler(QueueFull, on_queue_full)
     app.add_exception_handler(PlanNotAvailable, on_plan_missing)
+    app.add_exception_handler(TenantQuotaFull, on_tenant_quota)
+    app.add_exception_handler(KeyNotFound, on_key_not_found)
     app.add_exception_handler(InvalidCursor, on_cursor)
     app.add_exception_handler(StoreUnavailable, on_database)
     app.add_exception_handler(OperationalError, on_database)  # outside the store: readiness, the lifespan

@@ -3,8 +3,9 @@
 :class:`GuardMiddleware`, in order:
 
 1. gives the request an id (a sane ``X-Request-ID`` from the client, else a new one) and echoes it back;
-2. if a bearer token is configured, refuses ``/v1`` requests without it (401, compared in constant time) so
-   that no unauthenticated body is ever read;
+2. authenticates ``/v1`` requests (:func:`service.http.deps.authenticate`: the bearer token, an API key read
+   from the database, or an open service) and refuses them with 401 before any body is read; the
+   principal goes into the request's state. ``/metrics`` is guarded as ``CATPLAN_METRICS_ACCESS`` says;
 3. refuses a body over ``max_body_bytes`` with 413 *before parsing*: first by its ``Content-Length``, then by
    counting the bytes actually streamed (a chunked body has no length), buffering at most the limit.
 
@@ -33,10 +34,16 @@ import uuid
 from collections.abc import Callable, MutableMapping
 from typing import Any
 
+from starlette.concurrency import run_in_threadpool
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from service.http.deps import PRINCIPAL_KEY, KeyGate, authenticate, bearer_token
 from service.http.errors import PROBLEM_MEDIA_TYPE, REQUEST_ID_KEY, problem_body
 from service.http.metrics import HttpMetrics
+from service.jobs.keys import DEFAULT_TENANT, Principal
+from service.jobs.keys import Scope as KeyScope
+from service.jobs.store import StoreUnavailable
+from service.settings import Settings
 
 log = logging.getLogger(__name__)
 access_log = logging.getLogger("service.access")
@@ -66,12 +73,13 @@ async def _send_problem(
 
 
 class GuardMiddleware:
-    """Request ids, bearer authentication and the body size limit (see module docstring)."""
+    """Request ids, authentication and the body size limit (see module docstring)."""
 
-    def __init__(self, app: ASGIApp, *, max_body_bytes: int, auth_token: str | None) -> None:
+    def __init__(self, app: ASGIApp, *, settings: Settings) -> None:
         self.app = app
-        self.max_body_bytes = max_body_bytes
-        self.token = auth_token.encode() if auth_token else None
+        self.settings = settings
+        self.max_body_bytes = settings.max_body_bytes
+        self.gate = KeyGate()
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -87,16 +95,36 @@ class GuardMiddleware:
                 message["headers"] = [*message.get("headers", []), (b"x-request-id", request_id.encode())]
             await send(message)
 
-        if self.token is not None and scope["path"].startswith("/v1") and not self._authorised(headers):
-            await _send_problem(
-                scope,
-                send,
-                401,
-                "unauthorized",
-                "this server requires `Authorization: Bearer <token>`",
-                {"WWW-Authenticate": 'Bearer realm="catplan"'},
-            )
-            return
+        path = scope["path"]
+        if path.startswith("/v1") or path == "/metrics":
+            try:
+                principal = await self._principal(scope, headers)
+            except StoreUnavailable:
+                await _send_problem(
+                    scope,
+                    send,
+                    503,
+                    "database-unavailable",
+                    "the database did not answer; try again shortly",
+                    {"Retry-After": "1"},
+                )
+                return
+            if principal is None:
+                await _send_problem(
+                    scope,
+                    send,
+                    401,
+                    "unauthorized",
+                    "this server requires `Authorization: Bearer <key>` with a valid API key or token",
+                    {"WWW-Authenticate": 'Bearer realm="catplan"'},
+                )
+                return
+            if path == "/metrics" and not principal.is_admin:
+                await _send_problem(
+                    scope, send, 403, "forbidden", "/metrics needs an admin key or the metrics token"
+                )
+                return
+            scope.setdefault("state", {})[PRINCIPAL_KEY] = principal
 
         length_text = headers.get("content-length")
         if length_text is not None:
@@ -138,17 +166,32 @@ class GuardMiddleware:
 
         await self.app(scope, replay, send_with_id)
 
-    def _authorised(self, headers: dict[str, str]) -> bool:
-        assert self.token is not None
-        scheme, _, credentials = headers.get("authorization", "").partition(" ")
-        if scheme.lower() != "bearer":
-            return False
-        return hmac.compare_digest(credentials.strip().encode(), self.token)
+    async def _principal(self, scope: Scope, headers: dict[str, str]) -> Principal | None:
+        """The caller; for ``/metrics`` an admin stands for whoever CATPLAN_METRICS_ACCESS lets in."""
+        authorization = headers.get("authorization")
+        if scope["path"] == "/metrics":
+            access = self.settings.metrics_access
+            token = bearer_token(authorization)
+            metrics_token = self.settings.metrics_token
+            if access == "open" or (
+                access == "token"
+                and metrics_token
+                and token is not None
+                and hmac.compare_digest(token.encode(), metrics_token.encode())
+            ):
+                return _METRICS_READER
+        app = scope.get("app")
+        store = getattr(getattr(app, "state", None), "store", None)
+        return await run_in_threadpool(authenticate, store, self.settings, self.gate, authorization)
 
     async def _too_large(self, scope: Scope, send: Send, what: str) -> None:
         await _send_problem(
             scope, send, 413, "payload-too-large", f"{what} exceeds the limit of {self.max_body_bytes} bytes"
         )
+
+
+_METRICS_READER = Principal(name="(metrics)", tenant=DEFAULT_TENANT, scope=KeyScope.ADMIN)
+"""Who reads an open /metrics, or one read with the metrics token (it reaches nothing but /metrics)."""
 
 
 class MetricsMiddleware:

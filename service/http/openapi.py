@@ -20,8 +20,12 @@ def _problem_media_types(document: dict[str, Any]) -> None:
         for operation in operations.values():
             for code, response in operation.get("responses", {}).items():
                 content = response.get("content")
-                if code[:1] in ("4", "5") and content and "application/json" in content:
+                if code[:1] not in ("4", "5") or not content:
+                    continue
+                if "application/json" in content:
                     content[PROBLEM_MEDIA_TYPE] = content.pop("application/json")
+                elif "text/plain" in content:  # a plain-text route's errors (/metrics) are problems too
+                    content[PROBLEM_MEDIA_TYPE] = content.pop("text/plain")
 
 
 def install_openapi(app: FastAPI) -> None:

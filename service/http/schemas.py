@@ -14,12 +14,13 @@ from functools import cache
 from importlib import resources
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, field_validator
 
 from planner.errors import Issue
 from planner.plan import AgentResult
 from planner.problem import ProblemSpec
-from service.jobs.tables import Job, WebhookAttempt, WebhookDelivery
+from service.jobs.keys import TENANT_PATTERN, Scope
+from service.jobs.tables import ApiKey, AuditEvent, Job, WebhookAttempt, WebhookDelivery
 
 JobStatusText = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 """The values of :class:`service.jobs.status.JobStatus`, spelled out so the OpenAPI document shows them inline
@@ -328,3 +329,98 @@ class ExampleList(BaseModel):
     """The shipped example problems, by name."""
 
     items: list[ExampleOut] = Field(description="Every example, sorted by name.")
+
+
+# -- API keys and the audit trail (issue 16) -------------------------------------------------------------
+
+KeyScopeText = Literal["read", "submit", "admin"]
+
+
+class KeyCreate(BaseModel):
+    """A key to create: who holds it, for which tenant, with what scope, until when."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(min_length=1, max_length=200, description="Who or what holds the key.")
+    tenant: str = Field(pattern=TENANT_PATTERN, description="The tenant whose jobs the key creates and sees.")
+    scope: KeyScopeText = Field(
+        description="`read` < `submit` (and cancel) < `admin` (everything, every tenant)."
+    )
+    expires_at: AwareDatetime | None = Field(
+        default=None, description="When the key stops working (RFC 3339, with a zone); none: until revoked."
+    )
+
+    @field_validator("expires_at", mode="before")
+    @classmethod
+    def _text_only(cls, value: Any) -> Any:
+        if value is not None and not isinstance(value, str | datetime):
+            raise ValueError("expires_at is an RFC 3339 date-time text, such as 2030-01-01T00:00:00Z")
+        return value
+
+
+class KeyOut(BaseModel):
+    """An API key as listed: everything but the key, which the server does not have."""
+
+    id: str = Field(description="Key id (the part after `cpk_` of the key).")
+    name: str
+    tenant: str
+    scope: KeyScopeText
+    created_at: datetime
+    expires_at: datetime | None
+    revoked_at: datetime | None
+
+    @classmethod
+    def of(cls, row: ApiKey) -> KeyOut:
+        return cls(
+            id=row.id,
+            name=row.name,
+            tenant=row.tenant,
+            scope=Scope(row.scope).value,
+            created_at=row.created_at,
+            expires_at=row.expires_at,
+            revoked_at=row.revoked_at,
+        )
+
+
+class KeyCreated(KeyOut):
+    """A new key, with the key itself: shown this once, never again."""
+
+    key: str = Field(description="The key (`cpk_<id>_<secret>`): send it as `Authorization: Bearer <key>`.")
+
+
+class KeyList(BaseModel):
+    items: list[KeyOut]
+
+
+class AuditOut(BaseModel):
+    """One audited action: who (key name, id, tenant) created or cancelled which job."""
+
+    id: int
+    at: datetime
+    action: str = Field(description="`job.created` or `job.cancelled`.")
+    job_id: str
+    job_tenant: str
+    key_id: str | None = Field(description="The key used; null for CATPLAN_AUTH_TOKEN or an open service.")
+    key_name: str
+    key_tenant: str
+    as_admin: bool = Field(description="An admin key acted on another tenant's job.")
+
+    @classmethod
+    def of(cls, row: AuditEvent) -> AuditOut:
+        assert row.id is not None
+        return cls(
+            id=row.id,
+            at=row.at,
+            action=row.action,
+            job_id=row.job_id,
+            job_tenant=row.job_tenant,
+            key_id=row.key_id,
+            key_name=row.key_name,
+            key_tenant=row.key_tenant,
+            as_admin=row.as_admin,
+        )
+
+
+class AuditPage(BaseModel):
+    items: list[AuditOut]
+    next_before: int | None = Field(description="Pass as `before` for the next (older) page.")

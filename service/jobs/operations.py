@@ -19,6 +19,7 @@ from planner.evaluator import Evaluation, evaluate
 from planner.plan import Plan
 from planner.problem import Options, ProblemSpec, load_problem
 from planner.render import render_svg
+from service.jobs.keys import OPEN, Principal
 from service.jobs.store import NewJob, Store
 from service.jobs.tables import Job
 from service.jobs.webhooks import check_callback_url
@@ -48,12 +49,13 @@ def submit(
     spec: ProblemSpec,
     idempotency_key: str | None,
     callback_url: str | None = None,
+    actor: Principal = OPEN,
 ) -> tuple[Job, bool]:
     """Validate ``spec`` (raising :class:`ProblemError`) and ``callback_url`` (raising
     :class:`WebhookRefused`), then persist and enqueue the job; ``(job, created)``.
 
     The callback URL is part of what an Idempotency-Key stands for: the same body with another callback is
-    another request.
+    another request. The job belongs to ``actor``'s tenant, and so does its Idempotency-Key.
     """
     if callback_url is not None:
         check_callback_url(callback_url, settings.webhook_allowed_hosts, settings.webhook_secret)
@@ -69,8 +71,15 @@ def submit(
         time_limit_s=options.time_limit_s,
         encoding=options.encoding,
         warnings=canonical_json([issue_json(w) for w in problem.warnings]),
+        tenant=actor.tenant,
     )
-    return store.create(new, idempotency_key=idempotency_key, queue_max=settings.queue_max)
+    return store.create(
+        new,
+        idempotency_key=idempotency_key,
+        queue_max=settings.queue_max,
+        actor=actor,
+        tenant_max=settings.tenant_max_jobs or None,
+    )
 
 
 @dataclass(frozen=True)
@@ -142,13 +151,13 @@ def _trajectory_path(path: str, ids: list[str]) -> str:
     return f"trajectories.{ids[int(match.group(1))]}{match.group(2)}"
 
 
-def plan_svg(store: Store, settings: Settings, job_id: str) -> str:
+def plan_svg(store: Store, settings: Settings, job_id: str, tenant: str | None = None) -> str:
     """The job's plan drawn on its problem's environment, as SVG text.
 
     Raises :class:`service.jobs.store.JobNotFound` (404) or :class:`service.jobs.store.PlanNotAvailable`
     (409, the same problem as ``GET /v1/jobs/{id}/plan``). The problem is compiled again from the stored
     request with the server's limits, as the worker did.
     """
-    plan = Plan.model_validate_json(store.plan_json(job_id))
-    problem = load_problem(json.loads(store.get(job_id).request), settings.limits)
+    plan = Plan.model_validate_json(store.plan_json(job_id, tenant))
+    problem = load_problem(json.loads(store.get(job_id, tenant).request), settings.limits)
     return render_svg(problem, plan)

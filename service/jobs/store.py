@@ -50,8 +50,11 @@ from sqlmodel import Session, col, select
 
 from planner.plan import Plan, has_plan
 from service.jobs.db import describe_error, is_sqlite, is_transient, read_session, write_session
+from service.jobs.keys import DEFAULT_TENANT, OPEN, Principal, Scope, key_hash, new_key
 from service.jobs.status import JobStatus, check_move
 from service.jobs.tables import (
+    ApiKey,
+    AuditEvent,
     Job,
     JobEvent,
     Trajectory,
@@ -97,6 +100,24 @@ class QueueFull(StoreError):
         self.depth = depth
         self.limit = limit
         super().__init__(f"the queue is full ({depth} queued jobs, limit {limit})")
+
+
+class TenantQuotaFull(StoreError):
+    """The tenant has ``limit`` queued and running jobs already (issue 16: a per-tenant cap)."""
+
+    def __init__(self, tenant: str, count: int, limit: int) -> None:
+        self.tenant = tenant
+        self.count = count
+        self.limit = limit
+        super().__init__(f"tenant {tenant!r} has {count} queued and running jobs (limit {limit})")
+
+
+class KeyNotFound(StoreError):
+    """No API key has this id."""
+
+    def __init__(self, key_id: str) -> None:
+        self.key_id = key_id
+        super().__init__(f"no API key with id {key_id!r}")
 
 
 class PlanNotAvailable(StoreError):
@@ -146,6 +167,7 @@ class NewJob:
     encoding: str
     warnings: str = "[]"
     callback_url: str | None = None
+    tenant: str = DEFAULT_TENANT
 
 
 @dataclass(frozen=True)
@@ -242,39 +264,58 @@ class Store:
     # -- submitting and reading ------------------------------------------------------------------------
 
     def create(
-        self, new: NewJob, idempotency_key: str | None = None, queue_max: int | None = None
+        self,
+        new: NewJob,
+        idempotency_key: str | None = None,
+        queue_max: int | None = None,
+        actor: Principal = OPEN,
+        tenant_max: int | None = None,
     ) -> tuple[Job, bool]:
-        """Persist and enqueue a job; returns ``(job, created)``.
+        """Persist and enqueue a job of ``new.tenant``; returns ``(job, created)``.
 
-        With an ``idempotency_key`` already used for the same request hash, the earlier job is returned with
-        ``created`` False; with another hash, :class:`IdempotencyConflict`. Raises :class:`QueueFull` when
-        ``queue_max`` jobs are queued already.
+        With an ``idempotency_key`` the tenant already used for the same request hash, the earlier job is
+        returned with ``created`` False; with another hash, :class:`IdempotencyConflict` (keys are per
+        tenant). Raises :class:`QueueFull` when ``queue_max`` jobs are queued already and
+        :class:`TenantQuotaFull` when the tenant has ``tenant_max`` queued and running jobs. A created job
+        gets an audit record naming ``actor``.
         """
         try:
-            return self._create(new, idempotency_key, queue_max)
+            return self._create(new, idempotency_key, queue_max, actor, tenant_max)
         except IntegrityError:
             # Two first uses of one key raced (possible on PostgreSQL): the loser reads the winner's job.
             if idempotency_key is None:
                 raise
             with self._read() as session:
-                existing = self._by_key(session, idempotency_key)
+                existing = self._by_key(session, new.tenant, idempotency_key)
             if existing is None:
                 raise
             return self._replay(existing, new, idempotency_key), False
 
-    def _create(self, new: NewJob, key: str | None, queue_max: int | None) -> tuple[Job, bool]:
+    def _create(
+        self,
+        new: NewJob,
+        key: str | None,
+        queue_max: int | None,
+        actor: Principal,
+        tenant_max: int | None,
+    ) -> tuple[Job, bool]:
         with self._write() as session:
             if key is not None:
-                existing = self._by_key(session, key)
+                existing = self._by_key(session, new.tenant, key)
                 if existing is not None:
                     return self._replay(existing, new, key), False
             if queue_max is not None:
                 depth = self._depth_estimate(session, queue_max)
                 if depth >= queue_max:
                     raise QueueFull(depth, queue_max)
+            if tenant_max:
+                active = self._tenant_active(session, new.tenant)
+                if active >= tenant_max:
+                    raise TenantQuotaFull(new.tenant, active, tenant_max)
             now = self.clock()
             job = Job(
                 id=str(uuid.uuid4()),
+                tenant=new.tenant,
                 status=JobStatus.QUEUED,
                 request=new.request,
                 options=new.options,
@@ -289,6 +330,7 @@ class Store:
             )
             session.add(job)
             self._event(session, job, "status", {"status": JobStatus.QUEUED})
+            self._audit(session, "job.created", job, actor)
         with self._depth_lock:
             self._depth_cache += 1
         return job, True
@@ -309,8 +351,14 @@ class Store:
         return depth
 
     @staticmethod
-    def _by_key(session: Session, key: str) -> Job | None:
-        return session.exec(select(Job).where(Job.idempotency_key == key)).first()
+    def _by_key(session: Session, tenant: str, key: str) -> Job | None:
+        return session.exec(select(Job).where(Job.tenant == tenant, Job.idempotency_key == key)).first()
+
+    @staticmethod
+    def _tenant_active(session: Session, tenant: str) -> int:
+        active = col(Job.status).in_([JobStatus.QUEUED, JobStatus.RUNNING])
+        query = select(func.count()).select_from(Job).where(Job.tenant == tenant, active)
+        return int(session.exec(query).one())
 
     @staticmethod
     def _replay(existing: Job, new: NewJob, key: str) -> Job:
@@ -318,19 +366,27 @@ class Store:
             raise IdempotencyConflict(key, existing.id)
         return existing
 
-    def get(self, job_id: str) -> Job:
-        """The job, or :class:`JobNotFound`."""
+    def get(self, job_id: str, tenant: str | None = None) -> Job:
+        """The job, or :class:`JobNotFound`; with ``tenant``, another tenant's job is not found either
+        (the very same error as an unknown id: nothing tells the two apart)."""
         with self._read() as session:
             job = session.get(Job, job_id)
-        if job is None:
+        if job is None or (tenant is not None and job.tenant != tenant):
             raise JobNotFound(job_id)
         return job
 
     def list_jobs(
-        self, statuses: Iterable[str] = (), cursor: str | None = None, limit: int = 50
+        self,
+        statuses: Iterable[str] = (),
+        cursor: str | None = None,
+        limit: int = 50,
+        tenant: str | None = None,
     ) -> tuple[list[Job], str | None]:
-        """Jobs newest first, optionally only some statuses; returns a page and the cursor of the next one."""
+        """Jobs newest first, optionally only some statuses and one tenant's; returns a page and the cursor
+        of the next one."""
         query = select(Job)
+        if tenant is not None:
+            query = query.where(Job.tenant == tenant)
         wanted = list(dict.fromkeys(statuses))
         if wanted:
             query = query.where(col(Job.status).in_(wanted))
@@ -357,9 +413,9 @@ class Store:
             )
             return list(session.exec(query).all())
 
-    def plan_json(self, job_id: str) -> str:
+    def plan_json(self, job_id: str, tenant: str | None = None) -> str:
         """The job's plan (JSON text), or :class:`PlanNotAvailable` saying why there is none."""
-        job = self.get(job_id)
+        job = self.get(job_id, tenant)
         if job.plan is not None and has_plan(job.plan_status):
             return job.plan
         if job.status in (JobStatus.QUEUED, JobStatus.RUNNING):
@@ -385,23 +441,95 @@ class Store:
 
     # -- cancel ------------------------------------------------------------------------------------------
 
-    def cancel(self, job_id: str) -> Job:
+    def cancel(self, job_id: str, actor: Principal = OPEN) -> Job:
         """Cancel a job: a queued one at once, a running one by asking its worker; a finished one is left.
 
         Returns the job as it is after the call (the caller tells the cases apart by ``status`` and
-        ``cancel_requested``).
+        ``cancel_requested``). A job outside ``actor``'s tenant is not found unless ``actor`` is an admin;
+        a cancel that changes the job gets an audit record.
         """
         with self._write() as session:
             job = self._locked(session, job_id)
-            if job is None:
+            if job is None or (actor.visible_tenant is not None and job.tenant != actor.visible_tenant):
                 raise JobNotFound(job_id)
             if job.status == JobStatus.QUEUED:
                 self._terminate(session, job, JobStatus.CANCELLED, reason="cancelled before it started")
+                self._audit(session, "job.cancelled", job, actor)
             elif job.status == JobStatus.RUNNING and not job.cancel_requested:
                 job.cancel_requested = True
                 job.updated_at = self.clock()
                 self._event(session, job, "status", {"status": JobStatus.RUNNING, "cancel_requested": True})
+                self._audit(session, "job.cancelled", job, actor)
             return job
+
+    # -- API keys and the audit trail (issue 16) ------------------------------------------------------
+
+    def create_key(
+        self, name: str, tenant: str, scope: Scope, expires_at: datetime | None = None
+    ) -> tuple[ApiKey, str]:
+        """A new API key: its row and the key itself, which is stored only as its SHA-256."""
+        key_id, key = new_key()
+        row = ApiKey(
+            id=key_id,
+            name=name,
+            tenant=tenant,
+            scope=scope.value,
+            key_hash=key_hash(key),
+            created_at=self.clock(),
+            expires_at=expires_at,
+        )
+        with self._write() as session:
+            session.add(row)
+        return row, key
+
+    def api_keys(self) -> list[ApiKey]:
+        """Every API key, newest first (revoked and expired ones included)."""
+        with self._read() as session:
+            return list(session.exec(select(ApiKey).order_by(col(ApiKey.created_at).desc())).all())
+
+    def key(self, key_id: str) -> ApiKey | None:
+        """The key with this id, if any (read from the database on every call: no cache)."""
+        with self._read() as session:
+            return session.get(ApiKey, key_id)
+
+    def any_keys(self) -> bool:
+        """Whether any API key was ever created (revoked ones count: revoking every key does not open the
+        service)."""
+        with self._read() as session:
+            return session.exec(select(ApiKey.id).limit(1)).first() is not None
+
+    def revoke_key(self, key_id: str) -> ApiKey:
+        """Revoke a key (at once, on every process: each request reads its key); :class:`KeyNotFound`."""
+        with self._write() as session:
+            row = session.get(ApiKey, key_id)
+            if row is None:
+                raise KeyNotFound(key_id)
+            if row.revoked_at is None:
+                row.revoked_at = self.clock()
+                session.add(row)
+            return row
+
+    def audit_events(self, limit: int = 100, before: int | None = None) -> list[AuditEvent]:
+        """Audit records, newest first; ``before`` an id to page on."""
+        query = select(AuditEvent)
+        if before is not None:
+            query = query.where(col(AuditEvent.id) < before)
+        with self._read() as session:
+            return list(session.exec(query.order_by(col(AuditEvent.id).desc()).limit(limit)).all())
+
+    def _audit(self, session: Session, action: str, job: Job, actor: Principal) -> None:
+        session.add(
+            AuditEvent(
+                at=self.clock(),
+                action=action,
+                job_id=job.id,
+                job_tenant=job.tenant,
+                key_id=actor.key_id,
+                key_name=actor.name,
+                key_tenant=actor.tenant,
+                as_admin=actor.is_admin and actor.tenant != job.tenant,
+            )
+        )
 
     # -- the worker's side -------------------------------------------------------------------------------
 

@@ -1,6 +1,6 @@
 """The database tables behind the API (docs/design.md §8.6): SQLModel classes, apart from the public schemas.
 
-Six tables, the same on SQLite and PostgreSQL:
+Eight tables, the same on SQLite and PostgreSQL:
 
 - ``jobs``: one row per submitted problem: the request as JSON text (formulas stay text, never pickles),
   its status, timestamps, the lease (owner, expiry, attempt number) that fences a worker's writes, the latest
@@ -13,6 +13,10 @@ Six tables, the same on SQLite and PostgreSQL:
   delivery's stable id (the ``webhook-id`` header), its state, when it is next due, and a lease like a
   job's so that two senders never send it at once (docs/design.md §6.7).
 - ``webhook_attempts``: one row per attempt of a delivery: when, how long, the status code or the error.
+- ``api_keys``: one row per API key: its id, name, tenant, scope, expiry and revocation, and the SHA-256 of
+  the key (never the key itself; issue 16, :mod:`service.jobs.keys`).
+- ``audit_events``: who (key name and id, tenant) created or cancelled which job, and whether as an admin
+  acting on another tenant's job.
 
 The schema is created and changed only by the Alembic revisions in :mod:`service.jobs.migrations`; a test
 checks that they produce exactly these classes' metadata on both engines. Constraints are named by
@@ -31,6 +35,8 @@ from sqlalchemy import DateTime, Index, Text, UniqueConstraint
 from sqlalchemy.engine import Dialect
 from sqlalchemy.types import TypeDecorator
 from sqlmodel import Field, SQLModel
+
+from service.jobs.keys import DEFAULT_TENANT
 
 NAMING_CONVENTION = {
     "ix": "ix_%(column_0_label)s",
@@ -77,9 +83,17 @@ class Job(SQLModel, table=True):
         Index("ix_jobs_status_created", "status", "created_at"),
         Index("ix_jobs_created_id", "created_at", "id"),
         Index("ix_jobs_status_lease", "status", "lease_expires_at"),
+        Index("ix_jobs_tenant_created", "tenant", "created_at"),
+        UniqueConstraint("tenant", "idempotency_key", name="uq_jobs_tenant_idempotency_key"),
     )
 
     id: str = Field(primary_key=True, max_length=36, description="Job id (a UUID, text).")
+    tenant: str = Field(
+        default=DEFAULT_TENANT,
+        max_length=64,
+        sa_column_kwargs={"server_default": DEFAULT_TENANT},
+        description="Tenant of the key that created the job (issue 16).",
+    )
     status: str = Field(max_length=16, description="A JobStatus value (service.jobs.status).")
     request: str = Field(sa_type=Text, description="The problem as submitted (canonical JSON text).")
     options: str = Field(sa_type=Text, description="The effective solve options (JSON), time limit capped.")
@@ -108,7 +122,7 @@ class Job(SQLModel, table=True):
         default=None, sa_type=Text, description="Where a webhook goes when the job finishes (Callback-URL)."
     )
     idempotency_key: str | None = Field(
-        default=None, max_length=255, unique=True, description="Client's Idempotency-Key header, if any."
+        default=None, max_length=255, description="Client's Idempotency-Key header, unique per tenant."
     )
     request_hash: str = Field(max_length=64, description="SHA-256 of the canonical request, for idempotency.")
     event_seq: int = Field(default=0, description="Sequence number of the job's latest event.")
@@ -192,3 +206,35 @@ class WebhookAttempt(SQLModel, table=True):
     duration_s: float = Field(description="Seconds until the answer (or the error).")
     status_code: int | None = Field(default=None, description="The receiver's HTTP status, if it answered.")
     error: str | None = Field(default=None, sa_type=Text, description="Why no 2xx answer came, if none did.")
+
+
+class ApiKey(SQLModel, table=True):
+    """An API key: who holds it (name, tenant), what it may do (scope), and the digest that checks it."""
+
+    __tablename__ = "api_keys"
+
+    id: str = Field(primary_key=True, max_length=32, description="Key id, the part after `cpk_`.")
+    name: str = Field(max_length=200, description="Who or what holds the key.")
+    tenant: str = Field(max_length=64, description="Tenant whose jobs the key creates and sees.")
+    scope: str = Field(max_length=16, description="read | submit | admin (service.jobs.keys.Scope).")
+    key_hash: str = Field(max_length=64, description="SHA-256 (hex) of the whole key.")
+    created_at: datetime = Field(sa_type=UTCDateTime)
+    expires_at: datetime | None = Field(default=None, sa_type=UTCDateTime, description="Refused from then.")
+    revoked_at: datetime | None = Field(default=None, sa_type=UTCDateTime, description="Refused from then.")
+
+
+class AuditEvent(SQLModel, table=True):
+    """One audited action on a job: who did it, to which job of which tenant."""
+
+    __tablename__ = "audit_events"
+    __table_args__ = (Index("ix_audit_events_at", "at"),)
+
+    id: int | None = Field(default=None, primary_key=True)
+    at: datetime = Field(sa_type=UTCDateTime)
+    action: str = Field(max_length=32, description="job.created | job.cancelled.")
+    job_id: str = Field(max_length=36, description="The job (no foreign key: the record outlives it).")
+    job_tenant: str = Field(max_length=64, description="The job's tenant.")
+    key_id: str | None = Field(default=None, max_length=32, description="The key used (None: token/open).")
+    key_name: str = Field(max_length=200, description="The key's name (or the token's).")
+    key_tenant: str = Field(max_length=64, description="The key's tenant.")
+    as_admin: bool = Field(default=False, description="An admin key acted on another tenant's job.")

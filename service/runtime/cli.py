@@ -131,6 +131,10 @@ def add_service_commands(subs: Any) -> None:
     current.add_argument("--check", action="store_true", help="exit 1 unless it is the newest revision")
     p.set_defaults(func=cmd_db)
 
+    from service.runtime.keys_cli import add_keys_command  # API keys (issue 16)
+
+    add_keys_command(subs)
+
 
 def main(argv: Sequence[str] | None = None) -> int:
     return planner_cli.main(argv, extra=add_service_commands)

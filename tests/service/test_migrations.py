@@ -30,7 +30,16 @@ from service.settings import Settings
 from tests.conftest import ROOT
 from tests.service.conftest import ENGINES, postgres_database, start_server, tiny_problem
 
-CATPLAN_TABLES = {"jobs", "trajectories", "job_events", "workers", "webhook_deliveries", "webhook_attempts"}
+CATPLAN_TABLES = {
+    "jobs",
+    "trajectories",
+    "job_events",
+    "workers",
+    "webhook_deliveries",
+    "webhook_attempts",
+    "api_keys",
+    "audit_events",
+}
 
 
 @pytest.fixture(params=ENGINES)

@@ -25,6 +25,10 @@ OPERATIONS = {
     ("get", "/healthz"): "health",
     ("get", "/readyz"): "readiness",
     ("get", "/metrics"): "metrics",
+    ("post", "/v1/keys"): "create_key",
+    ("get", "/v1/keys"): "list_keys",
+    ("delete", "/v1/keys/{key_id}"): "revoke_key",
+    ("get", "/v1/audit"): "list_audit",
 }
 
 SERVICE_SCHEMAS = (
@@ -79,11 +83,11 @@ def test_the_case_study_is_the_request_example(document: dict[str, Any]) -> None
     assert validate["schema"] == {"$ref": "#/components/schemas/ProblemSpec"}
 
 
-def test_bearer_scheme_is_declared_on_v1_only(document: dict[str, Any]) -> None:
+def test_bearer_scheme_is_declared_on_v1_and_metrics(document: dict[str, Any]) -> None:
     assert document["components"]["securitySchemes"]["HTTPBearer"]["scheme"] == "bearer"
     for path, ops in document["paths"].items():
         for op in ops.values():
-            assert ("security" in op) == path.startswith("/v1"), path
+            assert ("security" in op) == (path.startswith("/v1") or path == "/metrics"), path
 
 
 @pytest.mark.parametrize("name", SERVICE_SCHEMAS)

@@ -1,12 +1,16 @@
-"""``/healthz``, ``/readyz`` and ``/metrics``: for orchestrators and Prometheus (no authentication)."""
+"""``/healthz``, ``/readyz`` and ``/metrics``: for orchestrators and Prometheus.
+
+``/healthz`` and ``/readyz`` need no authentication; ``/metrics`` is guarded as ``CATPLAN_METRICS_ACCESS``
+says (open, the metrics token, or an admin key; :class:`service.http.middleware.GuardMiddleware`).
+"""
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Depends
 from fastapi.responses import PlainTextResponse
 
 from service.http import metrics
-from service.http.deps import HttpMetricsDep, SettingsDep, StoreDep
+from service.http.deps import HttpMetricsDep, SettingsDep, StoreDep, bearer_documented
 from service.http.errors import ApiProblem
 from service.http.routes import error_responses
 from service.http.schemas import Health, Readiness
@@ -48,10 +52,18 @@ def readiness(store: StoreDep, settings: SettingsDep) -> Readiness:
     operation_id="metrics",
     summary="Prometheus metrics",
     response_class=PlainTextResponse,
-    responses={200: {"content": {metrics.CONTENT_TYPE: {"schema": {"type": "string"}}}}},
+    dependencies=[Depends(bearer_documented)],
+    responses={
+        200: {"content": {metrics.CONTENT_TYPE: {"schema": {"type": "string"}}}},
+        **error_responses(401, 403),
+    },
 )
 def prometheus_metrics(store: StoreDep, settings: SettingsDep, http: HttpMetricsDep) -> PlainTextResponse:
     """Jobs by status, queue depth, live workers, solve time, gap at finish and model size of finished jobs,
-    webhook deliveries and attempts, HTTP request counts and latency."""
+    webhook deliveries and attempts, HTTP request counts and latency.
+
+    Who may read it is the server's `CATPLAN_METRICS_ACCESS`: `admin` (default: an admin key or
+    CATPLAN_AUTH_TOKEN), `token` (CATPLAN_METRICS_TOKEN or an admin key) or `open`; a server without keys
+    and token is open."""
     text = metrics.render(store, http, worker_window_s(settings.heartbeat_s))
     return PlainTextResponse(text, media_type=metrics.CONTENT_TYPE)

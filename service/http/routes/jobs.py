@@ -13,7 +13,7 @@ from starlette.concurrency import run_in_threadpool
 
 from planner.plan import Plan
 from planner.problem import ProblemSpec
-from service.http.deps import SettingsDep, StoreDep, require_json
+from service.http.deps import Reader, SettingsDep, StoreDep, Submitter, require_json
 from service.http.errors import ApiProblem
 from service.http.responses import SVG_CSP, SVG_MEDIA_TYPE, SvgResponse
 from service.http.routes import error_responses
@@ -49,7 +49,7 @@ JobId = Annotated[str, Path(description="Job id, as returned by `POST /v1/jobs`.
     dependencies=[Depends(require_json)],
     responses={
         200: {"model": JobOut, "description": "With `wait`: the job finished within the wait."},
-        **error_responses(400, 401, 413, 415, 422, 429),
+        **error_responses(400, 401, 403, 413, 415, 422, 429),
     },
 )
 async def create_job(
@@ -68,6 +68,7 @@ async def create_job(
     response: Response,
     store: StoreDep,
     settings: SettingsDep,
+    caller: Submitter,
     idempotency_key: Annotated[
         str | None,
         Header(
@@ -102,7 +103,7 @@ async def create_job(
     listing every error with its field path; nothing invalid is ever queued.
     """
     job, created = await run_in_threadpool(
-        operations.submit, store, settings, problem, idempotency_key, callback_url
+        operations.submit, store, settings, problem, idempotency_key, callback_url, caller
     )
     if wait:
         job = await _wait_for(store, job.id, min(wait, settings.max_wait_s))
@@ -140,16 +141,18 @@ async def _wait_for(store: Store, job_id: str, seconds: float) -> Job:
     operation_id="list_jobs",
     summary="List jobs, newest first",
     response_model=JobPage,
-    responses=error_responses(401, 422),
+    responses=error_responses(401, 403, 422),
 )
 def list_jobs(
     store: StoreDep,
+    caller: Reader,
     status: Annotated[list[JobStatusText] | None, Query(description="Only jobs in these statuses.")] = None,
     cursor: Annotated[str | None, Query(description="`next_cursor` of the previous page.")] = None,
     limit: Annotated[int, Query(ge=1, le=200, description="Jobs per page.")] = 50,
 ) -> JobPage:
-    """The jobs, newest first, optionally filtered by status, one page at a time."""
-    rows, next_cursor = store.list_jobs(status or (), cursor, limit)
+    """The caller's tenant's jobs (every tenant's for an admin key), newest first, optionally filtered by
+    status, one page at a time."""
+    rows, next_cursor = store.list_jobs(status or (), cursor, limit, tenant=caller.visible_tenant)
     hooks = store.webhooks([row.id for row in rows if row.callback_url])
     items = [JobOut.of(row, *hooks.get(row.id, (None, []))) for row in rows]
     return JobPage(items=items, next_cursor=next_cursor)
@@ -160,11 +163,13 @@ def list_jobs(
     operation_id="get_job",
     summary="Get a job's status and progress",
     response_model=JobOut,
-    responses=error_responses(401, 404, 422),
+    responses=error_responses(401, 403, 404, 422),
 )
-def get_job(job_id: JobId, store: StoreDep) -> JobOut:
-    """The job: status, progress (incumbent, bound, gap, elapsed), timestamps, attempts, error, webhook."""
-    return _job_out(store, store.get(job_id))
+def get_job(job_id: JobId, store: StoreDep, caller: Reader) -> JobOut:
+    """The job: status, progress (incumbent, bound, gap, elapsed), timestamps, attempts, error, webhook.
+
+    Another tenant's job answers 404 exactly as an unknown id does."""
+    return _job_out(store, store.get(job_id, caller.visible_tenant))
 
 
 @router.get(
@@ -172,15 +177,16 @@ def get_job(job_id: JobId, store: StoreDep) -> JobOut:
     operation_id="get_plan",
     summary="Get a job's plan",
     response_model=Plan,
-    responses=error_responses(401, 404, 409, 422),
+    responses=error_responses(401, 403, 404, 409, 422),
 )
-def get_plan(job_id: JobId, store: StoreDep) -> Response:
+def get_plan(job_id: JobId, store: StoreDep, caller: Reader) -> Response:
     """The plan of docs/design.md §5: every agent's trajectory, satisfaction, assists and motion cost.
 
     409 while the job is queued or running, and for a job that ended without a plan. A job cancelled while
     running returns the best plan found before it stopped.
     """
-    return Response(content=store.plan_json(job_id), media_type="application/json")
+    plan = store.plan_json(job_id, caller.visible_tenant)
+    return Response(content=plan, media_type="application/json")
 
 
 @router.get(
@@ -193,16 +199,16 @@ def get_plan(job_id: JobId, store: StoreDep) -> Response:
             "description": "The plan drawn on the environment (issue 6), as a standalone SVG document.",
             "content": {SVG_MEDIA_TYPE: {"schema": {"type": "string"}}},
         },
-        **error_responses(401, 404, 409, 422),
+        **error_responses(401, 403, 404, 409, 422),
     },
 )
-def get_plan_svg(job_id: JobId, store: StoreDep, settings: SettingsDep) -> SvgResponse:
+def get_plan_svg(job_id: JobId, store: StoreDep, settings: SettingsDep, caller: Reader) -> SvgResponse:
     """The plan as SVG, as `catplan render` draws it: labelled cells with a legend, every agent's path and
     the time steps it spent at each node, and the collaboration events marked and listed.
 
     409 (the same problem as `GET /v1/jobs/{job_id}/plan`) while the job has no plan.
     """
-    svg = operations.plan_svg(store, settings, job_id)
+    svg = operations.plan_svg(store, settings, job_id, caller.visible_tenant)
     return SvgResponse(content=svg, headers={"Content-Security-Policy": SVG_CSP})
 
 
@@ -220,13 +226,14 @@ def get_plan_svg(job_id: JobId, store: StoreDep, settings: SettingsDep) -> SvgRe
             ),
             "content": {"text/event-stream": {"schema": SSE_EVENT}},
         },
-        **error_responses(401, 404, 422),
+        **error_responses(401, 403, 404, 422),
     },
 )
 async def job_events(
     job_id: JobId,
     store: StoreDep,
     settings: SettingsDep,
+    caller: Reader,
     last_event_id: Annotated[
         int | None,
         Header(
@@ -238,7 +245,7 @@ async def job_events(
     ] = None,
 ) -> StreamingResponse:
     """The job's history and live progress; the stream ends after the `end` event."""
-    await run_in_threadpool(store.get, job_id)  # 404 before the stream starts
+    await run_in_threadpool(store.get, job_id, caller.visible_tenant)  # 404 before the stream starts
     stream = _events(store, job_id, last_event_id or 0, settings.sse_poll_s, settings.sse_keepalive_s)
     return StreamingResponse(
         stream,
@@ -281,15 +288,15 @@ async def _events(
     status_code=200,
     responses={
         202: {"model": JobOut, "description": "The job is running: its worker stops within 2 s."},
-        **error_responses(401, 404, 409, 422),
+        **error_responses(401, 403, 404, 409, 422),
     },
 )
-def cancel_job(job_id: JobId, store: StoreDep, response: Response) -> JobOut:
+def cancel_job(job_id: JobId, store: StoreDep, response: Response, caller: Submitter) -> JobOut:
     """Cancel: a queued job at once (200); a running one stops within 2 s keeping its best plan (202).
 
     Cancelling a cancelled job is a no-op (200); a job that succeeded or failed cannot be cancelled (409).
     """
-    job = store.cancel(job_id)
+    job = store.cancel(job_id, caller)
     if job.status in (JobStatus.SUCCEEDED, JobStatus.FAILED):
         raise ApiProblem(409, "job-finished", f"job {job_id} already {job.status}", job_id=job_id)
     response.status_code = 202 if job.status == JobStatus.RUNNING else 200

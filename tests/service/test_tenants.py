@@ -1,0 +1,255 @@
+"""API keys and tenants (issue 16), in-process: the app with its real lifespan on a SQLite file, no worker.
+
+Keys are created through the store (as ``catplan keys create`` does) or ``POST /v1/keys``; every request goes
+through the guard, so what is checked here is what a real server does, minus the processes (the one
+multi-process property, revocation seen by a second API process, is in ``test_tenants_processes.py``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+import uuid
+from collections.abc import Iterator
+from datetime import timedelta
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from sqlalchemy import text
+
+from service.http.errors import problem_type
+from service.jobs import keys as key_module
+from service.jobs.keys import Scope
+from service.jobs.tables import utcnow
+from service.settings import Settings
+from tests.service.conftest import tiny_problem
+from tests.service.test_viewer import Api, running
+
+TOKEN = "plain-token-7c1e"
+
+
+@pytest.fixture
+def api(tmp_path: Path) -> Iterator[Api]:
+    yield from running(Settings(data_dir=tmp_path, auth_token=TOKEN))
+
+
+def bearer(key: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {key}"}
+
+
+def make_key(api: Api, tenant: str, scope: Scope = Scope.SUBMIT, **kwargs: Any) -> str:
+    _, key = api.store.create_key(f"{tenant}-{scope}", tenant, scope, **kwargs)
+    return key
+
+
+def submit(api: Api, key: str, tag: int = 0, **headers: str) -> dict[str, Any]:
+    response = api.request("POST", "/v1/jobs", json=tiny_problem(tag), headers={**bearer(key), **headers})
+    assert response.status_code in (200, 202), response.text
+    body: dict[str, Any] = response.json()
+    return body
+
+
+def without_request_id(response: httpx.Response, job_id: str) -> dict[str, Any]:
+    body: dict[str, Any] = response.json()
+    body.pop("request_id", None)
+    return {k: v.replace(job_id, "ID") if isinstance(v, str) else v for k, v in body.items()}
+
+
+def test_an_open_service_says_so_and_lets_anyone_in(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.INFO):
+        for api in running(Settings(data_dir=tmp_path)):
+            assert api.get("/v1/jobs").status_code == 200
+            assert api.get("/metrics").status_code == 200
+            assert api.request("POST", "/v1/jobs", json=tiny_problem()).status_code == 202
+            # The first key closes the service within NO_KEYS_RECHECK_S (0.5 s).
+            key = make_key(api, "a")
+            time.sleep(0.6)
+            assert api.get("/v1/jobs").status_code == 401
+            assert api.get("/v1/jobs", headers=bearer(key)).status_code == 200
+    assert "authentication: OFF" in caplog.text
+
+
+def test_the_token_setting_is_one_admin_key_and_the_log_says_how_callers_authenticate(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    with caplog.at_level(logging.INFO):
+        for api in running(Settings(data_dir=tmp_path, auth_token=TOKEN)):
+            a = make_key(api, "a")
+            job = submit(api, a)
+            assert api.get("/v1/jobs").status_code == 401
+            assert api.get("/v1/jobs", headers=bearer("wrong")).status_code == 401
+            listed = api.get("/v1/jobs", headers=bearer(TOKEN)).json()["items"]
+            assert [j["id"] for j in listed] == [job["id"]]  # the admin token sees tenant a's job
+            assert api.get("/v1/keys", headers=bearer(TOKEN)).status_code == 200
+    assert "authentication: on (CATPLAN_AUTH_TOKEN (admin))" in caplog.text
+
+
+def test_another_tenants_job_is_answered_exactly_like_an_unknown_id(api: Api) -> None:
+    a, b = make_key(api, "a"), make_key(api, "b")
+    theirs = submit(api, b)["id"]
+    unknown = str(uuid.uuid4())
+    for method, suffix in [
+        ("GET", ""),
+        ("GET", "/plan"),
+        ("GET", "/plan.svg"),
+        ("GET", "/events"),
+        ("DELETE", ""),
+    ]:
+        foreign = api.request(method, f"/v1/jobs/{theirs}{suffix}", headers=bearer(a))
+        missing = api.request(method, f"/v1/jobs/{unknown}{suffix}", headers=bearer(a))
+        assert foreign.status_code == missing.status_code == 404, (method, suffix, foreign.text)
+        assert foreign.headers["content-type"] == missing.headers["content-type"]
+        assert without_request_id(foreign, theirs) == without_request_id(missing, unknown)
+    assert api.get(f"/v1/jobs/{theirs}", headers=bearer(b)).json()["status"] == "queued"  # still there
+    own = submit(api, a)["id"]
+    assert api.get(f"/v1/jobs/{own}/plan", headers=bearer(a)).status_code == 409  # own job: no plan yet
+
+
+def test_listing_shows_the_callers_tenant_and_an_admin_sees_all(api: Api) -> None:
+    a, b = make_key(api, "a"), make_key(api, "b")
+    admin = make_key(api, "ops", Scope.ADMIN)
+    mine = {submit(api, a, tag)["id"] for tag in range(2)}
+    theirs = {submit(api, b, 5)["id"]}
+    assert {j["id"] for j in api.get("/v1/jobs", headers=bearer(a)).json()["items"]} == mine
+    assert {j["id"] for j in api.get("/v1/jobs", headers=bearer(b)).json()["items"]} == theirs
+    everything = {j["id"] for j in api.get("/v1/jobs", headers=bearer(admin)).json()["items"]}
+    assert everything == mine | theirs
+    assert api.get(f"/v1/jobs/{next(iter(theirs))}", headers=bearer(admin)).status_code == 200
+
+
+def test_idempotency_keys_are_per_tenant(api: Api) -> None:
+    a, b = make_key(api, "a"), make_key(api, "b")
+    first = submit(api, a, **{"Idempotency-Key": "k1"})["id"]
+    assert submit(api, a, **{"Idempotency-Key": "k1"})["id"] == first
+    other = submit(api, b, **{"Idempotency-Key": "k1"})["id"]
+    assert other != first
+    conflict = api.request(
+        "POST", "/v1/jobs", json=tiny_problem(9), headers={**bearer(b), "Idempotency-Key": "k1"}
+    )
+    assert conflict.status_code == 422 and conflict.json()["job_id"] == other
+
+
+@pytest.mark.parametrize(
+    ("scope", "submit_status", "cancel_status", "keys_status"),
+    [(Scope.READ, 403, 403, 403), (Scope.SUBMIT, 202, 200, 403), (Scope.ADMIN, 202, 200, 200)],
+)
+def test_scopes(api: Api, scope: Scope, submit_status: int, cancel_status: int, keys_status: int) -> None:
+    key = make_key(api, "a", scope)
+    job = submit(api, make_key(api, "a"))["id"]
+    assert api.get("/v1/jobs", headers=bearer(key)).status_code == 200
+    assert api.get(f"/v1/jobs/{job}", headers=bearer(key)).status_code == 200
+    posted = api.request("POST", "/v1/jobs", json=tiny_problem(), headers=bearer(key))
+    assert posted.status_code == submit_status
+    if submit_status == 403:
+        assert posted.json()["type"] == problem_type("forbidden")
+    assert api.request("DELETE", f"/v1/jobs/{job}", headers=bearer(key)).status_code == cancel_status
+    assert api.get("/v1/keys", headers=bearer(key)).status_code == keys_status
+    assert api.get("/v1/audit", headers=bearer(key)).status_code == keys_status
+
+
+def test_revoked_and_expired_keys_are_refused_at_once(api: Api) -> None:
+    key = make_key(api, "a")
+    expired = make_key(api, "a", expires_at=utcnow() - timedelta(seconds=1))
+    later = make_key(api, "a", expires_at=utcnow() + timedelta(hours=1))
+    assert api.get("/v1/jobs", headers=bearer(key)).status_code == 200
+    assert api.get("/v1/jobs", headers=bearer(later)).status_code == 200
+    refused = api.get("/v1/jobs", headers=bearer(expired))
+    assert refused.status_code == 401 and refused.headers["www-authenticate"].startswith("Bearer")
+    key_id = key_module.parse_key(key)
+    assert key_id is not None
+    revoked = api.request("DELETE", f"/v1/keys/{key_id}", headers=bearer(TOKEN))
+    assert revoked.status_code == 200 and revoked.json()["revoked_at"] is not None
+    assert api.get("/v1/jobs", headers=bearer(key)).status_code == 401  # the very next request
+    assert api.request("DELETE", "/v1/keys/000000000000", headers=bearer(TOKEN)).status_code == 404
+    # A key with the right id and a wrong secret is refused too.
+    forged = key[:-4] + ("AAAA" if not key.endswith("AAAA") else "BBBB")
+    assert api.get("/v1/jobs", headers=bearer(forged)).status_code == 401
+
+
+def test_keys_are_stored_hashed_and_shown_once(api: Api) -> None:
+    created = api.request(
+        "POST", "/v1/keys", json={"name": "ci", "tenant": "fleet-a", "scope": "submit"}, headers=bearer(TOKEN)
+    )
+    assert created.status_code == 201, created.text
+    key = created.json()["key"]
+    assert key.startswith("cpk_") and len(key) > 50
+    assert submit(api, key)["status"] == "queued"  # usable at once
+    listed = api.get("/v1/keys", headers=bearer(TOKEN)).json()["items"]
+    assert [k["name"] for k in listed] == ["ci"] and "key" not in listed[0] and "key_hash" not in listed[0]
+    with api.store.engine.connect() as connection:
+        rows = connection.execute(text("SELECT * FROM api_keys")).all()
+    dump = repr(rows)
+    secret = key.rsplit("_", 1)[1]
+    assert key not in dump and secret not in dump
+    assert hashlib.sha256(key.encode()).hexdigest() in dump
+    bad = api.request(
+        "POST", "/v1/keys", json={"name": "x", "tenant": "no spaces", "scope": "root"}, headers=bearer(TOKEN)
+    )
+    assert bad.status_code == 422 and {e["path"] for e in bad.json()["errors"]} == {"tenant", "scope"}
+
+
+def test_keys_are_compared_by_digest_in_constant_time(api: Api, monkeypatch: pytest.MonkeyPatch) -> None:
+    key = make_key(api, "a")
+    calls: list[tuple[bytes, bytes]] = []
+    real = key_module.hmac.compare_digest
+
+    def spy(a: bytes, b: bytes) -> bool:
+        calls.append((a, b))
+        return real(a, b)
+
+    monkeypatch.setattr(key_module.hmac, "compare_digest", spy)
+    assert api.get("/v1/jobs", headers=bearer(key)).status_code == 200
+    digest = hashlib.sha256(key.encode()).hexdigest().encode()
+    assert (digest, digest) in calls  # the digests, not the keys, are compared
+    calls.clear()
+    unknown = "cpk_0123456789ab_" + "x" * 43
+    assert api.get("/v1/jobs", headers=bearer(unknown)).status_code == 401
+    # An unknown key id costs a digest comparison too (against a dummy digest), so it answers as fast.
+    assert hashlib.sha256(unknown.encode()).hexdigest().encode() in [a for a, _ in calls]
+
+
+@pytest.mark.parametrize(
+    ("access", "anonymous", "submitter", "admin", "metrics_token"),
+    [("admin", 401, 403, 200, 401), ("token", 401, 403, 200, 200), ("open", 200, 200, 200, 200)],
+)
+def test_metrics_access(
+    tmp_path: Path, access: str, anonymous: int, submitter: int, admin: int, metrics_token: int
+) -> None:
+    settings = Settings(data_dir=tmp_path, auth_token=TOKEN, metrics_access=access, metrics_token="m3trics")
+    for api in running(settings):
+        key = make_key(api, "a")
+        assert api.get("/metrics").status_code == anonymous
+        assert api.get("/metrics", headers=bearer(key)).status_code == submitter
+        assert api.get("/metrics", headers=bearer(TOKEN)).status_code == admin
+        assert api.get("/metrics", headers=bearer("m3trics")).status_code == metrics_token
+        assert api.get("/v1/jobs", headers=bearer("m3trics")).status_code == 401  # metrics only
+
+
+def test_audit_records_who_created_and_cancelled_which_job(api: Api) -> None:
+    a = make_key(api, "a")
+    admin = make_key(api, "ops", Scope.ADMIN)
+    job = submit(api, a)["id"]
+    assert api.request("DELETE", f"/v1/jobs/{job}", headers=bearer(admin)).status_code == 200
+    records = api.get("/v1/audit", headers=bearer(TOKEN)).json()["items"]
+    assert [
+        (r["action"], r["job_id"], r["key_name"], r["key_tenant"], r["job_tenant"], r["as_admin"])
+        for r in records
+    ] == [
+        ("job.cancelled", job, "ops-admin", "ops", "a", True),
+        ("job.created", job, "a-submit", "a", "a", False),
+    ]
+    assert records[1]["key_id"] == key_module.parse_key(a)
+
+
+def test_a_tenant_over_its_cap_gets_429_with_retry_after(tmp_path: Path) -> None:
+    for api in running(Settings(data_dir=tmp_path, auth_token=TOKEN, tenant_max_jobs=2, retry_after_s=7)):
+        a, b = make_key(api, "a"), make_key(api, "b")
+        submit(api, a, 1)
+        submit(api, a, 2)
+        refused = api.request("POST", "/v1/jobs", json=tiny_problem(3), headers=bearer(a))
+        assert refused.status_code == 429 and refused.headers["retry-after"] == "7"
+        assert refused.json()["type"] == problem_type("tenant-quota-full")
+        assert submit(api, b, 4)["status"] == "queued"  # another tenant is not held up
