@@ -8,6 +8,7 @@ multi-process property, revocation seen by a second API process, is in ``test_te
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import time
 import uuid
@@ -22,10 +23,13 @@ from sqlalchemy import text
 
 from service.http.errors import problem_type
 from service.jobs import keys as key_module
+from service.jobs import migrations
+from service.jobs.db import make_engine
 from service.jobs.keys import Scope
 from service.jobs.tables import utcnow
+from service.runtime import cli
 from service.settings import Settings
-from tests.service.conftest import tiny_problem
+from tests.service.conftest import Database, tiny_problem
 from tests.service.test_viewer import Api, running
 
 TOKEN = "plain-token-7c1e"
@@ -34,6 +38,12 @@ TOKEN = "plain-token-7c1e"
 @pytest.fixture
 def api(tmp_path: Path) -> Iterator[Api]:
     yield from running(Settings(data_dir=tmp_path, auth_token=TOKEN))
+
+
+@pytest.fixture
+def engine_api(any_database: Database, tmp_path: Path) -> Iterator[Api]:
+    """The app on a migrated SQLite file and on a PostgreSQL database (``any_database`` is parametrized)."""
+    yield from running(Settings(data_dir=tmp_path, database_url=any_database.url, auth_token=TOKEN))
 
 
 def bearer(key: str) -> dict[str, str]:
@@ -87,7 +97,8 @@ def test_the_token_setting_is_one_admin_key_and_the_log_says_how_callers_authent
     assert "authentication: on (CATPLAN_AUTH_TOKEN (admin))" in caplog.text
 
 
-def test_another_tenants_job_is_answered_exactly_like_an_unknown_id(api: Api) -> None:
+def test_another_tenants_job_is_answered_exactly_like_an_unknown_id(engine_api: Api) -> None:
+    api = engine_api
     a, b = make_key(api, "a"), make_key(api, "b")
     theirs = submit(api, b)["id"]
     unknown = str(uuid.uuid4())
@@ -120,7 +131,8 @@ def test_listing_shows_the_callers_tenant_and_an_admin_sees_all(api: Api) -> Non
     assert api.get(f"/v1/jobs/{next(iter(theirs))}", headers=bearer(admin)).status_code == 200
 
 
-def test_idempotency_keys_are_per_tenant(api: Api) -> None:
+def test_idempotency_keys_are_per_tenant(engine_api: Api) -> None:
+    api = engine_api
     a, b = make_key(api, "a"), make_key(api, "b")
     first = submit(api, a, **{"Idempotency-Key": "k1"})["id"]
     assert submit(api, a, **{"Idempotency-Key": "k1"})["id"] == first
@@ -150,7 +162,8 @@ def test_scopes(api: Api, scope: Scope, submit_status: int, cancel_status: int, 
     assert api.get("/v1/audit", headers=bearer(key)).status_code == keys_status
 
 
-def test_revoked_and_expired_keys_are_refused_at_once(api: Api) -> None:
+def test_revoked_and_expired_keys_are_refused_at_once(engine_api: Api) -> None:
+    api = engine_api
     key = make_key(api, "a")
     expired = make_key(api, "a", expires_at=utcnow() - timedelta(seconds=1))
     later = make_key(api, "a", expires_at=utcnow() + timedelta(hours=1))
@@ -253,3 +266,49 @@ def test_a_tenant_over_its_cap_gets_429_with_retry_after(tmp_path: Path) -> None
         assert refused.status_code == 429 and refused.headers["retry-after"] == "7"
         assert refused.json()["type"] == problem_type("tenant-quota-full")
         assert submit(api, b, 4)["status"] == "queued"  # another tenant is not held up
+
+
+def test_jobs_from_before_tenants_belong_to_the_default_tenant(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'old.db'}"
+    engine = make_engine(Settings(database_url=url))
+    migrations.upgrade(engine, "0002")
+    with engine.begin() as connection:
+        connection.execute(
+            text(
+                "INSERT INTO jobs (id, status, request, options, time_limit_s, encoding, warnings,"
+                " created_at,"
+                " updated_at, attempts, cancel_requested, request_hash, event_seq, idempotency_key) VALUES"
+                " ('old-job', 'queued', '{}', '{}', 1.0, 'cpsat', '[]', '2026-01-01 00:00:00',"
+                " '2026-01-01 00:00:00', 0, 0, 'h', 0, 'k')"
+            )
+        )
+    migrations.upgrade(engine)
+    with engine.connect() as connection:
+        assert connection.execute(text("SELECT tenant FROM jobs")).scalars().all() == ["default"]
+    engine.dispose()
+    for api in running(Settings(data_dir=tmp_path, database_url=url, auth_token=TOKEN)):
+        a = make_key(api, "a")
+        assert api.get("/v1/jobs/old-job", headers=bearer(TOKEN)).status_code == 200
+        assert api.get("/v1/jobs/old-job", headers=bearer(a)).status_code == 404
+        # The old key "k" is the default tenant's; tenant a may use it for its own job.
+        assert submit(api, a, **{"Idempotency-Key": "k"})["id"] != "old-job"
+
+
+def test_the_keys_command(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: Any) -> None:
+    monkeypatch.setenv("CATPLAN_DATA_DIR", str(tmp_path))
+    monkeypatch.delenv("CATPLAN_DATABASE_URL", raising=False)
+    monkeypatch.delenv("DATABASE_URL", raising=False)
+    assert cli.main(["keys", "create", "--name", "ci", "--tenant", "fleet-a", "--expires-in-days", "1"]) == 0
+    out, err = capsys.readouterr()
+    key = out.strip()
+    assert key.startswith("cpk_") and "shown this once" in err and "scope submit" in err
+    assert cli.main(["keys", "list", "--json"]) == 0
+    (listed,) = json.loads(capsys.readouterr().out)
+    assert listed["name"] == "ci" and listed["state"] == "active" and listed["expires_at"] is not None
+    assert key not in json.dumps(listed)
+    assert cli.main(["keys", "revoke", listed["id"]]) == 0
+    assert cli.main(["keys", "list"]) == 0
+    assert "revoked" in capsys.readouterr().out
+    assert cli.main(["keys", "revoke", "000000000000"]) == 2
+    assert cli.main(["keys", "create", "--name", "x", "--tenant", "no spaces"]) == 2
+    assert "must match" in capsys.readouterr().err
