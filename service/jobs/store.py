@@ -8,8 +8,9 @@ database that does not answer is one of them, :class:`StoreUnavailable`, whateve
 The queue's guarantees (docs/design.md §6.4):
 
 - **Claim.** :meth:`Store.claim_next` takes the oldest job whose lease expired (its worker died), else the
-  oldest queued job, locking the row (``FOR UPDATE SKIP LOCKED`` on PostgreSQL; the immediate transaction
-  on SQLite) so two workers never claim the same job. A claim increments ``attempts`` and sets the lease
+  oldest queued job of the tenant whose turn it is (round-robin across tenants, issue 16), locking the row
+  (``FOR UPDATE SKIP LOCKED`` on PostgreSQL; the immediate transaction on SQLite) so two workers never claim
+  the same job. A claim increments ``attempts`` and sets the lease
   owner and expiry. A job that already had ``max_attempts`` claims and lost its worker again fails with the
   reason instead of being claimed.
 - **Fencing.** A worker's writes (heartbeat, progress, finish, fail, release) name the job, the worker and
@@ -41,10 +42,10 @@ import uuid
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass
-from datetime import datetime, timedelta
+from datetime import UTC, datetime, timedelta
 from typing import Any
 
-from sqlalchemy import Engine, and_, case, delete, func, or_
+from sqlalchemy import Engine, and_, case, delete, func, or_, text
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlmodel import Session, col, select
 
@@ -593,14 +594,42 @@ class Store:
         job = session.exec(expired).first()
         if job is not None:
             return job
-        queued = (
-            select(Job)
-            .where(Job.status == JobStatus.QUEUED)
-            .order_by(col(Job.created_at), col(Job.id))
-            .limit(1)
-            .with_for_update(skip_locked=True)
-        )
-        return session.exec(queued).first()
+        for tenant in self._tenants_by_turn(session):
+            queued = (
+                select(Job)
+                .where(Job.status == JobStatus.QUEUED, Job.tenant == tenant)
+                .order_by(col(Job.created_at), col(Job.id))
+                .limit(1)
+                .with_for_update(skip_locked=True)
+            )
+            job = session.exec(queued).first()
+            if job is not None:
+                return job
+        return None
+
+    @staticmethod
+    def _tenants_by_turn(session: Session) -> list[str]:
+        """The tenants with queued jobs, the one whose last job started longest ago first (never: first of
+        all; ties by their oldest queued job), so workers take jobs round-robin across tenants (issue 16);
+        within a tenant, oldest first.
+
+        A few index lookups per tenant with queued work, whatever the queue's length: the tenants are found
+        by a skip scan of ``ix_jobs_status_tenant_created`` (:data:`_QUEUED_TENANTS`), a tenant's oldest
+        queued job by the same index, its last start (``max(started_at)``) by ``ix_jobs_tenant_started``.
+        """
+        tenants = [row[0] for row in session.execute(_QUEUED_TENANTS, {"queued": JobStatus.QUEUED.value})]
+        if len(tenants) <= 1:
+            return tenants
+        never = datetime.min.replace(tzinfo=UTC)
+        oldest: dict[str, datetime] = {}
+        last: dict[str, datetime] = {}
+        for tenant in tenants:
+            queued = and_(col(Job.status) == JobStatus.QUEUED, col(Job.tenant) == tenant)
+            first = select(func.min(Job.created_at)).where(queued)
+            oldest[tenant] = _aware(session.exec(first).one()) or never
+            query = select(func.max(Job.started_at)).where(Job.tenant == tenant)
+            last[tenant] = _aware(session.exec(query).one()) or never
+        return sorted(tenants, key=lambda t: (last[t], oldest[t], t))
 
     def heartbeat(self, job_id: str, worker_id: str, attempt: int, lease_s: float) -> LeaseState:
         """Extend the lease if ``worker_id`` still holds this attempt; say whether cancel was requested."""
@@ -1039,6 +1068,32 @@ class Store:
         session.add(
             JobEvent(job_id=job.id, seq=job.event_seq, type=kind, data=_dumps(data), created_at=self.clock())
         )
+
+
+_QUEUED_TENANTS = text(
+    """
+    WITH RECURSIVE queued_tenants(tenant) AS (
+        SELECT MIN(tenant) FROM jobs WHERE status = :queued
+        UNION ALL
+        SELECT (
+            SELECT MIN(j.tenant) FROM jobs j WHERE j.status = :queued AND j.tenant > queued_tenants.tenant
+        )
+        FROM queued_tenants WHERE queued_tenants.tenant IS NOT NULL
+    )
+    SELECT tenant FROM queued_tenants WHERE tenant IS NOT NULL
+    """
+)
+"""The tenants with queued jobs, one index probe each (a loose index scan; neither engine skips by itself)."""
+
+
+def _aware(value: Any) -> datetime | None:
+    """A ``max(started_at)`` as read back (SQLite's aggregate skips the column type: naive text)."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        value = datetime.fromisoformat(value)
+    assert isinstance(value, datetime)
+    return value.replace(tzinfo=UTC) if value.tzinfo is None else value
 
 
 def _encode_cursor(job: Job) -> str:

@@ -84,6 +84,8 @@ class Job(SQLModel, table=True):
         Index("ix_jobs_created_id", "created_at", "id"),
         Index("ix_jobs_status_lease", "status", "lease_expires_at"),
         Index("ix_jobs_tenant_created", "tenant", "created_at"),
+        Index("ix_jobs_status_tenant_created", "status", "tenant", "created_at"),
+        Index("ix_jobs_tenant_started", "tenant", "started_at"),
         UniqueConstraint("tenant", "idempotency_key", name="uq_jobs_tenant_idempotency_key"),
     )
 

@@ -26,6 +26,7 @@ from service.jobs import keys as key_module
 from service.jobs import migrations
 from service.jobs.db import make_engine
 from service.jobs.keys import Scope
+from service.jobs.store import NewJob, Store
 from service.jobs.tables import utcnow
 from service.runtime import cli
 from service.settings import Settings
@@ -312,3 +313,33 @@ def test_the_keys_command(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsy
     assert cli.main(["keys", "revoke", "000000000000"]) == 2
     assert cli.main(["keys", "create", "--name", "x", "--tenant", "no spaces"]) == 2
     assert "must match" in capsys.readouterr().err
+
+
+def test_workers_take_jobs_round_robin_across_tenants(any_database: Database) -> None:
+    """Tenant a floods the queue with 200 jobs; b's and c's jobs, queued after, are each the next claim."""
+    engine = make_engine(Settings(database_url=any_database.url))
+    store = Store(engine)
+    try:
+
+        def queue(tenant: str, tag: int) -> str:
+            new = NewJob(
+                request="{}",
+                request_hash=f"h{tag}",
+                options="{}",
+                time_limit_s=1,
+                encoding="cpsat",
+                tenant=tenant,
+            )
+            return store.create(new)[0].id
+
+        flood = [queue("a", i) for i in range(200)]
+        b_job, c_job = queue("b", 1000), queue("c", 1001)
+        claims = []
+        for n in range(6):
+            claim = store.claim_next(f"w{n}", lease_s=60)
+            assert claim is not None
+            claims.append(claim.job_id)
+        # a's oldest first (every tenant is new: oldest job first), then b and c, then a again, in order.
+        assert claims == [flood[0], b_job, c_job, flood[1], flood[2], flood[3]]
+    finally:
+        engine.dispose()

@@ -1,8 +1,9 @@
 """API keys, tenants and the audit trail (issue 16).
 
-``jobs.tenant`` (existing rows belong to the tenant ``default``, the tenant of ``CATPLAN_AUTH_TOKEN`` and of
-an open service), the Idempotency-Key unique per tenant instead of globally, the tables ``api_keys`` (the
-SHA-256 of each key, never the key) and ``audit_events``.
+``jobs.tenant`` with its indexes (listing per tenant, round-robin claims); existing rows belong to the
+tenant ``default``, the tenant of ``CATPLAN_AUTH_TOKEN`` and of an open service. The Idempotency-Key is
+unique per tenant instead of globally. The tables ``api_keys`` (the SHA-256 of each key, never the key) and
+``audit_events``.
 
 Revision ID: 0003
 Revises: 0002
@@ -32,6 +33,9 @@ def upgrade() -> None:
         batch.drop_constraint("uq_jobs_idempotency_key", type_="unique")
         batch.create_unique_constraint("uq_jobs_tenant_idempotency_key", ["tenant", "idempotency_key"])
         batch.create_index("ix_jobs_tenant_created", ["tenant", "created_at"])
+        # Fair claims (round-robin across tenants): a tenant's oldest queued job, and its last start.
+        batch.create_index("ix_jobs_status_tenant_created", ["status", "tenant", "created_at"])
+        batch.create_index("ix_jobs_tenant_started", ["tenant", "started_at"])
 
     op.create_table(
         "api_keys",
@@ -66,6 +70,8 @@ def downgrade() -> None:
     op.drop_table("audit_events")
     op.drop_table("api_keys")
     with op.batch_alter_table("jobs") as batch:
+        batch.drop_index("ix_jobs_tenant_started")
+        batch.drop_index("ix_jobs_status_tenant_created")
         batch.drop_index("ix_jobs_tenant_created")
         batch.drop_constraint("uq_jobs_tenant_idempotency_key", type_="unique")
         batch.create_unique_constraint("uq_jobs_idempotency_key", ["idempotency_key"])
