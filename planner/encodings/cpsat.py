@@ -130,7 +130,7 @@ class CpsatConfig:
     found 141-150 with them and 229 without in the same 30 s, for a bound of 498 instead of 500."""
     quick_solve_s: float = 1.0
     """Where the relaxed bounds would be used: the time of the first solve without them (see
-    :func:`_solve_escalating`)."""
+    :func:`_solve_escalating`); 0 computes them first."""
     relaxed_share: float = 0.1
     """Share of the time limit the relaxed single-agent solves may take together."""
     relaxed_agent_s: float = 0.3
@@ -396,7 +396,10 @@ def _solve_escalating(
 
     quick = dataclasses.replace(params, time_limit_s=min(config.quick_solve_s, params.time_limit_s))
     plain = dataclasses.replace(config, relaxed_bounds=False)
-    first = _solve_team(problem, quick, plain, improving, stop, stats)
+    if config.quick_solve_s <= 0:  # the relaxed solves first, then one solve
+        first = RawSolution("unknown", None, None, None, 0, BACKEND, _parameters(params, config))
+    else:
+        first = _solve_team(problem, quick, plain, improving, stop, stats)
     left = params.time_limit_s - (time.perf_counter() - started)
     # The parameters that reproduce the run are the call's: its time limit, not a phase's share.
     first = dataclasses.replace(
@@ -459,9 +462,8 @@ def _solve_team(
     # The build stops at 90% of the limit: freeing a partial model at the size caps took another 15% of the
     # time it had been building (0.6 s after 4 s), and the answer must come within the limit.
     check = _build_check(started + BUILD_SHARE * params.time_limit_s, stop)
+    facts = AgentFacts() if facts is None else facts
     try:
-        if facts is None:
-            facts = AgentFacts()
         builder, variables = _build(problem, params, config, facts, check)
     except BuildInterrupted as interrupted:
         log.info("cpsat model build stopped after %.3f s: %s", time.perf_counter() - started, interrupted)
@@ -1340,12 +1342,16 @@ class _Builder:
         if len(rest) < m:
             return False
         self.reads[j].update(i for i, lit in candidates if not isinstance(lit, bool))
-        key = ("thr", capability, m, q, k)
+        return self.count_at_least(("thr", capability, m, q, k), rest, m, need, "thresholds")
+
+    def count_at_least(self, key: Hashable, rest: Sequence[Lit], m: int, need: int, counter: str) -> Lit:
+        """At least ``m`` of the literals ``rest`` hold (1 <= m <= len(rest)): an OR for m = 1, an AND for
+        m = len(rest), else a reified linear count (tallied under ``counter`` in :meth:`stats`)."""
         if m == 1:
             return self.gate(key, False, rest, need)
         if m == len(rest):
             return self.gate(key, True, rest, need)
-        self.counts["thresholds"] += key not in self.memo
+        self.counts[counter] += key not in self.memo
         total = sum(rest)
         return self.reified(
             key,
@@ -1374,19 +1380,7 @@ class _Builder:
             return True
         if len(rest) < m:
             return False
-        key = ("atleast", j, part.capability, part.count, k)
-        if m == 1:
-            return self.gate(key, False, rest, need)
-        if m == len(rest):
-            return self.gate(key, True, rest, need)
-        self.counts["counts"] += key not in self.memo
-        total = sum(rest)
-        return self.reified(
-            key,
-            need,
-            lambda g: self.model.add(total >= m).only_enforce_if(g),
-            lambda g: self.model.add(total <= m - 1).only_enforce_if(_neg(g)),
-        )
+        return self.count_at_least(("atleast", j, part.capability, part.count, k), rest, m, need, "counts")
 
     def colocated(self, i: int, j: int, k: int, need: int) -> Lit:
         """``q_i(k) = q_j(k)`` from the two agents' position literals (created lazily, shared by the pair).

@@ -3,7 +3,7 @@
 The app builds one :class:`Settings` and, at start-up, one :class:`Store`; routes receive them through these
 aliases instead of reaching for globals, so a test can swap either with ``app.dependency_overrides``.
 
-**Who is calling** (issue 16, docs/design.md §6.9). :func:`authenticate` turns the ``Authorization`` header
+**Who is calling** (issue 16, docs/design.md §6.10). :func:`authenticate` turns the ``Authorization`` header
 into a :class:`Principal`; :class:`service.http.middleware.GuardMiddleware` calls it before any body is read
 and leaves the principal in the request's state, and the ``Reader``/``Submitter``/``Admin`` aliases give it
 to a route after checking its scope (403 otherwise). An API key is read from the database on every request,

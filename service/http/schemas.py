@@ -12,19 +12,22 @@ import json
 from datetime import datetime
 from functools import cache
 from importlib import resources
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, field_validator
 
 from planner.errors import Issue
-from planner.plan import AgentResult
+from planner.plan import AgentResult, PlanStatus
 from planner.problem import ProblemSpec
 from service.jobs.keys import TENANT_PATTERN, Scope
-from service.jobs.tables import ApiKey, AuditEvent, Job, WebhookAttempt, WebhookDelivery
+from service.jobs.status import JobStatus
 
-JobStatusText = Literal["queued", "running", "succeeded", "failed", "cancelled"]
-"""The values of :class:`service.jobs.status.JobStatus`, spelled out so the OpenAPI document shows them inline
-(a test checks that the two agree)."""
+if TYPE_CHECKING:  # the tables only type JobOut.of and WebhookOut.of: importing the schemas loads no
+    # database code (catplan_client imports them; tests/client/test_imports.py)
+    from service.jobs.tables import ApiKey, AuditEvent, Job, WebhookAttempt, WebhookDelivery
+
+# JobStatus (service.jobs.status) and PlanStatus (planner.plan) are the public types of every status field
+# and parameter, so the OpenAPI document has one named enum component of each that SDKs share.
 
 
 @cache
@@ -166,7 +169,7 @@ class JobOut(BaseModel):
     )
 
     id: str = Field(description="Job id (a UUID).")
-    status: JobStatusText = Field(
+    status: JobStatus = Field(
         description="queued -> running -> succeeded | failed | cancelled (a lost worker's job runs again)."
     )
     created_at: datetime = Field(description="When the job was accepted (UTC).")
@@ -180,7 +183,9 @@ class JobOut(BaseModel):
     encoding: str = Field(description="Solver encoding: `cpsat` or `paper`.")
     progress: ProgressOut | None = Field(description="Latest solver progress, once the solver reported any.")
     objective: int | None = Field(description="Objective of the final plan, once finished with a plan.")
-    plan_status: str | None = Field(description="Status of the final plan: optimal, feasible, unknown.")
+    plan_status: PlanStatus | None = Field(
+        description="Status of the final plan: optimal, feasible, infeasible, unknown."
+    )
     error: str | None = Field(description="Why the job failed.")
     warnings: list[IssueOut] = Field(description="Validation warnings (legal but suspicious input).")
     links: JobLinks = Field(description="Related resources.")

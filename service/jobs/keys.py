@@ -1,4 +1,4 @@
-"""API keys and the principal a request acts as (issue 16, docs/design.md §6.9).
+"""API keys and the principal a request acts as (issue 16, docs/design.md §6.10).
 
 A key is ``cpk_<id>_<secret>``: ``id`` is 12 hex characters, stored in the clear and used to look the key
 up; ``secret`` is 32 random bytes (urlsafe base64). The database keeps only the SHA-256 of the whole key,

@@ -409,10 +409,10 @@ def test_unauthenticated_requests_are_refused(shared_server: Server) -> None:
             assert response.headers["www-authenticate"].startswith("Bearer")
         # A too-large body without credentials is refused as unauthenticated, without being read.
         assert_problem(client.post("/v1/jobs", content=b"x" * 100_000), 401, "unauthorized")
-        # Operations endpoints stay open for probes and scrapers.
+        # Probes stay open; /metrics needs the admin token by default (CATPLAN_METRICS_ACCESS, issue 16).
         assert client.get("/healthz").status_code == 200
         assert client.get("/readyz").status_code == 200
-        assert client.get("/metrics").status_code == 200
+        assert_problem(client.get("/metrics"), 401, "unauthorized")
     count = shared_server.query("SELECT count(*) FROM jobs")[0][0]
     with shared_server.client(auth=False) as client:
         client.post("/v1/jobs", json=tiny_problem(), headers={"Authorization": "Bearer s3cret-tokeX"})
