@@ -310,6 +310,11 @@ class Store:
                 if depth >= queue_max:
                     raise QueueFull(depth, queue_max)
             if tenant_max:
+                if not is_sqlite(self.engine):
+                    # Serialise this tenant's capped submissions, so concurrent ones cannot both pass the
+                    # count (SQLite's write transaction serialises them already); released at commit.
+                    lock = text("SELECT pg_advisory_xact_lock(hashtext(:tenant))")
+                    session.execute(lock, {"tenant": f"catplan-tenant:{new.tenant}"})
                 active = self._tenant_active(session, new.tenant)
                 if active >= tenant_max:
                     raise TenantQuotaFull(new.tenant, active, tenant_max)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import threading
 import time
 import uuid
 from collections.abc import Iterator
@@ -26,7 +27,7 @@ from service.jobs import keys as key_module
 from service.jobs import migrations
 from service.jobs.db import make_engine
 from service.jobs.keys import Scope
-from service.jobs.store import NewJob, Store
+from service.jobs.store import NewJob, Store, TenantQuotaFull
 from service.jobs.tables import utcnow
 from service.runtime import cli
 from service.settings import Settings
@@ -341,5 +342,31 @@ def test_workers_take_jobs_round_robin_across_tenants(any_database: Database) ->
             claims.append(claim.job_id)
         # a's oldest first (every tenant is new: oldest job first), then b and c, then a again, in order.
         assert claims == [flood[0], b_job, c_job, flood[1], flood[2], flood[3]]
+    finally:
+        engine.dispose()
+
+
+def test_the_tenant_cap_holds_under_concurrent_submissions(any_database: Database) -> None:
+    engine = make_engine(Settings(database_url=any_database.url))
+    store = Store(engine)
+    results: list[str] = []
+
+    def submit_one(tag: int) -> None:
+        new = NewJob(
+            request="{}", request_hash=f"h{tag}", options="{}", time_limit_s=1, encoding="cpsat", tenant="a"
+        )
+        try:
+            store.create(new, tenant_max=3)
+            results.append("created")
+        except TenantQuotaFull:
+            results.append("refused")
+
+    try:
+        threads = [threading.Thread(target=submit_one, args=(n,)) for n in range(12)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        assert sorted(results) == ["created"] * 3 + ["refused"] * 9
     finally:
         engine.dispose()
