@@ -136,6 +136,10 @@ def add_service_commands(subs: Any) -> None:
 
     add_remote_commands(subs)
 
+    from service.runtime.keys_cli import add_keys_command  # API keys (issue 16)
+
+    add_keys_command(subs)
+
 
 def main(argv: Sequence[str] | None = None) -> int:
     return planner_cli.main(argv, extra=add_service_commands)
