@@ -321,7 +321,7 @@ def independent_groups(problem: Problem, params: SolveParams) -> list[list[int]]
         for j, agent in enumerate(problem.agents):
             for cat in cats(agent.task):
                 reads[j].update(part.capability for part in (cat.aug, cat.al) if part is not None)
-    reach = [_reachable(problem, agent.start) for agent in problem.agents]
+    reach = [_distances(problem, agent.start).keys() for agent in problem.agents]
     parent = list(range(n))
 
     def root(i: int) -> int:
@@ -340,17 +340,19 @@ def independent_groups(problem: Problem, params: SolveParams) -> list[list[int]]
     return sorted(groups.values())
 
 
-def _reachable(problem: Problem, start: int) -> set[int]:
-    """The nodes within ``problem.horizon`` moves of ``start``."""
-    seen = {start}
-    frontier = [start]
-    for _ in range(problem.horizon):
-        step = {nxt for q in frontier for nxt in problem.successors[q]} - seen
-        if not step:
-            break
-        seen |= step
-        frontier = list(step)
-    return seen
+def _distances(problem: Problem, start: int) -> dict[int, int]:
+    """BFS distances from ``start`` along ``problem.successors`` to every node within the horizon."""
+    dist = {start: 0}
+    queue = deque([start])
+    while queue:
+        q = queue.popleft()
+        if dist[q] >= problem.horizon:
+            continue
+        for nxt in problem.successors[q]:
+            if nxt not in dist:
+                dist[nxt] = dist[q] + 1
+                queue.append(nxt)
+    return dist
 
 
 def _stay_put_score(problem: Problem, params: SolveParams, config: CpsatConfig) -> int:
@@ -957,20 +959,8 @@ class _Builder:
     def _step_reachability(self) -> None:
         """BFS distances from each start along ``problem.successors`` (a frozen agent: its start only)."""
         for j, agent in enumerate(self.problem.agents):
-            dist = {agent.start: 0}
-            if j in self.frozen:
-                self.dist.append(dist)
-                continue
-            queue = deque([agent.start])
-            while queue:
-                q = queue.popleft()
-                if dist[q] >= self.horizon:
-                    continue
-                for nxt in self.problem.successors[q]:
-                    if nxt not in dist:
-                        dist[nxt] = dist[q] + 1
-                        queue.append(nxt)
-            self.dist.append(dist)
+            frozen = j in self.frozen
+            self.dist.append({agent.start: 0} if frozen else _distances(self.problem, agent.start))
 
     # -- step 2: positions (the paper's q_j(k); exactly one node per agent and time) -------------------------
 
