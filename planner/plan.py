@@ -94,6 +94,11 @@ class Plan(BaseModel):
         description="The M the plan was scored with (`P_j = M * rho_j - J_j`): the problem's, or "
         "`max(50, T_p + 1)` where it set none; null only in plans stored before this field existed.",
     )
+    executed_until: int | None = Field(
+        default=None,
+        description="For a replan (docs/design.md §9): the time k up to which the trajectories are the "
+        "executed history, fixed; the plan proper starts after it. Null for a plan from time 0.",
+    )
 
     @model_validator(mode="before")
     @classmethod

@@ -15,6 +15,7 @@ elsewhere (``wifi`` and ``WiFi``) are errors unless ``options.allow_similar_name
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import re
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -124,6 +125,30 @@ class AgentSpec(BaseModel):
             {"op": "eventually", "interval": [0, 10], "arg": {"op": "cat", "label": "Goal"}},
         ],
     )
+    history: list[str] | None = Field(
+        default=None,
+        min_length=1,
+        description="What was executed (docs/design.md §9): the agent's observed node ids at times "
+        "`joins`..k (from 0 unless it joined later), fixed in every plan. `history[0]` is `start`; "
+        "consecutive nodes are equal or adjacent; every agent with a history ends it at the same time k, "
+        "except one that departed earlier (its history ends at `departs`).",
+        examples=[["2,2", "1,2"]],
+    )
+    departs: int | None = Field(
+        default=None,
+        ge=0,
+        description="The agent is present at times 0..departs and absent from departs + 1 on: nowhere, "
+        "helping and counted by no one; its task is judged on its trace, no atom of its own holding at "
+        "absent steps. At most T_p.",
+        examples=[4],
+    )
+    joins: int | None = Field(
+        default=None,
+        ge=0,
+        description="The agent is absent at times before `joins` and at `start` at time `joins`. At most "
+        "T_p; its task is still judged from time 0 (no atom of its own holds before it joins).",
+        examples=[3],
+    )
 
 
 class _SolveOptions(BaseModel):
@@ -216,6 +241,30 @@ class Agent:
     capabilities: frozenset[str]
     start: int
     task: Formula
+    history: tuple[int, ...] = ()
+    """The executed prefix (docs/design.md §9): node indices at times ``joins .. joins + len - 1``."""
+    departs: int | None = None
+    """Present at times ``joins .. departs``, absent after (None: present to the horizon)."""
+    joins: int = 0
+    """Absent before this time; at ``start`` at this time."""
+
+    def present(self, k: int) -> bool:
+        """Whether the agent is in the team at time ``k`` (docs/design.md §9)."""
+        return self.joins <= k and (self.departs is None or k <= self.departs)
+
+    @property
+    def anchor(self) -> tuple[int, int]:
+        """(time, node) of the last fixed position: the history's end, else the start at ``joins``."""
+        if self.history:
+            return self.joins + len(self.history) - 1, self.history[-1]
+        return self.joins, self.start
+
+    def fixed(self, k: int) -> int | None:
+        """The node the history (or the join) fixes at time ``k``, or None where the plan decides."""
+        first, _ = self.anchor
+        if self.joins <= k <= first:
+            return self.history[k - self.joins] if self.history else self.start
+        return None
 
 
 @dataclass(frozen=True)
@@ -233,6 +282,12 @@ class Problem:
     grid: tuple[int, int] | None = None
     warnings: tuple[Issue, ...] = ()
     index: Mapping[str, int] = field(default_factory=dict)
+
+    @property
+    def executed_until(self) -> int | None:
+        """The time k up to which histories fix the plan (docs/design.md §9), or None without any."""
+        ends = [agent.anchor[0] for agent in self.agents if agent.history]
+        return max(ends) if ends else None
 
     def carries(self, node: int, label: str) -> bool:
         """Whether ``node`` carries ``label`` (a label nobody declared is carried by no node)."""
@@ -384,6 +439,9 @@ class _AgentDraft:
     capabilities: list[str] | None
     start: str | None
     task: str | dict[str, Any] | None
+    history: list[str] | None = None
+    departs: int | None = None
+    joins: int | None = None
 
 
 _M = TypeVar("_M", bound=BaseModel)
@@ -452,7 +510,17 @@ class _Compiler:
         for i, item in enumerate(raw):
             spec, bad = self._read(AgentSpec, item, f"agents[{i}]")
             if spec is not None:
-                drafts.append(_AgentDraft(spec.id, list(spec.capabilities), spec.start, spec.task))
+                drafts.append(
+                    _AgentDraft(
+                        spec.id,
+                        list(spec.capabilities),
+                        spec.start,
+                        spec.task,
+                        spec.history,
+                        spec.departs,
+                        spec.joins,
+                    )
+                )
                 continue
             fields = item if isinstance(item, Mapping) else {}
 
@@ -460,7 +528,11 @@ class _Compiler:
                 return fields.get(name) if name in fields and name not in bad else None
 
             capabilities = [] if "capabilities" not in fields else ok("capabilities")
-            drafts.append(_AgentDraft(ok("id"), capabilities, ok("start"), ok("task")))
+            drafts.append(
+                _AgentDraft(
+                    ok("id"), capabilities, ok("start"), ok("task"), ok("history"), ok("departs"), ok("joins")
+                )
+            )
         return drafts
 
     def _read_options(self) -> OptionsSpec:
@@ -487,6 +559,8 @@ class _Compiler:
         options = self._read_options()
         tasks_horizon = max((horizon(task) for _, task in tasks), default=0)
         self._check_sizes(options, len(drafts), len(nodes), tasks_horizon)
+        if index is not None:
+            agents = self._presence(drafts, agents, index, nodes, successors, tasks_horizon)
         if not options.allow_similar_names:
             self._similar_names(raw_labels, drafts, tasks)
         self._warnings(drafts, tasks, labels if index is not None else None)
@@ -504,6 +578,115 @@ class _Compiler:
             warnings=tuple(self.warnings),
             index=index or {},
         )
+
+    def _presence(
+        self,
+        drafts: list[_AgentDraft],
+        agents: list[Agent],
+        index: Mapping[str, int],
+        nodes: Sequence[str],
+        successors: Sequence[Sequence[int]],
+        tasks_horizon: int,
+    ) -> list[Agent]:
+        """Check and attach each agent's ``history``, ``departs`` and ``joins`` (docs/design.md §9)."""
+        by_id = {agent.id: agent for agent in agents}
+        ends: list[tuple[int, int, bool]] = []
+        """(agent position, last time of its history, whether it departed by then), in agent order."""
+        out: dict[str, Agent] = {}
+        for i, draft in enumerate(drafts):
+            path = f"agents[{i}]"
+            joins, departs = draft.joins or 0, draft.departs
+            bad = False
+            for name, value in (("joins", draft.joins), ("departs", departs)):
+                if value is not None and value > tasks_horizon:
+                    self.error(
+                        f"{path}.{name}",
+                        f"{name} = {value} is out of range: times run 0..T_p = {tasks_horizon}",
+                    )
+                    bad = True
+            if departs is not None and joins > departs:
+                self.error(f"{path}.joins", f"joins at {joins}, after the agent departs at {departs}")
+                bad = True
+            history = self._history(path, draft, index, nodes, successors)
+            if history is not None and not bad:
+                end = joins + len(history) - 1
+                if end > tasks_horizon:
+                    self.error(
+                        f"{path}.history",
+                        f"history of {len(history)} nodes from time {joins} reaches time {end}, longer than "
+                        f"the horizon: times run 0..T_p = {tasks_horizon}",
+                    )
+                    bad = True
+                elif departs is not None and end > departs:
+                    self.error(
+                        f"{path}.history",
+                        f"history reaches time {end}, after the agent departs at {departs}",
+                    )
+                    bad = True
+                else:
+                    ends.append((i, end, departs is not None and end == departs))
+            agent = by_id.get(draft.id) if draft.id is not None else None
+            if agent is not None and not bad:
+                out[agent.id] = dataclasses.replace(
+                    agent, history=tuple(history or ()), departs=departs, joins=joins
+                )
+        self._same_k(ends, drafts)
+        return [out.get(agent.id, agent) for agent in agents]
+
+    def _history(
+        self,
+        path: str,
+        draft: _AgentDraft,
+        index: Mapping[str, int],
+        nodes: Sequence[str],
+        successors: Sequence[Sequence[int]],
+    ) -> list[int] | None:
+        """The history as node indices, or None (absent, or an error recorded at its field path)."""
+        if draft.history is None:
+            return None
+        found: list[int] = []
+        for t, name in enumerate(draft.history):
+            q = index.get(name)
+            if q is None:
+                self.error(f"{path}.history[{t}]", self._unknown_node(name, index))
+                return None
+            found.append(q)
+        start = index.get(draft.start) if draft.start is not None else None
+        if start is not None and found[0] != start:
+            when = f"time {draft.joins}, when it joins" if draft.joins else "time 0"
+            self.error(
+                f"{path}.history[0]",
+                f"history starts at {draft.history[0]!r} but the agent starts at {draft.start!r} ({when})",
+            )
+            return None
+        for t in range(1, len(found)):
+            if found[t] not in successors[found[t - 1]]:
+                first = draft.joins or 0
+                self.error(
+                    f"{path}.history[{t}]",
+                    f"step from {nodes[found[t - 1]]!r} at time {first + t - 1} to {nodes[found[t]]!r} at "
+                    f"time {first + t} is neither a stay nor along an edge",
+                )
+                return None
+        return found
+
+    def _same_k(self, ends: list[tuple[int, int, bool]], drafts: list[_AgentDraft]) -> None:
+        """Every history ends at the same time k, but one that ends where its agent departed."""
+        staying = [(i, end) for i, end, departed in ends if not departed]
+        if not staying:
+            return
+        # k is the time the first history of an agent present from 0 ends at (else the first history's).
+        ref, k = next(((i, end) for i, end in staying if not drafts[i].joins), staying[0])
+        for i, end, departed in ends:
+            if end == k or (departed and end < k):
+                continue
+            first = drafts[i].joins or 0
+            joined = f"joins at {first}, so its history " if first else "history "
+            self.error(
+                f"agents[{i}].history",
+                f"{joined}covers times {first}..{end}, but agents[{ref}]'s history ends at time k = {k}: "
+                "every history ends at the same k (an agent that departed earlier, at its departure)",
+            )
 
     def _unknown_node(self, name: str, index: Mapping[str, int]) -> str:
         # A close match is offered among an explicit graph's ids, not among a grid's "row,col" ones.

@@ -6,9 +6,10 @@ a bug, never a result"); a disagreement raises :class:`VerificationError` with b
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from importlib.metadata import version
 
 from planner.encodings.base import (
@@ -23,6 +24,7 @@ from planner.errors import SolveError, TrajectoryError, VerificationError
 from planner.evaluator import evaluate
 from planner.plan import AgentPlan, Plan, SolverInfo
 from planner.problem import Encoding, Options, Problem
+from planner.replan import warm_trajectories
 
 log = logging.getLogger(__name__)
 
@@ -81,20 +83,25 @@ def solve(
     options: Options | None = None,
     on_progress: ProgressCallback | None = None,
     stop: StopCheck | None = None,
+    warm_start: Mapping[str, Sequence[str]] | None = None,
 ) -> Plan:
     """Solve ``problem`` and return a verified plan (docs/design.md §5).
 
     ``options`` overrides ``problem.options`` (M and collaboration included, so the plan is scored with the
     options it was solved with). ``on_progress`` receives throttled incumbent reports; ``stop`` is polled
-    and, once it returns True, the search ends keeping the incumbent.
+    and, once it returns True, the search ends keeping the incumbent. ``warm_start`` (trajectories by agent
+    id, e.g. a replan's parent plan, docs/design.md §9) is made consistent with the problem's history and
+    given to the encoding as its hint; the plan returned is never worse than that trajectory.
     """
     if options is not None and options != problem.options:
         problem = problem.with_options(**options.model_dump())
     opts = problem.options
     params = resolve_params(problem, opts)
+    if warm_start is not None:
+        params = dataclasses.replace(params, warm_start=warm_trajectories(problem, warm_start))
     encoding = _encoding(opts.encoding)  # importing OR-Tools the first time is not part of the solve
     started = time.perf_counter()
-    raw = encoding(problem, params, on_progress, stop)
+    raw = _not_worse_than_warm(problem, params, encoding(problem, params, on_progress, stop))
     elapsed = time.perf_counter() - started
     info = SolverInfo(
         backend=raw.backend,
@@ -119,6 +126,7 @@ def solve(
             solver=info,
             collaboration=opts.collaboration,
             M=opts.M,
+            executed_until=problem.executed_until,
         )
     named = {
         agent.id: [problem.nodes[q] for q in path]
@@ -165,7 +173,22 @@ def solve(
         solver=info,
         collaboration=opts.collaboration,
         M=opts.M,
+        executed_until=problem.executed_until,
     )
+
+
+def _not_worse_than_warm(problem: Problem, params: SolveParams, raw: RawSolution) -> RawSolution:
+    """The encoding's answer, or the warm start where that scores better (docs/design.md §9: a replan's
+    first incumbent is its parent plan made consistent, so a search cut short never returns less)."""
+    if not params.warm_start:
+        return raw
+    paths = [list(params.warm_start[j]) for j in range(len(problem.agents))]
+    named = {a.id: [problem.nodes[q] for q in path] for a, path in zip(problem.agents, paths, strict=True)}
+    score = evaluate(problem, named).objective
+    if raw.trajectories is not None and raw.objective is not None and raw.objective >= score:
+        return raw
+    log.info("the warm start (%s) beats the search's answer (%s): returned instead", score, raw.objective)
+    return dataclasses.replace(raw, status="feasible", trajectories=paths, objective=score)
 
 
 def progress_line(progress: Progress) -> str:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -35,6 +35,9 @@ class SolveParams:
     num_workers: int
     collaboration: bool
     M: int
+    warm_start: Mapping[int, Sequence[int]] = field(default_factory=dict)
+    """Per agent position, a motion-feasible trajectory consistent with the history (docs/design.md §9): the
+    search's hint (:func:`planner.replan.warm_trajectories` made it)."""
 
 
 @dataclass

@@ -1,0 +1,289 @@
+"""Replanning during execution (docs/design.md §9): from a plan and an observation, the problem to solve now.
+
+A replan at time k keeps what happened: every agent's nodes at times 0..k become its ``history`` (fixed in
+every plan), agents that leave get ``departs = k``, new agents ``joins = k``. :func:`replan_problem` builds
+that problem from the parent problem, the parent plan and an :class:`Observation`; its ``warm_start`` is
+the parent's trajectories, which :func:`planner.solve.solve` turns into the search's hint and first
+incumbent where they are consistent with the history (:func:`warm_trajectories`).
+
+Errors in the observation are :class:`ProblemError` issues whose paths point into the observation
+(``observation.history.ground1[3]``, ``observation.joined[0].start``), so a client sees what it sent.
+"""
+
+from __future__ import annotations
+
+import re
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from planner.errors import Issue, ProblemError, TrajectoryError
+from planner.evaluator import check_trajectories
+from planner.plan import Plan, has_plan
+from planner.problem import AgentSpec, Problem, load_problem
+
+
+class Observation(BaseModel):
+    """What was observed at time k of a plan's execution (docs/design.md §9)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    time: int = Field(ge=0, description="k: the time of the observation; the new plan keeps times 0..k.")
+    history: dict[str, list[str]] | None = Field(
+        default=None,
+        description="Per agent id, its observed node ids at times 0..k (for an agent that joined later, "
+        "from its join; for one that departed earlier, up to its departure). Agents not named here (nor in "
+        "`positions`) followed the plan up to k.",
+        examples=[{"ground1": ["2,2", "2,2", "1,2"]}],
+    )
+    positions: dict[str, str] | None = Field(
+        default=None,
+        description="Per agent id, its node at time k, the agent having followed the plan until k - 1.",
+        examples=[{"aerial1": "1,1"}],
+    )
+    departed: list[str] = Field(
+        default_factory=list,
+        description="Ids of agents that leave the team at k: present at k, absent from k + 1 on.",
+        examples=[["aerial2"]],
+    )
+    joined: list[AgentSpec] = Field(
+        default_factory=list,
+        description="New agents: each is at its `start` at time k and absent before (`joins` = k).",
+    )
+    tasks: dict[str, str | dict[str, Any]] | None = Field(
+        default=None,
+        description="Per agent id, a changed task (still anchored at time 0, judged over 0..T_p).",
+    )
+
+
+@dataclass(frozen=True)
+class ReplanSpec:
+    """The problem to solve at time k and the parent's trajectories to start the search from."""
+
+    problem: dict[str, Any]
+    """The new problem JSON: every agent's history to k, ``departs``/``joins`` filled; valid for compile."""
+    warm_start: dict[str, list[str]]
+    """Per agent id, the parent plan's trajectory (times 0..T_p), the hint of the new search."""
+
+
+def replan_problem(problem: Mapping[str, Any], plan: Plan, observation: Observation) -> ReplanSpec:
+    """The problem of replanning ``plan`` of ``problem`` after ``observation`` (docs/design.md §9).
+
+    Raises :class:`ProblemError` naming the field path of everything wrong: in the parent problem (its own
+    paths), in the plan (``plan...``) or in the observation (``observation...``).
+    """
+    parent = load_problem(problem)
+    errors: list[Issue] = []
+    trajectories = _plan_trajectories(parent, plan, errors)
+    k = observation.time
+    _check_time(parent, k, errors)
+    _check_ids(parent, observation, errors)
+    if errors:
+        raise ProblemError(errors)
+    raw_agents: list[Any] = list(problem["agents"])
+    agents: list[dict[str, Any]] = []
+    sources: dict[str, str] = {}
+    """Path of a field in the new problem -> the path in the request it came from."""
+    departed = set(observation.departed)
+    for i, (raw, agent) in enumerate(zip(raw_agents, parent.agents, strict=True)):
+        new = dict(raw)
+        path = f"agents[{i}]"
+        if agent.id in departed:
+            new["departs"] = k
+            sources[f"{path}.departs"] = f"observation.departed[{observation.departed.index(agent.id)}]"
+        if observation.tasks is not None and agent.id in observation.tasks:
+            new["task"] = observation.tasks[agent.id]
+            sources[f"{path}.task"] = f"observation.tasks.{agent.id}"
+        history, source = _history(agent, trajectories[agent.id], parent, observation)
+        if history is not None:
+            new["history"] = history
+            if source is not None:
+                sources[f"{path}.history"] = source
+        agents.append(new)
+    for m, joined in enumerate(observation.joined):
+        path = f"agents[{len(agents)}]"
+        sources[path] = f"observation.joined[{m}]"
+        spec = joined.model_dump(exclude_none=True)
+        if joined.joins is not None and joined.joins != k:
+            errors.append(
+                Issue(f"observation.joined[{m}].joins", f"a joined agent joins at the observation's time {k}")
+            )
+        spec["joins"] = k
+        spec.setdefault("history", [joined.start])
+        agents.append(spec)
+    if errors:
+        raise ProblemError(errors)
+    new_problem = {**problem, "agents": agents}
+    try:
+        load_problem(new_problem)
+    except ProblemError as exc:
+        raise ProblemError(
+            [_translated(issue, sources) for issue in exc.issues],
+            [_translated(issue, sources) for issue in exc.warnings],
+        ) from exc
+    return ReplanSpec(problem=new_problem, warm_start=trajectories)
+
+
+def _plan_trajectories(problem: Problem, plan: Plan, errors: list[Issue]) -> dict[str, list[str]]:
+    """The plan's trajectories by agent id, checked against the problem (errors under ``plan``)."""
+    if not has_plan(plan.status):
+        errors.append(Issue("plan", f"the plan has status {plan.status!s}: it has no trajectories"))
+        return {}
+    pairs = [(entry.id, entry.trajectory) for entry in plan.agents]
+    try:
+        check_trajectories(problem, pairs)
+    except TrajectoryError as exc:
+        errors.append(Issue(f"plan.{exc.path}" if exc.path else "plan", exc.message))
+        return {}
+    return {entry.id: list(entry.trajectory) for entry in plan.agents}
+
+
+def _check_time(problem: Problem, k: int, errors: list[Issue]) -> None:
+    if k > problem.horizon:
+        errors.append(
+            Issue("observation.time", f"time {k} is after the horizon: times run 0..T_p = {problem.horizon}")
+        )
+    done = problem.executed_until
+    if done is not None and k < done:
+        errors.append(
+            Issue("observation.time", f"time {k} is before the problem's own history, which reaches {done}")
+        )
+
+
+def _check_ids(problem: Problem, observation: Observation, errors: list[Issue]) -> None:
+    """Every id the observation names is an agent of the problem (a joined one a new id), named once."""
+    known = {agent.id: agent for agent in problem.agents}
+    k = observation.time
+    for field_name in ("history", "positions", "tasks"):
+        for agent_id in getattr(observation, field_name) or {}:
+            if agent_id not in known:
+                errors.append(Issue(f"observation.{field_name}.{agent_id}", _unknown(agent_id, known)))
+    for agent_id in (observation.positions or {}).keys() & (observation.history or {}).keys():
+        errors.append(
+            Issue(f"observation.positions.{agent_id}", "give either a history or a position, not both")
+        )
+    seen: set[str] = set()
+    for i, agent_id in enumerate(observation.departed):
+        path = f"observation.departed[{i}]"
+        agent = known.get(agent_id)
+        if agent is None:
+            errors.append(Issue(path, _unknown(agent_id, known)))
+        elif agent_id in seen:
+            errors.append(Issue(path, f"agent {agent_id!r} is named twice"))
+        elif not agent.present(k):
+            errors.append(Issue(path, f"agent {agent_id!r} is not in the team at time {k}"))
+        seen.add(agent_id)
+    for agent_id, _ in (observation.positions or {}).items():
+        agent = known.get(agent_id)
+        if agent is not None and not agent.present(k):
+            errors.append(
+                Issue(
+                    f"observation.positions.{agent_id}", f"agent {agent_id!r} is not in the team at time {k}"
+                )
+            )
+    new_ids: set[str] = set()
+    for m, joined in enumerate(observation.joined):
+        if joined.id in known or joined.id in new_ids:
+            errors.append(Issue(f"observation.joined[{m}].id", f"agent id {joined.id!r} is taken"))
+        new_ids.add(joined.id)
+
+
+def _unknown(agent_id: str, known: Mapping[str, object]) -> str:
+    return f"unknown agent id {agent_id!r}; the problem's agents are {', '.join(map(repr, known))}"
+
+
+def _history(
+    agent: Any, trajectory: Sequence[str], problem: Problem, observation: Observation
+) -> tuple[list[str] | None, str | None]:
+    """The agent's history at the observation's time and the request path it came from (None: the plan)."""
+    k = observation.time
+    if agent.joins > k:
+        return None, None  # not in the team yet: nothing was executed
+    end = k if agent.departs is None or agent.departs >= k else agent.departs
+    if observation.history is not None and agent.id in observation.history:
+        return list(observation.history[agent.id]), f"observation.history.{agent.id}"
+    followed = list(trajectory[agent.joins : end + 1])
+    if observation.positions is not None and agent.id in observation.positions:
+        return [*followed[:-1], observation.positions[agent.id]], f"observation.positions.{agent.id}"
+    return followed, None
+
+
+_AGENT_PATH = re.compile(r"^(agents\[\d+\])(\.(\w+))?(.*)$")
+
+
+def _translated(issue: Issue, sources: Mapping[str, str]) -> Issue:
+    """An issue of the new problem with its path moved to where the request gave that field."""
+    match = _AGENT_PATH.match(issue.path)
+    if match is None:
+        return issue
+    agent, _, name, rest = match.groups()
+    field_path = f"{agent}.{name}" if name else agent
+    if field_path in sources:
+        source = sources[field_path]
+        if source.startswith("observation.positions."):
+            rest = ""  # the position is the history's last entry: the path names the position itself
+        return Issue(source + rest, issue.message, issue.position, issue.snippet)
+    if agent in sources:
+        tail = issue.path[len(agent) :]
+        return Issue(sources[agent] + tail, issue.message, issue.position, issue.snippet)
+    return issue
+
+
+def warm_trajectories(problem: Problem, warm_start: Mapping[str, Sequence[str]]) -> dict[int, list[int]]:
+    """The warm start made consistent with the problem (docs/design.md §9): per agent position, a trajectory.
+
+    Each agent follows its history (fixed times), is padded where absent, and otherwise heads for the warm
+    start's node at each time: that node where it is one step away, else the neighbour closest to it, so a
+    delayed agent catches up with its old plan. Agents without a warm start (joined ones) stay put after
+    their last fixed position. Every trajectory returned obeys the motion rule.
+    """
+    found: dict[int, list[int]] = {}
+    distances: dict[int, dict[int, int]] = {}
+    for j, agent in enumerate(problem.agents):
+        names = warm_start.get(agent.id)
+        target = None
+        if names is not None and len(names) == problem.horizon + 1:
+            target = [problem.index.get(name, -1) for name in names]
+        path: list[int] = []
+        for t in range(problem.horizon + 1):
+            fixed = agent.fixed(t)
+            if fixed is not None:
+                path.append(fixed)
+            elif not agent.present(t):
+                path.append(path[-1] if path else agent.start)
+            elif target is None or target[t] < 0:
+                path.append(path[-1])
+            else:
+                path.append(_toward(problem, path[-1], target[t], distances))
+        found[j] = path
+    return found
+
+
+def _toward(problem: Problem, here: int, goal: int, cache: dict[int, dict[int, int]]) -> int:
+    """The successor of ``here`` closest to ``goal`` (``goal`` itself when adjacent; staying on a tie)."""
+    if goal in problem.successors[here]:
+        return goal
+    if goal not in cache:
+        cache[goal] = _distances_to(problem, goal)
+    dist = cache[goal]
+    far = len(problem.nodes) + 1
+    return min(problem.successors[here], key=lambda q: dist.get(q, far))
+
+
+def _distances_to(problem: Problem, goal: int) -> dict[int, int]:
+    """BFS distances to ``goal`` against the edges (how many moves each node needs to reach it)."""
+    predecessors: dict[int, list[int]] = {}
+    for q, succ in enumerate(problem.successors):
+        for nxt in succ:
+            predecessors.setdefault(nxt, []).append(q)
+    dist = {goal: 0}
+    queue = deque([goal])
+    while queue:
+        q = queue.popleft()
+        for before in predecessors.get(q, ()):
+            if before not in dist:
+                dist[before] = dist[q] + 1
+                queue.append(before)
+    return dist

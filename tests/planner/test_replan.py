@@ -1,0 +1,278 @@
+"""Replanning's problem model (docs/design.md §9): history, departs and joins validated with field paths, and
+:func:`planner.replan.replan_problem` building the problem at time k from a plan and an observation."""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import pytest
+
+from planner.errors import ProblemError
+from planner.plan import Plan
+from planner.problem import load_problem
+from planner.replan import Observation, replan_problem, warm_trajectories
+
+
+def base() -> dict[str, Any]:
+    """A 2 x 3 grid, T_p = 4: two agents that go for Goal at 0,2."""
+    return {
+        "environment": {"grid": {"rows": 2, "cols": 3}, "labels": {"Goal": ["0,2"]}},
+        "agents": [
+            {"id": "a", "start": "0,0", "task": "F[0,4] <Goal>"},
+            {"id": "b", "start": "1,0", "task": "F[0,4] <Goal>"},
+        ],
+    }
+
+
+def with_agents(**fields: dict[str, Any]) -> dict[str, Any]:
+    data = base()
+    for agent in data["agents"]:
+        agent.update(fields.get(agent["id"], {}))
+    return data
+
+
+def errors_of(data: dict[str, Any]) -> list[tuple[str, str]]:
+    with pytest.raises(ProblemError) as info:
+        load_problem(data)
+    return [(issue.path, issue.message) for issue in info.value.issues]
+
+
+# -- validation --------------------------------------------------------------------------------------------
+
+
+def test_history_departs_and_joins_compile_to_indices() -> None:
+    data = with_agents(a={"history": ["0,0", "0,1"]}, b={"history": ["1,0", "1,1"], "departs": 3})
+    data["agents"].append(
+        {"id": "c", "start": "1,2", "task": "F[0,4] <Goal>", "joins": 1, "history": ["1,2"]}
+    )
+    problem = load_problem(data)
+    a, b, c = problem.agents
+    assert a.history == (0, 1) and a.joins == 0 and a.departs is None and a.anchor == (1, 1)
+    assert b.departs == 3 and b.present(3) and not b.present(4)
+    assert c.joins == 1 and not c.present(0) and c.present(1) and c.fixed(1) == 5 and c.fixed(2) is None
+    assert problem.executed_until == 1
+
+
+def test_no_history_means_todays_problem() -> None:
+    problem = load_problem(base())
+    assert all(agent.history == () and agent.joins == 0 and agent.departs is None for agent in problem.agents)
+    assert problem.executed_until is None
+    assert problem.agents[0].fixed(0) == 0 and problem.agents[0].fixed(1) is None
+
+
+def test_history_breaking_the_motion_rule() -> None:
+    assert errors_of(with_agents(a={"history": ["0,0", "0,2"]})) == [
+        (
+            "agents[0].history[1]",
+            "step from '0,0' at time 0 to '0,2' at time 1 is neither a stay nor along an edge",
+        )
+    ]
+
+
+def test_history_starting_elsewhere() -> None:
+    assert errors_of(with_agents(a={"history": ["0,1", "0,1"]})) == [
+        ("agents[0].history[0]", "history starts at '0,1' but the agent starts at '0,0' (time 0)")
+    ]
+
+
+def test_history_longer_than_the_horizon() -> None:
+    errors = errors_of(with_agents(a={"history": ["0,0"] * 6}))
+    assert errors == [
+        (
+            "agents[0].history",
+            "history of 6 nodes from time 0 reaches time 5, longer than the horizon: times run 0..T_p = 4",
+        )
+    ]
+
+
+def test_history_naming_an_unknown_node() -> None:
+    assert errors_of(with_agents(a={"history": ["0,0", "9,9"]})) == [
+        ("agents[0].history[1]", "unknown node '9,9'")
+    ]
+
+
+def test_histories_disagreeing_on_k() -> None:
+    errors = errors_of(with_agents(a={"history": ["0,0", "0,1"]}, b={"history": ["1,0", "1,1", "1,2"]}))
+    assert [path for path, _ in errors] == ["agents[1].history"]
+    assert "covers times 0..2, but agents[0]'s history ends at time k = 1" in errors[0][1]
+
+
+def test_a_departed_agents_history_ends_at_its_departure() -> None:
+    ok = with_agents(a={"history": ["0,0", "0,1", "0,2"]}, b={"history": ["1,0"], "departs": 0})
+    assert load_problem(ok).agents[1].departs == 0
+    late = with_agents(a={"history": ["0,0", "0,1", "0,2"]}, b={"history": ["1,0"], "departs": 1})
+    assert [path for path, _ in errors_of(late)] == ["agents[1].history"]
+    beyond = with_agents(b={"history": ["1,0", "1,1"], "departs": 0})
+    assert errors_of(beyond) == [
+        ("agents[1].history", "history reaches time 1, after the agent departs at 0")
+    ]
+
+
+@pytest.mark.parametrize(
+    ("fields", "expected"),
+    [
+        ({"departs": 5}, [("agents[0].departs", "departs = 5 is out of range: times run 0..T_p = 4")]),
+        ({"joins": 7}, [("agents[0].joins", "joins = 7 is out of range: times run 0..T_p = 4")]),
+        ({"joins": 3, "departs": 2}, [("agents[0].joins", "joins at 3, after the agent departs at 2")]),
+        ({"departs": -1}, [("agents[0].departs", "Input should be greater than or equal to 0")]),
+        (
+            {"history": []},
+            [("agents[0].history", "List should have at least 1 item after validation, not 0")],
+        ),
+    ],
+)
+def test_departs_and_joins_out_of_range(fields: dict[str, Any], expected: list[tuple[str, str]]) -> None:
+    assert errors_of(with_agents(a=fields)) == expected
+
+
+def test_joins_with_an_inconsistent_history() -> None:
+    # b joins at 2 with a history of two nodes: times 2..3, but a's history ends at 1.
+    data = with_agents(a={"history": ["0,0", "0,1"]}, b={"joins": 2, "history": ["1,0", "1,1"]})
+    errors = errors_of(data)
+    assert [path for path, _ in errors] == ["agents[1].history"]
+    assert errors[0][1].startswith("joins at 2, so its history covers times 2..3, but agents[0]'s history")
+    # A joiner's history starts at its start node, at its join.
+    wrong = with_agents(a={"history": ["0,0", "0,1"]}, b={"joins": 1, "history": ["1,1"]})
+    assert errors_of(wrong) == [
+        (
+            "agents[1].history[0]",
+            "history starts at '1,1' but the agent starts at '1,0' (time 1, when it joins)",
+        )
+    ]
+    consistent = with_agents(a={"history": ["0,0", "0,1"]}, b={"joins": 1, "history": ["1,0"]})
+    assert load_problem(consistent).agents[1].anchor == (1, 3)
+
+
+def test_every_presence_error_at_once() -> None:
+    data = with_agents(a={"history": ["0,0", "x"]}, b={"departs": 9, "history": ["1,1"]})
+    assert [path for path, _ in errors_of(data)] == [
+        "agents[0].history[1]",
+        "agents[1].departs",
+        "agents[1].history[0]",
+    ]
+
+
+# -- replan_problem ------------------------------------------------------------------------------------------
+
+
+def plan_of(problem: dict[str, Any], trajectories: dict[str, list[str]]) -> Plan:
+    """A plan carrying the given trajectories (scores as the evaluator gives them)."""
+    from planner.evaluator import evaluate
+
+    scored = evaluate(load_problem(problem), trajectories)
+    return Plan(
+        status="feasible",
+        objective=scored.objective,
+        bound=None,
+        gap=None,
+        horizon=4,
+        encoding="cpsat",
+        solve_seconds=0.0,
+        agents=[{"trajectory": trajectories[r.id], **r.model_dump()} for r in scored.agents],
+    )
+
+
+PLAN = {"a": ["0,0", "0,1", "0,2", "0,2", "0,2"], "b": ["1,0", "1,1", "1,2", "0,2", "0,2"]}
+
+
+def test_replan_following_the_plan_fixes_its_prefix() -> None:
+    spec = replan_problem(base(), plan_of(base(), PLAN), Observation(time=2))
+    agents = spec.problem["agents"]
+    assert [agent["history"] for agent in agents] == [PLAN["a"][:3], PLAN["b"][:3]]
+    assert spec.warm_start == PLAN
+    problem = load_problem(spec.problem)
+    assert problem.executed_until == 2
+    assert warm_trajectories(problem, spec.warm_start) == {0: [0, 1, 2, 2, 2], 1: [3, 4, 5, 2, 2]}
+
+
+def test_replan_with_positions_history_departure_join_and_task() -> None:
+    observation = Observation(
+        time=2,
+        positions={"a": "0,1"},
+        departed=["b"],
+        joined=[{"id": "c", "start": "1,2", "task": "F[0,4] <Goal>"}],
+        tasks={"a": "F[0,4] <Goal> & G[0,4] <!Water>"},
+    )
+    spec = replan_problem(base(), plan_of(base(), PLAN), observation)
+    a, b, c = spec.problem["agents"]
+    assert a["history"] == ["0,0", "0,1", "0,1"] and a["task"] == "F[0,4] <Goal> & G[0,4] <!Water>"
+    assert b["history"] == PLAN["b"][:3] and b["departs"] == 2
+    assert c == {
+        "id": "c",
+        "capabilities": [],
+        "start": "1,2",
+        "task": "F[0,4] <Goal>",
+        "joins": 2,
+        "history": ["1,2"],
+    }
+    problem = load_problem(spec.problem)
+    # a was delayed: its warm start catches up with its old plan; c has none and stays; b is padded.
+    assert warm_trajectories(problem, spec.warm_start) == {
+        0: [0, 1, 1, 2, 2],
+        1: [3, 4, 5, 5, 5],
+        2: [5, 5, 5, 5, 5],
+    }
+
+
+def test_replan_of_a_replan_keeps_the_earlier_departure() -> None:
+    first = replan_problem(base(), plan_of(base(), PLAN), Observation(time=1, departed=["b"])).problem
+    later = {"a": PLAN["a"], "b": ["1,0", "1,1", "1,1", "1,1", "1,1"]}
+    second = replan_problem(first, plan_of(first, later), Observation(time=3)).problem
+    assert second["agents"][1]["history"] == ["1,0", "1,1"] and second["agents"][1]["departs"] == 1
+    assert second["agents"][0]["history"] == PLAN["a"][:4]
+
+
+@pytest.mark.parametrize(
+    ("observation", "expected"),
+    [
+        ({"time": 5}, [("observation.time", "time 5 is after the horizon: times run 0..T_p = 4")]),
+        (
+            {"time": 1, "history": {"zed": ["0,0"]}},
+            [("observation.history.zed", "unknown agent id 'zed'; the problem's agents are 'a', 'b'")],
+        ),
+        ({"time": 1, "departed": ["a", "a"]}, [("observation.departed[1]", "agent 'a' is named twice")]),
+        (
+            {"time": 1, "history": {"a": ["0,0", "0,1"]}, "positions": {"a": "0,1"}},
+            [("observation.positions.a", "give either a history or a position, not both")],
+        ),
+        (
+            {"time": 1, "joined": [{"id": "b", "start": "0,0", "task": "true"}]},
+            [("observation.joined[0].id", "agent id 'b' is taken")],
+        ),
+    ],
+)
+def test_observation_errors_name_their_path(
+    observation: dict[str, Any], expected: list[tuple[str, str]]
+) -> None:
+    with pytest.raises(ProblemError) as info:
+        replan_problem(base(), plan_of(base(), PLAN), Observation.model_validate(observation))
+    assert [(issue.path, issue.message) for issue in info.value.issues] == expected
+
+
+def test_observation_errors_found_by_validation_point_into_the_observation() -> None:
+    plan = plan_of(base(), PLAN)
+    cases = [
+        ({"time": 2, "history": {"a": ["0,0", "0,1", "1,2"]}}, "observation.history.a[2]"),
+        ({"time": 2, "history": {"b": ["1,0", "1,1"]}}, "observation.history.b"),
+        ({"time": 2, "positions": {"a": "1,2"}}, "observation.positions.a"),
+        ({"time": 2, "joined": [{"id": "c", "start": "7,7", "task": "true"}]}, "observation.joined[0].start"),
+        ({"time": 2, "tasks": {"a": "F[0,4] <Goal"}}, "observation.tasks.a"),
+    ]
+    for observation, path in cases:
+        with pytest.raises(ProblemError) as info:
+            replan_problem(base(), plan, Observation.model_validate(observation))
+        assert path in [issue.path for issue in info.value.issues], (observation, info.value.issues)
+
+
+def test_replan_needs_a_plan_with_trajectories_that_fit() -> None:
+    plan = plan_of(base(), PLAN)
+    empty = plan.model_copy(update={"status": "unknown", "agents": []})
+    with pytest.raises(ProblemError) as info:
+        replan_problem(base(), empty, Observation(time=1))
+    assert [issue.path for issue in info.value.issues] == ["plan"]
+    other = copy.deepcopy(base())
+    other["agents"][0]["start"] = "0,1"
+    with pytest.raises(ProblemError) as info:
+        replan_problem(other, plan, Observation(time=1))
+    assert [issue.path for issue in info.value.issues] == ["plan.agents[0].trajectory[0]"]
