@@ -74,7 +74,9 @@ def check_trajectories(problem: Problem, trajectories: Trajectories) -> list[lis
     Raises :class:`TrajectoryError` (with a field path such as ``agents[1].trajectory[3]``) for an unknown or
     duplicate agent id, a missing agent, a trajectory that is not exactly T_p + 1 long, an unknown node id, a
     first node other than the agent's start, or a step that is neither a stay nor along an edge
-    (docs/design.md §2; the paper's motion constraint q_j(k+1) in adj(q_j(k))).
+    (docs/design.md §2; the paper's motion constraint q_j(k+1) in adj(q_j(k))); and, for a replan
+    (docs/design.md §9), a node other than the history's at an executed time or other than the padding
+    (the start before a join, the departure node after a departure) at an absent one.
     """
     entries = list(trajectories.items()) if isinstance(trajectories, Mapping) else list(trajectories)
     order = {agent.id: j for j, agent in enumerate(problem.agents)}
@@ -131,7 +133,35 @@ def _check_one(problem: Problem, j: int, nodes: Sequence[str], path: str, length
                 "is neither a stay nor along an edge",
                 f"{path}[{k}]",
             )
+    _check_presence(problem, j, positions, path)
     return positions
+
+
+def _check_presence(problem: Problem, j: int, positions: list[int], path: str) -> None:
+    """The executed history is kept, and an absent agent's entries are the padding (docs/design.md §9)."""
+    agent = problem.agents[j]
+    for k, q in enumerate(positions):
+        fixed = agent.fixed(k)
+        if fixed is not None and q != fixed:
+            raise TrajectoryError(
+                f"is at {problem.nodes[q]!r} at time {k}, but agent {agent.id!r} was at "
+                f"{problem.nodes[fixed]!r} then (its executed history)",
+                f"{path}[{k}]",
+            )
+        if agent.present(k):
+            continue
+        pad = agent.start if k < agent.joins else positions[k - 1]
+        if q != pad:
+            when = (
+                f"before it joins at {agent.joins}"
+                if k < agent.joins
+                else f"after it departs at {agent.departs}"
+            )
+            raise TrajectoryError(
+                f"agent {agent.id!r} is absent at time {k} ({when}): its trajectory repeats "
+                f"{problem.nodes[pad]!r} there",
+                f"{path}[{k}]",
+            )
 
 
 def evaluate(
@@ -186,12 +216,15 @@ class _Trace:
         return self.positions[self.j][k]
 
     def _others_with(self, capability: str, k: int) -> list[int]:
-        """The OTHER agents with ``capability`` in agent j's node at time k (problem.agents order)."""
+        """The OTHER agents with ``capability`` present in agent j's node at time k (problem.agents order)."""
         here = self._node(k)
         return [
             i
             for i, agent in enumerate(self.problem.agents)
-            if i != self.j and capability in agent.capabilities and self.positions[i][k] == here
+            if i != self.j
+            and capability in agent.capabilities
+            and agent.present(k)  # an absent agent helps no one and is counted by no one (§9)
+            and self.positions[i][k] == here
         ]
 
     def _n(self, capability: str, k: int) -> int:
@@ -229,6 +262,8 @@ class _Trace:
             case FalseF():
                 return False
             case Cat():
+                if not self.problem.agents[self.j].present(k):
+                    return False  # no atom of an absent agent's own holds, negated ones neither (§9)
                 return self._by_label(formula, k) or self._by_collaboration(formula, k)
             case Not(child):
                 return not self.holds(child, k)
