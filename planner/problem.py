@@ -259,6 +259,14 @@ class Agent:
             return self.joins + len(self.history) - 1, self.history[-1]
         return self.joins, self.start
 
+    def stay_path(self, horizon: int) -> list[int]:
+        """The trajectory of the agent following its history, then staying put (padded where absent)."""
+        path: list[int] = []
+        for k in range(horizon + 1):
+            fixed = self.fixed(k)
+            path.append(fixed if fixed is not None else path[-1] if path else self.start)
+        return path
+
     def fixed(self, k: int) -> int | None:
         """The node the history (or the join) fixes at time ``k``, or None where the plan decides."""
         first, _ = self.anchor

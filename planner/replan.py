@@ -237,15 +237,17 @@ def warm_trajectories(problem: Problem, warm_start: Mapping[str, Sequence[str]])
     Each agent follows its history (fixed times), is padded where absent, and otherwise heads for the warm
     start's node at each time: that node where it is one step away, else the neighbour closest to it, so a
     delayed agent catches up with its old plan. Agents without a warm start (joined ones) stay put after
-    their last fixed position. Every trajectory returned obeys the motion rule.
+    their last fixed position (:meth:`planner.problem.Agent.stay_path`). Every trajectory returned obeys
+    the motion rule.
     """
     found: dict[int, list[int]] = {}
     distances: dict[int, dict[int, int]] = {}
     for j, agent in enumerate(problem.agents):
         names = warm_start.get(agent.id)
-        target = None
-        if names is not None and len(names) == problem.horizon + 1:
-            target = [problem.index.get(name, -1) for name in names]
+        if names is None or len(names) != problem.horizon + 1:
+            found[j] = agent.stay_path(problem.horizon)
+            continue
+        target = [problem.index.get(name, -1) for name in names]
         path: list[int] = []
         for t in range(problem.horizon + 1):
             fixed = agent.fixed(t)
@@ -253,7 +255,7 @@ def warm_trajectories(problem: Problem, warm_start: Mapping[str, Sequence[str]])
                 path.append(fixed)
             elif not agent.present(t):
                 path.append(path[-1] if path else agent.start)
-            elif target is None or target[t] < 0:
+            elif target[t] < 0:
                 path.append(path[-1])
             else:
                 path.append(_toward(problem, path[-1], target[t], distances))

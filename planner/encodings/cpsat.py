@@ -21,7 +21,7 @@ linearly with the team. Build steps, in order:
    (:meth:`_Builder.cat_by_counts`). The first encoding's pairwise co-location literals (quadratic in the
    team) remain as ``helpers = "pairwise"`` for comparison;
 6. motion floors from the relaxed solves (below); 7. the objective; 8. symmetry breaking between
-   interchangeable agents; 9. a hint (everyone stays).
+   interchangeable agents; 9. a hint (a replan's parent plan, else everyone stays).
 
 Around the model (:func:`solve_with_config`):
 
@@ -85,7 +85,7 @@ from planner.formula import (
     children,
     walk,
 )
-from planner.problem import Problem
+from planner.problem import Agent, Problem
 
 log = logging.getLogger(__name__)
 
@@ -282,10 +282,11 @@ def solve_with_config(
                 if on_progress is not None:
                     on_progress(dataclasses.replace(progress, objective=objective, bound=None, gap=None))
 
-        part = dataclasses.replace(params, time_limit_s=share)
+        warm = {i: params.warm_start[g] for i, g in enumerate(groups[index]) if g in params.warm_start}
+        part = dataclasses.replace(params, time_limit_s=share, warm_start=warm)
         answer = _solve_team(sub, part, dataclasses.replace(config, decompose=False), relay, stop, stats)
         if answer.trajectories is None:
-            stay = [[agent.start] * (problem.horizon + 1) for agent in sub.agents]
+            stay = [agent.stay_path(problem.horizon) for agent in sub.agents]
             answer = RawSolution("feasible", stay, pending[index], None, 1, BACKEND, answer.parameters)
         answers.append(answer)
         assert answer.objective is not None
@@ -589,7 +590,7 @@ def relaxed_facts(
     solved: dict[Hashable, tuple[float | None, list[int] | None]] = {}
     for j, agent in enumerate(problem.agents):
         others = {c: sum(c in caps for i, caps in enumerate(team) if i != j) for c in set().union(*team)}
-        key = (agent.start, agent.capabilities, agent.task, tuple(sorted(others.items())))
+        key = (agent.start, agent.capabilities, agent.task, _presence(agent), tuple(sorted(others.items())))
         if key not in solved:
             share = max(0.01, (budget - time.perf_counter()) / max(1, len(problem.agents) - j))
             share = min(share, config.relaxed_agent_s)
@@ -623,6 +624,8 @@ def _solve_relaxed(
 ) -> tuple[float | None, list[int] | None]:
     """Agent j alone, helpers free: (UB_j, its trajectory), or (None, None) when nothing was proven."""
     alone = dataclasses.replace(problem, agents=(problem.agents[j],))
+    warm = {0: params.warm_start[j]} if j in params.warm_start else {}
+    params = dataclasses.replace(params, warm_start=warm)
     single = dataclasses.replace(
         config, relaxed_bounds=False, symmetry="none", freeze_idle=False, all_satisfied_first=False
     )
@@ -702,7 +705,7 @@ def _stay_put(
     parameters: dict[str, ParamValue],
 ) -> RawSolution:
     """No solve produced a solution (stopped or out of time early): every agent staying put is feasible."""
-    trajectories = [[agent.start] * (builder.horizon + 1) for agent in builder.problem.agents]
+    trajectories = [agent.stay_path(builder.horizon) for agent in builder.problem.agents]
     objective = _exact_objective(builder, variables, trajectories, None)
     if objective is None:
         return RawSolution("unknown", None, None, None, reporter.solutions, BACKEND, parameters)
@@ -747,12 +750,18 @@ class _Variables:
     sat: list[Lit]
     """sat[j]: agent j's task holds at time 0 (rho_j = 2 * sat_j - 1)."""
 
+    starts: list[int] = field(default_factory=list)
+    """Each agent's start: the padding before it joins (docs/design.md §9)."""
+
     def extract(self, solver: cp_model.CpSolver) -> list[list[int]]:
-        """The node index of every agent at every time in the solver's solution."""
+        """The node index of every agent at every time in the solver's solution (padded where absent)."""
         paths: list[list[int]] = []
-        for per_time in self.x:
-            path = []
+        for j, per_time in enumerate(self.x):
+            path: list[int] = []
             for at in per_time:
+                if not at:  # absent: its start before it joins, its last node after it departs
+                    path.append(path[-1] if path else self.starts[j])
+                    continue
                 path.append(next(q for q, lit in at.items() if _value(solver, lit)))
             paths.append(path)
         return paths
@@ -849,7 +858,7 @@ class _Builder:
         self._step_objective()
         self._step_symmetry_breaking()
         self._step_hint()
-        return _Variables(self.x, self.moved, self.sat)
+        return _Variables(self.x, self.moved, self.sat, [agent.start for agent in self.problem.agents])
 
     def idle_agents(self) -> frozenset[int]:
         """Agents, not yet frozen, that can stay at their start in an optimal plan without loss.
@@ -957,22 +966,33 @@ class _Builder:
     # -- step 1: reachability (docs/design.md §4: keep only nodes reachable from the start by then) ----------
 
     def _step_reachability(self) -> None:
-        """BFS distances from each start along ``problem.successors`` (a frozen agent: its start only)."""
+        """BFS distances from each agent's anchor along ``problem.successors`` (a frozen agent: its anchor
+        only). The anchor is its start at time 0, or for a replan its last fixed position (docs/design.md
+        §9): the executed prefix becomes constants, so a replan at time k has no variables before k."""
         for j, agent in enumerate(self.problem.agents):
-            frozen = j in self.frozen
-            self.dist.append({agent.start: 0} if frozen else _distances(self.problem, agent.start))
+            _, node = agent.anchor
+            self.dist.append({node: 0} if j in self.frozen else _distances(self.problem, node))
 
     # -- step 2: positions (the paper's q_j(k); exactly one node per agent and time) -------------------------
 
     def _step_positions(self) -> None:
-        """One literal per (agent, time, reachable node); exactly one of them per (agent, time)."""
+        """One literal per (agent, time, reachable node); exactly one of them per (agent, time).
+
+        Folded (docs/design.md §9): a time the history (or a join) fixes is the constant ``{node: True}``;
+        a time the agent is absent has no node at all (``{}``), which every later step reads as nowhere.
+        """
         for j, dist in enumerate(self.dist):
-            start = self.problem.agents[j].start
+            agent = self.problem.agents[j]
+            first, _ = agent.anchor
             by_distance = sorted(dist, key=lambda q: (dist[q], q))
-            per_time: list[dict[int, Lit]] = [{start: True}]
-            for k in range(1, self.horizon + 1):
+            per_time: list[dict[int, Lit]] = []
+            for k in range(self.horizon + 1):
                 self.check()
-                nodes = [q for q in by_distance if dist[q] <= k]
+                fixed = agent.fixed(k)
+                if fixed is not None or not agent.present(k):
+                    per_time.append({} if fixed is None else {fixed: True})
+                    continue
+                nodes = [q for q in by_distance if dist[q] <= k - first]
                 if len(nodes) == 1:
                     per_time.append({nodes[0]: True})
                     continue
@@ -995,6 +1015,8 @@ class _Builder:
             for k in range(self.horizon):
                 self.check()
                 now, nxt_at = per_time[k], per_time[k + 1]
+                if not now or not nxt_at:
+                    continue  # a join or a departure: no motion rule across an absence (§9)
                 if self.config.transitions in ("backward", "both"):
                     if len(now) > 1 and len(nxt_at) > 1:  # no constants: the clauses go in as they are
                         for q2, lit in nxt_at.items():
@@ -1021,9 +1043,12 @@ class _Builder:
             for k in range(self.horizon):
                 self.check()
                 now, nxt_at = per_time[k], per_time[k + 1]
+                if not now or not nxt_at:
+                    steps.append(False)  # absent at k or k + 1: no move (§9)
+                    continue
                 if len(now) == 1:
                     (q,) = now
-                    steps.append(_neg(nxt_at[q]))
+                    steps.append(_neg(nxt_at.get(q, False)))
                     continue
                 moved = self.model.new_bool_var("")
                 for q, lit in now.items():
@@ -1043,11 +1068,12 @@ class _Builder:
             return
         for j, per_time in enumerate(self.x):
             dist = self.dist[j]
-            for k in range(2, self.horizon + 1):
+            first, _ = self.problem.agents[j].anchor  # distances count from the anchor (§9)
+            for k in range(first + 2, self.horizon + 1):
                 self.check()
                 far = [(dist[q], lit) for q, lit in per_time[k].items() if dist[q] > 1]
                 if far:
-                    made = sum(_as_expr(lit) for lit in self.moved[j][:k])
+                    made = sum(_as_expr(lit) for lit in self.moved[j][first:k])
                     self.model.add(made >= sum(d * _as_expr(lit) for d, lit in far))
 
     # -- step 5: tasks (docs/design.md §3.2; rho of the paper's Sect. IV.B) ----------------------------------
@@ -1150,7 +1176,12 @@ class _Builder:
     # -- CAT atoms (paper Definition 2; docs/design.md §3.2) -------------------------------------------------
 
     def cat(self, j: int, cat: Cat, k: int, need: int) -> Lit:
-        """``pi in L(q_j(k)) or (n^{c_aug} >= m_aug and n^{c_al} < m_al)``, with the special cases folded."""
+        """``pi in L(q_j(k)) or (n^{c_aug} >= m_aug and n^{c_al} < m_al)``, with the special cases folded.
+
+        An absent agent's atoms are all false, negated ones too (docs/design.md §9).
+        """
+        if not self.x[j][k]:
+            return False
         label = self.label(j, cat.label, k)
         if cat.negated:
             label = _neg(label)
@@ -1428,7 +1459,8 @@ class _Builder:
             return
         groups: dict[Hashable, list[int]] = {}
         for j, agent in enumerate(self.problem.agents):
-            groups.setdefault((agent.capabilities, agent.start, self.canon[id(agent.task)]), []).append(j)
+            key = (agent.capabilities, agent.start, self.canon[id(agent.task)], _presence(agent))
+            groups.setdefault(key, []).append(j)
         for members in groups.values():
             for i, j in itertools.pairwise(members):
                 order = self.model.add(self._performance(i) >= self._performance(j))
@@ -1449,15 +1481,22 @@ class _Builder:
         if not self.config.hint:
             return
         for j, per_time in enumerate(self.x):
-            path = self.facts.hint.get(j)
+            path: Sequence[int] | None = self.facts.hint.get(j)
+            if path is None:
+                path = self.params.warm_start.get(j)  # a replan's parent plan, made consistent (§9)
             if path is None and self.config.hint_relaxed:
                 path = self.facts.trajectories.get(j)
             if path is None or j in self.frozen:
-                path = [self.problem.agents[j].start] * len(per_time)
+                path = self.problem.agents[j].stay_path(self.horizon)
             for k, at in enumerate(per_time):
                 lit = at.get(path[k])
                 if lit is not None and not isinstance(lit, bool):
                     self.model.add_hint(lit, True)
+
+
+def _presence(agent: Agent) -> Hashable:
+    """What of an agent a replan fixes (docs/design.md §9): agents differing here are not interchangeable."""
+    return agent.history, agent.joins, agent.departs
 
 
 def _fix(model: cp_model.CpModel, lit: Lit, value: bool) -> None:

@@ -9,6 +9,7 @@ below, named after the equation it implements, in the order of the paper's Algor
 step                            paper equation
 ==============================  ============================================================================
 :func:`add_transitions`         MIP-Contraint-1, -2, -3 (transition binaries z_{j,(q,q'),k})
+:func:`add_executed`            (not the paper's: a replan's history and absences fixed, design §9)
 :func:`add_node_indices`        MIP-CAP-Encoding-1 (ind(q_j(k)) as a weighted sum of z)
 :func:`add_colocation`          MIP-CAP-Encoding-2 (alpha^j_{j',k} by big-M on |ind - ind'|)
 :func:`add_counts`              MIP-CAP-Encoding-3 (n^c_j(k) as sums of alpha)
@@ -273,6 +274,27 @@ def add_transitions(pm: PaperModel) -> None:
                 solver.Add(pm.occupancy(j, q, k) == leave, f"c3[{j},{q},{k}]")
 
 
+def add_executed(pm: PaperModel) -> None:
+    """A replan's executed prefix and absences (docs/design.md §9), by fixing transition variables.
+
+    At a time the history (or a join) fixes, the transition ending there is the one from the node before
+    into the fixed node; before a join the agent stays at its start, after a departure at its last node
+    (the padding of the plan's trajectories: only self-transitions). Nothing is fixed for a problem
+    without history, departures or joins.
+    """
+    solver = pm.solver
+    for j, agent in enumerate(pm.problem.agents):
+        for k in range(1, pm.horizon + 1):
+            tag = f"[{j},{k}]"
+            fixed, before = agent.fixed(k), agent.fixed(k - 1)
+            if fixed is not None:
+                source = before if before is not None else fixed  # a join: at its start from before
+                solver.Add(pm.z[j, source, fixed, k] == 1, f"executed{tag}")
+            elif not agent.present(k):
+                stays = solver.Sum([pm.z[j, q, q, k] for q in range(len(pm.problem.nodes))])
+                solver.Add(stays == 1, f"absent{tag}")
+
+
 def add_node_indices(pm: PaperModel) -> None:
     """MIP-CAP-Encoding-1: ind(q_j(k)) = sum_q (sum_{q'} z_{j,(q',q),k}) * ind(q), with ind(q) = q + 1."""
     solver, n_q = pm.solver, len(pm.problem.nodes)
@@ -319,12 +341,19 @@ def add_colocation(pm: PaperModel) -> None:
     The norm is symmetric, so d and s are built once per unordered pair {j, j'} and time (keyed with the
     smaller agent index first); alpha^j_{j',k} and alpha^{j'}_{j,k} stay separate, as the paper indexes them.
     """
-    for j in range(len(pm.problem.agents)):
+    agents = pm.problem.agents
+    for j in range(len(agents)):
         for j2 in colocation_partners(pm, j):
             for k in range(pm.horizon + 1):
                 tag = f"[{j},{j2},{k}]"
-                d = _distance(pm, j, j2, k)
                 alpha = pm.solver.BoolVar(f"alpha{tag}")
+                if not (agents[j].present(k) and agents[j2].present(k)):
+                    # A replan's absent agent is nowhere (docs/design.md §9): no one counts it, and an
+                    # absent j's own CATs are false anyway. Its padding node must not read as co-location.
+                    pm.solver.Add(alpha == 0, f"alpha_absent{tag}")
+                    pm.alpha[j, j2, k] = alpha
+                    continue
+                d = _distance(pm, j, j2, k)
                 pm.solver.Add(1 - alpha <= d, f"alpha_lo{tag}")
                 pm.solver.Add(len(pm.problem.nodes) * (1 - alpha) >= d, f"alpha_hi{tag}")
                 pm.alpha[j, j2, k] = alpha
@@ -519,6 +548,10 @@ def _truth(pm: PaperModel, j: int, node: Formula, k: int) -> Var:
 
 
 def _cat_truth(pm: PaperModel, j: int, cat: Cat, k: int, name: str) -> Var:
+    if not pm.problem.agents[j].present(k):
+        var = pm.solver.BoolVar(name)  # an absent agent's atoms are false (docs/design.md §9)
+        pm.solver.Add(var == 0, f"{name}_absent")
+        return var
     rule = pm.rules[j][cat]
     label = pm.label[j, cat.label, cat.negated, k]
     if rule.aug is None:
@@ -556,6 +589,7 @@ def add_objective(pm: PaperModel) -> None:
 
 BUILD_STEPS = (
     add_transitions,
+    add_executed,
     add_node_indices,
     add_colocation,
     add_counts,
