@@ -18,7 +18,8 @@ from planner.errors import TrajectoryError
 from planner.evaluator import check_trajectories
 from planner.problem import Agent, Problem
 from tests.planner.test_cpsat import ALTERNATIVES, params_for, paths, score, tiny_problem
-from tests.planner.test_replan_evaluator import agent, world
+from tests.planner.test_replan_evaluator import agent as spec
+from tests.planner.test_replan_evaluator import world
 
 
 def walk_from(rng: random.Random, problem: Problem, start: int, steps: int) -> list[int]:
@@ -123,21 +124,21 @@ def hand_worked() -> dict[str, Problem]:
     """The worlds of tests/planner/test_replan_evaluator.py, where absence decides the optimum."""
     lifted = "G[0,2] <Lift, {carry,1}>"
     return {
-        "helper departs": world(agent("g", "a", lifted), agent("h", "a", "true", ["carry"], departs=1)),
+        "helper departs": world(spec("g", "a", lifted), spec("h", "a", "true", ["carry"], departs=1)),
         "limiter departs": world(
-            agent("g", "a", "G[1,2] <Lift, {carry,1}, {wheels,1}>"),
-            agent("h", "a", "true", ["carry"]),
-            agent("w", "a", "true", ["wheels"], departs=0),
+            spec("g", "a", "G[1,2] <Lift, {carry,1}, {wheels,1}>"),
+            spec("h", "a", "true", ["carry"]),
+            spec("w", "a", "true", ["wheels"], departs=0),
         ),
         "helper joins": world(
-            agent("g", "a", "F[0,2] <Lift, {carry,1}>", history=["a"]),
-            agent("h", "b", "F[2,2] true", ["carry"], joins=1),
+            spec("g", "a", "F[0,2] <Lift, {carry,1}>", history=["a"]),
+            spec("h", "b", "F[2,2] true", ["carry"], joins=1),
         ),
-        "departed goal": world(agent("d", "a", "F[0,3] <Goal>", departs=2)),
-        "negated atom": world(agent("d", "c", "G[0,3] <!Goal> | F[2,3] <Goal>", departs=2)),
+        "departed goal": world(spec("d", "a", "F[0,3] <Goal>", departs=2)),
+        "negated atom": world(spec("d", "c", "G[0,3] <!Goal> | F[2,3] <Goal>", departs=2)),
         "history": world(
-            agent("d", "a", "F[0,4] <Goal>", history=["a", "b"]),
-            agent("e", "d", "G[0,4] <!Goal>", history=["d", "c"]),
+            spec("d", "a", "F[0,4] <Goal>", history=["a", "b"]),
+            spec("e", "d", "G[0,4] <!Goal>", history=["d", "c"]),
         ),
     }
 
