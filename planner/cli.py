@@ -1,7 +1,8 @@
 """The planner half of the ``catplan`` command line (docs/design.md §7, contract).
 
-``validate``, ``evaluate``, ``solve`` and ``render`` live here; ``service.cli`` adds ``serve``, ``worker``,
-``openapi`` and ``db`` and is the console script, so this module stays free of web and database code.
+``validate``, ``evaluate``, ``solve``, ``replan`` and ``render`` live here; ``service.cli`` adds ``serve``,
+``worker``, ``openapi`` and ``db`` and is the console script, so this module stays free of web and database
+code.
 
 Exit codes (the same for every command):
 
@@ -171,6 +172,64 @@ def cmd_solve(args: argparse.Namespace) -> int:
     return EXIT_NO_PLAN if plan.objective is None else EXIT_OK
 
 
+def _read_plan(path: str) -> Plan:
+    """A plan file as the plan of docs/design.md §5 (every field checked: replan reads its trajectories)."""
+    from pydantic import ValidationError
+
+    from planner.problem import issues_from_validation_error
+
+    try:
+        return Plan.model_validate(_read_json(path, "plan"))
+    except ValidationError as exc:
+        issues = issues_from_validation_error(exc, "plan", Plan)
+        raise InputError(f"plan {path!r} is not a plan: " + "; ".join(i.render() for i in issues)) from exc
+
+
+def _read_observation(args: argparse.Namespace) -> Any:
+    """The observation at ``--time``: the ``--observed`` file (its ``time``, if any, must agree) plus the
+    ``--depart`` ids (docs/design.md §9.3)."""
+    from pydantic import ValidationError
+
+    from planner.problem import issues_from_validation_error
+    from planner.replan import Observation
+
+    data: Any = {} if args.observed is None else _read_json(args.observed, "observation")
+    if not isinstance(data, dict):
+        raise InputError(f"observation {args.observed!r} must be a JSON object")
+    if data.setdefault("time", args.time) != args.time:
+        raise InputError(f"observation {args.observed!r} is for time {data['time']}, not --time {args.time}")
+    if args.depart:
+        departed = data.get("departed", [])
+        data["departed"] = [*(departed if isinstance(departed, list) else [departed]), *args.depart]
+    try:
+        return Observation.model_validate(data)
+    except ValidationError as exc:
+        raise ProblemError(issues_from_validation_error(exc, "observation", Observation)) from exc
+
+
+def cmd_replan(args: argparse.Namespace) -> int:
+    from planner.replan import replan_problem
+    from planner.solve import solve
+
+    data = _read_json(args.problem, "problem")
+    if not isinstance(data, dict):
+        raise InputError(f"problem {args.problem!r} must be a JSON object")
+    parent = _read_plan(args.plan)
+    spec = replan_problem(data, parent, _read_observation(args))
+    problem = load_problem(spec.problem)
+    if not args.json:
+        _warn(problem)
+    if args.time_limit is not None:
+        problem = problem.with_options(time_limit_s=args.time_limit)
+    plan = solve(problem, warm_start=spec.warm_start)
+    if args.json:
+        print(plan.model_dump_json(indent=2))
+    else:
+        print(f"replanned at time {args.time} (times 0..{args.time} are the executed history)")
+        _report(plan)
+    return EXIT_NO_PLAN if plan.objective is None else EXIT_OK
+
+
 def _report(plan: Plan) -> None:
     """The readable report: a summary line, the agents table and the time-by-agent trajectory table."""
     from rich.console import Console
@@ -244,6 +303,10 @@ EXAMPLES = {
     "  catplan solve examples/case_study_5_agents.json --json --time-limit 10 > plan.json\n"
     "  catplan solve examples/case_study_3_agents.json --encoding paper --no-collaboration --svg plan.svg",
     "render": "example:\n  catplan render examples/case_study_3_agents.json plan.json -o plan.svg",
+    "replan": "examples:\n  catplan solve examples/case_study_3_agents.json --json > plan.json\n"
+    "  catplan replan examples/case_study_3_agents.json plan.json --time 3 --depart ground2\n"
+    "  catplan replan examples/case_study_3_agents.json plan.json --time 3 --observed seen.json --json\n"
+    'seen.json is an observation (docs/design.md §9.3), e.g. {"positions": {"ground1": "2,2"}}',
 }
 
 
@@ -272,7 +335,7 @@ def _sub(subs: Any, name: str, help_text: str) -> argparse.ArgumentParser:
 
 
 def add_planner_commands(subs: Any) -> None:
-    """Register validate, evaluate, solve and render on an argparse sub-parser group."""
+    """Register validate, evaluate, solve, replan and render on an argparse sub-parser group."""
     p = _sub(subs, "validate", "Check a problem file; print warnings; exit 2 with every error.")
     p.add_argument("problem", help="problem JSON file (docs/design.md §2), or - for stdin")
     p.set_defaults(func=cmd_validate)
@@ -293,6 +356,23 @@ def add_planner_commands(subs: Any) -> None:
     p.add_argument("--json", action="store_true", help="print only the plan JSON (docs/design.md §5)")
     p.add_argument("--svg", metavar="OUT.svg", help="also write a picture of the plan")
     p.set_defaults(func=cmd_solve)
+
+    p = _sub(subs, "replan", "Plan again at time K, keeping what was executed up to K (a warm start).")
+    p.add_argument("problem", help="problem JSON file the plan was made for")
+    p.add_argument("plan", help="plan JSON file (as solve --json writes it)")
+    p.add_argument("--time", type=int, required=True, metavar="K", help="the time of the observation")
+    p.add_argument(
+        "--observed",
+        metavar="FILE",
+        help="observation JSON (history, positions, departed, joined, tasks); without it the agents "
+        "followed the plan up to K",
+    )
+    p.add_argument("--depart", nargs="+", default=[], metavar="ID", help="agents that leave the team at K")
+    p.add_argument("--time-limit", type=float, metavar="S", help="solver time limit in seconds")
+    p.add_argument(
+        "--json", action="store_true", help="print only the new plan JSON, executed prefix included"
+    )
+    p.set_defaults(func=cmd_replan)
 
     p = _sub(subs, "render", "Draw a plan as SVG.")
     p.add_argument("problem", help="problem JSON file")

@@ -353,7 +353,7 @@ def test_render_draws_a_given_plan(tmp_path: Path) -> None:
 # -- help and usage errors -----------------------------------------------------------------------------------
 
 
-COMMANDS = ["validate", "evaluate", "solve", "render", "serve", "worker", "openapi"]
+COMMANDS = ["validate", "evaluate", "solve", "replan", "render", "serve", "worker", "openapi"]
 
 
 @pytest.mark.parametrize("command", COMMANDS)
@@ -393,3 +393,86 @@ def test_a_problem_error_in_solve_is_bad_input(tmp_path: Path) -> None:
     data = fixture(CAT3.name)
     data["options"]["M"] = 5  # T_p = 10: M must exceed it
     assert_bad_input(catplan("solve", write_json(tmp_path / "m.json", data)), "options.M", "M = 5")
+
+
+# -- replan (docs/design.md §9) ----------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def plan_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    result = catplan("solve", CAT3, "--json")
+    assert result.returncode == 0, result.stderr
+    path = tmp_path_factory.mktemp("replan") / "plan.json"
+    path.write_text(result.stdout, encoding="utf-8")
+    return path
+
+
+def test_replan_along_the_plan_prints_the_new_plan_with_the_executed_prefix(plan_file: Path) -> None:
+    parent = json.loads(plan_file.read_text())
+    result = catplan("replan", CAT3, plan_file, "--time", "4", "--json")
+    assert result.returncode == 0, result.stderr
+    plan = json.loads(result.stdout)
+    assert plan["executed_until"] == 4 and plan["objective"] == parent["objective"]
+    for old, new in zip(parent["agents"], plan["agents"], strict=True):
+        assert new["trajectory"][:5] == old["trajectory"][:5]
+    scored = catplan("evaluate", CAT3, write_json(plan_file.parent / "new.json", plan))
+    assert json.loads(scored.stdout)["objective"] == plan["objective"]
+
+
+def test_replan_with_an_observation_and_a_departure(plan_file: Path, tmp_path: Path) -> None:
+    parent = json.loads(plan_file.read_text())
+    stayed = {a["id"]: a["trajectory"][0] for a in parent["agents"] if a["id"] == "ground1"}
+    observed = write_json(tmp_path / "seen.json", {"positions": stayed})
+    result = catplan("replan", CAT3, plan_file, "--time", "1", "--observed", observed, "--depart", "ground2")
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith("replanned at time 1")
+    assert re.search(r"ground2 +│ no ", result.stdout), result.stdout
+    as_json = json.loads(
+        catplan(
+            "replan", CAT3, plan_file, "--time", "1", "--observed", observed, "--depart", "ground2", "--json"
+        ).stdout
+    )
+    ground1 = next(a for a in as_json["agents"] if a["id"] == "ground1")
+    assert ground1["trajectory"][:2] == [stayed["ground1"]] * 2
+
+
+@pytest.mark.parametrize(
+    ("extra", "observation", "fragments"),
+    [
+        (["--time", "11"], None, ["observation.time", "after the horizon"]),
+        (
+            ["--time", "2", "--depart", "nobody"],
+            None,
+            ["observation.departed[0]", "unknown agent id 'nobody'"],
+        ),
+        (
+            ["--time", "2"],
+            {"positions": {"ground1": "4,4"}},
+            ["observation.positions.ground1", "neither a stay"],
+        ),
+        (["--time", "2"], {"time": 3}, ["is for time 3, not --time 2"]),
+        (["--time", "2"], {"seen": {}}, ["observation.seen", "unknown field 'seen'"]),
+        (["--time", "2"], [], ["must be a JSON object"]),
+    ],
+)
+def test_replan_rejects_a_bad_observation(
+    plan_file: Path, tmp_path: Path, extra: list[str], observation: Any, fragments: list[str]
+) -> None:
+    observed = [] if observation is None else ["--observed", write_json(tmp_path / "seen.json", observation)]
+    assert_bad_input(catplan("replan", CAT3, plan_file, *extra, *observed), *fragments)
+
+
+def test_replan_rejects_a_plan_that_is_not_one(plan_file: Path, tmp_path: Path) -> None:
+    plan = json.loads(plan_file.read_text())
+    del plan["status"]
+    broken = write_json(tmp_path / "broken.json", plan)
+    assert_bad_input(
+        catplan("replan", CAT3, broken, "--time", "1"), "plan.status", "required field is missing"
+    )
+    other = fixture(CAT3.name)
+    other["agents"][0]["start"] = "0,0"
+    assert_bad_input(
+        catplan("replan", write_json(tmp_path / "other.json", other), plan_file, "--time", "1"),
+        "plan.agents[0].trajectory[0]",
+    )
+    assert_bad_input(catplan("replan", CAT3, plan_file), "the following arguments are required: --time")
