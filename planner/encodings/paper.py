@@ -673,6 +673,16 @@ class RepeatedInterrupt:
                 return
 
 
+def add_warm_start(pm: PaperModel) -> None:
+    """A replan's warm start (docs/design.md §9.4) as SCIP's hint: the transition binaries along it."""
+    hinted: list[Var] = []
+    for j, path in pm.params.warm_start.items():
+        hinted.append(pm.z[j, path[0], path[0], 0])
+        hinted.extend(pm.z[j, path[k - 1], path[k], k] for k in range(1, pm.horizon + 1))
+    if hinted:
+        pm.solver.SetHint(hinted, [1.0] * len(hinted))
+
+
 def solve_paper(
     problem: Problem,
     params: SolveParams,
@@ -700,6 +710,7 @@ def solve_paper(
     seed_set = solver.SetSolverSpecificParametersAsString(
         f"randomization/randomseedshift = {params.random_seed}\n"
     )
+    add_warm_start(pm)
     log.debug(
         "paper MIP: %d variables, %d constraints, built in %.3f s; %.2f s left",
         solver.NumVariables(),

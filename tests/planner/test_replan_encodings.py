@@ -17,6 +17,7 @@ from planner.encodings.paper import solve_paper
 from planner.errors import TrajectoryError
 from planner.evaluator import check_trajectories
 from planner.problem import Agent, Problem
+from planner.solve import solve
 from tests.planner.test_cpsat import ALTERNATIVES, params_for, paths, score, tiny_problem
 from tests.planner.test_replan_evaluator import agent as spec
 from tests.planner.test_replan_evaluator import world
@@ -153,3 +154,21 @@ def test_both_encodings_agree_with_brute_force_where_absence_decides(name: str) 
     ):
         assert raw.status == "optimal" and raw.trajectories is not None, raw.backend
         assert score(problem, raw.trajectories) == raw.objective == best, raw.backend
+
+
+@pytest.mark.parametrize("encoding", ["cpsat", "paper"])
+@pytest.mark.parametrize("seed", range(0, 30, 5))
+def test_a_warm_start_changes_no_optimum(encoding: str, seed: int) -> None:
+    """Hinted with random walks (made consistent with the history), both encodings still prove the
+    brute-force optimum, and a hint that is the optimum itself is kept."""
+    problem = with_presence(tiny_problem(seed), seed).with_options(encoding=encoding)
+    best = brute_force_optimum(problem)
+    rng = random.Random(seed)
+    walks = {
+        a.id: [problem.nodes[q] for q in walk_from(rng, problem, a.start, problem.horizon)]
+        for a in problem.agents
+    }
+    plan = solve(problem, warm_start=walks)
+    assert plan.status == "optimal" and plan.objective == best
+    again = solve(problem, warm_start={a.id: a.trajectory for a in plan.agents})
+    assert again.status == "optimal" and again.objective == best
