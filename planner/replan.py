@@ -183,6 +183,14 @@ def _check_ids(problem: Problem, observation: Observation, errors: list[Issue]) 
                     f"observation.positions.{agent_id}", f"agent {agent_id!r} is not in the team at time {k}"
                 )
             )
+    for agent_id in observation.history or {}:
+        agent = known.get(agent_id)
+        if agent is not None and agent.joins > k:
+            errors.append(
+                Issue(
+                    f"observation.history.{agent_id}", f"agent {agent_id!r} joins at {agent.joins}, after {k}"
+                )
+            )
     new_ids: set[str] = set()
     for m, joined in enumerate(observation.joined):
         if joined.id in known or joined.id in new_ids:

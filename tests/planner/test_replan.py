@@ -265,6 +265,23 @@ def test_observation_errors_found_by_validation_point_into_the_observation() -> 
         assert path in [issue.path for issue in info.value.issues], (observation, info.value.issues)
 
 
+def test_an_agent_not_yet_in_the_team_has_no_observation() -> None:
+    data = base()
+    data["agents"][1]["joins"] = 3
+    plan = plan_of(data, {**PLAN, "b": ["1,0"] * 5})
+    for observation, path in [
+        ({"time": 2, "history": {"b": ["1,0"]}}, "observation.history.b"),
+        ({"time": 2, "positions": {"b": "1,0"}}, "observation.positions.b"),
+        ({"time": 2, "departed": ["b"]}, "observation.departed[0]"),
+    ]:
+        with pytest.raises(ProblemError) as info:
+            replan_problem(data, plan, Observation.model_validate(observation))
+        assert [issue.path for issue in info.value.issues] == [path]
+    # Without an observation of it, it joins later as planned, with no history yet.
+    spec = replan_problem(data, plan, Observation(time=2))
+    assert "history" not in spec.problem["agents"][1] and spec.problem["agents"][1]["joins"] == 3
+
+
 def test_replan_needs_a_plan_with_trajectories_that_fit() -> None:
     plan = plan_of(base(), PLAN)
     empty = plan.model_copy(update={"status": "unknown", "agents": []})
