@@ -25,19 +25,29 @@ task, starting from the task at time 0:
   and of phi1 at every k'' in [k, k'].
 
 An unsatisfied task has no assists. Assists are sorted by (time, CAT text) and deduplicated.
+
+Team tasks (docs/design.md §10) are judged over the whole group trajectory by the same MTL rules
+(:class:`_Semantics`), with the atoms of §10.1: ``count(c @ pi) >= m`` holds at k iff some node carrying pi
+has at least m agents with c at k, ``count(c @ pi) <= m`` iff every such node has at most m, and
+``agent(a @ pi)`` iff agent a's node at k carries pi. Their witness follows the same extraction rules,
+recording each ``count(...) >= m`` (m >= 1) and ``agent(...)`` instance relied on, with the first node (in
+node order) where it holds and the agents counted there; an at-most atom, like anything under a negation,
+is relied on being low and records nothing. The objective adds weight * rho per team task (§10.2).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from typing import assert_never
+from dataclasses import dataclass, field
+from typing import Any, assert_never
 
 from planner.errors import PlannerError, TrajectoryError
 from planner.formula import (
+    AgentAt,
     Always,
     And,
     Cat,
+    Count,
     Eventually,
     FalseF,
     Formula,
@@ -47,8 +57,8 @@ from planner.formula import (
     TrueF,
     Until,
 )
-from planner.plan import AgentResult, Assist
-from planner.problem import Problem
+from planner.plan import AgentResult, Assist, TeamTaskResult, Witness
+from planner.problem import Problem, TeamTask
 from planner.syntax import to_text
 
 Trajectories = Mapping[str, Sequence[str]] | Sequence[tuple[str, Sequence[str]]]
@@ -65,7 +75,12 @@ class Evaluation:
 
     agents: list[AgentResult]
     objective: int
-    """Sum over agents of P_j = M * rho_j - J_j (docs/design.md §3.3)."""
+    """Sum over agents of P_j = M * rho_j - J_j (docs/design.md §3.3), plus weight * rho per team task."""
+    team_tasks: list[TeamTaskResult] = field(default_factory=list)
+    """One result per team task, in ``problem.team_tasks`` order (docs/design.md §10)."""
+
+    unmet_required: list[str] = field(default_factory=list)
+    """The ids of the required tasks the trajectory does not satisfy (docs/design.md §10.3)."""
 
 
 def check_trajectories(problem: Problem, trajectories: Trajectories) -> list[list[int]]:
@@ -163,26 +178,197 @@ def evaluate(
                 assists=assists,
             )
         )
-    return Evaluation(agents=results, objective=sum(r.performance for r in results))
+    team = [_team_result(problem, positions, task) for task in problem.team_tasks]
+    return Evaluation(
+        agents=results,
+        objective=sum(r.performance for r in results) + sum(t.score for t in team),
+        team_tasks=team,
+        unmet_required=[
+            r.id for r, a in zip(results, problem.agents, strict=True) if a.required and not r.satisfied
+        ]
+        + [t.id for t in team if t.required and not t.satisfied],
+    )
 
 
-class _Trace:
+def _team_result(problem: Problem, positions: list[list[int]], task: TeamTask) -> TeamTaskResult:
+    """A team task judged at time 0 over the group trajectory, scored weight * rho (docs/design.md §10.2)."""
+    trace = _TeamTrace(problem, positions)
+    satisfied = trace.holds(task.task, 0)
+    weight = problem.team_weight(task)
+    rho = 1 if satisfied else -1
+    witness: list[Witness] = []
+    if satisfied:
+        found: dict[tuple[int, Formula], Witness] = {}
+        trace.witness(task.task, 0, found)
+        witness = sorted(found.values(), key=lambda w: (w.time, w.atom))
+    return TeamTaskResult(
+        id=task.id,
+        satisfied=satisfied,
+        rho=rho,
+        weight=weight,
+        score=weight * rho,
+        required=task.required,
+        witness=witness,
+    )
+
+
+class _Semantics:
+    """The MTL rules of docs/design.md §3.2 and the witness rules of the module docstring, over the atoms a
+    subclass judges (``_atom`` and ``_atom_witness``)."""
+
+    def __init__(self, problem: Problem, positions: list[list[int]]) -> None:
+        self.problem = problem
+        self.positions = positions
+        # Memo keyed by (id of the sub-formula object, time): the task tree stays alive during evaluation.
+        self._memo: dict[tuple[int, int], bool] = {}
+
+    def _atom(self, atom: Formula, k: int) -> bool:  # pragma: no cover - every subclass overrides it
+        raise PlannerError(f"internal error: no semantics for the atom {atom!r} here")
+
+    def _atom_witness(self, atom: Formula, k: int, found: dict[Any, Any]) -> None:
+        """Record what the atom (true at k) is relied on for; nothing by default."""
+
+    def _check_time(self, k: int) -> None:
+        if not 0 <= k <= self.problem.horizon:
+            # The horizon T_p bounds every time a task reads (docs/design.md §3.2); reaching here is a bug.
+            raise PlannerError(f"internal error: a formula read time {k} outside 0..{self.problem.horizon}")
+
+    # -- MTL semantics (docs/design.md §3.2) ---------------------------------------------------------------
+
+    def holds(self, formula: Formula, k: int) -> bool:
+        """The formula holds at time k."""
+        key = (id(formula), k)
+        if key not in self._memo:
+            self._memo[key] = self._holds(formula, k)
+        return self._memo[key]
+
+    def _holds(self, formula: Formula, k: int) -> bool:
+        match formula:
+            case TrueF():
+                return True
+            case FalseF():
+                return False
+            case Cat() | Count() | AgentAt():
+                return self._atom(formula, k)
+            case Not(child):
+                return not self.holds(child, k)
+            case And(left, right):
+                return self.holds(left, k) and self.holds(right, k)
+            case Or(left, right):
+                return self.holds(left, k) or self.holds(right, k)
+            case Implies(left, right):
+                return not self.holds(left, k) or self.holds(right, k)
+            case Eventually(a, b, child):
+                return any(self.holds(child, t) for t in range(k + a, k + b + 1))
+            case Always(a, b, child):
+                return all(self.holds(child, t) for t in range(k + a, k + b + 1))
+            case Until(a, b):
+                return any(self._until_met(formula, k, t) for t in range(k + a, k + b + 1))
+            case _:
+                assert_never(formula)
+
+    def _until_met(self, until: Until, k: int, t: int) -> bool:
+        """phi2 at t and phi1 at every k'' in [k, t], t included (docs/design.md §3.2, the MIP's Until)."""
+        return self.holds(until.right, t) and all(self.holds(until.left, s) for s in range(k, t + 1))
+
+    def witness(
+        self, formula: Formula, k: int, found: dict[Any, Any], seen: set[tuple[int, int]] | None = None
+    ) -> None:
+        """Collect into ``found`` the atom instances that ``formula`` (true at k) relies on."""
+        seen = set() if seen is None else seen
+        key = (id(formula), k)
+        if key in seen:
+            return
+        seen.add(key)
+        match formula:
+            case TrueF() | FalseF() | Not():
+                return
+            case Cat() | Count() | AgentAt():
+                self._atom_witness(formula, k, found)
+            case And(left, right):
+                self.witness(left, k, found, seen)
+                self.witness(right, k, found, seen)
+            case Or(left, right):
+                self.witness(left if self.holds(left, k) else right, k, found, seen)
+            case Implies(left, right):
+                if self.holds(left, k):
+                    self.witness(right, k, found, seen)
+            case Eventually(a, b, child):
+                first = next(t for t in range(k + a, k + b + 1) if self.holds(child, t))
+                self.witness(child, first, found, seen)
+            case Always(a, b, child):
+                for t in range(k + a, k + b + 1):
+                    self.witness(child, t, found, seen)
+            case Until(a, b, left, right):
+                first = next(t for t in range(k + a, k + b + 1) if self._until_met(formula, k, t))
+                self.witness(right, first, found, seen)
+                for s in range(k, first + 1):
+                    self.witness(left, s, found, seen)
+            case _:
+                assert_never(formula)
+
+
+class _TeamTrace(_Semantics):
+    """The group trajectory as a team task reads it: the atoms of docs/design.md §10.1."""
+
+    def _counted(self, atom: Count, k: int) -> tuple[int, int, list[int]]:
+        """(N, the first node reaching N, the agents with the capability there): N is the largest number of
+        agents with the capability on one node carrying the label (``!label``: not carrying it), 0 if none."""
+        self._check_time(k)
+        best: tuple[int, int, list[int]] = (0, -1, [])
+        for q in range(len(self.problem.nodes)):
+            if self.problem.carries(q, atom.label) == atom.negated:
+                continue
+            here = [
+                i
+                for i, agent in enumerate(self.problem.agents)
+                if atom.capability in agent.capabilities and self.positions[i][k] == q
+            ]
+            if len(here) > best[0]:
+                best = (len(here), q, here)
+        return best
+
+    def _agent_node(self, atom: AgentAt, k: int) -> tuple[int, int]:
+        """(agent index, its node at k)."""
+        self._check_time(k)
+        i = next(i for i, agent in enumerate(self.problem.agents) if agent.id == atom.agent)
+        return i, self.positions[i][k]
+
+    def _atom(self, atom: Formula, k: int) -> bool:
+        match atom:
+            case Count():
+                n = self._counted(atom, k)[0]
+                return n <= atom.count if atom.at_most else n >= atom.count
+            case AgentAt():
+                _, q = self._agent_node(atom, k)
+                return self.problem.carries(q, atom.label) != atom.negated
+        raise PlannerError(f"internal error: a team task holds the atom {atom!r}")
+
+    def _atom_witness(self, atom: Formula, k: int, found: dict[Any, Any]) -> None:
+        nodes, ids = self.problem.nodes, [a.id for a in self.problem.agents]
+        match atom:
+            case Count(at_most=False, count=m) if m >= 1:
+                _, q, here = self._counted(atom, k)
+                found[k, atom] = Witness(
+                    time=k, atom=to_text(atom), node=nodes[q], agents=[ids[i] for i in here]
+                )
+            case AgentAt():
+                i, q = self._agent_node(atom, k)
+                found[k, atom] = Witness(time=k, atom=to_text(atom), node=nodes[q], agents=[ids[i]])
+
+
+class _Trace(_Semantics):
     """Agent j's trace o_j(0..T_p) in a group trajectory, and the semantics of formulas over it."""
 
     def __init__(self, problem: Problem, positions: list[list[int]], j: int, collaboration: bool) -> None:
-        self.problem = problem
-        self.positions = positions
+        super().__init__(problem, positions)
         self.j = j
         self.collaboration = collaboration
-        # Memo keyed by (id of the sub-formula object, time): the task tree stays alive during evaluation.
-        self._memo: dict[tuple[int, int], bool] = {}
 
     # -- observations (paper Sect. II-B) --------------------------------------------------------------
 
     def _node(self, k: int) -> int:
-        if not 0 <= k <= self.problem.horizon:
-            # The horizon T_p bounds every time a task reads (docs/design.md §3.2); reaching here is a bug.
-            raise PlannerError(f"internal error: a formula read time {k} outside 0..{self.problem.horizon}")
+        self._check_time(k)
         return self.positions[self.j][k]
 
     def _others_with(self, capability: str, k: int) -> list[int]:
@@ -213,88 +399,25 @@ class _Trace:
         available = cat.al is None or self._n(cat.al.capability, k) < cat.al.count
         return augmented and available
 
-    # -- MTL semantics (docs/design.md §3.2) ---------------------------------------------------------------
+    def _atom(self, atom: Formula, k: int) -> bool:
+        if not isinstance(atom, Cat):
+            raise PlannerError(f"internal error: an agent's task holds the team atom {atom!r}")
+        return self._by_label(atom, k) or self._by_collaboration(atom, k)
 
-    def holds(self, formula: Formula, k: int) -> bool:
-        """(O_j, k) |= formula."""
-        key = (id(formula), k)
-        if key not in self._memo:
-            self._memo[key] = self._holds(formula, k)
-        return self._memo[key]
-
-    def _holds(self, formula: Formula, k: int) -> bool:
-        match formula:
-            case TrueF():
-                return True
-            case FalseF():
-                return False
-            case Cat():
-                return self._by_label(formula, k) or self._by_collaboration(formula, k)
-            case Not(child):
-                return not self.holds(child, k)
-            case And(left, right):
-                return self.holds(left, k) and self.holds(right, k)
-            case Or(left, right):
-                return self.holds(left, k) or self.holds(right, k)
-            case Implies(left, right):
-                return not self.holds(left, k) or self.holds(right, k)
-            case Eventually(a, b, child):
-                return any(self.holds(child, t) for t in range(k + a, k + b + 1))
-            case Always(a, b, child):
-                return all(self.holds(child, t) for t in range(k + a, k + b + 1))
-            case Until(a, b):
-                return any(self._until_met(formula, k, t) for t in range(k + a, k + b + 1))
-            case _:
-                assert_never(formula)
-
-    def _until_met(self, until: Until, k: int, t: int) -> bool:
-        """phi2 at t and phi1 at every k'' in [k, t], t included (docs/design.md §3.2, the MIP's Until)."""
-        return self.holds(until.right, t) and all(self.holds(until.left, s) for s in range(k, t + 1))
+    def _atom_witness(self, atom: Formula, k: int, found: dict[Any, Any]) -> None:
+        # Held through collaboration rather than the label: the helpers are the other agents in j's node
+        # holding the augmenting capability (docs/design.md §5).
+        if not isinstance(atom, Cat) or atom.aug is None:
+            return
+        if not self._by_label(atom, k) and self._by_collaboration(atom, k):
+            helpers = self._others_with(atom.aug.capability, k)
+            found[k, atom] = [self.problem.agents[i].id for i in helpers]
 
     # -- assists (docs/design.md §5): witness extraction, rules in the module docstring -------------------
 
     def assists(self, task: Formula) -> list[Assist]:
         """The assists a satisfied ``task`` relies on at time 0, sorted by (time, CAT text), deduplicated."""
         found: dict[tuple[int, Cat], list[str]] = {}
-        self._witness(task, 0, found, set())
+        self.witness(task, 0, found)
         unique = {(k, to_text(cat)): helpers for (k, cat), helpers in found.items()}
         return [Assist(time=k, cat=text, helpers=unique[k, text]) for k, text in sorted(unique)]
-
-    def _witness(
-        self, formula: Formula, k: int, found: dict[tuple[int, Cat], list[str]], seen: set[tuple[int, int]]
-    ) -> None:
-        """Collect into ``found`` the CAT instances, with helpers, that ``formula`` (true at k) relies on."""
-        key = (id(formula), k)
-        if key in seen:
-            return
-        seen.add(key)
-        match formula:
-            case TrueF() | FalseF() | Not():
-                return
-            case Cat(aug=aug):
-                # Held through collaboration rather than the label: the helpers are the other agents in
-                # j's node holding the augmenting capability (docs/design.md §5).
-                if aug is not None and not self._by_label(formula, k) and self._by_collaboration(formula, k):
-                    helpers = self._others_with(aug.capability, k)
-                    found[k, formula] = [self.problem.agents[i].id for i in helpers]
-            case And(left, right):
-                self._witness(left, k, found, seen)
-                self._witness(right, k, found, seen)
-            case Or(left, right):
-                self._witness(left if self.holds(left, k) else right, k, found, seen)
-            case Implies(left, right):
-                if self.holds(left, k):
-                    self._witness(right, k, found, seen)
-            case Eventually(a, b, child):
-                first = next(t for t in range(k + a, k + b + 1) if self.holds(child, t))
-                self._witness(child, first, found, seen)
-            case Always(a, b, child):
-                for t in range(k + a, k + b + 1):
-                    self._witness(child, t, found, seen)
-            case Until(a, b, left, right):
-                first = next(t for t in range(k + a, k + b + 1) if self._until_met(formula, k, t))
-                self._witness(right, first, found, seen)
-                for s in range(k, first + 1):
-                    self._witness(left, s, found, seen)
-            case _:
-                assert_never(formula)

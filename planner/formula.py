@@ -8,6 +8,10 @@ The node classes follow the paper's grammar (its equation for MTL plus Definitio
 
     phi := true | false | CAT | !phi | phi & phi | phi | phi | phi -> phi
          | F[a,b] phi | G[a,b] phi | phi U[a,b] phi
+
+A team task (docs/design.md §10) uses the same operators over two more atoms instead of CATs: :class:`Count`
+(how many agents with a capability stand on one node carrying a label) and :class:`AgentAt` (where one named
+agent is). Which atoms a formula may hold is decided where it is read (an agent's task or a team task).
 """
 
 from __future__ import annotations
@@ -36,6 +40,31 @@ class Cat:
     negated: bool = False
     aug: Part | None = None
     al: Part | None = None
+
+
+@dataclass(frozen=True)
+class Count:
+    """``count(c @ pi) >= m`` or ``count(c @ pi) <= m`` (docs/design.md §10.1): a team task's counting atom.
+
+    Its value at time k is read off N = the largest number of agents with capability ``capability`` on any
+    one node carrying ``pi`` (``!pi`` with ``negated``), 0 when no node carries it: ``N >= count`` (at least)
+    or, with ``at_most``, ``N <= count``; so ``at most m`` is exactly ``not at least m + 1``.
+    """
+
+    capability: str
+    label: str
+    count: int
+    at_most: bool = False
+    negated: bool = False
+
+
+@dataclass(frozen=True)
+class AgentAt:
+    """``agent(a @ pi)``: the agent with id ``agent`` is on a node carrying ``pi`` (``!pi``: ``negated``)."""
+
+    agent: str
+    label: str
+    negated: bool = False
 
 
 @dataclass(frozen=True)
@@ -101,7 +130,10 @@ class Until:
     right: Formula
 
 
-Formula = TrueF | FalseF | Cat | Not | And | Or | Implies | Eventually | Always | Until
+Formula = TrueF | FalseF | Cat | Count | AgentAt | Not | And | Or | Implies | Eventually | Always | Until
+
+TeamAtom = Count | AgentAt
+"""The atoms only a team task may hold (docs/design.md §10.1)."""
 
 TRUE = TrueF()
 FALSE = FalseF()
@@ -131,6 +163,13 @@ def cats(formula: Formula) -> Iterator[Cat]:
     """Every CAT occurrence in the tree."""
     for node in walk(formula):
         if isinstance(node, Cat):
+            yield node
+
+
+def team_atoms(formula: Formula) -> Iterator[TeamAtom]:
+    """Every ``count(...)`` and ``agent(...)`` occurrence in the tree."""
+    for node in walk(formula):
+        if isinstance(node, Count | AgentAt):
             yield node
 
 

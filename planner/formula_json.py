@@ -23,6 +23,14 @@ allowed::
 * ``cat`` is the CAT ``<label, {aug}, {al}>`` of the paper's Definition 1. ``label`` is a non-empty string.
   ``negated`` (default ``false``) is a boolean; ``aug`` and ``al`` are optional (``null`` also means absent),
   each an object with exactly ``capability`` (a non-empty string) and ``count`` (an integer >= 0).
+* A team task (docs/design.md §10.1; ``formula_from_json(obj, team=True)``) has, instead of ``cat``::
+
+    {"op": "count", "capability": "inspect", "label": "Bridge", "negated": false, "at_least": 1}
+    {"op": "count", "capability": "wheels", "label": "Bridge", "at_most": 0}
+    {"op": "agent", "agent": "drone", "label": "Bridge", "negated": false}
+
+  ``count`` has exactly one of ``at_least`` and ``at_most`` (an integer >= 0); ``negated`` defaults to
+  ``false``. Either mode refuses the other's atoms with an issue at ``op``.
 * ``and`` / ``or`` take two or more ``args``, folded to the left: ``[a, b, c]`` is ``(a & b) & c``.
   ``implies`` and ``until`` take exactly two.
 * ``interval`` is ``[a, b]``: two integers with ``0 <= a <= b``.
@@ -48,9 +56,11 @@ from typing import Any
 
 from planner.errors import Issue, ProblemError
 from planner.formula import (
+    AgentAt,
     Always,
     And,
     Cat,
+    Count,
     Eventually,
     FalseF,
     Formula,
@@ -81,6 +91,8 @@ OPS: Mapping[str, frozenset[str]] = {
     "true": frozenset({"op"}),
     "false": frozenset({"op"}),
     "cat": frozenset({"op", "label", "negated", "aug", "al"}),
+    "count": frozenset({"op", "capability", "label", "negated", "at_least", "at_most"}),
+    "agent": frozenset({"op", "agent", "label", "negated"}),
     "not": frozenset({"op", "arg"}),
     "and": frozenset({"op", "args"}),
     "or": frozenset({"op", "args"}),
@@ -95,6 +107,8 @@ _REQUIRED: Mapping[str, tuple[str, ...]] = {
     "true": (),
     "false": (),
     "cat": ("label",),
+    "count": ("capability", "label"),
+    "agent": ("agent", "label"),
     "not": ("arg",),
     "and": ("args",),
     "or": ("args",),
@@ -125,6 +139,11 @@ def _node_json(node: Formula, kids: list[dict[str, Any]]) -> dict[str, Any]:
             if al is not None:
                 out["al"] = _part_json(al)
             return out
+        case Count(capability, label, count, at_most, negated):
+            bound = "at_most" if at_most else "at_least"
+            return {"op": "count", "capability": capability, "label": label, "negated": negated, bound: count}
+        case AgentAt(agent, label, negated):
+            return {"op": "agent", "agent": agent, "label": label, "negated": negated}
         case Not():
             return {"op": "not", "arg": kids[0]}
         case And():
@@ -214,7 +233,8 @@ class _Entry:
 
     op: str
     kids: list[int] = field(default_factory=list)
-    cat: Cat | None = None
+    cat: Cat | Count | AgentAt | None = None
+    """The atom of a ``cat``, ``count`` or ``agent`` node."""
     interval: tuple[int, int] = (0, 0)
 
 
@@ -223,6 +243,8 @@ class _Reader:
     """Walks a JSON tree iteratively, recording every issue, then builds the formula bottom-up."""
 
     max_depth: int
+    team: bool = False
+    """Reading a team task: ``count`` and ``agent`` atoms, no ``cat`` (docs/design.md §10.1)."""
     issues: list[Issue] = field(default_factory=list)
     entries: list[_Entry] = field(default_factory=list)
     too_deep: bool = False
@@ -287,8 +309,13 @@ class _Reader:
                 self.issue(path.join(key), f"missing key {key!r} for op {op!r}")
                 ok = False
         entry = _Entry(op)
+        if (op == "cat") == self.team and op in ("cat", "count", "agent"):
+            self.issue(path.join("op"), _wrong_atom(op))
+            return bad
         if op == "cat":
             entry.cat = self.cat(value, path) if ok else None
+        elif op in ("count", "agent"):
+            entry.cat = self.team_atom(value, path, op) if ok else None
         if "interval" in allowed and "interval" in value:
             entry.interval = self.interval(value["interval"], path.join("interval"))
         return entry
@@ -376,6 +403,25 @@ class _Reader:
             return None
         return Cat(label, negated is True, aug, al)
 
+    def team_atom(self, value: Mapping[Any, Any], path: _Path, op: str) -> Count | AgentAt | None:
+        """A ``count`` or ``agent`` node's atom (docs/design.md §10.1), or None with its issues recorded."""
+        subject_key = "capability" if op == "count" else "agent"
+        subject = self.name(value[subject_key], path.join(subject_key), f"an {op} atom's {subject_key}")
+        label = self.name(value["label"], path.join("label"), "a label")
+        negated = value.get("negated", False)
+        if not isinstance(negated, bool):
+            self.issue(path.join("negated"), f"'negated' must be true or false, got {_json_type(negated)}")
+        if op == "agent":
+            return None if subject is None or label is None else AgentAt(subject, label, negated is True)
+        bounds = [key for key in ("at_least", "at_most") if key in value]
+        if len(bounds) != 1:
+            self.issue(path, "a count atom needs exactly one of 'at_least' and 'at_most'")
+            return None
+        count = self.number(value[bounds[0]], path.join(bounds[0]), "a count")
+        if subject is None or label is None or count is None:
+            return None
+        return Count(subject, label, count, bounds[0] == "at_most", negated is True)
+
     def build(self) -> Formula:
         """Turn the checked entries into formula nodes, children first (the entries are in pre-order)."""
         built: list[Formula | None] = [None] * len(self.entries)
@@ -395,8 +441,8 @@ def _build_node(entry: _Entry, kids: list[Formula]) -> Formula:
             return TrueF()
         case "false":
             return FalseF()
-        case "cat":
-            assert entry.cat is not None  # an invalid cat recorded an issue, so build() is never reached
+        case "cat" | "count" | "agent":
+            assert entry.cat is not None  # an invalid atom recorded an issue, so build() is never reached
             return entry.cat
         case "not":
             return Not(kids[0])
@@ -414,11 +460,20 @@ def _build_node(entry: _Entry, kids: list[Formula]) -> Formula:
     return folded
 
 
-def formula_from_json(obj: object, *, max_depth: int = DEFAULT_MAX_DEPTH) -> Formula:
-    """Read the JSON tree form (see the module docstring) into a formula tree.
+def _wrong_atom(op: str) -> str:
+    if op == "cat":
+        return (
+            "a 'cat' is judged for one agent, so it cannot stand in a team task; a team task's atoms are "
+            "'count' and 'agent'"
+        )
+    return f"the {op!r} atom counts the team, so it belongs in a team task (team_tasks[].task)"
+
+
+def formula_from_json(obj: object, *, max_depth: int = DEFAULT_MAX_DEPTH, team: bool = False) -> Formula:
+    """Read the JSON tree form (see the module docstring) into a formula tree (``team``: a team task's).
 
     ``max_depth`` caps the height of the resulting tree (an n-ary ``and`` counts as the n-1 binary nodes it
     folds into). Raises :class:`~planner.errors.ProblemError` listing every problem found, with paths relative
     to the tree's root. Iterative: no input depth can cause a ``RecursionError``.
     """
-    return _Reader(max_depth).read(obj)
+    return _Reader(max_depth, team).read(obj)

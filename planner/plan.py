@@ -51,6 +51,33 @@ class AgentResult(BaseModel):
     )
 
 
+class Witness(BaseModel):
+    """A team atom instance a satisfied team task relies on (docs/design.md §10.4): when, where, and who."""
+
+    model_config = ConfigDict(frozen=True)
+    time: int = Field(ge=0, description="Time step k at which the atom held.")
+    atom: str = Field(description="The atom, printed as formula text, e.g. `count(inspect @ Bridge) >= 1`.")
+    node: str = Field(description="The node where it held: the counted node, or the named agent's node.")
+    agents: list[str] = Field(description="The agents it counted there (or the one agent it names).")
+
+
+class TeamTaskResult(BaseModel):
+    """How a team task scores under the reference semantics (docs/design.md §10)."""
+
+    model_config = ConfigDict(frozen=True)
+    id: str = Field(description="The team task's id.")
+    satisfied: bool = Field(description="Whether the team task holds at time 0.")
+    rho: Literal[1, -1] = Field(description="+1 if satisfied, -1 otherwise.")
+    weight: int = Field(ge=1, description="Its weight (the problem's, or M).")
+    score: int = Field(description="weight * rho, its part of the objective.")
+    required: bool = Field(default=False, description="Whether the problem requires it.")
+    witness: list[Witness] = Field(
+        default_factory=list,
+        description="The count(...) >= m and agent(...) instances its satisfaction relies on (earliest step "
+        "for F and U, every step for G); an unsatisfied task has none.",
+    )
+
+
 class AgentPlan(AgentResult):
     """One agent's part of a plan: its trajectory (times 0..T_p) and its scores."""
 
@@ -86,6 +113,14 @@ class Plan(BaseModel):
     solve_seconds: float = Field(description="Wall time of the solve, model building included.")
     agents: list[AgentPlan] = Field(
         default_factory=list, description="One entry per agent, in problem order."
+    )
+    team_tasks: list[TeamTaskResult] = Field(
+        default_factory=list, description="One entry per team task, in problem order (docs/design.md §10)."
+    )
+    conflict: list[str] | None = Field(
+        default=None,
+        description="With status `infeasible`: ids of required tasks (agent ids for agents' tasks, team task "
+        "ids) that cannot all hold together, none of them removable; otherwise null.",
     )
     solver: SolverInfo | None = Field(default=None, description="The solver parameters actually used.")
     collaboration: bool = Field(default=True, description="Whether CATs could hold through collaboration.")

@@ -24,7 +24,7 @@ from typing import Any, Literal, TypeVar, get_args
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
 from planner.errors import FormulaSyntaxError, Issue, ProblemError
-from planner.formula import Formula, cats, depth, horizon, size
+from planner.formula import AgentAt, Count, Formula, cats, depth, horizon, size, team_atoms
 from planner.formula_json import formula_from_json
 from planner.syntax import parse
 
@@ -124,6 +124,50 @@ class AgentSpec(BaseModel):
             {"op": "eventually", "interval": [0, 10], "arg": {"op": "cat", "label": "Goal"}},
         ],
     )
+    required: bool = Field(
+        default=False,
+        description="If true, a plan must satisfy this agent's task (docs/design.md §10.3); see "
+        "`team_tasks[].required`.",
+        examples=[False],
+    )
+
+
+TEAM_TASK_DESCRIPTION = """\
+A team task's formula (docs/design.md §10.1): the operators of an agent's task over team atoms instead of
+CATs. `count(capability @ label) >= m`: on some node carrying the label stand at least m agents with the
+capability; `count(capability @ label) <= m`: on every such node at most m (`!label` for the nodes without
+it); `agent(id @ label)`: that agent is on a node carrying the label. JSON tree: `{"op": "count",
+"capability": C, "label": L, "negated": false, "at_least": m}` (or `"at_most": m`) and `{"op": "agent",
+"agent": A, "label": L}` beside the operators of an agent's task."""
+
+
+class TeamTaskSpec(BaseModel):
+    """A task of the whole team (docs/design.md §10): an id, a formula over team atoms, a weight."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    id: str = Field(
+        min_length=1,
+        max_length=128,
+        description="Unique among the team tasks and the agents' ids (a conflict names tasks by these ids).",
+        examples=["inspect-first"],
+    )
+    task: str | dict[str, Any] = Field(
+        description=TEAM_TASK_DESCRIPTION,
+        examples=["count(wheels @ Bridge) <= 0 U[0,12] count(inspect @ Bridge) >= 1"],
+    )
+    weight: int | None = Field(
+        default=None,
+        ge=1,
+        description="What satisfying it is worth: the task adds `weight * rho` to the objective. Omitted: "
+        "M, which exceeds any one agent's motion cost.",
+        examples=[50],
+    )
+    required: bool = Field(
+        default=False,
+        description="If true, a plan must satisfy it; when the required tasks cannot all hold the status is "
+        "`infeasible` and `conflict` names a small set of them that cannot hold together.",
+        examples=[False],
+    )
 
 
 class _SolveOptions(BaseModel):
@@ -185,6 +229,10 @@ class ProblemSpec(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     environment: EnvironmentSpec = Field(description="The labelled grid or graph the agents move on.")
     agents: list[AgentSpec] = Field(description="The team; at least one agent, ids unique.")
+    team_tasks: list[TeamTaskSpec] = Field(
+        default_factory=list,
+        description="Tasks of the whole team (docs/design.md §10), beside each agent's own task.",
+    )
     options: OptionsSpec = Field(
         default_factory=OptionsSpec, description="Solve options; every field has a default."
     )
@@ -216,6 +264,19 @@ class Agent:
     capabilities: frozenset[str]
     start: int
     task: Formula
+    required: bool = False
+    """The plan must satisfy this task (docs/design.md §10.3)."""
+
+
+@dataclass(frozen=True)
+class TeamTask:
+    """A validated team task (docs/design.md §10): its formula holds count(...) and agent(...) atoms only."""
+
+    id: str
+    task: Formula
+    weight: int | None = None
+    """None: the problem's M (see :meth:`Problem.team_weight`)."""
+    required: bool = False
 
 
 @dataclass(frozen=True)
@@ -233,6 +294,16 @@ class Problem:
     grid: tuple[int, int] | None = None
     warnings: tuple[Issue, ...] = ()
     index: Mapping[str, int] = field(default_factory=dict)
+    team_tasks: tuple[TeamTask, ...] = ()
+    """The team tasks (docs/design.md §10), in problem order."""
+
+    def team_weight(self, task: TeamTask) -> int:
+        """The weight a team task is scored with: its own, or M (docs/design.md §10.2)."""
+        return self.options.M if task.weight is None else task.weight
+
+    def required_ids(self) -> list[str]:
+        """The ids of the required tasks: agents' (by agent id), then team tasks', in problem order."""
+        return [a.id for a in self.agents if a.required] + [t.id for t in self.team_tasks if t.required]
 
     def carries(self, node: int, label: str) -> bool:
         """Whether ``node`` carries ``label`` (a label nobody declared is carried by no node)."""
@@ -253,6 +324,7 @@ class Problem:
             grid=self.grid,
             warnings=self.warnings,
             index=self.index,
+            team_tasks=self.team_tasks,
         )
 
 
@@ -384,6 +456,7 @@ class _AgentDraft:
     capabilities: list[str] | None
     start: str | None
     task: str | dict[str, Any] | None
+    required: bool = False
 
 
 _M = TypeVar("_M", bound=BaseModel)
@@ -452,7 +525,9 @@ class _Compiler:
         for i, item in enumerate(raw):
             spec, bad = self._read(AgentSpec, item, f"agents[{i}]")
             if spec is not None:
-                drafts.append(_AgentDraft(spec.id, list(spec.capabilities), spec.start, spec.task))
+                drafts.append(
+                    _AgentDraft(spec.id, list(spec.capabilities), spec.start, spec.task, spec.required)
+                )
                 continue
             fields = item if isinstance(item, Mapping) else {}
 
@@ -460,7 +535,9 @@ class _Compiler:
                 return fields.get(name) if name in fields and name not in bad else None
 
             capabilities = [] if "capabilities" not in fields else ok("capabilities")
-            drafts.append(_AgentDraft(ok("id"), capabilities, ok("start"), ok("task")))
+            drafts.append(
+                _AgentDraft(ok("id"), capabilities, ok("start"), ok("task"), ok("required") is True)
+            )
         return drafts
 
     def _read_options(self) -> OptionsSpec:
@@ -484,6 +561,8 @@ class _Compiler:
         labels = self._labels(raw_labels, index)
         drafts = self._read_agents()
         agents, tasks = self._agents(drafts, index)
+        team_tasks = self._team_tasks(drafts)
+        tasks.extend((f"team_tasks[{i}].task", t.task) for i, t in team_tasks)
         options = self._read_options()
         tasks_horizon = max((horizon(task) for _, task in tasks), default=0)
         self._check_sizes(options, len(drafts), len(nodes), tasks_horizon)
@@ -503,7 +582,49 @@ class _Compiler:
             grid=grid,
             warnings=tuple(self.warnings),
             index=index or {},
+            team_tasks=tuple(t for _, t in team_tasks),
         )
+
+    def _read_team_tasks(self) -> list[tuple[int, TeamTaskSpec]]:
+        """The team task objects that read (their errors recorded), with their positions in the list."""
+        raw = self.data.get("team_tasks", [])
+        if not isinstance(raw, list):
+            self.error("team_tasks", f"should be a list of team tasks, not {_json_type(raw)}")
+            return []
+        read = [(i, self._read(TeamTaskSpec, item, f"team_tasks[{i}]")[0]) for i, item in enumerate(raw)]
+        return [(i, spec) for i, spec in read if spec is not None]
+
+    def _team_tasks(self, drafts: list[_AgentDraft]) -> list[tuple[int, TeamTask]]:
+        """The team tasks that compiled (docs/design.md §10.1): ids unique beside the agents' ids, formulas
+        over team atoms naming known agents."""
+        agent_ids = {d.id: i for i, d in enumerate(drafts) if d.id is not None}
+        seen: dict[str, int] = {}
+        compiled = []
+        for i, spec in self._read_team_tasks():
+            path = f"team_tasks[{i}]"
+            if spec.id in agent_ids:
+                self.error(
+                    f"{path}.id",
+                    f"team task id {spec.id!r} is also the id of agents[{agent_ids[spec.id]}]: a conflict "
+                    "names tasks by id, so they must differ",
+                )
+            elif spec.id in seen:
+                self.error(
+                    f"{path}.id", f"duplicate team task id {spec.id!r} (first at team_tasks[{seen[spec.id]}])"
+                )
+            seen.setdefault(spec.id, i)
+            task = self._task(path, spec.task, team=True)
+            if task is None:
+                continue
+            self._check_formula(path, task)
+            for atom in team_atoms(task):
+                if isinstance(atom, AgentAt) and atom.agent not in agent_ids:
+                    self.error(
+                        f"{path}.task",
+                        f"unknown agent {atom.agent!r} in agent(...){_hint(atom.agent, agent_ids)}",
+                    )
+            compiled.append((i, TeamTask(spec.id, task, spec.weight, spec.required)))
+        return compiled
 
     def _unknown_node(self, name: str, index: Mapping[str, int]) -> str:
         # A close match is offered among an explicit graph's ids, not among a grid's "row,col" ones.
@@ -613,10 +734,14 @@ class _Compiler:
                 self._check_formula(path, task)
             if None not in (task, start, draft.id, draft.capabilities):
                 assert task is not None and start is not None and draft.id is not None
-                agents.append(Agent(draft.id, frozenset(draft.capabilities or ()), start, task))
+                agents.append(
+                    Agent(draft.id, frozenset(draft.capabilities or ()), start, task, draft.required)
+                )
         return agents, tasks
 
-    def _task(self, path: str, text_or_tree: str | dict[str, Any] | None) -> Formula | None:
+    def _task(
+        self, path: str, text_or_tree: str | dict[str, Any] | None, team: bool = False
+    ) -> Formula | None:
         if text_or_tree is None:
             return None
         if isinstance(text_or_tree, str):
@@ -628,12 +753,12 @@ class _Compiler:
                 )
                 return None
             try:
-                return parse(text_or_tree, max_depth=self.limits.max_formula_depth)
+                return parse(text_or_tree, max_depth=self.limits.max_formula_depth, team=team)
             except FormulaSyntaxError as exc:
                 self.error(f"{path}.task", exc.message, exc.position, exc.snippet)
                 return None
         try:
-            return formula_from_json(text_or_tree, max_depth=self.limits.max_formula_depth)
+            return formula_from_json(text_or_tree, max_depth=self.limits.max_formula_depth, team=team)
         except ProblemError as exc:
             for issue in exc.issues:
                 self.error(_under(f"{path}.task", issue.path), issue.message)
@@ -680,9 +805,9 @@ class _Compiler:
             for k, cap in enumerate(draft.capabilities or ())
         ]
         for path, task in tasks:
-            for cat in cats(task):
-                label_uses.append((cat.label, path))
-                cap_uses.extend((part.capability, path) for part in (cat.aug, cat.al) if part is not None)
+            labels, caps = _names(task)
+            label_uses.extend((label, path) for label in labels)
+            cap_uses.extend((cap, path) for cap in caps)
         self._report_similar("label", label_uses)
         self._report_similar("capability", cap_uses)
 
@@ -720,13 +845,7 @@ class _Compiler:
         complete_team = all(d.capabilities is not None for d in drafts)
         team_caps = {cap for d in drafts for cap in d.capabilities or ()}
         for path, task in tasks:
-            named_labels: dict[str, None] = {}
-            named_caps: dict[str, None] = {}
-            for cat in cats(task):
-                named_labels[cat.label] = None
-                for part in (cat.aug, cat.al):
-                    if part is not None:
-                        named_caps[part.capability] = None
+            named_labels, named_caps = _names(task)
             for label in named_labels:
                 if labels is not None and not labels.get(label) and label not in self.similar:
                     hint = _hint(label, [name for name, members in labels.items() if members])
@@ -742,6 +861,20 @@ class _Compiler:
                             f"{{{cap},m}} part, and a {{{cap},m}} limit never binds{_hint(cap, team_caps)}",
                         )
                     )
+
+
+def _names(task: Formula) -> tuple[list[str], list[str]]:
+    """The labels and the capabilities a task names, each once, in order (CATs and team atoms alike)."""
+    labels: dict[str, None] = {}
+    caps: dict[str, None] = {}
+    for cat in cats(task):
+        labels[cat.label] = None
+        caps.update((part.capability, None) for part in (cat.aug, cat.al) if part is not None)
+    for atom in team_atoms(task):
+        labels[atom.label] = None
+        if isinstance(atom, Count):
+            caps[atom.capability] = None
+    return list(labels), list(caps)
 
 
 def _in_file_order(issues: list[Issue]) -> list[Issue]:

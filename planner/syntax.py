@@ -22,6 +22,11 @@ and ``{G,1}`` the capability ``G``. Interval bounds and counts are non-negative 
 :data:`MAX_NUMBER`, and an interval ``[a,b]`` needs ``a <= b``. A part written ``{}`` is absent:
 ``<Goal, {}, {wheels,1}>`` has no augmenting part and an availability-limiting part ``{wheels,1}``.
 
+Team tasks (docs/design.md §10.1) have two more atoms, and no CATs: ``count(c @ pi) >= m`` and
+``count(c @ pi) <= m`` (also ``≥``, ``≤``; ``!pi`` negates the label) and ``agent(a @ pi)``. ``count`` and
+``agent`` are keywords only where a formula may start. ``parse(text, team=True)`` reads a team task; either
+mode refuses the other's atoms with a positioned error.
+
 Why lark's LALR(1) parser, with the transformer applied inline while parsing:
 
 * exact error positions: every token carries its character offset, and an LALR parser detects an error at
@@ -55,9 +60,11 @@ from lark.exceptions import LarkError, UnexpectedCharacters, UnexpectedInput, Un
 
 from planner.errors import FormulaSyntaxError
 from planner.formula import (
+    AgentAt,
     Always,
     And,
     Cat,
+    Count,
     Eventually,
     FalseF,
     Formula,
@@ -104,9 +111,13 @@ _GRAMMAR = r"""
     ?atom: TRUE                            -> true_op
          | FALSE                           -> false_op
          | cat
+         | count
+         | agent_at
          | LPAR implies RPAR               -> group
 
     cat: LANGLE NOT? name (COMMA part (COMMA part)?)? RANGLE
+    count: COUNT LPAR name AT NOT? name RPAR COMPARE NUMBER
+    agent_at: AGENT LPAR name AT NOT? name RPAR
     part: LBRACE RBRACE
         | LBRACE name COMMA NUMBER RBRACE
     name: IDENT | STRING
@@ -120,6 +131,10 @@ _GRAMMAR = r"""
     EVENTUALLY: "F" | "◇"
     ALWAYS: "G" | "□"
     TRUE: "true"
+    COUNT: "count"
+    AGENT: "agent"
+    AT: "@"
+    COMPARE: ">=" | "<=" | "≥" | "≤"
     FALSE: "false"
     LPAR: "("
     RPAR: ")"
@@ -138,7 +153,9 @@ _GRAMMAR = r"""
 """
 
 # Terminals that can start a formula: when the parser expects any of them, we say "a formula".
-_FORMULA_STARTS = frozenset({"NOT", "EVENTUALLY", "ALWAYS", "TRUE", "FALSE", "LANGLE", "LPAR"})
+_FORMULA_STARTS = frozenset(
+    {"NOT", "EVENTUALLY", "ALWAYS", "TRUE", "FALSE", "LANGLE", "LPAR", "COUNT", "AGENT"}
+)
 _BINARY_OPERATORS = frozenset({"IMPLIES", "OR", "AND", "UNTIL"})
 _TERMINAL_WORDS = {
     "RPAR": "')'",
@@ -150,6 +167,9 @@ _TERMINAL_WORDS = {
     "COMMA": "','",
     "NUMBER": "a non-negative integer",
     "NOT": "'!'",
+    "AT": "'@'",
+    "COMPARE": "'>=' or '<='",
+    "LPAR": "'('",
 }
 _TOKEN_WORDS = {
     "IDENT": "name",
@@ -159,6 +179,16 @@ _TOKEN_WORDS = {
 
 _max_depth: contextvars.ContextVar[int] = contextvars.ContextVar("planner_syntax_max_depth")
 """The depth limit of the parse in progress (the inline transformer is shared by every parse)."""
+_team: contextvars.ContextVar[bool] = contextvars.ContextVar("planner_syntax_team", default=False)
+"""Whether the parse in progress reads a team task (count/agent atoms) or an agent's task (CATs)."""
+
+_TEAM_ATOMS_ELSEWHERE = (
+    "{what} counts the team, so it belongs in a team task (team_tasks[].task), not in an agent's task"
+)
+_CAT_IN_TEAM_TASK = (
+    "a CAT <...> is judged for one agent, so it cannot stand in a team task; a team task's atoms are "
+    "count(capability @ label) >= m, count(capability @ label) <= m and agent(id @ label)"
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -267,7 +297,28 @@ class _Build(Transformer[Token, Any]):
         parts = [item for item in items if isinstance(item, Part) or item is None]
         aug = parts[0] if parts else None
         al = parts[1] if len(parts) > 1 else None
+        if _team.get():
+            raise _BuildError(_CAT_IN_TEAM_TASK, _pos(items[0]))
         return self._node(Cat(label.value, negated, aug, al), _pos(items[0]))
+
+    @staticmethod
+    def _team_atom(items: list[Any], what: str) -> tuple[str, str, bool]:
+        """The (subject, label, negated) of ``count(...)`` or ``agent(...)``, refused outside a team task."""
+        if not _team.get():
+            raise _BuildError(_TEAM_ATOMS_ELSEWHERE.format(what=what), _pos(items[0]))
+        subject, label = (item for item in items if isinstance(item, _Name))
+        negated = any(isinstance(item, Token) and item.type == "NOT" for item in items)
+        return subject.value, label.value, negated
+
+    def count(self, items: list[Any]) -> _Built:
+        capability, label, negated = self._team_atom(items, "count(...)")
+        compare = str(items[-2])
+        at_most = compare in ("<=", "≤")
+        return self._node(Count(capability, label, _number(items[-1]), at_most, negated), _pos(items[0]))
+
+    def agent_at(self, items: list[Any]) -> _Built:
+        agent, label, negated = self._team_atom(items, "agent(...)")
+        return self._node(AgentAt(agent, label, negated), _pos(items[0]))
 
     def not_op(self, items: list[Any]) -> _Built:
         child: _Built = items[1]
@@ -304,8 +355,10 @@ def _parser() -> Lark:
     return Lark(_GRAMMAR, parser="lalr", lexer="contextual", transformer=_Build(), maybe_placeholders=False)
 
 
-def parse(text: str, *, max_depth: int = DEFAULT_MAX_DEPTH) -> Formula:
+def parse(text: str, *, max_depth: int = DEFAULT_MAX_DEPTH, team: bool = False) -> Formula:
     """Parse formula text (docs/design.md §3.1) into a formula tree.
+
+    ``team`` reads a team task (docs/design.md §10.1): ``count(...)`` and ``agent(...)`` atoms, no CATs.
 
     ``max_depth`` caps the tree's height (an atom has height 1) and, separately, how deep parentheses nest.
     Raises :class:`~planner.errors.FormulaSyntaxError`, with the exact 0-based character position, for every
@@ -314,6 +367,7 @@ def parse(text: str, *, max_depth: int = DEFAULT_MAX_DEPTH) -> Formula:
     if not text.strip():
         raise FormulaSyntaxError("empty formula: expected a formula", text, 0)
     token = _max_depth.set(max_depth)
+    mode = _team.set(team)
     try:
         built = _parser().parse(text)
     except _BuildError as exc:
@@ -324,6 +378,7 @@ def parse(text: str, *, max_depth: int = DEFAULT_MAX_DEPTH) -> Formula:
         raise FormulaSyntaxError(f"cannot parse the formula ({exc})", text, 0) from exc
     finally:
         _max_depth.reset(token)
+        _team.reset(mode)
     if not isinstance(built, _Built):  # pragma: no cover - every start rule builds a node
         raise FormulaSyntaxError("expected a formula", text, 0)
     return built.formula
@@ -461,6 +516,13 @@ def _cat_text(cat: Cat) -> str:
     return "<" + ", ".join(pieces) + ">"
 
 
+def _team_atom_text(atom: Count | AgentAt) -> str:
+    where = ("!" if atom.negated else "") + quote_name(atom.label)
+    if isinstance(atom, AgentAt):
+        return f"agent({quote_name(atom.agent)} @ {where})"
+    return f"count({quote_name(atom.capability)} @ {where}) {'<=' if atom.at_most else '>='} {atom.count}"
+
+
 def _strength(formula: Formula) -> int:
     match formula:
         case Implies():
@@ -502,6 +564,8 @@ def to_text(formula: Formula) -> str:
                 pieces = ["false"]
             case Cat():
                 pieces = [_cat_text(node)]
+            case Count() | AgentAt():
+                pieces = [_team_atom_text(node)]
             case Not(child):
                 pieces = ["!", (child, _PREFIX)]
             case Eventually(a, b, child):

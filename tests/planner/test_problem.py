@@ -258,7 +258,7 @@ DID_YOU_MEAN = [
     (
         lambda d: d["agents"][0].update(colour="red"),
         "agents[0].colour",
-        "unknown field 'colour' (allowed here: id, capabilities, start, task)",
+        "unknown field 'colour' (allowed here: id, capabilities, start, task, required)",
     ),
     (
         lambda d: d["agents"][1].update(task="G[0,3] <!Water, {Carry,1}>"),
