@@ -119,6 +119,7 @@ def solve(
             solver=info,
             collaboration=opts.collaboration,
             M=opts.M,
+            conflict=raw.conflict if raw.status == "infeasible" else None,
         )
     named = {
         agent.id: [problem.nodes[q] for q in path]
@@ -136,13 +137,19 @@ def solve(
             raw.objective,
             scored.objective,
         )
+    if scored.unmet_required:
+        raise VerificationError(
+            f"{opts.encoding} returned a plan that breaks required tasks {scored.unmet_required}",
+            raw.objective,
+            scored.objective,
+        )
     bound = raw.bound
     if raw.status == "optimal":
         bound = float(scored.objective)
     elif bound is None:
         # No proven bound from the solver (stopped before it had one): every agent satisfied with no motion,
-        # M per agent, is always a valid upper bound.
-        bound = float(opts.M * len(problem.agents))
+        # M per agent, and every team task satisfied is always a valid upper bound.
+        bound = float(opts.M * len(problem.agents) + sum(problem.team_weight(t) for t in problem.team_tasks))
     gap = 0.0 if raw.status == "optimal" else gap_of(scored.objective, bound)
     agents = [AgentPlan(trajectory=named[result.id], **result.model_dump()) for result in scored.agents]
     log.info(
@@ -162,6 +169,7 @@ def solve(
         encoding=opts.encoding,
         solve_seconds=round(elapsed, 4),
         agents=agents,
+        team_tasks=scored.team_tasks,
         solver=info,
         collaboration=opts.collaboration,
         M=opts.M,

@@ -48,6 +48,8 @@ class RawSolution:
     solutions: int
     backend: str
     parameters: dict[str, str | int | float | bool] = field(default_factory=dict)
+    conflict: list[str] | None = None
+    """With status ``infeasible``: required task ids that cannot all hold together (docs/design.md §10.3)."""
 
 
 def gap_of(objective: int | None, bound: float | None) -> float | None:

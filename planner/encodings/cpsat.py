@@ -20,8 +20,13 @@ linearly with the team. Build steps, in order:
    shared by every agent that reads it, and one clause per (agent, time, node) tying the CAT to it
    (:meth:`_Builder.cat_by_counts`). The first encoding's pairwise co-location literals (quadratic in the
    team) remain as ``helpers = "pairwise"`` for comparison;
-6. motion floors from the relaxed solves (below); 7. the objective; 8. symmetry breaking between
-   interchangeable agents; 9. a hint (everyone stays).
+6. team tasks (docs/design.md §10): each team task reified once at time 0, its ``count(c @ pi) >= m`` atoms
+   an OR over the nodes carrying pi of the same threshold literals "at least m agents with c at q at k" the
+   CATs use, ``<= m`` the negation of ``>= m + 1``, ``agent(a @ pi)`` agent a's label literal; required
+   tasks (agents' and team tasks') as assumptions, so that an infeasible model names a conflicting set
+   (:func:`_conflict`);
+7. motion floors from the relaxed solves (below); 8. the objective; 9. symmetry breaking between
+   interchangeable agents; 10. a hint (everyone stays).
 
 Around the model (:func:`solve_with_config`):
 
@@ -69,9 +74,11 @@ from planner.encodings.base import (
 )
 from planner.errors import SolveError
 from planner.formula import (
+    AgentAt,
     Always,
     And,
     Cat,
+    Count,
     Eventually,
     FalseF,
     Formula,
@@ -83,6 +90,7 @@ from planner.formula import (
     Until,
     cats,
     children,
+    team_atoms,
     walk,
 )
 from planner.problem import Problem
@@ -261,6 +269,7 @@ def solve_with_config(
     the whole team's objective (groups not yet solved count as staying put).
     """
     stats = SearchStats() if stats is None else stats
+    config = team_config(problem, config)
     groups = independent_groups(problem, params) if config.decompose else [list(range(len(problem.agents)))]
     if len(groups) == 1:
         return _solve_team(problem, params, config, on_progress, stop, stats)
@@ -310,6 +319,17 @@ def solve_with_config(
             "max_time_in_seconds": params.time_limit_s,
             "groups": len(groups),
         },
+    )
+
+
+def team_config(problem: Problem, config: CpsatConfig) -> CpsatConfig:
+    """``config`` with the steps off whose soundness argument assumes one task per agent and an objective that
+    is a sum over agents, when the problem has team tasks or required tasks (docs/design.md §10.3): the
+    independent groups, the decoupled bound, freezing idle agents and the all-satisfied-first phase."""
+    if not problem.team_tasks and not any(agent.required for agent in problem.agents):
+        return config
+    return dataclasses.replace(
+        config, decompose=False, relaxed_bounds=False, freeze_idle=False, all_satisfied_first=False
     )
 
 
@@ -477,6 +497,9 @@ def _solve_team(
     if limit is not None and len(builder.model.proto.variables) > limit:
         parameters["cp_model_presolve"] = False
     reporter = _ProgressReporter(on_progress, started)
+    if builder.refuted:
+        # A required task folded to false: it cannot hold in any plan, a conflict on its own.
+        return RawSolution("infeasible", None, None, None, 0, BACKEND, parameters, [builder.refuted[0]])
     run: _Run | None = None
     not_all = False
     """Proven: the tasks cannot all hold together."""
@@ -496,6 +519,9 @@ def _solve_team(
         run = _solve("full", builder.model, parameters, deadline, reporter, stop, None, stats)
     reporter.flush()
 
+    if run is not None and run.status == cp_model.INFEASIBLE and builder.assumed:
+        conflict = _conflict(builder, run.solver, parameters, deadline, stop)
+        return RawSolution("infeasible", None, None, None, 0, BACKEND, parameters, conflict)
     if run is None or not run.has_solution:
         return _stay_put(builder, variables, reporter, parameters)
     trajectories = variables.extract(run.solver)
@@ -695,6 +721,44 @@ def _solve(
     return _Run(status, solver, user_stopped)
 
 
+def _conflict(
+    builder: _Builder,
+    solver: cp_model.CpSolver,
+    parameters: Mapping[str, ParamValue],
+    deadline: float,
+    stop: StopCheck | None,
+) -> list[str]:
+    """A set of required task ids that cannot hold together, none removable (docs/design.md §10.3).
+
+    Starts from CP-SAT's ``SufficientAssumptionsForInfeasibility`` (all required tasks if it gives none),
+    then drops each id in turn and keeps it out when the rest is still infeasible. Without any required task
+    the model is feasible (everyone may stay put), so one id left is a conflict on its own. When the time runs
+    out the set found so far is returned: still proven conflicting, perhaps not minimal.
+    """
+    by_index = {lit.index: task_id for task_id, lit in builder.assumed}
+    core = [by_index[i] for i in solver.sufficient_assumptions_for_infeasibility() if i in by_index]
+    lits = dict(builder.assumed)
+    core = core or list(lits)
+    i = 0
+    while i < len(core) and len(core) > 1:
+        trial = core[:i] + core[i + 1 :]
+        model = builder.model.clone()
+        model.clear_assumptions()
+        model.add_assumptions([lits[task_id] for task_id in trial])
+        check = cp_model.CpSolver()
+        left = deadline - time.perf_counter()
+        if left <= 0 or (stop is not None and stop()):
+            return core  # infeasible as it stands; not shown minimal in time
+        _apply(check, {**parameters, "max_time_in_seconds": left, "stop_after_first_solution": True})
+        status = check.solve(model)
+        if status == cp_model.INFEASIBLE:
+            core = trial
+        else:
+            i += 1  # feasible without it (or not proven otherwise in time): it stays in the conflict
+    log.debug("required tasks in conflict: %s", core)
+    return core
+
+
 def _stay_put(
     builder: _Builder,
     variables: _Variables,
@@ -833,6 +897,13 @@ class _Builder:
         self.symmetry_switch = self.model.new_bool_var("symmetry_switch")
         _fix(self.model, self.symmetry_switch, True)
         self.counts = {"gates": 0, "colocations": 0, "counts": 0, "labels": 0, "thresholds": 0}
+        self.team_sat: list[Lit] = []
+        """team_sat[t]: team task t holds at time 0 (rho_t = 2 * team_sat_t - 1), docs/design.md §10."""
+        self.assumed: list[tuple[str, Lit]] = []
+        """(task id, truth literal) of every required task that is not decided: the model's assumptions."""
+        self.refuted: list[str] = []
+        """Ids of required tasks whose truth literal folded to false."""
+        self._agent_index = {agent.id: j for j, agent in enumerate(problem.agents)}
         self._helpers_at: dict[tuple[str, int], dict[int, list[tuple[int, Lit]]]] = {}
         self._collab_cache: dict[Hashable, tuple[Lit, int, set[int]]] = {}
         """(capability, time) -> node -> the (agent, position literal) pairs of agents with it there."""
@@ -845,6 +916,8 @@ class _Builder:
         self._step_motion_cost()
         self._step_distance_bounds()
         self._step_tasks()
+        self._step_team_tasks()
+        self._step_required()
         self._step_motion_floor()
         self._step_objective()
         self._step_symmetry_breaking()
@@ -1063,6 +1136,30 @@ class _Builder:
                 continue
             self.sat.append(self.formula(j, agent.task, 0, self.need(UP)))
 
+    def _step_team_tasks(self) -> None:
+        """Reify every team task at time 0 (docs/design.md §10); its owner key is ``-1 - t``, so its
+        sub-formula literals never mix with an agent's."""
+        for t, task in enumerate(self.problem.team_tasks):
+            self.check()
+            self._intern(task.task)
+            self.team_sat.append(self.formula(-1 - t, task.task, 0, self.need(UP)))
+
+    def _step_required(self) -> None:
+        """Required tasks (docs/design.md §10.3): each undecided truth literal becomes an assumption.
+
+        UP alone suffices: a true literal forces its formula to hold (the polarity argument of the class).
+        """
+        required = [(a.id, sat) for a, sat in zip(self.problem.agents, self.sat, strict=True) if a.required]
+        required += [
+            (t.id, sat) for t, sat in zip(self.problem.team_tasks, self.team_sat, strict=True) if t.required
+        ]
+        for task_id, sat in required:
+            if sat is False:
+                self.refuted.append(task_id)
+            elif sat is not True:
+                self.assumed.append((task_id, sat))
+        self.model.add_assumptions([sat for _, sat in self.assumed])
+
     def _step_motion_floor(self) -> None:
         """``J_j >= floor_j * sat_j``: a satisfied agent moves at least as much as it had to alone.
 
@@ -1082,7 +1179,7 @@ class _Builder:
             if id(node) in self.canon:
                 continue
             match node:
-                case Cat():
+                case Cat() | Count() | AgentAt():
                     params: Hashable = node
                 case Eventually(a, b) | Always(a, b) | Until(a, b):
                     params = (a, b)
@@ -1102,6 +1199,11 @@ class _Builder:
                 return _neg(self.formula(j, child, k, _flip(need)))
             case Cat():
                 return self.cat(j, f, k, need)
+            case Count():
+                return self.team_count(f, k, need)
+            case AgentAt():
+                label = self.label(self._agent_index[f.agent], f.label, k)
+                return _neg(label) if f.negated else label
         key = ("phi", j, self.canon[id(f)], k)
         entry = self.memo.get(key)
         if entry is not None and entry.done & need == need:
@@ -1316,6 +1418,19 @@ class _Builder:
         """
         if m <= 0:
             return True
+        candidates = self._holders_at(capability, k).get(q, ())
+        m -= sum(1 for _, lit in candidates if lit is True)
+        rest = [lit for _, lit in candidates if not isinstance(lit, bool)]
+        if m <= 0:
+            return True
+        if len(rest) < m:
+            return False
+        if j >= 0:
+            self.reads[j].update(i for i, lit in candidates if not isinstance(lit, bool))
+        return self.count_at_least(("thr", capability, m, q, k), rest, m, need, "thresholds")
+
+    def _holders_at(self, capability: str, k: int) -> dict[int, list[tuple[int, Lit]]]:
+        """Node -> (agent, position literal) of each agent with ``capability`` that may be there at k."""
         here = self._helpers_at.get((capability, k))
         if here is None:
             here = {}
@@ -1324,15 +1439,22 @@ class _Builder:
                     for node, lit in self.x[i][k].items():
                         here.setdefault(node, []).append((i, lit))
             self._helpers_at[(capability, k)] = here
-        candidates = here.get(q, ())
-        m -= sum(1 for _, lit in candidates if lit is True)
-        rest = [lit for _, lit in candidates if not isinstance(lit, bool)]
-        if m <= 0:
-            return True
-        if len(rest) < m:
-            return False
-        self.reads[j].update(i for i, lit in candidates if not isinstance(lit, bool))
-        return self.count_at_least(("thr", capability, m, q, k), rest, m, need, "thresholds")
+        return here
+
+    def team_count(self, atom: Count, k: int, need: int) -> Lit:
+        """``count(c @ pi) >= m``: an OR over the nodes carrying pi of ``N^c(q, k) >= m``; ``<= m`` is its
+        negation at m + 1 (docs/design.md §10.1). Only nodes some agent with c can reach are read."""
+        m = atom.count + 1 if atom.at_most else atom.count
+        want = _flip(need) if atom.at_most else need
+        carriers = self.problem.labels.get(atom.label, frozenset())
+        nodes = [q for q in self._holders_at(atom.capability, k) if (q in carriers) != atom.negated]
+        some = True if m <= 0 else None
+        if some is None:
+            kids = [self.threshold(-1, atom.capability, m, q, k, want) for q in sorted(nodes)]
+            some = self.gate(
+                ("team_count", atom.capability, m, atom.label, atom.negated, k), False, kids, want
+            )
+        return _neg(some) if atom.at_most else some
 
     def count_at_least(self, key: Hashable, rest: Sequence[Lit], m: int, need: int, counter: str) -> Lit:
         """At least ``m`` of the literals ``rest`` hold (1 <= m <= len(rest)): an OR for m = 1, an AND for
@@ -1411,6 +1533,11 @@ class _Builder:
         for sat, moved in zip(self.sat, self.moved, strict=True):
             terms.append(2 * m * _as_expr(sat) - m)
             terms.extend(-_as_expr(lit) for lit in moved)
+        for task, sat in zip(self.problem.team_tasks, self.team_sat, strict=True):
+            weight = self.problem.team_weight(
+                task
+            )  # plus weight * rho_t per team task (docs/design.md §10.2)
+            terms.append(2 * weight * _as_expr(sat) - weight)
         self.model.maximize(sum(terms))
 
     # -- step 7: symmetry breaking between interchangeable agents --------------------------------------------
@@ -1427,8 +1554,19 @@ class _Builder:
         if self.config.symmetry == "none":
             return
         groups: dict[Hashable, list[int]] = {}
+        # An agent a team task names (agent(a @ pi)) is not interchangeable; one whose task is required is
+        # only with another required one (docs/design.md §10.3). Counting atoms see only capabilities.
+        named = {
+            atom.agent
+            for t in self.problem.team_tasks
+            for atom in team_atoms(t.task)
+            if isinstance(atom, AgentAt)
+        }
         for j, agent in enumerate(self.problem.agents):
-            groups.setdefault((agent.capabilities, agent.start, self.canon[id(agent.task)]), []).append(j)
+            if agent.id in named:
+                continue
+            key = (agent.capabilities, agent.start, self.canon[id(agent.task)], agent.required)
+            groups.setdefault(key, []).append(j)
         for members in groups.values():
             for i, j in itertools.pairwise(members):
                 order = self.model.add(self._performance(i) >= self._performance(j))

@@ -19,6 +19,18 @@ step                            paper equation
 :func:`add_objective`           Central-Objective: max sum_j M * rho_j - J_j
 ==============================  ============================================================================
 
+Team tasks and required tasks (docs/design.md §10) are not in the paper; they are added in its style, each
+family its own step between Task-evaluation and the costs:
+
+==============================  ============================================================================
+:func:`add_team_counts`         N^c(q, k) = sum_{i in I_c} sum_{q'} z_{i,(q',q),k} (CaTL's per-node counts)
+:func:`add_team_evaluation`     rho of each team task by the same max/min rules; ``count(c @ pi) >= m`` is
+                                max over q carrying pi of [N^c(q, k) >= m] (determine-CAT-vars' inequalities)
+:func:`add_required`            t(phi, 0) = 1 for every required task
+==============================  ============================================================================
+
+and Central-Objective adds ``sum_t w_t * rho_t``.
+
 Where the text cannot be typed in literally, the smallest faithful reading is used and said so at the step:
 
 - ``||ind - ind'||_1`` is not linear: :func:`add_colocation` introduces d = |diff| exactly (argued there).
@@ -66,9 +78,11 @@ from planner.encodings.base import (
 )
 from planner.errors import SolveError
 from planner.formula import (
+    AgentAt,
     Always,
     And,
     Cat,
+    Count,
     Eventually,
     FalseF,
     Formula,
@@ -79,6 +93,7 @@ from planner.formula import (
     TrueF,
     Until,
     cats,
+    team_atoms,
 )
 from planner.problem import Problem
 
@@ -219,6 +234,12 @@ class PaperModel:
     """satisfied[j] = (rho(O_j, phi_j, 0) + 1) / 2."""
     cost: dict[int, Var] = field(default_factory=dict)
     """cost[j] = J_j (MIP-Cost-Evaluation)."""
+    team_count: dict[tuple[str, int, int], Var] = field(default_factory=dict)
+    """team_count[c, q, k] = N^c(q, k): agents with capability c at node q at time k (docs/design.md §10)."""
+    team_satisfied: dict[int, Var] = field(default_factory=dict)
+    """team_satisfied[t] = (rho_t + 1) / 2 for team task t."""
+    required: frozenset[str] | None = None
+    """The ids of the tasks :func:`add_required` makes hard; None: the problem's required tasks."""
 
     @property
     def horizon(self) -> int:
@@ -419,18 +440,25 @@ def add_labels(pm: PaperModel) -> None:
     A negated label ``!pi`` (the paper's label on every node without pi) gets 1 - that sum. A label no node
     carries gives the empty sum, 0.
     """
-    solver = pm.solver
     for j in range(len(pm.problem.agents)):
         for cat in pm.rules[j]:
-            carriers = sorted(pm.problem.labels.get(cat.label, frozenset()))
-            shown = ("!" if cat.negated else "") + cat.label
             for k in range(pm.horizon + 1):
-                if (j, cat.label, cat.negated, k) in pm.label:
-                    continue
-                var = solver.BoolVar(f"z_pi[{j},{shown},{k}]")
-                inside = solver.Sum([pm.occupancy(j, q, k) for q in carriers])
-                solver.Add(var == (1 - inside if cat.negated else inside), f"label_sat[{j},{shown},{k}]")
-                pm.label[j, cat.label, cat.negated, k] = var
+                label_var(pm, j, cat.label, cat.negated, k)
+
+
+def label_var(pm: PaperModel, j: int, label: str, negated: bool, k: int) -> Var:
+    """z_{j,pi,k} (or z_{j,!pi,k}) of label-sat, created once."""
+    found = pm.label.get((j, label, negated, k))
+    if found is not None:
+        return found
+    solver = pm.solver
+    carriers = sorted(pm.problem.labels.get(label, frozenset()))
+    shown = ("!" if negated else "") + label
+    var = solver.BoolVar(f"z_pi[{j},{shown},{k}]")
+    inside = solver.Sum([pm.occupancy(j, q, k) for q in carriers])
+    solver.Add(var == (1 - inside if negated else inside), f"label_sat[{j},{shown},{k}]")
+    pm.label[j, label, negated, k] = var
+    return var
 
 
 def add_max(solver: Any, terms: Sequence[Expr], name: str) -> Var:
@@ -495,6 +523,11 @@ def _truth(pm: PaperModel, j: int, node: Formula, k: int) -> Var:
             solver.Add(var == (1 if isinstance(node, TrueF) else 0), f"{name}_const")
         case Cat():
             var = _cat_truth(pm, j, node, k, name)
+        case Count():
+            var = _count_truth(pm, node, k, name)
+        case AgentAt(agent, label, negated):
+            a = next(i for i, other in enumerate(pm.problem.agents) if other.id == agent)
+            var = label_var(pm, a, label, negated, k)
         case Not(child):
             var = solver.BoolVar(name)
             solver.Add(var == 1 - _truth(pm, j, child, k), f"{name}_not")
@@ -530,6 +563,77 @@ def _cat_truth(pm: PaperModel, j: int, cat: Cat, k: int, name: str) -> Var:
     return add_max(pm.solver, [label, helped], name)
 
 
+def _counted_nodes(pm: PaperModel, atom: Count) -> list[int]:
+    carriers = pm.problem.labels.get(atom.label, frozenset())
+    return [q for q in range(len(pm.problem.nodes)) if (q in carriers) != atom.negated]
+
+
+def add_team_counts(pm: PaperModel) -> None:
+    """N^c(q, k) = sum over agents i with c of sum_{q'} z_{i,(q',q),k}, for every capability c, time k and
+    node q a ``count(c @ pi)`` atom reads (docs/design.md §10.1; CaTL's counts per node and capability)."""
+    solver = pm.solver
+    for task in pm.problem.team_tasks:
+        for atom in team_atoms(task.task):
+            if not isinstance(atom, Count):
+                continue
+            holders_ = holders(pm.problem, atom.capability)
+            for q in _counted_nodes(pm, atom):
+                for k in range(pm.horizon + 1):
+                    if (atom.capability, q, k) in pm.team_count:
+                        continue
+                    count = solver.IntVar(0, len(holders_), f"N[{atom.capability},{q},{k}]")
+                    occupied = solver.Sum([pm.occupancy(i, q, k) for i in holders_])
+                    solver.Add(count == occupied, f"N_def[{atom.capability},{q},{k}]")
+                    pm.team_count[atom.capability, q, k] = count
+
+
+def _constant(pm: PaperModel, value: bool, name: str) -> Var:
+    var = pm.solver.BoolVar(name)
+    pm.solver.Add(var == int(value), f"{name}_const")
+    return var
+
+
+def _count_truth(pm: PaperModel, atom: Count, k: int, name: str) -> Var:
+    """t(count(c @ pi) >= m) = max over q carrying pi of [N^c(q, k) >= m], each by determine-CAT-vars'
+    inequalities (:func:`add_threshold`, |I_c| in place of |I_c \\ j|); ``<= m`` is 1 - t(>= m + 1).
+    m <= 0 always holds and more than |I_c| never (the paper's special cases, read for the team)."""
+    m = atom.count + 1 if atom.at_most else atom.count
+    n_holders = len(holders(pm.problem, atom.capability))
+    nodes = _counted_nodes(pm, atom)
+    if m <= 0 or m > n_holders or not nodes:
+        some = _constant(pm, m <= 0, f"{name}_some")
+    else:
+        reached = []
+        for q in nodes:
+            y = pm.solver.BoolVar(f"{name}_N{q}")
+            add_threshold(pm.solver, y, pm.team_count[atom.capability, q, k], m, n_holders, f"{name}_N{q}")
+            reached.append(y)
+        some = add_max(pm.solver, reached, f"{name}_some")
+    if not atom.at_most:
+        return some
+    var = pm.solver.BoolVar(name)
+    pm.solver.Add(var == 1 - some, f"{name}_at_most")
+    return var
+
+
+def add_team_evaluation(pm: PaperModel) -> None:
+    """rho of every team task at time 0 by Task-evaluation's max/min rules (docs/design.md §10); a team task's
+    truth binaries are keyed by the owner ``-1 - t`` so they never mix with an agent's."""
+    for t, task in enumerate(pm.problem.team_tasks):
+        pm.team_satisfied[t] = _truth(pm, -1 - t, task.task, 0)
+
+
+def add_required(pm: PaperModel) -> None:
+    """t(phi, 0) = 1 for every required task (docs/design.md §10.3): agents' and team tasks' alike."""
+    required = set(pm.problem.required_ids()) if pm.required is None else pm.required
+    for j, agent in enumerate(pm.problem.agents):
+        if agent.id in required:
+            pm.solver.Add(pm.satisfied[j] == 1, f"required[{agent.id}]")
+    for t, task in enumerate(pm.problem.team_tasks):
+        if task.id in required:
+            pm.solver.Add(pm.team_satisfied[t] == 1, f"required[{task.id}]")
+
+
 def add_costs(pm: PaperModel) -> None:
     """MIP-Cost-Evaluation: J_j = the number of transitions (q, q') with q' != q that agent j takes.
 
@@ -547,11 +651,15 @@ def add_costs(pm: PaperModel) -> None:
 
 
 def add_objective(pm: PaperModel) -> None:
-    """Central-Objective: maximise sum_j P_j = M * rho(O_j, phi_j, 0) - J_j, with rho = 2 t - 1."""
+    """Central-Objective: maximise sum_j P_j = M * rho(O_j, phi_j, 0) - J_j, with rho = 2 t - 1, plus
+    sum_t w_t * rho_t over the team tasks (docs/design.md §10.2)."""
     big_m = pm.params.M
-    pm.solver.Maximize(
-        pm.solver.Sum([big_m * (2 * pm.satisfied[j] - 1) - pm.cost[j] for j in range(len(pm.problem.agents))])
-    )
+    agents = [big_m * (2 * pm.satisfied[j] - 1) - pm.cost[j] for j in range(len(pm.problem.agents))]
+    team = [
+        pm.problem.team_weight(task) * (2 * pm.team_satisfied[t] - 1)
+        for t, task in enumerate(pm.problem.team_tasks)
+    ]
+    pm.solver.Maximize(pm.solver.Sum(agents + team))
 
 
 BUILD_STEPS = (
@@ -562,14 +670,18 @@ BUILD_STEPS = (
     add_cat_parts,
     add_labels,
     add_task_evaluation,
+    add_team_counts,
+    add_team_evaluation,
+    add_required,
     add_costs,
     add_objective,
 )
 
 
-def build_model(problem: Problem, params: SolveParams) -> PaperModel:
-    """The whole MIP of section IV.B: every build step, in order."""
+def build_model(problem: Problem, params: SolveParams, required: frozenset[str] | None = None) -> PaperModel:
+    """The whole MIP of section IV.B: every build step, in order (``required``: see PaperModel.required)."""
     pm = new_model(problem, params)
+    pm.required = required
     for step in BUILD_STEPS:
         step(pm)
     return pm
@@ -605,6 +717,8 @@ def objective_of(pm: PaperModel, trajectories: list[list[int]]) -> int:
         rho = 1 if pm.satisfied[j].solution_value() > 0.5 else -1
         moves = sum(1 for a, b in itertools.pairwise(path) if a != b)
         total += pm.params.M * rho - moves
+    for t, task in enumerate(pm.problem.team_tasks):
+        total += pm.problem.team_weight(task) * (1 if pm.team_satisfied[t].solution_value() > 0.5 else -1)
     return total
 
 
@@ -682,7 +796,12 @@ def solve_paper(
             interrupt.finished.set()
     stopped = already or watcher.triggered
     status: RawStatus
-    if code == pywraplp.Solver.OPTIMAL:
+    conflict: list[str] | None = None
+    if code == pywraplp.Solver.INFEASIBLE and problem.required_ids():
+        # Only the required tasks can make the model infeasible (without them everyone may stay put).
+        conflict = _conflict(problem, params, started + params.time_limit_s)
+        status = "infeasible"
+    elif code == pywraplp.Solver.OPTIMAL:
         status = "optimal"
     elif code == pywraplp.Solver.FEASIBLE:
         status = "feasible"
@@ -695,7 +814,7 @@ def solve_paper(
         raise SolveError(f"SCIP failed on the paper MIP (MPSolver result status {code})")
     trajectories: list[list[int]] | None = None
     objective: int | None = None
-    if status != "unknown":
+    if status in ("optimal", "feasible"):
         trajectories = extract(pm)
         objective = objective_of(pm, trajectories)
         reported = solver.Objective().Value()
@@ -725,4 +844,25 @@ def solve_paper(
         "stopped": stopped,
     }
     log.debug("paper MIP: %s, objective %s, bound %s, %.3f s", status, objective, bound, elapsed)
-    return RawSolution(status, trajectories, objective, bound, solutions, BACKEND, parameters)
+    return RawSolution(status, trajectories, objective, bound, solutions, BACKEND, parameters, conflict)
+
+
+def _conflict(problem: Problem, params: SolveParams, deadline: float) -> list[str]:
+    """Required task ids that cannot hold together, none removable (docs/design.md §10.3): deletion from all
+    of them, the MIP rebuilt and solved for each trial set (SCIP through pywraplp has no assumptions). When
+    the time runs out the set found so far is returned: still proven conflicting, perhaps not minimal."""
+    core = problem.required_ids()
+    i = 0
+    while i < len(core) and len(core) > 1:
+        trial = core[:i] + core[i + 1 :]
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return core
+        pm = build_model(problem, params, frozenset(trial))
+        pm.solver.SetTimeLimit(max(1, round(left * 1000)))
+        pm.solver.SetNumThreads(1)
+        if pm.solver.Solve() == pywraplp.Solver.INFEASIBLE:
+            core = trial
+        else:
+            i += 1  # feasible without it (or not shown otherwise in time): it stays in the conflict
+    return core

@@ -1,0 +1,296 @@
+"""Both encodings against brute force on tiny random instances with team tasks and required tasks
+(docs/design.md §10).
+
+Brute force scores EVERY group trajectory with the reference evaluator: the optimum is the best objective
+among the trajectories that satisfy every required task, and there is none exactly when the answer must be
+``infeasible``. A reported conflict must itself be infeasible (no trajectory satisfies all its tasks) and
+minimal (dropping any one of its tasks leaves a trajectory that satisfies the rest), again by brute force.
+The instances reuse the tiny worlds of ``test_cpsat.py`` (agents' tasks with every operator and CAT shape)
+and add random team tasks: counts 0-2, at least and at most, negated labels, agent atoms, every operator.
+"""
+
+from __future__ import annotations
+
+import random
+from collections import Counter
+from collections.abc import Sequence
+from functools import cache
+from typing import Any
+
+import pytest
+
+from planner.evaluator import Evaluation, evaluate
+from planner.formula import (
+    AgentAt,
+    Always,
+    And,
+    Count,
+    Eventually,
+    Formula,
+    Implies,
+    Not,
+    Or,
+    Until,
+    walk,
+)
+from planner.plan import Plan
+from planner.problem import Encoding, Problem, load_problem
+from planner.solve import solve
+from planner.syntax import to_text
+from tests.planner.test_cpsat import CAPABILITIES, LABELS, group_trajectories, named, tiny_problem
+
+MAX_TRAJECTORIES = 1500
+"""Tiny worlds only: brute force evaluates every group trajectory (and again per conflict check)."""
+
+
+def random_team_atom(rng: random.Random, agents: Sequence[str]) -> Formula:
+    """Mostly labels and capabilities that occur (Z, carried nowhere, and c3, held by nobody, fold)."""
+    label = rng.choice((*LABELS[:2], *LABELS))
+    if rng.random() < 0.25:
+        return AgentAt(rng.choice(agents), label, rng.random() < 0.3)
+    capability = rng.choice((*CAPABILITIES[:2], *CAPABILITIES))
+    return Count(capability, label, rng.randint(0, 2), rng.random() < 0.4, rng.random() < 0.3)
+
+
+def random_team_formula(rng: random.Random, agents: Sequence[str], budget: int, horizon: int) -> Formula:
+    """Any operator over team atoms, horizon at most ``horizon``."""
+    if budget <= 1 or rng.random() < 0.2:
+        return random_team_atom(rng, agents)
+    op = rng.choice(("!", "&", "|", "->", "F", "G", "U", "U"))
+    if op == "!":
+        return Not(random_team_formula(rng, agents, budget - 1, horizon))
+    if op in ("&", "|", "->") or horizon == 0:
+        left = random_team_formula(rng, agents, budget // 2, horizon)
+        right = random_team_formula(rng, agents, budget - budget // 2 - 1, horizon)
+        return And(left, right) if op == "&" else Or(left, right) if op == "|" else Implies(left, right)
+    b = rng.randint(0, horizon)
+    a = rng.randint(0, b)
+    if op == "U":
+        left = random_team_formula(rng, agents, budget // 2, horizon - b)
+        return Until(a, b, left, random_team_formula(rng, agents, budget - budget // 2 - 1, horizon - b))
+    child = random_team_formula(rng, agents, budget - 1, horizon - b)
+    return Eventually(a, b, child) if op == "F" else Always(a, b, child)
+
+
+def team_problem(seed: int) -> Problem:
+    """A tiny world of test_cpsat with one or two team tasks; every other seed has required tasks."""
+    for attempt in range(20):
+        base = tiny_problem(1000 + 37 * seed + attempt)
+        if count(base) <= MAX_TRAJECTORIES:
+            break
+    rng = random.Random(seed)
+    ids = [agent.id for agent in base.agents]
+    horizon = max(base.horizon, 1)
+    team = []
+    for t in range(rng.choice((1, 2, 2))):
+        task = random_team_formula(rng, ids, rng.randint(2, 6), horizon)
+        entry: dict[str, Any] = {
+            "id": f"team{t}",
+            "task": to_text(task),
+            "required": seed % 2 == 1 and t == 0,
+        }
+        if rng.random() < 0.5:
+            entry["weight"] = rng.randint(1, 80)
+        team.append(entry)
+    agents = [
+        {
+            "id": a.id,
+            "capabilities": sorted(a.capabilities),
+            "start": base.nodes[a.start],
+            "task": to_text(a.task),
+            "required": seed % 4 == 3 and j == 0,
+        }
+        for j, a in enumerate(base.agents)
+    ]
+    spec = {"environment": environment_of(base), "agents": agents, "team_tasks": team}
+    problem = load_problem(spec)
+    if count(problem) > MAX_TRAJECTORIES:  # the team task's horizon grew it: take the agents' horizon
+        for entry in team:
+            entry["task"] = to_text(random_team_formula(rng, ids, 3, base.horizon))
+        problem = load_problem(spec)
+    return problem.with_options(
+        M=max(base.options.M, problem.horizon + 1), collaboration=base.options.collaboration
+    )
+
+
+def environment_of(problem: Problem) -> dict[str, Any]:
+    labels = {label: [problem.nodes[q] for q in sorted(nodes)] for label, nodes in problem.labels.items()}
+    if problem.grid is not None:
+        rows, cols = problem.grid
+        return {"grid": {"rows": rows, "cols": cols}, "labels": labels}
+    edges = [
+        [problem.nodes[q], problem.nodes[q2]]
+        for q, succ in enumerate(problem.successors)
+        for q2 in succ
+        if q2 != q
+    ]
+    return {"graph": {"nodes": list(problem.nodes), "edges": edges}, "labels": labels}
+
+
+def count(problem: Problem) -> int:
+    total = 1
+    for agent in problem.agents:
+        reach = [(agent.start,)]
+        for _ in range(problem.horizon):
+            reach = [(*p, nxt) for p in reach for nxt in problem.successors[p[-1]]]
+        total *= len(reach)
+    return total
+
+
+def evaluations(problem: Problem) -> list[Evaluation]:
+    return [evaluate(problem, named(problem, group)) for group in group_trajectories(problem)]
+
+
+def satisfiable(scored: Sequence[Evaluation], ids: set[str], problem: Problem) -> bool:
+    """Some trajectory satisfies every task in ``ids``."""
+    for evaluation in scored:
+        held = {r.id for r in evaluation.agents if r.satisfied} | {
+            t.id for t in evaluation.team_tasks if t.satisfied
+        }
+        if ids <= held:
+            return True
+    return False
+
+
+SEEDS = range(24)
+
+
+@cache
+def case(seed: int) -> tuple[Problem, list[Evaluation]]:
+    problem = team_problem(seed)
+    return problem, evaluations(problem)
+
+
+def test_the_instances_cover_the_team_features() -> None:
+    seen: Counter[str] = Counter()
+    for seed in SEEDS:
+        problem, scored = case(seed)
+        feasible = any(not e.unmet_required for e in scored)
+        if problem.required_ids():
+            seen["required, feasible" if feasible else "required, infeasible"] += 1
+        for task in problem.team_tasks:
+            seen["weight given" if task.weight is not None else "default weight"] += 1
+            for node in walk(task.task):
+                seen[type(node).__name__] += 1
+                if isinstance(node, Count):
+                    seen[f"count {node.count}"] += 1
+                    seen["at most" if node.at_most else "at least"] += 1
+                    seen["negated"] += node.negated
+        seen["team task satisfied in some plan"] += any(t.satisfied for e in scored for t in e.team_tasks)
+    for feature in (
+        "required, feasible",
+        "required, infeasible",
+        "weight given",
+        "default weight",
+        "Count",
+        "AgentAt",
+        "Not",
+        "Until",
+        "Eventually",
+        "Always",
+        "count 0",
+        "count 1",
+        "count 2",
+        "at most",
+        "at least",
+        "negated",
+        "team task satisfied in some plan",
+    ):
+        assert seen[feature] > 0, (feature, seen)
+
+
+def check_against_brute_force(problem: Problem, scored: list[Evaluation], plan: Plan) -> None:
+    allowed = [e.objective for e in scored if not e.unmet_required]
+    if not allowed:
+        assert plan.status == "infeasible", plan.status
+        assert plan.conflict, plan
+        conflict = set(plan.conflict)
+        assert conflict <= set(problem.required_ids())
+        assert not satisfiable(scored, conflict, problem)
+        for task_id in conflict:
+            assert satisfiable(scored, conflict - {task_id}, problem), (task_id, plan.conflict)
+        return
+    assert plan.status == "optimal", plan.status
+    assert plan.objective == max(allowed)
+    assert plan.conflict is None
+    trajectories = {a.id: a.trajectory for a in plan.agents}
+    again = evaluate(problem, trajectories)
+    assert again.objective == plan.objective and not again.unmet_required
+    assert [t.model_dump() for t in again.team_tasks] == [t.model_dump() for t in plan.team_tasks]
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_cpsat_agrees_with_brute_force(seed: int) -> None:
+    problem, scored = case(seed)
+    check_against_brute_force(problem, scored, solved(problem, "cpsat"))
+
+
+@pytest.mark.parametrize("seed", [*SEEDS[::2], *SEEDS[1::4]])
+def test_paper_agrees_with_brute_force(seed: int) -> None:
+    problem, scored = case(seed)
+    check_against_brute_force(problem, scored, solved(problem, "paper"))
+
+
+def solved(problem: Problem, encoding: Encoding) -> Plan:
+    return solve(problem.with_options(encoding=encoding, time_limit_s=60, num_workers=1))
+
+
+# -- required tasks: the conflict named ------------------------------------------------------------------
+
+
+def two_nodes(team_tasks: list[dict[str, Any]], r1_required: bool = False) -> Problem:
+    """Two nodes p -- q (A on q); r0 {c1} starts at p (F[0,2] <A>), r1 {c2} at q (G[0,2] <A>); T_p = 2."""
+    return load_problem(
+        {
+            "environment": {
+                "graph": {"nodes": ["p", "q"], "edges": [["p", "q"]], "undirected": True},
+                "labels": {"A": ["q"]},
+            },
+            "agents": [
+                {"id": "r0", "capabilities": ["c1"], "start": "p", "task": "F[0,2] <A>"},
+                {
+                    "id": "r1",
+                    "capabilities": ["c2"],
+                    "start": "q",
+                    "task": "G[0,2] <A>",
+                    "required": r1_required,
+                },
+            ],
+            "team_tasks": team_tasks,
+        }
+    )
+
+
+STAY = {"id": "stay-on-A", "task": "G[1,2] agent(r0 @ A)"}
+LEAVE = {"id": "leave-A", "task": "F[1,2] agent(r0 @ !A)"}
+HARMLESS = {"id": "harmless", "task": "count(c1 @ !A) <= 1"}
+"""stay-on-A and leave-A can each hold, never both; harmless holds in every plan (only r0 has c1)."""
+
+
+@pytest.mark.parametrize("encoding", ["cpsat", "paper"])
+def test_two_tasks_that_conflict_only_together_are_both_named(encoding: Encoding) -> None:
+    tasks = [{**STAY, "required": True}, {**LEAVE, "required": True}, {**HARMLESS, "required": True}]
+    plan = solved(two_nodes(tasks, r1_required=True), encoding)
+    assert (plan.status, plan.objective, plan.agents, plan.team_tasks) == ("infeasible", None, [], [])
+    assert plan.conflict == ["stay-on-A", "leave-A"]
+
+
+@pytest.mark.parametrize("encoding", ["cpsat", "paper"])
+def test_a_required_task_that_never_holds_is_named_alone(encoding: Encoding) -> None:
+    # Nobody has c3, so count(c3 @ A) >= 1 holds in no plan; r1's required task and harmless can hold.
+    never = {"id": "no-lifter", "task": "F[0,2] count(c3 @ A) >= 1", "required": True}
+    plan = solved(two_nodes([{**HARMLESS, "required": True}, never], r1_required=True), encoding)
+    assert (plan.status, plan.conflict) == ("infeasible", ["no-lifter"])
+
+
+@pytest.mark.parametrize("encoding", ["cpsat", "paper"])
+def test_a_satisfiable_required_task_changes_the_optimum(encoding: Encoding) -> None:
+    # stay-on-A weighs 100. Free: r0 walks to A at t=1 and stays (1 move, 49), r1 stays on A (50),
+    # stay-on-A +100, leave-A -50, harmless +50: 199. With leave-A required, the best is r0 = p, p, q (1
+    # move, F[0,2] <A> at t=2: 49; off A at t=1): 49 + 50 - 100 + 50 + 50 = 99 (p, q, p scores 98).
+    free = [{**STAY, "weight": 100}, LEAVE, HARMLESS]
+    assert solved(two_nodes(free), encoding).objective == 199
+    plan = solved(two_nodes([{**STAY, "weight": 100}, {**LEAVE, "required": True}, HARMLESS]), encoding)
+    assert (plan.status, plan.objective) == ("optimal", 99)
+    assert [t.satisfied for t in plan.team_tasks] == [False, True, True]
+    assert [a.trajectory for a in plan.agents] == [["p", "p", "q"], ["q", "q", "q"]]
