@@ -95,6 +95,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     _warn(problem)
     print(
         f"ok: {len(problem.agents)} agents, {len(problem.nodes)} nodes, planning horizon {problem.horizon}"
+        + (f", {len(problem.team_tasks)} team tasks" if problem.team_tasks else "")
         + (f", {len(problem.warnings)} warnings" if problem.warnings else "")
     )
     return EXIT_OK
@@ -110,6 +111,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         "objective": result.objective,
         "horizon": problem.horizon,
         "agents": [agent.model_dump() for agent in result.agents],
+        "team_tasks": [task.model_dump() for task in result.team_tasks],
+        "unmet_required": result.unmet_required,
     }
     print(json.dumps(payload, indent=2))
     return EXIT_OK
@@ -177,6 +180,10 @@ def _report(plan: Plan) -> None:
     from rich.table import Table
 
     console = Console(highlight=False)
+    if plan.status == "infeasible":
+        named = ", ".join(plan.conflict or [])
+        console.print(f"status infeasible: the required tasks {named} cannot all hold together")
+        return
     if plan.objective is None:
         console.print(f"status {plan.status}: no plan within the time limit ({plan.solve_seconds:.2f} s)")
         return
@@ -200,6 +207,16 @@ def _report(plan: Plan) -> None:
             assists,
         )
     console.print(agents)
+    if plan.team_tasks:
+        team = Table(title="Team tasks")
+        for column in ("team task", "satisfied", "score", "witness"):
+            team.add_column(column)
+        for task in plan.team_tasks:
+            witness = "; ".join(
+                f"t={w.time} {w.atom} at {w.node} by {', '.join(w.agents)}" for w in task.witness
+            )
+            team.add_row(task.id, "yes" if task.satisfied else "no", str(task.score), witness)
+        console.print(team)
     steps = Table(title="Trajectories")
     steps.add_column("t", justify="right")
     for agent in plan.agents:
@@ -227,6 +244,7 @@ def cmd_render(args: argparse.Namespace) -> int:
         encoding=str(data.get("encoding", "given")),
         solve_seconds=0.0,
         agents=[AgentPlan(trajectory=trajectories[r.id], **r.model_dump()) for r in scored.agents],
+        team_tasks=scored.team_tasks,
         collaboration=problem.options.collaboration,
     )
     Path(args.output).write_text(render_svg(problem, plan), encoding="utf-8")

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, field_validator
 
 from planner.errors import Issue
-from planner.plan import AgentResult, PlanStatus
+from planner.plan import AgentResult, PlanStatus, TeamTaskResult
 from planner.problem import ProblemSpec
 from service.jobs.keys import TENANT_PATTERN, Scope
 from service.jobs.status import JobStatus
@@ -264,8 +264,17 @@ class EvaluateRequest(BaseModel):
 class EvaluationOut(BaseModel):
     """The score of a group trajectory: one result per agent and the objective."""
 
-    objective: int = Field(description="Sum over agents of P_j = M * rho_j - J_j.")
+    objective: int = Field(
+        description="Sum over agents of P_j = M * rho_j - J_j, plus weight * rho per team task."
+    )
     agents: list[AgentResult] = Field(description="Per-agent results, in the problem's agent order.")
+    team_tasks: list[TeamTaskResult] = Field(
+        default_factory=list,
+        description="Per-team-task results, in the problem's order (docs/design.md §10).",
+    )
+    unmet_required: list[str] = Field(
+        default_factory=list, description="Ids of the required tasks these trajectories do not satisfy."
+    )
 
 
 class ProblemDetails(BaseModel):

@@ -16,11 +16,11 @@ from typing import Any
 
 from planner.errors import Issue, ProblemError, TrajectoryError
 from planner.evaluator import Evaluation, evaluate
-from planner.plan import Plan
+from planner.plan import Plan, has_plan
 from planner.problem import Options, ProblemSpec, load_problem
 from planner.render import render_svg
 from service.jobs.keys import OPEN, Principal
-from service.jobs.store import NewJob, Store
+from service.jobs.store import NewJob, PlanNotAvailable, Store
 from service.jobs.tables import Job
 from service.jobs.webhooks import check_callback_url
 from service.settings import Settings
@@ -159,5 +159,8 @@ def plan_svg(store: Store, settings: Settings, job_id: str, tenant: str | None =
     request with the server's limits, as the worker did.
     """
     plan = Plan.model_validate_json(store.plan_json(job_id, tenant))
+    if not has_plan(plan.status):  # an infeasible answer (docs/design.md §10.3) has nothing to draw
+        job = store.get(job_id, tenant)
+        raise PlanNotAvailable(job_id, job.status, f"job {job_id} has no plan to draw ({job.error})")
     problem = load_problem(json.loads(store.get(job_id, tenant).request), settings.limits)
     return render_svg(problem, plan)

@@ -49,7 +49,7 @@ from sqlalchemy import Engine, and_, case, delete, func, or_, text
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlmodel import Session, col, select
 
-from planner.plan import Plan, has_plan
+from planner.plan import Plan, PlanStatus, has_plan
 from service.jobs.db import describe_error, is_sqlite, is_transient, read_session, write_session
 from service.jobs.keys import DEFAULT_TENANT, OPEN, Principal, Scope, key_hash, new_key
 from service.jobs.status import JobStatus, check_move
@@ -422,7 +422,9 @@ class Store:
     def plan_json(self, job_id: str, tenant: str | None = None) -> str:
         """The job's plan (JSON text), or :class:`PlanNotAvailable` saying why there is none."""
         job = self.get(job_id, tenant)
-        if job.plan is not None and has_plan(job.plan_status):
+        if job.plan is not None and (has_plan(job.plan_status) or job.plan_status == PlanStatus.INFEASIBLE):
+            # An infeasible answer is a result too: its plan names the conflicting required tasks
+            # (docs/design.md §10.3).
             return job.plan
         if job.status in (JobStatus.QUEUED, JobStatus.RUNNING):
             reason = f"job {job_id} is {job.status}: its plan is available once it finishes"
@@ -681,7 +683,8 @@ class Store:
         ``progress`` is the solve's last progress report, stored as the job's final progress, and
         ``model_cells`` the model's size (agents x nodes x (horizon + 1)) for ``/metrics``. The job ends
         ``cancelled`` if cancel was requested (its incumbent plan stays readable), else ``succeeded`` when
-        the plan has trajectories, else ``failed`` (no plan within the time limit).
+        the plan has trajectories, else ``failed`` (no plan within the time limit, or required tasks that
+        cannot all hold: docs/design.md §10.3).
         """
         with self._write() as session:
             job = self._fenced(session, job_id, worker_id, attempt)
@@ -716,6 +719,12 @@ class Store:
                 status, reason = JobStatus.CANCELLED, "cancelled while running; the best plan found is kept"
             elif plan.agents:
                 status, reason = JobStatus.SUCCEEDED, None
+            elif plan.status == PlanStatus.INFEASIBLE:
+                # No plan to carry out, as when none was found in time, but proven: say which required tasks
+                # conflict (docs/design.md §10.3); the plan resource carries them as `conflict`.
+                status = JobStatus.FAILED
+                named = ", ".join(repr(task_id) for task_id in plan.conflict or [])
+                reason = f"the required tasks {named} cannot all hold together (solver status infeasible)"
             else:
                 status = JobStatus.FAILED
                 reason = (

@@ -16,11 +16,14 @@ T_p = 8 (every task reads up to time 8), M = 50, trajectories have 9 nodes.
 from __future__ import annotations
 
 import itertools
+import json
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import pytest
 
+from planner.cli import build_parser, run
 from planner.errors import FormulaSyntaxError, ProblemError
 from planner.evaluator import evaluate
 from planner.formula import AgentAt, And, Count
@@ -301,3 +304,59 @@ def test_at_most_is_not_at_least_one_more() -> None:
 def test_team_atom_classes() -> None:
     formula = parse("agent(a @ !B) & count(c @ B) <= 3", team=True)
     assert formula == And(AgentAt("a", "B", True), Count("c", "B", 3, at_most=True))
+
+
+# -- the command line (in-process: planner.cli's run, as the console script calls it) ----------------------
+
+
+@pytest.fixture
+def cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> Any:
+    monkeypatch.setenv("COLUMNS", "200")  # rich does not wrap the table cells
+
+    def call(*args: str | Path) -> tuple[int, str]:
+        code = run(build_parser().parse_args([str(a) for a in args]))
+        return code, capsys.readouterr().out
+
+    return call
+
+
+def write_json(path: Path, data: Any) -> Path:
+    path.write_text(json.dumps(data), encoding="utf-8")
+    return path
+
+
+def test_cli_solve_prints_the_team_task_and_evaluate_scores_it(cli: Any, tmp_path: Path) -> None:
+    problem_file = write_json(tmp_path / "bridge.json", bridge_spec())
+    assert cli("validate", problem_file) == (0, "ok: 2 agents, 5 nodes, planning horizon 8, 1 team tasks\n")
+    code, out = cli("solve", problem_file, "--json")
+    assert code == 0
+    plan = json.loads(out)
+    assert (plan["objective"], plan["conflict"]) == (144, None)
+    assert [(t["id"], t["satisfied"]) for t in plan["team_tasks"]] == [("inspect-first", True)]
+    code, out = cli("evaluate", problem_file, write_json(tmp_path / "plan.json", plan))
+    assert code == 0
+    assert json.loads(out)["team_tasks"] == plan["team_tasks"]
+    code, table = cli("solve", problem_file)
+    assert code == 0
+    assert "Team tasks" in table and "count(inspect @ Bridge) >= 1 at bridge by drone" in table
+
+
+def test_cli_solve_json_prints_an_infeasible_answer_with_its_conflict(cli: Any, tmp_path: Path) -> None:
+    spec = bridge_spec(required=True)
+    spec["agents"][0]["required"] = True
+    spec["team_tasks"].append(
+        {"id": "keep-off", "task": "G[0,8] count(wheels @ Bridge) <= 0", "required": True}
+    )
+    problem_file = write_json(tmp_path / "conflict.json", spec)
+    code, out = cli("solve", problem_file, "--json")
+    assert code == 3  # no plan (docs/design.md §7, §10.3)
+    plan = json.loads(out)
+    assert (plan["status"], plan["conflict"], plan["agents"], plan["objective"]) == (
+        "infeasible",
+        ["rover", "keep-off"],
+        [],
+        None,
+    )
+    code, text = cli("solve", problem_file)
+    assert code == 3
+    assert "status infeasible: the required tasks rover, keep-off cannot all hold together" in text

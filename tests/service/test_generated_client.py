@@ -252,3 +252,64 @@ def test_generated_client_runs_the_case_study(sdk: Any, server_factory: ServerFa
             path: found(issue) for path, issue in issues.items()
         }
         assert details.instance == "/v1/jobs"
+
+
+def test_generated_client_reads_team_tasks_and_an_infeasible_answer(
+    sdk: Any, server_factory: ServerFactory
+) -> None:
+    """Team tasks (docs/design.md §10) through the generated models: the plan's team task results with their
+    witness, the infeasible answer with its conflict, and the evaluator's team task scores."""
+    from tests.planner.test_team_tasks import bridge_spec
+
+    server = server_factory(workers=1, token=TOKEN)
+    create_job, get_job, get_plan = (endpoint(sdk, op) for op in ("create_job", "get_job", "get_plan"))
+    evaluate_plan = endpoint(sdk, "evaluate_plan")
+    models = sdk.models  # imported with the endpoints
+    conflicting = bridge_spec(required=True)
+    conflicting["agents"][0]["required"] = True
+    conflicting["team_tasks"].append(
+        {"id": "keep-off", "task": "G[0,8] count(wheels @ Bridge) <= 0", "required": True}
+    )
+    with sdk.AuthenticatedClient(base_url=server.url, token=TOKEN, timeout=httpx.Timeout(30.0)) as client:
+        jobs = []
+        for spec in (bridge_spec(), conflicting):
+            submitted = create_job.sync_detailed(client=client, body=models.ProblemSpec.from_dict(spec))
+            assert submitted.status_code == 202, submitted.content
+            jobs.append(submitted.parsed.id)
+        done = []
+        deadline = time.monotonic() + 45
+        for job_id in jobs:
+            job = get_job.sync_detailed(job_id, client=client).parsed
+            while job.status in (models.JobStatus.QUEUED, models.JobStatus.RUNNING):
+                assert time.monotonic() < deadline, server.log_tail()
+                time.sleep(0.1)
+                job = get_job.sync_detailed(job_id, client=client).parsed
+            done.append(job)
+        solved, refused = done
+        assert (solved.status, solved.objective) == (models.JobStatus.SUCCEEDED, 144)
+        plan = get_plan.sync_detailed(solved.id, client=client).parsed
+        assert isinstance(plan, models.Plan)
+        (team,) = plan.team_tasks
+        assert isinstance(team, models.TeamTaskResult)
+        assert (team.id, team.satisfied, team.score) == ("inspect-first", True, 50)
+        assert [(w.atom, w.node, w.agents) for w in team.witness] == [
+            ("count(inspect @ Bridge) >= 1", "bridge", ["drone"])
+        ]
+        assert (refused.status, refused.plan_status) == (
+            models.JobStatus.FAILED,
+            models.PlanStatus.INFEASIBLE,
+        )
+        assert "'rover', 'keep-off' cannot all hold together" in refused.error
+        answer = get_plan.sync_detailed(refused.id, client=client).parsed
+        assert isinstance(answer, models.Plan)
+        assert (answer.status, answer.conflict, answer.agents) == (
+            models.PlanStatus.INFEASIBLE,
+            ["rover", "keep-off"],
+            [],
+        )
+        request = models.EvaluateRequest.from_dict(
+            {"problem": bridge_spec(), "trajectories": {a.id: a.trajectory for a in plan.agents}}
+        )
+        scored = evaluate_plan.sync_detailed(client=client, body=request).parsed
+        assert isinstance(scored, models.EvaluationOut)
+        assert scored.objective == 144 and [t.score for t in scored.team_tasks] == [50]

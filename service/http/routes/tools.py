@@ -74,4 +74,9 @@ async def evaluate_plan(
     trajectories that break the motion rules (paths under `trajectories`, e.g. `trajectories.ground1[3]`).
     """
     result = await run_in_threadpool(operations.evaluate_plan, body.problem, body.trajectories, settings)
-    return EvaluationOut(objective=result.objective, agents=list(result.agents))
+    return EvaluationOut(
+        objective=result.objective,
+        agents=list(result.agents),
+        team_tasks=list(result.team_tasks),
+        unmet_required=list(result.unmet_required),
+    )
