@@ -35,6 +35,7 @@ def test_the_page_covers_every_model_of_the_problem() -> None:
         "GridSpec",
         "GraphSpec",
         "AgentSpec",
+        "TeamTaskSpec",
         "OptionsSpec",
     }
 
