@@ -127,3 +127,38 @@ def test_the_python_example_runs_against_a_live_server(
     printed = capsys.readouterr().out.splitlines()
     assert printed[-1] == "optimal 140 ['aerial1', 'ground1', 'ground2']"
     assert printed[0].startswith("incumbent ")
+
+
+TEAM_SECTION = README.split("## Team tasks\n", 1)[1].split("\n## ", 1)[0]
+"""The README's "Team tasks" section (docs/design.md §10)."""
+
+
+def test_the_team_tasks_example_is_the_shipped_file_and_its_tree_is_its_text() -> None:
+    import json
+
+    from planner.formula_json import formula_from_json
+    from planner.syntax import parse
+
+    problem, tree = (json.loads(block) for block in re.findall(r"```json\n(.*?)```", TEAM_SECTION, re.S))
+    assert problem == json.loads((ROOT / "examples" / "bridge_inspection.json").read_text())
+    (task,) = problem["team_tasks"]
+    assert formula_from_json(tree, team=True) == parse(task["task"], team=True)
+    assert "no wheeled agent may be on a bridge node until an agent with `inspect` has been on one" in (
+        TEAM_SECTION.lower()
+    )
+
+
+@pytest.mark.processes
+def test_the_team_tasks_command_prints_what_the_readme_shows() -> None:
+    (command,) = re.findall(r"```sh\n(.*?)```", TEAM_SECTION, re.S)
+    (shown,) = re.findall(r"```text\n(.*?)```", TEAM_SECTION, re.S)
+    env = {"PATH": f"{Path(sys.executable).parent}:/usr/bin:/bin", "COLUMNS": "200"}
+    done = subprocess.run(
+        ["bash", "-c", command], capture_output=True, text=True, timeout=120, cwd=ROOT, env=env
+    )
+    assert done.returncode == 0, done.stderr
+    printed = done.stdout.splitlines()
+    expected = shown.splitlines()
+    assert len(printed) == len(expected), printed
+    for line, pattern in zip(printed, expected, strict=True):
+        assert re.fullmatch(re.escape(pattern).replace(re.escape("..."), r"\d+"), line), (line, pattern)

@@ -10,6 +10,7 @@ Disaster-response layout (examples/README.md), row 0 at the top, everybody start
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from typing import Any
 
@@ -18,6 +19,7 @@ import pytest
 from planner.evaluator import evaluate
 from planner.plan import Assist
 from planner.problem import Problem, load_problem
+from planner.solve import solve
 from tests.conftest import EXAMPLES, fixture
 from tests.planner.test_evaluator import hold, result
 
@@ -31,12 +33,14 @@ def load(name: str) -> Problem:
 
 def test_the_examples_directory_holds_what_the_readme_describes() -> None:
     assert EXAMPLE_FILES == [
+        "bridge_inspection.json",
         "case_study_3_agents.json",
         "case_study_3_agents_nocat.json",
         "case_study_5_agents.json",
         "case_study_5_agents_nocat.json",
         "disaster_response.json",
         "disaster_response_carry.json",
+        "disaster_response_inspection.json",
     ]
     assert sorted(p.name for p in EXAMPLES.iterdir()) == sorted([*EXAMPLE_FILES, "README.md"])
     readme = (EXAMPLES / "README.md").read_text()
@@ -157,3 +161,48 @@ def test_disaster_response_carry_one_ground_agent_per_carrier() -> None:
     together = {**CARRIED, "ground4": hold(["2,1", "2,0", "1,0", "0,0"])}
     satisfied = [r.satisfied for r in evaluate(load("disaster_response_carry.json"), together).agents]
     assert satisfied == [True, True, False, False, True, True]
+
+
+# -- team tasks (docs/design.md §10) ------------------------------------------------------------------------
+
+#   t:            0      1      2      3      4      5      6      7      8
+INSPECTED = {
+    **WALK,
+    # aerial2 flies over the Bridge "1,2" at t=4 on its way from Supply to Village 2: 6 moves (2 more).
+    "aerial2": hold(["2,1", "2,0", "2,1", "2,2", "1,2", "0,2", "0,1"]),
+    # The ground agents wait one more step at "2,2": on the bridge at t=5 (Village 1) and t=6 (Village 2).
+    "ground3": hold(["2,1", "2,0", "2,1", "2,2", "2,2", "1,2", "0,2", "0,1", "0,0"]),
+    "ground4": hold(["2,1", "2,0", "2,1", "2,2", "2,2", "1,2", "0,2", "0,1", "0,0"]),
+    "ground5": hold(["2,1", "2,0", "2,1", "2,2", "2,2", "2,2", "1,2", "0,2", "0,1"]),
+    "ground6": hold(["2,1", "2,0", "2,1", "2,2", "2,2", "2,2", "1,2", "0,2", "0,1"]),
+}
+
+
+def test_disaster_response_inspection_holds_with_the_inspection_first() -> None:
+    evaluation = evaluate(load("disaster_response_inspection.json"), INSPECTED)
+    assert all(r.satisfied for r in evaluation.agents)
+    (team,) = evaluation.team_tasks
+    assert (team.id, team.satisfied, team.score) == ("inspect-bridge-first", True, 50)
+    assert [(w.time, w.node, w.agents) for w in team.witness] == [(4, "1,2", ["aerial2"])]
+    assert evaluation.objective == 6 * 50 - (3 + 6 + 7 + 7 + 6 + 6) + 50  # 315
+
+
+def test_disaster_response_inspection_fails_when_the_ground_agents_cross_first() -> None:
+    # The walking plan of disaster_response.json: ground agents on the bridge at t=4, nobody inspects.
+    evaluation = evaluate(load("disaster_response_inspection.json"), WALK)
+    assert evaluation.team_tasks[0].satisfied is False
+    assert evaluation.objective == 267 - 50
+
+
+def test_bridge_inspection_is_solved_as_the_examples_readme_says() -> None:
+    plan = solve(load("bridge_inspection.json"))
+    assert (plan.status, plan.objective) == ("optimal", 144)
+    assert [(a.id, a.motion_cost) for a in plan.agents] == [("rover", 2), ("drone", 4)]
+    (team,) = plan.team_tasks
+    crossing = plan.agents[0].trajectory.index("bridge")
+    assert team.witness[0].time < crossing  # the inspection comes first
+    # Without the team task the drone stays home and the rover may cross at once: 48 + 50.
+    without = dataclasses.replace(load("bridge_inspection.json"), team_tasks=())
+    assert solve(without).objective == 98
+    rushed = {"rover": ["west", "bridge", *["east"] * 9], "drone": ["pad"] * 11}
+    assert evaluate(without, rushed).objective == 98
