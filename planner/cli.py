@@ -323,7 +323,8 @@ def build_parser(extra: Callable[[Any], None] | None = None) -> argparse.Argumen
     parser = _Parser(
         prog="catplan",
         description="Plan heterogeneous robot teams with CAT-MTL tasks (capability augmentation).",
-        epilog="exit codes: 0 ok, 1 internal error, 2 bad input, 3 no plan within the time limit",
+        epilog="exit codes: 0 ok, 1 internal error, 2 bad input, 3 no plan (none in time, or required "
+        "tasks that cannot all hold)",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress to stderr")
     subs = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)

@@ -10,14 +10,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
-from planner.plan import AgentPlan, Assist
+from planner.plan import AgentPlan, Assist, TeamTaskResult
 from planner.render.scene import Scene
 from planner.render.svg import MAX_TEXT_CHARS, clip, num
 
 MAX_PANEL_LINES = 40
 MAX_DESC_STEPS = 40
 
-PanelKind = Literal["heading", "agent", "task", "note", "assist"]
+PanelKind = Literal["heading", "agent", "task", "note", "assist", "team"]
 
 
 @dataclass(frozen=True)
@@ -79,6 +79,15 @@ def assist_line(scene: Scene, tag: str, agent_plan: AgentPlan, assist: Assist, n
     return f"{tag}  t = {assist.time}{where}: {helpers} helped {agent_plan.id} with {assist.cat}"
 
 
+def team_lines(task: TeamTaskResult) -> list[str]:
+    """A team task's result and its witness in words (docs/design.md §10.4): "inspect-first: satisfied
+    (+50)", then "t = 3: count(inspect @ Bridge) >= 1 at bridge by drone" per witness entry."""
+    verdict = "satisfied" if task.satisfied else "NOT satisfied"
+    lines = [f"{task.id}: {verdict} ({task.score:+d}){', required' if task.required else ''}"]
+    lines += [f"t = {w.time}: {w.atom} at {w.node} by {', '.join(w.agents)}" for w in task.witness]
+    return lines
+
+
 def panel_lines(scene: Scene) -> list[PanelLine]:
     """(text, kind) for the panel below the map: per-agent results, then every collaboration event."""
     lines: list[PanelLine] = [PanelLine("Agents", "heading")]
@@ -96,6 +105,12 @@ def panel_lines(scene: Scene) -> list[PanelLine]:
         lines.append(PanelLine(f"… and {len(scene.assists) - len(shown)} more", "note"))
     if not scene.assists:
         lines.append(PanelLine("none: no task relies on another agent's capabilities", "note"))
+    if scene.plan.team_tasks:
+        lines.append(PanelLine("Team tasks", "heading"))
+        for task in scene.plan.team_tasks:
+            first, *witness = team_lines(task)
+            lines.append(PanelLine(clip(first), "team"))
+            lines += [PanelLine(clip(text, MAX_TEXT_CHARS - 3), "task") for text in witness[:MAX_PANEL_LINES]]
     return lines
 
 
@@ -129,4 +144,6 @@ def description(scene: Scene) -> str:
         sentences += [assist_line(scene, *item) + "." for item in scene.assists[:MAX_PANEL_LINES]]
     else:
         sentences.append("No collaboration events.")
+    for result in plan.team_tasks:
+        sentences.append("Team task " + "; ".join(team_lines(result)) + ".")
     return " ".join(sentences)

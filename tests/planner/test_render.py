@@ -15,6 +15,7 @@ and look at it (e.g. ``rsvg-convert`` it to PNG) before committing. The same run
 from __future__ import annotations
 
 import itertools
+import json
 import os
 import re
 import time
@@ -672,3 +673,40 @@ def test_where_agents_share_a_cell_no_line_or_arrowhead_crosses_their_time_text(
         for x, y in corners:
             inside = [b for b in boxes if b[0] + 0.5 < x < b[2] - 0.5 and b[1] + 0.5 < y < b[3] - 0.5]
             assert not inside, f"an arrowhead corner ({x}, {y}) lies on a time label's marker {inside}"
+
+
+def test_team_tasks_are_listed_with_their_witness_below_the_map_and_in_the_description() -> None:
+    # The bridge (examples/bridge_inspection.json) with a hand-made plan: the drone is on the bridge at t=2,
+    # the rover crosses at t=3 (docs/design.md §10.4).
+    problem = load_problem(json.loads((ROOT / "examples" / "bridge_inspection.json").read_text()))
+    trajectories = {
+        "rover": ["west", "west", "west", "bridge", *["east"] * 7],
+        "drone": ["pad", "air", "bridge", "air", *["pad"] * 7],
+    }
+    scored = evaluate(problem, trajectories)
+    plan = Plan(
+        status="feasible",
+        objective=scored.objective,
+        bound=None,
+        gap=None,
+        horizon=problem.horizon,
+        encoding="given",
+        solve_seconds=0.0,
+        agents=[{**r.model_dump(), "trajectory": trajectories[r.id]} for r in scored.agents],
+        team_tasks=scored.team_tasks,
+    )
+    root = parse(render_svg(problem, plan))
+    assert [e.text for e in texts(root, "team")] == ["inspect-first: satisfied (+50)"]
+    assert "t = 2: count(inspect @ Bridge) >= 1 at bridge by drone" in [e.text for e in texts(root, "task")]
+    assert any(e.text == "Team tasks" for e in texts(root, "heading"))
+    desc = root[1].text or ""  # the <desc> (see test_svg_is_well_formed_and_accessible)
+    assert (
+        "Team task inspect-first: satisfied (+50); t = 2: count(inspect @ Bridge) >= 1 at bridge by drone."
+        in desc
+    )
+
+
+def test_a_plan_without_team_tasks_has_no_team_heading() -> None:
+    problem, plan = case_study()
+    root = parse(render_svg(problem, plan))
+    assert not any(e.text == "Team tasks" for e in texts(root, "heading"))
