@@ -573,9 +573,44 @@
         ),
       );
     }
+    renderTeamTasks(plan.team_tasks || []);
     setupLinks(jobId);
     $("plan").hidden = false;
     setTime(0);
+  }
+
+  /** Each team task (docs/design.md §10.4) with its result and its witness: the atoms it relies on, when,
+   * where and by whom (e.g. the bridge inspection before the first crossing). */
+  function renderTeamTasks(tasks) {
+    $("team").hidden = tasks.length === 0;
+    const list = $("team-tasks");
+    list.replaceChildren();
+    for (const task of tasks) {
+      const witness = el("ul", { class: "witness" });
+      for (const w of task.witness) {
+        witness.append(
+          el(
+            "li",
+            { "data-time": w.time, "data-node": w.node },
+            `t = ${w.time}: `,
+            el("code", { text: w.atom }),
+            ` at ${w.node} by ${w.agents.join(", ")}`,
+          ),
+        );
+      }
+      const verdict = task.satisfied ? "✓ satisfied" : "✗ not satisfied";
+      list.append(
+        el(
+          "li",
+          { "data-task": task.id },
+          el("strong", { text: task.id }),
+          " ",
+          el("span", { class: task.satisfied ? "ok" : "bad", text: verdict }),
+          ` (${task.score > 0 ? "+" : ""}${task.score}${task.required ? ", required" : ""})`,
+          witness,
+        ),
+      );
+    }
   }
 
   function swatch(agent) {
@@ -644,6 +679,9 @@
     }
     if (!list.children.length) list.append(el("li", { class: "muted none", text: `Nobody at t = ${t}.` }));
 
+    for (const item of $("team-tasks").querySelectorAll("li[data-time]")) {
+      item.classList.toggle("is-now", Number(item.getAttribute("data-time")) === t);
+    }
     for (const visit of state.visits) visit.el.classList.toggle("is-now", visit.times.has(t));
     for (const ring of state.assistRings) ring.el.classList.toggle("is-now", activeNodes.has(ring.node));
   }

@@ -298,3 +298,31 @@ def test_with_a_token_the_page_asks_for_it_and_then_works(tab: Tab, tmp_path: Pa
         assert tab.unexpected_problems() == []
     finally:
         locked.stop()
+
+
+def test_the_bridge_shows_its_team_task_and_the_inspection_before_the_crossing(
+    server: Server, tab: Tab
+) -> None:
+    """Team tasks (docs/design.md §10.4): the viewer lists the team task with its witness and highlights the
+    inspection at its time step; the rover is on the bridge only after it."""
+    from playwright.sync_api import expect
+
+    page = tab.page
+    page.goto(server.url + "/")
+    job_id = submit_example(page, "bridge_inspection")
+    with server.client() as client:
+        plan: dict[str, Any] = client.get(f"/v1/jobs/{job_id}/plan").json()
+    (task,) = plan["team_tasks"]
+    (witness,) = task["witness"]
+    expect(page.locator("#team")).to_be_visible()
+    item = page.locator("#team-tasks li[data-task='inspect-first']")
+    expect(item).to_contain_text("✓ satisfied (+50)")
+    entry = item.locator("li[data-time]")
+    expect(entry).to_have_text(f"t = {witness['time']}: count(inspect @ Bridge) >= 1 at bridge by drone")
+    expect(entry).not_to_have_class(re.compile("is-now"))
+    page.get_by_role("slider", name=re.compile("Time step")).fill(str(witness["time"]))
+    expect(entry).to_have_class(re.compile("is-now"))
+    check_time(page, plan, witness["time"])
+    rover = next(a for a in plan["agents"] if a["id"] == "rover")
+    assert rover["trajectory"].index("bridge") > witness["time"]
+    assert tab.problems == []
