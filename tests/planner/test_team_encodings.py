@@ -294,3 +294,14 @@ def test_a_satisfiable_required_task_changes_the_optimum(encoding: Encoding) -> 
     assert (plan.status, plan.objective) == ("optimal", 99)
     assert [t.satisfied for t in plan.team_tasks] == [False, True, True]
     assert [a.trajectory for a in plan.agents] == [["p", "p", "q"], ["q", "q", "q"]]
+
+
+def test_random_team_formulas_print_and_parse_back_in_both_forms() -> None:
+    from planner.formula_json import formula_from_json, formula_to_json
+    from planner.syntax import parse
+
+    rng = random.Random(7)
+    for _ in range(300):
+        formula = random_team_formula(rng, ["r0", "r1", "Agent 2"], rng.randint(1, 9), 4)
+        assert parse(to_text(formula), team=True) == formula, to_text(formula)
+        assert formula_from_json(formula_to_json(formula), team=True) == formula
