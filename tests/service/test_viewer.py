@@ -195,9 +195,12 @@ def test_the_examples_list_every_problem_of_the_examples_folder(api: Api) -> Non
     assert files - {f"{name}.json" for name in names} == {"README.md"}
     for item in items:
         data = json.loads((EXAMPLES / f"{item['name']}.json").read_text())
-        grid = data["environment"]["grid"]
+        grid, graph = data["environment"].get("grid"), data["environment"].get("graph")
         assert item["agents"] == len(data["agents"])
-        assert item["environment"] == f"{grid['rows']}x{grid['cols']} grid"
+        if grid is not None:
+            assert item["environment"] == f"{grid['rows']}x{grid['cols']} grid"
+        else:  # examples/bridge_inspection.json
+            assert item["environment"] == f"graph, {len(graph['nodes'])} nodes"
         assert item["horizon"] == load_problem(data).horizon
         assert item["collaboration"] == data.get("options", {}).get("collaboration", True)
         assert item["href"] == f"/v1/examples/{item['name']}"
