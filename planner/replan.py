@@ -106,6 +106,8 @@ def replan_problem(problem: Mapping[str, Any], plan: Plan, observation: Observat
         path = f"agents[{len(agents)}]"
         sources[path] = f"observation.joined[{m}]"
         spec = joined.model_dump(exclude_none=True)
+        if not spec.get("required"):
+            spec.pop("required", None)  # as the client wrote it: the default is not spelled out
         if joined.joins is not None and joined.joins != k:
             errors.append(
                 Issue(f"observation.joined[{m}].joins", f"a joined agent joins at the observation's time {k}")
