@@ -9,6 +9,7 @@
         for event in client.events(job.id):        # typed Server-Sent Events, resumed after a drop
             print(event)
         plan = client.plan(job.id)                  # planner.plan.Plan
+        later = client.replan(job.id, {"time": 3, "departed": ["ground2"]})  # a new job, parent job.id
 
 Why a top-level package of its own, beside ``planner`` and ``service`` in the same distribution: fleet
 software imports it without the server's runtime. It needs httpx, pydantic and the public models, and it
@@ -37,6 +38,7 @@ from catplan_client.sse import (
 )
 from planner.plan import Plan
 from planner.problem import ProblemSpec
+from planner.replan import Observation
 from service.http.schemas import EvaluationOut, IssueOut, JobOut, JobPage, ProgressOut, ValidationResult
 from service.jobs.status import JobStatus
 
@@ -52,6 +54,7 @@ __all__ = [
     "JobOut",
     "JobPage",
     "JobStatus",
+    "Observation",
     "OtherEvent",
     "Plan",
     "ProblemSpec",

@@ -22,7 +22,8 @@ from pydantic import BaseModel
 from catplan_client.errors import CatplanError, check
 from catplan_client.sse import EndEvent, JobEvent, SSEDecoder, job_event
 from planner.plan import Plan
-from planner.problem import ProblemSpec
+from planner.problem import OptionsSpec, ProblemSpec
+from planner.replan import Observation
 from service.http.schemas import EvaluationOut, JobOut, JobPage, ValidationResult
 from service.jobs.status import JobStatus
 
@@ -36,6 +37,8 @@ Problem = ProblemSpec | Mapping[str, Any]
 """A problem as a :class:`ProblemSpec` or as the JSON object of docs/design.md §2 (sent as it is, so the
 server reports every error with its field path)."""
 Trajectories = Mapping[str, Sequence[str]] | Plan
+Observed = Observation | Mapping[str, Any]
+"""What was observed for a replan (docs/design.md §6.11), as an :class:`Observation` or its JSON object."""
 
 T = TypeVar("T")
 
@@ -46,10 +49,16 @@ except PackageNotFoundError:  # pragma: no cover - running from a source tree th
 USER_AGENT = f"catplan-client/{_VERSION}"
 
 
-def _body(problem: Problem) -> Any:
+def _body(problem: Problem | Observed | OptionsSpec) -> Any:
     if isinstance(problem, BaseModel):
         return problem.model_dump(mode="json", exclude_unset=True)
     return dict(problem)
+
+
+def _submission(idempotency_key: str | None, wait: float | None) -> dict[str, Any]:
+    """The headers, parameters and longer read of a call that creates a job."""
+    headers = {"Idempotency-Key": idempotency_key} if idempotency_key is not None else {}
+    return {"params": {"wait": wait} if wait else None, "headers": headers, "extra_read_s": wait or 0.0}
 
 
 def _parse_json(model: type[BaseModel]) -> Callable[[httpx.Response], Any]:
@@ -74,27 +83,36 @@ class _Calls:
 
     @staticmethod
     def submit(problem: Problem, idempotency_key: str | None, wait: float | None) -> _Call[JobOut]:
-        headers = {"Idempotency-Key": idempotency_key} if idempotency_key is not None else {}
-        params = {"wait": wait} if wait else None
-        return _Call(
-            "POST",
-            "/v1/jobs",
-            _parse_json(JobOut),
-            params=params,
-            json=_body(problem),
-            headers=headers,
-            extra_read_s=wait or 0.0,
-        )
+        kwargs = _submission(idempotency_key, wait)
+        return _Call("POST", "/v1/jobs", _parse_json(JobOut), json=_body(problem), **kwargs)
+
+    @staticmethod
+    def replan(
+        job_id: str,
+        observation: Observed,
+        options: OptionsSpec | Mapping[str, Any] | None,
+        idempotency_key: str | None,
+        wait: float | None,
+    ) -> _Call[JobOut]:
+        body: dict[str, Any] = {"observation": _body(observation)}
+        if options is not None:
+            body["options"] = _body(options)
+        kwargs = _submission(idempotency_key, wait)
+        return _Call("POST", f"/v1/jobs/{job_id}/replan", _parse_json(JobOut), json=body, **kwargs)
 
     @staticmethod
     def get(job_id: str) -> _Call[JobOut]:
         return _Call("GET", f"/v1/jobs/{job_id}", _parse_json(JobOut))
 
     @staticmethod
-    def list(status: Sequence[str] | str | None, limit: int | None, cursor: str | None) -> _Call[JobPage]:
+    def list(
+        status: Sequence[str] | str | None, limit: int | None, cursor: str | None, parent: str | None = None
+    ) -> _Call[JobPage]:
         params: dict[str, Any] = {}
         if status:
             params["status"] = [status] if isinstance(status, str) else builtins.list(status)
+        if parent is not None:
+            params["parent"] = parent
         if limit is not None:
             params["limit"] = limit
         if cursor is not None:
@@ -270,6 +288,29 @@ class Client(_Base):
         """
         return self._run(_Calls.submit(problem, idempotency_key, wait))
 
+    def replan(
+        self,
+        job_id: str,
+        observation: Observed,
+        *,
+        options: OptionsSpec | Mapping[str, Any] | None = None,
+        idempotency_key: str | None = None,
+        wait: float | None = None,
+    ) -> JobOut:
+        """Replan a job from what was observed; the new job, whose ``parent`` is ``job_id``
+        (``POST /v1/jobs/{id}/replan``, docs/design.md §6.11).
+
+        ``observation``: ``time`` and what happened up to it (``history`` or ``positions``, ``departed``,
+        ``joined``, ``tasks``). ``options`` replace the parent's solve options (its time limit unless
+        given). ``idempotency_key`` and ``wait`` as for :meth:`submit`. :class:`CatplanError` 409 while the
+        job has no plan, 422 (with field paths) for an observation that does not fit it.
+        """
+        return self._run(_Calls.replan(job_id, observation, options, idempotency_key, wait))
+
+    def replans(self, job_id: str, *, limit: int | None = None, cursor: str | None = None) -> JobPage:
+        """One page of the jobs replanned from ``job_id``, newest first (``GET /v1/jobs?parent=ID``)."""
+        return self._run(_Calls.list(None, limit, cursor, parent=job_id))
+
     def get(self, job_id: str) -> JobOut:
         """The job: status, progress, timestamps, attempts, error."""
         return self._run(_Calls.get(job_id))
@@ -416,6 +457,22 @@ class AsyncClient(_Base):
     ) -> JobOut:
         """See :meth:`Client.submit`."""
         return await self._run(_Calls.submit(problem, idempotency_key, wait))
+
+    async def replan(
+        self,
+        job_id: str,
+        observation: Observed,
+        *,
+        options: OptionsSpec | Mapping[str, Any] | None = None,
+        idempotency_key: str | None = None,
+        wait: float | None = None,
+    ) -> JobOut:
+        """See :meth:`Client.replan`."""
+        return await self._run(_Calls.replan(job_id, observation, options, idempotency_key, wait))
+
+    async def replans(self, job_id: str, *, limit: int | None = None, cursor: str | None = None) -> JobPage:
+        """See :meth:`Client.replans`."""
+        return await self._run(_Calls.list(None, limit, cursor, parent=job_id))
 
     async def get(self, job_id: str) -> JobOut:
         """See :meth:`Client.get`."""

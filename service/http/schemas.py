@@ -18,7 +18,8 @@ from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, field_validato
 
 from planner.errors import Issue
 from planner.plan import AgentResult, PlanStatus
-from planner.problem import ProblemSpec
+from planner.problem import OptionsSpec, ProblemSpec
+from planner.replan import Observation
 from service.jobs.keys import TENANT_PATTERN, Scope
 from service.jobs.status import JobStatus
 
@@ -77,6 +78,10 @@ class JobLinks(BaseModel):
     self: str = Field(description="This job.")
     plan: str = Field(description="The job's plan, once it finished.")
     events: str = Field(description="The job's progress as Server-Sent Events.")
+    replans: str = Field(description="The jobs replanned from this one (`GET /v1/jobs?parent={id}`).")
+    parent: str | None = Field(
+        default=None, description="The job this one replans (`POST /v1/jobs/{id}/replan`); null for none."
+    )
 
 
 # -- webhooks (issue 13, docs/design.md §6.7) ------------------------------------------------------------
@@ -162,7 +167,10 @@ class JobOut(BaseModel):
                         "self": "/v1/jobs/3f2b8c1e-4d7a-4d8e-9a53-0c6f1b2a7e90",
                         "plan": "/v1/jobs/3f2b8c1e-4d7a-4d8e-9a53-0c6f1b2a7e90/plan",
                         "events": "/v1/jobs/3f2b8c1e-4d7a-4d8e-9a53-0c6f1b2a7e90/events",
+                        "replans": "/v1/jobs?parent=3f2b8c1e-4d7a-4d8e-9a53-0c6f1b2a7e90",
+                        "parent": None,
                     },
+                    "parent": None,
                 }
             ]
         }
@@ -189,6 +197,10 @@ class JobOut(BaseModel):
     error: str | None = Field(description="Why the job failed.")
     warnings: list[IssueOut] = Field(description="Validation warnings (legal but suspicious input).")
     links: JobLinks = Field(description="Related resources.")
+    parent: str | None = Field(
+        default=None,
+        description="Id of the job this one replans (docs/design.md §6.11); null for a submitted problem.",
+    )
     webhook: WebhookOut | None = Field(
         default=None, description="The job's webhook, if it was submitted with a `Callback-URL`."
     )
@@ -214,7 +226,14 @@ class JobOut(BaseModel):
             plan_status=job.plan_status,
             error=job.error,
             warnings=[IssueOut.model_validate(w) for w in json.loads(job.warnings)],
-            links=JobLinks(self=base, plan=f"{base}/plan", events=f"{base}/events"),
+            links=JobLinks(
+                self=base,
+                plan=f"{base}/plan",
+                events=f"{base}/events",
+                replans=f"/v1/jobs?parent={job.id}",
+                parent=f"/v1/jobs/{job.parent_id}" if job.parent_id else None,
+            ),
+            parent=job.parent_id,
             webhook=WebhookOut.of(job.callback_url, delivery, attempts or []) if job.callback_url else None,
         )
 
@@ -225,6 +244,31 @@ class JobPage(BaseModel):
     items: list[JobOut] = Field(description="The jobs of this page.")
     next_cursor: str | None = Field(
         description="Pass as `cursor` to get the next page; null on the last page."
+    )
+
+
+class ReplanRequest(BaseModel):
+    """A replan of a job (docs/design.md §6.11): what was observed, and solve options to change."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "observation": {"time": 3, "departed": ["ground2"]},
+                    "options": {"time_limit_s": 10},
+                }
+            ]
+        },
+    )
+
+    observation: Observation = Field(
+        description="What happened up to time `time`: per-agent `history` (or current `positions` when the "
+        "agents followed the plan), `departed` and `joined` agents, changed `tasks`."
+    )
+    options: OptionsSpec | None = Field(
+        default=None,
+        description="Solve options replacing the parent's (the time limit is the parent job's unless given).",
     )
 
 
@@ -398,11 +442,14 @@ class KeyList(BaseModel):
 
 
 class AuditOut(BaseModel):
-    """One audited action: who (key name, id, tenant) created or cancelled which job."""
+    """One audited action: who (key name, id, tenant) created, cancelled or replanned which job."""
 
     id: int
     at: datetime
-    action: str = Field(description="`job.created` or `job.cancelled`.")
+    action: str = Field(
+        description="`job.created`, `job.cancelled` or `job.replanned` (the parent of a replan, whose new "
+        "job has its own `job.created`)."
+    )
     job_id: str
     job_tenant: str
     key_id: str | None = Field(description="The key used; null for CATPLAN_AUTH_TOKEN or an open service.")

@@ -14,11 +14,14 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
+from pydantic import ValidationError
+
 from planner.errors import Issue, ProblemError, TrajectoryError
 from planner.evaluator import Evaluation, evaluate
 from planner.plan import Plan
-from planner.problem import Options, ProblemSpec, load_problem
+from planner.problem import Options, OptionsSpec, ProblemSpec, load_problem
 from planner.render import render_svg
+from planner.replan import Observation, replan_problem
 from service.jobs.keys import OPEN, Principal
 from service.jobs.store import NewJob, Store
 from service.jobs.tables import Job
@@ -57,12 +60,85 @@ def submit(
     The callback URL is part of what an Idempotency-Key stands for: the same body with another callback is
     another request. The job belongs to ``actor``'s tenant, and so does its Idempotency-Key.
     """
+    request = canonical_json(spec.model_dump(mode="json"))
+    return _enqueue(store, settings, spec, request, idempotency_key, callback_url, actor, actor.tenant)
+
+
+def replan(
+    store: Store,
+    settings: Settings,
+    parent_id: str,
+    observation: Observation,
+    options: OptionsSpec | None,
+    idempotency_key: str | None,
+    callback_url: str | None = None,
+    actor: Principal = OPEN,
+) -> tuple[Job, bool]:
+    """Replan job ``parent_id`` from what was observed (docs/design.md §6.11): a new job, linked to its
+    parent, whose problem is the parent's with the executed prefix fixed; ``(job, created)``.
+
+    Raises :class:`service.jobs.store.JobNotFound` for an unknown job or one outside ``actor``'s tenant (the
+    same error), :class:`service.jobs.store.PlanNotAvailable` while the parent has no plan, and
+    :class:`ProblemError` with paths under ``observation`` (or ``options``) for an observation that does
+    not fit the parent's problem and plan. ``options`` change the parent's solve options; the time limit is
+    the parent's unless given. The new job is in the parent's tenant, and is otherwise submitted as
+    :func:`submit` does (idempotency, caps, callback, audit).
+    """
+    parent = store.get(parent_id, actor.visible_tenant)
+    plan = Plan.model_validate_json(store.plan_json(parent_id, actor.visible_tenant))
+    spec = replan_problem(json.loads(parent.request), plan, observation)
+    data = dict(spec.problem)
+    changes = {"time_limit_s": parent.time_limit_s}
+    if options is not None:
+        changes.update(options.model_dump(mode="json", exclude_unset=True))
+    data["options"] = {**data.get("options", {}), **changes}
+    problem = _problem_spec(data)
+    body = {"observation": observation.model_dump(mode="json"), "options": changes}
+    request = canonical_json(problem.model_dump(mode="json"))
+    keyed = f"replan of {parent.id}: {canonical_json(body)}"
+    return _enqueue(
+        store,
+        settings,
+        problem,
+        request,
+        idempotency_key,
+        callback_url,
+        actor,
+        parent.tenant,
+        parent_id=parent.id,
+        keyed=keyed,
+    )
+
+
+def _problem_spec(data: dict[str, Any]) -> ProblemSpec:
+    """The problem a replan made, as the spec a submission is: its errors, if any, are the planner's."""
+    try:
+        return ProblemSpec.model_validate(data)
+    except ValidationError as exc:
+        issues = [Issue(path=".".join(map(str, e["loc"])), message=e["msg"]) for e in exc.errors()]
+        raise ProblemError([_under("problem", issue) for issue in issues]) from exc
+
+
+def _enqueue(
+    store: Store,
+    settings: Settings,
+    spec: ProblemSpec,
+    request: str,
+    idempotency_key: str | None,
+    callback_url: str | None,
+    actor: Principal,
+    tenant: str,
+    parent_id: str | None = None,
+    keyed: str | None = None,
+) -> tuple[Job, bool]:
+    """Validate and store a job of ``tenant`` whose request text is ``request``; ``keyed`` (default: the
+    request) is what its Idempotency-Key stands for, with the callback URL."""
     if callback_url is not None:
         check_callback_url(callback_url, settings.webhook_allowed_hosts, settings.webhook_secret)
     problem = load_problem(spec, settings.limits)
-    request = canonical_json(spec.model_dump(mode="json"))
     options = effective_options(spec, settings, problem.options)
-    hashed = request if callback_url is None else f"{request}\ncallback: {callback_url}"
+    keyed = request if keyed is None else keyed
+    hashed = keyed if callback_url is None else f"{keyed}\ncallback: {callback_url}"
     new = NewJob(
         request=request,
         request_hash=hashlib.sha256(hashed.encode()).hexdigest(),
@@ -71,7 +147,8 @@ def submit(
         time_limit_s=options.time_limit_s,
         encoding=options.encoding,
         warnings=canonical_json([issue_json(w) for w in problem.warnings]),
-        tenant=actor.tenant,
+        tenant=tenant,
+        parent_id=parent_id,
     )
     return store.create(
         new,

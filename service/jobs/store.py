@@ -169,6 +169,8 @@ class NewJob:
     warnings: str = "[]"
     callback_url: str | None = None
     tenant: str = DEFAULT_TENANT
+    parent_id: str | None = None
+    """The job this one replans (docs/design.md §6.11), in the same tenant."""
 
 
 @dataclass(frozen=True)
@@ -278,7 +280,8 @@ class Store:
         returned with ``created`` False; with another hash, :class:`IdempotencyConflict` (keys are per
         tenant). Raises :class:`QueueFull` when ``queue_max`` jobs are queued already and
         :class:`TenantQuotaFull` when the tenant has ``tenant_max`` queued and running jobs. A created job
-        gets an audit record naming ``actor``.
+        gets an audit record naming ``actor``; a replan (``new.parent_id``) one more, ``job.replanned``
+        on its parent.
         """
         try:
             return self._create(new, idempotency_key, queue_max, actor, tenant_max)
@@ -333,10 +336,13 @@ class Store:
                 idempotency_key=key,
                 request_hash=new.request_hash,
                 callback_url=new.callback_url,
+                parent_id=new.parent_id,
             )
             session.add(job)
             self._event(session, job, "status", {"status": JobStatus.QUEUED})
-            self._audit(session, "job.created", job, actor)
+            self._audit(session, "job.created", job.id, job.tenant, actor)
+            if new.parent_id is not None:
+                self._audit(session, "job.replanned", new.parent_id, job.tenant, actor)
         with self._depth_lock:
             self._depth_cache += 1
         return job, True
@@ -387,12 +393,15 @@ class Store:
         cursor: str | None = None,
         limit: int = 50,
         tenant: str | None = None,
+        parent: str | None = None,
     ) -> tuple[list[Job], str | None]:
-        """Jobs newest first, optionally only some statuses and one tenant's; returns a page and the cursor
-        of the next one."""
+        """Jobs newest first, optionally only some statuses, one tenant's and the replans of one job
+        (``parent``); returns a page and the cursor of the next one."""
         query = select(Job)
         if tenant is not None:
             query = query.where(Job.tenant == tenant)
+        if parent is not None:
+            query = query.where(Job.parent_id == parent)
         wanted = list(dict.fromkeys(statuses))
         if wanted:
             query = query.where(col(Job.status).in_(wanted))
@@ -460,12 +469,12 @@ class Store:
                 raise JobNotFound(job_id)
             if job.status == JobStatus.QUEUED:
                 self._terminate(session, job, JobStatus.CANCELLED, reason="cancelled before it started")
-                self._audit(session, "job.cancelled", job, actor)
+                self._audit(session, "job.cancelled", job.id, job.tenant, actor)
             elif job.status == JobStatus.RUNNING and not job.cancel_requested:
                 job.cancel_requested = True
                 job.updated_at = self.clock()
                 self._event(session, job, "status", {"status": JobStatus.RUNNING, "cancel_requested": True})
-                self._audit(session, "job.cancelled", job, actor)
+                self._audit(session, "job.cancelled", job.id, job.tenant, actor)
             return job
 
     # -- API keys and the audit trail (issue 16) ------------------------------------------------------
@@ -523,17 +532,17 @@ class Store:
         with self._read() as session:
             return list(session.exec(query.order_by(col(AuditEvent.id).desc()).limit(limit)).all())
 
-    def _audit(self, session: Session, action: str, job: Job, actor: Principal) -> None:
+    def _audit(self, session: Session, action: str, job_id: str, job_tenant: str, actor: Principal) -> None:
         session.add(
             AuditEvent(
                 at=self.clock(),
                 action=action,
-                job_id=job.id,
-                job_tenant=job.tenant,
+                job_id=job_id,
+                job_tenant=job_tenant,
                 key_id=actor.key_id,
                 key_name=actor.name,
                 key_tenant=actor.tenant,
-                as_admin=actor.is_admin and actor.tenant != job.tenant,
+                as_admin=actor.is_admin and actor.tenant != job_tenant,
             )
         )
 

@@ -2,9 +2,10 @@
 
 Eight tables, the same on SQLite and PostgreSQL:
 
-- ``jobs``: one row per submitted problem: the request as JSON text (formulas stay text, never pickles),
-  its status, timestamps, the lease (owner, expiry, attempt number) that fences a worker's writes, the latest
-  progress, the error, and the plan as JSON with its summary columns.
+- ``jobs``: one row per submitted problem or replan (linked to its parent job): the request as JSON text
+  (formulas stay text, never pickles), its status, timestamps, the lease (owner, expiry, attempt number)
+  that fences a worker's writes, the latest progress, the error, and the plan as JSON with its summary
+  columns.
 - ``trajectories``: one row per job and agent of a finished plan (docs/design.md §6.5).
 - ``job_events``: the job's history as numbered events; the SSE stream reads it, so a client connected to any
   API process sees what a worker in any other process wrote, and resumes after ``Last-Event-ID``.
@@ -15,8 +16,8 @@ Eight tables, the same on SQLite and PostgreSQL:
 - ``webhook_attempts``: one row per attempt of a delivery: when, how long, the status code or the error.
 - ``api_keys``: one row per API key: its id, name, tenant, scope, expiry and revocation, and the SHA-256 of
   the key (never the key itself; issue 16, :mod:`service.jobs.keys`).
-- ``audit_events``: who (key name and id, tenant) created or cancelled which job, and whether as an admin
-  acting on another tenant's job.
+- ``audit_events``: who (key name and id, tenant) created, cancelled or replanned which job, and whether as
+  an admin acting on another tenant's job.
 
 The schema is created and changed only by the Alembic revisions in :mod:`service.jobs.migrations`; a test
 checks that they produce exactly these classes' metadata on both engines. Constraints are named by
@@ -86,6 +87,7 @@ class Job(SQLModel, table=True):
         Index("ix_jobs_tenant_created", "tenant", "created_at"),
         Index("ix_jobs_status_tenant_created", "status", "tenant", "created_at"),
         Index("ix_jobs_tenant_started", "tenant", "started_at"),
+        Index("ix_jobs_parent_created", "parent_id", "created_at"),
         UniqueConstraint("tenant", "idempotency_key", name="uq_jobs_tenant_idempotency_key"),
     )
 
@@ -97,6 +99,11 @@ class Job(SQLModel, table=True):
         description="Tenant of the key that created the job (issue 16).",
     )
     status: str = Field(max_length=16, description="A JobStatus value (service.jobs.status).")
+    parent_id: str | None = Field(
+        default=None,
+        max_length=36,
+        description="The job this one replans (docs/design.md §6.11); null for a problem submitted as such.",
+    )
     request: str = Field(sa_type=Text, description="The problem as submitted (canonical JSON text).")
     options: str = Field(sa_type=Text, description="The effective solve options (JSON), time limit capped.")
     time_limit_s: float = Field(description="Effective solver time limit of this job.")
@@ -233,7 +240,7 @@ class AuditEvent(SQLModel, table=True):
 
     id: int | None = Field(default=None, primary_key=True)
     at: datetime = Field(sa_type=UTCDateTime)
-    action: str = Field(max_length=32, description="job.created | job.cancelled.")
+    action: str = Field(max_length=32, description="job.created | job.cancelled | job.replanned.")
     job_id: str = Field(max_length=36, description="The job (no foreign key: the record outlives it).")
     job_tenant: str = Field(max_length=64, description="The job's tenant.")
     key_id: str | None = Field(default=None, max_length=32, description="The key used (None: token/open).")

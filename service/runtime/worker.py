@@ -50,7 +50,7 @@ from planner.problem import Options, Problem, load_problem
 from planner.solve import load_encodings, solve
 from service.jobs.db import make_engine
 from service.jobs.migrations import prepare_database
-from service.jobs.store import Claim, LeaseState, Store, StoreUnavailable
+from service.jobs.store import Claim, JobNotFound, LeaseState, PlanNotAvailable, Store, StoreUnavailable
 from service.runtime.logs import configure_logging
 from service.settings import Settings
 
@@ -243,8 +243,11 @@ class Worker:
             except ProblemError as exc:
                 self._fail(claim, f"the problem is no longer valid: {exc}")
                 return
+            hints = self._warm_start(job.parent_id)
             try:
-                plan = self._solve(problem, options, on_progress=active.on_progress, stop=active.should_stop)
+                plan = self._solve(
+                    problem, options, on_progress=active.on_progress, stop=active.should_stop, **hints
+                )
             except SolveError as exc:
                 self._fail(claim, f"solver error: {exc}")
                 return
@@ -254,6 +257,19 @@ class Worker:
             self._record(active, plan, len(problem.agents) * len(problem.nodes) * (problem.horizon + 1))
         finally:
             self._active = None
+
+    def _warm_start(self, parent_id: str | None) -> dict[str, Any]:
+        """For a replan, the parent's plan trajectories as the solve's ``warm_start`` (docs/design.md
+        §6.11); nothing for a job without a parent (solver stubs in tests need not take the argument)."""
+        if parent_id is None:
+            return {}
+        try:
+            raw = self._retrying("parent plan", lambda: self.store.plan_json(parent_id))
+        except (JobNotFound, PlanNotAvailable):  # cannot happen for a replan's parent; solved cold then
+            log.warning("worker %s: the parent %s of a replan has no plan; solving cold", self.id, parent_id)
+            return {}
+        parent = Plan.model_validate_json(raw)
+        return {"warm_start": {agent.id: list(agent.trajectory) for agent in parent.agents}}
 
     def _reload(self, request: str, options_json: str) -> tuple[Problem, Options]:
         problem = load_problem(json.loads(request), self.settings.limits)

@@ -30,6 +30,7 @@
     agents: [], // per agent: {id, index, colour, trajectory, points, marker}
     visits: [], // {el, times: Set<number>}
     assistRings: [], // {el, node}
+    executedUntil: null, // a replan's plan: the last executed time step (plan.executed_until)
     t: 0,
     playTimer: null,
     jobsTimer: null,
@@ -380,9 +381,46 @@
     $("event-log").replaceChildren();
     $("plan").hidden = true;
     $("plan-svg").replaceChildren();
+    $("job-lineage").hidden = true;
+    $("job-parent").hidden = true;
+    $("job-replans").hidden = true;
+    $("replans-list").replaceChildren();
+    $("executed-note").hidden = true;
     stopPlaying();
     state.plan = null;
     state.svg = null;
+  }
+
+  /** A link that shows another job of this page (a replan's parent, or one of its replans). */
+  function jobLink(jobId) {
+    const link = el("a", { href: `#job=${encodeURIComponent(jobId)}`, "data-job": jobId, text: shortId(jobId) });
+    link.title = jobId;
+    link.addEventListener("click", (event) => {
+      event.preventDefault();
+      selectJob(jobId);
+    });
+    return link;
+  }
+
+  /** "Replan of <parent>" and "Replanned as <child>, ..." (docs/design.md §6.11). */
+  async function showLineage(job) {
+    const parent = $("job-parent");
+    if (job.parent) {
+      const link = jobLink(job.parent);
+      link.id = "parent-link";
+      $("parent-link").replaceWith(link);
+      parent.hidden = false;
+      $("job-lineage").hidden = false;
+    }
+    try {
+      const { data } = await api(`${job.links.replans.replace(/^\//, "")}&limit=20`);
+      if (state.jobId !== job.id || !data.items.length) return;
+      $("replans-list").replaceChildren(...data.items.map((child) => jobLink(child.id)));
+      $("job-replans").hidden = false;
+      $("job-lineage").hidden = false;
+    } catch (_) {
+      // the list of replans is a nicety; the job itself is shown
+    }
   }
 
   async function selectJob(jobId) {
@@ -400,6 +438,7 @@
       setStatus(job.status);
       showProgress(job.progress);
       $("job-message").textContent = job.error || "";
+      showLineage(job);
     } catch (err) {
       if (state.jobId === jobId) showProblem($("job-error"), err, "The job could not be read");
       return;
@@ -545,6 +584,8 @@
       el: node,
       times: parseTimes(node.getAttribute("data-times")),
     }));
+    state.executedUntil = Number.isInteger(plan.executed_until) ? plan.executed_until : null;
+    if (state.executedUntil !== null) markExecuted(map, ns, state.executedUntil);
     state.assistRings = [...svg.querySelectorAll("g.assist[data-node], g.assist-tag[data-node]")].map((node) => ({
       el: node,
       node: node.getAttribute("data-node"),
@@ -556,7 +597,9 @@
     const ticks = $("time-ticks");
     ticks.replaceChildren();
     const every = plan.horizon <= 20 ? 1 : Math.ceil(plan.horizon / 10);
-    for (let t = 0; t <= plan.horizon; t += every) ticks.append(el("span", { text: t }));
+    for (let t = 0; t <= plan.horizon; t += every) {
+      ticks.append(el("span", { class: state.executedUntil !== null && t <= state.executedUntil ? "executed" : null, text: t }));
+    }
 
     const results = $("results-body");
     results.replaceChildren();
@@ -576,6 +619,30 @@
     setupLinks(jobId);
     $("plan").hidden = false;
     setTime(0);
+  }
+
+  /** A replan's executed prefix (times 0..k, fixed): dashed over each agent's path, its visits faded. */
+  function markExecuted(map, ns, k) {
+    const prefixes = document.createElementNS(ns, "g");
+    prefixes.setAttribute("class", "executed-prefixes");
+    for (const agent of state.agents) {
+      if (!agent.located) continue;
+      const points = agent.points.slice(0, agent.runAt[Math.min(k, agent.runAt.length - 1)] + 1);
+      if (points.length < 2) continue;
+      const path = document.createElementNS(ns, "path");
+      path.setAttribute("class", "executed-prefix");
+      path.setAttribute("data-agent", agent.id);
+      path.setAttribute("d", points.map(([x, y], i) => `${i ? "L" : "M"}${x},${y}`).join(" "));
+      const original = map.querySelector(`path.trajectory[data-agent="${CSS.escape(agent.id)}"]`);
+      path.setAttribute("stroke-width", String(Math.max(1, Number(original && original.getAttribute("stroke-width")) || 2) / 2));
+      prefixes.append(path);
+    }
+    map.querySelector("g.now-markers").before(prefixes);
+    for (const visit of state.visits) {
+      if ([...visit.times].every((t) => t <= k)) visit.el.classList.add("executed");
+    }
+    $("executed-until").textContent = `t = ${k}`;
+    $("executed-note").hidden = false;
   }
 
   function swatch(agent) {
@@ -603,7 +670,8 @@
     for (const agent of state.agents) {
       const node = agent.trajectory[t];
       const before = t > 0 ? agent.trajectory[t - 1] : null;
-      const move = t === 0 ? "start" : before === node ? "stays" : `from ${before}`;
+      const executed = state.executedUntil !== null && t <= state.executedUntil;
+      const move = (t === 0 ? "start" : before === node ? "stays" : `from ${before}`) + (executed ? " (executed)" : "");
       if (agent.located) {
         const [x, y] = agent.points[agent.runAt[t]];
         agent.marker.setAttribute("transform", `translate(${x},${y})`);
@@ -612,7 +680,7 @@
       rows.append(
         el(
           "tr",
-          { "data-agent": agent.id },
+          { "data-agent": agent.id, class: executed ? "executed" : null },
           el("th", { scope: "row" }, swatch(agent), agent.id),
           el("td", { class: "node", text: node }),
           el("td", { class: "muted", text: move }),

@@ -19,6 +19,7 @@ OPERATIONS = {
     ("delete", "/v1/jobs/{job_id}"): "cancel_job",
     ("get", "/v1/jobs/{job_id}/plan"): "get_plan",
     ("get", "/v1/jobs/{job_id}/plan.svg"): "get_plan_svg",
+    ("post", "/v1/jobs/{job_id}/replan"): "replan_job",
     ("get", "/v1/examples"): "list_examples",
     ("get", "/v1/examples/{name}"): "get_example",
     ("get", "/v1/jobs/{job_id}/events"): "job_events",
@@ -42,6 +43,8 @@ SERVICE_SCHEMAS = (
     "ValidationResult",
     "EvaluateRequest",
     "EvaluationOut",
+    "ReplanRequest",
+    "Observation",
     "ProblemDetails",
     "Health",
     "Readiness",
@@ -147,3 +150,17 @@ def test_last_event_id_is_an_optional_integer_without_null(document: dict[str, A
     (header,) = [p for p in params if p["name"] == "Last-Event-ID"]
     assert header["in"] == "header" and header["required"] is False
     assert header["schema"]["type"] == "integer" and "null" not in json.dumps(header["schema"])
+
+
+def test_the_replan_operation_documents_its_answers(document: dict[str, Any]) -> None:
+    operation = document["paths"]["/v1/jobs/{job_id}/replan"]["post"]
+    body = operation["requestBody"]["content"]["application/json"]["schema"]
+    assert body["$ref"] == "#/components/schemas/ReplanRequest"
+    assert {"200", "202", "404", "409", "422", "429"} <= set(operation["responses"])
+    parameters = {p["name"] for p in operation["parameters"]}
+    assert {"job_id", "wait", "Idempotency-Key", "Callback-URL"} <= parameters
+    listing = {p["name"] for p in document["paths"]["/v1/jobs"]["get"]["parameters"]}
+    assert "parent" in listing
+    job = document["components"]["schemas"]["JobOut"]["properties"]
+    links = document["components"]["schemas"]["JobLinks"]["properties"]
+    assert "parent" in job and {"parent", "replans"} <= set(links)

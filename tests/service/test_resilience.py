@@ -8,6 +8,7 @@ The kill -9 and restart scenarios run on SQLite here; on PostgreSQL they are exe
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -29,6 +30,7 @@ from tests.service.conftest import (
     case_study,
     children_of,
     finished,
+    long_problem,
     tiny_problem,
     wait_for,
 )
@@ -109,6 +111,42 @@ def test_kill_9_of_a_worker_mid_solve(server_factory: Callable[..., Server]) -> 
         assert done["status"] == "succeeded" and done["attempts"] == 1, done
     assert not alive(worker)
     assert_finished_once(server, job["id"])
+
+
+def test_kill_9_of_a_worker_mid_replan(server_factory: Callable[..., Server]) -> None:
+    """A replan is a job like any other: its worker killed mid-solve, it is reclaimed and finished once,
+    still linked to its parent, its executed prefix kept, its plan passing the evaluator."""
+    server = server_factory(workers=1)
+    # 10 agents: no proof within the 4 s limit (tests/service/conftest.py), so each attempt runs its 4 s.
+    problem = long_problem(4)
+    with server.client() as client:
+        parent = client.post("/v1/jobs", json=problem).json()
+        parent = wait_for(client, parent["id"], finished, timeout=60)
+        assert parent["status"] == "succeeded", parent
+        before = client.get(f"/v1/jobs/{parent['id']}/plan").json()
+
+        response = client.post(f"/v1/jobs/{parent['id']}/replan", json={"observation": {"time": 2}})
+        assert response.status_code == 202, response.text
+        child_id = response.json()["id"]
+        wait_for(client, child_id, lambda j: j["status"] == "running", timeout=30)
+        time.sleep(0.3)
+        victim = lease_owner_pid(server, child_id)
+        os.kill(victim, signal.SIGKILL)
+        during = client.get(f"/v1/jobs/{child_id}").json()
+        assert during["status"] == "running" and during["attempts"] == 1, during
+
+        done = wait_for(client, child_id, finished, timeout=90)
+        assert done["status"] == "succeeded" and done["attempts"] == 2, done
+        assert done["parent"] == parent["id"]
+        listed = client.get(f"/v1/jobs?parent={parent['id']}").json()["items"]
+        assert [j["id"] for j in listed] == [child_id]
+        (request,) = server.query("SELECT request FROM jobs WHERE id = ?", child_id)[0]
+        plan = assert_plan_passes_the_evaluator(client, child_id, json.loads(request))
+        for old, new in zip(before["agents"], plan["agents"], strict=True):
+            assert new["trajectory"][:3] == old["trajectory"][:3], new["id"]
+    assert not alive(victim)
+    assert_finished_once(server, child_id)
+    assert_finished_once(server, parent["id"])
 
 
 def test_restarts_keep_every_job(server_factory: Callable[..., Server]) -> None:

@@ -18,11 +18,12 @@ from service.http.deps import Reader, SettingsDep, StoreDep, Submitter, require_
 from service.http.errors import ApiProblem
 from service.http.responses import SVG_CSP, SVG_MEDIA_TYPE, SvgResponse
 from service.http.routes import error_responses
-from service.http.schemas import JobOut, JobPage, case_study
+from service.http.schemas import JobOut, JobPage, ReplanRequest, case_study
 from service.jobs import operations
 from service.jobs.status import TERMINAL_STATUSES, JobStatus
 from service.jobs.store import Store
 from service.jobs.tables import Job
+from service.settings import Settings
 
 router = APIRouter(prefix="/v1", tags=["jobs"])
 
@@ -41,6 +42,31 @@ SSE_EVENT = {
 LAST_EVENT_ID_SCHEMA = {"type": "integer", "minimum": 0, "maximum": 2**31 - 1, "title": "Last-Event-Id"}
 
 JobId = Annotated[str, Path(description="Job id, as returned by `POST /v1/jobs`.", max_length=64)]
+
+IdempotencyKey = Annotated[
+    str | None,
+    Header(
+        alias="Idempotency-Key",
+        max_length=255,
+        description="Same key and same body: the same job again. Same key, other body: 422.",
+    ),
+]
+Wait = Annotated[
+    float | None,
+    Query(ge=0, description="Block up to this many seconds (capped by the server) for the job to finish."),
+]
+CallbackUrl = Annotated[
+    str | None,
+    Header(
+        alias="Callback-URL",
+        max_length=2048,
+        description=(
+            "POST the job resource to this URL when the job finishes, signed per Standard Webhooks "
+            "(docs/design.md §6.7). Its host must be in the server's CATPLAN_WEBHOOK_ALLOWED_HOSTS "
+            "(empty by default: 422 `webhook-not-allowed`)."
+        ),
+    ),
+]
 
 
 @router.post(
@@ -72,32 +98,9 @@ async def create_job(
     store: StoreDep,
     settings: SettingsDep,
     caller: Submitter,
-    idempotency_key: Annotated[
-        str | None,
-        Header(
-            alias="Idempotency-Key",
-            max_length=255,
-            description="Same key and same body: the same job again. Same key, other body: 422.",
-        ),
-    ] = None,
-    wait: Annotated[
-        float | None,
-        Query(
-            ge=0, description="Block up to this many seconds (capped by the server) for the job to finish."
-        ),
-    ] = None,
-    callback_url: Annotated[
-        str | None,
-        Header(
-            alias="Callback-URL",
-            max_length=2048,
-            description=(
-                "POST the job resource to this URL when the job finishes, signed per Standard Webhooks "
-                "(docs/design.md §6.7). Its host must be in the server's CATPLAN_WEBHOOK_ALLOWED_HOSTS "
-                "(empty by default: 422 `webhook-not-allowed`)."
-            ),
-        ),
-    ] = None,
+    idempotency_key: IdempotencyKey = None,
+    wait: Wait = None,
+    callback_url: CallbackUrl = None,
 ) -> JobOut:
     """Validate the problem, persist it and queue it for a worker.
 
@@ -108,6 +111,13 @@ async def create_job(
     job, created = await run_in_threadpool(
         operations.submit, store, settings, problem, idempotency_key, callback_url, caller
     )
+    return await _accepted(store, settings, job, created, wait, response)
+
+
+async def _accepted(
+    store: Store, settings: Settings, job: Job, created: bool, wait: float | None, response: Response
+) -> JobOut:
+    """The answer to a submission: the job (once finished, with ``wait``), ``Location``, 202 or 200."""
     if wait:
         job = await _wait_for(store, job.id, min(wait, settings.max_wait_s))
     response.headers["Location"] = f"/v1/jobs/{job.id}"
@@ -150,12 +160,21 @@ def list_jobs(
     store: StoreDep,
     caller: Reader,
     status: Annotated[list[JobStatus] | None, Query(description="Only jobs in these statuses.")] = None,
+    parent: Annotated[
+        str | None,
+        Query(max_length=64, description="Only the replans of this job (its `links.replans`)."),
+    ] = None,
     cursor: Annotated[str | None, Query(description="`next_cursor` of the previous page.")] = None,
     limit: Annotated[int, Query(ge=1, le=200, description="Jobs per page.")] = 50,
 ) -> JobPage:
     """The caller's tenant's jobs (every tenant's for an admin key), newest first, optionally filtered by
-    status, one page at a time."""
-    rows, next_cursor = store.list_jobs(status or (), cursor, limit, tenant=caller.visible_tenant)
+    status and by parent, one page at a time.
+
+    With `parent`, a job the caller cannot see answers 404 exactly as an unknown id does."""
+    tenant = caller.visible_tenant
+    if parent is not None:
+        store.get(parent, tenant)  # 404 for an unknown parent, or another tenant's
+    rows, next_cursor = store.list_jobs(status or (), cursor, limit, tenant=tenant, parent=parent)
     hooks = store.webhooks([row.id for row in rows if row.callback_url])
     items = [JobOut.of(row, *hooks.get(row.id, (None, []))) for row in rows]
     return JobPage(items=items, next_cursor=next_cursor)
@@ -309,3 +328,51 @@ def cancel_job(job_id: JobId, store: StoreDep, response: Response, caller: Submi
         raise ApiProblem(409, "job-finished", f"job {job_id} already {job.status}", job_id=job_id)
     response.status_code = 202 if job.status == JobStatus.RUNNING else 200
     return _job_out(store, job)
+
+
+@router.post(
+    "/jobs/{job_id}/replan",
+    operation_id="replan_job",
+    summary="Replan a job from what was observed",
+    status_code=202,
+    response_model=JobOut,
+    dependencies=[Depends(require_json)],
+    responses={
+        200: {"model": JobOut, "description": "With `wait`: the replan finished within the wait."},
+        **error_responses(400, 401, 403, 404, 409, 413, 415, 422, 429),
+    },
+)
+async def replan_job(
+    job_id: JobId,
+    body: Annotated[
+        ReplanRequest,
+        Body(description="What was observed up to time `observation.time`, and optional solve options."),
+    ],
+    response: Response,
+    store: StoreDep,
+    settings: SettingsDep,
+    caller: Submitter,
+    idempotency_key: IdempotencyKey = None,
+    wait: Wait = None,
+    callback_url: CallbackUrl = None,
+) -> JobOut:
+    """A new job that replans this one (docs/design.md §6.11): the parent's problem with the executed
+    prefix fixed (history, departures, arrivals, changed tasks), solved from the parent's plan.
+
+    Answers as `POST /v1/jobs` does (202 with `Location`, `wait`, `Idempotency-Key`, `Callback-URL`, 429);
+    the new job's `parent` names this one, and this job's `links.replans` lists it. 404 for an unknown job
+    or another tenant's (the same body), 409 while this job has no plan, 422 with the field path
+    (`observation.history.ground1[3]`, ...) for an observation that does not fit its problem and plan.
+    """
+    job, created = await run_in_threadpool(
+        operations.replan,
+        store,
+        settings,
+        job_id,
+        body.observation,
+        body.options,
+        idempotency_key,
+        callback_url,
+        caller,
+    )
+    return await _accepted(store, settings, job, created, wait, response)

@@ -1,0 +1,290 @@
+"""``POST /v1/jobs/{id}/replan`` (issue 14, docs/design.md §6.11), in-process: the app with its real lifespan
+on a SQLite file (and PostgreSQL where a test asks for ``engine_api``), jobs solved by an in-process
+:class:`Worker` with the real solver, every plan re-scored by the reference evaluator.
+
+A replan is a job like any other (idempotency, cap, cancel, events, audit); what is particular to it is
+checked here: the link to its parent both ways, the parent's plan as the solve's warm start, the 409 of a
+parent without a plan, the 422 naming the observation's field, and tenancy (another tenant's job answers
+404 exactly as an unknown one). Killing a worker during a replan is in ``test_resilience.py``.
+"""
+
+from __future__ import annotations
+
+import json
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from planner.evaluator import evaluate
+from planner.plan import Plan
+from planner.problem import load_problem
+from planner.solve import solve
+from service.jobs.keys import Scope
+from service.runtime.worker import Worker
+from service.settings import Settings
+from tests.conftest import EXPECTED
+from tests.service.conftest import Database, case_study
+from tests.service.test_tenants import TOKEN, bearer, make_key, without_request_id
+from tests.service.test_viewer import Api, problem_of, running
+
+ADMIN = bearer(TOKEN)
+
+
+@pytest.fixture
+def api(tmp_path: Path) -> Iterator[Api]:
+    yield from running(Settings(data_dir=tmp_path, auth_token=TOKEN))
+
+
+@pytest.fixture
+def engine_api(any_database: Database, tmp_path: Path) -> Iterator[Api]:
+    yield from running(Settings(data_dir=tmp_path, database_url=any_database.url, auth_token=TOKEN))
+
+
+class RecordingSolve:
+    """The real solver, remembering the keyword arguments of each call (the warm start among them)."""
+
+    def __init__(self) -> None:
+        self.calls: list[dict[str, Any]] = []
+
+    def __call__(self, problem: Any, options: Any, **kwargs: Any) -> Plan:
+        self.calls.append(kwargs)
+        return solve(problem, options, **kwargs)
+
+
+def solve_next(api: Api, solver: RecordingSolve | None = None) -> None:
+    """Claim and solve one queued job in this process (the real solver unless ``solver``)."""
+    worker = Worker(api.store, api.app.state.settings, solve_fn=solver)
+    assert worker.run_once(), "no job was queued"
+
+
+def submit(api: Api, problem: dict[str, Any], headers: dict[str, str] = ADMIN) -> dict[str, Any]:
+    response = api.request("POST", "/v1/jobs", json=problem, headers=headers)
+    assert response.status_code == 202, response.text
+    body: dict[str, Any] = response.json()
+    return body
+
+
+def solved(api: Api, problem: dict[str, Any], headers: dict[str, str] = ADMIN) -> dict[str, Any]:
+    """A submitted and solved job (its resource)."""
+    job = submit(api, problem, headers)
+    solve_next(api)
+    done: dict[str, Any] = api.get(f"/v1/jobs/{job['id']}", headers=headers).json()
+    assert done["status"] == "succeeded", done
+    return done
+
+
+def replan(
+    api: Api, job_id: str, observation: dict[str, Any], headers: dict[str, str] = ADMIN, **body: Any
+) -> Any:
+    return api.request(
+        "POST", f"/v1/jobs/{job_id}/replan", json={"observation": observation, **body}, headers=headers
+    )
+
+
+def plan_of(api: Api, job_id: str, headers: dict[str, str] = ADMIN) -> dict[str, Any]:
+    response = api.get(f"/v1/jobs/{job_id}/plan", headers=headers)
+    assert response.status_code == 200, response.text
+    plan: dict[str, Any] = response.json()
+    return plan
+
+
+def rescored(api: Api, job_id: str, plan: dict[str, Any]) -> int:
+    """The plan's objective under the reference evaluator, on the problem the job stored."""
+    problem = load_problem(json.loads(api.store.get(job_id).request))
+    evaluation = evaluate(problem, {a["id"]: a["trajectory"] for a in plan["agents"]})
+    assert [r.satisfied for r in evaluation.agents] == [a["satisfied"] for a in plan["agents"]]
+    return evaluation.objective
+
+
+def test_a_replan_is_a_job_linked_to_its_parent_and_solved_from_its_plan(api: Api) -> None:
+    parent = solved(api, case_study(3))
+    before = plan_of(api, parent["id"])
+    assert parent["parent"] is None and parent["links"]["parent"] is None
+    assert parent["links"]["replans"] == f"/v1/jobs?parent={parent['id']}"
+
+    response = replan(api, parent["id"], {"time": 3})
+    assert response.status_code == 202, response.text
+    child = response.json()
+    assert response.headers["location"] == f"/v1/jobs/{child['id']}"
+    assert child["status"] == "queued" and child["id"] != parent["id"]
+    assert child["parent"] == parent["id"]
+    assert child["links"]["parent"] == f"/v1/jobs/{parent['id']}"
+    assert child["time_limit_s"] == parent["time_limit_s"]  # the parent's, unless the request says
+
+    listed = api.get(parent["links"]["replans"], headers=ADMIN).json()
+    assert [j["id"] for j in listed["items"]] == [child["id"]] and listed["next_cursor"] is None
+    assert api.get(f"/v1/jobs?parent={child['id']}", headers=ADMIN).json()["items"] == []
+
+    solver = RecordingSolve()
+    solve_next(api, solver)
+    (call,) = solver.calls
+    assert call["warm_start"] == {a["id"]: a["trajectory"] for a in before["agents"]}
+    done = api.get(f"/v1/jobs/{child['id']}", headers=ADMIN).json()
+    assert done["status"] == "succeeded", done
+    after = plan_of(api, child["id"])
+    # The agents followed the plan up to 3: the executed prefix is kept, and the plan is as good as before.
+    for old, new in zip(before["agents"], after["agents"], strict=True):
+        assert new["trajectory"][:4] == old["trajectory"][:4]
+        assert len(new["trajectory"]) == len(old["trajectory"])
+    assert after["executed_until"] == 3
+    assert after["objective"] == before["objective"] == EXPECTED["case_study_3_agents_cat.json"]["objective"]
+    assert rescored(api, child["id"], after) == after["objective"]
+
+
+def test_a_departure_and_options_go_into_the_new_problem(api: Api) -> None:
+    parent = solved(api, case_study(3))
+    response = replan(api, parent["id"], {"time": 2, "departed": ["ground2"]}, options={"time_limit_s": 7})
+    assert response.status_code == 202, response.text
+    child = response.json()
+    assert child["time_limit_s"] == 7
+    stored = json.loads(api.store.get(child["id"]).request)
+    by_id = {agent["id"]: agent for agent in stored["agents"]}
+    assert by_id["ground2"]["departs"] == 2
+    assert all(len(agent["history"]) == 3 for agent in stored["agents"])
+    assert stored["options"]["time_limit_s"] == 7
+    solve_next(api)
+    plan = plan_of(api, child["id"])
+    assert rescored(api, child["id"], plan) == plan["objective"]
+
+
+def test_a_parent_without_a_plan_is_409(api: Api) -> None:
+    queued = submit(api, case_study(3))
+    body = problem_of(replan(api, queued["id"], {"time": 1}), 409, "plan-not-available")
+    assert body["job_id"] == queued["id"] and "queued" in body["detail"]
+    cancelled = api.request("DELETE", f"/v1/jobs/{queued['id']}", headers=ADMIN).json()
+    assert cancelled["status"] == "cancelled"
+    problem_of(replan(api, queued["id"], {"time": 1}), 409, "plan-not-available")
+    assert api.get(f"/v1/jobs?parent={queued['id']}", headers=ADMIN).json()["items"] == []
+
+
+@pytest.mark.parametrize(
+    ("observation", "path"),
+    [
+        ({"time": 2, "departed": ["ground9"]}, "observation.departed[0]"),
+        ({"time": 99}, "observation.time"),
+        ({"time": 2, "history": {"ground1": ["2,2", "0,0", "0,1"]}}, "observation.history.ground1"),
+        ({"time": 2, "positions": {"nobody": "0,0"}}, "observation.positions.nobody"),
+        ({"time": -1}, "observation.time"),
+        ({"time": 1, "departed": "ground1"}, "observation.departed"),
+        ({"time": 1, "arrived": []}, "observation.arrived"),
+    ],
+)
+def test_an_inconsistent_observation_is_422_naming_its_field(
+    api: Api, observation: dict[str, Any], path: str
+) -> None:
+    parent = solved(api, case_study(3))
+    body = problem_of(replan(api, parent["id"], observation), 422, "validation-error")
+    paths = [issue["path"] for issue in body["errors"]]
+    assert any(p == path or p.startswith(path + "[") for p in paths), paths
+    assert api.get(parent["links"]["replans"], headers=ADMIN).json()["items"] == []  # nothing queued
+
+
+def test_replans_are_idempotent_per_key_and_count_against_the_cap(tmp_path: Path) -> None:
+    for api in running(Settings(data_dir=tmp_path, auth_token=TOKEN, tenant_max_jobs=2)):
+        parent = solved(api, case_study(3))
+        first = replan(api, parent["id"], {"time": 2}, headers={**ADMIN, "Idempotency-Key": "r-1"})
+        again = replan(api, parent["id"], {"time": 2}, headers={**ADMIN, "Idempotency-Key": "r-1"})
+        assert first.status_code == again.status_code == 202
+        assert again.headers["idempotent-replayed"] == "true" and again.json()["id"] == first.json()["id"]
+        other = replan(api, parent["id"], {"time": 3}, headers={**ADMIN, "Idempotency-Key": "r-1"})
+        problem_of(other, 422, "idempotency-conflict")
+        # The same key for a plain submission of the very problem the replan made is another request.
+        child_problem = json.loads(api.store.get(first.json()["id"]).request)
+        plain = api.request(
+            "POST", "/v1/jobs", json=child_problem, headers={**ADMIN, "Idempotency-Key": "r-1"}
+        )
+        problem_of(plain, 422, "idempotency-conflict")
+
+        assert replan(api, parent["id"], {"time": 4}).status_code == 202  # two queued: the cap
+        full = replan(api, parent["id"], {"time": 5})
+        problem_of(full, 429, "tenant-quota-full")
+        assert full.headers["retry-after"]
+
+
+def test_a_replan_is_cancelled_and_streamed_like_any_job(api: Api) -> None:
+    parent = solved(api, case_study(3))
+    child = replan(api, parent["id"], {"time": 2}).json()
+    cancelled = api.request("DELETE", f"/v1/jobs/{child['id']}", headers=ADMIN)
+    assert cancelled.status_code == 200 and cancelled.json()["status"] == "cancelled"
+    stream = api.get(f"/v1/jobs/{child['id']}/events", headers=ADMIN)
+    assert stream.status_code == 200
+    lines = stream.text.splitlines()
+    kinds = [line.split(": ", 1)[1] for line in lines if line.startswith("event: ")]
+    statuses = [json.loads(line.split(": ", 1)[1])["status"] for line in lines if line.startswith("data: ")]
+    assert list(zip(kinds, statuses, strict=True)) == [
+        ("status", "queued"),
+        ("status", "cancelled"),
+        ("end", "cancelled"),
+    ]
+
+
+def test_audit_records_who_replanned_which_job(api: Api) -> None:
+    a = make_key(api, "a")
+    parent = solved(api, case_study(3), bearer(a))
+    child = replan(api, parent["id"], {"time": 2}, headers=bearer(a)).json()
+    records = api.get("/v1/audit", headers=ADMIN).json()["items"]
+    assert [
+        (r["action"], r["job_id"], r["key_name"], r["key_tenant"], r["job_tenant"]) for r in records[:2]
+    ] == [
+        ("job.replanned", parent["id"], "a-submit", "a", "a"),
+        ("job.created", child["id"], "a-submit", "a", "a"),
+    ]
+
+
+def test_another_tenants_job_cannot_be_replanned_nor_its_replans_listed(engine_api: Api) -> None:
+    api = engine_api
+    a, b = make_key(api, "a"), make_key(api, "b")
+    theirs = solved(api, case_study(3), bearer(b))["id"]
+    unknown = str(uuid.uuid4())
+    for path in ("/v1/jobs/{}/replan", "/v1/jobs?parent={}"):
+        method = "POST" if path.endswith("replan") else "GET"
+        kwargs: dict[str, Any] = {"json": {"observation": {"time": 2}}} if method == "POST" else {}
+        foreign = api.request(method, path.format(theirs), headers=bearer(a), **kwargs)
+        missing = api.request(method, path.format(unknown), headers=bearer(a), **kwargs)
+        assert foreign.status_code == missing.status_code == 404, (path, foreign.text)
+        assert without_request_id(foreign, theirs) == without_request_id(missing, unknown)
+    # A read key may look but not replan; the owner may; an admin replans into the job's own tenant.
+    reader = make_key(api, "b", Scope.READ)
+    problem_of(replan(api, theirs, {"time": 2}, headers=bearer(reader)), 403, "forbidden")
+    own = replan(api, theirs, {"time": 2}, headers=bearer(b))
+    assert own.status_code == 202, own.text
+    by_admin = replan(api, theirs, {"time": 3}, headers=ADMIN).json()
+    assert api.store.get(by_admin["id"]).tenant == "b"
+    listed = api.get(f"/v1/jobs?parent={theirs}", headers=bearer(b)).json()["items"]
+    assert {j["id"] for j in listed} == {own.json()["id"], by_admin["id"]}
+
+
+def test_replans_are_listed_newest_first_with_the_cursor(api: Api) -> None:
+    parent = solved(api, case_study(3))
+    children = [replan(api, parent["id"], {"time": k}).json()["id"] for k in (1, 2, 3)]
+    submit(api, case_study(3, M=51))  # not a replan: never listed under the parent
+    first = api.get(f"/v1/jobs?parent={parent['id']}&limit=2", headers=ADMIN).json()
+    assert [j["id"] for j in first["items"]] == children[:0:-1]
+    rest = api.get(
+        f"/v1/jobs?parent={parent['id']}&limit=2&cursor={first['next_cursor']}", headers=ADMIN
+    ).json()
+    assert [j["id"] for j in rest["items"]] == children[:1] and rest["next_cursor"] is None
+
+
+def test_the_evaluate_endpoint_scores_a_problem_with_history(api: Api) -> None:
+    parent = solved(api, case_study(3))
+    child = replan(api, parent["id"], {"time": 3, "departed": ["ground2"]}).json()
+    problem = json.loads(api.store.get(child["id"]).request)
+    trajectories = {a["id"]: a["trajectory"] for a in plan_of(api, parent["id"])["agents"]}
+    scored = api.request(
+        "POST", "/v1/evaluate", json={"problem": problem, "trajectories": trajectories}, headers=ADMIN
+    )
+    assert scored.status_code == 200, scored.text
+    expected = evaluate(load_problem(problem), trajectories)
+    assert scored.json()["objective"] == expected.objective
+    assert [a["satisfied"] for a in scored.json()["agents"]] == [r.satisfied for r in expected.agents]
+    bad = json.loads(json.dumps(problem))
+    bad["agents"][1]["history"] = ["2,2", "0,0"]  # a jump: breaks the motion rule
+    refused = api.request(
+        "POST", "/v1/evaluate", json={"problem": bad, "trajectories": trajectories}, headers=ADMIN
+    )
+    body = problem_of(refused, 422, "validation-error")
+    assert any(issue["path"].startswith("problem.agents[1].history") for issue in body["errors"]), body
