@@ -1,6 +1,7 @@
 """The README's walk-through runs as written: its shell blocks, in order, in one bash, against a live server.
 
-Every ```sh block of the section "A walk-through with curl" is run by bash (``set -euo pipefail``) in a
+Every ```sh block of the sections "A walk-through with curl" and then "Replanning" (which goes on from the
+walk-through's job) is run by bash (``set -euo pipefail``) in a
 scratch directory that has the repository's ``examples`` and ``.venv``, with ``API_URL`` pointing at a real
 ``serve()`` process (uvicorn and a worker process on SQLite). A ```text block right after a ```sh block is
 what that block must print; ``...`` in it stands for anything.
@@ -20,7 +21,7 @@ import pytest
 from tests.conftest import ROOT
 from tests.service.conftest import ServerFactory
 
-SECTION = "## A walk-through with curl"
+SECTIONS = ("## A walk-through with curl", "## Replanning")
 END_OF_STEP = "@@ end of step @@"
 
 
@@ -34,13 +35,14 @@ class Step:
 
 def walkthrough(readme: str) -> list[Step]:
     """The walk-through's shell blocks, each with the text block that follows it."""
-    section = readme.split(SECTION, 1)[1].split("\n## ", 1)[0]
     steps: list[Step] = []
-    for language, body in re.findall(r"^```(\w*)\n(.*?)^```$", section, re.M | re.S):
-        if language == "sh":
-            steps.append(Step(body))
-        elif language == "text" and steps and steps[-1].expected is None:
-            steps[-1].expected = body
+    for heading in SECTIONS:
+        section = readme.split(heading + "\n", 1)[1].split("\n## ", 1)[0]
+        for language, body in re.findall(r"^```(\w*)\n(.*?)^```$", section, re.M | re.S):
+            if language == "sh":
+                steps.append(Step(body))
+            elif language == "text" and steps and steps[-1].expected is None:
+                steps[-1].expected = body
     return steps
 
 
@@ -57,6 +59,7 @@ def test_the_walkthrough_is_found_and_shows_outputs() -> None:
     assert len(STEPS) >= 6
     assert sum(step.expected is not None for step in STEPS) >= 6
     assert any("JOB_ID=$(" in step.command for step in STEPS)  # the job id is captured, not typed
+    assert any("/replan" in step.command for step in STEPS)  # and the Replanning section's blocks follow
 
 
 @pytest.mark.parametrize(

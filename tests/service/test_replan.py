@@ -273,7 +273,9 @@ def test_the_evaluate_endpoint_scores_a_problem_with_history(api: Api) -> None:
     parent = solved(api, case_study(3))
     child = replan(api, parent["id"], {"time": 3, "departed": ["ground2"]}).json()
     problem = json.loads(api.store.get(child["id"]).request)
-    trajectories = {a["id"]: a["trajectory"] for a in plan_of(api, parent["id"])["agents"]}
+    planned = {a["id"]: a["trajectory"] for a in plan_of(api, parent["id"])["agents"]}
+    # The departed agent's trajectory is padded after 3 with its node at 3 (docs/design.md §9).
+    trajectories = {**planned, "ground2": planned["ground2"][:4] + [planned["ground2"][3]] * 7}
     scored = api.request(
         "POST", "/v1/evaluate", json={"problem": problem, "trajectories": trajectories}, headers=ADMIN
     )
@@ -281,6 +283,12 @@ def test_the_evaluate_endpoint_scores_a_problem_with_history(api: Api) -> None:
     expected = evaluate(load_problem(problem), trajectories)
     assert scored.json()["objective"] == expected.objective
     assert [a["satisfied"] for a in scored.json()["agents"]] == [r.satisfied for r in expected.agents]
+    if planned["ground2"][4:] != trajectories["ground2"][4:]:  # it moved on in the parent's plan
+        unpadded = api.request(
+            "POST", "/v1/evaluate", json={"problem": problem, "trajectories": planned}, headers=ADMIN
+        )
+        body = problem_of(unpadded, 422, "trajectory-error")
+        assert body["errors"][0]["path"].startswith("trajectories.ground2[")
     bad = json.loads(json.dumps(problem))
     bad["agents"][1]["history"] = ["2,2", "0,0"]  # a jump: breaks the motion rule
     refused = api.request(
