@@ -23,6 +23,7 @@ from catplan_client import (
     Client,
     EndEvent,
     JobEvent,
+    Observation,
     ProgressEvent,
     StatusEvent,
 )
@@ -271,6 +272,46 @@ def test_the_async_client(shared_server: Server) -> None:
             assert job.id in [j.id async for j in client.iter_jobs("succeeded", page_size=2)]
             with pytest.raises(CatplanError) as missing:
                 await client.plan("no-such-job")
+            assert missing.value.status == 404 and missing.value.slug == "job-not-found"
+
+    asyncio.run(scenario())
+
+
+# -- replanning (issue 14) -------------------------------------------------------------------------------
+
+
+def test_replan_with_the_client_and_the_async_client(shared_server: Server) -> None:
+    with Client(shared_server.url, token=shared_server.token) as client:
+        parent = client.submit(case_study(3), wait=30)
+        parent = client.wait_for(parent.id, timeout=60)
+        before = client.plan(parent.id)
+        child = client.replan(parent.id, Observation(time=3), options={"time_limit_s": 8}, wait=30)
+        assert child.parent == parent.id and child.time_limit_s == 8
+        again = client.replan(parent.id, {"time": 3}, options={"time_limit_s": 8}, idempotency_key="k-r")
+        assert again.id != child.id  # no key the first time: a second replan
+        assert (
+            client.replan(parent.id, {"time": 3}, options={"time_limit_s": 8}, idempotency_key="k-r").id
+            == again.id
+        )
+        done = client.wait_for(child.id, timeout=60)
+        assert done.status == "succeeded"
+        plan = client.plan(child.id)
+        assert plan.executed_until == 3
+        assert [a.trajectory[:4] for a in plan.agents] == [a.trajectory[:4] for a in before.agents]
+        assert {j.id for j in client.replans(parent.id).items} == {child.id, again.id}
+        with pytest.raises(CatplanError) as refused:
+            client.replan(parent.id, {"time": 3, "departed": ["nobody"]})
+        assert refused.value.status == 422 and refused.value.errors[0].path == "observation.departed[0]"
+
+    async def scenario() -> None:
+        async with AsyncClient(shared_server.url, token=shared_server.token) as client:
+            child = await client.replan(parent.id, {"time": 2, "departed": ["ground2"]})
+            assert child.parent == parent.id
+            done = await client.wait_for(child.id, timeout=60)
+            assert done.status == "succeeded", done.error
+            assert child.id in {j.id for j in (await client.replans(parent.id)).items}
+            with pytest.raises(CatplanError) as missing:
+                await client.replan("no-such-job", {"time": 1})
             assert missing.value.status == 404 and missing.value.slug == "job-not-found"
 
     asyncio.run(scenario())
