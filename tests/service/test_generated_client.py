@@ -252,3 +252,35 @@ def test_generated_client_runs_the_case_study(sdk: Any, server_factory: ServerFa
             path: found(issue) for path, issue in issues.items()
         }
         assert details.instance == "/v1/jobs"
+
+        # A replan (issue 14): the generated request model, a job linked to its parent, listed under it.
+        replan_job = endpoint(sdk, "replan_job")
+        body = models.ReplanRequest.from_dict({"observation": {"time": 3, "departed": ["ground2"]}})
+        made = replan_job.sync_detailed(job.id, client=client, body=body)
+        assert made.status_code == 202, made.content
+        child = made.parsed
+        assert isinstance(child, models.JobOut) and child.parent == job.id
+        assert child.links.parent == f"/v1/jobs/{job.id}"
+        assert child.links.replans == f"/v1/jobs?parent={child.id}"
+        children = list_jobs.sync_detailed(client=client, parent=job.id)
+        assert isinstance(children.parsed, models.JobPage)
+        assert [j.id for j in children.parsed.items] == [child.id]
+        assert_problem(
+            sdk, replan_job.sync_detailed("no-such-job", client=client, body=body), 404, "job-not-found"
+        )
+        wrong = models.ReplanRequest.from_dict({"observation": {"time": 3, "departed": ["nobody"]}})
+        details = assert_problem(
+            sdk, replan_job.sync_detailed(job.id, client=client, body=wrong), 422, "validation-error"
+        )
+        assert [issue.path for issue in details.errors] == ["observation.departed[0]"]
+        deadline = time.monotonic() + 45
+        while True:
+            polled = get_job.sync_detailed(child.id, client=client).parsed
+            assert isinstance(polled, models.JobOut)
+            if polled.status == models.JobStatus.SUCCEEDED:
+                break
+            assert polled.status in (models.JobStatus.QUEUED, models.JobStatus.RUNNING), polled.error
+            assert time.monotonic() < deadline, f"replan still {polled.status}:\n{server.log_tail()}"
+            time.sleep(0.1)
+        replanned = get_plan.sync_detailed(child.id, client=client).parsed
+        assert isinstance(replanned, models.Plan) and replanned.executed_until == 3
