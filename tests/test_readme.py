@@ -64,7 +64,7 @@ def test_the_remote_commands_variables_are_documented(name: str) -> None:
     "command",
     [
         *("solve", "evaluate", "validate", "render", "serve", "worker", "openapi"),
-        *("submit", "status", "watch", "plan", "cancel", "jobs"),
+        *("submit", "status", "watch", "plan", "cancel", "jobs", "replan"),
     ],
 )
 def test_documented_commands_exist(command: str) -> None:

@@ -1,9 +1,9 @@
 """The remote half of the ``catplan`` command line: a running server's jobs, through :mod:`catplan_client`.
 
-``submit``, ``status``, ``watch``, ``plan``, ``cancel`` and ``jobs`` talk to the server named by
-``--server`` or ``CATPLAN_SERVER`` (default ``http://127.0.0.1:8000``), with the bearer token of ``--token``
-or ``CATPLAN_TOKEN``. They keep the exit codes of every other command (docs/design.md §7) and map the
-server's answers onto them:
+``submit``, ``status``, ``watch``, ``plan``, ``cancel``, ``jobs`` and ``replan JOB_ID`` talk to the server
+named by ``--server`` or ``CATPLAN_SERVER`` (default ``http://127.0.0.1:8000``), with the bearer token of
+``--token`` or ``CATPLAN_TOKEN``. They keep the exit codes of every other command (docs/design.md §7) and
+map the server's answers onto them:
 
     0  success
     1  internal error, the server cannot be reached, or it failed (5xx, 429 queue full)
@@ -54,7 +54,30 @@ EXAMPLES = {
     "  catplan plan JOB_ID --svg plan.svg",
     "cancel": "example:\n  catplan cancel JOB_ID",
     "jobs": "examples:\n  catplan jobs\n  catplan jobs --status running --status queued --limit 100",
+    "replan": "two forms, told apart by their arguments:\n"
+    "  catplan replan JOB_ID --time K ...               a job on the server (--server, $CATPLAN_SERVER)\n"
+    "  catplan replan PROBLEM.json PLAN.json --time K ...   locally, no server\n\n"
+    "examples:\n"
+    "  catplan replan JOB_ID --time 4 --depart ground2 --wait   # prints the new job's id, then its outcome\n"
+    "  catplan replan JOB_ID --time 4 --observed seen.json --wait --json > plan.json\n"
+    "  catplan replan problem.json plan.json --time 4 --depart ground2 --json > replanned.json\n\n"
+    "--observed FILE holds the observation of docs/design.md §6.11 as JSON (history or positions,\n"
+    "departed, joined, tasks); --time and --depart add to it. Without it the agents followed the plan\n"
+    "up to K. Remotely, without --wait the new job's id is printed (with --json: the job resource); with\n"
+    "--wait its outcome (with --json: only its plan, as GET /v1/jobs/{id}/plan serves it).",
 }
+
+
+REPLAN_HELP = (
+    "Replan from what was observed up to time K, keeping the executed prefix: a job on a server\n"
+    "(a new job linked to it), or a problem and its plan file (solved here)."
+)
+REPLAN_USAGE = (
+    "catplan replan JOB_ID --time K [--observed FILE] [--depart ID ...] [--time-limit S] [--json]\n"
+    "                      [--wait] [--idempotency-key KEY] [--server URL] [--token TOKEN]\n"
+    "       catplan replan PROBLEM.json PLAN.json --time K [--observed FILE] [--depart ID ...]\n"
+    "                      [--time-limit S] [--json]"
+)
 
 
 def _client(args: argparse.Namespace) -> Client:
@@ -248,6 +271,95 @@ def _sub(subs: Any, name: str, help_text: str) -> argparse.ArgumentParser:
     return parser
 
 
+@_remote
+def _replan_remote(args: argparse.Namespace) -> int:
+    observation = planner_cli._read_observation(args)  # checked here first, as the local form does
+    options = {"time_limit_s": args.time_limit} if args.time_limit is not None else None
+    with _client(args) as client:
+        job = client.replan(args.job_id, observation, options=options, idempotency_key=args.idempotency_key)
+        for issue in job.warnings:
+            print(f"warning: {issue.path}: {issue.message}", file=sys.stderr)
+        if not args.wait:
+            print(job.model_dump_json(indent=2) if args.json else job.id, flush=True)
+            return planner_cli.EXIT_OK
+        if not args.json:
+            print(job.id, flush=True)
+        _follow(client, job.id)
+        job = client.wait_for(job.id)
+        if args.json and job.status == JobStatus.SUCCEEDED:
+            sys.stdout.buffer.write(client.plan_raw(job.id))
+            sys.stdout.flush()
+            return planner_cli.EXIT_OK
+    print(_outcome(job), file=sys.stderr if args.json else sys.stdout)
+    return _exit_of(job)
+
+
+def cmd_replan(args: argparse.Namespace) -> int:
+    """``catplan replan``: one argument is a job on a server, two are a problem and a plan file (local)."""
+    if len(args.target) == 1:
+        args.job_id = args.target[0]
+        args.server = args.server_given or os.environ.get(SERVER_ENV) or DEFAULT_SERVER
+        return _replan_remote(args)
+    if len(args.target) == 2 and args.server_given is None and not args.wait and args.idempotency_key is None:
+        args.problem, args.plan = args.target
+        return planner_cli.cmd_replan(args)
+    if len(args.target) == 2:
+        raise planner_cli.InputError(
+            "--server, --wait and --idempotency-key are for a job on a server: catplan replan JOB_ID ..."
+        )
+    raise planner_cli.InputError(
+        "give a job id (catplan replan JOB_ID --time K) or a problem and a plan file "
+        "(catplan replan PROBLEM.json PLAN.json --time K)"
+    )
+
+
+def add_replan_command(subs: Any) -> None:
+    """``catplan replan`` in both forms: the remote one (``JOB_ID``) and the planner's local one
+    (``PROBLEM.json PLAN.json``, :func:`planner.cli.cmd_replan`), which this parser replaces under the same
+    name. The local options keep the planner's names, so its command reads them as its own parser would.
+    """
+    p = planner_cli._Parser(
+        prog="catplan replan",
+        usage=REPLAN_USAGE,
+        description=REPLAN_HELP,
+        epilog=EXAMPLES["replan"] + "\n\n" + EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    # argparse cannot register a name twice; `choices` is the sub-command action's name -> parser map.
+    subs.choices["replan"] = p
+    p.add_argument(
+        "target",
+        nargs="+",
+        metavar="JOB_ID | PROBLEM.json PLAN.json",
+        help="a job id on the server, or (local form) the problem file and its plan file",
+    )
+    p.add_argument("--time", type=int, required=True, metavar="K", help="the time of the observation")
+    p.add_argument(
+        "--observed",
+        metavar="FILE",
+        help="observation JSON (history, positions, departed, joined, tasks); without it the agents "
+        "followed the plan up to K",
+    )
+    p.add_argument(
+        "--depart", nargs="+", action="extend", default=[], metavar="ID", help="agents that leave at K"
+    )
+    p.add_argument("--time-limit", type=float, metavar="S", help="solver time limit in seconds")
+    p.add_argument("--json", action="store_true", help="print JSON: the new plan (or, remotely, the job)")
+    p.add_argument("--wait", action="store_true", help="(server) follow the new job and print its outcome")
+    p.add_argument("--idempotency-key", metavar="KEY", help="(server) the same key and request: the same job")
+    p.add_argument(
+        "--server",
+        dest="server_given",
+        metavar="URL",
+        help=f"(server) the catplan server (default: ${SERVER_ENV}, else {DEFAULT_SERVER})",
+    )
+    p.add_argument("--token", default=os.environ.get(TOKEN_ENV), help=f"(server) bearer token (${TOKEN_ENV})")
+    p.add_argument(
+        "--timeout", type=float, default=30.0, metavar="S", help="(server) seconds per request (30)"
+    )
+    p.set_defaults(func=cmd_replan)
+
+
 def add_remote_commands(subs: Any) -> None:
     """Register submit, status, watch, plan, cancel and jobs on an argparse sub-parser group."""
     p = _sub(subs, "submit", "Submit a problem to a server; print the job id (with --wait, the outcome).")
@@ -285,3 +397,5 @@ def add_remote_commands(subs: Any) -> None:
     p.add_argument("--limit", type=int, default=20, metavar="N", help="jobs to list (1-200, default 20)")
     p.add_argument("--cursor", help="continue after a previous listing")
     p.set_defaults(func=cmd_jobs)
+
+    add_replan_command(subs)

@@ -135,3 +135,55 @@ def test_bad_files_and_an_unreachable_server(tmp_path: Path) -> None:
     assert b"Traceback" not in unreachable.stderr
     helped = run(env, "submit", "--help")
     assert helped.returncode == 0 and b"CATPLAN_SERVER" in helped.stdout and b"exit codes" in helped.stdout
+
+
+def test_replan_remotely_and_locally(server_factory: ServerFactory, tmp_path: Path) -> None:
+    server = server_factory(workers=1, token=TOKEN)
+    env = env_for(server.url)
+    job_id = run(env, "submit", CASE_STUDY, "--wait").stdout.decode().splitlines()[0]
+    plan_file = tmp_path / "plan.json"
+    plan_file.write_bytes(run(env, "plan", job_id, "--json").stdout)
+    parent_plan = json.loads(plan_file.read_text())
+
+    # The remote form: one argument, a job on the server; the new job's id, then its outcome.
+    replanned = run(env, "replan", job_id, "--time", "3", "--depart", "ground2", "--wait")
+    assert replanned.returncode == 0, replanned.stderr
+    child_id, outcome = replanned.stdout.decode().splitlines()
+    assert outcome.startswith(f"job {child_id} succeeded: plan ")
+    with httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {TOKEN}"}) as http:
+        assert http.get(f"/v1/jobs/{child_id}").json()["parent"] == job_id
+        stored = http.get(f"/v1/jobs?parent={job_id}").json()["items"]
+    assert [job["id"] for job in stored] == [child_id]
+
+    observed = tmp_path / "seen.json"
+    observed.write_text(json.dumps({"positions": {"ground1": parent_plan["agents"][1]["trajectory"][1]}}))
+    as_json = run(env, "replan", job_id, "--time", "2", "--observed", observed, "--wait", "--json")
+    assert as_json.returncode == 0, as_json.stderr
+    plan = json.loads(as_json.stdout)  # only the plan on stdout
+    assert plan["executed_until"] == 2
+    assert [a["trajectory"][:2] for a in plan["agents"]] == [
+        a["trajectory"][:2] for a in parent_plan["agents"]
+    ]
+    queued = run(env, "replan", job_id, "--time", "1", "--time-limit", "5")
+    assert queued.returncode == 0 and len(queued.stdout.split()) == 1, queued.stderr
+
+    # Refusals are exit 2 with the field path; a server that cannot be reached is exit 1.
+    unknown = run(env, "replan", job_id, "--time", "3", "--depart", "nobody")
+    assert unknown.returncode == 2 and b"observation.departed[0]: unknown agent id 'nobody'" in unknown.stderr
+    missing = run(env, "replan", "no-such-job", "--time", "3")
+    assert missing.returncode == 2 and b"404 No such job" in missing.stderr
+    away = run(env_for(f"http://127.0.0.1:{free_port()}"), "replan", job_id, "--time", "3")
+    assert away.returncode == 1 and b"cannot talk to the server" in away.stderr
+
+    # The local form: two arguments, a problem and a plan file, solved here without a server.
+    local = run(
+        env_for(None, None), "replan", CASE_STUDY, plan_file, "--time", "3", "--depart", "ground2", "--json"
+    )
+    assert local.returncode == 0, local.stderr
+    assert json.loads(local.stdout)["executed_until"] == 3
+    mixed = run(env, "replan", CASE_STUDY, plan_file, "--time", "3", "--wait")
+    assert mixed.returncode == 2 and b"catplan replan JOB_ID" in mixed.stderr
+    helped = run(env, "replan", "--help")
+    assert helped.returncode == 0
+    assert b"catplan replan JOB_ID --time K" in helped.stdout
+    assert b"catplan replan PROBLEM.json PLAN.json --time K" in helped.stdout
