@@ -298,3 +298,55 @@ def test_with_a_token_the_page_asks_for_it_and_then_works(tab: Tab, tmp_path: Pa
         assert tab.unexpected_problems() == []
     finally:
         locked.stop()
+
+
+def test_a_replan_shows_its_executed_prefix_and_links_to_its_parent(server: Server, tab: Tab) -> None:
+    """A replanned job (issue 14): its parent linked, the parent's replans listed, the executed prefix
+    (plan.executed_until) dashed over the paths, its visits faded, its times struck and marked executed."""
+    from playwright.sync_api import expect
+
+    problem = json.loads((EXAMPLES / f"{CASE_STUDY}.json").read_text())
+    with server.client() as client:
+        parent = client.post("/v1/jobs", params={"wait": 30}, json=problem).json()
+        assert parent["status"] == "succeeded", parent
+        child = client.post(
+            f"/v1/jobs/{parent['id']}/replan", params={"wait": 30}, json={"observation": {"time": 3}}
+        ).json()
+        assert child["status"] == "succeeded", child
+        plan: dict[str, Any] = client.get(f"/v1/jobs/{child['id']}/plan").json()
+    assert plan["executed_until"] == 3
+
+    page = tab.page
+    page.goto(f"{server.url}/#job={child['id']}")
+    expect(page.locator("#plan-svg svg")).to_have_count(1, timeout=SOLVE_TIMEOUT_MS)
+    expect(page.locator("#job-parent")).to_be_visible()
+    expect(page.locator("#parent-link")).to_have_attribute("data-job", parent["id"])
+    expect(page.locator("#executed-note")).to_contain_text("Times 0 to t = 3 were executed")
+    moving = [a for a in plan["agents"] if len(set(a["trajectory"][:4])) > 1]
+    expect(page.locator("path.executed-prefix")).to_have_count(len(moving))
+    struck = page.locator("#time-ticks span.executed")
+    expect(struck).to_have_count(4)  # t = 0..3 of a horizon of 10 (one tick each)
+    # Visits wholly within the prefix are faded; one reaching past it is not.
+    faded = page.locator("g.visit.executed")
+    assert faded.count() > 0
+    for i in range(faded.count()):
+        times = str(faded.nth(i).get_attribute("data-times"))
+        assert all(int(t) <= 3 for part in times.split(",") for t in part.split("-")), times
+    slider = page.get_by_role("slider", name=re.compile("Time step"))
+    slider.fill("2")
+    expect(page.locator("#positions-body tr.executed")).to_have_count(len(plan["agents"]))
+    expect(page.locator("#positions-body tr").first).to_contain_text("(executed)")
+    slider.fill("5")
+    expect(page.locator("#positions-body tr.executed")).to_have_count(0)
+    check_time(page, plan, 5)
+
+    # The parent link shows the parent, which lists this replan.
+    page.locator("#parent-link").click()
+    expect(page.locator("#job-title")).to_have_attribute("title", parent["id"])
+    expect(page.locator("#job-status")).to_have_text("succeeded")
+    expect(page.locator(f"#replans-list a[data-job='{child['id']}']")).to_have_count(1)
+    expect(page.locator("#job-parent")).to_be_hidden()
+    expect(page.locator("#plan-svg svg")).to_have_count(1)
+    expect(page.locator("#executed-note")).to_be_hidden()
+    expect(page.locator("path.executed-prefix")).to_have_count(0)
+    assert tab.unexpected_problems() == []
