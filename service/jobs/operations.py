@@ -14,8 +14,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
-from pydantic import ValidationError
-
 from planner.errors import Issue, ProblemError, TrajectoryError
 from planner.evaluator import Evaluation, evaluate
 from planner.plan import Plan
@@ -92,7 +90,7 @@ def replan(
     if options is not None:
         changes.update(options.model_dump(mode="json", exclude_unset=True))
     data["options"] = {**data.get("options", {}), **changes}
-    problem = _problem_spec(data)
+    problem = ProblemSpec.model_validate(data)  # replan_problem validated it; options were validated too
     body = {"observation": observation.model_dump(mode="json"), "options": changes}
     request = canonical_json(problem.model_dump(mode="json"))
     keyed = f"replan of {parent.id}: {canonical_json(body)}"
@@ -108,15 +106,6 @@ def replan(
         parent_id=parent.id,
         keyed=keyed,
     )
-
-
-def _problem_spec(data: dict[str, Any]) -> ProblemSpec:
-    """The problem a replan made, as the spec a submission is: its errors, if any, are the planner's."""
-    try:
-        return ProblemSpec.model_validate(data)
-    except ValidationError as exc:
-        issues = [Issue(path=".".join(map(str, e["loc"])), message=e["msg"]) for e in exc.errors()]
-        raise ProblemError([_under("problem", issue) for issue in issues]) from exc
 
 
 def _enqueue(

@@ -150,6 +150,16 @@ def test_a_departure_and_options_go_into_the_new_problem(api: Api) -> None:
     assert rescored(api, child["id"], plan) == plan["objective"]
 
 
+def test_options_that_do_not_fit_are_422_naming_their_field(api: Api) -> None:
+    parent = solved(api, case_study(3))
+    too_small = problem_of(replan(api, parent["id"], {"time": 2}, options={"M": 5}), 422, "validation-error")
+    assert [issue["path"] for issue in too_small["errors"]] == ["options.M"]  # M must exceed T_p = 10
+    unknown = problem_of(
+        replan(api, parent["id"], {"time": 2}, options={"limit": 5}), 422, "validation-error"
+    )
+    assert [issue["path"] for issue in unknown["errors"]] == ["options.limit"]
+
+
 def test_a_parent_without_a_plan_is_409(api: Api) -> None:
     queued = submit(api, case_study(3))
     body = problem_of(replan(api, queued["id"], {"time": 1}), 409, "plan-not-available")
