@@ -58,8 +58,7 @@ def submit(
     The callback URL is part of what an Idempotency-Key stands for: the same body with another callback is
     another request. The job belongs to ``actor``'s tenant, and so does its Idempotency-Key.
     """
-    request = canonical_json(spec.model_dump(mode="json"))
-    return _enqueue(store, settings, spec, request, idempotency_key, callback_url, actor, actor.tenant)
+    return _enqueue(store, settings, spec, idempotency_key, callback_url, actor, actor.tenant)
 
 
 def replan(
@@ -92,13 +91,11 @@ def replan(
     data["options"] = {**data.get("options", {}), **changes}
     problem = ProblemSpec.model_validate(data)  # replan_problem validated it; options were validated too
     body = {"observation": observation.model_dump(mode="json"), "options": changes}
-    request = canonical_json(problem.model_dump(mode="json"))
     keyed = f"replan of {parent.id}: {canonical_json(body)}"
     return _enqueue(
         store,
         settings,
         problem,
-        request,
         idempotency_key,
         callback_url,
         actor,
@@ -112,7 +109,6 @@ def _enqueue(
     store: Store,
     settings: Settings,
     spec: ProblemSpec,
-    request: str,
     idempotency_key: str | None,
     callback_url: str | None,
     actor: Principal,
@@ -120,11 +116,15 @@ def _enqueue(
     parent_id: str | None = None,
     keyed: str | None = None,
 ) -> tuple[Job, bool]:
-    """Validate and store a job of ``tenant`` whose request text is ``request``; ``keyed`` (default: the
-    request) is what its Idempotency-Key stands for, with the callback URL."""
+    """Validate ``spec`` and store it as a job of ``tenant``; ``keyed`` (default: the problem's canonical
+    JSON) is what its Idempotency-Key stands for, with the callback URL.
+
+    The problem is serialised only once it is valid: too deep a formula is a validation error, not a
+    serialiser's."""
     if callback_url is not None:
         check_callback_url(callback_url, settings.webhook_allowed_hosts, settings.webhook_secret)
     problem = load_problem(spec, settings.limits)
+    request = canonical_json(spec.model_dump(mode="json"))
     options = effective_options(spec, settings, problem.options)
     keyed = request if keyed is None else keyed
     hashed = keyed if callback_url is None else f"{keyed}\ncallback: {callback_url}"

@@ -180,6 +180,8 @@ def test_a_parent_without_a_plan_is_409(api: Api) -> None:
         ({"time": -1}, "observation.time"),
         ({"time": 1, "departed": "ground1"}, "observation.departed"),
         ({"time": 1, "arrived": []}, "observation.arrived"),
+        ({"time": 2, "tasks": {"ground1": "F[0,9] <Nowhere"}}, "observation.tasks.ground1"),
+        ({"time": 2, "tasks": {"ground1": "(" * 400 + "<Goal>" + ")" * 400}}, "observation.tasks.ground1"),
     ],
 )
 def test_an_inconsistent_observation_is_422_naming_its_field(

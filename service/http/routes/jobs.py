@@ -154,7 +154,7 @@ async def _wait_for(store: Store, job_id: str, seconds: float) -> Job:
     operation_id="list_jobs",
     summary="List jobs, newest first",
     response_model=JobPage,
-    responses=error_responses(401, 403, 422),
+    responses=error_responses(401, 403, 404, 422),
 )
 def list_jobs(
     store: StoreDep,
