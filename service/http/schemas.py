@@ -140,6 +140,7 @@ class JobOut(BaseModel):
                 {
                     "id": "3f2b8c1e-4d7a-4d8e-9a53-0c6f1b2a7e90",
                     "status": "succeeded",
+                    "tenant": "fleet-a",
                     "created_at": "2025-01-01T12:00:00Z",
                     "started_at": "2025-01-01T12:00:00.05Z",
                     "finished_at": "2025-01-01T12:00:00.20Z",
@@ -172,6 +173,12 @@ class JobOut(BaseModel):
     status: JobStatus = Field(
         description="queued -> running -> succeeded | failed | cancelled (a lost worker's job runs again)."
     )
+    tenant: str = Field(
+        description=(
+            "The tenant of the key that created the job (`default` on a service without keys). A key sees "
+            "only its own tenant's jobs, so only an admin key ever reads another tenant here."
+        )
+    )
     created_at: datetime = Field(description="When the job was accepted (UTC).")
     started_at: datetime | None = Field(description="When a worker first claimed it.")
     finished_at: datetime | None = Field(description="When it reached its final status.")
@@ -202,6 +209,7 @@ class JobOut(BaseModel):
         return cls(
             id=job.id,
             status=job.status,
+            tenant=job.tenant,
             created_at=job.created_at,
             started_at=job.started_at,
             finished_at=job.finished_at,

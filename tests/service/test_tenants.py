@@ -128,9 +128,13 @@ def test_listing_shows_the_callers_tenant_and_an_admin_sees_all(api: Api) -> Non
     theirs = {submit(api, b, 5)["id"]}
     assert {j["id"] for j in api.get("/v1/jobs", headers=bearer(a)).json()["items"]} == mine
     assert {j["id"] for j in api.get("/v1/jobs", headers=bearer(b)).json()["items"]} == theirs
-    everything = {j["id"] for j in api.get("/v1/jobs", headers=bearer(admin)).json()["items"]}
-    assert everything == mine | theirs
-    assert api.get(f"/v1/jobs/{next(iter(theirs))}", headers=bearer(admin)).status_code == 200
+    everything = {j["id"]: j["tenant"] for j in api.get("/v1/jobs", headers=bearer(admin)).json()["items"]}
+    assert everything == {job: "a" for job in mine} | {job: "b" for job in theirs}
+    # The job resource names its tenant: an admin sees whose job it is, a tenant only ever its own.
+    (their_job,) = theirs
+    assert api.get(f"/v1/jobs/{their_job}", headers=bearer(admin)).json()["tenant"] == "b"
+    assert api.get(f"/v1/jobs/{their_job}", headers=bearer(b)).json()["tenant"] == "b"
+    assert {j["tenant"] for j in api.get("/v1/jobs", headers=bearer(a)).json()["items"]} == {"a"}
 
 
 def test_idempotency_keys_are_per_tenant(engine_api: Api) -> None:
@@ -342,6 +346,11 @@ def test_workers_take_jobs_round_robin_across_tenants(any_database: Database) ->
             claims.append(claim.job_id)
         # a's oldest first (every tenant is new: oldest job first), then b and c, then a again, in order.
         assert claims == [flood[0], b_job, c_job, flood[1], flood[2], flood[3]]
+        # Mid-flood, with a's jobs being worked off: b's next job, queued behind 190-odd of a's, is the
+        # very next claim, and a's queue goes on in order after it.
+        late_b = queue("b", 1002)
+        next_claims = [store.claim_next(f"v{n}", lease_s=60) for n in range(3)]
+        assert [c.job_id if c else None for c in next_claims] == [late_b, flood[4], flood[5]]
     finally:
         engine.dispose()
 
