@@ -1,9 +1,11 @@
 """The bad-input campaign of issue 7: schemathesis generates requests from the committed ``openapi.json``.
 
 Every operation of the document gets valid (positive) and schema-violating (negative) requests, sent to a
-live server (a real uvicorn subprocess with one worker process and a temporary SQLite file). The server has
-a bearer token, so the campaign sends it (schemathesis does not invent credentials) and 401 is checked by
-the negative cases that break the header. Each answer must pass schemathesis's checks: no 5xx, a documented
+live server (a real uvicorn subprocess with one worker process and a temporary SQLite file). The server is
+closed by an API key in its database (issue 16), made with ``catplan keys create`` before it starts, as an
+operator makes the first key, and no ``CATPLAN_AUTH_TOKEN``: every request of the campaign authenticates by
+looking that key up (schemathesis does not invent credentials), and every ``/v1/`` operation is sent again
+without it and must answer 401. Each answer must pass schemathesis's checks: no 5xx, a documented
 status code, the documented content type and headers, a body that matches the documented schema, and a
 refusal for negative data. On top of those, every error (4xx) must be ``application/problem+json`` whose body
 matches the documented ``ProblemDetails`` schema, with its ``status`` equal to the HTTP status and a ``type``
@@ -18,6 +20,8 @@ that are valid (the case-study example is among them) solve in a fraction of a s
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -43,11 +47,10 @@ from schemathesis.specs.openapi.checks import (
 
 from service.http.errors import PROBLEM_BASE, PROBLEM_MEDIA_TYPE, TITLES
 from tests.conftest import ROOT
-from tests.service.conftest import Server, start_server, tiny_problem, wait_for
+from tests.service.conftest import Server, service_env, start_server, tiny_problem, wait_for
 
 OPENAPI = ROOT / "openapi.json"
-TOKEN = "schemathesis-token"
-AUTH = {"Authorization": f"Bearer {TOKEN}"}
+CATPLAN = Path(sys.executable).parent / "catplan"
 MIN_REQUESTS = 1000
 
 CAMPAIGN_ENV = {
@@ -79,7 +82,7 @@ ACCEPTS_INVALID_PROBLEMS = {"validate_problem"}
 # of a job that exists. Operations without parameters (`/healthz`, ...) have a single possible request.
 EXAMPLES = 70
 EXAMPLES_REAL_ID = 40
-EXAMPLES_NO_TOKEN = 10
+EXAMPLES_NO_KEY = 10
 
 
 @dataclass
@@ -101,9 +104,31 @@ class Campaign:
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    server = start_server(tmp_path_factory.mktemp("schemathesis"), workers=1, env=CAMPAIGN_ENV, token=TOKEN)
+    data_dir = tmp_path_factory.mktemp("schemathesis")
+    key = create_key(data_dir)
+    server = start_server(data_dir, workers=1, env=CAMPAIGN_ENV)
+    server.token = key  # what server.client() sends: the database key, there is no token setting
     yield server
     server.stop()
+
+
+def create_key(data_dir: Path) -> str:
+    """An admin key made with ``catplan keys create`` in the (new) database of ``data_dir``."""
+    made = subprocess.run(
+        [CATPLAN, "keys", "create", "--name", "schemathesis", "--tenant", "campaign", "--scope", "admin"],
+        capture_output=True,
+        env=service_env(data_dir),
+        timeout=60,
+        check=False,
+    )
+    assert made.returncode == 0, made.stderr
+    key = made.stdout.decode().strip()
+    assert key.startswith("cpk_"), key
+    return key
+
+
+def bearer(server: Server) -> dict[str, str]:
+    return {"Authorization": f"Bearer {server.token}"}
 
 
 @pytest.fixture(scope="module")
@@ -151,14 +176,15 @@ def run_operation(
     validator: jsonschema_rs.Validator,
     campaign: Campaign,
     path_parameters: dict[str, Any] | None = None,
-    headers: dict[str, str] | None = AUTH,
+    authenticated: bool = True,
     expect: int | None = None,
 ) -> None:
     """Send ``examples`` generated requests for ``operation`` and record every failed check.
 
-    ``headers`` are added to every request (the token by default); ``expect`` is the one status every answer
-    must have, if there is one.
+    Every request carries the server's key unless ``authenticated`` is false; ``expect`` is the one status
+    every answer must have, if there is one.
     """
+    headers = bearer(server) if authenticated else None
     strategy = operation.as_strategy(generation_mode=mode, path_parameters=path_parameters)
     checks = list(CHECKS)
     if mode is GenerationMode.NEGATIVE and operation.definition.raw["operationId"] not in (
@@ -207,6 +233,7 @@ def finished_job(server: Server) -> str:
     return str(job["id"])
 
 
+@pytest.mark.processes
 def test_generated_requests_get_documented_answers(server: Server, document: dict[str, Any]) -> None:
     config = schemathesis.Config.from_dict(
         {
@@ -215,7 +242,7 @@ def test_generated_requests_get_documented_answers(server: Server, document: dic
                 "deterministic": True,
                 # Unknown query parameters are ignored (as HTTP APIs do), not refused: do not send them.
                 "allow-extra-parameters": False,
-                # The token is a fixed header; generated credentials would only ever test the 401 path.
+                # The key is a fixed header; generated credentials would only ever test the 401 path.
                 "with-security-parameters": False,
             },
         }
@@ -252,16 +279,16 @@ def test_generated_requests_get_documented_answers(server: Server, document: dic
                         path_parameters={"job_id": real_id},
                     )
             if operation.path.startswith("/v1/"):
-                # Without the token, whatever else the request holds: 401 problem+json, body unread.
+                # Without the key, whatever else the request holds: 401 problem+json, body unread.
                 run_operation(
                     operation,
                     GenerationMode.POSITIVE,
-                    EXAMPLES_NO_TOKEN,
+                    EXAMPLES_NO_KEY,
                     server,
                     session,
                     validator,
                     campaign,
-                    headers=None,
+                    authenticated=False,
                     expect=401,
                 )
 
@@ -285,6 +312,7 @@ def test_generated_requests_get_documented_answers(server: Server, document: dic
     assert not [status for status in statuses if status >= 500]
 
 
+@pytest.mark.processes
 def test_the_campaign_reads_the_committed_document(server: Server, document: dict[str, Any]) -> None:
     """The document the campaign runs on is the one the live server serves."""
     with server.client() as client:
