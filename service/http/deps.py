@@ -16,7 +16,6 @@ service within half a second.
 
 from __future__ import annotations
 
-import hmac
 import threading
 import time
 from collections.abc import Awaitable, Callable
@@ -27,7 +26,16 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from service.http.errors import ApiProblem
 from service.http.metrics import HttpMetrics
-from service.jobs.keys import OPEN, Principal, Scope, hash_matches, key_hash, parse_key, token_principal
+from service.jobs.keys import (
+    OPEN,
+    Principal,
+    Scope,
+    hash_matches,
+    key_hash,
+    parse_key,
+    secret_matches,
+    token_principal,
+)
 from service.jobs.store import Store
 from service.jobs.tables import utcnow
 from service.settings import Settings
@@ -76,11 +84,7 @@ def authenticate(
     :class:`service.jobs.store.StoreUnavailable` when the database does not answer (503).
     """
     token = bearer_token(authorization)
-    if (
-        settings.auth_token
-        and token is not None
-        and hmac.compare_digest(token.encode(), settings.auth_token.encode())
-    ):
+    if settings.auth_token and token is not None and secret_matches(token, settings.auth_token):
         return token_principal()
     key_id = parse_key(token) if token is not None else None
     if key_id is not None and store is not None:

@@ -25,7 +25,6 @@ without touching the application.
 from __future__ import annotations
 
 import contextvars
-import hmac
 import json
 import logging
 import re
@@ -40,7 +39,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from service.http.deps import PRINCIPAL_KEY, KeyGate, authenticate, bearer_token
 from service.http.errors import PROBLEM_MEDIA_TYPE, REQUEST_ID_KEY, problem_body
 from service.http.metrics import HttpMetrics
-from service.jobs.keys import DEFAULT_TENANT, Principal
+from service.jobs.keys import DEFAULT_TENANT, Principal, secret_matches
 from service.jobs.keys import Scope as KeyScope
 from service.jobs.store import StoreUnavailable
 from service.settings import Settings
@@ -177,7 +176,7 @@ class GuardMiddleware:
                 access == "token"
                 and metrics_token
                 and token is not None
-                and hmac.compare_digest(token.encode(), metrics_token.encode())
+                and secret_matches(token, metrics_token)
             ):
                 return _METRICS_READER
         app = scope.get("app")

@@ -88,3 +88,12 @@ def parse_key(text: str) -> str | None:
 def hash_matches(key: str, stored_hash: str) -> bool:
     """Whether ``key`` hashes to ``stored_hash``, compared in constant time."""
     return hmac.compare_digest(key_hash(key).encode(), stored_hash.encode())
+
+
+def secret_matches(given: str, secret: str) -> bool:
+    """Whether a presented token equals a configured secret (``CATPLAN_AUTH_TOKEN``, the metrics token).
+
+    Their SHA-256 digests are compared, in constant time: :func:`hmac.compare_digest` on the texts
+    themselves returns at once when their lengths differ, which would tell a caller the secret's length.
+    """
+    return hash_matches(given, key_hash(secret))

@@ -228,6 +228,14 @@ def test_keys_are_compared_by_digest_in_constant_time(api: Api, monkeypatch: pyt
     assert api.get("/v1/jobs", headers=bearer(unknown)).status_code == 401
     # An unknown key id costs a digest comparison too (against a dummy digest), so it answers as fast.
     assert hashlib.sha256(unknown.encode()).hexdigest().encode() in [a for a, _ in calls]
+    # The token setting is compared by digest as well: a guess of another length tells nothing about its.
+    calls.clear()
+    assert api.get("/v1/jobs", headers=bearer("short")).status_code == 401
+    assert api.get("/v1/jobs", headers=bearer(TOKEN)).status_code == 200
+    token_digest = hashlib.sha256(TOKEN.encode()).hexdigest().encode()
+    assert (hashlib.sha256(b"short").hexdigest().encode(), token_digest) in calls
+    assert (token_digest, token_digest) in calls
+    assert all(len(a) == len(b) == 64 for a, b in calls)
 
 
 @pytest.mark.parametrize(
