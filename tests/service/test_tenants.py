@@ -255,6 +255,16 @@ def test_metrics_access(
         assert api.get("/v1/jobs", headers=bearer("m3trics")).status_code == 401  # metrics only
 
 
+def test_the_start_up_log_says_when_the_metrics_token_is_missing(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    with caplog.at_level(logging.INFO):
+        for api in running(Settings(data_dir=tmp_path, auth_token=TOKEN, metrics_access="token")):
+            assert api.get("/metrics", headers=bearer("anything")).status_code == 401
+            assert api.get("/metrics", headers=bearer(TOKEN)).status_code == 200
+    assert "/metrics: token, but CATPLAN_METRICS_TOKEN is not set: admin keys only" in caplog.text
+
+
 def test_audit_records_who_created_and_cancelled_which_job(api: Api) -> None:
     a = make_key(api, "a")
     admin = make_key(api, "ops", Scope.ADMIN)
