@@ -28,6 +28,7 @@ from sqlalchemy.exc import TimeoutError as PoolTimeoutError
 from service.http.app import create_app
 from service.jobs import migrations
 from service.jobs.db import describe_error, is_transient, make_engine
+from service.jobs.keys import key_hash
 from service.settings import Settings
 from tests.service.conftest import (
     ENGINES,
@@ -181,7 +182,9 @@ def test_bearer_tokens(headers: dict[str, Any], status: int, tmp_path: Path) -> 
 
 
 def test_the_token_is_compared_in_constant_time(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Every check goes through hmac.compare_digest, whose time does not depend on where the bytes differ."""
+    """Every check goes through hmac.compare_digest, whose time does not depend on where the bytes differ,
+    on the SHA-256 digests of the given and the real token: equal lengths, so a guess of another length does
+    not return early either (docs/design.md §6.10)."""
     calls: list[tuple[bytes, bytes]] = []
     real = hmac.compare_digest
 
@@ -193,10 +196,11 @@ def test_the_token_is_compared_in_constant_time(tmp_path: Path, monkeypatch: pyt
     app = create_app(Settings(data_dir=tmp_path, auth_token=TOKEN))
     for given in (WRONG, TOKEN[:5], TOKEN):
         request(app, "POST", "/v1/validate", {"Authorization": f"Bearer {given}"}, json=tiny_problem())
+    digest = key_hash(TOKEN).encode()
     assert calls == [
-        (WRONG.encode(), TOKEN.encode()),
-        (TOKEN[:5].encode(), TOKEN.encode()),
-        (TOKEN.encode(),) * 2,
+        (key_hash(WRONG).encode(), digest),
+        (key_hash(TOKEN[:5]).encode(), digest),
+        (digest,) * 2,
     ]
 
 
