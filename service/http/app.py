@@ -138,7 +138,7 @@ def access_summary(store: Store, settings: Settings) -> str:
             "and no CATPLAN_AUTH_TOKEN; create a key with `catplan keys create`)"
         )
     parts = (["API keys"] if keys else []) + (["CATPLAN_AUTH_TOKEN (admin)"] if settings.auth_token else [])
-    metrics = settings.metrics_access
+    metrics: str = settings.metrics_access
     if metrics == "token" and not settings.metrics_token:
         metrics = "token, but CATPLAN_METRICS_TOKEN is not set: admin keys only"
     return f"authentication: on ({' and '.join(parts)}); /metrics: {metrics}"
