@@ -45,6 +45,7 @@ from service.settings import Settings
 from tests.conftest import ROOT, fixture
 
 TERMINAL = {"succeeded", "failed", "cancelled"}
+CATPLAN = Path(sys.executable).parent / "catplan"
 
 FAST_ENV = {
     # Short leases and polls so reclaim, cancel and shutdown are quick to observe; one solver thread each
@@ -364,6 +365,22 @@ def start_server(
 
 
 ServerFactory = Callable[..., Server]
+
+
+def cli_key(data_dir: Path, name: str, tenant: str, scope: str) -> str:
+    """A key made with ``catplan keys create`` in the database of ``data_dir`` (created if new), as an
+    operator makes one before or while the server runs; the key, as printed once on stdout."""
+    made = subprocess.run(
+        [CATPLAN, "keys", "create", "--name", name, "--tenant", tenant, "--scope", scope],
+        capture_output=True,
+        env=service_env(data_dir),
+        timeout=60,
+        check=False,
+    )
+    assert made.returncode == 0, made.stderr
+    key = made.stdout.decode().strip()
+    assert key.startswith("cpk_"), key
+    return key
 
 
 @pytest.fixture

@@ -4,7 +4,9 @@ Why: the OpenAPI document is a contract for client authors (docs/design.md §6.1
 is that a mainstream generator turns it into a working client with clean names. Here the generator must parse
 every operation without a warning (``--fail-on-warning``), produce one module per operation id (the SDK's
 method names), and the generated client alone, with its own models and no hand-written HTTP, must run the
-paper's case study end to end and get the problem-details errors back typed.
+paper's case study end to end and get the problem-details errors back typed. The same ``AuthenticatedClient``
+takes an API key from the database as well as the single-token setting (issue 16): scopes, tenants and
+revocation answer it with the same typed problem details.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import httpx
 import pytest
 
 from tests.conftest import EXPECTED, ROOT
-from tests.service.conftest import ServerFactory, case_study
+from tests.service.conftest import ServerFactory, case_study, cli_key, tiny_problem
 
 DOCUMENT = ROOT / "openapi.json"
 GENERATOR = Path(sys.executable).parent / "openapi-python-client"
@@ -345,3 +347,82 @@ def test_generated_client_reads_team_tasks_and_an_infeasible_answer(
         scored = evaluate_plan.sync_detailed(client=client, body=request).parsed
         assert isinstance(scored, models.EvaluationOut)
         assert scored.objective == 144 and [t.score for t in scored.team_tasks] == [50]
+
+
+def test_generated_client_with_database_keys(sdk: Any, server_factory: ServerFactory, tmp_path: Path) -> None:
+    """Issue 16: the SDK's ``AuthenticatedClient`` with API keys from the database, on a server that has no
+    CATPLAN_AUTH_TOKEN. Tenant a's submit key (made with ``catplan keys create``) submits and reads its
+    job; a read key of the same tenant reads it but gets the 403 problem on submit; tenant b's key gets the
+    404 problem for a's job, as for an unknown id; a key revoked through the SDK's own admin operation
+    gets 401. The other keys are made with the SDK by an admin key, itself made with the CLI."""
+    data_dir = tmp_path / "data"
+    admin_key = cli_key(data_dir, "operator", "ops", "admin")
+    submit_key = cli_key(data_dir, "fleet-a-ci", "a", "submit")
+    server = server_factory(workers=0, data_dir=data_dir)
+    create_job, get_job, get_plan, list_jobs, cancel_job = (
+        endpoint(sdk, op) for op in ("create_job", "get_job", "get_plan", "list_jobs", "cancel_job")
+    )
+    create_key, revoke_key = endpoint(sdk, "create_key"), endpoint(sdk, "revoke_key")
+    models = sdk.models  # imported with the endpoints
+
+    def keyed(key: str) -> Any:
+        return sdk.AuthenticatedClient(base_url=server.url, token=key, timeout=httpx.Timeout(30.0))
+
+    def job_ids(client: Any) -> list[str]:
+        page = list_jobs.sync_detailed(client=client)
+        assert page.status_code == 200, page.content
+        assert isinstance(page.parsed, models.JobPage)
+        return [job.id for job in page.parsed.items]
+
+    with keyed(admin_key) as admin:
+        made = {}
+        for name, tenant, scope in (
+            ("dashboard", "a", "read"),
+            ("fleet-b", "b", "submit"),
+            ("old", "a", "submit"),
+        ):
+            body = models.KeyCreate.from_dict({"name": name, "tenant": tenant, "scope": scope})
+            created = create_key.sync_detailed(client=admin, body=body)
+            assert created.status_code == 201, created.content
+            assert isinstance(created.parsed, models.KeyCreated)
+            assert (created.parsed.tenant, created.parsed.scope) == (tenant, scope)
+            made[name] = created.parsed
+
+    with keyed(submit_key) as client:
+        submitted = create_job.sync_detailed(
+            client=client, body=models.ProblemSpec.from_dict(tiny_problem(1))
+        )
+        assert submitted.status_code == 202, submitted.content
+        job = submitted.parsed
+        assert isinstance(job, models.JobOut) and job.tenant == "a"
+        read = get_job.sync_detailed(job.id, client=client)
+        assert read.status_code == 200, read.content
+        assert isinstance(read.parsed, models.JobOut)
+        assert (read.parsed.id, read.parsed.tenant) == (job.id, "a")
+        assert job_ids(client) == [job.id]
+
+    with keyed(made["dashboard"].key) as reader:
+        assert get_job.sync_detailed(job.id, client=reader).status_code == 200  # its tenant's job
+        refused = create_job.sync_detailed(client=reader, body=models.ProblemSpec.from_dict(tiny_problem(2)))
+        assert "`read`" in assert_problem(sdk, refused, 403, "forbidden").detail
+        assert job_ids(reader) == [job.id]  # nothing was queued
+
+    with keyed(made["fleet-b"].key) as other:
+        unknown = assert_problem(
+            sdk, get_job.sync_detailed("no-such-job", client=other), 404, "job-not-found"
+        )
+        for operation in (get_job, get_plan, cancel_job):
+            foreign = assert_problem(sdk, operation.sync_detailed(job.id, client=other), 404, "job-not-found")
+            assert foreign.job_id == job.id
+            assert foreign.detail == unknown.detail.replace("no-such-job", job.id)
+        assert job_ids(other) == []
+    with keyed(submit_key) as client:  # b's cancel touched nothing
+        still = get_job.sync_detailed(job.id, client=client).parsed
+        assert isinstance(still, models.JobOut) and still.status == models.JobStatus.QUEUED
+
+    with keyed(made["old"].key) as old:
+        assert job_ids(old) == [job.id]  # works until revoked
+        with keyed(admin_key) as admin:
+            assert revoke_key.sync_detailed(made["old"].id, client=admin).status_code == 200
+        for answer in (list_jobs.sync_detailed(client=old), get_job.sync_detailed(job.id, client=old)):
+            assert_problem(sdk, answer, 401, "unauthorized")

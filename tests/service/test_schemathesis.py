@@ -20,8 +20,6 @@ that are valid (the case-study example is among them) solve in a fraction of a s
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -47,10 +45,9 @@ from schemathesis.specs.openapi.checks import (
 
 from service.http.errors import PROBLEM_BASE, PROBLEM_MEDIA_TYPE, TITLES
 from tests.conftest import ROOT
-from tests.service.conftest import Server, service_env, start_server, tiny_problem, wait_for
+from tests.service.conftest import Server, cli_key, start_server, tiny_problem, wait_for
 
 OPENAPI = ROOT / "openapi.json"
-CATPLAN = Path(sys.executable).parent / "catplan"
 MIN_REQUESTS = 1000
 
 CAMPAIGN_ENV = {
@@ -105,26 +102,11 @@ class Campaign:
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
     data_dir = tmp_path_factory.mktemp("schemathesis")
-    key = create_key(data_dir)
+    key = cli_key(data_dir, "schemathesis", "campaign", "admin")
     server = start_server(data_dir, workers=1, env=CAMPAIGN_ENV)
     server.token = key  # what server.client() sends: the database key, there is no token setting
     yield server
     server.stop()
-
-
-def create_key(data_dir: Path) -> str:
-    """An admin key made with ``catplan keys create`` in the (new) database of ``data_dir``."""
-    made = subprocess.run(
-        [CATPLAN, "keys", "create", "--name", "schemathesis", "--tenant", "campaign", "--scope", "admin"],
-        capture_output=True,
-        env=service_env(data_dir),
-        timeout=60,
-        check=False,
-    )
-    assert made.returncode == 0, made.stderr
-    key = made.stdout.decode().strip()
-    assert key.startswith("cpk_"), key
-    return key
 
 
 def bearer(server: Server) -> dict[str, str]:
