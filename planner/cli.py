@@ -348,8 +348,42 @@ def add_command(subs: Any, name: str, help_text: str, epilog: str | None) -> arg
     return parser
 
 
+def replace_command(subs: Any, name: str, parser: argparse.ArgumentParser, help_text: str) -> None:
+    """Make ``parser`` the sub-command ``name`` in place of the one registered, listed with ``help_text``.
+
+    argparse cannot register a name twice: ``choices`` is the sub-command action's name -> parser map, and
+    the top-level ``--help`` lists the help of the name's entry in its (private) ``_choices_actions``.
+    """
+    subs.choices[name] = parser
+    (listed,) = [action for action in subs._choices_actions if action.dest == name]
+    listed.help = help_text
+
+
 def _sub(subs: Any, name: str, help_text: str) -> argparse.ArgumentParser:
     return add_command(subs, name, help_text, EXAMPLES.get(name))
+
+
+def add_replan_options(p: argparse.ArgumentParser, json_help: str) -> None:
+    """The observation options of ``replan`` (``--time``, ``--observed``, ``--depart``, ``--time-limit``,
+    ``--json``), read by :func:`cmd_replan`; the service's ``replan``, which also takes a job on a server,
+    declares them with this too."""
+    p.add_argument("--time", type=int, required=True, metavar="K", help="the time of the observation")
+    p.add_argument(
+        "--observed",
+        metavar="FILE",
+        help="observation JSON (history, positions, departed, joined, tasks); without it the agents "
+        "followed the plan up to K",
+    )
+    p.add_argument(
+        "--depart",
+        nargs="+",
+        action="extend",
+        default=[],
+        metavar="ID",
+        help="agents that leave the team at K",
+    )
+    p.add_argument("--time-limit", type=float, metavar="S", help="solver time limit in seconds")
+    p.add_argument("--json", action="store_true", help=json_help)
 
 
 def add_planner_commands(subs: Any) -> None:
@@ -378,18 +412,7 @@ def add_planner_commands(subs: Any) -> None:
     p = _sub(subs, "replan", "Plan again at time K, keeping what was executed up to K (a warm start).")
     p.add_argument("problem", help="problem JSON file the plan was made for")
     p.add_argument("plan", help="plan JSON file (as solve --json writes it)")
-    p.add_argument("--time", type=int, required=True, metavar="K", help="the time of the observation")
-    p.add_argument(
-        "--observed",
-        metavar="FILE",
-        help="observation JSON (history, positions, departed, joined, tasks); without it the agents "
-        "followed the plan up to K",
-    )
-    p.add_argument("--depart", nargs="+", default=[], metavar="ID", help="agents that leave the team at K")
-    p.add_argument("--time-limit", type=float, metavar="S", help="solver time limit in seconds")
-    p.add_argument(
-        "--json", action="store_true", help="print only the new plan JSON, executed prefix included"
-    )
+    add_replan_options(p, json_help="print only the new plan JSON, executed prefix included")
     p.set_defaults(func=cmd_replan)
 
     p = _sub(subs, "render", "Draw a plan as SVG.")

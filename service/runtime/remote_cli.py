@@ -72,6 +72,7 @@ REPLAN_HELP = (
     "Replan from what was observed up to time K, keeping the executed prefix: a job on a server\n"
     "(a new job linked to it), or a problem and its plan file (solved here)."
 )
+REPLAN_SUMMARY = "Plan again at time K: a job on a server (JOB_ID), or a problem and its plan file here."
 REPLAN_USAGE = (
     "catplan replan JOB_ID --time K [--observed FILE] [--depart ID ...] [--time-limit S] [--json]\n"
     "                      [--wait] [--idempotency-key KEY] [--server URL] [--token TOKEN]\n"
@@ -316,7 +317,8 @@ def cmd_replan(args: argparse.Namespace) -> int:
 def add_replan_command(subs: Any) -> None:
     """``catplan replan`` in both forms: the remote one (``JOB_ID``) and the planner's local one
     (``PROBLEM.json PLAN.json``, :func:`planner.cli.cmd_replan`), which this parser replaces under the same
-    name. The local options keep the planner's names, so its command reads them as its own parser would.
+    name, in the list of commands too. The observation options are the planner's own
+    (:func:`planner.cli.add_replan_options`), so its command reads them as its own parser would.
     """
     p = planner_cli._Parser(
         prog="catplan replan",
@@ -325,26 +327,14 @@ def add_replan_command(subs: Any) -> None:
         epilog=EXAMPLES["replan"] + "\n\n" + EXIT_CODES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    # argparse cannot register a name twice; `choices` is the sub-command action's name -> parser map.
-    subs.choices["replan"] = p
+    planner_cli.replace_command(subs, "replan", p, REPLAN_SUMMARY)
     p.add_argument(
         "target",
         nargs="+",
         metavar="JOB_ID | PROBLEM.json PLAN.json",
         help="a job id on the server, or (local form) the problem file and its plan file",
     )
-    p.add_argument("--time", type=int, required=True, metavar="K", help="the time of the observation")
-    p.add_argument(
-        "--observed",
-        metavar="FILE",
-        help="observation JSON (history, positions, departed, joined, tasks); without it the agents "
-        "followed the plan up to K",
-    )
-    p.add_argument(
-        "--depart", nargs="+", action="extend", default=[], metavar="ID", help="agents that leave at K"
-    )
-    p.add_argument("--time-limit", type=float, metavar="S", help="solver time limit in seconds")
-    p.add_argument("--json", action="store_true", help="print JSON: the new plan (or, remotely, the job)")
+    planner_cli.add_replan_options(p, json_help="print JSON: the new plan (or, remotely, the job)")
     p.add_argument("--wait", action="store_true", help="(server) follow the new job and print its outcome")
     p.add_argument("--idempotency-key", metavar="KEY", help="(server) the same key and request: the same job")
     p.add_argument(

@@ -371,6 +371,12 @@ def test_top_level_help_lists_every_command_and_the_exit_codes() -> None:
     for command in COMMANDS:
         assert command in result.stdout
     assert "exit codes: 0 ok, 1 internal error, 2 bad input, 3 no plan" in result.stdout
+    # replan's line names both of its forms (a job on a server, a problem and its plan file), not only the
+    # planner's local one that the service's parser replaces.
+    (replan,) = [
+        line.split(None, 1)[1] for line in result.stdout.splitlines() if line.split()[:1] == ["replan"]
+    ]
+    assert "a job on a server (JOB_ID)" in replan and "a problem and its plan file" in replan
 
 
 @pytest.mark.parametrize(
@@ -444,6 +450,11 @@ def test_replan_with_an_observation_and_a_departure(plan_file: Path, tmp_path: P
             ["--time", "2", "--depart", "nobody"],
             None,
             ["observation.departed[0]", "unknown agent id 'nobody'"],
+        ),
+        (  # --depart repeats and adds up, as in the remote form
+            ["--time", "2", "--depart", "ground2", "--depart", "nobody"],
+            None,
+            ["observation.departed[1]", "unknown agent id 'nobody'"],
         ),
         (
             ["--time", "2"],
