@@ -30,6 +30,9 @@ Around the model (:func:`solve_with_config`):
 - the decoupled bound (:func:`relaxed_facts`): each agent planned alone with every CAT's collaboration part
   free bounds its performance in every team plan; agents that cannot be satisfied even so get no task
   model, the others a cut ``J_j >= floor_j * sat_j``, and the sum bounds the team objective;
+- good plans early (:func:`_solve_neighbourhoods_first`): on teams of 8 or more, a large-neighbourhood
+  search re-plans a few agents at a time with the others' paths given (constants in the model) before the
+  team model is built, and its plan is reported at once and hinted;
 - agents whose task is decided whatever the plan and whom no open task reads are frozen at their start
   (:meth:`_Builder.idle_agents`); when M makes the objective lexicographic, the model is first solved with
   every task required;
@@ -161,6 +164,24 @@ class CpsatConfig:
     """Hint each agent's relaxed optimum (its own best path with free helpers) instead of staying put
     (measured: up to 40x more deterministic time on the Figure 3 worlds, whose relaxed paths count on help
     that is not there; ``bench/tune_cpsat.py`` setting ``relaxed-hint``)."""
+    neighbourhoods: bool = True
+    """For teams of at least ``neighbourhood_min_agents``: a large-neighbourhood search over the agents
+    first (:func:`_improve_by_neighbourhoods`), its plan reported at once and hinted to the team model."""
+    neighbourhood_min_agents: int = 8
+    neighbourhood_share: float = 0.1
+    """Share of the time limit the neighbourhood search may take before the team model is built."""
+    neighbourhood_size: int = 2
+    neighbourhood_max_size: int = 3
+    neighbourhood_hint: bool = False
+    """Hint the team model with the search's plan (else with everyone staying put, as without the search).
+    Measured (``bench/team_scale.py``, 10 agents, 20x20, T = 20, 30 s): hinted, the team model ended at or
+    below the search's own plan (-323 where the unhinted model alone reached -11)."""
+    neighbourhood_solve_s: float = 2.0
+    neighbourhood_solve_det: float = 0.2
+    """Caps on one neighbourhood's solve: wall seconds and CP-SAT deterministic time (which the machine's load
+    does not change, so the search takes the same steps on a busy machine, only more slowly). Measured on 10
+    agents, 20x20, T = 20: 0.2 reached -70 in 15 s of CPU, 0.5 only -77 in 21 s; hinting the step's task
+    and motion literals too (beside the positions) stopped every step from improving."""
     presolve_max_variables: int | None = 150_000
     """Above this many model variables CP-SAT's presolve is switched off. Measured on 20 agents, 30x30,
     T = 30 (270k variables): presolve alone took 38 s of a 60 s limit, and the search without it reached
@@ -356,12 +377,27 @@ def _distances(problem: Problem, start: int) -> dict[int, int]:
 
 
 def _stay_put_score(problem: Problem, params: SolveParams, config: CpsatConfig) -> int:
-    """The objective of every agent staying at its start: with all agents frozen every task folds."""
-    builder = _Builder(problem, params, config, frozenset(range(len(problem.agents))))
+    """The objective of every agent staying at its start."""
+    stay = [[agent.start] * (problem.horizon + 1) for agent in problem.agents]
+    return _score_of(problem, params, config, stay)[0]
+
+
+def _score_of(
+    problem: Problem,
+    params: SolveParams,
+    config: CpsatConfig,
+    trajectories: Sequence[Sequence[int]],
+    check: Callable[[], None] | None = None,
+) -> tuple[int, list[bool]]:
+    """The exact objective of a group trajectory and each agent's satisfaction, from a model in which every
+    path is given (every task then folds to a constant)."""
+    builder = _Builder(problem, params, config, fixed=dict(enumerate(trajectories)), check=check)
     builder.build()
     if not all(isinstance(sat, bool) for sat in builder.sat):
-        raise SolveError("internal error: a task did not fold with every agent at its start")
-    return sum(params.M * (2 * int(sat) - 1) for sat in builder.sat)
+        raise SolveError("internal error: a task did not fold with every agent's path given")
+    satisfied = [sat is True for sat in builder.sat]
+    moves = sum(a != b for path in trajectories for a, b in itertools.pairwise(path))
+    return sum(params.M * (2 * int(sat) - 1) for sat in satisfied) - moves, satisfied
 
 
 def _solve_escalating(
@@ -459,6 +495,8 @@ def _solve_team(
     cells = len(problem.agents) * len(problem.nodes) * (problem.horizon + 1)
     if config.relaxed_bounds and cells <= config.relaxed_max_cells:
         return _solve_escalating(problem, params, config, on_progress, stop, stats)
+    if config.neighbourhoods and len(problem.agents) >= config.neighbourhood_min_agents and facts is None:
+        return _solve_neighbourhoods_first(problem, params, config, on_progress, stop, stats)
     deadline = started + params.time_limit_s
     parameters = _parameters(params, config)
     # The build stops at 90% of the limit: freeing a partial model at the size caps took another 15% of the
@@ -519,6 +557,80 @@ def _solve_team(
         solutions=max(reporter.solutions, 1),
         backend=BACKEND,
         parameters=parameters,
+    )
+
+
+def _solve_neighbourhoods_first(
+    problem: Problem,
+    params: SolveParams,
+    config: CpsatConfig,
+    on_progress: ProgressCallback | None,
+    stop: StopCheck | None,
+    stats: SearchStats,
+) -> RawSolution:
+    """The neighbourhood search for ``config.neighbourhood_share`` of the time, then the team model, hinted
+    with its plan, for the rest (docs/design.md §4.1). The answer is the better plan of the two, with the
+    team model's bound; progress stays monotone across them. A search that improved nothing on everyone
+    staying put leaves the answer to the team model alone (as without the search)."""
+    started = time.perf_counter()
+    best_reported: list[int | None] = [None]
+
+    def report(incumbent: _Incumbent) -> None:
+        best_reported[0] = incumbent.objective
+        if on_progress is not None:
+            elapsed = time.perf_counter() - started
+            on_progress(Progress(incumbent.objective, None, None, elapsed, incumbent.solutions))
+
+    def improving(progress: Progress) -> None:
+        if progress.objective is not None and progress.objective > (best_reported[0] or -math.inf):
+            best_reported[0] = progress.objective
+            if on_progress is not None:
+                on_progress(dataclasses.replace(progress, elapsed_s=time.perf_counter() - started))
+
+    parameters = {**_parameters(params, config), "max_time_in_seconds": params.time_limit_s}
+    deadline = started + config.neighbourhood_share * params.time_limit_s
+    searched = _improve_by_neighbourhoods(problem, params, config, deadline, stop, report)
+    stats.phases.append(f"neighbourhoods:{searched.solutions}")
+    rest = params.time_limit_s - (time.perf_counter() - started)
+    if searched.solutions == 0:
+        if rest <= 0 or (stop is not None and stop()):
+            return RawSolution("unknown", None, None, None, 0, BACKEND, parameters)
+        team = _solve_team(
+            problem,
+            dataclasses.replace(params, time_limit_s=rest),
+            config,
+            improving,
+            stop,
+            stats,
+            AgentFacts(),
+        )
+        return dataclasses.replace(
+            team, parameters={**team.parameters, "max_time_in_seconds": params.time_limit_s}
+        )
+    trivial = float(len(problem.agents) * params.M)
+    """The bound when the team model gives none (its build did not finish): P_j <= M for every agent."""
+    found = RawSolution(
+        "feasible",
+        searched.trajectories,
+        searched.objective,
+        trivial,
+        searched.solutions,
+        BACKEND,
+        parameters,
+    )
+    if rest <= 0 or (stop is not None and stop()):
+        return found
+    facts = AgentFacts(hint=dict(enumerate(searched.trajectories)) if config.neighbourhood_hint else {})
+    team = _solve_team(
+        problem, dataclasses.replace(params, time_limit_s=rest), config, improving, stop, stats, facts
+    )
+    if team.trajectories is None or team.objective is None or team.objective < searched.objective:
+        bound = trivial if team.bound is None else min(trivial, team.bound)
+        return dataclasses.replace(found, bound=bound, solutions=found.solutions + team.solutions)
+    return dataclasses.replace(
+        team,
+        solutions=found.solutions + team.solutions,
+        parameters={**team.parameters, "max_time_in_seconds": params.time_limit_s},
     )
 
 
@@ -637,6 +749,131 @@ def _solve_relaxed(
     if status == cp_model.FEASIBLE:
         return _bound(solver), variables.extract(solver)[0]
     return None, None
+
+
+# -- good plans early: large-neighbourhood search over the agents -------------------------------------------
+
+
+def _helpers_by_distance(problem: Problem, params: SolveParams) -> list[list[int]]:
+    """For each agent j, the other agents that have a capability j's task reads and can reach a node j can
+    reach, nearest start first (ties by index): the agents whose moves can change j's CATs."""
+    reads: list[set[str]] = [set() for _ in problem.agents]
+    if params.collaboration:
+        for j, agent in enumerate(problem.agents):
+            for cat in cats(agent.task):
+                reads[j].update(part.capability for part in (cat.aug, cat.al) if part is not None)
+    reach = [_distances(problem, agent.start) for agent in problem.agents]
+    helpers: list[list[int]] = []
+    for j, dist in enumerate(reach):
+        near: list[tuple[int, int]] = []
+        for i, other in enumerate(problem.agents):
+            if i == j or not reads[j] & other.capabilities:
+                continue
+            common = reach[i].keys() & dist.keys()
+            if common:
+                near.append((dist.get(other.start, 2 * problem.horizon), i))
+        helpers.append([i for _, i in sorted(near)])
+    return helpers
+
+
+def _neighbourhoods(
+    problem: Problem, helpers: Sequence[Sequence[int]], satisfied: Sequence[bool], size: int
+) -> list[tuple[int, ...]]:
+    """The neighbourhoods of one pass: each unsatisfied agent with its ``size - 1`` nearest helpers, then each
+    satisfied one (its moves may shrink), duplicates dropped."""
+    order = [j for j in range(len(problem.agents)) if not satisfied[j]]
+    order += [j for j in range(len(problem.agents)) if satisfied[j]]
+    seen: set[tuple[int, ...]] = set()
+    result: list[tuple[int, ...]] = []
+    for j in order:
+        group = tuple(sorted({j, *helpers[j][: size - 1]}))
+        if group not in seen:
+            seen.add(group)
+            result.append(group)
+    return result
+
+
+@dataclass
+class _Incumbent:
+    """The best group trajectory of the neighbourhood search, its exact objective and satisfied tasks."""
+
+    trajectories: list[list[int]]
+    objective: int
+    satisfied: list[bool]
+    solutions: int = 0
+
+
+def _improve_by_neighbourhoods(
+    problem: Problem,
+    params: SolveParams,
+    config: CpsatConfig,
+    deadline: float,
+    stop: StopCheck | None,
+    report: Callable[[_Incumbent], None],
+) -> _Incumbent:
+    """Large-neighbourhood search from everyone staying put, until ``deadline``, ``stop`` or a pass at the
+    largest neighbourhood size that improves nothing (docs/design.md §4.1).
+
+    Each step re-plans a few agents (an unsatisfied agent and its nearest helpers, :func:`_neighbourhoods`)
+    with every other agent's trajectory fixed (:class:`_Builder` ``fixed``): the model then holds only the
+    free agents' positions, while every task that their moves can change stays in the objective, so the
+    step's optimum is the team objective with the others fixed. The incumbent is hinted, so a step never
+    returns worse; a better one replaces it and is reported at once. Sizes grow from
+    ``config.neighbourhood_size`` to ``config.neighbourhood_max_size`` when a pass finds nothing.
+    """
+    n, horizon = len(problem.agents), problem.horizon
+    stay = [[agent.start] * (horizon + 1) for agent in problem.agents]
+    check = _build_check(deadline, stop)
+    best = _Incumbent(stay, *_score_of(problem, params, config, stay, check))
+    helpers = _helpers_by_distance(problem, params)
+    step_config = dataclasses.replace(config, all_satisfied_first=False, freeze_idle=False, hint=True)
+    size = min(config.neighbourhood_size, n)
+    while size <= min(config.neighbourhood_max_size, n):
+        improved = False
+        for group in _neighbourhoods(problem, helpers, best.satisfied, size):
+            if time.perf_counter() >= deadline or (stop is not None and stop()):
+                return best
+            fixed = {i: best.trajectories[i] for i in range(n) if i not in group}
+            hint = {j: best.trajectories[j] for j in group}
+            try:
+                builder = _Builder(
+                    problem, params, step_config, facts=AgentFacts(hint=hint), check=check, fixed=fixed
+                )
+                variables = builder.build()
+            except BuildInterrupted:
+                return best
+            solver = cp_model.CpSolver()
+            limit = min(config.neighbourhood_solve_s, deadline - time.perf_counter())
+            # No presolve: on these small models it took the whole step before the hint was even tried.
+            parameters = {**_parameters(params, step_config), "cp_model_presolve": False}
+            parameters["max_deterministic_time"] = config.neighbourhood_solve_det
+            _apply(solver, {**parameters, "max_time_in_seconds": max(0.01, limit)})
+            with StopWatcher(stop, solver.stop_search):
+                status = solver.solve(builder.model)
+            log.debug(
+                "neighbourhood %s: %s, %s in %.3f s, objective %s (incumbent %d)",
+                group,
+                builder.stats(),
+                solver.status_name(status),
+                solver.wall_time,
+                round(solver.objective_value) if status in (cp_model.OPTIMAL, cp_model.FEASIBLE) else None,
+                best.objective,
+            )
+            if status not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
+                continue
+            trajectories = variables.extract(solver)
+            objective = round(solver.objective_value)
+            if status != cp_model.OPTIMAL and config.polarity:
+                exact = _exact_objective(builder, variables, trajectories, None)
+                objective = objective if exact is None else exact
+            if objective > best.objective:
+                satisfied = [_value(solver, sat) for sat in builder.sat]
+                best = _Incumbent(trajectories, objective, satisfied, best.solutions + 1)
+                improved = True
+                report(best)
+        if not improved:
+            size += 1
+    return best
 
 
 @dataclass
@@ -803,10 +1040,19 @@ class _Builder:
         facts: AgentFacts | None = None,
         check: Callable[[], None] | None = None,
         relaxed: Mapping[str, int] | None = None,
+        fixed: Mapping[int, Sequence[int]] | None = None,
     ) -> None:
         self.problem = problem
-        self.frozen = frozen
-        """Agents known to stay at their start in some optimum (see :meth:`idle_agents`): no variables."""
+        fixed = {} if fixed is None else fixed
+        self.paths: dict[int, Sequence[int]] = {
+            j: [problem.agents[j].start] * (problem.horizon + 1) for j in frozen
+        }
+        self.paths.update(fixed)
+        """Agents whose trajectory is given (constants, no variables): the frozen ones at their start, and
+        the ``fixed`` ones of a neighbourhood search (:func:`_improve_by_neighbourhoods`)."""
+        self.frozen = frozen | frozenset(fixed)
+        """Agents known to stay at their start in some optimum (see :meth:`idle_agents`), or whose trajectory
+        is ``fixed``: no variables."""
         self.facts = AgentFacts() if facts is None else facts
         """What the relaxed single-agent solves proved (unsatisfiable tasks, motion floors)."""
         self.check = check if check is not None else (lambda: None)
@@ -957,16 +1203,23 @@ class _Builder:
     # -- step 1: reachability (docs/design.md §4: keep only nodes reachable from the start by then) ----------
 
     def _step_reachability(self) -> None:
-        """BFS distances from each start along ``problem.successors`` (a frozen agent: its start only)."""
+        """BFS distances from each start along ``problem.successors`` (an agent with a given path: its nodes,
+        at distance 0 so that no distance bound is written for it)."""
         for j, agent in enumerate(self.problem.agents):
-            frozen = j in self.frozen
-            self.dist.append({agent.start: 0} if frozen else _distances(self.problem, agent.start))
+            path = self.paths.get(j)
+            self.dist.append(
+                dict.fromkeys(path, 0) if path is not None else _distances(self.problem, agent.start)
+            )
 
     # -- step 2: positions (the paper's q_j(k); exactly one node per agent and time) -------------------------
 
     def _step_positions(self) -> None:
         """One literal per (agent, time, reachable node); exactly one of them per (agent, time)."""
         for j, dist in enumerate(self.dist):
+            path = self.paths.get(j)
+            if path is not None:
+                self.x.append([{q: True} for q in path])
+                continue
             start = self.problem.agents[j].start
             by_distance = sorted(dist, key=lambda q: (dist[q], q))
             per_time: list[dict[int, Lit]] = [{start: True}]
@@ -1023,7 +1276,7 @@ class _Builder:
                 now, nxt_at = per_time[k], per_time[k + 1]
                 if len(now) == 1:
                     (q,) = now
-                    steps.append(_neg(nxt_at[q]))
+                    steps.append(_neg(nxt_at.get(q, False)))  # a given path may leave q
                     continue
                 moved = self.model.new_bool_var("")
                 for q, lit in now.items():
@@ -1428,7 +1681,8 @@ class _Builder:
             return
         groups: dict[Hashable, list[int]] = {}
         for j, agent in enumerate(self.problem.agents):
-            groups.setdefault((agent.capabilities, agent.start, self.canon[id(agent.task)]), []).append(j)
+            if j not in self.paths:  # an agent with a given path is not interchangeable with a free one
+                groups.setdefault((agent.capabilities, agent.start, self.canon[id(agent.task)]), []).append(j)
         for members in groups.values():
             for i, j in itertools.pairwise(members):
                 order = self.model.add(self._performance(i) >= self._performance(j))

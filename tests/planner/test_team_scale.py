@@ -20,9 +20,16 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from ortools.sat.python import cp_model
 
+from planner.encodings.base import Progress
 from planner.encodings.cpsat import (
     DEFAULT_CONFIG,
+    SearchStats,
+    _Builder,
+    _improve_by_neighbourhoods,
+    _Incumbent,
+    _score_of,
     independent_groups,
     relaxed_facts,
     solve_cpsat,
@@ -38,6 +45,7 @@ from tests.planner.test_cpsat import (
     group_trajectories,
     named,
     params_for,
+    paths,
     score,
     tiny_problem,
 )
@@ -188,6 +196,117 @@ def test_progress_of_groups_solved_apart_reports_whole_team_objectives() -> None
     assert all(r is not None and stay <= r <= (raw.objective or 0) for r in reports)
 
 
+# -- good plans early: the neighbourhood search (models with some agents' paths given) -----------------------
+
+
+def sample_groups(problem: Problem, rng: random.Random, count: int) -> list[list[list[int]]]:
+    """``count`` random group trajectories (each agent a random path along the motion rule)."""
+    every = [paths(problem, agent.start) for agent in problem.agents]
+    return [[list(rng.choice(options)) for options in every] for _ in range(count)]
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_a_model_with_every_path_given_scores_like_the_evaluator(seed: int) -> None:
+    problem = tiny_problem(seed)
+    for group in sample_groups(problem, random.Random(seed), 8):
+        objective, satisfied = _score_of(problem, params_for(problem), DEFAULT_CONFIG, group)
+        scored = evaluate(problem, named(problem, group))
+        assert objective == scored.objective, (seed, group)
+        assert satisfied == [a.satisfied for a in scored.agents], (seed, group)
+
+
+TEAM_SEEDS = [seed for seed in SEEDS if len(tiny_problem(seed).agents) >= 2]
+"""The seeds whose tiny problem has an agent to hold fixed beside the free one."""
+
+
+def test_most_tiny_problems_have_a_team() -> None:
+    assert len(TEAM_SEEDS) >= 20
+
+
+@pytest.mark.parametrize("seed", TEAM_SEEDS)
+def test_a_step_with_the_other_paths_given_finds_the_best_path_of_the_free_agent(seed: int) -> None:
+    """The neighbourhood step's model: the last agent free, the others on random paths; its optimum is the
+    best team objective over the free agent's paths alone (brute force), the others' tasks included."""
+    problem = tiny_problem(seed)
+    free = len(problem.agents) - 1
+    (given,) = sample_groups(problem, random.Random(seed), 1)
+    fixed = {i: given[i] for i in range(free)}
+    builder = _Builder(problem, params_for(problem), DEFAULT_CONFIG, fixed=fixed)
+    variables = builder.build()
+    solver = cp_model.CpSolver()
+    solver.parameters.num_workers = 1
+    assert solver.solve(builder.model) == cp_model.OPTIMAL
+    best = max(
+        score(problem, [*given[:free], list(path)]) for path in paths(problem, problem.agents[free].start)
+    )
+    assert round(solver.objective_value) == best, seed
+    found = variables.extract(solver)
+    assert found[:free] == given[:free]  # the given paths stay as given
+    assert score(problem, found) == best
+
+
+def stranded_team(idle: int = 6) -> Problem:
+    """A ground agent whose goal lies across two Water nodes, a carrier beside it that wants the goal too, and
+    ``idle`` carriers on nodes of their own whose tasks hold at their start: only re-planning the ground agent
+    and the carrier together satisfies the ground agent."""
+    line = ["a", "w1", "w2", "g"] + [f"far{i}" for i in range(idle)]
+    edges = [["a", "w1"], ["w1", "w2"], ["w2", "g"]]
+    agents: list[dict[str, Any]] = [
+        {
+            "id": "ground",
+            "capabilities": ["wheels"],
+            "start": "a",
+            "task": "F[0,5] <Goal> & G[0,5] <!Water, {carry,1}, {wheels,1}>",
+        },
+        {"id": "carrier", "capabilities": ["carry"], "start": "a", "task": "F[0,5] <Goal>"},
+    ]
+    agents += [
+        {"id": f"idle{i}", "capabilities": ["carry"], "start": f"far{i}", "task": "G[0,5] <Dry>"}
+        for i in range(idle)
+    ]
+    dry = ["a", "g"] + [f"far{i}" for i in range(idle)]
+    return load_problem(
+        {
+            "environment": {
+                "graph": {"nodes": line, "edges": edges},
+                "labels": {"Water": ["w1", "w2"], "Goal": ["g"], "Dry": dry},
+            },
+            "agents": agents,
+            "options": {"M": 50},
+        }
+    )
+
+
+def test_the_neighbourhood_search_satisfies_a_task_that_needs_a_helper_to_move() -> None:
+    """Evidence for item 5 of issue 10 on a case small enough for brute force over the agents that matter."""
+    problem = stranded_team()
+    params = params_for(problem)
+    reports: list[_Incumbent] = []
+    best = _improve_by_neighbourhoods(
+        problem, params, DEFAULT_CONFIG, time.perf_counter() + 20, None, lambda i: reports.append(i)
+    )
+    scored = evaluate(problem, named(problem, best.trajectories))
+    assert scored.objective == best.objective
+    assert [a.satisfied for a in scored.agents] == best.satisfied
+    # Staying put satisfies only the idle agents; one step re-planning the ground agent with the carrier
+    # (its nearest helper) carries it over the water, and the carrier reaches the goal too.
+    assert best.satisfied == [True] * len(problem.agents)
+    assert best.objective == brute_force_optimum_of(problem), best.trajectories
+    assert [r.objective for r in reports] == sorted({r.objective for r in reports})  # strictly better each
+    assert reports and reports[-1].objective == best.objective
+
+
+def brute_force_optimum_of(problem: Problem) -> int:
+    """The optimum of :func:`stranded_team`: the idle agents stay put (their tasks hold), so brute force over
+    the first two agents' paths suffices."""
+    stay = [[agent.start] * (problem.horizon + 1) for agent in problem.agents[2:]]
+    return max(
+        score(problem, [list(g), list(c), *stay])
+        for g in paths(problem, problem.agents[0].start)
+        for c in paths(problem, problem.agents[1].start)
+    )
+
+
 def big_problem() -> Problem:
     """20 agents on 50x50 with horizon 98: the cell cap the API accepts (4.95M of 5M position cells)."""
     data = team_problem(20, 50, 98, seed=1)
@@ -247,3 +366,29 @@ def test_the_cli_at_the_caps_ends_within_its_time_limit(tmp_path: Path) -> None:
     assert plan["solve_seconds"] < 3.0 * 1.1, plan["solve_seconds"]
     # Beyond the solve: the interpreter's start and the imports (OR-Tools), a few seconds on a loaded machine.
     assert wall < 3.0 + 8.0, wall
+
+
+def test_a_big_team_starts_with_the_neighbourhood_search_and_reports_monotone_progress() -> None:
+    problem = stranded_team()
+    assert len(problem.agents) >= DEFAULT_CONFIG.neighbourhood_min_agents
+    config = replace(DEFAULT_CONFIG, decompose=False, relaxed_bounds=False)  # one team model, no shortcut
+    reports: list[Progress] = []
+    stats = SearchStats()
+    raw = solve_with_config(
+        problem, params_for(problem, time_limit_s=10), config, reports.append, None, stats
+    )
+    assert stats.phases[0].startswith("neighbourhoods:") and stats.phases[0] != "neighbourhoods:0"
+    assert raw.trajectories is not None and raw.objective == score(problem, raw.trajectories)
+    assert raw.objective == brute_force_optimum_of(problem)
+    objectives = [r.objective for r in reports]
+    assert objectives == sorted(objectives) and len(set(objectives)) == len(objectives)
+    assert objectives[-1] == raw.objective
+    without = solve_with_config(
+        problem,
+        params_for(problem, time_limit_s=10),
+        replace(config, neighbourhoods=False),
+        None,
+        None,
+        stats,
+    )
+    assert without.objective == raw.objective  # the same optimum, found by the team model alone
