@@ -245,10 +245,10 @@ def test_a_step_with_the_other_paths_given_finds_the_best_path_of_the_free_agent
     assert score(problem, found) == best
 
 
-def stranded_team(idle: int = 6) -> Problem:
+def stranded_team(idle: int = 6, history: dict[str, list[str]] | None = None) -> Problem:
     """A ground agent whose goal lies across two Water nodes, a carrier beside it that wants the goal too, and
     ``idle`` carriers on nodes of their own whose tasks hold at their start: only re-planning the ground agent
-    and the carrier together satisfies the ground agent."""
+    and the carrier together satisfies the ground agent. ``history``: executed prefixes (a replan)."""
     line = ["a", "w1", "w2", "g"] + [f"far{i}" for i in range(idle)]
     edges = [["a", "w1"], ["w1", "w2"], ["w2", "g"]]
     agents: list[dict[str, Any]] = [
@@ -264,6 +264,9 @@ def stranded_team(idle: int = 6) -> Problem:
         {"id": f"idle{i}", "capabilities": ["carry"], "start": f"far{i}", "task": "G[0,5] <Dry>"}
         for i in range(idle)
     ]
+    for agent in agents:
+        if history is not None and agent["id"] in history:
+            agent["history"] = history[agent["id"]]
     dry = ["a", "g"] + [f"far{i}" for i in range(idle)]
     return load_problem(
         {
@@ -392,3 +395,17 @@ def test_a_big_team_starts_with_the_neighbourhood_search_and_reports_monotone_pr
         stats,
     )
     assert without.objective == raw.objective  # the same optimum, found by the team model alone
+
+
+def test_the_neighbourhood_search_of_a_replan_keeps_the_history_and_starts_from_the_warm_start() -> None:
+    problem = stranded_team(history={"ground": ["a", "a"], "carrier": ["a", "a"]})
+    stay = [agent.stay_path(problem.horizon) for agent in problem.agents]
+    params = replace(params_for(problem), warm_start=dict(enumerate(stay)))
+    reports: list[_Incumbent] = []
+    best = _improve_by_neighbourhoods(
+        problem, params, DEFAULT_CONFIG, time.perf_counter() + 20, None, lambda i: reports.append(i)
+    )
+    assert [path[:2] for path in best.trajectories[:2]] == [[0, 0], [0, 0]]  # node "a" at times 0 and 1
+    assert evaluate(problem, named(problem, best.trajectories)).objective == best.objective
+    assert best.satisfied == [True] * len(problem.agents)  # the goal is still reachable from time 1
+    assert reports and reports[0].objective > _score_of(problem, params, DEFAULT_CONFIG, stay)[0]
