@@ -62,14 +62,13 @@ limit here so that a miss still reports its gap)."""
 ENCODINGS: dict[str, CpsatConfig] = {
     "default": DEFAULT_CONFIG,
     "pairwise": replace(DEFAULT_CONFIG, helpers="pairwise", relaxed_bounds=False, decompose=False),
-    # The default without the neighbourhood search before the team model (issue 10, item 5).
-    "no-neighbourhoods": replace(DEFAULT_CONFIG, neighbourhoods=False),
-    # The neighbourhood search alone, for the whole time limit (the team model never built).
-    "neighbourhoods-only": replace(DEFAULT_CONFIG, neighbourhood_share=1.0, neighbourhood_hint=True),
-    # The neighbourhood search for 30% of the time.
-    "neighbourhoods-0.3": replace(DEFAULT_CONFIG, neighbourhood_share=0.3),
-    # The neighbourhood search's plan hinted to the team model.
-    "neighbourhoods-hinted": replace(DEFAULT_CONFIG, neighbourhood_hint=True),
+    # The neighbourhood search before the team model (issue 10, item 5; off by default), for 10% of the
+    # time, for 30%, and alone until its local optimum (then the team model, hinted with its plan).
+    "neighbourhoods": replace(DEFAULT_CONFIG, neighbourhoods=True),
+    "neighbourhoods-0.3": replace(DEFAULT_CONFIG, neighbourhoods=True, neighbourhood_share=0.3),
+    "neighbourhoods-only": replace(
+        DEFAULT_CONFIG, neighbourhoods=True, neighbourhood_share=1.0, neighbourhood_hint=True
+    ),
     # The default with CP-SAT's presolve kept on every model size.
     "presolve": replace(DEFAULT_CONFIG, presolve_max_variables=None),
 }

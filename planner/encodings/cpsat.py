@@ -30,9 +30,9 @@ Around the model (:func:`solve_with_config`):
 - the decoupled bound (:func:`relaxed_facts`): each agent planned alone with every CAT's collaboration part
   free bounds its performance in every team plan; agents that cannot be satisfied even so get no task
   model, the others a cut ``J_j >= floor_j * sat_j``, and the sum bounds the team objective;
-- good plans early (:func:`_solve_neighbourhoods_first`): on teams of 8 or more, a large-neighbourhood
-  search re-plans a few agents at a time with the others' paths given (constants in the model) before the
-  team model is built, and its plan is reported at once and hinted;
+- optionally (``neighbourhoods``, off by default: measured, it gives first plans sooner but worse final
+  ones), a large-neighbourhood search before the team model (:func:`_solve_neighbourhoods_first`): a few
+  agents re-planned at a time with the others' paths given (constants in the model);
 - agents whose task is decided whatever the plan and whom no open task reads are frozen at their start
   (:meth:`_Builder.idle_agents`); when M makes the objective lexicographic, the model is first solved with
   every task required;
@@ -164,9 +164,13 @@ class CpsatConfig:
     """Hint each agent's relaxed optimum (its own best path with free helpers) instead of staying put
     (measured: up to 40x more deterministic time on the Figure 3 worlds, whose relaxed paths count on help
     that is not there; ``bench/tune_cpsat.py`` setting ``relaxed-hint``)."""
-    neighbourhoods: bool = True
+    neighbourhoods: bool = False
     """For teams of at least ``neighbourhood_min_agents``: a large-neighbourhood search over the agents
-    first (:func:`_improve_by_neighbourhoods`), its plan reported at once and hinted to the team model."""
+    first (:func:`_solve_neighbourhoods_first`), its plan reported at once. Off by default: measured with
+    ``bench/team_scale.py`` (10 agents 20x20 T = 20 at 30 s, 20 agents 30x30 T = 30 at 60 s, two seeds each,
+    load average 1.5-3), it gives the first plan 2-4x sooner (0.9-3.6 s against 5.6-9.9 s) but the team
+    model, left with 90% of the time, ends lower: 0 and 210 against 222 and 211 on 10 agents, -423 and -423
+    against -338 and -427 on 20; a 30% share and the search alone did no better (bench/README.md)."""
     neighbourhood_min_agents: int = 8
     neighbourhood_share: float = 0.1
     """Share of the time limit the neighbourhood search may take before the team model is built."""

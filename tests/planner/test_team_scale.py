@@ -374,7 +374,8 @@ def test_the_cli_at_the_caps_ends_within_its_time_limit(tmp_path: Path) -> None:
 def test_a_big_team_starts_with_the_neighbourhood_search_and_reports_monotone_progress() -> None:
     problem = stranded_team()
     assert len(problem.agents) >= DEFAULT_CONFIG.neighbourhood_min_agents
-    config = replace(DEFAULT_CONFIG, decompose=False, relaxed_bounds=False)  # one team model, no shortcut
+    # One team model (no groups, no relaxed bounds), with the optional neighbourhood search first.
+    config = replace(DEFAULT_CONFIG, decompose=False, relaxed_bounds=False, neighbourhoods=True)
     reports: list[Progress] = []
     stats = SearchStats()
     raw = solve_with_config(
