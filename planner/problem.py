@@ -25,7 +25,7 @@ from typing import Any, Literal, TypeVar, get_args
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
 from planner.errors import FormulaSyntaxError, Issue, ProblemError
-from planner.formula import Formula, cats, depth, horizon, size
+from planner.formula import AgentAt, Count, Formula, cats, depth, horizon, size, team_atoms
 from planner.formula_json import formula_from_json
 from planner.syntax import parse
 
@@ -149,6 +149,50 @@ class AgentSpec(BaseModel):
         "T_p; its task is still judged from time 0 (no atom of its own holds before it joins).",
         examples=[3],
     )
+    required: bool = Field(
+        default=False,
+        description="If true, a plan must satisfy this agent's task (docs/design.md §10.3); see "
+        "`team_tasks[].required`.",
+        examples=[False],
+    )
+
+
+TEAM_TASK_DESCRIPTION = """\
+A team task's formula (docs/design.md §10.1): the operators of an agent's task over team atoms instead of
+CATs. `count(capability @ label) >= m`: on some node carrying the label stand at least m agents with the
+capability; `count(capability @ label) <= m`: on every such node at most m (`!label` for the nodes without
+it); `agent(id @ label)`: that agent is on a node carrying the label. JSON tree: `{"op": "count",
+"capability": C, "label": L, "negated": false, "at_least": m}` (or `"at_most": m`) and `{"op": "agent",
+"agent": A, "label": L}` beside the operators of an agent's task."""
+
+
+class TeamTaskSpec(BaseModel):
+    """A task of the whole team (docs/design.md §10): an id, a formula over team atoms, a weight."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    id: str = Field(
+        min_length=1,
+        max_length=128,
+        description="Unique among the team tasks and the agents' ids (a conflict names tasks by these ids).",
+        examples=["inspect-first"],
+    )
+    task: str | dict[str, Any] = Field(
+        description=TEAM_TASK_DESCRIPTION,
+        examples=["count(wheels @ Bridge) <= 0 U[0,12] count(inspect @ Bridge) >= 1"],
+    )
+    weight: int | None = Field(
+        default=None,
+        ge=1,
+        description="What satisfying it is worth: the task adds `weight * rho` to the objective. Omitted: "
+        "M, which exceeds any one agent's motion cost.",
+        examples=[50],
+    )
+    required: bool = Field(
+        default=False,
+        description="If true, a plan must satisfy it; when the required tasks cannot all hold the status is "
+        "`infeasible` and `conflict` names a small set of them that cannot hold together.",
+        examples=[False],
+    )
 
 
 class _SolveOptions(BaseModel):
@@ -210,6 +254,10 @@ class ProblemSpec(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     environment: EnvironmentSpec = Field(description="The labelled grid or graph the agents move on.")
     agents: list[AgentSpec] = Field(description="The team; at least one agent, ids unique.")
+    team_tasks: list[TeamTaskSpec] = Field(
+        default_factory=list,
+        description="Tasks of the whole team (docs/design.md §10), beside each agent's own task.",
+    )
     options: OptionsSpec = Field(
         default_factory=OptionsSpec, description="Solve options; every field has a default."
     )
@@ -247,6 +295,8 @@ class Agent:
     """Present at times ``joins .. departs``, absent after (None: present to the horizon)."""
     joins: int = 0
     """Absent before this time; at ``start`` at this time."""
+    required: bool = False
+    """The plan must satisfy this task (docs/design.md §10.3)."""
 
     def present(self, k: int) -> bool:
         """Whether the agent is in the team at time ``k`` (docs/design.md §9)."""
@@ -276,6 +326,17 @@ class Agent:
 
 
 @dataclass(frozen=True)
+class TeamTask:
+    """A validated team task (docs/design.md §10): its formula holds count(...) and agent(...) atoms only."""
+
+    id: str
+    task: Formula
+    weight: int | None = None
+    """None: the problem's M (see :meth:`Problem.team_weight`)."""
+    required: bool = False
+
+
+@dataclass(frozen=True)
 class Problem:
     """A validated problem. Nodes are referred to by index into ``nodes`` everywhere inside the planner."""
 
@@ -290,6 +351,16 @@ class Problem:
     grid: tuple[int, int] | None = None
     warnings: tuple[Issue, ...] = ()
     index: Mapping[str, int] = field(default_factory=dict)
+    team_tasks: tuple[TeamTask, ...] = ()
+    """The team tasks (docs/design.md §10), in problem order."""
+
+    def team_weight(self, task: TeamTask) -> int:
+        """The weight a team task is scored with: its own, or M (docs/design.md §10.2)."""
+        return self.options.M if task.weight is None else task.weight
+
+    def required_ids(self) -> list[str]:
+        """The ids of the required tasks: agents' (by agent id), then team tasks', in problem order."""
+        return [a.id for a in self.agents if a.required] + [t.id for t in self.team_tasks if t.required]
 
     @property
     def executed_until(self) -> int | None:
@@ -316,6 +387,7 @@ class Problem:
             grid=self.grid,
             warnings=self.warnings,
             index=self.index,
+            team_tasks=self.team_tasks,
         )
 
 
@@ -450,6 +522,7 @@ class _AgentDraft:
     history: list[str] | None = None
     departs: int | None = None
     joins: int | None = None
+    required: bool = False
 
 
 _M = TypeVar("_M", bound=BaseModel)
@@ -527,6 +600,7 @@ class _Compiler:
                         spec.history,
                         spec.departs,
                         spec.joins,
+                        spec.required,
                     )
                 )
                 continue
@@ -538,7 +612,14 @@ class _Compiler:
             capabilities = [] if "capabilities" not in fields else ok("capabilities")
             drafts.append(
                 _AgentDraft(
-                    ok("id"), capabilities, ok("start"), ok("task"), ok("history"), ok("departs"), ok("joins")
+                    ok("id"),
+                    capabilities,
+                    ok("start"),
+                    ok("task"),
+                    ok("history"),
+                    ok("departs"),
+                    ok("joins"),
+                    ok("required") is True,
                 )
             )
         return drafts
@@ -564,6 +645,8 @@ class _Compiler:
         labels = self._labels(raw_labels, index)
         drafts = self._read_agents()
         agents, tasks = self._agents(drafts, index)
+        team_tasks = self._team_tasks(drafts)
+        tasks.extend((f"team_tasks[{i}].task", t.task) for i, t in team_tasks)
         options = self._read_options()
         tasks_horizon = max((horizon(task) for _, task in tasks), default=0)
         self._check_sizes(options, len(drafts), len(nodes), tasks_horizon)
@@ -585,6 +668,7 @@ class _Compiler:
             grid=grid,
             warnings=tuple(self.warnings),
             index=index or {},
+            team_tasks=tuple(t for _, t in team_tasks),
         )
 
     def _presence(
@@ -696,6 +780,47 @@ class _Compiler:
                 "every history ends at the same k (an agent that departed earlier, at its departure)",
             )
 
+    def _read_team_tasks(self) -> list[tuple[int, TeamTaskSpec]]:
+        """The team task objects that read (their errors recorded), with their positions in the list."""
+        raw = self.data.get("team_tasks", [])
+        if not isinstance(raw, list):
+            self.error("team_tasks", f"should be a list of team tasks, not {_json_type(raw)}")
+            return []
+        read = [(i, self._read(TeamTaskSpec, item, f"team_tasks[{i}]")[0]) for i, item in enumerate(raw)]
+        return [(i, spec) for i, spec in read if spec is not None]
+
+    def _team_tasks(self, drafts: list[_AgentDraft]) -> list[tuple[int, TeamTask]]:
+        """The team tasks that compiled (docs/design.md §10.1): ids unique beside the agents' ids, formulas
+        over team atoms naming known agents."""
+        agent_ids = {d.id: i for i, d in enumerate(drafts) if d.id is not None}
+        seen: dict[str, int] = {}
+        compiled = []
+        for i, spec in self._read_team_tasks():
+            path = f"team_tasks[{i}]"
+            if spec.id in agent_ids:
+                self.error(
+                    f"{path}.id",
+                    f"team task id {spec.id!r} is also the id of agents[{agent_ids[spec.id]}]: a conflict "
+                    "names tasks by id, so they must differ",
+                )
+            elif spec.id in seen:
+                self.error(
+                    f"{path}.id", f"duplicate team task id {spec.id!r} (first at team_tasks[{seen[spec.id]}])"
+                )
+            seen.setdefault(spec.id, i)
+            task = self._task(path, spec.task, team=True)
+            if task is None:
+                continue
+            self._check_formula(path, task)
+            for atom in team_atoms(task):
+                if isinstance(atom, AgentAt) and atom.agent not in agent_ids:
+                    self.error(
+                        f"{path}.task",
+                        f"unknown agent {atom.agent!r} in agent(...){_hint(atom.agent, agent_ids)}",
+                    )
+            compiled.append((i, TeamTask(spec.id, task, spec.weight, spec.required)))
+        return compiled
+
     def _unknown_node(self, name: str, index: Mapping[str, int]) -> str:
         # A close match is offered among an explicit graph's ids, not among a grid's "row,col" ones.
         guess = closest(name, index) if self.graph_ids and len(index) <= 2_000 else None
@@ -804,10 +929,14 @@ class _Compiler:
                 self._check_formula(path, task)
             if None not in (task, start, draft.id, draft.capabilities):
                 assert task is not None and start is not None and draft.id is not None
-                agents.append(Agent(draft.id, frozenset(draft.capabilities or ()), start, task))
+                agents.append(
+                    Agent(draft.id, frozenset(draft.capabilities or ()), start, task, required=draft.required)
+                )
         return agents, tasks
 
-    def _task(self, path: str, text_or_tree: str | dict[str, Any] | None) -> Formula | None:
+    def _task(
+        self, path: str, text_or_tree: str | dict[str, Any] | None, team: bool = False
+    ) -> Formula | None:
         if text_or_tree is None:
             return None
         if isinstance(text_or_tree, str):
@@ -819,12 +948,12 @@ class _Compiler:
                 )
                 return None
             try:
-                return parse(text_or_tree, max_depth=self.limits.max_formula_depth)
+                return parse(text_or_tree, max_depth=self.limits.max_formula_depth, team=team)
             except FormulaSyntaxError as exc:
                 self.error(f"{path}.task", exc.message, exc.position, exc.snippet)
                 return None
         try:
-            return formula_from_json(text_or_tree, max_depth=self.limits.max_formula_depth)
+            return formula_from_json(text_or_tree, max_depth=self.limits.max_formula_depth, team=team)
         except ProblemError as exc:
             for issue in exc.issues:
                 self.error(_under(f"{path}.task", issue.path), issue.message)
@@ -871,9 +1000,9 @@ class _Compiler:
             for k, cap in enumerate(draft.capabilities or ())
         ]
         for path, task in tasks:
-            for cat in cats(task):
-                label_uses.append((cat.label, path))
-                cap_uses.extend((part.capability, path) for part in (cat.aug, cat.al) if part is not None)
+            labels, caps = _names(task)
+            label_uses.extend((label, path) for label in labels)
+            cap_uses.extend((cap, path) for cap in caps)
         self._report_similar("label", label_uses)
         self._report_similar("capability", cap_uses)
 
@@ -911,13 +1040,7 @@ class _Compiler:
         complete_team = all(d.capabilities is not None for d in drafts)
         team_caps = {cap for d in drafts for cap in d.capabilities or ()}
         for path, task in tasks:
-            named_labels: dict[str, None] = {}
-            named_caps: dict[str, None] = {}
-            for cat in cats(task):
-                named_labels[cat.label] = None
-                for part in (cat.aug, cat.al):
-                    if part is not None:
-                        named_caps[part.capability] = None
+            named_labels, named_caps = _names(task)
             for label in named_labels:
                 if labels is not None and not labels.get(label) and label not in self.similar:
                     hint = _hint(label, [name for name, members in labels.items() if members])
@@ -933,6 +1056,20 @@ class _Compiler:
                             f"{{{cap},m}} part, and a {{{cap},m}} limit never binds{_hint(cap, team_caps)}",
                         )
                     )
+
+
+def _names(task: Formula) -> tuple[list[str], list[str]]:
+    """The labels and the capabilities a task names, each once, in order (CATs and team atoms alike)."""
+    labels: dict[str, None] = {}
+    caps: dict[str, None] = {}
+    for cat in cats(task):
+        labels[cat.label] = None
+        caps.update((part.capability, None) for part in (cat.aug, cat.al) if part is not None)
+    for atom in team_atoms(task):
+        labels[atom.label] = None
+        if isinstance(atom, Count):
+            caps[atom.capability] = None
+    return list(labels), list(caps)
 
 
 def _in_file_order(issues: list[Issue]) -> list[Issue]:

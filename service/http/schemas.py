@@ -17,8 +17,9 @@ from typing import TYPE_CHECKING, Any, Literal
 from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, field_validator
 
 from planner.errors import Issue
-from planner.plan import AgentResult, PlanStatus
-from planner.problem import ProblemSpec
+from planner.plan import AgentResult, PlanStatus, TeamTaskResult
+from planner.problem import OptionsSpec, ProblemSpec
+from planner.replan import Observation
 from service.jobs.keys import TENANT_PATTERN, Scope
 from service.jobs.status import JobStatus
 
@@ -77,6 +78,10 @@ class JobLinks(BaseModel):
     self: str = Field(description="This job.")
     plan: str = Field(description="The job's plan, once it finished.")
     events: str = Field(description="The job's progress as Server-Sent Events.")
+    replans: str = Field(description="The jobs replanned from this one (`GET /v1/jobs?parent={id}`).")
+    parent: str | None = Field(
+        default=None, description="The job this one replans (`POST /v1/jobs/{id}/replan`); null for none."
+    )
 
 
 # -- webhooks (issue 13, docs/design.md §6.7) ------------------------------------------------------------
@@ -140,6 +145,7 @@ class JobOut(BaseModel):
                 {
                     "id": "3f2b8c1e-4d7a-4d8e-9a53-0c6f1b2a7e90",
                     "status": "succeeded",
+                    "tenant": "fleet-a",
                     "created_at": "2025-01-01T12:00:00Z",
                     "started_at": "2025-01-01T12:00:00.05Z",
                     "finished_at": "2025-01-01T12:00:00.20Z",
@@ -162,7 +168,10 @@ class JobOut(BaseModel):
                         "self": "/v1/jobs/3f2b8c1e-4d7a-4d8e-9a53-0c6f1b2a7e90",
                         "plan": "/v1/jobs/3f2b8c1e-4d7a-4d8e-9a53-0c6f1b2a7e90/plan",
                         "events": "/v1/jobs/3f2b8c1e-4d7a-4d8e-9a53-0c6f1b2a7e90/events",
+                        "replans": "/v1/jobs?parent=3f2b8c1e-4d7a-4d8e-9a53-0c6f1b2a7e90",
+                        "parent": None,
                     },
+                    "parent": None,
                 }
             ]
         }
@@ -171,6 +180,12 @@ class JobOut(BaseModel):
     id: str = Field(description="Job id (a UUID).")
     status: JobStatus = Field(
         description="queued -> running -> succeeded | failed | cancelled (a lost worker's job runs again)."
+    )
+    tenant: str = Field(
+        description=(
+            "The tenant of the key that created the job (`default` on a service without keys). A key sees "
+            "only its own tenant's jobs, so only an admin key ever reads another tenant here."
+        )
     )
     created_at: datetime = Field(description="When the job was accepted (UTC).")
     started_at: datetime | None = Field(description="When a worker first claimed it.")
@@ -189,6 +204,10 @@ class JobOut(BaseModel):
     error: str | None = Field(description="Why the job failed.")
     warnings: list[IssueOut] = Field(description="Validation warnings (legal but suspicious input).")
     links: JobLinks = Field(description="Related resources.")
+    parent: str | None = Field(
+        default=None,
+        description="Id of the job this one replans (docs/design.md §6.11); null for a submitted problem.",
+    )
     webhook: WebhookOut | None = Field(
         default=None, description="The job's webhook, if it was submitted with a `Callback-URL`."
     )
@@ -202,6 +221,7 @@ class JobOut(BaseModel):
         return cls(
             id=job.id,
             status=job.status,
+            tenant=job.tenant,
             created_at=job.created_at,
             started_at=job.started_at,
             finished_at=job.finished_at,
@@ -214,7 +234,14 @@ class JobOut(BaseModel):
             plan_status=job.plan_status,
             error=job.error,
             warnings=[IssueOut.model_validate(w) for w in json.loads(job.warnings)],
-            links=JobLinks(self=base, plan=f"{base}/plan", events=f"{base}/events"),
+            links=JobLinks(
+                self=base,
+                plan=f"{base}/plan",
+                events=f"{base}/events",
+                replans=f"/v1/jobs?parent={job.id}",
+                parent=f"/v1/jobs/{job.parent_id}" if job.parent_id else None,
+            ),
+            parent=job.parent_id,
             webhook=WebhookOut.of(job.callback_url, delivery, attempts or []) if job.callback_url else None,
         )
 
@@ -225,6 +252,31 @@ class JobPage(BaseModel):
     items: list[JobOut] = Field(description="The jobs of this page.")
     next_cursor: str | None = Field(
         description="Pass as `cursor` to get the next page; null on the last page."
+    )
+
+
+class ReplanRequest(BaseModel):
+    """A replan of a job (docs/design.md §6.11): what was observed, and solve options to change."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "observation": {"time": 3, "departed": ["ground2"]},
+                    "options": {"time_limit_s": 10},
+                }
+            ]
+        },
+    )
+
+    observation: Observation = Field(
+        description="What happened up to time `time`: per-agent `history` (or current `positions` when the "
+        "agents followed the plan), `departed` and `joined` agents, changed `tasks`."
+    )
+    options: OptionsSpec | None = Field(
+        default=None,
+        description="Solve options replacing the parent's (the time limit is the parent job's unless given).",
     )
 
 
@@ -264,8 +316,17 @@ class EvaluateRequest(BaseModel):
 class EvaluationOut(BaseModel):
     """The score of a group trajectory: one result per agent and the objective."""
 
-    objective: int = Field(description="Sum over agents of P_j = M * rho_j - J_j.")
+    objective: int = Field(
+        description="Sum over agents of P_j = M * rho_j - J_j, plus weight * rho per team task."
+    )
     agents: list[AgentResult] = Field(description="Per-agent results, in the problem's agent order.")
+    team_tasks: list[TeamTaskResult] = Field(
+        default_factory=list,
+        description="Per-team-task results, in the problem's order (docs/design.md §10).",
+    )
+    unmet_required: list[str] = Field(
+        default_factory=list, description="Ids of the required tasks these trajectories do not satisfy."
+    )
 
 
 class ProblemDetails(BaseModel):
@@ -398,11 +459,14 @@ class KeyList(BaseModel):
 
 
 class AuditOut(BaseModel):
-    """One audited action: who (key name, id, tenant) created or cancelled which job."""
+    """One audited action: who (key name, id, tenant) created, cancelled or replanned which job."""
 
     id: int
     at: datetime
-    action: str = Field(description="`job.created` or `job.cancelled`.")
+    action: str = Field(
+        description="`job.created`, `job.cancelled` or `job.replanned` (the parent of a replan, whose new "
+        "job has its own `job.created`)."
+    )
     job_id: str
     job_tenant: str
     key_id: str | None = Field(description="The key used; null for CATPLAN_AUTH_TOKEN or an open service.")

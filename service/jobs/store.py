@@ -49,7 +49,7 @@ from sqlalchemy import Engine, and_, case, delete, func, or_, text
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlmodel import Session, col, select
 
-from planner.plan import Plan, has_plan
+from planner.plan import Plan, PlanStatus, has_plan
 from service.jobs.db import describe_error, is_sqlite, is_transient, read_session, write_session
 from service.jobs.keys import DEFAULT_TENANT, OPEN, Principal, Scope, key_hash, new_key
 from service.jobs.status import JobStatus, check_move
@@ -169,6 +169,8 @@ class NewJob:
     warnings: str = "[]"
     callback_url: str | None = None
     tenant: str = DEFAULT_TENANT
+    parent_id: str | None = None
+    """The job this one replans (docs/design.md §6.11), in the same tenant."""
 
 
 @dataclass(frozen=True)
@@ -278,7 +280,8 @@ class Store:
         returned with ``created`` False; with another hash, :class:`IdempotencyConflict` (keys are per
         tenant). Raises :class:`QueueFull` when ``queue_max`` jobs are queued already and
         :class:`TenantQuotaFull` when the tenant has ``tenant_max`` queued and running jobs. A created job
-        gets an audit record naming ``actor``.
+        gets an audit record naming ``actor``; a replan (``new.parent_id``) one more, ``job.replanned``
+        on its parent.
         """
         try:
             return self._create(new, idempotency_key, queue_max, actor, tenant_max)
@@ -333,10 +336,13 @@ class Store:
                 idempotency_key=key,
                 request_hash=new.request_hash,
                 callback_url=new.callback_url,
+                parent_id=new.parent_id,
             )
             session.add(job)
             self._event(session, job, "status", {"status": JobStatus.QUEUED})
-            self._audit(session, "job.created", job, actor)
+            self._audit(session, "job.created", job.id, job.tenant, actor)
+            if new.parent_id is not None:
+                self._audit(session, "job.replanned", new.parent_id, job.tenant, actor)
         with self._depth_lock:
             self._depth_cache += 1
         return job, True
@@ -387,12 +393,15 @@ class Store:
         cursor: str | None = None,
         limit: int = 50,
         tenant: str | None = None,
+        parent: str | None = None,
     ) -> tuple[list[Job], str | None]:
-        """Jobs newest first, optionally only some statuses and one tenant's; returns a page and the cursor
-        of the next one."""
+        """Jobs newest first, optionally only some statuses, one tenant's and the replans of one job
+        (``parent``); returns a page and the cursor of the next one."""
         query = select(Job)
         if tenant is not None:
             query = query.where(Job.tenant == tenant)
+        if parent is not None:
+            query = query.where(Job.parent_id == parent)
         wanted = list(dict.fromkeys(statuses))
         if wanted:
             query = query.where(col(Job.status).in_(wanted))
@@ -422,7 +431,9 @@ class Store:
     def plan_json(self, job_id: str, tenant: str | None = None) -> str:
         """The job's plan (JSON text), or :class:`PlanNotAvailable` saying why there is none."""
         job = self.get(job_id, tenant)
-        if job.plan is not None and has_plan(job.plan_status):
+        if job.plan is not None and (has_plan(job.plan_status) or job.plan_status == PlanStatus.INFEASIBLE):
+            # An infeasible answer is a result too: its plan names the conflicting required tasks
+            # (docs/design.md §10.3).
             return job.plan
         if job.status in (JobStatus.QUEUED, JobStatus.RUNNING):
             reason = f"job {job_id} is {job.status}: its plan is available once it finishes"
@@ -460,12 +471,12 @@ class Store:
                 raise JobNotFound(job_id)
             if job.status == JobStatus.QUEUED:
                 self._terminate(session, job, JobStatus.CANCELLED, reason="cancelled before it started")
-                self._audit(session, "job.cancelled", job, actor)
+                self._audit(session, "job.cancelled", job.id, job.tenant, actor)
             elif job.status == JobStatus.RUNNING and not job.cancel_requested:
                 job.cancel_requested = True
                 job.updated_at = self.clock()
                 self._event(session, job, "status", {"status": JobStatus.RUNNING, "cancel_requested": True})
-                self._audit(session, "job.cancelled", job, actor)
+                self._audit(session, "job.cancelled", job.id, job.tenant, actor)
             return job
 
     # -- API keys and the audit trail (issue 16) ------------------------------------------------------
@@ -523,17 +534,17 @@ class Store:
         with self._read() as session:
             return list(session.exec(query.order_by(col(AuditEvent.id).desc()).limit(limit)).all())
 
-    def _audit(self, session: Session, action: str, job: Job, actor: Principal) -> None:
+    def _audit(self, session: Session, action: str, job_id: str, job_tenant: str, actor: Principal) -> None:
         session.add(
             AuditEvent(
                 at=self.clock(),
                 action=action,
-                job_id=job.id,
-                job_tenant=job.tenant,
+                job_id=job_id,
+                job_tenant=job_tenant,
                 key_id=actor.key_id,
                 key_name=actor.name,
                 key_tenant=actor.tenant,
-                as_admin=actor.is_admin and actor.tenant != job.tenant,
+                as_admin=actor.is_admin and actor.tenant != job_tenant,
             )
         )
 
@@ -681,7 +692,8 @@ class Store:
         ``progress`` is the solve's last progress report, stored as the job's final progress, and
         ``model_cells`` the model's size (agents x nodes x (horizon + 1)) for ``/metrics``. The job ends
         ``cancelled`` if cancel was requested (its incumbent plan stays readable), else ``succeeded`` when
-        the plan has trajectories, else ``failed`` (no plan within the time limit).
+        the plan has trajectories, else ``failed`` (no plan within the time limit, or required tasks that
+        cannot all hold: docs/design.md §10.3).
         """
         with self._write() as session:
             job = self._fenced(session, job_id, worker_id, attempt)
@@ -716,6 +728,12 @@ class Store:
                 status, reason = JobStatus.CANCELLED, "cancelled while running; the best plan found is kept"
             elif plan.agents:
                 status, reason = JobStatus.SUCCEEDED, None
+            elif plan.status == PlanStatus.INFEASIBLE:
+                # No plan to carry out, as when none was found in time, but proven: say which required tasks
+                # conflict (docs/design.md §10.3); the plan resource carries them as `conflict`.
+                status = JobStatus.FAILED
+                named = ", ".join(repr(task_id) for task_id in plan.conflict or [])
+                reason = f"the required tasks {named} cannot all hold together (solver status infeasible)"
             else:
                 status = JobStatus.FAILED
                 reason = (
