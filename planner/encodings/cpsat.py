@@ -418,11 +418,15 @@ def _score_of(
     path is given (every task then folds to a constant)."""
     builder = _Builder(problem, params, config, fixed=dict(enumerate(trajectories)), check=check)
     builder.build()
-    if not all(isinstance(sat, bool) for sat in builder.sat):
+    if not all(isinstance(sat, bool) for sat in [*builder.sat, *builder.team_sat]):
         raise SolveError("internal error: a task did not fold with every agent's path given")
     satisfied = [sat is True for sat in builder.sat]
     moves = sum(a != b for path in trajectories for a, b in itertools.pairwise(path))
-    return sum(params.M * (2 * int(sat) - 1) for sat in satisfied) - moves, satisfied
+    team = sum(
+        problem.team_weight(task) * (2 * int(sat is True) - 1)
+        for task, sat in zip(problem.team_tasks, builder.team_sat, strict=True)
+    )  # weight * rho_t per team task (docs/design.md §10.2)
+    return sum(params.M * (2 * int(sat) - 1) for sat in satisfied) + team - moves, satisfied
 
 
 def _solve_escalating(

@@ -215,6 +215,19 @@ def test_a_model_with_every_path_given_scores_like_the_evaluator(seed: int) -> N
         assert satisfied == [a.satisfied for a in scored.agents], (seed, group)
 
 
+@pytest.mark.parametrize("seed", range(12))
+def test_a_model_with_every_path_given_scores_team_tasks_like_the_evaluator(seed: int) -> None:
+    from tests.planner.test_team_encodings import team_problem as with_team_tasks
+
+    problem = with_team_tasks(seed)
+    assert problem.team_tasks
+    for group in sample_groups(problem, random.Random(seed), 6):
+        objective, satisfied = _score_of(problem, params_for(problem), DEFAULT_CONFIG, group)
+        scored = evaluate(problem, named(problem, group))
+        assert objective == scored.objective, (seed, group)
+        assert satisfied == [a.satisfied for a in scored.agents], (seed, group)
+
+
 TEAM_SEEDS = [seed for seed in SEEDS if len(tiny_problem(seed).agents) >= 2]
 """The seeds whose tiny problem has an agent to hold fixed beside the free one."""
 
