@@ -119,6 +119,12 @@ BACKEND = "CP-SAT"
 BUILD_SHARE = 0.9
 """The share of the time limit after which an unfinished model build is abandoned (see _solve_team)."""
 
+SOLVE_SHARE = 0.95
+"""The share of the time limit the CP-SAT search may take: it stops up to half a second late under load,
+and extracting the plan and its exact objective follow. Measured on 6- to 15-agent teams with 3-10 s limits
+at load average 3-4: the solve ended 5-11% past the limit with the whole limit, 1-5% past it (or within
+it) with this share."""
+
 
 @dataclass(frozen=True)
 class CpsatConfig:
@@ -526,7 +532,7 @@ def _solve_team(
         return _solve_escalating(problem, params, config, on_progress, stop, stats)
     if config.neighbourhoods and len(problem.agents) >= config.neighbourhood_min_agents and facts is None:
         return _solve_neighbourhoods_first(problem, params, config, on_progress, stop, stats)
-    deadline = started + params.time_limit_s
+    deadline = started + SOLVE_SHARE * params.time_limit_s
     parameters = _parameters(params, config)
     # The build stops at 90% of the limit: freeing a partial model at the size caps took another 15% of the
     # time it had been building (0.6 s after 4 s), and the answer must come within the limit.
