@@ -187,12 +187,18 @@ def solve(
 
 def _not_worse_than_warm(problem: Problem, params: SolveParams, raw: RawSolution) -> RawSolution:
     """The encoding's answer, or the warm start where that scores better (docs/design.md §9: a replan's
-    first incumbent is its parent plan made consistent, so a search cut short never returns less)."""
-    if not params.warm_start:
+    first incumbent is its parent plan made consistent, so a search cut short never returns less).
+
+    A warm start that breaks a required task (docs/design.md §10.3: what was observed may have made it
+    impossible) is no plan: the search's answer stands, ``infeasible`` with its conflict included."""
+    if not params.warm_start or raw.status == "infeasible":
         return raw
     paths = [list(params.warm_start[j]) for j in range(len(problem.agents))]
     named = {a.id: [problem.nodes[q] for q in path] for a, path in zip(problem.agents, paths, strict=True)}
-    score = evaluate(problem, named).objective
+    scored = evaluate(problem, named)
+    score = scored.objective
+    if scored.unmet_required:
+        return raw
     if raw.trajectories is not None and raw.objective is not None and raw.objective >= score:
         return raw
     log.info("the warm start (%s) beats the search's answer (%s): returned instead", score, raw.objective)

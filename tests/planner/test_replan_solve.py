@@ -133,3 +133,22 @@ def test_a_joining_carrier_lets_a_stranded_ground_agent_reach_its_goal() -> None
     assert [assist.helpers for assist in ground.assists] == [["aerial9"]]
     assert all(assist.time > 3 for assist in ground.assists)
     assert joined.trajectory[:4] == ["2,2"] * 4  # padding before it joins at 3, at its start then
+
+
+@pytest.mark.parametrize("encoding", ["cpsat", "paper"])
+def test_a_replan_whose_required_task_can_no_longer_hold_is_infeasible_with_its_conflict(
+    encoding: str,
+) -> None:
+    """The bridge (docs/design.md §10) with the inspection and the rover's task required: once the drone,
+    the only inspector, departs at time 1 the inspection cannot happen. The warm start (the parent plan,
+    which breaks the required inspection now) is no answer: the replan is infeasible and names the task."""
+    data = example("bridge_inspection.json")
+    data["agents"][0]["required"] = True
+    data["team_tasks"][0]["required"] = True
+    data["options"] = {**data.get("options", {}), "encoding": encoding}
+    parent = solved(data)
+    assert parent.status == "optimal"
+    spec = replan_problem(data, parent, Observation(time=1, departed=["drone"]))
+    problem = load_problem(spec.problem)
+    plan = solve(problem, problem.options.model_copy(update={"time_limit_s": 30}), warm_start=spec.warm_start)
+    assert (plan.status, plan.conflict, plan.agents) == ("infeasible", ["inspect-first"], [])
