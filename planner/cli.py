@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from planner.errors import FormulaSyntaxError, PlannerError, ProblemError, SolveError, TrajectoryError
-from planner.plan import AgentPlan, Plan
+from planner.plan import AgentPlan, Plan, conflict_text
 from planner.problem import Problem, load_problem
 
 EXIT_OK = 0
@@ -240,8 +240,7 @@ def _report(plan: Plan) -> None:
 
     console = Console(highlight=False)
     if plan.status == "infeasible":
-        named = ", ".join(plan.conflict or [])
-        console.print(f"status infeasible: the required tasks {named} cannot all hold together")
+        console.print(f"status infeasible: {conflict_text(plan.conflict)}")
         return
     if plan.objective is None:
         console.print(f"status {plan.status}: no plan within the time limit ({plan.solve_seconds:.2f} s)")

@@ -148,3 +148,12 @@ class Plan(BaseModel):
         except (AttributeError, KeyError, TypeError, ValueError):
             return data  # a malformed agent: its own validation reports it
         return {**data, "M": m}
+
+
+def conflict_text(task_ids: list[str] | None, quote: bool = False) -> str:
+    """The conflict of an infeasible answer in words (docs/design.md §10.3): one task "cannot hold", two or
+    more "cannot all hold together"."""
+    names = [repr(t) if quote else t for t in task_ids or []]
+    if len(names) == 1:
+        return f"the required task {names[0]} cannot hold"
+    return f"the required tasks {', '.join(names)} cannot all hold together"

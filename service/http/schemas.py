@@ -9,7 +9,7 @@ document is generated from these classes (and SDKs from that document). The prob
 from __future__ import annotations
 
 import json
-from datetime import datetime
+from datetime import UTC, datetime
 from functools import cache
 from importlib import resources
 from typing import TYPE_CHECKING, Any, Literal
@@ -421,6 +421,13 @@ class KeyCreate(BaseModel):
     def _text_only(cls, value: Any) -> Any:
         if value is not None and not isinstance(value, str | datetime):
             raise ValueError("expires_at is an RFC 3339 date-time text, such as 2030-01-01T00:00:00Z")
+        return value
+
+    @field_validator("expires_at")
+    @classmethod
+    def _in_the_future(cls, value: datetime | None) -> datetime | None:
+        if value is not None and value <= datetime.now(UTC):
+            raise ValueError("expires_at is in the past: a key that has already expired would work nowhere")
         return value
 
 

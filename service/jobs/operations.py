@@ -83,6 +83,10 @@ def replan(
     """
     parent = store.get(parent_id, actor.visible_tenant)
     plan = Plan.model_validate_json(store.plan_json(parent_id, actor.visible_tenant))
+    if not has_plan(plan.status):  # e.g. proven infeasible (docs/design.md §10.3): nothing was executed
+        raise PlanNotAvailable(
+            parent.id, parent.status, f"job {parent.id} ended with plan status {plan.status}: it has no plan"
+        )
     spec = replan_problem(json.loads(parent.request), plan, observation)
     data = dict(spec.problem)
     changes = {"time_limit_s": parent.time_limit_s}

@@ -49,7 +49,7 @@ from sqlalchemy import Engine, and_, case, delete, func, or_, text
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlmodel import Session, col, select
 
-from planner.plan import Plan, PlanStatus, has_plan
+from planner.plan import Plan, PlanStatus, conflict_text, has_plan
 from service.jobs.db import describe_error, is_sqlite, is_transient, read_session, write_session
 from service.jobs.keys import DEFAULT_TENANT, OPEN, Principal, Scope, key_hash, new_key
 from service.jobs.status import JobStatus, check_move
@@ -732,8 +732,7 @@ class Store:
                 # No plan to carry out, as when none was found in time, but proven: say which required tasks
                 # conflict (docs/design.md §10.3); the plan resource carries them as `conflict`.
                 status = JobStatus.FAILED
-                named = ", ".join(repr(task_id) for task_id in plan.conflict or [])
-                reason = f"the required tasks {named} cannot all hold together (solver status infeasible)"
+                reason = f"{conflict_text(plan.conflict, quote=True)} (solver status infeasible)"
             else:
                 status = JobStatus.FAILED
                 reason = (

@@ -33,6 +33,17 @@ EXAMPLES = (
 )
 
 
+def _positive_days(text: str) -> float:
+    """``--expires-in-days``: a positive number (a key expired at birth would work nowhere)."""
+    try:
+        days = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of days: {text!r}") from None
+    if not days > 0:
+        raise argparse.ArgumentTypeError(f"must be more than 0, not {text}")
+    return days
+
+
 def add_keys_command(subs: Any) -> None:
     """Add ``keys`` and its actions to the ``catplan`` sub-commands."""
     p = planner_cli.add_command(
@@ -43,7 +54,9 @@ def add_keys_command(subs: Any) -> None:
     create.add_argument("--name", required=True, help="who or what holds the key")
     create.add_argument("--tenant", required=True, help="the tenant whose jobs the key creates and sees")
     create.add_argument("--scope", choices=[s.value for s in Scope], default="submit", help="default submit")
-    create.add_argument("--expires-in-days", type=float, default=None, metavar="D", help="default: none")
+    create.add_argument(
+        "--expires-in-days", type=_positive_days, default=None, metavar="D", help="more than 0; default: none"
+    )
     listing = actions.add_parser("list", help="list the keys (never the keys themselves)")
     listing.add_argument("--json", action="store_true", help="print JSON")
     revoke = actions.add_parser("revoke", help="revoke a key (refused by every API process at once)")
@@ -65,7 +78,8 @@ def cmd_keys(args: argparse.Namespace) -> int:
     store = Store(engine)
     try:
         if args.action == "create":
-            expires = utcnow() + timedelta(days=args.expires_in_days) if args.expires_in_days else None
+            days = args.expires_in_days
+            expires = utcnow() + timedelta(days=days) if days is not None else None
             row, key = store.create_key(args.name[:200], args.tenant, Scope(args.scope), expires)
             until = f"expires {row.expires_at.isoformat()}" if row.expires_at else "no expiry"
             print(

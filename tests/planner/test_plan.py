@@ -6,7 +6,7 @@ from typing import Any
 
 import pytest
 
-from planner.plan import Plan
+from planner.plan import Plan, conflict_text
 from planner.problem import load_problem
 from planner.solve import solve
 
@@ -34,3 +34,11 @@ def test_a_plan_reports_the_m_it_was_solved_with(
 def test_m_read_back_from_json_is_kept() -> None:
     plan = solve(load_problem(corridor(3, {"M": 9})))
     assert Plan.model_validate_json(plan.model_dump_json()).M == 9
+
+
+def test_a_conflict_of_one_task_and_of_several_reads_right() -> None:
+    assert conflict_text(["rover"]) == "the required task rover cannot hold"
+    assert conflict_text(["rover"], quote=True) == "the required task 'rover' cannot hold"
+    assert conflict_text(["rover", "keep-off"], quote=True) == (
+        "the required tasks 'rover', 'keep-off' cannot all hold together"
+    )

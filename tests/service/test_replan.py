@@ -170,6 +170,24 @@ def test_a_parent_without_a_plan_is_409(api: Api) -> None:
     assert api.get(f"/v1/jobs?parent={queued['id']}", headers=ADMIN).json()["items"] == []
 
 
+def test_a_parent_proven_infeasible_is_409(api: Api) -> None:
+    """A parent whose required tasks cannot all hold (docs/design.md §10.3) ended without a plan: nothing
+    was executed, so there is nothing to replan from (409, as for a job without one)."""
+    from tests.planner.test_team_tasks import bridge_spec
+
+    conflicting = bridge_spec(required=True)
+    conflicting["team_tasks"].append(
+        {"id": "keep-off", "task": "G[0,8] count(wheels @ Bridge) <= 0", "required": True}
+    )
+    conflicting["agents"][0]["required"] = True
+    job = submit(api, conflicting)
+    solve_next(api)
+    done = api.get(f"/v1/jobs/{job['id']}", headers=ADMIN).json()
+    assert (done["status"], done["plan_status"]) == ("failed", "infeasible")
+    body = problem_of(replan(api, job["id"], {"time": 1}), 409, "plan-not-available")
+    assert body["job_id"] == job["id"] and "infeasible" in body["detail"]
+
+
 @pytest.mark.parametrize(
     ("observation", "path"),
     [

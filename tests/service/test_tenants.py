@@ -208,6 +208,12 @@ def test_keys_are_stored_hashed_and_shown_once(api: Api) -> None:
         "POST", "/v1/keys", json={"name": "x", "tenant": "no spaces", "scope": "root"}, headers=bearer(TOKEN)
     )
     assert bad.status_code == 422 and {e["path"] for e in bad.json()["errors"]} == {"tenant", "scope"}
+    past = {"name": "x", "tenant": "fleet-a", "scope": "read", "expires_at": "2020-01-01T00:00:00Z"}
+    expired = api.request("POST", "/v1/keys", json=past, headers=bearer(TOKEN))
+    assert expired.status_code == 422, expired.text
+    ((issue,),) = [expired.json()["errors"]]
+    assert issue["path"] == "expires_at" and "in the past" in issue["message"]
+    assert len(api.get("/v1/keys", headers=bearer(TOKEN)).json()) == 1  # only the first key was created
 
 
 def test_keys_are_compared_by_digest_in_constant_time(api: Api, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -336,6 +342,13 @@ def test_the_keys_command(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsy
     assert cli.main(["keys", "revoke", "000000000000"]) == 2
     assert cli.main(["keys", "create", "--name", "x", "--tenant", "no spaces"]) == 2
     assert "must match" in capsys.readouterr().err
+    for days in ("0", "-1", "soon"):
+        with pytest.raises(SystemExit) as refused:
+            cli.main(["keys", "create", "--name", "x", "--tenant", "fleet-a", "--expires-in-days", days])
+        assert refused.value.code == 2
+        assert "--expires-in-days" in capsys.readouterr().err
+    assert cli.main(["keys", "list", "--json"]) == 0
+    assert len(json.loads(capsys.readouterr().out)) == 1  # none of them was created
 
 
 def test_workers_take_jobs_round_robin_across_tenants(any_database: Database) -> None:
