@@ -1,7 +1,7 @@
 """Keys and tenants on real server processes (issue 16), on SQLite and on PostgreSQL: a key revoked through
 one API process is refused by another one on the same database within a second (keys are read from the
 database on every request), and another tenant's job is a 404 with the body an unknown id gets, over real
-HTTP, for every job route (the event stream included) and for a job that finished with a plan."""
+HTTP, for every job route (the event stream and a replan included) and for a job that finished with a plan."""
 
 from __future__ import annotations
 
@@ -58,15 +58,18 @@ def test_another_tenants_finished_job_is_a_404_like_an_unknown_id(server_factory
         assert wait_for(client, theirs, finished)["status"] == "succeeded"
         client.headers.clear()
         unknown = str(uuid.uuid4())
+        replan = {"observation": {"time": 1}}
         for method, suffix in [
             ("GET", ""),
             ("GET", "/plan"),
             ("GET", "/plan.svg"),
             ("GET", "/events"),
             ("DELETE", ""),
+            ("POST", "/replan"),
         ]:
-            foreign = client.request(method, f"/v1/jobs/{theirs}{suffix}", headers=a)
-            missing = client.request(method, f"/v1/jobs/{unknown}{suffix}", headers=a)
+            body = replan if method == "POST" else None
+            foreign = client.request(method, f"/v1/jobs/{theirs}{suffix}", headers=a, json=body)
+            missing = client.request(method, f"/v1/jobs/{unknown}{suffix}", headers=a, json=body)
             assert foreign.status_code == missing.status_code == 404, (method, suffix, foreign.text)
             assert foreign.headers["content-type"] == missing.headers["content-type"]
             same = [
@@ -75,6 +78,9 @@ def test_another_tenants_finished_job_is_a_404_like_an_unknown_id(server_factory
             ]
             assert same[0] == same[1], (method, suffix)
         assert theirs not in {job["id"] for job in client.get("/v1/jobs", headers=a).json()["items"]}
+        listed = client.get(f"/v1/jobs?parent={theirs}", headers=a)
+        assert listed.status_code == 404 and listed.json()["type"].endswith("job-not-found")
+        assert client.get(f"/v1/jobs?parent={theirs}", headers=b).json()["items"] == []  # no replan was made
         # Still there and untouched for its own tenant (the DELETE above cancelled nothing).
         own = client.get(f"/v1/jobs/{theirs}", headers=b).json()
         assert (own["status"], own["tenant"]) == ("succeeded", "b")
