@@ -368,11 +368,7 @@ def team_config(problem: Problem, config: CpsatConfig) -> CpsatConfig:
 def independent_groups(problem: Problem, params: SolveParams) -> list[list[int]]:
     """The connected groups of interacting agents (see :func:`solve_with_config`), in agent order."""
     n = len(problem.agents)
-    reads: list[set[str]] = [set() for _ in range(n)]
-    if params.collaboration:
-        for j, agent in enumerate(problem.agents):
-            for cat in cats(agent.task):
-                reads[j].update(part.capability for part in (cat.aug, cat.al) if part is not None)
+    reads = _capabilities_read(problem, params)
     reach = [_distances(problem, agent.start).keys() for agent in problem.agents]
     parent = list(range(n))
 
@@ -390,6 +386,16 @@ def independent_groups(problem: Problem, params: SolveParams) -> list[list[int]]
     for j in range(n):
         groups.setdefault(root(j), []).append(j)
     return sorted(groups.values())
+
+
+def _capabilities_read(problem: Problem, params: SolveParams) -> list[set[str]]:
+    """Per agent, the capabilities its CATs count (none with collaboration off: labels alone decide)."""
+    reads: list[set[str]] = [set() for _ in problem.agents]
+    if params.collaboration:
+        for j, agent in enumerate(problem.agents):
+            for cat in cats(agent.task):
+                reads[j].update(part.capability for part in (cat.aug, cat.al) if part is not None)
+    return reads
 
 
 def _distances(problem: Problem, start: int) -> dict[int, int]:
@@ -800,11 +806,7 @@ def _solve_relaxed(
 def _helpers_by_distance(problem: Problem, params: SolveParams) -> list[list[int]]:
     """For each agent j, the other agents that have a capability j's task reads and can reach a node j can
     reach, nearest start first (ties by index): the agents whose moves can change j's CATs."""
-    reads: list[set[str]] = [set() for _ in problem.agents]
-    if params.collaboration:
-        for j, agent in enumerate(problem.agents):
-            for cat in cats(agent.task):
-                reads[j].update(part.capability for part in (cat.aug, cat.al) if part is not None)
+    reads = _capabilities_read(problem, params)
     reach = [_distances(problem, agent.start) for agent in problem.agents]
     helpers: list[list[int]] = []
     for j, dist in enumerate(reach):
