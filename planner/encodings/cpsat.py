@@ -184,7 +184,7 @@ class CpsatConfig:
     ``bench/team_scale.py`` (10 agents 20x20 T = 20 at 30 s, 20 agents 30x30 T = 30 at 60 s, two seeds each,
     load average 1.5-3), it gives the first plan 2-4x sooner (0.9-3.6 s against 5.6-9.9 s) but the team
     model, left with 90% of the time, ends lower: 0 and 210 against 222 and 211 on 10 agents, -423 and -423
-    against -338 and -427 on 20; a 30% share and the search alone did no better (bench/README.md)."""
+    against -338 and -427 on 20; a 30% share did no better, the search alone was mixed (bench/README.md)."""
     neighbourhood_min_agents: int = 8
     neighbourhood_share: float = 0.1
     """Share of the time limit the neighbourhood search may take before the team model is built."""
