@@ -76,6 +76,7 @@ from planner.encodings.base import (
     gap_of,
 )
 from planner.errors import SolveError
+from planner.evaluator import evaluate
 from planner.formula import (
     AgentAt,
     Always,
@@ -307,7 +308,7 @@ def solve_with_config(
     started = time.perf_counter()
     deadline = started + params.time_limit_s
     subproblems = [dataclasses.replace(problem, agents=tuple(problem.agents[j] for j in g)) for g in groups]
-    pending = [_stay_put_score(sub, params, config) for sub in subproblems]
+    pending = [_stay_put_score(sub, params) for sub in subproblems]
     finished = 0
     answers: list[RawSolution] = []
     lock = threading.Lock()
@@ -413,32 +414,23 @@ def _distances(problem: Problem, start: int) -> dict[int, int]:
     return dist
 
 
-def _stay_put_score(problem: Problem, params: SolveParams, config: CpsatConfig) -> int:
+def _stay_put_score(problem: Problem, params: SolveParams) -> int:
     """The objective of every agent staying at its start."""
     stay = [agent.stay_path(problem.horizon) for agent in problem.agents]
-    return _score_of(problem, params, config, stay)[0]
+    return _score_of(problem, params, stay)[0]
 
 
 def _score_of(
-    problem: Problem,
-    params: SolveParams,
-    config: CpsatConfig,
-    trajectories: Sequence[Sequence[int]],
-    check: Callable[[], None] | None = None,
+    problem: Problem, params: SolveParams, trajectories: Sequence[Sequence[int]]
 ) -> tuple[int, list[bool]]:
-    """The exact objective of a group trajectory and each agent's satisfaction, from a model in which every
-    path is given (every task then folds to a constant)."""
-    builder = _Builder(problem, params, config, fixed=dict(enumerate(trajectories)), check=check)
-    builder.build()
-    if not all(isinstance(sat, bool) for sat in [*builder.sat, *builder.team_sat]):
-        raise SolveError("internal error: a task did not fold with every agent's path given")
-    satisfied = [sat is True for sat in builder.sat]
-    moves = sum(a != b for path in trajectories for a, b in itertools.pairwise(path))
-    team = sum(
-        problem.team_weight(task) * (2 * int(sat is True) - 1)
-        for task, sat in zip(problem.team_tasks, builder.team_sat, strict=True)
-    )  # weight * rho_t per team task (docs/design.md §10.2)
-    return sum(params.M * (2 * int(sat) - 1) for sat in satisfied) + team - moves, satisfied
+    """The exact objective of a group trajectory and each agent's satisfaction: the reference evaluator's
+    (docs/design.md §4.3), under the solve's collaboration setting."""
+    named = {
+        agent.id: [problem.nodes[q] for q in path]
+        for agent, path in zip(problem.agents, trajectories, strict=True)
+    }
+    scored = evaluate(problem, named, collaboration=params.collaboration)
+    return scored.objective, [result.satisfied for result in scored.agents]
 
 
 def _solve_escalating(
@@ -872,7 +864,7 @@ def _improve_by_neighbourhoods(
         list(params.warm_start.get(j, agent.stay_path(horizon))) for j, agent in enumerate(problem.agents)
     ]
     check = _build_check(deadline, stop)
-    best = _Incumbent(first, *_score_of(problem, params, config, first, check))
+    best = _Incumbent(first, *_score_of(problem, params, first))
     helpers = _helpers_by_distance(problem, params)
     step_config = dataclasses.replace(config, all_satisfied_first=False, freeze_idle=False, hint=True)
     size = min(config.neighbourhood_size, n)

@@ -205,11 +205,22 @@ def sample_groups(problem: Problem, rng: random.Random, count: int) -> list[list
     return [[list(rng.choice(options)) for options in every] for _ in range(count)]
 
 
+def given_paths_score(problem: Problem, group: list[list[int]]) -> tuple[int, list[bool]]:
+    """The objective and each agent's satisfaction of the model in which every path is given (constants in
+    the model, the neighbourhood search's ``fixed``): every task folds, and the solve only adds them up."""
+    builder = _Builder(problem, params_for(problem), DEFAULT_CONFIG, fixed=dict(enumerate(group)))
+    builder.build()
+    assert all(isinstance(sat, bool) for sat in [*builder.sat, *builder.team_sat])
+    solver = cp_model.CpSolver()
+    assert solver.solve(builder.model) == cp_model.OPTIMAL
+    return round(solver.objective_value), [sat is True for sat in builder.sat]
+
+
 @pytest.mark.parametrize("seed", SEEDS)
 def test_a_model_with_every_path_given_scores_like_the_evaluator(seed: int) -> None:
     problem = tiny_problem(seed)
     for group in sample_groups(problem, random.Random(seed), 8):
-        objective, satisfied = _score_of(problem, params_for(problem), DEFAULT_CONFIG, group)
+        objective, satisfied = given_paths_score(problem, group)
         scored = evaluate(problem, named(problem, group))
         assert objective == scored.objective, (seed, group)
         assert satisfied == [a.satisfied for a in scored.agents], (seed, group)
@@ -222,7 +233,7 @@ def test_a_model_with_every_path_given_scores_team_tasks_like_the_evaluator(seed
     problem = with_team_tasks(seed)
     assert problem.team_tasks
     for group in sample_groups(problem, random.Random(seed), 6):
-        objective, satisfied = _score_of(problem, params_for(problem), DEFAULT_CONFIG, group)
+        objective, satisfied = given_paths_score(problem, group)
         scored = evaluate(problem, named(problem, group))
         assert objective == scored.objective, (seed, group)
         assert satisfied == [a.satisfied for a in scored.agents], (seed, group)
@@ -422,4 +433,4 @@ def test_the_neighbourhood_search_of_a_replan_keeps_the_history_and_starts_from_
     assert [path[:2] for path in best.trajectories[:2]] == [[0, 0], [0, 0]]  # node "a" at times 0 and 1
     assert evaluate(problem, named(problem, best.trajectories)).objective == best.objective
     assert best.satisfied == [True] * len(problem.agents)  # the goal is still reachable from time 1
-    assert reports and reports[0].objective > _score_of(problem, params, DEFAULT_CONFIG, stay)[0]
+    assert reports and reports[0].objective > _score_of(problem, params, stay)[0]
