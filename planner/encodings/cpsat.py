@@ -607,10 +607,10 @@ def _solve_neighbourhoods_first(
     stop: StopCheck | None,
     stats: SearchStats,
 ) -> RawSolution:
-    """The neighbourhood search for ``config.neighbourhood_share`` of the time, then the team model, hinted
-    with its plan, for the rest (docs/design.md §4.1). The answer is the better plan of the two, with the
-    team model's bound; progress stays monotone across them. A search that improved nothing on everyone
-    staying put leaves the answer to the team model alone (as without the search)."""
+    """The neighbourhood search for ``config.neighbourhood_share`` of the time, then the team model (hinted
+    with its plan where ``config.neighbourhood_hint``) for the rest (docs/design.md §4.1). The answer is the
+    better plan of the two, with the team model's bound; progress stays monotone across them. A search that
+    improved nothing on everyone staying put leaves the answer to the team model alone (as without it)."""
     started = time.perf_counter()
     best_reported: list[int | None] = [None]
 
