@@ -71,6 +71,8 @@ ENCODINGS: dict[str, CpsatConfig] = {
     ),
     # The default with CP-SAT's presolve kept on every model size.
     "presolve": replace(DEFAULT_CONFIG, presolve_max_variables=None),
+    # The default with CP-SAT's own list of subsolvers at every worker count (no core-based search).
+    "cpsat-portfolio": replace(DEFAULT_CONFIG, portfolio={}),
 }
 
 
@@ -216,13 +218,36 @@ def build_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def _split(setting: str) -> tuple[str, int | None]:
+    """``NAME`` or ``NAME:WORKERS`` -> (name, workers or None for the size's default)."""
+    name, _, workers = setting.partition(":")
+    return name, int(workers) if workers else None
+
+
+def _setting(text: str) -> str:
+    """argparse type of one ``--encodings`` entry: a known name, optionally ``:WORKERS`` (a positive int)."""
+    name, _, workers = text.partition(":")
+    if name not in ENCODINGS:
+        raise argparse.ArgumentTypeError(f"unknown setting {name!r}; known: {', '.join(ENCODINGS)}")
+    if workers and (not workers.isdigit() or int(workers) < 1):
+        raise argparse.ArgumentTypeError(f"workers in {text!r} must be a positive integer")
+    return text
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--sizes", nargs="*", type=int, default=list(SIZES), help="team sizes to solve")
     parser.add_argument("--seeds", type=int, default=3, help="seeds per size")
-    parser.add_argument("--encodings", nargs="*", default=["default", "pairwise"], choices=list(ENCODINGS))
+    parser.add_argument("--first-seed", type=int, default=0, help="the first seed (then the next ones)")
+    parser.add_argument(
+        "--encodings",
+        nargs="*",
+        type=_setting,
+        default=["default", "pairwise"],
+        help=f"settings to compare, each NAME or NAME:WORKERS (names: {', '.join(ENCODINGS)})",
+    )
     parser.add_argument("--pairwise-max", type=int, default=20, help="largest team the pairwise one solves")
     parser.add_argument("--build-agents", nargs="*", type=int, default=[5, 10, 20, 30, 40, 50])
     parser.add_argument("--pairwise-build-max", type=int, default=20)
@@ -239,17 +264,18 @@ def main(argv: list[str] | None = None) -> None:
     rows: list[Row] = []
     if not args.no_solve:
         for n in args.sizes:
-            for seed in range(args.seeds):
-                for encoding in args.encodings:
+            for seed in range(args.first_seed, args.first_seed + args.seeds):
+                for setting in args.encodings:
+                    encoding, fixed_workers = _split(setting)
                     if encoding == "pairwise" and n > args.pairwise_max:
                         continue
-                    for workers in args.workers or [None]:
+                    for workers in [fixed_workers] if fixed_workers else args.workers or [None]:
                         row = solve_row(SIZES[n], seed, encoding, workers)
                         rows.append(row)
                         print(solve_table([row]).splitlines()[-1], flush=True)
     builds: list[dict[str, Any]] = []
     for n in args.build_agents:
-        for encoding in args.encodings:
+        for encoding in dict.fromkeys(_split(setting)[0] for setting in args.encodings):
             if encoding == "pairwise" and n > args.pairwise_build_max:
                 continue
             builds.append(build_row(n, 0, encoding))

@@ -106,6 +106,10 @@ Lit: TypeAlias = Any
 
 ParamValue: TypeAlias = str | int | float | bool
 
+REPEATED_PARAMETERS = frozenset({"subsolvers", "extra_subsolvers", "ignore_subsolvers", "filter_subsolvers"})
+"""CP-SAT's repeated string parameters: given as one comma-separated string (a plan's ``parameters`` holds
+scalars only), set one value at a time."""
+
 UP = 1
 """Direction ``lit => phi``: the literal may be true only if the sub-formula holds."""
 DOWN = 2
@@ -208,7 +212,22 @@ class CpsatConfig:
     solver_parameters: Mapping[str, ParamValue] = field(
         default_factory=lambda: {"linearization_level": 1, "cp_model_probing_level": 0}
     )
-    """Extra CP-SAT ``SatParameters`` fields, set by name."""
+    """Extra CP-SAT ``SatParameters`` fields, set by name. A repeated string field (see
+    :data:`REPEATED_PARAMETERS`) takes its values comma-separated, e.g. ``{"subsolvers": "no_lp,max_lp"}``."""
+    portfolio: Mapping[int, str] = field(default_factory=lambda: {2: "core,default_lp"})
+    """CP-SAT's full-problem subsolvers by number of workers (its ``subsolvers`` field), where measured to
+    pay. With 2 workers CP-SAT's own list has one full-problem solver, ``default_lp`` (the second thread runs
+    heuristics only), and nothing but its LP raises the objective bound. The core-based search (``core``:
+    the objective's terms as assumptions, the bound raised by unsatisfiable cores, as a MaxSAT solver does)
+    suits this objective, a weighted sum of task and move literals, and it looks for plans that satisfy
+    every task first. Measured side by side (``bench/team_scale.py --encodings default:1 default:2
+    cpsat-portfolio:2``, 3 seeds, bench/README.md): 6 agents (10x10, T = 15, 30 s) gap 0-2.5% against
+    5-14.4%; 10 agents (20x20, T = 20) 7-10 tasks satisfied and gaps 15-23% against 6-9 and 70-1090%; 15
+    agents 14-15 of 15 satisfied against 6-8; 20 agents (30x30, T = 30, 60 s) mixed. With 1 worker,
+    interleaving the two in one thread (``interleave_search``) gave worse bounds than ``default_lp`` alone
+    (184 against 173 on a 6-agent world, measured with a throwaway script) and ``core`` alone worse plans
+    (140 against 159); other worker counts keep CP-SAT's own list (not measured: this machine has 2
+    cores)."""
 
 
 DEFAULT_CONFIG = CpsatConfig()
@@ -783,7 +802,8 @@ def _solve_relaxed(
     variables = builder.build()
     log.debug("relaxed model of agent %s built: %s", problem.agents[j].id, builder.stats())
     solver = cp_model.CpSolver()
-    _apply(solver, {**_parameters(params, single), "num_workers": 1, "max_time_in_seconds": time_limit_s})
+    one = dataclasses.replace(params, num_workers=1)
+    _apply(solver, {**_parameters(one, single), "max_time_in_seconds": time_limit_s})
     status = solver.solve(builder.model)
     if status == cp_model.OPTIMAL:
         return float(round(solver.objective_value)), variables.extract(solver)[0]
@@ -1036,15 +1056,22 @@ def _parameters(params: SolveParams, config: CpsatConfig) -> dict[str, ParamValu
         "num_workers": params.num_workers,
         "random_seed": params.random_seed,
     }
+    subsolvers = config.portfolio.get(params.num_workers)
+    if subsolvers:
+        chosen["subsolvers"] = subsolvers
     chosen.update(config.solver_parameters)
     return chosen
 
 
 def _apply(solver: cp_model.CpSolver, parameters: Mapping[str, ParamValue]) -> None:
     for name, value in parameters.items():
-        # The text format takes every field kind alike, enums by name (e.g. "search_branching: FIXED_SEARCH").
-        text = str(value).lower() if isinstance(value, bool) else str(value)
-        if not solver.parameters.merge_text_format(f"{name}: {text}"):
+        if name in REPEATED_PARAMETERS:
+            values = [part.strip() for part in str(value).split(",") if part.strip()]
+            text = " ".join(f'{name}: "{part}"' for part in values)
+        else:
+            # The text format takes every field kind alike, enums by name ("search_branching: FIXED_SEARCH").
+            text = f"{name}: {str(value).lower() if isinstance(value, bool) else value}"
+        if not solver.parameters.merge_text_format(text):
             raise SolveError(f"invalid CP-SAT parameter {name} = {value!r}")
 
 

@@ -26,6 +26,7 @@ from planner.encodings.base import Progress
 from planner.encodings.cpsat import (
     DEFAULT_CONFIG,
     SearchStats,
+    _apply,
     _Builder,
     _improve_by_neighbourhoods,
     _Incumbent,
@@ -35,6 +36,7 @@ from planner.encodings.cpsat import (
     solve_cpsat,
     solve_with_config,
 )
+from planner.errors import SolveError
 from planner.evaluator import evaluate
 from planner.instances import team_problem
 from planner.problem import Problem, load_problem
@@ -145,6 +147,43 @@ def test_the_counting_model_equals_brute_force_on_crowded_instances(seed: int) -
         raw = solve_with_config(problem, params_for(problem), config)
         assert (raw.status, raw.objective, raw.bound) == ("optimal", best, best), config
         assert raw.trajectories is not None and score(problem, raw.trajectories) == best
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_two_workers_with_the_core_search_equal_brute_force(seed: int) -> None:
+    """With 2 workers the portfolio runs CP-SAT's core-based search beside ``default_lp``; the core search
+    reads the objective's literals as assumptions, so the one-directional reification must still give the
+    exact optimum and bound (the polarity argument of ``_Builder``)."""
+    problem = crowded_problem(seed) if seed % 2 else tiny_problem(seed)
+    best = brute_force_optimum(problem)
+    raw = solve_with_config(problem, params_for(problem, workers=2), DEFAULT_CONFIG)
+    assert raw.parameters["subsolvers"] == "core,default_lp"
+    assert (raw.status, raw.objective, raw.bound) == ("optimal", best, best)
+    assert raw.trajectories is not None and score(problem, raw.trajectories) == best
+
+
+def test_the_portfolio_is_set_only_for_the_worker_counts_it_names() -> None:
+    problem = crowded_problem(1)
+    assert "subsolvers" not in solve_with_config(problem, params_for(problem), DEFAULT_CONFIG).parameters
+    three = solve_with_config(problem, params_for(problem, workers=3), DEFAULT_CONFIG)
+    assert "subsolvers" not in three.parameters
+    own = replace(DEFAULT_CONFIG, portfolio={})
+    assert "subsolvers" not in solve_with_config(problem, params_for(problem, workers=2), own).parameters
+    # Set by hand, a repeated field takes its values comma-separated, spaces allowed.
+    mine = replace(DEFAULT_CONFIG, solver_parameters={"subsolvers": "no_lp, max_lp"})
+    raw = solve_with_config(problem, params_for(problem, workers=2), mine)
+    assert raw.parameters["subsolvers"] == "no_lp, max_lp"
+    assert raw.status == "optimal"
+
+
+def test_repeated_parameters_reach_cp_sat_one_value_at_a_time() -> None:
+    solver = cp_model.CpSolver()
+    _apply(solver, {"subsolvers": "core, default_lp", "ignore_subsolvers": "fj", "num_workers": 2})
+    assert list(solver.parameters.subsolvers) == ["core", "default_lp"]
+    assert list(solver.parameters.ignore_subsolvers) == ["fj"]
+    assert solver.parameters.num_workers == 2
+    with pytest.raises(SolveError, match="no_such_field"):
+        _apply(solver, {"no_such_field": "a,b"})
 
 
 def two_far_pairs(collaboration: bool = True) -> Problem:
