@@ -33,13 +33,24 @@ DEFAULT_NUM_WORKERS = 1
 machine 2, 4 and 8 workers were 1.8 to 7 times slower to prove the case studies optimal than 1
 (bench/tune_cpsat.py; bench/README.md)."""
 SMALL_TEAM = 5
-LARGE_TEAM_WORKERS = 1
-"""CP-SAT threads for larger teams (bench/team_scale.py ``--workers``; see bench/README.md)."""
+LARGE_TEAM_WORKERS = 2
+"""CP-SAT threads for larger teams: two, running the core-based search beside the LP-based one
+(``CpsatConfig.portfolio``). Measured with ``bench/team_scale.py --encodings default:1 default:2
+cpsat-portfolio:2`` (bench/README.md): on 6- and 10-agent teams the two close most of the gap that one leaves
+open."""
 
 
 def workers_for(problem: Problem) -> int:
     """The number of CP-SAT workers for ``problem`` when its options do not set one (measured by size)."""
-    return DEFAULT_NUM_WORKERS if len(problem.agents) <= SMALL_TEAM else LARGE_TEAM_WORKERS
+    return default_workers(len(problem.agents), problem.options.encoding)
+
+
+def default_workers(n_agents: int, encoding: Encoding = "cpsat") -> int:
+    """The solver threads a problem of ``n_agents`` gets when its options do not say: measured per team size
+    for ``cpsat``; one for ``paper`` (SCIP through pywraplp solves on one thread)."""
+    if encoding != "cpsat":
+        return 1
+    return DEFAULT_NUM_WORKERS if n_agents <= SMALL_TEAM else LARGE_TEAM_WORKERS
 
 
 EncodingFn = Callable[[Problem, SolveParams, ProgressCallback | None, StopCheck | None], RawSolution]
@@ -68,7 +79,7 @@ def resolve_params(problem: Problem, options: Options) -> SolveParams:
     """Fill in every solver parameter so the plan can say exactly what was used."""
     workers = options.num_workers
     if workers is None:
-        workers = workers_for(problem) if options.encoding == "cpsat" else 1
+        workers = default_workers(len(problem.agents), options.encoding)
     return SolveParams(
         time_limit_s=options.time_limit_s,
         random_seed=options.random_seed,

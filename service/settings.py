@@ -155,7 +155,8 @@ class Settings(BaseSettings):
     max_solver_threads: int | None = Field(
         default=None,
         ge=1,
-        description="Cap on the solver threads one job may use (unset: the planner's default).",
+        description="Cap on the solver threads one job may use; a job that names none gets the planner's "
+        "default for its size, at most the cap (unset: no cap).",
     )
     lease_s: float = Field(
         default=15.0,

@@ -20,6 +20,7 @@ from planner.plan import Plan, has_plan
 from planner.problem import Options, OptionsSpec, ProblemSpec, load_problem
 from planner.render import render_svg
 from planner.replan import Observation, replan_problem
+from planner.solve import default_workers
 from service.jobs.keys import OPEN, Principal
 from service.jobs.store import NewJob, PlanNotAvailable, Store
 from service.jobs.tables import Job
@@ -39,7 +40,9 @@ def effective_options(spec: ProblemSpec, settings: Settings, options: Options) -
     limit = options.time_limit_s if "time_limit_s" in given else settings.default_time_limit_s
     changes: dict[str, Any] = {"time_limit_s": min(limit, settings.max_time_limit_s)}
     if settings.max_solver_threads is not None:
-        threads = options.num_workers or settings.max_solver_threads
+        # A cap, not a setting: a job that names no thread count keeps the planner's default for its size
+        # (one for the case study, where more threads are slower), at most the cap.
+        threads = options.num_workers or default_workers(len(spec.agents), options.encoding)
         changes["num_workers"] = min(threads, settings.max_solver_threads)
     return options.model_copy(update=changes)
 

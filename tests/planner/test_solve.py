@@ -24,10 +24,10 @@ import planner.solve as solve_module
 from planner.encodings.base import Progress, ProgressCallback, RawSolution, SolveParams, StopCheck
 from planner.errors import ProblemError, SolveError, TrajectoryError, VerificationError
 from planner.evaluator import evaluate
-from planner.instances import figure3_problem
+from planner.instances import figure3_problem, team_problem
 from planner.plan import Plan
 from planner.problem import Encoding, Options, Problem, load_problem
-from planner.solve import solve
+from planner.solve import resolve_params, solve, workers_for
 from tests.conftest import EXPECTED, fixture
 from tests.planner.test_evaluator import hold
 
@@ -144,6 +144,18 @@ def test_default_worker_count_depends_on_the_encoding(
     plan = solve(tiny(encoding=encoding))
     assert fake.calls[0][1].num_workers == workers
     assert plan.solver is not None and plan.solver.num_workers == workers
+
+
+@pytest.mark.parametrize(
+    ("agents", "encoding", "workers"),
+    [(1, "cpsat", 1), (5, "cpsat", 1), (6, "cpsat", 2), (50, "cpsat", 2), (6, "paper", 1)],
+)
+def test_default_worker_count_depends_on_the_team_size(agents: int, encoding: Encoding, workers: int) -> None:
+    """Small teams solve on one thread (more are slower on the case study); larger ones on two, where the
+    core-based search runs beside the LP-based one (bench/README.md, team_scale)."""
+    problem = load_problem(team_problem(agents, 10, 15, 0)).with_options(encoding=encoding)
+    assert workers_for(problem) == workers
+    assert resolve_params(problem, problem.options).num_workers == workers
 
 
 def test_an_override_with_m_too_small_is_rejected_before_solving(monkeypatch: pytest.MonkeyPatch) -> None:

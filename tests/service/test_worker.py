@@ -18,10 +18,11 @@ import pytest
 
 from planner.encodings.base import Progress
 from planner.errors import SolveError
+from planner.instances import team_problem
 from planner.plan import AgentPlan, Plan
 from planner.problem import Options, Problem, ProblemSpec, load_problem
 from service.jobs.db import make_engine
-from service.jobs.operations import submit
+from service.jobs.operations import effective_options, submit
 from service.jobs.status import JobStatus
 from service.jobs.store import Store, StoreUnavailable
 from service.runtime.worker import Worker
@@ -230,6 +231,27 @@ def test_time_limit_is_capped_and_threads_limited(store: Store, settings: Settin
     assert solver.options.time_limit_s == 4.0 and solver.options.num_workers == 1
     store.cancel(job.id)
     wait_status(store, job.id, {"cancelled"})
+
+
+def test_the_thread_cap_keeps_the_planners_default_below_it(settings: Settings) -> None:
+    """``CATPLAN_MAX_SOLVER_THREADS`` caps; a job that names no thread count gets the planner's default for
+    its size (one for a small team, two for a larger one), not the cap itself."""
+    capped = settings.model_copy(update={"max_solver_threads": 4})
+
+    def threads(problem: dict[str, Any], cap: Settings = capped) -> int | None:
+        spec = ProblemSpec.model_validate(problem)
+        return effective_options(spec, cap, load_problem(problem).options).num_workers
+
+    small = tiny_problem()
+    large = team_problem(6, 10, 15, 0)
+    assert (threads(small), threads(large)) == (1, 2)
+    large["options"]["num_workers"] = 8
+    assert threads(large) == 4
+    large["options"]["num_workers"] = 3
+    assert threads(large) == 3
+    small["options"]["encoding"] = "paper"
+    assert threads(small) == 1
+    assert threads(team_problem(6, 10, 15, 0), settings.model_copy(update={"max_solver_threads": 1})) == 1
 
 
 def test_default_time_limit_applies_only_when_unset(store: Store, settings: Settings) -> None:
