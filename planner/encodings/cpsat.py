@@ -1362,7 +1362,7 @@ class _Builder:
                 if len(nodes) == 1:
                     per_time.append({nodes[0]: True})
                     continue
-                at = {q: self.model.new_bool_var(f"x[{j},{k},{q}]") for q in nodes}
+                at = {q: self.model.new_bool_var("") for q in nodes}
                 self.model.add_exactly_one(at.values())
                 per_time.append(at)
             self.x.append(per_time)
@@ -1439,8 +1439,8 @@ class _Builder:
                 self.check()
                 far = [(dist[q], lit) for q, lit in per_time[k].items() if dist[q] > 1]
                 if far:
-                    made = sum(_as_expr(lit) for lit in self.moved[j][first:k])
-                    self.model.add(made >= sum(d * _as_expr(lit) for d, lit in far))
+                    made = _weighted_sum((1, lit) for lit in self.moved[j][first:k])
+                    self.model.add(made >= _weighted_sum(far))
 
     # -- step 5: tasks (docs/design.md §3.2; rho of the paper's Sect. IV.B) ----------------------------------
 
@@ -1690,15 +1690,24 @@ class _Builder:
             return next(iter(distinct))  # the same constant on every node
         self.counts["gates"] += key not in self.memo
 
+        # Here every at[q] and g are variables (a single node returned above), so the clauses go in as they
+        # are: this runs once per (agent, time, node), the build's largest family (clause() would re-check).
+        add_or = self.model.add_bool_or
+
         def up(g: Lit) -> None:
+            not_g = g.Not()
             for q, value in values.items():
-                if value is not True:
-                    self.clause([_neg(g), _neg(at[q]), value])
+                if value is False:
+                    add_or([not_g, at[q].Not()])
+                elif value is not True:
+                    add_or([not_g, at[q].Not(), value])
 
         def down(g: Lit) -> None:
             for q, value in values.items():
-                if value is not False:
-                    self.clause([_neg(at[q]), _neg(value), g])
+                if value is True:
+                    add_or([at[q].Not(), g])
+                elif value is not False:
+                    add_or([at[q].Not(), _neg(value), g])
 
         return self.reified(key, need, up, down)
 
@@ -1949,6 +1958,22 @@ def _fix(model: cp_model.CpModel, lit: Lit, value: bool) -> None:
 
 def _as_expr(lit: Lit) -> Any:
     return int(lit) if isinstance(lit, bool) else lit
+
+
+def _weighted_sum(terms: Iterable[tuple[int, Lit]]) -> Any:
+    """``sum(coefficient * literal)``, constants folded, as one CP-SAT expression built in C++: a Python
+    ``sum`` builds one intermediate expression per term (the distance cuts have up to a node count of terms
+    per agent and time)."""
+    constant = 0
+    lits: list[Lit] = []
+    coefficients: list[int] = []
+    for coefficient, lit in terms:
+        if isinstance(lit, bool):
+            constant += coefficient * lit
+        else:
+            lits.append(lit)
+            coefficients.append(coefficient)
+    return cp_model.LinearExpr.weighted_sum(lits, coefficients) + constant
 
 
 def _exact_objective(
