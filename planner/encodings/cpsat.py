@@ -35,6 +35,9 @@ Around the model (:func:`solve_with_config`):
 - the decoupled bound (:func:`relaxed_facts`): each agent planned alone with every CAT's collaboration part
   free bounds its performance in every team plan; agents that cannot be satisfied even so get no task
   model, the others a cut ``J_j >= floor_j * sat_j``, and the sum bounds the team objective;
+- the same bound without a solve (:func:`visit_facts`), on every problem size: the visits each task implies
+  whatever the others do, each at least its BFS distance in moves, give motion floors and agents decided
+  unsatisfied;
 - optionally (``neighbourhoods``, off by default: measured, it gives first plans sooner but worse final
   ones), a large-neighbourhood search before the team model (:func:`_solve_neighbourhoods_first`): a few
   agents re-planned at a time with the others' paths given (constants in the model);
@@ -159,6 +162,9 @@ class CpsatConfig:
     """Cap on one relaxed single-agent solve: past it, its proven bound is kept. (On 20x20 worlds a single
     agent took CP-SAT 1.5-7 s to prove, and the team search did better with that time; on 10x10 and the
     case study each takes about 0.1 s.)"""
+    visit_bounds: bool = True
+    """The decoupled bound from the visits each task implies (:func:`visit_facts`: BFS distances, no solve),
+    on every problem size: motion cuts, agents decided unsatisfied, and a bound on the team objective."""
     decompose: bool = True
     """Solve groups of agents that cannot interact separately (see :func:`solve_with_config`)."""
     polarity: bool = True
@@ -381,7 +387,12 @@ def team_config(problem: Problem, config: CpsatConfig) -> CpsatConfig:
     if not problem.team_tasks and not any(agent.required for agent in problem.agents):
         return config
     return dataclasses.replace(
-        config, decompose=False, relaxed_bounds=False, freeze_idle=False, all_satisfied_first=False
+        config,
+        decompose=False,
+        relaxed_bounds=False,
+        visit_bounds=False,
+        freeze_idle=False,
+        all_satisfied_first=False,
     )
 
 
@@ -555,6 +566,8 @@ def _solve_team(
     # time it had been building (0.6 s after 4 s), and the answer must come within the limit.
     check = _build_check(started + BUILD_SHARE * params.time_limit_s, stop)
     facts = AgentFacts() if facts is None else facts
+    if config.visit_bounds:
+        facts = _merged(facts, visit_facts(problem, params))
     try:
         builder, variables = _build(problem, params, config, facts, check)
     except BuildInterrupted as interrupted:
@@ -732,6 +745,123 @@ def _build_check(
 
 
 # -- the decoupled bound: every agent planned alone with free helpers --------------------------------------
+
+
+Visit: TypeAlias = tuple[frozenset[int], int, int]
+"""``(nodes, lo, hi)``: the agent stands on one of ``nodes`` at some time in ``[k + lo, k + hi]`` (k: the time
+the formula is judged at)."""
+
+
+def visits(problem: Problem, params: SolveParams, j: int, f: Formula, positive: bool = True) -> list[Visit]:
+    """Visits that ``f`` (``positive``) or ``not f`` implies for agent j in every team plan, whatever the
+    others do: the requirements behind :func:`visit_facts`.
+
+    A CAT implies its label's nodes only where collaboration can never make it hold (collaboration off, no
+    aug part, more helpers asked for than the team has, or an al part with m <= 0); a negated CAT occurrence
+    (``not <pi, ...>``) implies the nodes without pi's label, since it needs the label part false. ``and``
+    collects both sides, ``F[a,b]`` widens its child's windows by [a, b], ``G[a,b]`` keeps them at a and at
+    b, ``U[a,b]`` its right side's widened and its left side's at 0; ``or``, ``->`` and the other mixed
+    cases imply nothing here (a sound under-approximation). An empty node set means the formula cannot
+    hold. Absence (docs/design.md §9) is for :func:`visit_facts` to rule out: a CAT of an absent agent is
+    false, so only a present agent's ``not <...>`` needs the complement.
+    """
+    match f:
+        case Cat():
+            carriers = problem.labels.get(f.label, frozenset())
+            nodes = frozenset(range(len(problem.nodes))).difference(carriers) if f.negated else carriers
+            if not positive:
+                return [(frozenset(range(len(problem.nodes))) - nodes, 0, 0)]
+            if _collaboration_possible(problem, params, j, f):
+                return []
+            return [(frozenset(nodes), 0, 0)]
+        case TrueF():
+            return [] if positive else [(frozenset(), 0, 0)]
+        case FalseF():
+            return [(frozenset(), 0, 0)] if positive else []
+        case Not(child):
+            return visits(problem, params, j, child, not positive)
+        case And(left, right) if positive:
+            return visits(problem, params, j, left) + visits(problem, params, j, right)
+        case Or(left, right) if not positive:
+            return visits(problem, params, j, left, False) + visits(problem, params, j, right, False)
+        case Implies(left, right) if not positive:
+            return visits(problem, params, j, left) + visits(problem, params, j, right, False)
+        case Eventually(a, b, child) if positive:
+            return [(nodes, a + lo, b + hi) for nodes, lo, hi in visits(problem, params, j, child)]
+        case Always(a, b, child) if not positive:
+            return [(nodes, a + lo, b + hi) for nodes, lo, hi in visits(problem, params, j, child, False)]
+        case Always(a, b, child) | Eventually(a, b, child):
+            # G positive or F negated: the child (negated for F) holds at every time in [a, b], so at a and b.
+            inner = visits(problem, params, j, child, isinstance(f, Always))
+            return [(nodes, t + lo, t + hi) for nodes, lo, hi in inner for t in dict.fromkeys((a, b))]
+        case Until(a, b, left, right) if positive:
+            right_visits = visits(problem, params, j, right)
+            return visits(problem, params, j, left) + [(n, a + lo, b + hi) for n, lo, hi in right_visits]
+    return []
+
+
+def _collaboration_possible(problem: Problem, params: SolveParams, j: int, cat: Cat) -> bool:
+    """Whether some team plan could make ``cat`` hold for agent j through collaboration (off the label)."""
+    if not params.collaboration or cat.aug is None:
+        return False
+    if cat.al is not None and cat.al.count <= 0:
+        return False  # fewer than 0 agents with c_al is never true
+    helpers = sum(cat.aug.capability in a.capabilities for i, a in enumerate(problem.agents) if i != j)
+    return helpers >= cat.aug.count
+
+
+def visit_facts(problem: Problem, params: SolveParams) -> AgentFacts:
+    """The decoupled bound without a solve: what the visits each task implies (:func:`visits`) prove.
+
+    A visit of ``nodes`` in ``[lo, hi]`` needs at least ``d = min BFS distance`` from the agent's anchor to
+    those nodes in moves (every move changes the distance by at most one), and is impossible when
+    ``d > hi - first`` (``first``: the anchor's time) or no such node is reachable: the task then holds in no
+    team plan. So floor_j = the largest such d bounds a satisfied agent's moves, and UB_j = M - floor_j its
+    performance (an unsatisfied agent scores at most -M). Cheap (BFS only), so it serves every problem size,
+    where :func:`relaxed_facts` serves only small ones. A replanned agent's executed prefix (docs/design.md
+    §9) either makes a visit (then it needs nothing) or leaves it to the times from the anchor on. Agents
+    absent at some time (joining late, departing) get no facts: an absent agent's negated atoms hold
+    anywhere.
+    """
+    m = params.M
+    unsat: set[int] = set()
+    floors: dict[int, int] = {}
+    bounds: dict[int, float] = {}
+    for j, agent in enumerate(problem.agents):
+        if agent.departs is not None or agent.joins > 0:
+            continue  # absent at some time: an absent agent's negated atoms hold without any visit
+        first, node = agent.anchor
+        dist = _distances(problem, node)
+        floor = 0
+        for nodes, lo, hi in visits(problem, params, j, agent.task):
+            if any(agent.fixed(t) in nodes for t in range(lo, min(hi, first - 1) + 1)):
+                continue  # made in the executed prefix
+            reach = [dist[q] for q in nodes if q in dist]
+            d = min(reach, default=None)
+            if d is None or d > min(hi, problem.horizon) - first:
+                unsat.add(j)
+                break
+            floor = max(floor, d)
+        if j in unsat:
+            bounds[j] = float(-m)
+        elif floor > 0:
+            floors[j] = floor
+            bounds[j] = float(max(m - floor, -m))
+    return AgentFacts(frozenset(unsat), floors, bounds)
+
+
+def _merged(one: AgentFacts, other: AgentFacts) -> AgentFacts:
+    """Both sets of facts at once: every unsatisfiable agent, the larger floor and the smaller bound of each
+    agent; ``one``'s trajectories and hint."""
+    floors = dict(one.motion_floor)
+    for j, floor in other.motion_floor.items():
+        floors[j] = max(floor, floors.get(j, 0))
+    bounds = dict(one.upper_bounds)
+    for j, bound in other.upper_bounds.items():
+        bounds[j] = min(bound, bounds.get(j, bound))
+    return dataclasses.replace(
+        one, unsatisfiable=one.unsatisfiable | other.unsatisfiable, motion_floor=floors, upper_bounds=bounds
+    )
 
 
 def relaxed_facts(

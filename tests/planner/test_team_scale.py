@@ -10,11 +10,13 @@ groups; a problem near the size caps for the time limit and the stop.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import random
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -35,6 +37,7 @@ from planner.encodings.cpsat import (
     relaxed_facts,
     solve_cpsat,
     solve_with_config,
+    visit_facts,
 )
 from planner.errors import SolveError
 from planner.evaluator import evaluate
@@ -45,6 +48,7 @@ from tests.planner.test_cpsat import (
     brute_force_optimum,
     count_group_trajectories,
     group_trajectories,
+    line_problem,
     named,
     params_for,
     paths,
@@ -84,6 +88,153 @@ def test_the_relaxed_bound_of_each_agent_is_never_below_its_best_team_performanc
             assert problem.options.M - best[j] >= facts.motion_floor.get(j, 0), (seed, j)
     bound = facts.team_bound(len(problem.agents), problem.options.M)
     assert bound is not None and bound >= brute_force_optimum(problem)
+
+
+def visit_floors(problem: Problem) -> tuple[dict[int, int], frozenset[int], float | None]:
+    facts = visit_facts(problem, params_for(problem))
+    return dict(facts.motion_floor), facts.unsatisfiable, facts.team_bound(len(problem.agents), 50)
+
+
+def test_visits_worked_by_hand() -> None:
+    """On the 1x3 line (A only on "0,2", index 2), one agent from "0,0" unless said."""
+
+    def facts(task: str, caps: Sequence[str] = (), helper: Sequence[str] | None = None, start: str = "0,0"):
+        tasks, capabilities, starts = [task], [list(caps)], [start]
+        if helper is not None:
+            tasks, capabilities, starts = [task, "true"], [list(caps), list(helper)], [start, "0,0"]
+        return visit_floors(line_problem(tasks, capabilities, starts))
+
+    assert facts("F[0,3] <A>") == ({0: 2}, frozenset(), 48.0)  # two moves to A: UB 50 - 2
+    assert facts("F[0,1] <A>")[1] == {0}  # A is two moves away: never in time
+    assert facts("G[0,2] <A>")[1] == {0}  # G needs A at time 0
+    assert facts("G[0,2] <A>", start="0,2") == ({}, frozenset(), None)  # nothing to prove: no bound
+    assert facts("F[1,3] <!A>") == ({}, frozenset(), None)  # "0,0" is off A already
+    assert facts("F[0,3] <A> & F[0,3] <!A>")[0] == {0: 2}  # the larger floor of a conjunction
+    assert facts("F[0,3] <A> | F[0,3] <B>") == ({}, frozenset(), None)  # a disjunction implies nothing
+    assert facts("!G[0,3] <!A>")[0] == {0: 2}  # not always off A: eventually on A
+    assert facts("!F[0,3] <!A>")[1] == {0}  # always on A, from time 0
+    assert facts("!(F[0,3] <A> -> false)")[0] == {0: 2}  # a negated implication keeps its premise
+    assert facts("<A> U[0,3] <A>")[1] == {0}  # the left side holds at time 0
+    assert facts("true U[1,3] <A>")[0] == {0: 2}
+    assert facts("false")[1] == {0} and facts("!true")[1] == {0}
+    # A CAT that collaboration may satisfy implies nothing; one asking for more helpers than exist does.
+    assert facts("F[0,3] <A, {c,1}>", helper=["c"]) == ({}, frozenset(), None)
+    assert facts("F[0,1] <A>", helper=[])[2] == -50 + 50  # unsatisfied: at most -M, the helper at most M
+    assert facts("F[0,3] <A, {c,1}>", helper=[])[0] == {0: 2}
+    assert facts("F[0,3] <A, {c,2}>", helper=["c"])[0] == {0: 2}
+    assert facts("F[0,3] <A, {c,1}, {d,0}>", helper=["c"])[0] == {0: 2}  # fewer than 0: never available
+    off = line_problem(["F[0,3] <A, {c,1}>", "true"], [[], ["c"]], collaboration=False)
+    assert visit_floors(off)[0] == {0: 2}
+
+
+def test_visits_of_a_replanned_agent_start_from_its_anchor() -> None:
+    problem = line_problem(["F[0,3] <A>", "F[0,3] <A>", "F[0,3] <A>"], [[], [], []])
+    moved = dataclasses.replace(problem.agents[0], history=(0, 1))  # at "0,1" at time 1
+    late = dataclasses.replace(
+        problem.agents[1], history=(0, 0, 0)
+    )  # at "0,0" at 2: A is 2 moves, 1 step left
+    gone = dataclasses.replace(problem.agents[2], departs=2)  # absent from time 3: no facts
+    floors, unsat, _ = visit_floors(dataclasses.replace(problem, agents=(moved, late, gone)))
+    assert floors == {0: 1} and unsat == {1}
+    joining = dataclasses.replace(problem.agents[0], joins=1)
+    assert visit_floors(dataclasses.replace(problem, agents=(joining,)))[:2] == ({}, frozenset())
+    # A visit made in the executed prefix needs nothing more; one whose window has passed cannot be made.
+    there = dataclasses.replace(problem.agents[0], history=(0, 1, 2, 1))
+    assert visit_floors(dataclasses.replace(problem, agents=(there,)))[:2] == ({}, frozenset())
+    window = line_problem(["F[0,1] <A> & F[0,3] true"], [[]])
+    missed = dataclasses.replace(window.agents[0], history=(0, 1, 1))
+    assert visit_floors(dataclasses.replace(window, agents=(missed,)))[1] == {0}
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_the_visit_bound_of_each_agent_is_never_below_its_best_team_performance(seed: int) -> None:
+    problem = tiny_problem(seed)
+    facts = visit_facts(problem, params_for(problem))
+    best, satisfiable = best_per_agent(problem)
+    for j in range(len(problem.agents)):
+        assert facts.upper_bounds.get(j, problem.options.M) >= best[j], (seed, j)
+        if j in facts.unsatisfiable:
+            assert not satisfiable[j], (seed, j)
+        if satisfiable[j]:
+            assert problem.options.M - best[j] >= facts.motion_floor.get(j, 0), (seed, j)
+    bound = facts.team_bound(len(problem.agents), problem.options.M)
+    assert bound is None or bound >= brute_force_optimum(problem)
+    # With the visit facts alone (no relaxed solves) the model still proves the brute-force optimum.
+    config = replace(DEFAULT_CONFIG, relaxed_bounds=False)
+    raw = solve_with_config(problem, params_for(problem), config)
+    assert (raw.status, raw.objective) == ("optimal", brute_force_optimum(problem))
+
+
+def visit_problem(seed: int) -> Problem:
+    """One or two agents on a 1x4 line or a 2x3 grid with a single A node and two B nodes, tasks built from
+    the shapes the visits read (windows, negation, until, conjunction, CATs with and without helpers), so
+    that motion floors arise (the tiny instances, labelled densely, rarely have one)."""
+    rng = random.Random(seed)
+    rows, cols = rng.choice(((1, 4), (2, 3)))
+    nodes = [f"{r},{c}" for r in range(rows) for c in range(cols)]
+    shapes = [
+        "F[{a},{b}] <A>",
+        "G[0,{b}] <!B>",
+        "!G[{a},{b}] <!A>",
+        "<!B> U[{a},{b}] <A>",
+        "F[{a},{b}] (<B> & F[0,1] <A, {{c,1}}>)",
+        "F[{a},{b}] <A, {{c,2}}>",
+        "!F[0,{b}] <A>",
+    ]
+
+    def task() -> str:
+        chosen = [rng.choice(shapes) for _ in range(rng.choice((1, 2)))]
+        parts = [shape.format(a=(a := rng.randint(0, 1)), b=rng.randint(a, 2)) for shape in chosen]
+        return " & ".join(f"({p})" for p in parts)
+
+    for _ in range(20):
+        n = rng.choice((1, 2))
+        agents = [
+            {
+                "id": f"r{i}",
+                "capabilities": ["c"] if rng.random() < 0.5 else [],
+                "start": rng.choice(nodes),
+                "task": task(),
+            }
+            for i in range(n)
+        ]
+        labels = {"A": rng.sample(nodes, 1), "B": rng.sample(nodes, 2)}
+        data: dict[str, Any] = {
+            "environment": {"grid": {"rows": rows, "cols": cols}, "labels": labels},
+            "agents": agents,
+            "options": {"collaboration": rng.random() < 0.8},
+        }
+        problem = load_problem(data)
+        if count_group_trajectories(problem) <= 3000:
+            return problem
+    raise AssertionError("no small enough instance drawn")
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_the_visit_floors_never_exceed_the_moves_of_a_satisfied_agent(seed: int) -> None:
+    problem = visit_problem(seed)
+    facts = visit_facts(problem, params_for(problem))
+    best, satisfiable = best_per_agent(problem)
+    for j in range(len(problem.agents)):
+        assert facts.upper_bounds.get(j, problem.options.M) >= best[j], (seed, j)
+        if j in facts.unsatisfiable:
+            assert not satisfiable[j], (seed, j)
+        if satisfiable[j]:
+            assert problem.options.M - best[j] >= facts.motion_floor.get(j, 0), (seed, j)
+    raw = solve_with_config(problem, params_for(problem), replace(DEFAULT_CONFIG, relaxed_bounds=False))
+    assert (raw.status, raw.objective) == ("optimal", brute_force_optimum(problem))
+
+
+def test_the_visit_facts_are_exercised() -> None:
+    """The instances reach every kind of fact: floors, unsatisfiable agents, and agents with neither."""
+    floors = unsat = plain = 0
+    for seed in range(40):
+        problem = visit_problem(seed)
+        facts = visit_facts(problem, params_for(problem))
+        floors += len(facts.motion_floor)
+        unsat += len(facts.unsatisfiable)
+        plain += len(problem.agents) - len(facts.upper_bounds)
+    assert floors >= 8 and unsat >= 5 and plain >= 5, (floors, unsat, plain)
 
 
 def test_an_agent_that_needs_a_helper_nobody_has_is_decided_unsatisfied() -> None:
