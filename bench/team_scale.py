@@ -73,6 +73,8 @@ ENCODINGS: dict[str, CpsatConfig] = {
     "presolve": replace(DEFAULT_CONFIG, presolve_max_variables=None),
     # The default with CP-SAT's own list of subsolvers at every worker count (no core-based search).
     "cpsat-portfolio": replace(DEFAULT_CONFIG, portfolio={}),
+    # The default without the bound from the visits tasks imply (cpsat.visit_facts).
+    "no-visits": replace(DEFAULT_CONFIG, visit_bounds=False),
 }
 
 

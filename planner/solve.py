@@ -29,9 +29,11 @@ from planner.replan import warm_trajectories
 log = logging.getLogger(__name__)
 
 DEFAULT_NUM_WORKERS = 1
-"""CP-SAT threads when the problem does not say, for teams of up to :data:`SMALL_TEAM` agents. On the 2-core
-machine 2, 4 and 8 workers were 1.8 to 7 times slower to prove the case studies optimal than 1
-(bench/tune_cpsat.py; bench/README.md)."""
+"""CP-SAT threads when the problem does not say, for teams of up to :data:`SMALL_TEAM` agents. One worker
+searches the same way each time for a given ``random_seed``, so a plan's reported parameters reproduce it;
+two do not. (Measured, bench/README.md: CP-SAT's own lists of 2, 4 and 8 workers were 1.8 to 7 times slower
+on the case study than 1; 2 workers with the core-based search, ``CpsatConfig.portfolio``, prove it 2-4x
+faster, and a client that prefers that sets ``num_workers`` to 2.)"""
 SMALL_TEAM = 5
 LARGE_TEAM_WORKERS = 2
 """CP-SAT threads for larger teams: two, running the core-based search beside the LP-based one
