@@ -16,7 +16,7 @@ import random
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -27,6 +27,7 @@ from ortools.sat.python import cp_model
 from planner.encodings.base import Progress
 from planner.encodings.cpsat import (
     DEFAULT_CONFIG,
+    AgentFacts,
     SearchStats,
     _apply,
     _Builder,
@@ -68,6 +69,21 @@ def best_per_agent(problem: Problem) -> tuple[list[int], list[bool]]:
     return best, satisfiable
 
 
+def assert_facts_hold(problem: Problem, facts: AgentFacts) -> None:
+    """Brute force over every group trajectory: each UB_j is at least agent j's best performance, an agent
+    decided unsatisfiable is unsatisfied in every team plan (pruning it loses nothing), a satisfied agent
+    moves at least its floor, and the team bound (if any) is at least the optimum."""
+    best, satisfiable = best_per_agent(problem)
+    for j in range(len(problem.agents)):
+        assert facts.upper_bounds.get(j, problem.options.M) >= best[j], j
+        if j in facts.unsatisfiable:
+            assert not satisfiable[j], j
+        if satisfiable[j]:
+            assert problem.options.M - best[j] >= facts.motion_floor.get(j, 0), j
+    bound = facts.team_bound(len(problem.agents), problem.options.M)
+    assert bound is None or bound >= brute_force_optimum(problem)
+
+
 def no_deadline() -> float:
     return time.perf_counter() + 60
 
@@ -77,17 +93,8 @@ def test_the_relaxed_bound_of_each_agent_is_never_below_its_best_team_performanc
     problem = tiny_problem(seed)
     params = params_for(problem)
     facts = relaxed_facts(problem, params, DEFAULT_CONFIG, no_deadline())
-    best, satisfiable = best_per_agent(problem)
     assert set(facts.upper_bounds) == set(range(len(problem.agents)))
-    for j in range(len(problem.agents)):
-        assert facts.upper_bounds[j] >= best[j], (seed, j)
-        if j in facts.unsatisfiable:
-            assert not satisfiable[j], (seed, j)  # pruning an agent decided unsatisfied loses nothing
-        if satisfiable[j]:
-            # A satisfied agent's motion is at least its floor in every team plan.
-            assert problem.options.M - best[j] >= facts.motion_floor.get(j, 0), (seed, j)
-    bound = facts.team_bound(len(problem.agents), problem.options.M)
-    assert bound is not None and bound >= brute_force_optimum(problem)
+    assert_facts_hold(problem, facts)
 
 
 def visit_floors(problem: Problem) -> tuple[dict[int, int], frozenset[int], float | None]:
@@ -98,7 +105,11 @@ def visit_floors(problem: Problem) -> tuple[dict[int, int], frozenset[int], floa
 def test_visits_worked_by_hand() -> None:
     """On the 1x3 line (A only on "0,2", index 2), one agent from "0,0" unless said."""
 
-    def facts(task: str, caps: Sequence[str] = (), helper: Sequence[str] | None = None, start: str = "0,0"):
+    Facts = tuple[dict[int, int], frozenset[int], float | None]
+
+    def facts(
+        task: str, caps: Sequence[str] = (), helper: Sequence[str] | None = None, start: str = "0,0"
+    ) -> Facts:
         tasks, capabilities, starts = [task], [list(caps)], [start]
         if helper is not None:
             tasks, capabilities, starts = [task, "true"], [list(caps), list(helper)], [start, "0,0"]
@@ -146,25 +157,6 @@ def test_visits_of_a_replanned_agent_start_from_its_anchor() -> None:
     assert visit_floors(dataclasses.replace(window, agents=(missed,)))[1] == {0}
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-def test_the_visit_bound_of_each_agent_is_never_below_its_best_team_performance(seed: int) -> None:
-    problem = tiny_problem(seed)
-    facts = visit_facts(problem, params_for(problem))
-    best, satisfiable = best_per_agent(problem)
-    for j in range(len(problem.agents)):
-        assert facts.upper_bounds.get(j, problem.options.M) >= best[j], (seed, j)
-        if j in facts.unsatisfiable:
-            assert not satisfiable[j], (seed, j)
-        if satisfiable[j]:
-            assert problem.options.M - best[j] >= facts.motion_floor.get(j, 0), (seed, j)
-    bound = facts.team_bound(len(problem.agents), problem.options.M)
-    assert bound is None or bound >= brute_force_optimum(problem)
-    # With the visit facts alone (no relaxed solves) the model still proves the brute-force optimum.
-    config = replace(DEFAULT_CONFIG, relaxed_bounds=False)
-    raw = solve_with_config(problem, params_for(problem), config)
-    assert (raw.status, raw.objective) == ("optimal", brute_force_optimum(problem))
-
-
 def visit_problem(seed: int) -> Problem:
     """One or two agents on a 1x4 line or a 2x3 grid with a single A node and two B nodes, tasks built from
     the shapes the visits read (windows, negation, until, conjunction, CATs with and without helpers), so
@@ -210,17 +202,13 @@ def visit_problem(seed: int) -> Problem:
     raise AssertionError("no small enough instance drawn")
 
 
-@pytest.mark.parametrize("seed", range(40))
-def test_the_visit_floors_never_exceed_the_moves_of_a_satisfied_agent(seed: int) -> None:
-    problem = visit_problem(seed)
-    facts = visit_facts(problem, params_for(problem))
-    best, satisfiable = best_per_agent(problem)
-    for j in range(len(problem.agents)):
-        assert facts.upper_bounds.get(j, problem.options.M) >= best[j], (seed, j)
-        if j in facts.unsatisfiable:
-            assert not satisfiable[j], (seed, j)
-        if satisfiable[j]:
-            assert problem.options.M - best[j] >= facts.motion_floor.get(j, 0), (seed, j)
+@pytest.mark.parametrize(
+    ("make", "seed"), [(tiny_problem, s) for s in SEEDS] + [(visit_problem, s) for s in range(40)]
+)
+def test_the_visit_facts_hold_in_every_team_plan(make: Callable[[int], Problem], seed: int) -> None:
+    problem = make(seed)
+    assert_facts_hold(problem, visit_facts(problem, params_for(problem)))
+    # With the visit facts alone (no relaxed solves) the model still proves the brute-force optimum.
     raw = solve_with_config(problem, params_for(problem), replace(DEFAULT_CONFIG, relaxed_bounds=False))
     assert (raw.status, raw.objective) == ("optimal", brute_force_optimum(problem))
 
