@@ -38,10 +38,10 @@ rand20 / 50    0.15-0.83 s     0.01-0.83       probing 2 (CP-SAT's default) 1.8-
                                                switches within ~1.5x; no presolve sometimes faster
 =============  ==============  ==============  =========================================================
 
-(The w2-w8 figures above are of CP-SAT's own subsolver lists, today's "w2-own". Since 2026-12-21 two
-workers run the core-based search beside ``default_lp``, ``CpsatConfig.portfolio``: "w2" proved case3 in
-0.14 s and case5 in 0.35 s median against 0.55 s and 0.68 s for one worker, ``--reps 5 --settings default
-no-visits w2 w2-own``, load 1.7; bench/README.md says why small teams keep one worker anyway.)
+(The w2-w8 figures above are of CP-SAT's own subsolver lists, today's "w2-own". Since 2026-12-21 two workers
+run the core-based search as their full-problem solver, ``CpsatConfig.portfolio``: "w2" proved case3 in 0.14 s
+and case5 in 0.35 s median against 0.55 s and 0.68 s for one worker, ``--reps 5 --settings default no-visits
+w2 w2-own``, load 1.7; bench/README.md says why small teams keep one worker anyway.)
 
 So: 1 worker (the portfolio of 2+ workers on 2 cores spends its time on subsolvers that do not help the
 proof; on a hard 7x7 6-agent instance w4 sometimes finds better incumbents in a few seconds, w8 does not);
@@ -120,8 +120,9 @@ SETTINGS: dict[str, Setting] = {
     "quick0.3": Setting(replace(DEFAULT_CONFIG, quick_solve_s=0.3), 1),
     "relaxed-first": Setting(replace(DEFAULT_CONFIG, quick_solve_s=0.0), 1),
     "no-visits": Setting(replace(DEFAULT_CONFIG, visit_bounds=False), 1),
-    # 2 workers run the core-based search beside default_lp (CpsatConfig.portfolio); "w2-own" is CP-SAT's
-    # own 2-worker list, what "w2" meant before the portfolio (the docstring's w2 figures are of that one).
+    # 2 workers: the core-based search as the full-problem solver, CP-SAT's heuristics on the second thread
+    # (CpsatConfig.portfolio); "w2-own" is CP-SAT's own choice (default_lp), what "w2" meant before the
+    # portfolio (the docstring's w2 figures are of that one).
     "w2": Setting(DEFAULT_CONFIG, 2),
     "w2-own": Setting(replace(DEFAULT_CONFIG, portfolio={}), 2),
     "w4": Setting(DEFAULT_CONFIG, 4),

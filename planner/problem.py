@@ -216,7 +216,12 @@ class _SolveOptions(BaseModel):
     )
     random_seed: int = Field(default=0, ge=0, le=2**31 - 1, description="Solver random seed.", examples=[0])
     num_workers: int | None = Field(
-        default=None, ge=1, le=64, description="Solver threads; default chosen for the machine.", examples=[1]
+        default=None,
+        ge=1,
+        le=64,
+        description="Solver threads. Default: 1 for up to 5 agents, for required tasks and for `paper`; 2 "
+        "for larger teams with `cpsat` (measured on 2 cores; the server may cap it).",
+        examples=[1],
     )
     allow_similar_names: bool = Field(
         default=False,

@@ -30,27 +30,31 @@ log = logging.getLogger(__name__)
 
 DEFAULT_NUM_WORKERS = 1
 """CP-SAT threads when the problem does not say, for teams of up to :data:`SMALL_TEAM` agents. One worker
-searches the same way each time for a given ``random_seed``, so a plan's reported parameters reproduce it;
-two do not. (Measured, bench/README.md: CP-SAT's own lists of 2, 4 and 8 workers were 1.8 to 7 times slower
-on the case study than 1; 2 workers with the core-based search, ``CpsatConfig.portfolio``, prove it 2-4x
-faster, and a client that prefers that sets ``num_workers`` to 2.)"""
+searches the same way each time for a given ``random_seed``, so a plan proven within its limit is reproduced
+by its reported parameters (a solve cut by the wall-clock limit may end elsewhere); two do not. (Measured,
+bench/README.md: CP-SAT's own lists of 2, 4 and 8 workers were 1.8 to 7 times slower on the case study than 1;
+2 workers with the core-based search, ``CpsatConfig.portfolio``, prove it 2-4x faster, and a client that
+prefers that sets ``num_workers`` to 2.)"""
 SMALL_TEAM = 5
 LARGE_TEAM_WORKERS = 2
-"""CP-SAT threads for larger teams: two, running the core-based search beside the LP-based one
-(``CpsatConfig.portfolio``). Measured with ``bench/team_scale.py --encodings default:1 default:2
-cpsat-portfolio:2`` (bench/README.md): on 6- and 10-agent teams the two close most of the gap that one leaves
-open."""
+"""CP-SAT threads for larger teams: two, the core-based search as the full-problem solver and CP-SAT's
+heuristics on the second thread (``CpsatConfig.portfolio``). Measured with ``bench/team_scale.py --encodings
+default:1 default:2 cpsat-portfolio:2`` (bench/README.md): on 6- and 10-agent teams the two close most of the
+gap that one leaves open."""
 
 
 def workers_for(problem: Problem) -> int:
     """The number of CP-SAT workers for ``problem`` when its options do not set one (measured by size)."""
-    return default_workers(len(problem.agents), problem.options.encoding)
+    return default_workers(len(problem.agents), problem.options.encoding, bool(problem.required_ids()))
 
 
-def default_workers(n_agents: int, encoding: Encoding = "cpsat") -> int:
+def default_workers(n_agents: int, encoding: Encoding = "cpsat", required: bool = False) -> int:
     """The solver threads a problem of ``n_agents`` gets when its options do not say: measured per team size
-    for ``cpsat``; one for ``paper`` (SCIP through pywraplp solves on one thread)."""
-    if encoding != "cpsat":
+    for ``cpsat``; one for ``paper`` (SCIP through pywraplp solves on one thread) and for a problem with
+    ``required`` tasks (docs/design.md §10.3: they are CP-SAT assumptions, and with assumptions CP-SAT
+    searches on one thread whatever it is given, and reports every assumption as the conflict of an
+    infeasible model, so the conflict search would start from all of them)."""
+    if encoding != "cpsat" or required:
         return 1
     return DEFAULT_NUM_WORKERS if n_agents <= SMALL_TEAM else LARGE_TEAM_WORKERS
 
@@ -81,7 +85,7 @@ def resolve_params(problem: Problem, options: Options) -> SolveParams:
     """Fill in every solver parameter so the plan can say exactly what was used."""
     workers = options.num_workers
     if workers is None:
-        workers = default_workers(len(problem.agents), options.encoding)
+        workers = default_workers(len(problem.agents), options.encoding, bool(problem.required_ids()))
     return SolveParams(
         time_limit_s=options.time_limit_s,
         random_seed=options.random_seed,

@@ -25,8 +25,8 @@ linearly with the team. Build steps, in order:
    CATs use, ``<= m`` the negation of ``>= m + 1``, ``agent(a @ pi)`` agent a's label literal; required
    tasks (agents' and team tasks') as assumptions, so that an infeasible model names a conflicting set
    (:func:`_conflict`);
-7. motion floors from the relaxed solves (below); 8. the objective; 9. symmetry breaking between
-   interchangeable agents; 10. a hint (a replan's parent plan, else everyone stays).
+7. motion floors from the relaxed solves and the visits (below); 8. the objective; 9. symmetry breaking
+   between interchangeable agents; 10. a hint (a replan's parent plan, else everyone stays).
 
 Around the model (:func:`solve_with_config`):
 
@@ -222,18 +222,21 @@ class CpsatConfig:
     :data:`REPEATED_PARAMETERS`) takes its values comma-separated, e.g. ``{"subsolvers": "no_lp,max_lp"}``."""
     portfolio: Mapping[int, str] = field(default_factory=lambda: {2: "core,default_lp"})
     """CP-SAT's full-problem subsolvers by number of workers (its ``subsolvers`` field), where measured to
-    pay. With 2 workers CP-SAT's own list has one full-problem solver, ``default_lp`` (the second thread runs
-    heuristics only), and nothing but its LP raises the objective bound. The core-based search (``core``:
-    the objective's terms as assumptions, the bound raised by unsatisfiable cores, as a MaxSAT solver does)
-    suits this objective, a weighted sum of task and move literals, and it looks for plans that satisfy
-    every task first. Measured side by side (``bench/team_scale.py --encodings default:1 default:2
-    cpsat-portfolio:2``, 3 seeds, bench/README.md): 6 agents (10x10, T = 15, 30 s) gap 0-2.5% against
-    5-14.4%; 10 agents (20x20, T = 20) 7-10 tasks satisfied and gaps 15-23% against 6-9 and 70-1090%; 15
-    agents 14-15 of 15 satisfied against 6-8; 20 agents (30x30, T = 30, 60 s) mixed. With 1 worker,
-    interleaving the two in one thread (``interleave_search``) gave worse bounds than ``default_lp`` alone
-    (184 against 173 on a 6-agent world, measured with a throwaway script) and ``core`` alone worse plans
-    (140 against 159); other worker counts keep CP-SAT's own list (not measured: this machine has 2
-    cores)."""
+    pay. With 2 workers CP-SAT runs one full-problem solver and gives the second thread to its heuristics
+    (first-solution search, large-neighbourhood search); its own choice of that solver is ``default_lp``.
+    Listed first, the core-based search (``core``: the objective's terms as assumptions, the bound raised by
+    unsatisfiable cores, as a MaxSAT solver does) takes that place: it suits this objective, a weighted sum of
+    task and move literals, and looks for plans that satisfy every task first. ``default_lp`` is listed after
+    it for the models on which CP-SAT filters ``core`` out (seen in its logs on tiny models); the log line "1
+    full problem subsolver: [core]" shows what ran. Measured side by side (``bench/team_scale.py --encodings
+    default:1 default:2 cpsat-portfolio:2``, 3 seeds, bench/README.md): 6 agents (10x10, T = 15, 30 s) gap
+    0-2.5% against 5-14.4%; 10 agents (20x20, T = 20) 7-10 tasks satisfied and gaps 15-23% against 6-9 and
+    70-1090%; 15 agents 14-15 of 15 satisfied against 6-8; 20 agents (30x30, T = 30, 60 s) mixed. With 1
+    worker, interleaving the two in one thread (``interleave_search``) gave worse bounds than ``default_lp``
+    alone (184 against 173 on a 6-agent world, measured with a throwaway script) and ``core`` alone worse
+    plans (140 against 159); other worker counts keep CP-SAT's own list (not measured: this machine has 2
+    cores). Required tasks are assumptions, with which CP-SAT searches on one thread whatever it is given, so
+    :func:`planner.solve.default_workers` gives such problems one worker."""
 
 
 DEFAULT_CONFIG = CpsatConfig()
@@ -249,15 +252,17 @@ class BudgetSpent(BuildInterrupted):
 
 @dataclass(frozen=True)
 class AgentFacts:
-    """What planning each agent alone with free helpers proved about every team plan (:func:`relaxed_facts`).
+    """What is proven about each agent in every team plan: by planning it alone with free helpers
+    (:func:`relaxed_facts`), by the visits its task implies (:func:`visit_facts`), or both (:func:`_merged`).
 
-    Why it holds: in the relaxed model every CAT's collaboration part may take any value, so the values any
-    team plan gives them are among its choices; the relaxed optimum of agent j is therefore at least P_j in
-    every team plan, under negated CATs too.
+    Why the relaxed facts hold: in the relaxed model every CAT's collaboration part may take any value, so the
+    values any team plan gives them are among its choices; the relaxed optimum of agent j is therefore at
+    least P_j in every team plan, under negated CATs too. Why the visit facts hold: :func:`visit_facts`.
     """
 
     unsatisfiable: frozenset[int] = frozenset()
-    """Agents whose task holds in no team plan (its relaxed optimum is below M - T_p)."""
+    """Agents whose task holds in no team plan (a relaxed optimum below M - T_p, or a visit it cannot
+    make)."""
     motion_floor: Mapping[int, int] = field(default_factory=dict)
     """floor_j = M - UB_j: the moves agent j makes in any team plan that satisfies it."""
     upper_bounds: Mapping[int, float] = field(default_factory=dict)
@@ -268,7 +273,7 @@ class AgentFacts:
     """A team plan found before (the quick first solve, :func:`_solve_escalating`), hinted first."""
 
     def team_bound(self, n_agents: int, m: int, not_all: bool = False) -> float | None:
-        """sum_j UB_j (an agent without a relaxed solve is bounded by M, no motion).
+        """sum_j UB_j (an agent with no fact is bounded by M, no motion).
 
         With ``not_all`` (proven: the tasks cannot all hold together) some agent is unsatisfied, scoring at
         most -M, so the agent that loses least by it, min_j (UB_j + M), is taken off.
@@ -820,8 +825,8 @@ def visit_facts(problem: Problem, params: SolveParams) -> AgentFacts:
     performance (an unsatisfied agent scores at most -M). Cheap (BFS only), so it serves every problem size,
     where :func:`relaxed_facts` serves only small ones. A replanned agent's executed prefix (docs/design.md
     §9) either makes a visit (then it needs nothing) or leaves it to the times from the anchor on. Agents
-    absent at some time (joining late, departing) get no facts: an absent agent's negated atoms hold
-    anywhere.
+    absent at some time (joining late, departing) get no facts: an absent agent's CATs are false, so a
+    ``not <...>`` of its task holds without any visit.
     """
     m = params.M
     unsat: set[int] = set()
@@ -1295,7 +1300,7 @@ class _Builder:
         """Agents known to stay at their start in some optimum (see :meth:`idle_agents`), or whose trajectory
         is ``fixed``: no variables."""
         self.facts = AgentFacts() if facts is None else facts
-        """What the relaxed single-agent solves proved (unsatisfiable tasks, motion floors)."""
+        """What the relaxed solves and the visits proved (unsatisfiable tasks, motion floors)."""
         self.check = check if check is not None else (lambda: None)
         """Raises :class:`BuildInterrupted` once the deadline has passed or a stop was requested."""
         self.relaxed = relaxed
@@ -1580,7 +1585,7 @@ class _Builder:
             self.check()
             self._intern(agent.task)
             if j in self.facts.unsatisfiable:
-                # Proven by the relaxed solve: no team plan satisfies it, so its task needs no model.
+                # Proven (relaxed solve or visits): no team plan satisfies it, so its task needs no model.
                 self.sat.append(False)
                 continue
             self.sat.append(self.formula(j, agent.task, 0, self.need(UP)))
@@ -1612,8 +1617,8 @@ class _Builder:
     def _step_motion_floor(self) -> None:
         """``J_j >= floor_j * sat_j``: a satisfied agent moves at least as much as it had to alone.
 
-        The relaxed solve (helpers free) proved that satisfying agent j alone needs ``floor_j`` moves; helpers
-        in a team plan are never more than free, so the cut removes no team plan (:class:`AgentFacts`).
+        The relaxed solve (helpers free) or the visits its task implies proved that satisfying agent j needs
+        ``floor_j`` moves in every team plan, so the cut removes no team plan (:class:`AgentFacts`).
         """
         for j, floor in self.facts.motion_floor.items():
             sat = self.sat[j]

@@ -42,7 +42,8 @@ def effective_options(spec: ProblemSpec, settings: Settings, options: Options) -
     if settings.max_solver_threads is not None:
         # A cap, not a setting: a job that names no thread count keeps the planner's default for its size
         # (one for the case study, where more threads are slower), at most the cap.
-        threads = options.num_workers or default_workers(len(spec.agents), options.encoding)
+        required = any(a.required for a in spec.agents) or any(t.required for t in spec.team_tasks)
+        threads = options.num_workers or default_workers(len(spec.agents), options.encoding, required)
         changes["num_workers"] = min(threads, settings.max_solver_threads)
     return options.model_copy(update=changes)
 

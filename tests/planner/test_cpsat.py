@@ -344,10 +344,13 @@ def test_reported_parameters_make_the_run_reproducible() -> None:
         assert raw.parameters[name] == value
 
 
+@pytest.mark.parametrize("workers", [1, 2])
 @pytest.mark.parametrize("name", sorted(EXPECTED))
-def test_case_study_numbers(name: str) -> None:
+def test_case_study_numbers(name: str, workers: int) -> None:
+    """With 2 workers the full-problem solver is the core-based search (CpsatConfig.portfolio; CP-SAT's log
+    on these models says "1 full problem subsolver: [core]"): it must reach the same proven optimum."""
     problem = load_problem(fixture(name))
-    raw = solve_cpsat(problem, params_for(problem))
+    raw = solve_cpsat(problem, params_for(problem, workers=workers))
     expected = EXPECTED[name]
     assert raw.status == "optimal"
     assert raw.objective == expected["objective"]

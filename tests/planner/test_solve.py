@@ -151,11 +151,16 @@ def test_default_worker_count_depends_on_the_encoding(
     [(1, "cpsat", 1), (5, "cpsat", 1), (6, "cpsat", 2), (50, "cpsat", 2), (6, "paper", 1)],
 )
 def test_default_worker_count_depends_on_the_team_size(agents: int, encoding: Encoding, workers: int) -> None:
-    """Small teams solve on one thread (more are slower on the case study); larger ones on two, where the
-    core-based search runs beside the LP-based one (bench/README.md, team_scale)."""
+    """Small teams solve on one thread (reproducible for a given seed); larger ones on two, where the
+    core-based search is the full-problem solver (bench/README.md, team_scale)."""
     problem = load_problem(team_problem(agents, 10, 15, 0)).with_options(encoding=encoding)
     assert workers_for(problem) == workers
     assert resolve_params(problem, problem.options).num_workers == workers
+    # Required tasks are CP-SAT assumptions, which it searches on one thread whatever it is given.
+    data = team_problem(agents, 10, 15, 0)
+    data["agents"][-1]["required"] = True
+    required = load_problem(data).with_options(encoding=encoding)
+    assert workers_for(required) == resolve_params(required, required.options).num_workers == 1
 
 
 def test_an_override_with_m_too_small_is_rejected_before_solving(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -213,6 +213,21 @@ def test_the_visit_facts_hold_in_every_team_plan(make: Callable[[int], Problem],
     assert (raw.status, raw.objective) == ("optimal", brute_force_optimum(problem))
 
 
+def test_team_tasks_turn_the_visit_bound_off() -> None:
+    """The visit bound sums the agents' performances only; a team task adds its own term (weight * rho), so
+    with one the bound would fall below the optimum (here 48 against 48 + 50)."""
+    data = {
+        "environment": {"grid": {"rows": 1, "cols": 3}, "labels": {"A": ["0,2"]}},
+        "agents": [{"id": "r0", "capabilities": [], "start": "0,0", "task": "F[0,3] <A>"}],
+        "team_tasks": [{"id": "t", "task": "F[0,3] agent(r0 @ A)"}],
+    }
+    problem = load_problem(data)
+    assert visit_facts(problem, params_for(problem)).team_bound(1, 50) == 48  # what it would claim
+    raw = solve_cpsat(problem, params_for(problem))
+    assert (raw.status, raw.objective) == ("optimal", 98)
+    assert raw.bound is None or raw.bound >= 98
+
+
 def test_the_visit_facts_are_exercised() -> None:
     """The instances reach every kind of fact: floors, unsatisfiable agents, and agents with neither."""
     floors = unsat = plain = 0
@@ -290,9 +305,10 @@ def test_the_counting_model_equals_brute_force_on_crowded_instances(seed: int) -
 
 @pytest.mark.parametrize("seed", range(12))
 def test_two_workers_with_the_core_search_equal_brute_force(seed: int) -> None:
-    """With 2 workers the portfolio runs CP-SAT's core-based search beside ``default_lp``; the core search
-    reads the objective's literals as assumptions, so the one-directional reification must still give the
-    exact optimum and bound (the polarity argument of ``_Builder``)."""
+    """With 2 workers the portfolio asks for CP-SAT's core-based search as the full-problem solver (CP-SAT
+    drops it on some of these tiny models and runs ``default_lp``, listed second); the core search reads the
+    objective's literals as assumptions, so the one-directional reification must still give the exact
+    optimum and bound (the polarity argument of ``_Builder``). The case-study test below runs it for real."""
     problem = crowded_problem(seed) if seed % 2 else tiny_problem(seed)
     best = brute_force_optimum(problem)
     raw = solve_with_config(problem, params_for(problem, workers=2), DEFAULT_CONFIG)

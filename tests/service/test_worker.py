@@ -251,6 +251,9 @@ def test_the_thread_cap_keeps_the_planners_default_below_it(settings: Settings) 
     assert threads(large) == 3
     small["options"]["encoding"] = "paper"
     assert threads(small) == 1
+    required = team_problem(6, 10, 15, 0)
+    required["agents"][0]["required"] = True
+    assert threads(required) == 1  # required tasks are CP-SAT assumptions: one thread (planner.solve)
     assert threads(team_problem(6, 10, 15, 0), settings.model_copy(update={"max_solver_threads": 1})) == 1
 
 
