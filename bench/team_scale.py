@@ -73,6 +73,10 @@ ENCODINGS: dict[str, CpsatConfig] = {
     "presolve": replace(DEFAULT_CONFIG, presolve_max_variables=None),
     # The default with CP-SAT's own list of subsolvers at every worker count (no core-based search).
     "cpsat-portfolio": replace(DEFAULT_CONFIG, portfolio={}),
+    # Two full-problem solvers on 2 workers: the core search and default_lp (num_full_subsolvers).
+    "two-full": replace(
+        DEFAULT_CONFIG, solver_parameters={**DEFAULT_CONFIG.solver_parameters, "num_full_subsolvers": 2}
+    ),
     # The default without the bound from the visits tasks imply (cpsat.visit_facts).
     "no-visits": replace(DEFAULT_CONFIG, visit_bounds=False),
 }
