@@ -834,7 +834,7 @@ def visit_facts(problem: Problem, params: SolveParams) -> AgentFacts:
     bounds: dict[int, float] = {}
     for j, agent in enumerate(problem.agents):
         if agent.departs is not None or agent.joins > 0:
-            continue  # absent at some time: an absent agent's negated atoms hold without any visit
+            continue  # absent at some time: its CATs are false there, so a `not <...>` holds with no visit
         first, node = agent.anchor
         dist = _distances(problem, node)
         floor = 0
