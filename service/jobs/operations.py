@@ -41,7 +41,7 @@ def effective_options(spec: ProblemSpec, settings: Settings, options: Options) -
     changes: dict[str, Any] = {"time_limit_s": min(limit, settings.max_time_limit_s)}
     if settings.max_solver_threads is not None:
         # A cap, not a setting: a job that names no thread count keeps the planner's default for its size
-        # (one for the case study, where more threads are slower), at most the cap.
+        # (planner.solve.default_workers: one for small teams and required tasks, two above), at most the cap.
         required = any(a.required for a in spec.agents) or any(t.required for t in spec.team_tasks)
         threads = options.num_workers or default_workers(len(spec.agents), options.encoding, required)
         changes["num_workers"] = min(threads, settings.max_solver_threads)
