@@ -43,9 +43,11 @@ default:1 default:2 cpsat-portfolio:2`` (bench/README.md): on 6- and 10-agent te
 gap that one leaves open."""
 
 
-def workers_for(problem: Problem) -> int:
-    """The number of CP-SAT workers for ``problem`` when its options do not set one (measured by size)."""
-    return default_workers(len(problem.agents), problem.options.encoding, bool(problem.required_ids()))
+def workers_for(problem: Problem, encoding: Encoding | None = None) -> int:
+    """The number of CP-SAT workers for ``problem`` (solved with ``encoding``, by default its options') when
+    its options do not set one (measured by size)."""
+    chosen = problem.options.encoding if encoding is None else encoding
+    return default_workers(len(problem.agents), chosen, bool(problem.required_ids()))
 
 
 def default_workers(n_agents: int, encoding: Encoding = "cpsat", required: bool = False) -> int:
@@ -85,7 +87,7 @@ def resolve_params(problem: Problem, options: Options) -> SolveParams:
     """Fill in every solver parameter so the plan can say exactly what was used."""
     workers = options.num_workers
     if workers is None:
-        workers = default_workers(len(problem.agents), options.encoding, bool(problem.required_ids()))
+        workers = workers_for(problem, options.encoding)
     return SolveParams(
         time_limit_s=options.time_limit_s,
         random_seed=options.random_seed,

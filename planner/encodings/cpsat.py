@@ -757,9 +757,12 @@ Visit: TypeAlias = tuple[frozenset[int], int, int]
 the formula is judged at)."""
 
 
-def visits(problem: Problem, params: SolveParams, j: int, f: Formula, positive: bool = True) -> list[Visit]:
-    """Visits that ``f`` (``positive``) or ``not f`` implies for agent j in every team plan, whatever the
-    others do: the requirements behind :func:`visit_facts`.
+def visits(
+    problem: Problem, params: SolveParams, others: Mapping[str, int], f: Formula, positive: bool = True
+) -> list[Visit]:
+    """Visits that ``f`` (``positive``) or ``not f`` implies for an agent in every team plan, whatever the
+    others do: the requirements behind :func:`visit_facts`. ``others`` counts, per capability, the OTHER
+    agents that have it (:func:`_others_with`).
 
     A CAT implies its label's nodes only where collaboration can never make it hold (collaboration off, no
     aug part, more helpers asked for than the team has, or an al part with m <= 0); a negated CAT occurrence
@@ -770,49 +773,60 @@ def visits(problem: Problem, params: SolveParams, j: int, f: Formula, positive: 
     hold. Absence (docs/design.md §9) is for :func:`visit_facts` to rule out: a CAT of an absent agent is
     false, so only a present agent's ``not <...>`` needs the complement.
     """
+
+    def of(child: Formula, polarity: bool = True) -> list[Visit]:
+        return visits(problem, params, others, child, polarity)
+
     match f:
         case Cat():
-            carriers = problem.labels.get(f.label, frozenset())
-            nodes = frozenset(range(len(problem.nodes))).difference(carriers) if f.negated else carriers
+            every = frozenset(range(len(problem.nodes)))
+            carriers = frozenset(problem.labels.get(f.label, ()))
+            nodes = every - carriers if f.negated else carriers  # where the label part holds
             if not positive:
-                return [(frozenset(range(len(problem.nodes))) - nodes, 0, 0)]
-            if _collaboration_possible(problem, params, j, f):
+                return [(every - nodes, 0, 0)]
+            if params.collaboration and f.aug is not None and not _collaboration_never(f, others):
                 return []
-            return [(frozenset(nodes), 0, 0)]
+            return [(nodes, 0, 0)]
         case TrueF():
             return [] if positive else [(frozenset(), 0, 0)]
         case FalseF():
             return [(frozenset(), 0, 0)] if positive else []
         case Not(child):
-            return visits(problem, params, j, child, not positive)
+            return of(child, not positive)
         case And(left, right) if positive:
-            return visits(problem, params, j, left) + visits(problem, params, j, right)
+            return of(left) + of(right)
         case Or(left, right) if not positive:
-            return visits(problem, params, j, left, False) + visits(problem, params, j, right, False)
+            return of(left, False) + of(right, False)
         case Implies(left, right) if not positive:
-            return visits(problem, params, j, left) + visits(problem, params, j, right, False)
+            return of(left) + of(right, False)
         case Eventually(a, b, child) if positive:
-            return [(nodes, a + lo, b + hi) for nodes, lo, hi in visits(problem, params, j, child)]
+            return [(nodes, a + lo, b + hi) for nodes, lo, hi in of(child)]
         case Always(a, b, child) if not positive:
-            return [(nodes, a + lo, b + hi) for nodes, lo, hi in visits(problem, params, j, child, False)]
+            return [(nodes, a + lo, b + hi) for nodes, lo, hi in of(child, False)]
         case Always(a, b, child) | Eventually(a, b, child):
             # G positive or F negated: the child (negated for F) holds at every time in [a, b], so at a and b.
-            inner = visits(problem, params, j, child, isinstance(f, Always))
+            inner = of(child, isinstance(f, Always))
             return [(nodes, t + lo, t + hi) for nodes, lo, hi in inner for t in dict.fromkeys((a, b))]
         case Until(a, b, left, right) if positive:
-            right_visits = visits(problem, params, j, right)
-            return visits(problem, params, j, left) + [(n, a + lo, b + hi) for n, lo, hi in right_visits]
+            right_visits = of(right)
+            return of(left) + [(n, a + lo, b + hi) for n, lo, hi in right_visits]
     return []
 
 
-def _collaboration_possible(problem: Problem, params: SolveParams, j: int, cat: Cat) -> bool:
-    """Whether some team plan could make ``cat`` hold for agent j through collaboration (off the label)."""
-    if not params.collaboration or cat.aug is None:
-        return False
-    if cat.al is not None and cat.al.count <= 0:
-        return False  # fewer than 0 agents with c_al is never true
-    helpers = sum(cat.aug.capability in a.capabilities for i, a in enumerate(problem.agents) if i != j)
-    return helpers >= cat.aug.count
+def _others_with(problem: Problem, j: int) -> dict[str, int]:
+    """Per capability of the team, how many agents other than j have it."""
+    team = [agent.capabilities for agent in problem.agents]
+    return {c: sum(c in caps for i, caps in enumerate(team) if i != j) for c in set().union(*team)}
+
+
+def _collaboration_never(cat: Cat, others: Mapping[str, int]) -> bool:
+    """Whether no team plan can make ``cat`` (with an aug part) hold through collaboration, ``others``
+    counting per capability the other agents that have it: its aug part asks for more of them than there
+    are, or its al part asks for fewer than m <= 0."""
+    assert cat.aug is not None
+    if cat.aug.count > 0 and others.get(cat.aug.capability, 0) < cat.aug.count:
+        return True
+    return cat.al is not None and cat.al.count <= 0
 
 
 def visit_facts(problem: Problem, params: SolveParams) -> AgentFacts:
@@ -838,7 +852,7 @@ def visit_facts(problem: Problem, params: SolveParams) -> AgentFacts:
         first, node = agent.anchor
         dist = _distances(problem, node)
         floor = 0
-        for nodes, lo, hi in visits(problem, params, j, agent.task):
+        for nodes, lo, hi in visits(problem, params, _others_with(problem, j), agent.task):
             if any(agent.fixed(t) in nodes for t in range(lo, min(hi, first - 1) + 1)):
                 continue  # made in the executed prefix
             reach = [dist[q] for q in nodes if q in dist]
@@ -886,14 +900,13 @@ def relaxed_facts(
     """
     check = _build_check(budget, stop, BudgetSpent)
     m, horizon = params.M, problem.horizon
-    team = [agent.capabilities for agent in problem.agents]
     unsat: set[int] = set()
     floors: dict[int, int] = {}
     bounds: dict[int, float] = {}
     paths: dict[int, list[int]] = {}
     solved: dict[Hashable, tuple[float | None, list[int] | None]] = {}
     for j, agent in enumerate(problem.agents):
-        others = {c: sum(c in caps for i, caps in enumerate(team) if i != j) for c in set().union(*team)}
+        others = _others_with(problem, j)
         key = (agent.start, agent.capabilities, agent.task, _presence(agent), tuple(sorted(others.items())))
         if key not in solved:
             share = max(0.01, (budget - time.perf_counter()) / max(1, len(problem.agents) - j))
@@ -1783,12 +1796,10 @@ class _Builder:
         free literal, one per (CAT, time): a superset of every value a team plan can give it.
         """
         assert self.relaxed is not None and cat.aug is not None
-        if cat.aug.count > 0 and self.relaxed.get(cat.aug.capability, 0) < cat.aug.count:
+        if _collaboration_never(cat, self.relaxed):
             return False
         parts_settled = cat.aug.count <= 0
         if cat.al is not None:
-            if cat.al.count <= 0:
-                return False
             parts_settled = parts_settled and self.relaxed.get(cat.al.capability, 0) < cat.al.count
         if parts_settled:
             return True
