@@ -253,6 +253,11 @@ def test_workers_only_process(server_factory: Callable[..., Server]) -> None:
         with api.client() as client:
             for job_id in ids:
                 assert wait_for(client, job_id, finished, timeout=60)["status"] == "succeeded"
+            # The first worker can finish the six tiny jobs before the second has sent its first heartbeat
+            # (seen once in CI: 1 == 2), so wait for both, with a deadline.
+            deadline = time.monotonic() + 30
+            while client.get("/readyz").json()["workers"] < 2 and time.monotonic() < deadline:
+                time.sleep(0.1)
             assert client.get("/readyz").json()["workers"] == 2
         children = children_of(workers.pid)
         assert len(children) == 2
