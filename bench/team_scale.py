@@ -79,6 +79,8 @@ ENCODINGS: dict[str, CpsatConfig] = {
     ),
     # The default without the bound from the visits tasks imply (cpsat.visit_facts).
     "no-visits": replace(DEFAULT_CONFIG, visit_bounds=False),
+    # The team model at every size: no neighbourhood search alone for problems too large for it.
+    "team-model": replace(DEFAULT_CONFIG, neighbourhoods_alone_above=None),
 }
 
 
@@ -141,7 +143,8 @@ def solve_row(size: Size, seed: int, encoding: str, workers: int | None = None) 
     if raw.objective is not None and raw.bound is not None:
         gap = max(0.0, (raw.bound - raw.objective) / max(1.0, abs(raw.objective)))
     return Row(
-        size=f"{size.agents} agents {size.grid}x{size.grid} T={size.horizon}",
+        size=f"{size.agents} agents {size.grid}x{size.grid} T={size.horizon}"
+        + ("" if SIZES.get(size.agents) == size else f" {size.time_limit_s:g} s"),
         seed=seed,
         encoding=encoding,
         relaxed_s=round(stats.relaxed_s, 3),
@@ -262,6 +265,9 @@ def main(argv: list[str] | None = None) -> None:
         "--workers", nargs="*", type=int, default=None, help="CP-SAT workers to compare (default: by size)"
     )
     parser.add_argument("--tag", default="", help="suffix of the result files")
+    parser.add_argument(
+        "--time-limit", type=float, default=None, help="seconds for every size (default: each size's own)"
+    )
     args = parser.parse_args(argv)
     unknown = [s for s in args.sizes if s not in SIZES]
     if unknown:
@@ -275,8 +281,13 @@ def main(argv: list[str] | None = None) -> None:
                     encoding, fixed_workers = _split(setting)
                     if encoding == "pairwise" and n > args.pairwise_max:
                         continue
+                    size = (
+                        SIZES[n]
+                        if args.time_limit is None
+                        else replace(SIZES[n], time_limit_s=args.time_limit)
+                    )
                     for workers in [fixed_workers] if fixed_workers else args.workers or [None]:
-                        row = solve_row(SIZES[n], seed, encoding, workers)
+                        row = solve_row(size, seed, encoding, workers)
                         rows.append(row)
                         print(solve_table([row]).splitlines()[-1], flush=True)
     builds: list[dict[str, Any]] = []

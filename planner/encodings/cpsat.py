@@ -41,6 +41,8 @@ Around the model (:func:`solve_with_config`):
 - optionally (``neighbourhoods``, off by default: measured, it gives first plans sooner but worse final
   ones), a large-neighbourhood search before the team model (:func:`_solve_neighbourhoods_first`): a few
   agents re-planned at a time with the others' paths given (constants in the model);
+- problems too large for the team model in their time limit (over ``neighbourhoods_alone_above`` position
+  cells per second of it) get that neighbourhood search alone, bounded by the visits;
 - agents whose task is decided whatever the plan and whom no open task reads are frozen at their start
   (:meth:`_Builder.idle_agents`); when M makes the objective lexicographic, the model is first solved with
   every task required;
@@ -197,6 +199,17 @@ class CpsatConfig:
     model, left with 90% of the time, ends lower: 0 and 210 against 222 and 211 on 10 agents, -423 and -423
     against -338 and -427 on 20; a 30% share did no better, the search alone was mixed (bench/README.md)."""
     neighbourhood_min_agents: int = 8
+    neighbourhoods_alone_above: float | None = 6_000.0
+    """Position cells (:func:`position_cells`) per second of the time limit above which the neighbourhood
+    search runs alone (to its local optimum, then the team model, hinted with its plan, in the time left)
+    instead of the team model: past it the team model's build takes a third of the limit or more (30-60
+    microseconds a cell on this 2-core machine) and its search finds little in the rest. Measured side by
+    side (``bench/team_scale.py --time-limit 30 --encodings default team-model``, 2 seeds, bench/README.md):
+    30 agents, 30x30, T = 30 (10.7k cells a second): 18 and 19 of 30 tasks satisfied (23, 105) against 1
+    and 2 (-1404, -1316); 50 agents (18k a second): 20 and 29 of 50 against 1 and 2; 20 agents in 30 s (7.2k
+    a second) split: 12 and 15 of 20 (-6, 250) against 1 and 20 (-920, 562). 20 agents in 60 s (3.6k a
+    second) keep the team model. Off for problems with team or required tasks (:func:`team_config`). None:
+    never."""
     neighbourhood_share: float = 0.1
     """Share of the time limit the neighbourhood search may take before the team model is built."""
     neighbourhood_size: int = 2
@@ -388,7 +401,9 @@ def solve_with_config(
 def team_config(problem: Problem, config: CpsatConfig) -> CpsatConfig:
     """``config`` with the steps off whose soundness argument assumes one task per agent and an objective that
     is a sum over agents, when the problem has team tasks or required tasks (docs/design.md §10.3): the
-    independent groups, the decoupled bound, freezing idle agents and the all-satisfied-first phase."""
+    independent groups, the decoupled bound, freezing idle agents and the all-satisfied-first phase; and the
+    neighbourhood search in place of the team model for large problems (its steps are not measured on such
+    objectives, and a required task must go through the team model's assumptions)."""
     if not problem.team_tasks and not any(agent.required for agent in problem.agents):
         return config
     return dataclasses.replace(
@@ -396,6 +411,7 @@ def team_config(problem: Problem, config: CpsatConfig) -> CpsatConfig:
         decompose=False,
         relaxed_bounds=False,
         visit_bounds=False,
+        neighbourhoods_alone_above=None,
         freeze_idle=False,
         all_satisfied_first=False,
     )
@@ -563,6 +579,10 @@ def _solve_team(
     cells = len(problem.agents) * len(problem.nodes) * (problem.horizon + 1)
     if config.relaxed_bounds and cells <= config.relaxed_max_cells:
         return _solve_escalating(problem, params, config, on_progress, stop, stats)
+    if facts is None and _too_large_for_the_team_model(problem, params, config):
+        alone = dataclasses.replace(config, neighbourhood_share=1.0, neighbourhood_hint=True)
+        stats.phases.append("neighbourhoods-alone")
+        return _solve_neighbourhoods_first(problem, params, alone, on_progress, stop, stats)
     if config.neighbourhoods and len(problem.agents) >= config.neighbourhood_min_agents and facts is None:
         return _solve_neighbourhoods_first(problem, params, config, on_progress, stop, stats)
     deadline = started + SOLVE_SHARE * params.time_limit_s
@@ -636,6 +656,34 @@ def _solve_team(
     )
 
 
+def position_cells(problem: Problem) -> int:
+    """The (agent, time, node) cells the team model gets a position literal for: the nodes within reach of
+    each agent's anchor by each time it is present (:meth:`_Builder._step_positions`), from BFS distances
+    alone. The build's cost is about proportional to it (bench/README.md)."""
+    total = 0
+    for agent in problem.agents:
+        first, node = agent.anchor
+        within = [0] * (problem.horizon + 1)
+        for d in _distances(problem, node).values():
+            if d <= problem.horizon:
+                within[d] += 1
+        reach = 0
+        for k in range(problem.horizon + 1):
+            if k >= first:
+                reach += within[k - first]
+            if k > first and agent.present(k):
+                total += reach
+    return total
+
+
+def _too_large_for_the_team_model(problem: Problem, params: SolveParams, config: CpsatConfig) -> bool:
+    """Whether ``config.neighbourhoods_alone_above`` sends this problem to the neighbourhood search alone."""
+    above = config.neighbourhoods_alone_above
+    if above is None or params.time_limit_s <= 0:
+        return False
+    return position_cells(problem) > above * params.time_limit_s
+
+
 def _solve_neighbourhoods_first(
     problem: Problem,
     params: SolveParams,
@@ -664,7 +712,9 @@ def _solve_neighbourhoods_first(
                 on_progress(dataclasses.replace(progress, elapsed_s=time.perf_counter() - started))
 
     parameters = {**_parameters(params, config), "max_time_in_seconds": params.time_limit_s}
-    deadline = started + config.neighbourhood_share * params.time_limit_s
+    # Alone (share 1), the search stops where the team model's search would (SOLVE_SHARE), so the answer and
+    # the team model's try with what is left still come within the limit.
+    deadline = started + min(config.neighbourhood_share, SOLVE_SHARE) * params.time_limit_s
     searched = _improve_by_neighbourhoods(problem, params, config, deadline, stop, report)
     stats.phases.append(f"neighbourhoods:{searched.solutions}")
     rest = params.time_limit_s - (time.perf_counter() - started)
@@ -683,8 +733,11 @@ def _solve_neighbourhoods_first(
         return dataclasses.replace(
             team, parameters={**team.parameters, "max_time_in_seconds": params.time_limit_s}
         )
-    trivial = float(len(problem.agents) * params.M)
-    """The bound when the team model gives none (its build did not finish): P_j <= M for every agent."""
+    visited = visit_facts(problem, params) if config.visit_bounds else AgentFacts()
+    visit_bound = visited.team_bound(len(problem.agents), params.M)
+    trivial = float(len(problem.agents) * params.M) if visit_bound is None else visit_bound
+    """The bound when the team model gives none (its build did not finish): the visits' (P_j <= M for an
+    agent they say nothing of)."""
     found = RawSolution(
         "feasible",
         searched.trajectories,

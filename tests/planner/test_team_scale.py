@@ -35,6 +35,7 @@ from planner.encodings.cpsat import (
     _Incumbent,
     _score_of,
     independent_groups,
+    position_cells,
     relaxed_facts,
     solve_cpsat,
     solve_with_config,
@@ -56,6 +57,7 @@ from tests.planner.test_cpsat import (
     score,
     tiny_problem,
 )
+from tests.planner.test_replan_encodings import with_presence
 
 
 def best_per_agent(problem: Problem) -> tuple[list[int], list[bool]]:
@@ -614,6 +616,109 @@ def test_a_big_team_starts_with_the_neighbourhood_search_and_reports_monotone_pr
         stats,
     )
     assert without.objective == raw.objective  # the same optimum, found by the team model alone
+
+
+# -- problems too large for the team model: the neighbourhood search alone ----------------------------------
+
+
+def built_cells(problem: Problem) -> int:
+    """The position cells the team model's builder creates: every node an agent may be at, at every time the
+    plan decides (after its anchor, while present), constants of a single node included."""
+    config = replace(DEFAULT_CONFIG, freeze_idle=False)
+    builder = _Builder(problem, params_for(problem), config)
+    builder.build()
+    return sum(
+        len(builder.x[j][k])
+        for j, agent in enumerate(problem.agents)
+        for k in range(agent.anchor[0] + 1, problem.horizon + 1)
+        if agent.present(k)
+    )
+
+
+def test_position_cells_worked_by_hand() -> None:
+    # The 1x3 line from "0,0" over T = 4: 2 nodes within reach at time 1, all 3 from time 2: 2 + 3 + 3 + 3.
+    problem = line_problem(["F[0,4] <A>"], [[]])
+    assert problem.horizon == 4
+    assert position_cells(problem) == 11
+    # A history to time 2 (anchor "0,1" at 2): times 3 and 4, both with every node within one move.
+    replanned = dataclasses.replace(
+        problem, agents=(dataclasses.replace(problem.agents[0], history=(0, 0, 1)),)
+    )
+    assert position_cells(replanned) == 3 + 3
+    # Departing at 3: only time 3 is decided.
+    gone = dataclasses.replace(
+        problem, agents=(dataclasses.replace(problem.agents[0], history=(0, 0, 1), departs=3),)
+    )
+    assert position_cells(gone) == 3
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_position_cells_are_what_the_builder_creates(seed: int) -> None:
+    problem = tiny_problem(seed)
+    assert position_cells(problem) == built_cells(problem)
+    replanned = with_presence(problem, seed)
+    assert position_cells(replanned) == built_cells(replanned)
+
+
+def test_a_team_too_large_for_its_time_limit_is_planned_by_the_neighbourhood_search_alone() -> None:
+    problem = stranded_team()
+    params = params_for(problem, time_limit_s=10)
+    assert position_cells(problem) > 10 * 1.0  # over a threshold of 1 cell a second
+    config = replace(DEFAULT_CONFIG, decompose=False, relaxed_bounds=False, neighbourhoods_alone_above=1.0)
+    reports: list[Progress] = []
+    stats = SearchStats()
+    raw = solve_with_config(problem, params, config, reports.append, None, stats)
+    assert stats.phases[:2] == ["neighbourhoods-alone", stats.phases[1]]
+    assert stats.phases[1].startswith("neighbourhoods:") and stats.phases[1] != "neighbourhoods:0"
+    assert raw.trajectories is not None and raw.objective == score(problem, raw.trajectories)
+    assert raw.objective == brute_force_optimum_of(problem)
+    assert raw.bound is not None and raw.bound >= raw.objective
+    objectives = [r.objective for r in reports]
+    assert objectives == sorted(objectives) and objectives[-1] == raw.objective
+    # Under the threshold (the default's 6000 a second here), the team model alone, as before.
+    stats = SearchStats()
+    raw = solve_with_config(
+        problem, params, replace(config, neighbourhoods_alone_above=6000.0), None, None, stats
+    )
+    assert "neighbourhoods-alone" not in stats.phases and raw.objective == brute_force_optimum_of(problem)
+
+
+@pytest.mark.slow
+def test_twenty_agents_in_eight_seconds_get_the_search_s_plan_and_the_visits_bound() -> None:
+    """20 agents, 30x30, T = 30 (216k position cells, a team model of 770k constraints that takes 5-13 s to
+    build here) with an 8 s limit: the search alone improves on everyone staying put; the team model, with
+    the 5% of the time the search leaves, cannot be built, so the bound is the one from the visits."""
+    problem = load_problem(team_problem(20, 30, 30, seed=0))
+    params = params_for(problem, time_limit_s=8, workers=2)
+    above = DEFAULT_CONFIG.neighbourhoods_alone_above
+    assert above is not None and position_cells(problem) > above * 8
+    stats = SearchStats()
+    raw = solve_with_config(problem, params, DEFAULT_CONFIG, None, None, stats)
+    assert "neighbourhoods-alone" in stats.phases
+    assert raw.status == "feasible" and raw.trajectories is not None
+    scored = evaluate(problem, named(problem, raw.trajectories))
+    assert (
+        raw.objective
+        == scored.objective
+        > _score_of(problem, params, [a.stay_path(30) for a in problem.agents])[0]
+    )
+    assert raw.bound == visit_facts(problem, params).team_bound(len(problem.agents), params.M)
+
+
+def test_team_and_required_tasks_keep_the_team_model_whatever_the_size() -> None:
+    problem = stranded_team()
+    params = params_for(problem, time_limit_s=5)
+    config = replace(DEFAULT_CONFIG, relaxed_bounds=False, neighbourhoods_alone_above=1.0)
+    required = dataclasses.replace(
+        problem, agents=(dataclasses.replace(problem.agents[0], required=True), *problem.agents[1:])
+    )
+    stats = SearchStats()
+    raw = solve_with_config(required, params, config, None, None, stats)
+    assert "neighbourhoods-alone" not in stats.phases
+    assert (
+        raw.trajectories is not None
+        and evaluate(required, named(required, raw.trajectories)).agents[0].satisfied
+    )
 
 
 def test_the_neighbourhood_search_of_a_replan_keeps_the_history_and_starts_from_the_warm_start() -> None:
