@@ -1,6 +1,8 @@
 # catplan: `make run` starts the service on a SQLite file; `make test` runs every check;
 # `make test-fast` is the inner loop: lint, types and the tests that start no process.
 PYTHON ?= python3
+# pytest processes (pytest-xdist): both cores of the 2-core machine the suite is timed on; 0 runs it in one.
+PYTEST_WORKERS ?= 2
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
@@ -30,14 +32,14 @@ typecheck: $(STAMP)
 
 pytest: $(STAMP)
 	@bash tests/browser/install.sh || echo "make: could not install Chromium; the browser tests will skip (they fail under CI=true)"
-	$(BIN)/pytest
+	$(BIN)/pytest -n $(PYTEST_WORKERS)
 
 smoke: $(STAMP)
 	PATH="$(CURDIR)/$(BIN):$$PATH" bash tests/smoke.sh
 	PATH="$(CURDIR)/$(BIN):$$PATH" bash tests/smoke_cli.sh
 
 pytest-fast: $(STAMP)
-	$(BIN)/pytest -m "not processes"
+	$(BIN)/pytest -n $(PYTEST_WORKERS) -m "not processes"
 
 test: lint typecheck pytest smoke
 
