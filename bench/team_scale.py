@@ -64,8 +64,11 @@ ENCODINGS: dict[str, CpsatConfig] = {
     "pairwise": replace(DEFAULT_CONFIG, helpers="pairwise", relaxed_bounds=False, decompose=False),
     # The neighbourhood search before the team model (issue 10, item 5; off by default), for 10% of the
     # time, for 30%, and alone until its local optimum (then the team model, hinted with its plan).
-    "neighbourhoods": replace(DEFAULT_CONFIG, neighbourhoods=True),
-    "neighbourhoods-0.3": replace(DEFAULT_CONFIG, neighbourhoods=True, neighbourhood_share=0.3),
+    # (Both with the team model at every size, so that they stay what they were measured as.)
+    "neighbourhoods": replace(DEFAULT_CONFIG, neighbourhoods=True, neighbourhoods_alone_above=None),
+    "neighbourhoods-0.3": replace(
+        DEFAULT_CONFIG, neighbourhoods=True, neighbourhood_share=0.3, neighbourhoods_alone_above=None
+    ),
     "neighbourhoods-only": replace(
         DEFAULT_CONFIG, neighbourhoods=True, neighbourhood_share=1.0, neighbourhood_hint=True
     ),

@@ -69,6 +69,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal, TypeAlias
 
 from ortools.sat.python import cp_model
+from ortools.util.python.sorted_interval_list import Domain
 
 from planner.encodings.base import (
     Progress,
@@ -201,15 +202,14 @@ class CpsatConfig:
     neighbourhood_min_agents: int = 8
     neighbourhoods_alone_above: float | None = 6_000.0
     """Position cells (:func:`position_cells`) per second of the time limit above which the neighbourhood
-    search runs alone (to its local optimum, then the team model, hinted with its plan, in the time left)
-    instead of the team model: past it the team model's build takes a third of the limit or more (30-60
-    microseconds a cell on this 2-core machine) and its search finds little in the rest. Measured side by
-    side (``bench/team_scale.py --time-limit 30 --encodings default team-model``, 2 seeds, bench/README.md):
-    30 agents, 30x30, T = 30 (10.7k cells a second): 18 and 19 of 30 tasks satisfied (23, 105) against 1
-    and 2 (-1404, -1316); 50 agents (18k a second): 20 and 29 of 50 against 1 and 2; 20 agents in 30 s (7.2k
-    a second) split: 12 and 15 of 20 (-6, 250) against 1 and 20 (-920, 562). 20 agents in 60 s (3.6k a
-    second) keep the team model. Off for problems with team or required tasks (:func:`team_config`). None:
-    never."""
+    search runs alone (:func:`_solve_neighbourhoods_first`; docs/design.md §4.1) instead of the team model:
+    past it the team model's build takes 13-29% of the limit or more (22-48 microseconds a cell on this
+    2-core machine in the runs of bench/README.md) and its search finds little in the rest. Measured side by
+    side there (``bench/team_scale.py --time-limit 30 --encodings default team-model``): on 30 and 50 agents
+    (30x30, T = 30; 10.7k and 18k cells a second) the search alone satisfied 23-63% of the tasks where the
+    team model satisfied 0-2; on 20 agents in 30 s (7.2k a second) it was better on 3 of 4 runs. 20 agents
+    in 60 s (3.6k a second) keep the team model. Off for problems with team or required tasks
+    (:func:`team_config`). None: never."""
     neighbourhood_share: float = 0.1
     """Share of the time limit the neighbourhood search may take before the team model is built."""
     neighbourhood_size: int = 2
@@ -517,7 +517,9 @@ def _solve_escalating(
                 )
 
     quick = dataclasses.replace(params, time_limit_s=min(config.quick_solve_s, params.time_limit_s))
-    plain = dataclasses.replace(config, relaxed_bounds=False)
+    # The problem went here because it is small; the threshold of the search alone is for the whole limit,
+    # not the quick solve's 1 s.
+    plain = dataclasses.replace(config, relaxed_bounds=False, neighbourhoods_alone_above=None)
     if config.quick_solve_s <= 0:  # the relaxed solves first, then one solve
         first = RawSolution("unknown", None, None, None, 0, BACKEND, _parameters(params, config))
     else:
@@ -579,10 +581,15 @@ def _solve_team(
     cells = len(problem.agents) * len(problem.nodes) * (problem.horizon + 1)
     if config.relaxed_bounds and cells <= config.relaxed_max_cells:
         return _solve_escalating(problem, params, config, on_progress, stop, stats)
-    if facts is None and _too_large_for_the_team_model(problem, params, config):
-        alone = dataclasses.replace(config, neighbourhood_share=1.0, neighbourhood_hint=True)
-        stats.phases.append("neighbourhoods-alone")
-        return _solve_neighbourhoods_first(problem, params, alone, on_progress, stop, stats)
+    above = config.neighbourhoods_alone_above
+    if facts is None and above is not None:
+        cells = position_cells(problem)
+        if cells > above * params.time_limit_s:
+            alone = dataclasses.replace(config, neighbourhood_share=1.0, neighbourhood_hint=True)
+            stats.phases.append("neighbourhoods-alone")
+            return _solve_neighbourhoods_first(
+                problem, params, alone, on_progress, stop, stats, cells, started
+            )
     if config.neighbourhoods and len(problem.agents) >= config.neighbourhood_min_agents and facts is None:
         return _solve_neighbourhoods_first(problem, params, config, on_progress, stop, stats)
     deadline = started + SOLVE_SHARE * params.time_limit_s
@@ -676,14 +683,6 @@ def position_cells(problem: Problem) -> int:
     return total
 
 
-def _too_large_for_the_team_model(problem: Problem, params: SolveParams, config: CpsatConfig) -> bool:
-    """Whether ``config.neighbourhoods_alone_above`` sends this problem to the neighbourhood search alone."""
-    above = config.neighbourhoods_alone_above
-    if above is None or params.time_limit_s <= 0:
-        return False
-    return position_cells(problem) > above * params.time_limit_s
-
-
 def _solve_neighbourhoods_first(
     problem: Problem,
     params: SolveParams,
@@ -691,12 +690,22 @@ def _solve_neighbourhoods_first(
     on_progress: ProgressCallback | None,
     stop: StopCheck | None,
     stats: SearchStats,
+    cells: int | None = None,
+    started: float | None = None,
 ) -> RawSolution:
     """The neighbourhood search for ``config.neighbourhood_share`` of the time, then the team model (hinted
     with its plan where ``config.neighbourhood_hint``) for the rest (docs/design.md §4.1). The answer is the
     better plan of the two, with the team model's bound; progress stays monotone across them. A search that
-    improved nothing on everyone staying put leaves the answer to the team model alone (as without it)."""
-    started = time.perf_counter()
+    improved nothing on everyone staying put leaves the answer to the team model alone (as without it).
+
+    Alone (share 1: problems too large for the team model, ``cells`` of them): the search runs to 90% of the
+    limit, growing its neighbourhoods while time is left; the team model follows only if the time left is no
+    longer too short for it. Its answer is the search's best plan (its start if nothing was better, none if
+    no step's model was built in time) with the visits' bound, optimal where it reaches that bound.
+
+    ``started``: when the caller's clock began (the time limit counts from there; counting the cells takes
+    a few tenths of a second at the size caps)."""
+    started = time.perf_counter() if started is None else started
     best_reported: list[int | None] = [None]
 
     def report(incumbent: _Incumbent) -> None:
@@ -712,13 +721,25 @@ def _solve_neighbourhoods_first(
                 on_progress(dataclasses.replace(progress, elapsed_s=time.perf_counter() - started))
 
     parameters = {**_parameters(params, config), "max_time_in_seconds": params.time_limit_s}
-    # Alone (share 1), the search stops where the team model's search would (SOLVE_SHARE), so the answer and
-    # the team model's try with what is left still come within the limit.
-    deadline = started + min(config.neighbourhood_share, SOLVE_SHARE) * params.time_limit_s
+    alone = config.neighbourhood_share >= 1
+    if alone:
+        # Alone, the search stops where the team model's build would (BUILD_SHARE: freeing a step's partial
+        # model and scoring the answer take the rest), and grows its neighbourhoods while time is left.
+        deadline = started + BUILD_SHARE * params.time_limit_s
+        config = dataclasses.replace(config, neighbourhood_max_size=len(problem.agents))
+    else:
+        deadline = started + config.neighbourhood_share * params.time_limit_s
     searched = _improve_by_neighbourhoods(problem, params, config, deadline, stop, report)
     stats.phases.append(f"neighbourhoods:{searched.solutions}")
     rest = params.time_limit_s - (time.perf_counter() - started)
-    if searched.solutions == 0:
+    # The team model after the search alone only where it is no longer too large for the time left (its
+    # ``cells``, counted by the caller).
+    above = config.neighbourhoods_alone_above
+    team_fits = not alone or cells is None or above is None or cells <= above * rest
+    if alone and not team_fits and searched.steps == 0:
+        # No neighbourhood model was built in time (at the size caps): no plan, like an unfinished build.
+        return RawSolution("unknown", None, None, None, 0, BACKEND, parameters)
+    if searched.solutions == 0 and team_fits:
         if rest <= 0 or (stop is not None and stop()):
             return RawSolution("unknown", None, None, None, 0, BACKEND, parameters)
         team = _solve_team(
@@ -738,29 +759,41 @@ def _solve_neighbourhoods_first(
     trivial = float(len(problem.agents) * params.M) if visit_bound is None else visit_bound
     """The bound when the team model gives none (its build did not finish): the visits' (P_j <= M for an
     agent they say nothing of)."""
+    # With no improvement (the search alone, steps searched), the start: everyone staying put, or a replan's
+    # warm start, scored exactly like any plan.
     found = RawSolution(
         "feasible",
         searched.trajectories,
         searched.objective,
         trivial,
-        searched.solutions,
+        max(searched.solutions, 1),
         BACKEND,
         parameters,
     )
-    if rest <= 0 or (stop is not None and stop()):
-        return found
+    if rest <= 0 or (stop is not None and stop()) or not team_fits:
+        return _proven_by_bound(found)
     facts = AgentFacts(hint=dict(enumerate(searched.trajectories)) if config.neighbourhood_hint else {})
     team = _solve_team(
         problem, dataclasses.replace(params, time_limit_s=rest), config, improving, stop, stats, facts
     )
     if team.trajectories is None or team.objective is None or team.objective < searched.objective:
         bound = trivial if team.bound is None else min(trivial, team.bound)
-        return dataclasses.replace(found, bound=bound, solutions=found.solutions + team.solutions)
+        return _proven_by_bound(
+            dataclasses.replace(found, bound=bound, solutions=searched.solutions + team.solutions)
+        )
     return dataclasses.replace(
         team,
-        solutions=found.solutions + team.solutions,
+        solutions=searched.solutions + team.solutions,
         parameters={**team.parameters, "max_time_in_seconds": params.time_limit_s},
     )
+
+
+def _proven_by_bound(answer: RawSolution) -> RawSolution:
+    """A feasible answer whose objective reaches its (valid) bound is optimal: nothing can score more."""
+    bound, objective = answer.bound, answer.objective
+    if answer.status == "feasible" and bound is not None and objective is not None and objective >= bound:
+        return dataclasses.replace(answer, status="optimal")
+    return answer
 
 
 def _build(
@@ -1059,6 +1092,9 @@ class _Incumbent:
     objective: int
     satisfied: list[bool]
     solutions: int = 0
+    """Improvements found (0: still the start)."""
+    steps: int = 0
+    """Neighbourhood models built and searched (0: none was built in time)."""
 
 
 def _improve_by_neighbourhoods(
@@ -1120,6 +1156,7 @@ def _improve_by_neighbourhoods(
                 round(solver.objective_value) if status in (cp_model.OPTIMAL, cp_model.FEASIBLE) else None,
                 best.objective,
             )
+            best.steps += 1
             if status not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
                 continue
             trajectories = variables.extract(solver)
@@ -1129,7 +1166,7 @@ def _improve_by_neighbourhoods(
                 objective = objective if exact is None else exact
             if objective > best.objective:
                 satisfied = [_value(solver, sat) for sat in builder.sat]
-                best = _Incumbent(trajectories, objective, satisfied, best.solutions + 1)
+                best = _Incumbent(trajectories, objective, satisfied, best.solutions + 1, best.steps)
                 improved = True
                 report(best)
         if not improved:
@@ -1376,6 +1413,7 @@ class _Builder:
         self.params = params
         self.config = config
         self.model = cp_model.CpModel()
+        self.new_bool = _bool_maker(self.model)
         self.horizon = problem.horizon
         self.n_agents = len(problem.agents)
         self.memo: dict[Hashable, _Entry] = {}
@@ -1476,7 +1514,7 @@ class _Builder:
         """
         entry = self.memo.get(key)
         if entry is None:
-            entry = _Entry(self.model.new_bool_var(""), 0)
+            entry = _Entry(self.new_bool(), 0)
             self.memo[key] = entry
         missing = need & ~entry.done
         entry.done |= need
@@ -1563,7 +1601,7 @@ class _Builder:
                 if len(nodes) == 1:
                     per_time.append({nodes[0]: True})
                     continue
-                at = {q: self.model.new_bool_var("") for q in nodes}
+                at = {q: self.new_bool() for q in nodes}
                 self.model.add_exactly_one(at.values())
                 per_time.append(at)
             self.x.append(per_time)
@@ -1617,7 +1655,7 @@ class _Builder:
                     (q,) = now
                     steps.append(_neg(nxt_at.get(q, False)))  # a given path may leave q
                     continue
-                moved = self.model.new_bool_var("")
+                moved = self.new_bool()
                 for q, lit in now.items():
                     add_or([lit.Not(), nxt_at[q], moved])  # len(now) > 1, so no literal here is a constant
                     if not self.config.polarity:
@@ -1859,7 +1897,7 @@ class _Builder:
         key = ("free", cat, k)
         entry = self.memo.get(key)
         if entry is None:
-            entry = self.memo[key] = _Entry(self.model.new_bool_var(""), BOTH)
+            entry = self.memo[key] = _Entry(self.new_bool(), BOTH)
         return entry.lit
 
     def cat_by_counts(self, j: int, cat: Cat, k: int, need: int) -> Lit:
@@ -2139,6 +2177,21 @@ class _Builder:
                 lit = at.get(path[k])
                 if lit is not None and not isinstance(lit, bool):
                     self.model.add_hint(lit, True)
+
+
+def _bool_maker(model: cp_model.CpModel) -> Callable[[], Lit]:
+    """A maker of new unnamed Boolean variables of ``model``.
+
+    In OR-Tools 9.15 ``new_bool_var`` is ``IntVar(proto).with_name(name).with_domain(Domain(0, 1))``, a new
+    Domain each call; the same calls with one shared Domain and no name cut the 20-agent build's CPU time by
+    about a fifth (bench/README.md), the team model making one per position cell. A release whose IntVar has
+    no ``with_domain`` (older ones) gets ``new_bool_var``.
+    """
+    int_var = cp_model.IntVar
+    if not hasattr(int_var, "with_domain"):
+        return lambda: model.new_bool_var("")
+    proto, boolean = model.model_proto, Domain(0, 1)
+    return lambda: int_var(proto).with_domain(boolean)
 
 
 def _presence(agent: Agent) -> Hashable:

@@ -465,7 +465,9 @@ def test_a_step_with_the_other_paths_given_finds_the_best_path_of_the_free_agent
     assert score(problem, found) == best
 
 
-def stranded_team(idle: int = 6, history: dict[str, list[str]] | None = None) -> Problem:
+def stranded_team(
+    idle: int = 6, history: dict[str, list[str]] | None = None, team_tasks: list[dict[str, Any]] | None = None
+) -> Problem:
     """A ground agent whose goal lies across two Water nodes, a carrier beside it that wants the goal too, and
     ``idle`` carriers on nodes of their own whose tasks hold at their start: only re-planning the ground agent
     and the carrier together satisfies the ground agent. ``history``: executed prefixes (a replan)."""
@@ -495,6 +497,7 @@ def stranded_team(idle: int = 6, history: dict[str, list[str]] | None = None) ->
                 "labels": {"Water": ["w1", "w2"], "Goal": ["g"], "Dry": dry},
             },
             "agents": agents,
+            "team_tasks": team_tasks or [],
             "options": {"M": 50},
         }
     )
@@ -537,23 +540,39 @@ def big_problem() -> Problem:
     return load_problem(data)
 
 
+AT_THE_CAPS = {
+    # 3.4M position cells: over the threshold at these limits, so the neighbourhood search's first step is
+    # what is being built when the limit or the stop comes.
+    "neighbourhood step": DEFAULT_CONFIG,
+    "team model": replace(DEFAULT_CONFIG, neighbourhoods_alone_above=None),
+}
+
+
 @pytest.mark.slow
-def test_a_problem_at_the_caps_stops_within_its_time_limit() -> None:
+@pytest.mark.parametrize("building", AT_THE_CAPS)
+@pytest.mark.timing
+def test_a_problem_at_the_caps_stops_within_its_time_limit(building: str) -> None:
     problem = big_problem()
     started = time.perf_counter()
-    raw = solve_cpsat(problem, params_for(problem, time_limit_s=3.0))
+    raw = solve_with_config(problem, params_for(problem, time_limit_s=3.0), AT_THE_CAPS[building])
     elapsed = time.perf_counter() - started
     assert elapsed < 3.0 * 1.1 + 0.5, elapsed
     assert raw.status in ("unknown", "feasible")
 
 
 @pytest.mark.slow
-def test_a_stop_during_the_build_at_the_caps_is_honoured_at_once() -> None:
+@pytest.mark.parametrize("building", AT_THE_CAPS)
+@pytest.mark.timing
+def test_a_stop_during_the_build_at_the_caps_is_honoured_at_once(building: str) -> None:
     problem = big_problem()
     started = time.perf_counter()
     stop_at = started + 1.0
-    raw = solve_cpsat(
-        problem, params_for(problem, time_limit_s=120), None, lambda: time.perf_counter() > stop_at
+    raw = solve_with_config(
+        problem,
+        params_for(problem, time_limit_s=120),
+        AT_THE_CAPS[building],
+        None,
+        lambda: time.perf_counter() > stop_at,
     )
     assert time.perf_counter() - stop_at < 0.5
     assert (raw.status, raw.trajectories) == ("unknown", None)
@@ -561,6 +580,7 @@ def test_a_stop_during_the_build_at_the_caps_is_honoured_at_once() -> None:
 
 @pytest.mark.slow
 @pytest.mark.processes
+@pytest.mark.timing
 def test_the_cli_at_the_caps_ends_within_its_time_limit(tmp_path: Path) -> None:
     data = team_problem(20, 50, 98, seed=1)
     data["options"]["M"] = 200
@@ -705,20 +725,50 @@ def test_twenty_agents_in_eight_seconds_get_the_search_s_plan_and_the_visits_bou
     assert raw.bound == visit_facts(problem, params).team_bound(len(problem.agents), params.M)
 
 
-def test_team_and_required_tasks_keep_the_team_model_whatever_the_size() -> None:
-    problem = stranded_team()
+@pytest.mark.parametrize("kind", ["required", "team task"])
+def test_team_and_required_tasks_keep_the_team_model_whatever_the_size(kind: str) -> None:
+    if kind == "required":
+        problem = stranded_team()
+        problem = dataclasses.replace(
+            problem, agents=(dataclasses.replace(problem.agents[0], required=True), *problem.agents[1:])
+        )
+    else:
+        problem = stranded_team(team_tasks=[{"id": "goal", "task": "F[0,5] count(wheels @ Goal) >= 1"}])
     params = params_for(problem, time_limit_s=5)
     config = replace(DEFAULT_CONFIG, relaxed_bounds=False, neighbourhoods_alone_above=1.0)
-    required = dataclasses.replace(
-        problem, agents=(dataclasses.replace(problem.agents[0], required=True), *problem.agents[1:])
-    )
     stats = SearchStats()
-    raw = solve_with_config(required, params, config, None, None, stats)
-    assert "neighbourhoods-alone" not in stats.phases
-    assert (
-        raw.trajectories is not None
-        and evaluate(required, named(required, raw.trajectories)).agents[0].satisfied
-    )
+    raw = solve_with_config(problem, params, config, None, None, stats)
+    assert "neighbourhoods-alone" not in stats.phases and stats.phases
+    assert raw.trajectories is not None
+    scored = evaluate(problem, named(problem, raw.trajectories))
+    assert raw.objective == scored.objective and scored.agents[0].satisfied
+
+
+def test_the_quick_first_solve_of_a_small_problem_does_not_count_as_its_time_limit() -> None:
+    """A small problem (relaxed bounds on) is first solved for 1 s (``quick_solve_s``): its cells per second
+    of that 1 s are over the threshold, of its whole limit not, so the team model solves it throughout."""
+    problem = load_problem(team_problem(8, 10, 15, seed=0))
+    above = DEFAULT_CONFIG.neighbourhoods_alone_above
+    assert above is not None and 3 * above > position_cells(problem) > above
+    stats = SearchStats()
+    raw = solve_with_config(problem, params_for(problem, time_limit_s=3), DEFAULT_CONFIG, None, None, stats)
+    assert "neighbourhoods-alone" not in stats.phases and stats.phases[0].startswith("full:"), stats.phases
+    assert raw.trajectories is not None
+
+
+def test_a_search_alone_that_improves_nothing_answers_with_its_start() -> None:
+    """Both agents' tasks hold where they stand: the steps find nothing better, and the team model, on a
+    threshold of 1 cell a second, does not fit the time left; the answer is everyone staying put, scored."""
+    problem = line_problem(["G[0,3] !<A>", "G[0,3] !<A>"], [[], []], M=10)
+    params = params_for(problem, time_limit_s=5)
+    config = replace(DEFAULT_CONFIG, relaxed_bounds=False, decompose=False, neighbourhoods_alone_above=1.0)
+    stats = SearchStats()
+    raw = solve_with_config(problem, params, config, None, None, stats)
+    stay = [agent.stay_path(problem.horizon) for agent in problem.agents]
+    assert stats.phases == ["neighbourhoods-alone", "neighbourhoods:0"]
+    assert raw.trajectories == stay and raw.objective == score(problem, stay) == 20
+    # The bound (M per agent: no visits are implied) equals the plan's objective: proven.
+    assert (raw.status, raw.bound) == ("optimal", 20.0)
 
 
 def test_the_neighbourhood_search_of_a_replan_keeps_the_history_and_starts_from_the_warm_start() -> None:

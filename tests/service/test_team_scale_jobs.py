@@ -1,8 +1,9 @@
 """A job at the size caps through the real service: its time limit covers the model build, and a cancel that
 arrives while the model is still being built is honoured (docs/design.md §4.4).
 
-The problem is 20 agents on a 50x50 grid with horizon 98 (4.95M of the 5M position cells the API accepts),
-whose CP-SAT model takes far longer than the limits here to build; the same from the command line is in
+The problem is 20 agents on a 50x50 grid with horizon 98 (4.95M of the 5M cells, agents x nodes x (T + 1),
+the API accepts), whose CP-SAT model takes far longer than the limits here to build, and so does the first
+model of the neighbourhood search that replaces it at these limits; the same from the command line is in
 tests/planner/test_team_scale.py.
 """
 
@@ -33,6 +34,7 @@ def seconds(job: dict[str, Any], start: str, end: str) -> float:
 
 
 @pytest.mark.processes
+@pytest.mark.timing
 def test_a_job_at_the_caps_finishes_within_its_time_limit(server_factory: Any) -> None:
     server: Server = server_factory(workers=1, env={"CATPLAN_MAX_BODY_BYTES": str(1 << 20)})
     with server.client() as client:
@@ -40,7 +42,8 @@ def test_a_job_at_the_caps_finishes_within_its_time_limit(server_factory: Any) -
         assert response.status_code == 202, response.text
         done = wait_for(client, response.json()["id"], finished, timeout=60)
     assert seconds(done, "started_at", "finished_at") < 4.0 + MARGIN_S, done
-    # The model was still being built at the limit: the job ends without a plan, and says why.
+    # A model (at these cells a second, the neighbourhood search's first step's) was still being built at
+    # the limit: the job ends without a plan, and says why.
     assert (done["status"], done["plan_status"]) == ("failed", "unknown"), done
     assert "no plan within the time limit of 4 s" in done["error"], done
 
@@ -56,6 +59,7 @@ def test_a_job_at_the_caps_finishes_within_its_time_limit(server_factory: Any) -
         3600.0,
     ],
 )
+@pytest.mark.timing
 def test_a_cancel_during_the_model_build_is_honoured(server_factory: Any, time_limit_s: float) -> None:
     env = {"CATPLAN_MAX_BODY_BYTES": str(1 << 20), "CATPLAN_MAX_TIME_LIMIT_S": "3600"}
     server: Server = server_factory(workers=1, env=env)
