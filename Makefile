@@ -2,6 +2,7 @@
 # `make test-fast` is the inner loop: lint, types and the tests that start no process.
 PYTHON ?= python3
 # pytest processes (pytest-xdist): both cores of the 2-core machine the suite is timed on; 0 runs it in one.
+# The tests marked timing (wall-clock bounds of a few seconds) run afterwards, alone on the machine.
 PYTEST_WORKERS ?= 2
 VENV   := .venv
 BIN    := $(VENV)/bin
@@ -32,14 +33,16 @@ typecheck: $(STAMP)
 
 pytest: $(STAMP)
 	@bash tests/browser/install.sh || echo "make: could not install Chromium; the browser tests will skip (they fail under CI=true)"
-	$(BIN)/pytest -n $(PYTEST_WORKERS)
+	$(BIN)/pytest -n $(PYTEST_WORKERS) -m "not timing"
+	$(BIN)/pytest -m timing
 
 smoke: $(STAMP)
 	PATH="$(CURDIR)/$(BIN):$$PATH" bash tests/smoke.sh
 	PATH="$(CURDIR)/$(BIN):$$PATH" bash tests/smoke_cli.sh
 
 pytest-fast: $(STAMP)
-	$(BIN)/pytest -n $(PYTEST_WORKERS) -m "not processes"
+	$(BIN)/pytest -n $(PYTEST_WORKERS) -m "not processes and not timing"
+	$(BIN)/pytest -m "timing and not processes"
 
 test: lint typecheck pytest smoke
 

@@ -469,6 +469,7 @@ def test_progress_is_throttled_and_monotone() -> None:
     assert raw.objective is not None and raw.objective >= objectives[-1]  # type: ignore[operator]
 
 
+@pytest.mark.timing
 def test_a_stop_requested_before_the_search_ends_the_build_with_no_plan() -> None:
     """The build polls ``stop`` too: a stop that is already requested ends it before any search."""
     problem = hard_problem()

@@ -147,6 +147,7 @@ def test_idempotency_key(shared_server: Server) -> None:
 
 
 @pytest.mark.processes
+@pytest.mark.timing
 def test_cancel_a_running_job_keeps_its_best_plan(shared_server: Server) -> None:
     with shared_server.client() as client:
         job = client.post("/v1/jobs", json=long_problem(60)).json()

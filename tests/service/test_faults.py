@@ -112,6 +112,7 @@ class Traffic:
 
 @pytest.mark.postgres
 @pytest.mark.parametrize("db_kind", ["postgresql"], indirect=True)
+@pytest.mark.timing
 def test_postgres_going_away_mid_run(server_factory: Callable[..., Server]) -> None:
     server = server_factory(workers=1)
     db = server.db

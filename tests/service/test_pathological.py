@@ -144,6 +144,7 @@ def send(client: httpx.Client, attack: Attack) -> tuple[httpx.Response, float]:
 
 
 @pytest.mark.parametrize("attack", ATTACKS, ids=[attack.name for attack in ATTACKS])
+@pytest.mark.timing
 def test_pathological_requests_are_refused_quickly(server: Server, attack: Attack) -> None:
     assert len(attack.body) < BODY_LIMIT  # each reaches the parser, not the size limit
     with server.client() as client:
@@ -181,6 +182,7 @@ class Hose:
 
 
 @pytest.mark.parametrize("declared", [True, False], ids=["content-length", "chunked"])
+@pytest.mark.timing
 def test_a_100_mb_body_is_refused_before_it_is_read(server: Server, declared: bool) -> None:
     """413 well before 100 MB could have crossed (at most a few MB are written before the server answers).
 
@@ -276,6 +278,7 @@ def run_threads(targets: list[Callable[[], None]]) -> list[threading.Thread]:
     return threads
 
 
+@pytest.mark.timing
 def test_healthz_stays_fast_under_attack(server: Server) -> None:
     attack_s = 6.0
     stop_attacks, stop_health = threading.Event(), threading.Event()

@@ -26,6 +26,7 @@ def new_key(admin: httpx.Client, tenant: str, scope: str = "submit") -> dict[str
     return body
 
 
+@pytest.mark.timing
 def test_a_revoked_key_is_refused_by_a_second_api_process_within_a_second(
     server_factory: ServerFactory,
 ) -> None:

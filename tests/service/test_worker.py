@@ -314,6 +314,7 @@ def test_the_result_is_written_once_the_database_is_back(
     assert any("finish went through after 4 tries" in r.getMessage() for r in caplog.records)
 
 
+@pytest.mark.timing
 def test_an_idle_worker_backs_off_while_the_database_is_away(
     store: Store, settings: Settings, run_worker: Any
 ) -> None:
