@@ -583,12 +583,12 @@ def _solve_team(
         return _solve_escalating(problem, params, config, on_progress, stop, stats)
     above = config.neighbourhoods_alone_above
     if facts is None and above is not None:
-        cells = position_cells(problem)
-        if cells > above * params.time_limit_s:
+        positions = position_cells(problem)  # those the model would have, not the upper bound above
+        if positions > above * params.time_limit_s:
             alone = dataclasses.replace(config, neighbourhood_share=1.0, neighbourhood_hint=True)
             stats.phases.append("neighbourhoods-alone")
             return _solve_neighbourhoods_first(
-                problem, params, alone, on_progress, stop, stats, cells, started
+                problem, params, alone, on_progress, stop, stats, positions, started
             )
     if config.neighbourhoods and len(problem.agents) >= config.neighbourhood_min_agents and facts is None:
         return _solve_neighbourhoods_first(problem, params, config, on_progress, stop, stats)
