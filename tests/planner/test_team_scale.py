@@ -688,7 +688,7 @@ def test_a_team_too_large_for_its_time_limit_is_planned_by_the_neighbourhood_sea
     reports: list[Progress] = []
     stats = SearchStats()
     raw = solve_with_config(problem, params, config, reports.append, None, stats)
-    assert stats.phases[:2] == ["neighbourhoods-alone", stats.phases[1]]
+    assert stats.phases[0] == "neighbourhoods-alone"
     assert stats.phases[1].startswith("neighbourhoods:") and stats.phases[1] != "neighbourhoods:0"
     assert raw.trajectories is not None and raw.objective == score(problem, raw.trajectories)
     assert raw.objective == brute_force_optimum_of(problem)
