@@ -706,8 +706,8 @@ def test_a_team_too_large_for_its_time_limit_is_planned_by_the_neighbourhood_sea
 @pytest.mark.slow
 def test_twenty_agents_in_eight_seconds_get_the_search_s_plan_and_the_visits_bound() -> None:
     """20 agents, 30x30, T = 30 (216k position cells, a team model of 770k constraints that takes 5-13 s to
-    build here) with an 8 s limit: the search alone improves on everyone staying put; the team model, with
-    the 5% of the time the search leaves, cannot be built, so the bound is the one from the visits."""
+    build here) with an 8 s limit: the search alone improves on everyone staying put; the team model does
+    not fit the 10% of the time the search leaves and is not tried, so the bound is the visits' one."""
     problem = load_problem(team_problem(20, 30, 30, seed=0))
     params = params_for(problem, time_limit_s=8, workers=2)
     above = DEFAULT_CONFIG.neighbourhoods_alone_above
