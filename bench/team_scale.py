@@ -17,6 +17,7 @@ Run::
     .venv/bin/python -m bench.team_scale                      # everything (about 25 minutes)
     .venv/bin/python -m bench.team_scale --sizes 6 10 --seeds 2
     .venv/bin/python -m bench.team_scale --no-solve            # the build table only
+    .venv/bin/python -m bench.team_scale --sizes 30 --team-tasks --build-agents   # with two team tasks
 
 Every plan is re-scored by the reference evaluator (a mismatch raises). Results go to
 ``bench/results/team_scale.{json,md}`` with the machine, command and date.
@@ -31,6 +32,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from bench.common import machine, write
+from bench.team_tasks import random_world
 from planner.encodings.base import Progress, SolveParams
 from planner.encodings.cpsat import DEFAULT_CONFIG, CpsatConfig, SearchStats, _build, solve_with_config
 from planner.evaluator import evaluate
@@ -104,14 +106,20 @@ class Row:
     gap: float | None
     status: str
     workers: int
+    team_satisfied: str = ""
+    """Team tasks satisfied, "k/n" (empty for worlds without team tasks, "-" without a plan)."""
 
 
-def problem_for(size: Size, seed: int) -> Problem:
-    return load_problem(team_problem(size.agents, size.grid, size.horizon, seed))
+def problem_for(size: Size, seed: int, team_tasks: bool = False) -> Problem:
+    """The size's world; with ``team_tasks``, bench/team_tasks.py's two team tasks added."""
+    make = random_world if team_tasks else team_problem
+    return load_problem(make(size.agents, size.grid, size.horizon, seed))
 
 
-def solve_row(size: Size, seed: int, encoding: str, workers: int | None = None) -> Row:
-    problem = problem_for(size, seed)
+def solve_row(
+    size: Size, seed: int, encoding: str, workers: int | None = None, team_tasks: bool = False
+) -> Row:
+    problem = problem_for(size, seed, team_tasks)
     workers = workers_for(problem) if workers is None else workers
     params = SolveParams(
         time_limit_s=size.time_limit_s,
@@ -131,6 +139,7 @@ def solve_row(size: Size, seed: int, encoding: str, workers: int | None = None) 
     raw = solve_with_config(problem, params, ENCODINGS[encoding], on_progress, None, stats)
     wall = time.perf_counter() - started
     satisfied = None
+    team_satisfied = "-"
     if raw.trajectories is not None:
         named = {
             a.id: [problem.nodes[q] for q in path]
@@ -140,6 +149,7 @@ def solve_row(size: Size, seed: int, encoding: str, workers: int | None = None) 
         if scored.objective != raw.objective:
             raise AssertionError(f"objective {raw.objective} but the evaluator says {scored.objective}")
         satisfied = sum(a.satisfied for a in scored.agents)
+        team_satisfied = f"{sum(t.satisfied for t in scored.team_tasks)}/{len(scored.team_tasks)}"
         if not first:
             first.append(wall)
     gap = None
@@ -147,7 +157,8 @@ def solve_row(size: Size, seed: int, encoding: str, workers: int | None = None) 
         gap = max(0.0, (raw.bound - raw.objective) / max(1.0, abs(raw.objective)))
     return Row(
         size=f"{size.agents} agents {size.grid}x{size.grid} T={size.horizon}"
-        + ("" if SIZES.get(size.agents) == size else f" {size.time_limit_s:g} s"),
+        + ("" if SIZES.get(size.agents) == size else f" {size.time_limit_s:g} s")
+        + (" +2 team tasks" if team_tasks else ""),
         seed=seed,
         encoding=encoding,
         relaxed_s=round(stats.relaxed_s, 3),
@@ -162,6 +173,7 @@ def solve_row(size: Size, seed: int, encoding: str, workers: int | None = None) 
         gap=None if gap is None else round(gap, 4),
         status=raw.status,
         workers=workers,
+        team_satisfied=team_satisfied if problem.team_tasks else "",
     )
 
 
@@ -195,7 +207,8 @@ def solve_table(rows: list[Row]) -> str:
         lines.append(
             f"| {r.size} | {r.seed} | {r.encoding} | {r.workers} | {r.relaxed_s:.2f} s | {r.build_s:.2f} s "
             f"| {r.model} | {_fmt(r.first_plan_s, ' s')} | {_fmt(r.optimal_s, ' s')} "
-            f"| {_fmt(r.satisfied)}/{r.agents} | {_fmt(r.objective)} / {_fmt(r.bound)} "
+            f"| {_fmt(r.satisfied)}/{r.agents}{f', team {r.team_satisfied}' if r.team_satisfied else ''} "
+            f"| {_fmt(r.objective)} / {_fmt(r.bound)} "
             f"| {'-' if r.gap is None else f'{100 * r.gap:.1f}%'} |"
         )
     return "\n".join(lines)
@@ -271,6 +284,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--time-limit", type=float, default=None, help="seconds for every size (default: each size's own)"
     )
+    parser.add_argument(
+        "--team-tasks",
+        action="store_true",
+        help="add bench/team_tasks.py's two team tasks to every world (soft, weight M)",
+    )
     args = parser.parse_args(argv)
     unknown = [s for s in args.sizes if s not in SIZES]
     if unknown:
@@ -290,7 +308,7 @@ def main(argv: list[str] | None = None) -> None:
                         else replace(SIZES[n], time_limit_s=args.time_limit)
                     )
                     for workers in [fixed_workers] if fixed_workers else args.workers or [None]:
-                        row = solve_row(size, seed, encoding, workers)
+                        row = solve_row(size, seed, encoding, workers, args.team_tasks)
                         rows.append(row)
                         print(solve_table([row]).splitlines()[-1], flush=True)
     builds: list[dict[str, Any]] = []

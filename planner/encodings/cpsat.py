@@ -208,8 +208,8 @@ class CpsatConfig:
     side there (``bench/team_scale.py --time-limit 30 --encodings default team-model``): on 30 and 50 agents
     (30x30, T = 30; 10.7k and 18k cells a second) the search alone satisfied 23-63% of the tasks where the
     team model satisfied 0-2; on 20 agents in 30 s (7.2k a second) it was better on 3 of 4 runs. 20 agents
-    in 60 s (3.6k a second) keep the team model. Off for problems with team or required tasks
-    (:func:`team_config`). None: never."""
+    in 60 s (3.6k a second) keep the team model. Off for problems with required tasks
+    (:func:`team_config`); team tasks that are not required keep it. None: never."""
     neighbourhood_share: float = 0.1
     """Share of the time limit the neighbourhood search may take before the team model is built."""
     neighbourhood_size: int = 2
@@ -401,17 +401,20 @@ def solve_with_config(
 def team_config(problem: Problem, config: CpsatConfig) -> CpsatConfig:
     """``config`` with the steps off whose soundness argument assumes one task per agent and an objective that
     is a sum over agents, when the problem has team tasks or required tasks (docs/design.md §10.3): the
-    independent groups, the decoupled bound, freezing idle agents and the all-satisfied-first phase; and the
-    neighbourhood search in place of the team model for large problems (its steps are not measured on such
-    objectives, and a required task must go through the team model's assumptions)."""
-    if not problem.team_tasks and not any(agent.required for agent in problem.agents):
+    independent groups, the decoupled bound, freezing idle agents and the all-satisfied-first phase. Required
+    tasks also turn off the neighbourhood search in place of the team model for large problems: a required
+    task must go through the team model's assumptions, and from a start that breaks it no step of a few
+    agents may be feasible. Team tasks that are not required keep it (its steps re-plan the agents a team
+    task counts, :func:`_team_helpers`)."""
+    required = any(agent.required for agent in problem.agents) or any(t.required for t in problem.team_tasks)
+    if not problem.team_tasks and not required:
         return config
     return dataclasses.replace(
         config,
         decompose=False,
         relaxed_bounds=False,
         visit_bounds=False,
-        neighbourhoods_alone_above=None,
+        neighbourhoods_alone_above=None if required else config.neighbourhoods_alone_above,
         freeze_idle=False,
         all_satisfied_first=False,
     )
@@ -476,12 +479,24 @@ def _score_of(
 ) -> tuple[int, list[bool]]:
     """The exact objective of a group trajectory and each agent's satisfaction: the reference evaluator's
     (docs/design.md §4.3), under the solve's collaboration setting."""
+    objective, satisfied, _ = _scores(problem, params, trajectories)
+    return objective, satisfied
+
+
+def _scores(
+    problem: Problem, params: SolveParams, trajectories: Sequence[Sequence[int]]
+) -> tuple[int, list[bool], list[bool]]:
+    """:func:`_score_of` and each team task's satisfaction."""
     named = {
         agent.id: [problem.nodes[q] for q in path]
         for agent, path in zip(problem.agents, trajectories, strict=True)
     }
     scored = evaluate(problem, named, collaboration=params.collaboration)
-    return scored.objective, [result.satisfied for result in scored.agents]
+    return (
+        scored.objective,
+        [result.satisfied for result in scored.agents],
+        [result.satisfied for result in scored.team_tasks],
+    )
 
 
 def _solve_escalating(
@@ -701,7 +716,8 @@ def _solve_neighbourhoods_first(
     Alone (share 1: problems too large for the team model, ``cells`` of them): the search runs to 90% of the
     limit, growing its neighbourhoods while time is left; the team model follows only if the time left is no
     longer too short for it. Its answer is the search's best plan (its start if nothing was better, none if
-    no step's model was built in time) with the visits' bound, optimal where it reaches that bound.
+    no step's model was built in time) with the visits' bound (M per agent where they are off, as with team
+    tasks; plus each team task's weight), optimal where it reaches that bound.
 
     ``started``: when the caller's clock began (the time limit counts from there; counting the cells takes
     a few tenths of a second at the size caps)."""
@@ -756,9 +772,10 @@ def _solve_neighbourhoods_first(
         )
     visited = visit_facts(problem, params) if config.visit_bounds else AgentFacts()
     visit_bound = visited.team_bound(len(problem.agents), params.M)
-    trivial = float(len(problem.agents) * params.M) if visit_bound is None else visit_bound
+    team_most = sum(problem.team_weight(task) for task in problem.team_tasks)
+    trivial = float(len(problem.agents) * params.M if visit_bound is None else visit_bound) + team_most
     """The bound when the team model gives none (its build did not finish): the visits' (P_j <= M for an
-    agent they say nothing of)."""
+    agent they say nothing of), plus each team task's weight (weight * rho_t <= weight)."""
     # With no improvement (the search alone, steps searched), the start: everyone staying put, or a replan's
     # warm start, scored exactly like any plan.
     found = RawSolution(
@@ -1067,21 +1084,59 @@ def _helpers_by_distance(problem: Problem, params: SolveParams) -> list[list[int
     return helpers
 
 
+def _team_helpers(problem: Problem) -> list[list[int]]:
+    """For each team task, the agents whose moves can change it, in the order a neighbourhood takes them.
+
+    A ``count(c @ pi)`` atom counts the agents with capability c, nearest to a node carrying pi first (BFS
+    from the start; any node for ``!pi``); an ``agent(a @ pi)`` atom reads agent a. The atoms' lists are
+    interleaved (the first of each, then the second, ...), so that a neighbourhood of a few agents holds
+    some of each kind a task counts.
+    """
+    reach = [_distances(problem, agent.start) for agent in problem.agents]
+    index = {agent.id: j for j, agent in enumerate(problem.agents)}
+    result: list[list[int]] = []
+    for task in problem.team_tasks:
+        per_atom: list[list[int]] = []
+        for atom in dict.fromkeys(team_atoms(task.task)):
+            if isinstance(atom, AgentAt):
+                per_atom.append([index[atom.agent]] if atom.agent in index else [])
+                continue
+            carriers = problem.labels.get(atom.label, frozenset())
+            near: list[tuple[int, int]] = []
+            for j, agent in enumerate(problem.agents):
+                if atom.capability in agent.capabilities:
+                    hits = [d for q, d in reach[j].items() if (q in carriers) != atom.negated]
+                    near.append((min(hits, default=2 * problem.horizon + 1), j))
+            per_atom.append([j for _, j in sorted(near)])
+        order: list[int] = []
+        for rank in itertools.zip_longest(*per_atom):
+            for j in rank:
+                if j is not None and j not in order:
+                    order.append(j)
+        result.append(order)
+    return result
+
+
 def _neighbourhoods(
-    problem: Problem, helpers: Sequence[Sequence[int]], satisfied: Sequence[bool], size: int
+    problem: Problem,
+    helpers: Sequence[Sequence[int]],
+    satisfied: Sequence[bool],
+    size: int,
+    team_helpers: Sequence[Sequence[int]] = (),
+    team_satisfied: Sequence[bool] = (),
 ) -> list[tuple[int, ...]]:
-    """The neighbourhoods of one pass: each unsatisfied agent with its ``size - 1`` nearest helpers, then each
+    """The neighbourhoods of one pass: the first ``size`` agents of each unsatisfied team task (see
+    :func:`_team_helpers`), then each unsatisfied agent with its ``size - 1`` nearest helpers, then each
     satisfied one (its moves may shrink), duplicates dropped."""
+    groups = [
+        tuple(sorted(team_helpers[t][:size]))
+        for t, held in enumerate(team_satisfied)
+        if not held and team_helpers[t]
+    ]
     order = [j for j in range(len(problem.agents)) if not satisfied[j]]
     order += [j for j in range(len(problem.agents)) if satisfied[j]]
-    seen: set[tuple[int, ...]] = set()
-    result: list[tuple[int, ...]] = []
-    for j in order:
-        group = tuple(sorted({j, *helpers[j][: size - 1]}))
-        if group not in seen:
-            seen.add(group)
-            result.append(group)
-    return result
+    groups += [tuple(sorted({j, *helpers[j][: size - 1]})) for j in order]
+    return list(dict.fromkeys(groups))
 
 
 @dataclass
@@ -1095,6 +1150,8 @@ class _Incumbent:
     """Improvements found (0: still the start)."""
     steps: int = 0
     """Neighbourhood models built and searched (0: none was built in time)."""
+    team_satisfied: list[bool] = field(default_factory=list)
+    """Each team task's satisfaction, in ``problem.team_tasks`` order."""
 
 
 def _improve_by_neighbourhoods(
@@ -1121,13 +1178,17 @@ def _improve_by_neighbourhoods(
         list(params.warm_start.get(j, agent.stay_path(horizon))) for j, agent in enumerate(problem.agents)
     ]
     check = _build_check(deadline, stop)
-    best = _Incumbent(first, *_score_of(problem, params, first))
+    objective, satisfied, team_satisfied = _scores(problem, params, first)
+    best = _Incumbent(first, objective, satisfied, team_satisfied=team_satisfied)
     helpers = _helpers_by_distance(problem, params)
+    team_helpers = _team_helpers(problem)
     step_config = dataclasses.replace(config, all_satisfied_first=False, freeze_idle=False, hint=True)
     size = min(config.neighbourhood_size, n)
     while size <= min(config.neighbourhood_max_size, n):
         improved = False
-        for group in _neighbourhoods(problem, helpers, best.satisfied, size):
+        for group in _neighbourhoods(
+            problem, helpers, best.satisfied, size, team_helpers, best.team_satisfied
+        ):
             if time.perf_counter() >= deadline or (stop is not None and stop()):
                 return best
             fixed = {i: best.trajectories[i] for i in range(n) if i not in group}
@@ -1166,7 +1227,10 @@ def _improve_by_neighbourhoods(
                 objective = objective if exact is None else exact
             if objective > best.objective:
                 satisfied = [_value(solver, sat) for sat in builder.sat]
-                best = _Incumbent(trajectories, objective, satisfied, best.solutions + 1, best.steps)
+                team_satisfied = [_value(solver, sat) for sat in builder.team_sat]
+                best = _Incumbent(
+                    trajectories, objective, satisfied, best.solutions + 1, best.steps, team_satisfied
+                )
                 improved = True
                 report(best)
         if not improved:

@@ -33,7 +33,9 @@ from planner.encodings.cpsat import (
     _Builder,
     _improve_by_neighbourhoods,
     _Incumbent,
+    _neighbourhoods,
     _score_of,
+    _team_helpers,
     independent_groups,
     position_cells,
     relaxed_facts,
@@ -725,15 +727,18 @@ def test_twenty_agents_in_eight_seconds_get_the_search_s_plan_and_the_visits_bou
     assert raw.bound == visit_facts(problem, params).team_bound(len(problem.agents), params.M)
 
 
-@pytest.mark.parametrize("kind", ["required", "team task"])
-def test_team_and_required_tasks_keep_the_team_model_whatever_the_size(kind: str) -> None:
-    if kind == "required":
+GOAL_TASK = {"id": "goal", "task": "F[0,5] count(wheels @ Goal) >= 1"}
+
+
+@pytest.mark.parametrize("kind", ["required agent", "required team task"])
+def test_required_tasks_keep_the_team_model_whatever_the_size(kind: str) -> None:
+    if kind == "required agent":
         problem = stranded_team()
         problem = dataclasses.replace(
             problem, agents=(dataclasses.replace(problem.agents[0], required=True), *problem.agents[1:])
         )
     else:
-        problem = stranded_team(team_tasks=[{"id": "goal", "task": "F[0,5] count(wheels @ Goal) >= 1"}])
+        problem = stranded_team(team_tasks=[{**GOAL_TASK, "required": True}])
     params = params_for(problem, time_limit_s=5)
     config = replace(DEFAULT_CONFIG, relaxed_bounds=False, neighbourhoods_alone_above=1.0)
     stats = SearchStats()
@@ -742,6 +747,90 @@ def test_team_and_required_tasks_keep_the_team_model_whatever_the_size(kind: str
     assert raw.trajectories is not None
     scored = evaluate(problem, named(problem, raw.trajectories))
     assert raw.objective == scored.objective and scored.agents[0].satisfied
+
+
+def test_a_large_problem_with_a_team_task_is_planned_by_the_search_alone() -> None:
+    """A team task that is not required: over the threshold, the search alone, with a bound that counts the
+    team task's weight (n * M + weight) and the brute-force optimum (the team task holds once the ground
+    agent reaches the goal)."""
+    problem = stranded_team(team_tasks=[GOAL_TASK])
+    params = params_for(problem, time_limit_s=10)
+    config = replace(DEFAULT_CONFIG, relaxed_bounds=False, neighbourhoods_alone_above=1.0)
+    stats = SearchStats()
+    raw = solve_with_config(problem, params, config, None, None, stats)
+    assert stats.phases[0] == "neighbourhoods-alone", stats.phases
+    assert raw.trajectories is not None
+    scored = evaluate(problem, named(problem, raw.trajectories))
+    assert raw.objective == scored.objective == brute_force_optimum_of(problem)
+    assert scored.team_tasks[0].satisfied and all(a.satisfied for a in scored.agents)
+    assert raw.bound == len(problem.agents) * params.M + problem.team_weight(problem.team_tasks[0])
+    assert raw.status == "feasible"  # the plan moves, so it is below that bound: not proven
+
+
+def meeting_problem(idle: int = 6) -> Problem:
+    """Two wheeled agents two moves from the Goal on either side (the edges lead towards it), ``idle``
+    others on nodes of their own; every agent's task holds where it stands and reads no capability, and the
+    team task wants two wheeled agents on one Goal node at once. Only re-planning the two together satisfies
+    it, and no agent's task names the other as a helper."""
+    line = ["a", "m1", "g", "m2", "b"] + [f"far{i}" for i in range(idle)]
+    edges = [["a", "m1"], ["m1", "g"], ["b", "m2"], ["m2", "g"]]
+    agents: list[dict[str, Any]] = [
+        {"id": "left", "capabilities": ["wheels"], "start": "a", "task": "G[0,4] <Dry>"},
+        {"id": "right", "capabilities": ["wheels"], "start": "b", "task": "G[0,4] <Dry>"},
+    ]
+    agents += [
+        {"id": f"idle{i}", "capabilities": ["carry"], "start": f"far{i}", "task": "G[0,4] <Dry>"}
+        for i in range(idle)
+    ]
+    return load_problem(
+        {
+            "environment": {
+                "graph": {"nodes": line, "edges": edges},
+                "labels": {"Goal": ["g"], "Dry": line},
+            },
+            "agents": agents,
+            "team_tasks": [{"id": "meet", "task": "F[0,4] count(wheels @ Goal) >= 2", "weight": 30}],
+            "options": {"M": 50},
+        }
+    )
+
+
+def test_the_team_helpers_of_a_count_are_the_agents_with_its_capability_nearest_its_label() -> None:
+    problem = meeting_problem()
+    # Both wheeled agents are two moves from the goal (ties by index); the carriers are not counted.
+    assert _team_helpers(problem) == [[0, 1]]
+    two = stranded_team(
+        team_tasks=[{"id": "t", "task": "F[0,5] (count(carry @ Goal) >= 1 & agent(ground @ Goal))"}]
+    )
+    # carry: the carrier (3 moves from g) before the idle carriers (no path to g: ranked last, by index);
+    # interleaved with the agent atom's only agent, the ground agent.
+    assert _team_helpers(two) == [[1, 0, 2, 3, 4, 5, 6, 7]]
+
+
+def test_the_neighbourhood_search_re_plans_the_agents_a_team_task_counts_together() -> None:
+    problem = meeting_problem()
+    params = params_for(problem)
+    stay = [agent.stay_path(problem.horizon) for agent in problem.agents]
+    assert not evaluate(problem, named(problem, stay)).team_tasks[0].satisfied
+    best = _improve_by_neighbourhoods(
+        problem, params, DEFAULT_CONFIG, time.perf_counter() + 20, None, lambda i: None
+    )
+    scored = evaluate(problem, named(problem, best.trajectories))
+    assert best.objective == scored.objective and best.team_satisfied == [True]
+    assert scored.team_tasks[0].satisfied
+    # Brute force over the two wheeled agents' paths (the others stay: their tasks hold, nothing reads them).
+    rest = stay[2:]
+    optimum = max(
+        score(problem, [list(left), list(right), *rest])
+        for left in paths(problem, problem.agents[0].start)
+        for right in paths(problem, problem.agents[1].start)
+    )
+    assert best.objective == optimum == len(problem.agents) * 50 + 30 - 4  # two moves each
+    # Without the team task's neighbourhoods each agent is re-planned alone (it has no helpers), and one
+    # agent on the goal alone counts 1 of the 2: nothing improves on staying put.
+    assert _neighbourhoods(problem, [[] for _ in problem.agents], best.satisfied, 2) == [
+        (j,) for j in range(len(problem.agents))
+    ]
 
 
 def test_the_quick_first_solve_of_a_small_problem_does_not_count_as_its_time_limit() -> None:
