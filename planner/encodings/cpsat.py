@@ -82,7 +82,7 @@ from planner.encodings.base import (
     gap_of,
 )
 from planner.errors import SolveError
-from planner.evaluator import evaluate
+from planner.evaluator import Evaluation, evaluate
 from planner.formula import (
     AgentAt,
     Always,
@@ -483,15 +483,23 @@ def _score_of(
     return objective, satisfied
 
 
-def _scores(
-    problem: Problem, params: SolveParams, trajectories: Sequence[Sequence[int]]
-) -> tuple[int, list[bool], list[bool]]:
-    """:func:`_score_of` and each team task's satisfaction."""
+def _evaluation(problem: Problem, params: SolveParams, trajectories: Sequence[Sequence[int]]) -> Evaluation:
+    """The reference evaluator's verdict on a group trajectory (docs/design.md §4.3) under the solve's
+    collaboration setting and M (which :func:`planner.solve.solve` puts into the problem's options too)."""
+    if params.M != problem.options.M:
+        problem = problem.with_options(**{**problem.options.model_dump(), "M": params.M})
     named = {
         agent.id: [problem.nodes[q] for q in path]
         for agent, path in zip(problem.agents, trajectories, strict=True)
     }
-    scored = evaluate(problem, named, collaboration=params.collaboration)
+    return evaluate(problem, named, collaboration=params.collaboration)
+
+
+def _scores(
+    problem: Problem, params: SolveParams, trajectories: Sequence[Sequence[int]]
+) -> tuple[int, list[bool], list[bool]]:
+    """:func:`_score_of` and each team task's satisfaction."""
+    scored = _evaluation(problem, params, trajectories)
     return (
         scored.objective,
         [result.satisfied for result in scored.agents],
@@ -653,7 +661,7 @@ def _solve_team(
         conflict = _conflict(builder, run.solver, parameters, deadline, stop)
         return RawSolution("infeasible", None, None, None, 0, BACKEND, parameters, conflict)
     if run is None or not run.has_solution:
-        return _stay_put(builder, variables, reporter, parameters)
+        return _stay_put(builder, reporter, parameters)
     trajectories = variables.extract(run.solver)
     objective = round(run.solver.objective_value)
     if run.status == cp_model.OPTIMAL:
@@ -661,8 +669,7 @@ def _solve_team(
     else:
         raw_status = "feasible"
         if config.polarity:
-            exact = _exact_objective(builder, variables, trajectories, None)
-            objective = objective if exact is None else exact
+            objective = _exact_objective(builder, trajectories)
     bound = _bound(run.solver)
     relaxed_bound = facts.team_bound(len(problem.agents), params.M, not_all)
     if relaxed_bound is not None:
@@ -1223,8 +1230,7 @@ def _improve_by_neighbourhoods(
             trajectories = variables.extract(solver)
             objective = round(solver.objective_value)
             if status != cp_model.OPTIMAL and config.polarity:
-                exact = _exact_objective(builder, variables, trajectories, None)
-                objective = objective if exact is None else exact
+                objective = _exact_objective(builder, trajectories)
             if objective > best.objective:
                 satisfied = [_value(solver, sat) for sat in builder.sat]
                 team_satisfied = [_value(solver, sat) for sat in builder.team_sat]
@@ -1333,17 +1339,17 @@ def _conflict(
 
 
 def _stay_put(
-    builder: _Builder,
-    variables: _Variables,
-    reporter: _ProgressReporter,
-    parameters: dict[str, ParamValue],
+    builder: _Builder, reporter: _ProgressReporter, parameters: dict[str, ParamValue]
 ) -> RawSolution:
-    """No solve produced a solution (stopped or out of time early): every agent staying put is feasible."""
+    """No solve produced a solution (stopped or out of time early): every agent staying put, scored by the
+    evaluator, unless it breaks a required task (then no plan)."""
     trajectories = [agent.stay_path(builder.horizon) for agent in builder.problem.agents]
-    objective = _exact_objective(builder, variables, trajectories, None)
-    if objective is None:
+    scored = _evaluation(builder.problem, builder.params, trajectories)
+    if scored.unmet_required:
         return RawSolution("unknown", None, None, None, reporter.solutions, BACKEND, parameters)
-    return RawSolution("feasible", trajectories, objective, None, reporter.solutions + 1, BACKEND, parameters)
+    return RawSolution(
+        "feasible", trajectories, scored.objective, None, reporter.solutions + 1, BACKEND, parameters
+    )
 
 
 def _bound(solver: cp_model.CpSolver) -> float | None:
@@ -2292,30 +2298,16 @@ def _weighted_sum(terms: Iterable[tuple[int, Lit]]) -> Any:
     return cp_model.LinearExpr.weighted_sum(lits, coefficients) + constant
 
 
-def _exact_objective(
-    builder: _Builder, variables: _Variables, trajectories: list[list[int]], fallback: int | None
-) -> int | None:
-    """The exact objective of a given group trajectory, from the model itself.
+def _exact_objective(builder: _Builder, trajectories: Sequence[Sequence[int]]) -> int:
+    """The exact objective of a group trajectory the model holds: the reference evaluator's score of it.
 
-    With the positions fixed (and the symmetry order lifted) the model's optimum is the trajectory's true
-    score (see :class:`_Builder`); everything but the task and motion literals is then fixed by propagation,
-    so this solve is tiny. Needed for a non-proven incumbent under the polarity encoding.
+    Needed for a non-proven incumbent under the polarity encoding, whose objective in the solver may be below
+    its true score. By the argument of :class:`_Builder` the model's optimum with the positions fixed is that
+    score (tests/planner/test_cpsat.py checks it on every tiny instance); solving a clone of the model with
+    the positions fixed, as this did until 2026-12-22, took seconds on big models (4.4 s at 50 agents, 1.8M
+    constraints, past the time limit), the evaluator milliseconds.
     """
-    fixed = builder.model.clone()
-    _fix(fixed, builder.symmetry_switch, False)
-    for path, per_time in zip(trajectories, variables.x, strict=True):
-        for k, at in enumerate(per_time):
-            for q, lit in at.items():
-                if not isinstance(lit, bool):
-                    _fix(fixed, lit, q == path[k])
-    fixed.proto.clear_solution_hint()
-    solver = cp_model.CpSolver()
-    solver.parameters.num_workers = 1
-    solver.parameters.max_time_in_seconds = 10.0
-    if solver.solve(fixed) != cp_model.OPTIMAL:
-        log.warning("could not recompute the incumbent's exact objective; reporting the solver's")
-        return fallback
-    return round(solver.objective_value)
+    return _score_of(builder.problem, builder.params, trajectories)[0]
 
 
 # -- anytime reporting ---------------------------------------------------------------------------------------

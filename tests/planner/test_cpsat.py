@@ -28,13 +28,19 @@ from dataclasses import replace
 from typing import Any
 
 import pytest
+from ortools.sat.python import cp_model
 
 from planner.encodings.base import Progress, SolveParams
 from planner.encodings.cpsat import (
     DEFAULT_CONFIG,
     SearchStats,
     _build,
+    _Builder,
     _exact_objective,
+    _fix,
+    _ProgressReporter,
+    _stay_put,
+    _Variables,
     solve_cpsat,
     solve_with_config,
 )
@@ -266,9 +272,27 @@ def test_optimum_equals_brute_force_under_every_model_choice(seed: int) -> None:
         assert raw.solutions >= 1
 
 
+def model_objective_of(builder: _Builder, variables: _Variables, trajectories: list[list[int]]) -> int:
+    """The model's optimum with every position fixed to ``trajectories`` and the symmetry order lifted."""
+    fixed = builder.model.clone()
+    _fix(fixed, builder.symmetry_switch, False)
+    for path, per_time in zip(trajectories, variables.x, strict=True):
+        for k, at in enumerate(per_time):
+            for q, lit in at.items():
+                if not isinstance(lit, bool):
+                    _fix(fixed, lit, q == path[k])
+    fixed.proto.clear_solution_hint()
+    solver = cp_model.CpSolver()
+    solver.parameters.num_workers = 1
+    assert solver.solve(fixed) == cp_model.OPTIMAL
+    return round(solver.objective_value)
+
+
 @pytest.mark.parametrize("seed", SEEDS)
-def test_exact_objective_of_any_trajectory_equals_the_evaluator(seed: int) -> None:
-    """The recomputation behind an unproven incumbent's objective (polarity encoding, symmetry lifted)."""
+def test_the_model_with_the_positions_fixed_scores_any_trajectory_as_the_evaluator(seed: int) -> None:
+    """The polarity argument of ``_Builder`` on which an unproven incumbent's exact objective rests
+    (``_exact_objective`` takes the evaluator's score for it): with the positions fixed and the symmetry
+    order lifted, the model's optimum is the trajectory's true score."""
     problem = tiny_problem(seed)
     rng = random.Random(seed)
     builder, variables = _build(problem, params_for(problem), DEFAULT_CONFIG)
@@ -277,7 +301,23 @@ def test_exact_objective_of_any_trajectory_equals_the_evaluator(seed: int) -> No
     for group in [stay, *(rng.choice(everything) for _ in range(4))]:
         # A frozen (idle) agent has no position variables: it can only stay at its start.
         trajectories = [stay[j] if j in builder.frozen else list(path) for j, path in enumerate(group)]
-        assert _exact_objective(builder, variables, trajectories, None) == score(problem, trajectories)
+        assert model_objective_of(builder, variables, trajectories) == score(problem, trajectories)
+        assert _exact_objective(builder, trajectories) == score(problem, trajectories)
+
+
+def test_the_stay_put_answer_is_scored_by_the_evaluator_and_refused_when_it_breaks_a_required_task() -> None:
+    """When no solve found anything (out of time, stopped), everyone staying put is the answer: with its
+    exact objective, or none at all if staying put breaks a required task."""
+    problem = line_problem(["F[0,2] <A>", "G[0,2] !<A>"], [[], []], M=10)
+    builder, _ = _build(problem, params_for(problem), replace(DEFAULT_CONFIG, freeze_idle=False))
+    answer = _stay_put(builder, _ProgressReporter(None, time.perf_counter()), {})
+    stay = [agent.stay_path(problem.horizon) for agent in problem.agents]
+    assert (answer.status, answer.trajectories) == ("feasible", stay)
+    assert answer.objective == score(problem, stay) == -10 + 10
+    required = replace(problem, agents=(replace(problem.agents[0], required=True), problem.agents[1]))
+    builder, _ = _build(required, params_for(required), replace(DEFAULT_CONFIG, freeze_idle=False))
+    answer = _stay_put(builder, _ProgressReporter(None, time.perf_counter()), {})
+    assert (answer.status, answer.trajectories, answer.objective) == ("unknown", None, None)
 
 
 # -- hand-made cases -----------------------------------------------------------------------------------------
