@@ -136,6 +136,14 @@ and extracting the plan and its exact objective follow. Measured on 6- to 15-age
 at load average 3-4: the solve ended 5-11% past the limit with the whole limit, 1-5% past it (or within
 it) with this share."""
 
+SOLVE_MARGIN_S_PER_VARIABLE = 15e-6
+"""On big models CP-SAT stops later than its time limit, by more than the 5% above: once its main search has
+started, a stop (the limit or ``stop_search``) waited 2.5-4 s on 20 agents (270k variables, one worker)
+and 6-12 s on 50 agents (600k variables, one worker, a required task), measured with the solve alone
+(``max_time_in_seconds`` 12 and 14 s ending at 14.5-21.9 s); during the model's loading it stops on time.
+So the search must end this much per model variable before the limit (4 s and 9 s at those sizes;
+nothing to speak of at the case study's 2-3k variables)."""
+
 
 @dataclass(frozen=True)
 class CpsatConfig:
@@ -631,8 +639,10 @@ def _solve_team(
     stats.build_s += time.perf_counter() - started
     log.debug("cpsat model built in %.3f s: %s", stats.build_s, builder.stats())
     stats.model = builder.stats()
+    n_variables = len(builder.model.proto.variables)
+    deadline = min(deadline, started + params.time_limit_s - SOLVE_MARGIN_S_PER_VARIABLE * n_variables)
     limit = config.presolve_max_variables
-    if limit is not None and len(builder.model.proto.variables) > limit:
+    if limit is not None and n_variables > limit:
         parameters["cp_model_presolve"] = False
     reporter = _ProgressReporter(on_progress, started)
     if builder.refuted:

@@ -24,6 +24,7 @@ from typing import Any
 import pytest
 from ortools.sat.python import cp_model
 
+from planner.encodings import cpsat
 from planner.encodings.base import Progress
 from planner.encodings.cpsat import (
     DEFAULT_CONFIG,
@@ -611,6 +612,32 @@ def test_the_cli_at_the_caps_ends_within_its_time_limit(tmp_path: Path) -> None:
     assert plan["solve_seconds"] < 3.0 * 1.1, plan["solve_seconds"]
     # Beyond the solve: the interpreter's start and the imports (OR-Tools), a few seconds on a loaded machine.
     assert wall < 3.0 + 8.0, wall
+
+
+def test_the_search_of_a_big_model_ends_a_margin_per_variable_before_the_limit(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """CP-SAT overruns its own time limit on big models by seconds (``SOLVE_MARGIN_S_PER_VARIABLE``), so
+    the team model's search is given the limit less that margin, not just 95% of it."""
+    problem = load_problem(team_problem(10, 20, 20, seed=0))
+    config = replace(DEFAULT_CONFIG, decompose=False, relaxed_bounds=False, neighbourhoods_alone_above=None)
+    seen: list[tuple[int, float]] = []
+    real = cpsat._solve
+
+    def spy(phase: str, model: cp_model.CpModel, parameters: Any, deadline: float, *rest: Any) -> Any:
+        seen.append((len(model.proto.variables), deadline))
+        return real(phase, model, parameters, deadline, *rest)
+
+    monkeypatch.setattr(cpsat, "_solve", spy)
+    started = time.perf_counter()
+    raw = solve_with_config(problem, params_for(problem, time_limit_s=5, workers=2), config)
+    assert raw.trajectories is not None and seen
+    for variables, deadline in seen:
+        margin = cpsat.SOLVE_MARGIN_S_PER_VARIABLE * variables
+        # The solve's clock starts a little after ``started`` (the routing): 0.2 s of slack for it, less than
+        # the margin exceeds the 5% share (0.25 s), so that 95% of the limit would fail the test.
+        assert margin - 0.05 * 5 > 0.2, variables
+        assert deadline - started <= 5 - margin + 0.2, (variables, deadline - started)
 
 
 def test_a_big_team_starts_with_the_neighbourhood_search_and_reports_monotone_progress() -> None:
