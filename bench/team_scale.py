@@ -86,6 +86,8 @@ ENCODINGS: dict[str, CpsatConfig] = {
     "no-visits": replace(DEFAULT_CONFIG, visit_bounds=False),
     # The team model at every size: no neighbourhood search alone for problems too large for it.
     "team-model": replace(DEFAULT_CONFIG, neighbourhoods_alone_above=None),
+    # The neighbourhood search alone at every size (past the relaxed bounds' sizes), never the team model.
+    "search-alone": replace(DEFAULT_CONFIG, neighbourhoods_alone_above=0.0),
 }
 
 
