@@ -81,7 +81,7 @@ from planner.encodings.base import (
     StopWatcher,
     gap_of,
 )
-from planner.errors import SolveError
+from planner.errors import SolveError, TrajectoryError
 from planner.evaluator import Evaluation, evaluate
 from planner.formula import (
     AgentAt,
@@ -103,7 +103,7 @@ from planner.formula import (
     team_atoms,
     walk,
 )
-from planner.problem import Agent, Problem
+from planner.problem import Agent, Problem, TeamTask
 
 log = logging.getLogger(__name__)
 
@@ -141,8 +141,22 @@ SOLVE_MARGIN_S_PER_VARIABLE = 15e-6
 started, a stop (the limit or ``stop_search``) waited 2.5-4 s on 20 agents (270k variables, one worker)
 and 6-12 s on 50 agents (600k variables, one worker, a required task), measured with the solve alone
 (``max_time_in_seconds`` 12 and 14 s ending at 14.5-21.9 s); during the model's loading it stops on time.
-So the search must end this much per model variable before the limit (4 s and 9 s at those sizes;
-nothing to speak of at the case study's 2-3k variables)."""
+So the search of a model of more than :data:`SOLVE_MARGIN_FROM_VARIABLES` variables must end this much per
+variable before the limit (4 s and 9 s at those sizes)."""
+
+SOLVE_MARGIN_FROM_VARIABLES = 150_000
+"""Models up to this size keep the 95% share alone: the overrun was measured on bigger ones only (where
+presolve is off, ``CpsatConfig.presolve_max_variables``), and on small models the margin would take most of
+a short limit (a 1 s quick solve of 8k variables would lose an eighth of it)."""
+
+
+def _search_deadline(started: float, time_limit_s: float, n_variables: int) -> float:
+    """When the team model's search must end: at 95% of the limit (:data:`SOLVE_SHARE`), and for a model of
+    more than :data:`SOLVE_MARGIN_FROM_VARIABLES` variables no later than the limit less its margin."""
+    deadline = started + SOLVE_SHARE * time_limit_s
+    if n_variables > SOLVE_MARGIN_FROM_VARIABLES:
+        deadline = min(deadline, started + time_limit_s - SOLVE_MARGIN_S_PER_VARIABLE * n_variables)
+    return deadline
 
 
 @dataclass(frozen=True)
@@ -410,7 +424,8 @@ def team_config(problem: Problem, config: CpsatConfig) -> CpsatConfig:
     """``config`` with the steps off whose soundness argument assumes one task per agent and an objective that
     is a sum over agents, when the problem has team tasks or required tasks (docs/design.md §10.3): the
     independent groups, the decoupled bound, freezing idle agents and the all-satisfied-first phase. Required
-    tasks also turn off the neighbourhood search in place of the team model for large problems: a required
+    tasks also turn off the neighbourhood search (before the team model, and in its place for large
+    problems): a required
     task must go through the team model's assumptions, and from a start that breaks it no step of a few
     agents may be feasible. Team tasks that are not required keep it (its steps re-plan the agents a team
     task counts, :func:`_team_helpers`)."""
@@ -423,6 +438,7 @@ def team_config(problem: Problem, config: CpsatConfig) -> CpsatConfig:
         relaxed_bounds=False,
         visit_bounds=False,
         neighbourhoods_alone_above=None if required else config.neighbourhoods_alone_above,
+        neighbourhoods=config.neighbourhoods and not required,
         freeze_idle=False,
         all_satisfied_first=False,
     )
@@ -493,14 +509,25 @@ def _score_of(
 
 def _evaluation(problem: Problem, params: SolveParams, trajectories: Sequence[Sequence[int]]) -> Evaluation:
     """The reference evaluator's verdict on a group trajectory (docs/design.md §4.3) under the solve's
-    collaboration setting and M (which :func:`planner.solve.solve` puts into the problem's options too)."""
+    collaboration setting and M (:func:`planner.solve.solve` puts the solve's M into the problem's options
+    too). A trajectory the evaluator refuses is a fault of the encoding's, reported as such."""
     if params.M != problem.options.M:
-        problem = problem.with_options(**{**problem.options.model_dump(), "M": params.M})
+        problem = dataclasses.replace(problem, options=problem.options.model_copy(update={"M": params.M}))
     named = {
         agent.id: [problem.nodes[q] for q in path]
         for agent, path in zip(problem.agents, trajectories, strict=True)
     }
-    return evaluate(problem, named, collaboration=params.collaboration)
+    try:
+        return evaluate(problem, named, collaboration=params.collaboration)
+    except TrajectoryError as refused:
+        raise SolveError(
+            f"internal error: the cpsat encoding produced an invalid trajectory: {refused}"
+        ) from None
+
+
+def _team_weight(problem: Problem, params: SolveParams, task: TeamTask) -> int:
+    """A team task's weight in this solve: its own, or the solve's M (as the evaluator scores it)."""
+    return params.M if task.weight is None else task.weight
 
 
 def _scores(
@@ -615,7 +642,9 @@ def _solve_team(
     above = config.neighbourhoods_alone_above
     if facts is None and above is not None:
         positions = position_cells(problem)  # those the model would have, not the upper bound above
-        if positions > above * params.time_limit_s:
+        # A limit under a second counts as one: a problem of at most ``above`` cells builds in a few tenths
+        # of a second and keeps the team model however short its limit.
+        if positions > above * max(1.0, params.time_limit_s):
             alone = dataclasses.replace(config, neighbourhood_share=1.0, neighbourhood_hint=True)
             stats.phases.append("neighbourhoods-alone")
             return _solve_neighbourhoods_first(
@@ -623,7 +652,6 @@ def _solve_team(
             )
     if config.neighbourhoods and len(problem.agents) >= config.neighbourhood_min_agents and facts is None:
         return _solve_neighbourhoods_first(problem, params, config, on_progress, stop, stats)
-    deadline = started + SOLVE_SHARE * params.time_limit_s
     parameters = _parameters(params, config)
     # The build stops at 90% of the limit: freeing a partial model at the size caps took another 15% of the
     # time it had been building (0.6 s after 4 s), and the answer must come within the limit.
@@ -640,7 +668,7 @@ def _solve_team(
     log.debug("cpsat model built in %.3f s: %s", stats.build_s, builder.stats())
     stats.model = builder.stats()
     n_variables = len(builder.model.proto.variables)
-    deadline = min(deadline, started + params.time_limit_s - SOLVE_MARGIN_S_PER_VARIABLE * n_variables)
+    deadline = _search_deadline(started, params.time_limit_s, n_variables)
     limit = config.presolve_max_variables
     if limit is not None and n_variables > limit:
         parameters["cp_model_presolve"] = False
@@ -789,7 +817,7 @@ def _solve_neighbourhoods_first(
         )
     visited = visit_facts(problem, params) if config.visit_bounds else AgentFacts()
     visit_bound = visited.team_bound(len(problem.agents), params.M)
-    team_most = sum(problem.team_weight(task) for task in problem.team_tasks)
+    team_most = sum(_team_weight(problem, params, task) for task in problem.team_tasks)
     trivial = float(len(problem.agents) * params.M if visit_bound is None else visit_bound) + team_most
     """The bound when the team model gives none (its build did not finish): the visits' (P_j <= M for an
     agent they say nothing of), plus each team task's weight (weight * rho_t <= weight)."""
@@ -1134,6 +1162,18 @@ def _team_helpers(problem: Problem) -> list[list[int]]:
     return result
 
 
+def _team_need(task: TeamTask) -> int:
+    """How many agents a team task may need on the move at once: each ``count(c @ pi) >= m`` atom's m, each
+    ``agent(a @ pi)`` atom's one (an ``at most`` count needs nobody: staying away satisfies it)."""
+    need = 0
+    for atom in dict.fromkeys(team_atoms(task.task)):
+        if isinstance(atom, AgentAt):
+            need += 1
+        elif not atom.at_most:
+            need += max(0, atom.count)
+    return need
+
+
 def _neighbourhoods(
     problem: Problem,
     helpers: Sequence[Sequence[int]],
@@ -1142,11 +1182,12 @@ def _neighbourhoods(
     team_helpers: Sequence[Sequence[int]] = (),
     team_satisfied: Sequence[bool] = (),
 ) -> list[tuple[int, ...]]:
-    """The neighbourhoods of one pass: the first ``size`` agents of each unsatisfied team task (see
-    :func:`_team_helpers`), then each unsatisfied agent with its ``size - 1`` nearest helpers, then each
-    satisfied one (its moves may shrink), duplicates dropped."""
+    """The neighbourhoods of one pass: for each unsatisfied team task, its first agents (see
+    :func:`_team_helpers`), ``size`` of them or as many as its counts ask for (:func:`_team_need`) if more;
+    then each unsatisfied agent with its ``size - 1`` nearest helpers, then each satisfied one (its moves may
+    shrink), duplicates dropped."""
     groups = [
-        tuple(sorted(team_helpers[t][:size]))
+        tuple(sorted(team_helpers[t][: max(size, _team_need(problem.team_tasks[t]))]))
         for t, held in enumerate(team_satisfied)
         if not held and team_helpers[t]
     ]
@@ -1239,11 +1280,13 @@ def _improve_by_neighbourhoods(
                 continue
             trajectories = variables.extract(solver)
             objective = round(solver.objective_value)
+            satisfied = [_value(solver, sat) for sat in builder.sat]
+            team_satisfied = [_value(solver, sat) for sat in builder.team_sat]
             if status != cp_model.OPTIMAL and config.polarity:
-                objective = _exact_objective(builder, trajectories)
+                # Unproven, the solver's task literals may be below the truth (as its objective may): the
+                # evaluator's verdict, so that the next pass does not re-plan tasks that already hold.
+                objective, satisfied, team_satisfied = _scores(problem, params, trajectories)
             if objective > best.objective:
-                satisfied = [_value(solver, sat) for sat in builder.sat]
-                team_satisfied = [_value(solver, sat) for sat in builder.team_sat]
                 best = _Incumbent(
                     trajectories, objective, satisfied, best.solutions + 1, best.steps, team_satisfied
                 )
@@ -1457,7 +1500,7 @@ class _Builder:
     its true value satisfies all constraints and attains that score. So max over the model = max over
     trajectories of the true score: the optimum, the proven bound and an OPTIMAL incumbent's objective are
     exact. Only a non-proven incumbent may carry an objective below its true score (the solver had no reason
-    to push its literals up yet); :func:`_exact_objective` re-solves that trajectory to get the exact value.
+    to push its literals up yet); :func:`_exact_objective` gives its exact value (the evaluator's score).
     """
 
     def __init__(
@@ -2187,9 +2230,7 @@ class _Builder:
             terms.append(2 * m * _as_expr(sat) - m)
             terms.extend(-_as_expr(lit) for lit in moved)
         for task, sat in zip(self.problem.team_tasks, self.team_sat, strict=True):
-            weight = self.problem.team_weight(
-                task
-            )  # plus weight * rho_t per team task (docs/design.md §10.2)
+            weight = _team_weight(self.problem, self.params, task)  # weight * rho_t (docs/design.md §10.2)
             terms.append(2 * weight * _as_expr(sat) - weight)
         self.model.maximize(sum(terms))
 
@@ -2201,8 +2242,8 @@ class _Builder:
         Sound: swapping the trajectories of two such agents maps every group trajectory to one with the same
         objective (their tasks, starts and the counts n^c other agents see are unchanged), so every optimum
         has a permutation that meets the order; and true literal values always satisfy the model. The order
-        is enforced by ``symmetry_switch`` so that :func:`_exact_objective` can lift it: there the positions
-        are fixed and the order must not hold literals below their true values.
+        is enforced by ``symmetry_switch`` so that it can be lifted where the positions are fixed (the test
+        of the model's score of a given trajectory): the order must not hold literals below their true values.
         """
         if self.config.symmetry == "none":
             return

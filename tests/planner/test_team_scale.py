@@ -37,11 +37,13 @@ from planner.encodings.cpsat import (
     _neighbourhoods,
     _score_of,
     _team_helpers,
+    _team_need,
     independent_groups,
     position_cells,
     relaxed_facts,
     solve_cpsat,
     solve_with_config,
+    team_config,
     visit_facts,
 )
 from planner.errors import SolveError
@@ -614,11 +616,13 @@ def test_the_cli_at_the_caps_ends_within_its_time_limit(tmp_path: Path) -> None:
     assert wall < 3.0 + 8.0, wall
 
 
-def test_the_search_of_a_big_model_ends_a_margin_per_variable_before_the_limit(
+def test_the_search_of_a_big_model_is_handed_a_deadline_a_margin_per_variable_before_the_limit(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     """CP-SAT overruns its own time limit on big models by seconds (``SOLVE_MARGIN_S_PER_VARIABLE``), so
-    the team model's search is given the limit less that margin, not just 95% of it."""
+    the team model's search is handed the limit less that margin, not just 95% of it. (The margin starts at
+    150k variables; lowered here so that a model that builds in a second shows it.)"""
+    monkeypatch.setattr(cpsat, "SOLVE_MARGIN_FROM_VARIABLES", 10_000)
     problem = load_problem(team_problem(10, 20, 20, seed=0))
     config = replace(DEFAULT_CONFIG, decompose=False, relaxed_bounds=False, neighbourhoods_alone_above=None)
     seen: list[tuple[int, float]] = []
@@ -638,6 +642,19 @@ def test_the_search_of_a_big_model_ends_a_margin_per_variable_before_the_limit(
         # the margin exceeds the 5% share (0.25 s), so that 95% of the limit would fail the test.
         assert margin - 0.05 * 5 > 0.2, variables
         assert deadline - started <= 5 - margin + 0.2, (variables, deadline - started)
+
+
+def test_the_search_deadline_keeps_the_share_on_small_models_and_the_margin_on_big_ones() -> None:
+    share = cpsat.SOLVE_SHARE
+    assert cpsat.SOLVE_MARGIN_FROM_VARIABLES == 150_000
+    # The case study's 1-2k variables, and a quick 1 s solve of 8k: 95% of the limit, no margin.
+    assert cpsat._search_deadline(100.0, 1.0, 8_336) == 100.0 + share * 1.0
+    assert cpsat._search_deadline(100.0, 30.0, 150_000) == 100.0 + share * 30.0
+    # 20 agents (270k variables) in 60 s: 4.05 s of margin; 50 agents (600k) in 30 s: 9 s.
+    assert cpsat._search_deadline(100.0, 60.0, 270_000) == pytest.approx(100.0 + 60.0 - 4.05)
+    assert cpsat._search_deadline(100.0, 30.0, 600_000) == pytest.approx(100.0 + 30.0 - 9.0)
+    # Where the margin is below the 5% share, the share.
+    assert cpsat._search_deadline(100.0, 200.0, 200_000) == 100.0 + share * 200.0
 
 
 def test_a_big_team_starts_with_the_neighbourhood_search_and_reports_monotone_progress() -> None:
@@ -774,6 +791,23 @@ def test_required_tasks_keep_the_team_model_whatever_the_size(kind: str) -> None
     assert raw.trajectories is not None
     scored = evaluate(problem, named(problem, raw.trajectories))
     assert raw.objective == scored.objective and scored.agents[0].satisfied
+    assert not scored.unmet_required and all(t.satisfied for t in scored.team_tasks)
+    # Nor the neighbourhood search before the team model, where a caller asks for it: a step with the
+    # others fixed may find no plan that keeps a required task.
+    assert not team_config(problem, replace(DEFAULT_CONFIG, neighbourhoods=True)).neighbourhoods
+    soft = stranded_team(team_tasks=[GOAL_TASK])
+    assert team_config(soft, replace(DEFAULT_CONFIG, neighbourhoods=True)).neighbourhoods
+
+
+def test_a_small_problem_keeps_the_team_model_however_short_its_limit() -> None:
+    """The threshold counts a limit under a second as one: a problem of at most 6000 position cells builds
+    in a few tenths of a second (here one with a team task, which has no relaxed bounds to shield it)."""
+    problem = stranded_team(team_tasks=[GOAL_TASK])
+    above = DEFAULT_CONFIG.neighbourhoods_alone_above
+    assert above is not None and above * 0.01 < position_cells(problem) < above
+    stats = SearchStats()
+    solve_with_config(problem, params_for(problem, time_limit_s=0.01), DEFAULT_CONFIG, None, None, stats)
+    assert "neighbourhoods-alone" not in stats.phases
 
 
 def test_a_large_problem_with_a_team_task_is_planned_by_the_search_alone() -> None:
@@ -794,16 +828,17 @@ def test_a_large_problem_with_a_team_task_is_planned_by_the_search_alone() -> No
     assert raw.status == "feasible"  # the plan moves, so it is below that bound: not proven
 
 
-def meeting_problem(idle: int = 6) -> Problem:
-    """Two wheeled agents two moves from the Goal on either side (the edges lead towards it), ``idle``
-    others on nodes of their own; every agent's task holds where it stands and reads no capability, and the
-    team task wants two wheeled agents on one Goal node at once. Only re-planning the two together satisfies
-    it, and no agent's task names the other as a helper."""
-    line = ["a", "m1", "g", "m2", "b"] + [f"far{i}" for i in range(idle)]
-    edges = [["a", "m1"], ["m1", "g"], ["b", "m2"], ["m2", "g"]]
+def meeting_problem(idle: int = 6, wheeled: int = 2, weight: int | None = 30) -> Problem:
+    """``wheeled`` agents each two moves from the Goal on a spoke of its own (the edges lead towards it),
+    ``idle`` carriers on nodes of their own; every agent's task holds where it stands and reads no
+    capability, and the team task (of ``weight``, None: M) wants all the wheeled agents on the Goal at once.
+    Only re-planning them together satisfies it, and no agent's task names another as a helper."""
+    line = ["g"] + [f"{side}{i}" for i in range(wheeled) for side in ("s", "m")]
+    line += [f"far{i}" for i in range(idle)]
+    edges = [[f"s{i}", f"m{i}"] for i in range(wheeled)] + [[f"m{i}", "g"] for i in range(wheeled)]
     agents: list[dict[str, Any]] = [
-        {"id": "left", "capabilities": ["wheels"], "start": "a", "task": "G[0,4] <Dry>"},
-        {"id": "right", "capabilities": ["wheels"], "start": "b", "task": "G[0,4] <Dry>"},
+        {"id": f"w{i}", "capabilities": ["wheels"], "start": f"s{i}", "task": "G[0,4] <Dry>"}
+        for i in range(wheeled)
     ]
     agents += [
         {"id": f"idle{i}", "capabilities": ["carry"], "start": f"far{i}", "task": "G[0,4] <Dry>"}
@@ -816,7 +851,10 @@ def meeting_problem(idle: int = 6) -> Problem:
                 "labels": {"Goal": ["g"], "Dry": line},
             },
             "agents": agents,
-            "team_tasks": [{"id": "meet", "task": "F[0,4] count(wheels @ Goal) >= 2", "weight": 30}],
+            "team_tasks": [
+                {"id": "meet", "task": f"F[0,4] count(wheels @ Goal) >= {wheeled}"}
+                | ({} if weight is None else {"weight": weight})
+            ],
             "options": {"M": 50},
         }
     )
@@ -858,6 +896,56 @@ def test_the_neighbourhood_search_re_plans_the_agents_a_team_task_counts_togethe
     assert _neighbourhoods(problem, [[] for _ in problem.agents], best.satisfied, 2) == [
         (j,) for j in range(len(problem.agents))
     ]
+
+
+def test_a_team_task_s_neighbourhood_holds_as_many_agents_as_its_counts_need() -> None:
+    problem = meeting_problem(wheeled=3)
+    (task,) = problem.team_tasks
+    assert _team_need(task) == 3
+    stranded = stranded_team(
+        team_tasks=[
+            {
+                "id": "t",
+                "task": "count(wheels @ Goal) <= 0 U[0,5] (count(carry @ Goal) >= 2 | agent(ground @ Goal))",
+            }
+        ]
+    )
+    assert _team_need(stranded.team_tasks[0]) == 2 + 1  # the at-most count needs nobody
+    helpers = [[] for _ in problem.agents]
+    satisfied = [True] * len(problem.agents)
+    # At size 2 the team task's group still has its 3 wheeled agents (then each agent alone).
+    assert _neighbourhoods(problem, helpers, satisfied, 2, _team_helpers(problem), [False])[0] == (0, 1, 2)
+    # The first step re-plans all three together and satisfies it: the first improvement is step 1's (the
+    # incumbent's step count goes on growing after the report, so it is copied there).
+    reports: list[tuple[int, list[bool]]] = []
+    best = _improve_by_neighbourhoods(
+        problem,
+        params_for(problem),
+        DEFAULT_CONFIG,
+        time.perf_counter() + 20,
+        None,
+        lambda i: reports.append((i.steps, list(i.team_satisfied))),
+    )
+    assert reports and reports[0] == (1, [True])
+    assert best.objective == evaluate(problem, named(problem, best.trajectories)).objective
+    assert best.objective == len(problem.agents) * 50 + 30 - 6  # two moves each
+
+
+def test_a_team_task_without_a_weight_is_scored_with_the_solve_s_m_everywhere() -> None:
+    """The builder, the evaluator's exact objectives and the search's bound all weigh a team task without a
+    weight by the solve's M, also when a caller's SolveParams has another M than the problem's options."""
+    problem = meeting_problem(weight=None)
+    params = replace(params_for(problem), M=80)
+    stay = [agent.stay_path(problem.horizon) for agent in problem.agents]
+    assert _score_of(problem, params, stay)[0] == len(problem.agents) * 80 - 80
+    config = replace(DEFAULT_CONFIG, relaxed_bounds=False, decompose=False)
+    raw = solve_with_config(problem, params, replace(config, neighbourhoods_alone_above=None))
+    assert raw.status == "optimal" and raw.trajectories is not None
+    assert (
+        raw.objective == _score_of(problem, params, raw.trajectories)[0] == len(problem.agents) * 80 + 80 - 4
+    )
+    alone = solve_with_config(problem, params, replace(config, neighbourhoods_alone_above=1.0))
+    assert alone.objective == raw.objective and alone.bound == len(problem.agents) * 80 + 80
 
 
 def test_the_quick_first_solve_of_a_small_problem_does_not_count_as_its_time_limit() -> None:
