@@ -425,10 +425,9 @@ def team_config(problem: Problem, config: CpsatConfig) -> CpsatConfig:
     is a sum over agents, when the problem has team tasks or required tasks (docs/design.md §10.3): the
     independent groups, the decoupled bound, freezing idle agents and the all-satisfied-first phase. Required
     tasks also turn off the neighbourhood search (before the team model, and in its place for large
-    problems): a required
-    task must go through the team model's assumptions, and from a start that breaks it no step of a few
-    agents may be feasible. Team tasks that are not required keep it (its steps re-plan the agents a team
-    task counts, :func:`_team_helpers`)."""
+    problems): a required task must go through the team model's assumptions, and from a start that breaks it
+    no step of a few agents may be feasible. Team tasks that are not required keep it (its steps re-plan the
+    agents a team task counts, :func:`_team_helpers`)."""
     required = any(agent.required for agent in problem.agents) or any(t.required for t in problem.team_tasks)
     if not problem.team_tasks and not required:
         return config
