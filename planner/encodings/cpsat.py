@@ -1110,11 +1110,18 @@ def _solve_relaxed(
 # -- good plans early: large-neighbourhood search over the agents -------------------------------------------
 
 
-def _helpers_by_distance(problem: Problem, params: SolveParams) -> list[list[int]]:
+def _start_distances(problem: Problem) -> list[dict[int, int]]:
+    """Each agent's BFS distances from its start (what the neighbourhoods are ranked by)."""
+    return [_distances(problem, agent.start) for agent in problem.agents]
+
+
+def _helpers_by_distance(
+    problem: Problem, params: SolveParams, reach: Sequence[Mapping[int, int]]
+) -> list[list[int]]:
     """For each agent j, the other agents that have a capability j's task reads and can reach a node j can
-    reach, nearest start first (ties by index): the agents whose moves can change j's CATs."""
+    reach (``reach``: :func:`_start_distances`), nearest start first (ties by index): the agents whose moves
+    can change j's CATs."""
     reads = _capabilities_read(problem, params)
-    reach = [_distances(problem, agent.start) for agent in problem.agents]
     helpers: list[list[int]] = []
     for j, dist in enumerate(reach):
         near: list[tuple[int, int]] = []
@@ -1128,15 +1135,14 @@ def _helpers_by_distance(problem: Problem, params: SolveParams) -> list[list[int
     return helpers
 
 
-def _team_helpers(problem: Problem) -> list[list[int]]:
+def _team_helpers(problem: Problem, reach: Sequence[Mapping[int, int]]) -> list[list[int]]:
     """For each team task, the agents whose moves can change it, in the order a neighbourhood takes them.
 
     A ``count(c @ pi)`` atom counts the agents with capability c, nearest to a node carrying pi first (BFS
     from the start; any node for ``!pi``); an ``agent(a @ pi)`` atom reads agent a. The atoms' lists are
     interleaved (the first of each, then the second, ...), so that a neighbourhood of a few agents holds
-    some of each kind a task counts.
+    some of each kind a task counts. ``reach``: :func:`_start_distances`.
     """
-    reach = [_distances(problem, agent.start) for agent in problem.agents]
     index = {agent.id: j for j, agent in enumerate(problem.agents)}
     result: list[list[int]] = []
     for task in problem.team_tasks:
@@ -1237,8 +1243,9 @@ def _improve_by_neighbourhoods(
     check = _build_check(deadline, stop)
     objective, satisfied, team_satisfied = _scores(problem, params, first)
     best = _Incumbent(first, objective, satisfied, team_satisfied=team_satisfied)
-    helpers = _helpers_by_distance(problem, params)
-    team_helpers = _team_helpers(problem)
+    reach = _start_distances(problem)
+    helpers = _helpers_by_distance(problem, params, reach)
+    team_helpers = _team_helpers(problem, reach)
     step_config = dataclasses.replace(config, all_satisfied_first=False, freeze_idle=False, hint=True)
     size = min(config.neighbourhood_size, n)
     while size <= min(config.neighbourhood_max_size, n):
@@ -1278,13 +1285,14 @@ def _improve_by_neighbourhoods(
             if status not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
                 continue
             trajectories = variables.extract(solver)
-            objective = round(solver.objective_value)
-            satisfied = [_value(solver, sat) for sat in builder.sat]
-            team_satisfied = [_value(solver, sat) for sat in builder.team_sat]
             if status != cp_model.OPTIMAL and config.polarity:
                 # Unproven, the solver's task literals may be below the truth (as its objective may): the
                 # evaluator's verdict, so that the next pass does not re-plan tasks that already hold.
                 objective, satisfied, team_satisfied = _scores(problem, params, trajectories)
+            else:
+                objective = round(solver.objective_value)
+                satisfied = [_value(solver, sat) for sat in builder.sat]
+                team_satisfied = [_value(solver, sat) for sat in builder.team_sat]
             if objective > best.objective:
                 best = _Incumbent(
                     trajectories, objective, satisfied, best.solutions + 1, best.steps, team_satisfied

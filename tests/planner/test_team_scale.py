@@ -36,6 +36,7 @@ from planner.encodings.cpsat import (
     _Incumbent,
     _neighbourhoods,
     _score_of,
+    _start_distances,
     _team_helpers,
     _team_need,
     independent_groups,
@@ -863,13 +864,13 @@ def meeting_problem(idle: int = 6, wheeled: int = 2, weight: int | None = 30) ->
 def test_the_team_helpers_of_a_count_are_the_agents_with_its_capability_nearest_its_label() -> None:
     problem = meeting_problem()
     # Both wheeled agents are two moves from the goal (ties by index); the carriers are not counted.
-    assert _team_helpers(problem) == [[0, 1]]
+    assert _team_helpers(problem, _start_distances(problem)) == [[0, 1]]
     two = stranded_team(
         team_tasks=[{"id": "t", "task": "F[0,5] (count(carry @ Goal) >= 1 & agent(ground @ Goal))"}]
     )
     # carry: the carrier (3 moves from g) before the idle carriers (no path to g: ranked last, by index);
     # interleaved with the agent atom's only agent, the ground agent.
-    assert _team_helpers(two) == [[1, 0, 2, 3, 4, 5, 6, 7]]
+    assert _team_helpers(two, _start_distances(two)) == [[1, 0, 2, 3, 4, 5, 6, 7]]
 
 
 def test_the_neighbourhood_search_re_plans_the_agents_a_team_task_counts_together() -> None:
@@ -914,7 +915,9 @@ def test_a_team_task_s_neighbourhood_holds_as_many_agents_as_its_counts_need() -
     helpers = [[] for _ in problem.agents]
     satisfied = [True] * len(problem.agents)
     # At size 2 the team task's group still has its 3 wheeled agents (then each agent alone).
-    assert _neighbourhoods(problem, helpers, satisfied, 2, _team_helpers(problem), [False])[0] == (0, 1, 2)
+    assert _neighbourhoods(
+        problem, helpers, satisfied, 2, _team_helpers(problem, _start_distances(problem)), [False]
+    )[0] == (0, 1, 2)
     # The first step re-plans all three together and satisfies it: the first improvement is step 1's (the
     # incumbent's step count goes on growing after the report, so it is copied there).
     reports: list[tuple[int, list[bool]]] = []
