@@ -235,6 +235,19 @@ class CpsatConfig:
     (:func:`team_config`); team tasks that are not required keep it. None: never."""
     neighbourhood_share: float = 0.1
     """Share of the time limit the neighbourhood search may take before the team model is built."""
+    polish_above: float | None = 2_500.0
+    """Position cells per second of the time limit above which (up to ``neighbourhoods_alone_above``) the team
+    model's search ends ``polish_share`` of the limit early, and the neighbourhood search goes on from its
+    plan if it is not proven (:func:`_polish`, docs/design.md §4.1). Why: on 20 agents (30x30, T = 30, 60 s;
+    3.6k cells a second) the team model's 2-thread search satisfied 18-20 of the 20 tasks on 11 of 15 runs and
+    2-5 on the other four (seed 0 three times of three, seed 5 once of three); from such a plan the search
+    reaches 8-11. Measured side by side (``bench/team_scale.py --encodings no-polish default``, six seeds,
+    bench/README.md): objectives -304, 669, 635, 649, 588, -5 against -716, 699, 609, 703, 649, -820 without
+    (where the team model clicked, -4% to -9% on three seeds, +4% on one). On 15 agents (20x20, T = 20, 30 s;
+    1.6k cells a second) it lost one run of three (41 against 440: the team model found its plan in the last
+    quarter) and on 10 agents it was even, so smaller models keep the whole limit. None: never."""
+    polish_share: float = 0.25
+    """The share of the limit the polish takes from the team model's search."""
     neighbourhood_size: int = 2
     neighbourhood_max_size: int = 3
     neighbourhood_hint: bool = False
@@ -439,6 +452,7 @@ def team_config(problem: Problem, config: CpsatConfig) -> CpsatConfig:
         visit_bounds=False,
         neighbourhoods_alone_above=None if required else config.neighbourhoods_alone_above,
         neighbourhoods=config.neighbourhoods and not required,
+        polish_above=None if required else config.polish_above,
         freeze_idle=False,
         all_satisfied_first=False,
     )
@@ -577,7 +591,9 @@ def _solve_escalating(
     quick = dataclasses.replace(params, time_limit_s=min(config.quick_solve_s, params.time_limit_s))
     # The problem went here because it is small; the threshold of the search alone is for the whole limit,
     # not the quick solve's 1 s.
-    plain = dataclasses.replace(config, relaxed_bounds=False, neighbourhoods_alone_above=None)
+    plain = dataclasses.replace(
+        config, relaxed_bounds=False, neighbourhoods_alone_above=None, polish_above=None
+    )
     if config.quick_solve_s <= 0:  # the relaxed solves first, then one solve
         first = RawSolution("unknown", None, None, None, 0, BACKEND, _parameters(params, config))
     else:
@@ -639,12 +655,16 @@ def _solve_team(
     cells = len(problem.agents) * len(problem.nodes) * (problem.horizon + 1)
     if config.relaxed_bounds and cells <= config.relaxed_max_cells:
         return _solve_escalating(problem, params, config, on_progress, stop, stats)
-    above = config.neighbourhoods_alone_above
-    if facts is None and above is not None:
+    above, polish_above = config.neighbourhoods_alone_above, config.polish_above
+    polish = False
+    """Whether the team model's search leaves the end of the limit to :func:`_polish`."""
+    if facts is None and (above is not None or polish_above is not None):
         positions = position_cells(problem)  # those the model would have, not the upper bound above
         # A limit under a second counts as one: a problem of at most ``above`` cells builds in a few tenths
         # of a second and keeps the team model however short its limit.
-        if positions > above * max(1.0, params.time_limit_s):
+        seconds = max(1.0, params.time_limit_s)
+        polish = polish_above is not None and positions > polish_above * seconds
+        if above is not None and positions > above * seconds:
             alone = dataclasses.replace(config, neighbourhood_share=1.0, neighbourhood_hint=True)
             stats.phases.append("neighbourhoods-alone")
             return _solve_neighbourhoods_first(
@@ -679,27 +699,35 @@ def _solve_team(
     run: _Run | None = None
     not_all = False
     """Proven: the tasks cannot all hold together."""
+    full_deadline = deadline
+    """When the team model's search ends: before ``deadline`` where it leaves the rest to the polish."""
+    if polish:
+        full_deadline = min(deadline, started + (1 - config.polish_share) * params.time_limit_s)
     if (
         config.all_satisfied_first
         and builder.lexicographic()
         and all(sat is not False for sat in builder.sat)
+        and time.perf_counter() < full_deadline
     ):
         give_up = time.perf_counter() + config.all_satisfied_share * params.time_limit_s
         model = builder.all_satisfied_model()
-        run = _solve("all_satisfied", model, parameters, deadline, reporter, stop, give_up, stats)
+        run = _solve("all_satisfied", model, parameters, full_deadline, reporter, stop, give_up, stats)
         if run.status == cp_model.INFEASIBLE:
             builder.forbid_all_satisfied()
             not_all = True
     stopped = run is not None and run.user_stopped
-    if (run is None or not run.has_solution) and not stopped and time.perf_counter() < deadline:
-        run = _solve("full", builder.model, parameters, deadline, reporter, stop, None, stats)
+    if (run is None or not run.has_solution) and not stopped and time.perf_counter() < full_deadline:
+        run = _solve("full", builder.model, parameters, full_deadline, reporter, stop, None, stats)
     reporter.flush()
 
     if run is not None and run.status == cp_model.INFEASIBLE and builder.assumed:
         conflict = _conflict(builder, run.solver, parameters, deadline, stop)
         return RawSolution("infeasible", None, None, None, 0, BACKEND, parameters, conflict)
     if run is None or not run.has_solution:
-        return _stay_put(builder, reporter, parameters)
+        answer = _stay_put(builder, reporter, parameters)
+        if polish:  # nothing found in time: the search from everyone staying put
+            answer = _polish(problem, params, config, deadline, stop, answer, on_progress, started, stats)
+        return answer
     trajectories = variables.extract(run.solver)
     objective = round(run.solver.objective_value)
     if run.status == cp_model.OPTIMAL:
@@ -712,7 +740,7 @@ def _solve_team(
     relaxed_bound = facts.team_bound(len(problem.agents), params.M, not_all)
     if relaxed_bound is not None:
         bound = relaxed_bound if bound is None else min(bound, relaxed_bound)
-    return RawSolution(
+    answer = RawSolution(
         status=raw_status,
         trajectories=trajectories,
         objective=objective,
@@ -721,6 +749,52 @@ def _solve_team(
         backend=BACKEND,
         parameters=parameters,
     )
+    if polish:
+        answer = _polish(problem, params, config, deadline, stop, answer, on_progress, started, stats)
+    return answer
+
+
+def _polish(
+    problem: Problem,
+    params: SolveParams,
+    config: CpsatConfig,
+    deadline: float,
+    stop: StopCheck | None,
+    answer: RawSolution,
+    on_progress: ProgressCallback | None,
+    started: float,
+    stats: SearchStats,
+) -> RawSolution:
+    """The team model's ``answer`` improved by the neighbourhood search from its plan until ``deadline``
+    (``CpsatConfig.polish_above``), unless it is proven, has no plan, or the time is up or a stop came.
+
+    The search's improvements are reported with the answer's bound (valid for every plan), so progress stays
+    monotone: each is above the answer's exact objective, which is at least what the team model reported.
+    """
+    start, objective = answer.trajectories, answer.objective
+    if answer.status != "feasible" or start is None or objective is None:
+        return answer
+    if time.perf_counter() >= deadline or (stop is not None and stop()):
+        return answer
+
+    def report(incumbent: _Incumbent) -> None:
+        if on_progress is not None:
+            gap = gap_of(incumbent.objective, answer.bound)
+            elapsed = time.perf_counter() - started
+            solutions = answer.solutions + incumbent.solutions
+            on_progress(Progress(incumbent.objective, answer.bound, gap, elapsed, solutions))
+
+    searched = _improve_by_neighbourhoods(problem, params, config, deadline, stop, report, start)
+    stats.phases.append(f"polish:{searched.solutions}")
+    if searched.objective <= objective:
+        return answer
+    better = dataclasses.replace(
+        answer,
+        trajectories=searched.trajectories,
+        objective=searched.objective,
+        solutions=answer.solutions + searched.solutions,
+    )
+    return _proven_by_bound(better)
 
 
 def position_cells(problem: Problem) -> int:
@@ -1225,10 +1299,11 @@ def _improve_by_neighbourhoods(
     deadline: float,
     stop: StopCheck | None,
     report: Callable[[_Incumbent], None],
+    start: Sequence[Sequence[int]] | None = None,
 ) -> _Incumbent:
-    """Large-neighbourhood search from everyone staying put (a replan: from its warm start), until
-    ``deadline``, ``stop`` or a pass at the largest neighbourhood size that improves nothing (docs/design.md
-    §4.1).
+    """Large-neighbourhood search from ``start`` (by default everyone staying put; a replan: its warm start),
+    until ``deadline``, ``stop`` or a pass at the largest neighbourhood size that improves nothing
+    (docs/design.md §4.1).
 
     Each step re-plans a few agents (an unsatisfied agent and its nearest helpers, :func:`_neighbourhoods`)
     with every other agent's trajectory fixed (:class:`_Builder` ``fixed``): the model then holds only the
@@ -1238,9 +1313,12 @@ def _improve_by_neighbourhoods(
     ``config.neighbourhood_size`` to ``config.neighbourhood_max_size`` when a pass finds nothing.
     """
     n, horizon = len(problem.agents), problem.horizon
-    first = [
-        list(params.warm_start.get(j, agent.stay_path(horizon))) for j, agent in enumerate(problem.agents)
-    ]
+    if start is not None:
+        first = [list(path) for path in start]
+    else:
+        first = [
+            list(params.warm_start.get(j, agent.stay_path(horizon))) for j, agent in enumerate(problem.agents)
+        ]
     check = _build_check(deadline, stop)
     objective, satisfied, team_satisfied = _scores(problem, params, first)
     best = _Incumbent(first, objective, satisfied, team_satisfied=team_satisfied)

@@ -25,7 +25,7 @@ import pytest
 from ortools.sat.python import cp_model
 
 from planner.encodings import cpsat
-from planner.encodings.base import Progress
+from planner.encodings.base import Progress, RawSolution
 from planner.encodings.cpsat import (
     DEFAULT_CONFIG,
     AgentFacts,
@@ -35,6 +35,7 @@ from planner.encodings.cpsat import (
     _improve_by_neighbourhoods,
     _Incumbent,
     _neighbourhoods,
+    _polish,
     _score_of,
     _start_distances,
     _team_helpers,
@@ -685,6 +686,122 @@ def test_a_big_team_starts_with_the_neighbourhood_search_and_reports_monotone_pr
     assert without.objective == raw.objective  # the same optimum, found by the team model alone
 
 
+# -- the team model's unproven plan polished by the neighbourhood search ------------------------------------
+
+
+def test_polish_improves_an_unproven_answer_and_reports_it_with_the_answers_bound() -> None:
+    problem = stranded_team()
+    params = params_for(problem)
+    stay = [agent.stay_path(problem.horizon) for agent in problem.agents]
+    answer = RawSolution("feasible", stay, score(problem, stay), 1000.0, 3, "cpsat", {"num_workers": 1})
+    reports: list[Progress] = []
+    stats = SearchStats()
+    started = time.perf_counter()
+    better = _polish(
+        problem, params, DEFAULT_CONFIG, started + 20, None, answer, reports.append, started, stats
+    )
+    assert better.trajectories is not None and better.objective == score(problem, better.trajectories)
+    assert (
+        answer.objective is not None
+        and better.objective == brute_force_optimum_of(problem) > answer.objective
+    )
+    # The team model's bound and parameters stay; the search's improvements add to its solutions.
+    assert better.status == "feasible" and better.bound == 1000.0 and better.parameters == answer.parameters
+    (phase,) = stats.phases
+    found = int(phase.removeprefix("polish:"))
+    assert found >= 1 and better.solutions == 3 + found
+    objectives = [r.objective for r in reports]
+    assert objectives == sorted(set(objectives)) and objectives[0] > answer.objective
+    assert objectives[-1] == better.objective and all(r.bound == 1000.0 for r in reports)
+    assert [r.solutions for r in reports] == list(range(4, 4 + len(reports)))
+    # A bound the polished plan reaches proves it.
+    tight = replace(answer, bound=float(brute_force_optimum_of(problem)))
+    assert (
+        _polish(
+            problem, params, DEFAULT_CONFIG, time.perf_counter() + 20, None, tight, None, started, stats
+        ).status
+        == "optimal"
+    )
+
+
+def test_polish_returns_the_answer_as_it_is_when_proven_without_a_plan_late_or_stopped() -> None:
+    problem = stranded_team()
+    params = params_for(problem)
+    stay = [agent.stay_path(problem.horizon) for agent in problem.agents]
+    feasible = RawSolution("feasible", stay, score(problem, stay), None, 1, "cpsat")
+    stats = SearchStats()
+    now = time.perf_counter()
+    for answer, deadline, stop in [
+        (replace(feasible, status="optimal"), now + 20, None),
+        (RawSolution("unknown", None, None, None, 0, "cpsat"), now + 20, None),
+        (feasible, now - 1, None),  # the time is up
+        (feasible, now + 20, lambda: True),  # a stop came
+    ]:
+        assert _polish(problem, params, DEFAULT_CONFIG, deadline, stop, answer, None, now, stats) is answer
+    assert stats.phases == []
+
+
+def test_the_team_model_leaves_the_end_of_the_limit_to_the_search_above_the_threshold_only() -> None:
+    """``polish_share`` 1 leaves the team model's search no time at all, so the answer above the threshold is
+    the search's from everyone staying put (the brute-force optimum); at the threshold the team model
+    proves the optimum itself and nothing is polished."""
+    problem = stranded_team()
+    params = params_for(problem, time_limit_s=10)
+    per_second = position_cells(problem) / params.time_limit_s
+    config = replace(DEFAULT_CONFIG, decompose=False, relaxed_bounds=False, polish_share=1.0)
+    reports: list[Progress] = []
+    stats = SearchStats()
+    raw = solve_with_config(
+        problem, params, replace(config, polish_above=per_second / 2), reports.append, None, stats
+    )
+    assert not any(phase.startswith("full:") for phase in stats.phases), stats.phases
+    assert stats.phases[-1].startswith("polish:") and stats.phases[-1] != "polish:0"
+    assert raw.trajectories is not None and raw.objective == score(problem, raw.trajectories)
+    assert raw.objective == brute_force_optimum_of(problem)
+    objectives = [r.objective for r in reports]
+    assert objectives == sorted(set(objectives)) and objectives[-1] == raw.objective
+    stats = SearchStats()
+    raw = solve_with_config(problem, params, replace(config, polish_above=per_second), None, None, stats)
+    assert not any(phase.startswith("polish") for phase in stats.phases), stats.phases
+    assert raw.status == "optimal" and raw.objective == brute_force_optimum_of(problem)
+    # A problem small enough for the relaxed bounds: never polished, whatever the threshold (its first solve
+    # has a 1 s limit, which the threshold is not meant for).
+    stats = SearchStats()
+    small = replace(DEFAULT_CONFIG, polish_share=1.0, polish_above=0.001)
+    raw = solve_with_config(problem, params, small, None, None, stats)
+    assert not any(phase.startswith("polish") for phase in stats.phases), stats.phases
+    assert raw.status == "optimal" and raw.objective == brute_force_optimum_of(problem)
+
+
+def test_an_unproven_team_plan_is_polished(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The team model's search stopped at its first solution (CP-SAT's ``stop_after_first_solution`` on its
+    full phase only; the steps of the search keep theirs), so its plan is unproven: the search goes on from
+    it to the brute-force optimum."""
+    real = cpsat._solve
+
+    def first_solution_only(phase: str, model: cp_model.CpModel, parameters: Any, *rest: Any) -> Any:
+        if phase == "full":
+            parameters = {**parameters, "stop_after_first_solution": True}
+        return real(phase, model, parameters, *rest)
+
+    monkeypatch.setattr(cpsat, "_solve", first_solution_only)
+    problem = stranded_team()
+    params = params_for(problem, time_limit_s=10)
+    per_second = position_cells(problem) / params.time_limit_s
+    config = replace(
+        DEFAULT_CONFIG,
+        decompose=False,
+        relaxed_bounds=False,
+        all_satisfied_first=False,
+        polish_above=per_second / 2,
+    )
+    stats = SearchStats()
+    raw = solve_with_config(problem, params, config, None, None, stats)
+    assert stats.phases[0] == "full:FEASIBLE" and stats.phases[-1].startswith("polish:"), stats.phases
+    assert raw.trajectories is not None and raw.objective == score(problem, raw.trajectories)
+    assert raw.objective == brute_force_optimum_of(problem)
+
+
 # -- problems too large for the team model: the neighbourhood search alone ----------------------------------
 
 
@@ -798,6 +915,9 @@ def test_required_tasks_keep_the_team_model_whatever_the_size(kind: str) -> None
     assert not team_config(problem, replace(DEFAULT_CONFIG, neighbourhoods=True)).neighbourhoods
     soft = stranded_team(team_tasks=[GOAL_TASK])
     assert team_config(soft, replace(DEFAULT_CONFIG, neighbourhoods=True)).neighbourhoods
+    # Nor the search from the team model's unproven plan at the end of the limit, for the same reason.
+    assert team_config(problem, DEFAULT_CONFIG).polish_above is None
+    assert team_config(soft, DEFAULT_CONFIG).polish_above == DEFAULT_CONFIG.polish_above
 
 
 def test_a_small_problem_keeps_the_team_model_however_short_its_limit() -> None:
