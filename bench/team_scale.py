@@ -61,6 +61,8 @@ SIZES: dict[int, Size] = {
 """The issue's sizes with the time limits its goals name (6 agents: proven within 5 s is the goal, 30 s the
 limit here so that a miss still reports its gap)."""
 
+_SOLVER = DEFAULT_CONFIG.solver_parameters
+
 ENCODINGS: dict[str, CpsatConfig] = {
     "default": DEFAULT_CONFIG,
     "pairwise": replace(DEFAULT_CONFIG, helpers="pairwise", relaxed_bounds=False, decompose=False),
@@ -79,15 +81,30 @@ ENCODINGS: dict[str, CpsatConfig] = {
     # The default with CP-SAT's own list of subsolvers at every worker count (no core-based search).
     "cpsat-portfolio": replace(DEFAULT_CONFIG, portfolio={}),
     # Two full-problem solvers on 2 workers: the core search and default_lp (num_full_subsolvers).
-    "two-full": replace(
-        DEFAULT_CONFIG, solver_parameters={**DEFAULT_CONFIG.solver_parameters, "num_full_subsolvers": 2}
-    ),
+    "two-full": replace(DEFAULT_CONFIG, solver_parameters={**_SOLVER, "num_full_subsolvers": 2}),
     # The default without the bound from the visits tasks imply (cpsat.visit_facts).
     "no-visits": replace(DEFAULT_CONFIG, visit_bounds=False),
     # The team model at every size: no neighbourhood search alone for problems too large for it.
     "team-model": replace(DEFAULT_CONFIG, neighbourhoods_alone_above=None),
     # The neighbourhood search alone at every size (past the relaxed bounds' sizes), never the team model.
     "search-alone": replace(DEFAULT_CONFIG, neighbourhoods_alone_above=0.0),
+    # The team model with the whole limit: no neighbourhood search from its plan in the last quarter.
+    "no-polish": replace(DEFAULT_CONFIG, polish_above=None),
+    # CP-SAT search choices for the proof on small teams (6 agents), each beside the default: probing and
+    # linearization at level 2, CP-SAT's symmetry detection, lb_tree_search as the full-problem solver, and
+    # two full-problem solvers (core beside max_lp, core beside objective_shaving).
+    "probing-2": replace(DEFAULT_CONFIG, solver_parameters={**_SOLVER, "cp_model_probing_level": 2}),
+    "linearization-2": replace(DEFAULT_CONFIG, solver_parameters={**_SOLVER, "linearization_level": 2}),
+    "symmetry-4": replace(DEFAULT_CONFIG, solver_parameters={**_SOLVER, "symmetry_level": 4}),
+    "lb-tree": replace(DEFAULT_CONFIG, portfolio={2: "lb_tree_search,core"}),
+    "core-max-lp": replace(
+        DEFAULT_CONFIG, portfolio={2: "core,max_lp"}, solver_parameters={**_SOLVER, "num_full_subsolvers": 2}
+    ),
+    "core-shaving": replace(
+        DEFAULT_CONFIG,
+        portfolio={2: "core,objective_shaving"},
+        solver_parameters={**_SOLVER, "num_full_subsolvers": 2},
+    ),
 }
 
 
