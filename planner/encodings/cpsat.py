@@ -239,15 +239,18 @@ class CpsatConfig:
     """Position cells per second of the time limit above which (up to ``neighbourhoods_alone_above``) the team
     model's search ends ``polish_share`` of the limit early, and the neighbourhood search goes on from its
     plan if it is not proven (:func:`_polish`, docs/design.md §4.1). Why: on 20 agents (30x30, T = 30, 60 s;
-    3.6k cells a second) the team model's 2-thread search satisfied 18-20 of the 20 tasks on 11 of 15 runs and
-    2-5 on the other four (seed 0 three times of three, seed 5 once of three); from such a plan the search
-    reaches 8-11. Measured side by side (``bench/team_scale.py --encodings no-polish default``, six seeds,
+    3.6k cells a second) the team model's 2-thread search satisfied 18-20 of the 20 tasks on 11 of the 15 runs
+    on file in bench/results (2026-12-22) and 2-3 on the other four (seed 0 in all three of its runs, seed 5
+    in one of two); from such a plan the search reaches 8-11. Measured side by side (``bench/team_scale.py
+    --encodings default polish-0.25`` before the switch, rerun as ``--encodings no-polish default``;
     bench/README.md): objectives -304, 669, 635, 649, 588, -5 against -716, 699, 609, 703, 649, -820 without
     (where the team model clicked, -4% to -9% on three seeds, +4% on one). On 15 agents (20x20, T = 20, 30 s;
-    1.6k cells a second) it lost one run of three (41 against 440: the team model found its plan in the last
-    quarter) and on 10 agents it was even, so smaller models keep the whole limit. None: never."""
+    1.6k cells a second) it lost one seed of three (41 against 440) and on 10 agents it was even, so smaller
+    models keep the whole limit. The threshold lies between those two measured rates (not measured itself).
+    None: never."""
     polish_share: float = 0.25
-    """The share of the limit the polish takes from the team model's search."""
+    """The share of the limit the polish takes from the team model's search (0 to 1; at 1 the team model is
+    built but not searched)."""
     neighbourhood_size: int = 2
     neighbourhood_max_size: int = 3
     neighbourhood_hint: bool = False
@@ -642,14 +645,16 @@ def _solve_team(
 ) -> RawSolution:
     """Build the model with ``config``, solve it anytime, and return the best group trajectory found.
 
-    The status is ``optimal`` when CP-SAT proved it, ``feasible`` for an unproven incumbent (time limit or
-    ``stop``), ``unknown`` when no solution was found in time. The objective is always the exact value of the
-    returned trajectory (docs/design.md §4: the evaluator re-checks it).
+    The status is ``optimal`` when CP-SAT proved it (or the polish's plan reaches the bound), ``feasible`` for
+    an unproven incumbent (time limit or ``stop``), ``unknown`` when no solution was found in time. The
+    objective is always the exact value of the returned trajectory (docs/design.md §4: the evaluator re-checks
+    it).
 
     With ``config.all_satisfied_first``, and when M is large enough for the objective to be lexicographic
     (see :meth:`_Builder.lexicographic`), the model is first solved with every task required; only if that
-    is proven impossible (or finds nothing within its share of the time) is the full model solved.
-    ``stats`` receives what the solves cost.
+    is proven impossible (or finds nothing within its share of the time) is the full model solved. Where the
+    problem is large for its limit (``config.polish_above``) both solves end ``polish_share`` of the limit
+    early and :func:`_polish` takes the rest. ``stats`` receives what the solves cost.
     """
     started = time.perf_counter()
     cells = len(problem.agents) * len(problem.nodes) * (problem.horizon + 1)
@@ -725,8 +730,18 @@ def _solve_team(
         return RawSolution("infeasible", None, None, None, 0, BACKEND, parameters, conflict)
     if run is None or not run.has_solution:
         answer = _stay_put(builder, reporter, parameters)
-        if polish:  # nothing found in time: the search from everyone staying put
-            answer = _polish(problem, params, config, deadline, stop, answer, on_progress, started, stats)
+        if polish and answer.trajectories is not None:
+            # Nothing found in time: the search from its own start (a replan's warm start, else everyone
+            # staying put), with the bound the facts give.
+            bound = facts.team_bound(len(problem.agents), params.M, not_all)
+            answer = dataclasses.replace(answer, bound=bound)
+            start = [
+                list(params.warm_start.get(j, agent.stay_path(problem.horizon)))
+                for j, agent in enumerate(problem.agents)
+            ]
+            answer = _polish(
+                problem, params, config, deadline, stop, answer, on_progress, started, stats, start
+            )
         return answer
     trajectories = variables.extract(run.solver)
     objective = round(run.solver.objective_value)
@@ -764,14 +779,18 @@ def _polish(
     on_progress: ProgressCallback | None,
     started: float,
     stats: SearchStats,
+    start: Sequence[Sequence[int]] | None = None,
 ) -> RawSolution:
-    """The team model's ``answer`` improved by the neighbourhood search from its plan until ``deadline``
-    (``CpsatConfig.polish_above``), unless it is proven, has no plan, or the time is up or a stop came.
+    """The team model's ``answer`` improved by the neighbourhood search from its plan (or from ``start``)
+    until ``deadline`` (``CpsatConfig.polish_above``), unless it is proven, has no plan, or the time is up
+    or a stop came.
 
     The search's improvements are reported with the answer's bound (valid for every plan), so progress stays
-    monotone: each is above the answer's exact objective, which is at least what the team model reported.
+    monotone: each is above the start's exact objective, which is at least what the team model reported
+    (nothing, when ``start`` is given: the team model found no plan).
     """
-    start, objective = answer.trajectories, answer.objective
+    objective = answer.objective
+    start = answer.trajectories if start is None else start
     if answer.status != "feasible" or start is None or objective is None:
         return answer
     if time.perf_counter() >= deadline or (stop is not None and stop()):

@@ -710,10 +710,26 @@ def test_polish_improves_an_unproven_answer_and_reports_it_with_the_answers_boun
     (phase,) = stats.phases
     found = int(phase.removeprefix("polish:"))
     assert found >= 1 and better.solutions == 3 + found
-    objectives = [r.objective for r in reports]
-    assert objectives == sorted(set(objectives)) and objectives[0] > answer.objective
+    objectives = [r.objective for r in reports if r.objective is not None]
+    assert len(objectives) == len(reports) and objectives == sorted(set(objectives))
+    assert objectives[0] > answer.objective
     assert objectives[-1] == better.objective and all(r.bound == 1000.0 for r in reports)
     assert [r.solutions for r in reports] == list(range(4, 4 + len(reports)))
+    # A stop after the first improvement: the search ends there, with that plan.
+    reports = []
+    stopped = _polish(
+        problem,
+        params,
+        DEFAULT_CONFIG,
+        time.perf_counter() + 20,
+        lambda: bool(reports),
+        answer,
+        reports.append,
+        started,
+        SearchStats(),
+    )
+    assert len(reports) == 1 and stopped.objective == reports[0].objective
+    assert stopped.objective is not None and stopped.objective > answer.objective
     # A bound the polished plan reaches proves it.
     tight = replace(answer, bound=float(brute_force_optimum_of(problem)))
     assert (
@@ -758,8 +774,9 @@ def test_the_team_model_leaves_the_end_of_the_limit_to_the_search_above_the_thre
     assert stats.phases[-1].startswith("polish:") and stats.phases[-1] != "polish:0"
     assert raw.trajectories is not None and raw.objective == score(problem, raw.trajectories)
     assert raw.objective == brute_force_optimum_of(problem)
-    objectives = [r.objective for r in reports]
-    assert objectives == sorted(set(objectives)) and objectives[-1] == raw.objective
+    objectives = [r.objective for r in reports if r.objective is not None]
+    assert len(objectives) == len(reports) and objectives == sorted(set(objectives))
+    assert objectives[-1] == raw.objective
     stats = SearchStats()
     raw = solve_with_config(problem, params, replace(config, polish_above=per_second), None, None, stats)
     assert not any(phase.startswith("polish") for phase in stats.phases), stats.phases
@@ -784,7 +801,24 @@ def test_an_unproven_team_plan_is_polished(monkeypatch: pytest.MonkeyPatch) -> N
             parameters = {**parameters, "stop_after_first_solution": True}
         return real(phase, model, parameters, *rest)
 
+    starts: list[list[list[int]]] = []
+    real_search = cpsat._improve_by_neighbourhoods
+
+    def recording_start(*args: Any) -> Any:
+        starts.append([list(path) for path in args[6]])
+        return real_search(*args)
+
     monkeypatch.setattr(cpsat, "_solve", first_solution_only)
+    monkeypatch.setattr(cpsat, "_improve_by_neighbourhoods", recording_start)
+    team_plans: list[list[list[int]]] = []
+    real_extract = cpsat._Variables.extract
+
+    def recording_plan(self: Any, solver: cp_model.CpSolver) -> list[list[int]]:
+        plan: list[list[int]] = real_extract(self, solver)
+        team_plans.append(plan)
+        return plan
+
+    monkeypatch.setattr(cpsat._Variables, "extract", recording_plan)
     problem = stranded_team()
     params = params_for(problem, time_limit_s=10)
     per_second = position_cells(problem) / params.time_limit_s
@@ -795,11 +829,54 @@ def test_an_unproven_team_plan_is_polished(monkeypatch: pytest.MonkeyPatch) -> N
         all_satisfied_first=False,
         polish_above=per_second / 2,
     )
+    reports: list[Progress] = []
     stats = SearchStats()
-    raw = solve_with_config(problem, params, config, None, None, stats)
+    raw = solve_with_config(problem, params, config, reports.append, None, stats)
     assert stats.phases[0] == "full:FEASIBLE" and stats.phases[-1].startswith("polish:"), stats.phases
     assert raw.trajectories is not None and raw.objective == score(problem, raw.trajectories)
     assert raw.objective == brute_force_optimum_of(problem)
+    # The search started from the team model's plan (the first extracted: the full phase's), and progress
+    # rose strictly across the switch, with bounds that never rose.
+    assert starts and starts[0] == team_plans[0]
+    objectives = [r.objective for r in reports if r.objective is not None]
+    assert len(objectives) == len(reports) >= 2 and objectives == sorted(set(objectives))
+    assert objectives[-1] == raw.objective
+    bounds = [r.bound for r in reports if r.bound is not None]
+    assert bounds == sorted(bounds, reverse=True)
+
+
+def test_a_replan_whose_team_model_found_nothing_is_polished_from_its_warm_start(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """No time for the team model's search (``polish_share`` 1): the search starts from the replan's warm
+    start, not from everyone staying put, and the answer is never below it."""
+    problem = stranded_team()
+    stay = [agent.stay_path(problem.horizon) for agent in problem.agents]
+    best = max(
+        ([list(g), list(c), *stay[2:]] for g in paths(problem, 0) for c in paths(problem, 0)),
+        key=lambda plan: score(problem, plan),
+    )
+    params = replace(params_for(problem, time_limit_s=10), warm_start=dict(enumerate(best)))
+    starts: list[list[list[int]]] = []
+    real_search = cpsat._improve_by_neighbourhoods
+
+    def recording_start(*args: Any) -> Any:
+        starts.append([list(path) for path in args[6]])
+        return real_search(*args)
+
+    monkeypatch.setattr(cpsat, "_improve_by_neighbourhoods", recording_start)
+    per_second = position_cells(problem) / params.time_limit_s
+    config = replace(
+        DEFAULT_CONFIG, decompose=False, relaxed_bounds=False, polish_share=1.0, polish_above=per_second / 2
+    )
+    stats = SearchStats()
+    raw = solve_with_config(problem, params, config, None, None, stats)
+    assert not any(phase.startswith("full:") for phase in stats.phases), stats.phases
+    assert starts == [best]
+    assert raw.trajectories is not None and raw.objective == score(problem, raw.trajectories)
+    assert raw.objective == score(problem, best) == brute_force_optimum_of(problem)
+    # The stay-put answer it replaced carries the visits' bound, which the warm start's optimum reaches.
+    assert raw.bound is not None and raw.bound >= raw.objective
 
 
 # -- problems too large for the team model: the neighbourhood search alone ----------------------------------
