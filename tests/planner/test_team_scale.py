@@ -790,6 +790,19 @@ def test_the_team_model_leaves_the_end_of_the_limit_to_the_search_above_the_thre
     assert raw.status == "optimal" and raw.objective == brute_force_optimum_of(problem)
 
 
+def record_search_starts(monkeypatch: pytest.MonkeyPatch) -> list[list[list[int]]]:
+    """The start plan of every neighbourhood search the solve runs, recorded as it is called."""
+    starts: list[list[list[int]]] = []
+    real_search = cpsat._improve_by_neighbourhoods
+
+    def recording_start(*args: Any) -> Any:
+        starts.append([list(path) for path in args[6]])
+        return real_search(*args)
+
+    monkeypatch.setattr(cpsat, "_improve_by_neighbourhoods", recording_start)
+    return starts
+
+
 def test_an_unproven_team_plan_is_polished(monkeypatch: pytest.MonkeyPatch) -> None:
     """The team model's search stopped at its first solution (CP-SAT's ``stop_after_first_solution`` on its
     full phase only; the steps of the search keep theirs), so its plan is unproven: the search goes on from
@@ -801,15 +814,8 @@ def test_an_unproven_team_plan_is_polished(monkeypatch: pytest.MonkeyPatch) -> N
             parameters = {**parameters, "stop_after_first_solution": True}
         return real(phase, model, parameters, *rest)
 
-    starts: list[list[list[int]]] = []
-    real_search = cpsat._improve_by_neighbourhoods
-
-    def recording_start(*args: Any) -> Any:
-        starts.append([list(path) for path in args[6]])
-        return real_search(*args)
-
     monkeypatch.setattr(cpsat, "_solve", first_solution_only)
-    monkeypatch.setattr(cpsat, "_improve_by_neighbourhoods", recording_start)
+    starts = record_search_starts(monkeypatch)
     team_plans: list[list[list[int]]] = []
     real_extract = cpsat._Variables.extract
 
@@ -857,14 +863,7 @@ def test_a_replan_whose_team_model_found_nothing_is_polished_from_its_warm_start
         key=lambda plan: score(problem, plan),
     )
     params = replace(params_for(problem, time_limit_s=10), warm_start=dict(enumerate(best)))
-    starts: list[list[list[int]]] = []
-    real_search = cpsat._improve_by_neighbourhoods
-
-    def recording_start(*args: Any) -> Any:
-        starts.append([list(path) for path in args[6]])
-        return real_search(*args)
-
-    monkeypatch.setattr(cpsat, "_improve_by_neighbourhoods", recording_start)
+    starts = record_search_starts(monkeypatch)
     per_second = position_cells(problem) / params.time_limit_s
     config = replace(
         DEFAULT_CONFIG, decompose=False, relaxed_bounds=False, polish_share=1.0, polish_above=per_second / 2
