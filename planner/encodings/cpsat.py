@@ -542,9 +542,18 @@ def _evaluation(problem: Problem, params: SolveParams, trajectories: Sequence[Se
         ) from None
 
 
-def _team_weight(problem: Problem, params: SolveParams, task: TeamTask) -> int:
+def _team_weight(params: SolveParams, task: TeamTask) -> int:
     """A team task's weight in this solve: its own, or the solve's M (as the evaluator scores it)."""
     return params.M if task.weight is None else task.weight
+
+
+def _problem_start(problem: Problem, params: SolveParams) -> list[list[int]]:
+    """The plan a search starts from when it has none better: a replan's warm start, else every agent staying
+    at its start."""
+    return [
+        list(params.warm_start.get(j, agent.stay_path(problem.horizon)))
+        for j, agent in enumerate(problem.agents)
+    ]
 
 
 def _scores(
@@ -735,10 +744,7 @@ def _solve_team(
             # staying put), with the bound the facts give.
             bound = facts.team_bound(len(problem.agents), params.M, not_all)
             answer = dataclasses.replace(answer, bound=bound)
-            start = [
-                list(params.warm_start.get(j, agent.stay_path(problem.horizon)))
-                for j, agent in enumerate(problem.agents)
-            ]
+            start = _problem_start(problem, params)
             answer = _polish(
                 problem, params, config, deadline, stop, answer, on_progress, started, stats, start
             )
@@ -910,7 +916,7 @@ def _solve_neighbourhoods_first(
         )
     visited = visit_facts(problem, params) if config.visit_bounds else AgentFacts()
     visit_bound = visited.team_bound(len(problem.agents), params.M)
-    team_most = sum(_team_weight(problem, params, task) for task in problem.team_tasks)
+    team_most = sum(_team_weight(params, task) for task in problem.team_tasks)
     trivial = float(len(problem.agents) * params.M if visit_bound is None else visit_bound) + team_most
     """The bound when the team model gives none (its build did not finish): the visits' (P_j <= M for an
     agent they say nothing of), plus each team task's weight (weight * rho_t <= weight)."""
@@ -1331,13 +1337,8 @@ def _improve_by_neighbourhoods(
     returns worse; a better one replaces it and is reported at once. Sizes grow from
     ``config.neighbourhood_size`` to ``config.neighbourhood_max_size`` when a pass finds nothing.
     """
-    n, horizon = len(problem.agents), problem.horizon
-    if start is not None:
-        first = [list(path) for path in start]
-    else:
-        first = [
-            list(params.warm_start.get(j, agent.stay_path(horizon))) for j, agent in enumerate(problem.agents)
-        ]
+    n = len(problem.agents)
+    first = _problem_start(problem, params) if start is None else [list(path) for path in start]
     check = _build_check(deadline, stop)
     objective, satisfied, team_satisfied = _scores(problem, params, first)
     best = _Incumbent(first, objective, satisfied, team_satisfied=team_satisfied)
@@ -2335,7 +2336,7 @@ class _Builder:
             terms.append(2 * m * _as_expr(sat) - m)
             terms.extend(-_as_expr(lit) for lit in moved)
         for task, sat in zip(self.problem.team_tasks, self.team_sat, strict=True):
-            weight = _team_weight(self.problem, self.params, task)  # weight * rho_t (docs/design.md §10.2)
+            weight = _team_weight(self.params, task)  # weight * rho_t (docs/design.md §10.2)
             terms.append(2 * weight * _as_expr(sat) - weight)
         self.model.maximize(sum(terms))
 
