@@ -29,7 +29,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check planner service catplan_client tests bench
 
 typecheck: $(STAMP)
-	$(BIN)/mypy planner service catplan_client
+	$(BIN)/mypy planner service catplan_client tests bench
 
 pytest: $(STAMP)
 	@bash tests/browser/install.sh || echo "make: could not install Chromium; the browser tests will skip (they fail under CI=true)"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
+import importlib.metadata
 import json
 import os
 import platform
@@ -10,8 +11,6 @@ import statistics
 import sys
 from pathlib import Path
 from typing import Any
-
-import ortools
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -31,7 +30,7 @@ def machine() -> dict[str, Any]:
         "cpu": cpu,
         "cores": len(os.sched_getaffinity(0)),
         "python": platform.python_version(),
-        "ortools": ortools.__version__,
+        "ortools": importlib.metadata.version("ortools"),
         "load_average_1min": round(os.getloadavg()[0], 2),
     }
 

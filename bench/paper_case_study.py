@@ -65,7 +65,7 @@ def main() -> None:
     parser.add_argument("--cases", nargs="+", metavar="FILE", help="only these fixture files")
     parser.add_argument("--tag", default="", help="suffix of the results file name")
     args = parser.parse_args()
-    rows = []
+    rows: list[tuple[str, float, float | None, dict[str, Any], dict[str, Any] | None]] = []
     for name, paper_perf, paper_time in CASES:
         if args.cases and name not in args.cases:
             continue
@@ -74,9 +74,9 @@ def main() -> None:
         print(f"{name}: cpsat median {cp['time']['median']:.3f} s {cp['statuses']}", flush=True)
     if not args.skip_paper:
         for i, (name, paper_perf, paper_time, cp, _) in enumerate(rows):
-            mip = run_case(name, "paper", args.paper_runs, args.paper_limit)
-            rows[i] = (name, paper_perf, paper_time, cp, mip)
-            print(f"{name}: paper median {mip['time']['median']:.2f} s {mip['statuses']}", flush=True)
+            paper = run_case(name, "paper", args.paper_runs, args.paper_limit)
+            rows[i] = (name, paper_perf, paper_time, cp, paper)
+            print(f"{name}: paper median {paper['time']['median']:.2f} s {paper['statuses']}", flush=True)
     lines = [
         "| case | avg performance (ours / paper) | cpsat median [q1, q3] s | cpsat statuses | "
         "paper MIP (SCIP) s | paper MIP status, gap | MIP / cpsat | paper's Gurobi s |",

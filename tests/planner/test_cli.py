@@ -469,7 +469,9 @@ def test_replan_with_an_observation_and_a_departure(plan_file: Path, tmp_path: P
 def test_replan_rejects_a_bad_observation(
     plan_file: Path, tmp_path: Path, extra: list[str], observation: Any, fragments: list[str]
 ) -> None:
-    observed = [] if observation is None else ["--observed", write_json(tmp_path / "seen.json", observation)]
+    observed: list[str | Path] = []
+    if observation is not None:
+        observed = ["--observed", write_json(tmp_path / "seen.json", observation)]
     assert_bad_input(catplan("replan", CAT3, plan_file, *extra, *observed), *fragments)
 
 

@@ -130,7 +130,7 @@ def environment_of(problem: Problem) -> dict[str, Any]:
 def count(problem: Problem) -> int:
     total = 1
     for agent in problem.agents:
-        reach = [(agent.start,)]
+        reach: list[tuple[int, ...]] = [(agent.start,)]
         for _ in range(problem.horizon):
             reach = [(*p, nxt) for p in reach for nxt in problem.successors[p[-1]]]
         total *= len(reach)
@@ -261,9 +261,9 @@ def two_nodes(team_tasks: list[dict[str, Any]], r1_required: bool = False) -> Pr
     )
 
 
-STAY = {"id": "stay-on-A", "task": "G[1,2] agent(r0 @ A)"}
-LEAVE = {"id": "leave-A", "task": "F[1,2] agent(r0 @ !A)"}
-HARMLESS = {"id": "harmless", "task": "count(c1 @ !A) <= 1"}
+STAY: dict[str, Any] = {"id": "stay-on-A", "task": "G[1,2] agent(r0 @ A)"}
+LEAVE: dict[str, Any] = {"id": "leave-A", "task": "F[1,2] agent(r0 @ !A)"}
+HARMLESS: dict[str, Any] = {"id": "harmless", "task": "count(c1 @ !A) <= 1"}
 """stay-on-A and leave-A can each hold, never both; harmless holds in every plan (only r0 has c1)."""
 
 

@@ -672,7 +672,8 @@ def test_a_big_team_starts_with_the_neighbourhood_search_and_reports_monotone_pr
     assert stats.phases[0].startswith("neighbourhoods:") and stats.phases[0] != "neighbourhoods:0"
     assert raw.trajectories is not None and raw.objective == score(problem, raw.trajectories)
     assert raw.objective == brute_force_optimum_of(problem)
-    objectives = [r.objective for r in reports]
+    objectives = [r.objective for r in reports if r.objective is not None]
+    assert len(objectives) == len(reports)
     assert objectives == sorted(objectives) and len(set(objectives)) == len(objectives)
     assert objectives[-1] == raw.objective
     without = solve_with_config(
@@ -933,7 +934,8 @@ def test_a_team_too_large_for_its_time_limit_is_planned_by_the_neighbourhood_sea
     assert raw.trajectories is not None and raw.objective == score(problem, raw.trajectories)
     assert raw.objective == brute_force_optimum_of(problem)
     assert raw.bound is not None and raw.bound >= raw.objective
-    objectives = [r.objective for r in reports]
+    objectives = [r.objective for r in reports if r.objective is not None]
+    assert len(objectives) == len(reports)
     assert objectives == sorted(objectives) and objectives[-1] == raw.objective
     # Under the threshold (the default's 6000 a second here), the team model alone, as before.
     stats = SearchStats()
@@ -1108,7 +1110,7 @@ def test_a_team_task_s_neighbourhood_holds_as_many_agents_as_its_counts_need() -
         ]
     )
     assert _team_need(stranded.team_tasks[0]) == 2 + 1  # the at-most count needs nobody
-    helpers = [[] for _ in problem.agents]
+    helpers: list[list[int]] = [[] for _ in problem.agents]
     satisfied = [True] * len(problem.agents)
     # At size 2 the team task's group still has its 3 wheeled agents (then each agent alone).
     assert _neighbourhoods(

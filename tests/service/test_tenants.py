@@ -8,6 +8,7 @@ multi-process property, revocation seen by a second API process, is in ``test_te
 from __future__ import annotations
 
 import hashlib
+import hmac
 import json
 import logging
 import threading
@@ -57,8 +58,9 @@ def make_key(api: Api, tenant: str, scope: Scope = Scope.SUBMIT, **kwargs: Any) 
     return key
 
 
-def submit(api: Api, key: str, tag: int = 0, **headers: str) -> dict[str, Any]:
-    response = api.request("POST", "/v1/jobs", json=tiny_problem(tag), headers={**bearer(key), **headers})
+def submit(api: Api, key: str, tag: int = 0, idempotency_key: str | None = None) -> dict[str, Any]:
+    headers = bearer(key) if idempotency_key is None else {**bearer(key), "Idempotency-Key": idempotency_key}
+    response = api.request("POST", "/v1/jobs", json=tiny_problem(tag), headers=headers)
     assert response.status_code in (200, 202), response.text
     body: dict[str, Any] = response.json()
     return body
@@ -140,9 +142,9 @@ def test_listing_shows_the_callers_tenant_and_an_admin_sees_all(api: Api) -> Non
 def test_idempotency_keys_are_per_tenant(engine_api: Api) -> None:
     api = engine_api
     a, b = make_key(api, "a"), make_key(api, "b")
-    first = submit(api, a, **{"Idempotency-Key": "k1"})["id"]
-    assert submit(api, a, **{"Idempotency-Key": "k1"})["id"] == first
-    other = submit(api, b, **{"Idempotency-Key": "k1"})["id"]
+    first = submit(api, a, idempotency_key="k1")["id"]
+    assert submit(api, a, idempotency_key="k1")["id"] == first
+    other = submit(api, b, idempotency_key="k1")["id"]
     assert other != first
     conflict = api.request(
         "POST", "/v1/jobs", json=tiny_problem(9), headers={**bearer(b), "Idempotency-Key": "k1"}
@@ -219,13 +221,14 @@ def test_keys_are_stored_hashed_and_shown_once(api: Api) -> None:
 def test_keys_are_compared_by_digest_in_constant_time(api: Api, monkeypatch: pytest.MonkeyPatch) -> None:
     key = make_key(api, "a")
     calls: list[tuple[bytes, bytes]] = []
-    real = key_module.hmac.compare_digest
+    real = hmac.compare_digest
 
     def spy(a: bytes, b: bytes) -> bool:
         calls.append((a, b))
         return real(a, b)
 
-    monkeypatch.setattr(key_module.hmac, "compare_digest", spy)
+    # keys.py calls hmac.compare_digest through the module, so patching the hmac module is what it sees.
+    monkeypatch.setattr(hmac, "compare_digest", spy)
     assert api.get("/v1/jobs", headers=bearer(key)).status_code == 200
     digest = hashlib.sha256(key.encode()).hexdigest().encode()
     assert (digest, digest) in calls  # the digests, not the keys, are compared
@@ -321,7 +324,7 @@ def test_jobs_from_before_tenants_belong_to_the_default_tenant(tmp_path: Path) -
         assert api.get("/v1/jobs/old-job", headers=bearer(TOKEN)).status_code == 200
         assert api.get("/v1/jobs/old-job", headers=bearer(a)).status_code == 404
         # The old key "k" is the default tenant's; tenant a may use it for its own job.
-        assert submit(api, a, **{"Idempotency-Key": "k"})["id"] != "old-job"
+        assert submit(api, a, idempotency_key="k")["id"] != "old-job"
 
 
 def test_the_keys_command(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: Any) -> None:
