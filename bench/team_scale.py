@@ -32,11 +32,10 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from bench.common import machine, write
-from bench.team_tasks import random_world
 from planner.encodings.base import Progress, SolveParams
 from planner.encodings.cpsat import DEFAULT_CONFIG, CpsatConfig, SearchStats, _build, solve_with_config
 from planner.evaluator import evaluate
-from planner.instances import team_problem
+from planner.instances import team_problem, team_tasks_problem
 from planner.problem import Problem, load_problem
 from planner.solve import workers_for
 
@@ -84,6 +83,9 @@ ENCODINGS: dict[str, CpsatConfig] = {
     "two-full": replace(DEFAULT_CONFIG, solver_parameters={**_SOLVER, "num_full_subsolvers": 2}),
     # The default without the bound from the visits tasks imply (cpsat.visit_facts).
     "no-visits": replace(DEFAULT_CONFIG, visit_bounds=False),
+    # The default without the decoupled bound at all (no relaxed solves, no visits): what problems with team
+    # or required tasks got before 2026-12-22 (cpsat.team_config turned both off for them).
+    "no-facts": replace(DEFAULT_CONFIG, relaxed_bounds=False, visit_bounds=False),
     # The team model at every size: no neighbourhood search alone for problems too large for it.
     "team-model": replace(DEFAULT_CONFIG, neighbourhoods_alone_above=None),
     # The neighbourhood search alone at every size (past the relaxed bounds' sizes), never the team model.
@@ -131,7 +133,7 @@ class Row:
 
 def problem_for(size: Size, seed: int, team_tasks: bool = False) -> Problem:
     """The size's world; with ``team_tasks``, bench/team_tasks.py's two team tasks added."""
-    make = random_world if team_tasks else team_problem
+    make = team_tasks_problem if team_tasks else team_problem
     return load_problem(make(size.agents, size.grid, size.horizon, seed))
 
 

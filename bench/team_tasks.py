@@ -1,25 +1,29 @@
 """Team tasks (docs/design.md §10): what they cost, beside the same worlds without them, in one run.
 
 Why: a team task couples agents that an agent's own task leaves apart, and with team or required tasks the
-fast encoding turns off the steps whose argument assumes one task per agent (independent groups, the
-decoupled bound, idle freezing, all-satisfied-first). This measures the price on:
+fast encoding turns off the steps whose argument assumes one task per agent (independent groups, idle
+freezing, all-satisfied-first; the decoupled bound stays, with the team tasks' weights added). This
+measures the price on:
 
 - the README's bridge (``examples/bridge_inspection.json``) and the disaster response with the bridge
   inspection (``examples/disaster_response_inspection.json``);
-- random Figure-3-style worlds (:func:`planner.instances.team_problem`) with two team tasks added: no
-  wheeled agent on Goal until a carrier has been on Scenic, and at some step two wheeled agents on one Goal
-  node (``count(wheels @ Goal) <= 0 U[0,T] count(carry @ Scenic) >= 1``, ``F[0,T] count(wheels @ Goal) >=
-  2``).
+- random Figure-3-style worlds with two team tasks added (:func:`planner.instances.team_tasks_problem`):
+  no wheeled agent on Goal until a carrier has been on Scenic, and at some step two wheeled agents on one
+  Goal node (``count(wheels @ Goal) <= 0 U[0,T] count(carry @ Scenic) >= 1``, ``F[0,T] count(wheels @
+  Goal) >= 2``).
 
 Each world is solved three ways: ``without`` (its team tasks removed: the paper's objective), ``with`` and
 ``required`` (the team tasks required). Reported: status, solve time, objective and bound, agents' tasks
-and team tasks satisfied, total motion. Every plan is re-scored by the reference evaluator inside
-:func:`planner.solve.solve` (a mismatch raises).
+and team tasks satisfied, total motion. Each variant is solved once per
+``--settings`` entry (``bench/team_scale.py``'s ``ENCODINGS``; ``default`` alone unless given), side by
+side, with the parameters :func:`planner.solve.solve` would use; every plan is re-scored by the reference
+evaluator (a mismatch raises).
 
 Run::
 
     .venv/bin/python -m bench.team_tasks                     # about 3 minutes on 2 quiet cores
     .venv/bin/python -m bench.team_tasks --seeds 1 --time-limit 5
+    .venv/bin/python -m bench.team_tasks --settings default no-facts --tag _facts
 
 Results go to ``bench/results/team_tasks.{json,md}`` with the machine, command and date.
 """
@@ -35,10 +39,12 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import machine, write
-from planner.instances import team_problem
-from planner.plan import Plan
+from bench.team_scale import ENCODINGS
+from planner.encodings.cpsat import solve_with_config
+from planner.evaluator import evaluate
+from planner.instances import team_tasks_problem
 from planner.problem import Problem, load_problem
-from planner.solve import solve
+from planner.solve import resolve_params
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -49,6 +55,7 @@ VARIANTS = ("without", "with", "required")
 class Row:
     world: str
     variant: str
+    setting: str
     status: str
     seconds: float
     objective: int | None
@@ -56,18 +63,6 @@ class Row:
     agents_satisfied: str
     team_satisfied: str
     motion: int | None
-
-
-def random_world(n_agents: int, size: int, horizon: int, seed: int) -> dict[str, Any]:
-    data = team_problem(n_agents, size, horizon, seed)
-    data["team_tasks"] = [
-        {
-            "id": "scenic-first",
-            "task": f"count(wheels @ Goal) <= 0 U[0,{horizon}] count(carry @ Scenic) >= 1",
-        },
-        {"id": "meet-at-goal", "task": f"F[0,{horizon}] count(wheels @ Goal) >= 2"},
-    ]
-    return data
 
 
 def variant(problem: Problem, name: str) -> Problem:
@@ -79,11 +74,32 @@ def variant(problem: Problem, name: str) -> Problem:
     return problem
 
 
-def row(world: str, name: str, plan: Plan, seconds: float) -> Row:
-    agents = f"{sum(a.satisfied for a in plan.agents)}/{len(plan.agents)}" if plan.agents else "-"
-    team = f"{sum(t.satisfied for t in plan.team_tasks)}/{len(plan.team_tasks)}" if plan.team_tasks else "-"
-    motion = sum(a.motion_cost for a in plan.agents) if plan.agents else None
-    return Row(world, name, plan.status, seconds, plan.objective, plan.bound, agents, team, motion)
+def solved(world: str, name: str, setting: str, problem: Problem) -> Row:
+    """Solve ``problem`` with ``setting``'s model choices (``bench/team_scale.py``'s ``ENCODINGS``) and the
+    parameters :func:`planner.solve.solve` would use; the plan is re-scored by the reference evaluator (a
+    mismatch or a broken required task raises)."""
+    params = resolve_params(problem, problem.options)
+    started = time.perf_counter()
+    raw = solve_with_config(problem, params, ENCODINGS[setting])
+    seconds = time.perf_counter() - started
+    agents = team = "-"
+    motion = None
+    bound = raw.bound
+    if raw.trajectories is not None:
+        named = {
+            a.id: [problem.nodes[q] for q in path]
+            for a, path in zip(problem.agents, raw.trajectories, strict=True)
+        }
+        scored = evaluate(problem, named)
+        if scored.objective != raw.objective or scored.unmet_required:
+            raise AssertionError(f"{world}, {name}, {setting}: the evaluator disagrees ({scored})")
+        agents = f"{sum(a.satisfied for a in scored.agents)}/{len(scored.agents)}"
+        if scored.team_tasks:
+            team = f"{sum(t.satisfied for t in scored.team_tasks)}/{len(scored.team_tasks)}"
+        motion = sum(a.motion_cost for a in scored.agents)
+        if raw.status == "optimal":
+            bound = float(scored.objective)
+    return Row(world, name, setting, raw.status, seconds, raw.objective, bound, agents, team, motion)
 
 
 def worlds(seeds: int) -> list[tuple[str, dict[str, Any]]]:
@@ -96,7 +112,7 @@ def worlds(seeds: int) -> list[tuple[str, dict[str, Any]]]:
             found.append(
                 (
                     f"{n_agents} agents {size}x{size} T={horizon} seed {seed}",
-                    random_world(n_agents, size, horizon, seed),
+                    team_tasks_problem(n_agents, size, horizon, seed),
                 )
             )
     return found
@@ -106,28 +122,39 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", type=int, default=2, help="random worlds per size")
     parser.add_argument("--time-limit", type=float, default=10.0, help="seconds per solve")
+    parser.add_argument(
+        "--settings",
+        nargs="+",
+        choices=sorted(ENCODINGS),
+        default=["default"],
+        help="model settings of bench/team_scale.py to compare, each variant solved once per setting",
+    )
+    parser.add_argument("--tag", default="", help="suffix of the results file name")
     args = parser.parse_args()
     rows: list[Row] = []
     for world, data in worlds(args.seeds):
         problem = load_problem(data).with_options(time_limit_s=args.time_limit, num_workers=1)
         for name in VARIANTS:
-            started = time.perf_counter()
-            plan = solve(variant(problem, name))
-            rows.append(row(world, name, plan, time.perf_counter() - started))
-            print(rows[-1], flush=True)
-    header = "| world | variant | status | time | objective / bound | agents | team tasks | motion |\n"
-    header += "|---|---|---|---|---|---|---|---|\n"
+            for setting in args.settings:
+                rows.append(solved(world, name, setting, variant(problem, name)))
+                print(rows[-1], flush=True)
+    header = (
+        "| world | variant | setting | status | time | objective / bound | agents | team tasks | motion |\n"
+    )
+    header += "|---|---|---|---|---|---|---|---|---|\n"
     lines = [
-        f"| {r.world} | {r.variant} | {r.status} | {r.seconds:.2f} s | {r.objective} / {r.bound} | "
-        f"{r.agents_satisfied} | {r.team_satisfied} | {r.motion} |"
+        f"| {r.world} | {r.variant} | {r.setting} | {r.status} | {r.seconds:.2f} s "
+        f"| {r.objective} / {r.bound} | {r.agents_satisfied} | {r.team_satisfied} | {r.motion} |"
         for r in rows
     ]
     payload = {
         "machine": machine(),
         "time_limit_s": args.time_limit,
+        "settings": args.settings,
         "rows": [dataclasses.asdict(r) for r in rows],
     }
-    write("team_tasks", payload, "# Team tasks: with and without, one run\n\n" + header + "\n".join(lines))
+    title = "# Team tasks: with and without, one run\n\n"
+    write("team_tasks" + args.tag, payload, title + header + "\n".join(lines))
 
 
 if __name__ == "__main__":

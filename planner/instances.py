@@ -170,3 +170,18 @@ def team_problem(n_agents: int, size: int, horizon: int, seed: int) -> dict[str,
         "agents": agents,
         "options": {"M": 50},
     }
+
+
+def team_tasks_problem(n_agents: int, size: int, horizon: int, seed: int) -> dict[str, Any]:
+    """:func:`team_problem` with two soft team tasks (docs/design.md §10) of weight M: no wheeled agent on a
+    Goal until a carrier has been on Scenic, and at some step two wheeled agents on one Goal node. The
+    benchmark family of ``bench/team_tasks.py`` and ``bench/team_scale.py --team-tasks``."""
+    data = team_problem(n_agents, size, horizon, seed)
+    data["team_tasks"] = [
+        {
+            "id": "scenic-first",
+            "task": f"count(wheels @ Goal) <= 0 U[0,{horizon}] count(carry @ Scenic) >= 1",
+        },
+        {"id": "meet-at-goal", "task": f"F[0,{horizon}] count(wheels @ Goal) >= 2"},
+    ]
+    return data

@@ -324,8 +324,9 @@ class AgentFacts:
     hint: Mapping[int, list[int]] = field(default_factory=dict)
     """A team plan found before (the quick first solve, :func:`_solve_escalating`), hinted first."""
 
-    def team_bound(self, n_agents: int, m: int, not_all: bool = False) -> float | None:
-        """sum_j UB_j (an agent with no fact is bounded by M, no motion).
+    def team_bound(self, n_agents: int, m: int, not_all: bool = False, team_weights: int = 0) -> float | None:
+        """sum_j UB_j (an agent with no fact is bounded by M, no motion), plus ``team_weights``: the team
+        tasks' weights, each team task adding at most its weight (weight * rho_t, docs/design.md §10.2).
 
         With ``not_all`` (proven: the tasks cannot all hold together) some agent is unsatisfied, scoring at
         most -M, so the agent that loses least by it, min_j (UB_j + M), is taken off.
@@ -333,7 +334,7 @@ class AgentFacts:
         if not self.upper_bounds:
             return None
         bounds = [self.upper_bounds.get(j, m) for j in range(n_agents)]
-        total = sum(bounds)
+        total = sum(bounds) + team_weights
         if not_all:
             total -= min(b + m for b in bounds)
         return float(total)
@@ -440,7 +441,10 @@ def solve_with_config(
 def team_config(problem: Problem, config: CpsatConfig) -> CpsatConfig:
     """``config`` with the steps off whose soundness argument assumes one task per agent and an objective that
     is a sum over agents, when the problem has team tasks or required tasks (docs/design.md §10.3): the
-    independent groups, the decoupled bound, freezing idle agents and the all-satisfied-first phase. Required
+    independent groups, freezing idle agents and the all-satisfied-first phase. The decoupled bound stays:
+    its facts are about each agent's own task in every plan (a team task only adds its weight to the bound,
+    :meth:`AgentFacts.team_bound`; required tasks only remove plans), and its single-agent solves leave the
+    team tasks and the required flags out (:func:`_solve_relaxed`). Required
     tasks also turn off the neighbourhood search (before the team model, and in its place for large
     problems): a required task must go through the team model's assumptions, and from a start that breaks it
     no step of a few agents may be feasible. Team tasks that are not required keep it (its steps re-plan the
@@ -451,8 +455,6 @@ def team_config(problem: Problem, config: CpsatConfig) -> CpsatConfig:
     return dataclasses.replace(
         config,
         decompose=False,
-        relaxed_bounds=False,
-        visit_bounds=False,
         neighbourhoods_alone_above=None if required else config.neighbourhoods_alone_above,
         neighbourhoods=config.neighbourhoods and not required,
         polish_above=None if required else config.polish_above,
@@ -547,6 +549,11 @@ def _team_weight(params: SolveParams, task: TeamTask) -> int:
     return params.M if task.weight is None else task.weight
 
 
+def _team_weights(problem: Problem, params: SolveParams) -> int:
+    """The most the team tasks add to the objective: every one holding, each worth its weight."""
+    return sum(_team_weight(params, task) for task in problem.team_tasks)
+
+
 def _problem_start(problem: Problem, params: SolveParams) -> list[list[int]]:
     """The plan a search starts from when it has none better: a replan's warm start, else every agent staying
     at its start."""
@@ -615,8 +622,8 @@ def _solve_escalating(
     first = dataclasses.replace(
         first, parameters={**first.parameters, "max_time_in_seconds": params.time_limit_s}
     )
-    if first.status == "optimal" or left <= 0 or (stop is not None and stop()):
-        return first
+    if first.status in ("optimal", "infeasible") or left <= 0 or (stop is not None and stop()):
+        return first  # proven either way (infeasible: required tasks that cannot all hold)
     relaxed_started = time.perf_counter()
     budget = relaxed_started + config.relaxed_share * params.time_limit_s
     try:
@@ -742,7 +749,7 @@ def _solve_team(
         if polish and answer.trajectories is not None:
             # Nothing found in time: the search from its own start (a replan's warm start, else everyone
             # staying put), with the bound the facts give.
-            bound = facts.team_bound(len(problem.agents), params.M, not_all)
+            bound = facts.team_bound(len(problem.agents), params.M, not_all, _team_weights(problem, params))
             answer = dataclasses.replace(answer, bound=bound)
             start = _problem_start(problem, params)
             answer = _polish(
@@ -758,7 +765,7 @@ def _solve_team(
         if config.polarity:
             objective = _exact_objective(builder, trajectories)
     bound = _bound(run.solver)
-    relaxed_bound = facts.team_bound(len(problem.agents), params.M, not_all)
+    relaxed_bound = facts.team_bound(len(problem.agents), params.M, not_all, _team_weights(problem, params))
     if relaxed_bound is not None:
         bound = relaxed_bound if bound is None else min(bound, relaxed_bound)
     answer = RawSolution(
@@ -860,8 +867,8 @@ def _solve_neighbourhoods_first(
     Alone (share 1: problems too large for the team model, ``cells`` of them): the search runs to 90% of the
     limit, growing its neighbourhoods while time is left; the team model follows only if the time left is no
     longer too short for it. Its answer is the search's best plan (its start if nothing was better, none if
-    no step's model was built in time) with the visits' bound (M per agent where they are off, as with team
-    tasks; plus each team task's weight), optimal where it reaches that bound.
+    no step's model was built in time) with the visits' bound (M per agent where they are off) plus each
+    team task's weight, optimal where it reaches that bound.
 
     ``started``: when the caller's clock began (the time limit counts from there; counting the cells takes
     a few tenths of a second at the size caps)."""
@@ -915,9 +922,9 @@ def _solve_neighbourhoods_first(
             team, parameters={**team.parameters, "max_time_in_seconds": params.time_limit_s}
         )
     visited = visit_facts(problem, params) if config.visit_bounds else AgentFacts()
-    visit_bound = visited.team_bound(len(problem.agents), params.M)
-    team_most = sum(_team_weight(params, task) for task in problem.team_tasks)
-    trivial = float(len(problem.agents) * params.M if visit_bound is None else visit_bound) + team_most
+    team_weights = _team_weights(problem, params)
+    visit_bound = visited.team_bound(len(problem.agents), params.M, team_weights=team_weights)
+    trivial = float(len(problem.agents) * params.M + team_weights) if visit_bound is None else visit_bound
     """The bound when the team model gives none (its build did not finish): the visits' (P_j <= M for an
     agent they say nothing of), plus each team task's weight (weight * rho_t <= weight)."""
     # With no improvement (the search alone, steps searched), the start: everyone staying put, or a replan's
@@ -1186,8 +1193,14 @@ def _solve_relaxed(
     time_limit_s: float,
     check: Callable[[], None],
 ) -> tuple[float | None, list[int] | None]:
-    """Agent j alone, helpers free: (UB_j, its trajectory), or (None, None) when nothing was proven."""
-    alone = dataclasses.replace(problem, agents=(problem.agents[j],))
+    """Agent j alone, helpers free: (UB_j, its trajectory), or (None, None) when nothing was proven.
+
+    Alone means without the team tasks (UB_j bounds agent j's own performance P_j; the team tasks' part of
+    the objective is bounded apart, :meth:`AgentFacts.team_bound`) and not required: a task that cannot
+    hold is then found unsatisfiable (UB_j = -M - moves) instead of leaving an infeasible model that proves
+    nothing; the team model refutes it (docs/design.md §10.3)."""
+    agent = dataclasses.replace(problem.agents[j], required=False)
+    alone = dataclasses.replace(problem, agents=(agent,), team_tasks=())
     warm = {0: params.warm_start[j]} if j in params.warm_start else {}
     params = dataclasses.replace(params, warm_start=warm)
     single = dataclasses.replace(

@@ -12,13 +12,24 @@ and add random team tasks: counts 0-2, at least and at most, negated labels, age
 from __future__ import annotations
 
 import random
+import time
 from collections import Counter
 from collections.abc import Sequence
+from dataclasses import replace
 from functools import cache
 from typing import Any
 
 import pytest
 
+from planner.encodings.cpsat import (
+    DEFAULT_CONFIG,
+    AgentFacts,
+    SearchStats,
+    _merged,
+    relaxed_facts,
+    solve_with_config,
+    visit_facts,
+)
 from planner.evaluator import Evaluation, evaluate
 from planner.formula import (
     AgentAt,
@@ -37,7 +48,14 @@ from planner.plan import Plan
 from planner.problem import Encoding, Problem, load_problem
 from planner.solve import solve
 from planner.syntax import to_text
-from tests.planner.test_cpsat import CAPABILITIES, LABELS, group_trajectories, named, tiny_problem
+from tests.planner.test_cpsat import (
+    CAPABILITIES,
+    LABELS,
+    group_trajectories,
+    named,
+    params_for,
+    tiny_problem,
+)
 
 MAX_TRAJECTORIES = 1500
 """Tiny worlds only: brute force evaluates every group trajectory (and again per conflict check)."""
@@ -305,3 +323,118 @@ def test_random_team_formulas_print_and_parse_back_in_both_forms() -> None:
         formula = random_team_formula(rng, ["r0", "r1", "Agent 2"], rng.randint(1, 9), 4)
         assert parse(to_text(formula), team=True) == formula, to_text(formula)
         assert formula_from_json(formula_to_json(formula), team=True) == formula
+
+
+# -- the decoupled bound beside team and required tasks (docs/design.md §4.1, §10.3) ------------------------
+
+
+def all_facts(problem: Problem) -> AgentFacts:
+    """The relaxed solves' facts and the visits', merged as the solve merges them."""
+    params = params_for(problem)
+    relaxed = relaxed_facts(problem, params, DEFAULT_CONFIG, time.perf_counter() + 60)
+    return _merged(relaxed, visit_facts(problem, params))
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_the_decoupled_bound_holds_beside_team_and_required_tasks(seed: int) -> None:
+    """The facts are about each agent's own task in every plan, so team tasks (which only add weight * rho)
+    and required tasks (which only remove plans) leave them true: brute force over every group trajectory,
+    required tasks met or not. The team bound plus the team tasks' weights is at least every objective."""
+    problem, scored = case(seed)
+    facts = all_facts(problem)
+    for j in range(len(problem.agents)):
+        results = [e.agents[j] for e in scored]
+        assert facts.upper_bounds.get(j, problem.options.M) >= max(r.performance for r in results), j
+        if j in facts.unsatisfiable:
+            assert not any(r.satisfied for r in results), j
+        floor = facts.motion_floor.get(j, 0)
+        assert all(r.motion_cost >= floor for r in results if r.satisfied), j
+    weights = sum(problem.team_weight(t) for t in problem.team_tasks)
+    bound = facts.team_bound(len(problem.agents), problem.options.M, team_weights=weights)
+    assert bound is not None and bound >= max(e.objective for e in scored)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_cpsat_with_the_relaxed_bounds_first_agrees_with_brute_force(seed: int) -> None:
+    """The solve with the relaxed solves before the team model (no quick solve first), so that their facts
+    prune and cut the model: the brute-force optimum, or ``infeasible`` with a minimal conflict."""
+    problem, scored = case(seed)
+    raw = solve_with_config(problem, params_for(problem), replace(DEFAULT_CONFIG, quick_solve_s=0.0))
+    allowed = [e.objective for e in scored if not e.unmet_required]
+    if not allowed:
+        assert raw.status == "infeasible" and raw.conflict, raw
+        conflict = set(raw.conflict)
+        assert conflict <= set(problem.required_ids())
+        assert not satisfiable(scored, conflict, problem)
+        for task_id in conflict:
+            assert satisfiable(scored, conflict - {task_id}, problem), (task_id, raw.conflict)
+        return
+    assert (raw.status, raw.objective) == ("optimal", max(allowed))
+    assert raw.bound is None or raw.bound >= max(allowed)
+    assert raw.trajectories is not None
+    again = evaluate(problem, named(problem, raw.trajectories))
+    assert again.objective == raw.objective and not again.unmet_required
+
+
+def test_the_facts_are_exercised_beside_team_tasks() -> None:
+    """The instances above reach agents decided unsatisfied and motion floors, with and without required
+    tasks, so the two tests above check the pruning and the cuts, not only the bound."""
+    seen: Counter[str] = Counter()
+    for seed in SEEDS:
+        problem, _ = case(seed)
+        facts = all_facts(problem)
+        kind = "required" if problem.required_ids() else "soft"
+        seen[f"unsatisfiable, {kind}"] += len(facts.unsatisfiable)
+        seen[f"floor, {kind}"] += sum(1 for f in facts.motion_floor.values() if f > 0)
+    for feature in ("unsatisfiable, required", "unsatisfiable, soft", "floor, required", "floor, soft"):
+        assert seen[feature] > 0, (feature, seen)
+
+
+def lone_carrier(required: bool) -> Problem:
+    """r0 {c1} on the 1x3 line, A two moves away; the team task needs two c1 agents on A, which this team
+    never has, so it always scores -weight. Required, r0's task cannot hold (reach A, yet stay on B, its
+    start, throughout)."""
+    return load_problem(
+        {
+            "environment": {"grid": {"rows": 1, "cols": 3}, "labels": {"A": ["0,2"], "B": ["0,0"]}},
+            "agents": [
+                {
+                    "id": "r0",
+                    "capabilities": ["c1"],
+                    "start": "0,0",
+                    "task": "F[0,3] <A> & G[0,3] <B>" if required else "F[0,3] <A>",
+                    "required": required,
+                }
+            ],
+            "team_tasks": [{"id": "pair", "task": "F[0,3] count(c1 @ A) >= 2", "weight": 50}],
+        }
+    )
+
+
+def test_the_relaxed_solve_of_an_agent_leaves_the_team_tasks_out() -> None:
+    """Worked by hand: r0 reaches A in 2 moves, P_0 = 50 - 2 = 48; the team task never holds (-50). With the
+    team task inside r0's relaxed model its optimum would be 48 - 50 = -2 < M - T_p = 47, deciding r0
+    unsatisfied and losing the optimum 48 - 50 = -2 (for -50 - 50 = -100)."""
+    problem = lone_carrier(required=False)
+    facts = relaxed_facts(problem, params_for(problem), DEFAULT_CONFIG, time.perf_counter() + 60)
+    assert dict(facts.upper_bounds) == {0: 48.0} and dict(facts.motion_floor) == {0: 2}
+    assert not facts.unsatisfiable
+    raw = solve_with_config(problem, params_for(problem), replace(DEFAULT_CONFIG, quick_solve_s=0.0))
+    assert (raw.status, raw.objective, raw.bound) == ("optimal", -2, -2)
+
+
+def test_a_required_task_the_facts_refute_is_the_conflict_alone() -> None:
+    """r0 must reach A and stay on B throughout, which no trajectory does, though each visit alone is
+    possible (the visits see nothing). Its relaxed solve, where the task is not required, proves it
+    unsatisfiable (required there, the relaxed model would be infeasible and prove nothing); the team model
+    then refutes it at once: ``infeasible``, conflict ["r0"], with the relaxed solves first or after."""
+    problem = lone_carrier(required=True)
+    params = params_for(problem)
+    assert not visit_facts(problem, params).unsatisfiable
+    assert relaxed_facts(problem, params, DEFAULT_CONFIG, time.perf_counter() + 60).unsatisfiable == {0}
+    for config in (DEFAULT_CONFIG, replace(DEFAULT_CONFIG, quick_solve_s=0.0)):
+        stats = SearchStats()
+        raw = solve_with_config(problem, params, config, None, None, stats)
+        assert (raw.status, raw.conflict) == ("infeasible", ["r0"])
+        # The quick solve's proof of infeasibility is the answer: no relaxed solves after it.
+        assert (stats.relaxed_s > 0) == (config.quick_solve_s == 0)

@@ -222,19 +222,28 @@ def test_the_visit_facts_hold_in_every_team_plan(make: Callable[[int], Problem],
     assert (raw.status, raw.objective) == ("optimal", brute_force_optimum(problem))
 
 
-def test_team_tasks_turn_the_visit_bound_off() -> None:
-    """The visit bound sums the agents' performances only; a team task adds its own term (weight * rho), so
-    with one the bound would fall below the optimum (here 48 against 48 + 50)."""
+def test_team_tasks_add_their_weights_to_the_visit_bound() -> None:
+    """The visit facts bound the agents' performances only; a team task adds its own term (weight * rho), so
+    the team bound adds its weight: without it the bound would fall below the optimum (48 against 48 + 50).
+    The neighbourhood search alone reports the visits' bound with the weight, and its plan reaching it is
+    proven (with M per agent instead, 100, it would not be)."""
     data = {
         "environment": {"grid": {"rows": 1, "cols": 3}, "labels": {"A": ["0,2"]}},
         "agents": [{"id": "r0", "capabilities": [], "start": "0,0", "task": "F[0,3] <A>"}],
         "team_tasks": [{"id": "t", "task": "F[0,3] agent(r0 @ A)"}],
     }
     problem = load_problem(data)
-    assert visit_facts(problem, params_for(problem)).team_bound(1, 50) == 48  # what it would claim
+    facts = visit_facts(problem, params_for(problem))
+    assert facts.team_bound(1, 50) == 48  # the agents' part alone
+    assert facts.team_bound(1, 50, team_weights=50) == 48 + 50
     raw = solve_cpsat(problem, params_for(problem))
     assert (raw.status, raw.objective) == ("optimal", 98)
     assert raw.bound is None or raw.bound >= 98
+    search = replace(DEFAULT_CONFIG, relaxed_bounds=False, neighbourhoods_alone_above=0.0)
+    stats = SearchStats()
+    raw = solve_with_config(problem, params_for(problem), search, None, None, stats)
+    assert stats.phases[0] == "neighbourhoods-alone"
+    assert (raw.status, raw.objective, raw.bound) == ("optimal", 98, 98)
 
 
 def test_the_visit_facts_are_exercised() -> None:
@@ -1011,8 +1020,9 @@ def test_a_small_problem_keeps_the_team_model_however_short_its_limit() -> None:
 
 def test_a_large_problem_with_a_team_task_is_planned_by_the_search_alone() -> None:
     """A team task that is not required: over the threshold, the search alone, with a bound that counts the
-    team task's weight (n * M + weight) and the brute-force optimum (the team task holds once the ground
-    agent reaches the goal)."""
+    team task's weight (the visits' bound plus the weight, under n * M + weight) and the brute-force optimum
+    (the team task holds once the ground agent reaches the goal). The two moving agents move no more than
+    their visits need, so the plan reaches that bound and is proven (with M per agent it was not)."""
     problem = stranded_team(team_tasks=[GOAL_TASK])
     params = params_for(problem, time_limit_s=10)
     config = replace(DEFAULT_CONFIG, relaxed_bounds=False, neighbourhoods_alone_above=1.0)
@@ -1023,8 +1033,10 @@ def test_a_large_problem_with_a_team_task_is_planned_by_the_search_alone() -> No
     scored = evaluate(problem, named(problem, raw.trajectories))
     assert raw.objective == scored.objective == brute_force_optimum_of(problem)
     assert scored.team_tasks[0].satisfied and all(a.satisfied for a in scored.agents)
-    assert raw.bound == len(problem.agents) * params.M + problem.team_weight(problem.team_tasks[0])
-    assert raw.status == "feasible"  # the plan moves, so it is below that bound: not proven
+    weight = problem.team_weight(problem.team_tasks[0])
+    visits = visit_facts(problem, params).team_bound(len(problem.agents), params.M, team_weights=weight)
+    assert raw.bound == visits and visits is not None and visits < len(problem.agents) * params.M + weight
+    assert (raw.status, raw.objective) == ("optimal", raw.bound)
 
 
 def meeting_problem(idle: int = 6, wheeled: int = 2, weight: int | None = 30) -> Problem:
