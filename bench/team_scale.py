@@ -86,6 +86,8 @@ ENCODINGS: dict[str, CpsatConfig] = {
     # The default without the decoupled bound at all (no relaxed solves, no visits): what problems with team
     # or required tasks got before 2026-12-22 (cpsat.team_config turned both off for them).
     "no-facts": replace(DEFAULT_CONFIG, relaxed_bounds=False, visit_bounds=False),
+    # The default without the relaxed single-agent solves (the visits' facts only, no quick solve first).
+    "no-relaxed": replace(DEFAULT_CONFIG, relaxed_bounds=False),
     # The team model at every size: no neighbourhood search alone for problems too large for it.
     "team-model": replace(DEFAULT_CONFIG, neighbourhoods_alone_above=None),
     # The neighbourhood search alone at every size (past the relaxed bounds' sizes), never the team model.
