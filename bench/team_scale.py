@@ -88,6 +88,9 @@ ENCODINGS: dict[str, CpsatConfig] = {
     "no-facts": replace(DEFAULT_CONFIG, relaxed_bounds=False, visit_bounds=False),
     # The default without the relaxed single-agent solves (the visits' facts only, no quick solve first).
     "no-relaxed": replace(DEFAULT_CONFIG, relaxed_bounds=False),
+    # The quick first solve's all-satisfied phase with its share of the whole limit instead of 0.2 of the
+    # quick solve's 1 s (CpsatConfig.quick_all_satisfied_full; tried 2026-12-22, not kept).
+    "quick-full": replace(DEFAULT_CONFIG, quick_all_satisfied_full=True),
     # The team model at every size: no neighbourhood search alone for problems too large for it.
     "team-model": replace(DEFAULT_CONFIG, neighbourhoods_alone_above=None),
     # The neighbourhood search alone at every size (past the relaxed bounds' sizes), never the team model.

@@ -182,6 +182,15 @@ class CpsatConfig:
     quick_solve_s: float = 1.0
     """Where the relaxed bounds would be used: the time of the first solve without them (see
     :func:`_solve_escalating`); 0 computes them first."""
+    quick_all_satisfied_full: bool = False
+    """Whether the quick first solve's all-satisfied phase may run as long as it would in the whole solve
+    (``all_satisfied_share`` of the whole limit, up to the quick solve's own limit) instead of that share of
+    the quick solve's limit (0.2 s of 1 s). Off: measured side by side twice (``bench/team_scale.py``
+    setting ``quick-full``, 3 and 6 agents, bench/README.md), it proved some worlds sooner and others later
+    (3 agents, seed 0: 0.9 s against 2.9 s in one run, 2.7 against 2.9 s in the other; seed 2: 2.4 against
+    0.7 s, then 0.7 against 0.7 s), no gain beyond the runs' noise, and a first plan came up to 2.4 s later:
+    where the all-satisfied phase needs the whole second, the quick solve ends without the plan its full model
+    would have found."""
     relaxed_share: float = 0.1
     """Share of the time limit the relaxed single-agent solves may take together."""
     relaxed_agent_s: float = 0.3
@@ -616,7 +625,13 @@ def _solve_escalating(
     if config.quick_solve_s <= 0:  # the relaxed solves first, then one solve
         first = RawSolution("unknown", None, None, None, 0, BACKEND, _parameters(params, config))
     else:
-        first = _solve_team(problem, quick, plain, improving, stop, stats)
+        hurried = plain
+        if config.quick_all_satisfied_full:
+            # The all-satisfied phase keeps the time it has in the whole solve: cut at its share of the quick
+            # limit, a proof that needed a little more was thrown away and redone after the relaxed solves.
+            share = config.all_satisfied_share * params.time_limit_s / quick.time_limit_s
+            hurried = dataclasses.replace(plain, all_satisfied_share=min(1.0, share))
+        first = _solve_team(problem, quick, hurried, improving, stop, stats)
     left = params.time_limit_s - (time.perf_counter() - started)
     # The parameters that reproduce the run are the call's: its time limit, not a phase's share.
     first = dataclasses.replace(

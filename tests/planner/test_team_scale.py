@@ -25,10 +25,11 @@ import pytest
 from ortools.sat.python import cp_model
 
 from planner.encodings import cpsat
-from planner.encodings.base import Progress, RawSolution
+from planner.encodings.base import Progress, RawSolution, SolveParams
 from planner.encodings.cpsat import (
     DEFAULT_CONFIG,
     AgentFacts,
+    CpsatConfig,
     SearchStats,
     _apply,
     _Builder,
@@ -1171,6 +1172,34 @@ def test_the_quick_first_solve_of_a_small_problem_does_not_count_as_its_time_lim
     raw = solve_with_config(problem, params_for(problem, time_limit_s=3), DEFAULT_CONFIG, None, None, stats)
     assert "neighbourhoods-alone" not in stats.phases and stats.phases[0].startswith("full:"), stats.phases
     assert raw.trajectories is not None
+
+
+@pytest.mark.parametrize(
+    ("limit", "full", "share"), [(10.0, True, 1.0), (3.0, True, 0.6), (1.0, True, 0.2), (10.0, False, 0.2)]
+)
+def test_the_quick_solve_s_all_satisfied_phase_keeps_the_time_it_has_in_the_whole_solve(
+    monkeypatch: pytest.MonkeyPatch, limit: float, full: bool, share: float
+) -> None:
+    """With ``quick_all_satisfied_full`` the quick first solve (1 s) gives its all-satisfied phase
+    ``all_satisfied_share`` of the WHOLE limit (0.2 x 10 s = 2 s, capped by the quick solve's 1 s; 0.2 x 3 s
+    = 0.6 s; 0.2 s of a 1 s limit), not of its own 1 s; off (the default), 0.2 of the 1 s. The solves after
+    it keep the configured share."""
+    calls: list[tuple[float, float]] = []
+    real = cpsat._solve_team
+
+    def recording(
+        problem: Problem, params: SolveParams, config: CpsatConfig, *args: Any, **kwargs: Any
+    ) -> RawSolution:
+        calls.append((params.time_limit_s, config.all_satisfied_share))
+        return real(problem, params, config, *args, **kwargs)
+
+    monkeypatch.setattr(cpsat, "_solve_team", recording)
+    problem = line_problem(["F[0,4] <A>", "F[0,4] <A>"], [[], []])
+    config = replace(DEFAULT_CONFIG, decompose=False, quick_all_satisfied_full=full)
+    solve_with_config(problem, params_for(problem, time_limit_s=limit), config)
+    assert calls[0] == (limit, 0.2)  # the solve itself, which escalates (a small problem)
+    assert calls[1][0] == min(1.0, limit) and calls[1][1] == pytest.approx(share)  # the quick solve
+    assert all(s == 0.2 for _, s in calls[2:])
 
 
 def test_a_search_alone_that_improves_nothing_answers_with_its_start() -> None:
