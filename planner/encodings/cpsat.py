@@ -1212,8 +1212,8 @@ def _solve_relaxed(
 
     Alone means without the team tasks (UB_j bounds agent j's own performance P_j; the team tasks' part of
     the objective is bounded apart, :meth:`AgentFacts.team_bound`) and not required: a task that cannot
-    hold is then found unsatisfiable (UB_j = -M - moves) instead of leaving an infeasible model that proves
-    nothing; the team model refutes it (docs/design.md §10.3)."""
+    hold is then found unsatisfiable (UB_j = -M, staying put) instead of leaving an infeasible model that
+    proves nothing; the team model refutes it (docs/design.md §10.3)."""
     agent = dataclasses.replace(problem.agents[j], required=False)
     alone = dataclasses.replace(problem, agents=(agent,), team_tasks=())
     warm = {0: params.warm_start[j]} if j in params.warm_start else {}

@@ -217,16 +217,21 @@ def test_the_instances_cover_the_team_features() -> None:
         assert seen[feature] > 0, (feature, seen)
 
 
+def assert_minimal_conflict(problem: Problem, scored: list[Evaluation], conflict: Sequence[str]) -> None:
+    """``conflict`` names required tasks that no trajectory satisfies together, none of them superfluous."""
+    assert conflict, conflict
+    named_ids = set(conflict)
+    assert named_ids <= set(problem.required_ids())
+    assert not satisfiable(scored, named_ids, problem)
+    for task_id in named_ids:
+        assert satisfiable(scored, named_ids - {task_id}, problem), (task_id, conflict)
+
+
 def check_against_brute_force(problem: Problem, scored: list[Evaluation], plan: Plan) -> None:
     allowed = [e.objective for e in scored if not e.unmet_required]
     if not allowed:
         assert plan.status == "infeasible", plan.status
-        assert plan.conflict, plan
-        conflict = set(plan.conflict)
-        assert conflict <= set(problem.required_ids())
-        assert not satisfiable(scored, conflict, problem)
-        for task_id in conflict:
-            assert satisfiable(scored, conflict - {task_id}, problem), (task_id, plan.conflict)
+        assert_minimal_conflict(problem, scored, plan.conflict or [])
         return
     assert plan.status == "optimal", plan.status
     assert plan.objective == max(allowed)
@@ -362,12 +367,8 @@ def test_cpsat_with_the_relaxed_bounds_first_agrees_with_brute_force(seed: int) 
     raw = solve_with_config(problem, params_for(problem), replace(DEFAULT_CONFIG, quick_solve_s=0.0))
     allowed = [e.objective for e in scored if not e.unmet_required]
     if not allowed:
-        assert raw.status == "infeasible" and raw.conflict, raw
-        conflict = set(raw.conflict)
-        assert conflict <= set(problem.required_ids())
-        assert not satisfiable(scored, conflict, problem)
-        for task_id in conflict:
-            assert satisfiable(scored, conflict - {task_id}, problem), (task_id, raw.conflict)
+        assert raw.status == "infeasible", raw
+        assert_minimal_conflict(problem, scored, raw.conflict or [])
         return
     assert (raw.status, raw.objective) == ("optimal", max(allowed))
     assert raw.bound is None or raw.bound >= max(allowed)
