@@ -34,7 +34,8 @@ Around the model (:func:`solve_with_config`):
   never share a node within the horizon) are solved apart, and the team optimum is the sum;
 - the decoupled bound (:func:`relaxed_facts`): each agent planned alone with every CAT's collaboration part
   free bounds its performance in every team plan; agents that cannot be satisfied even so get no task
-  model, the others a cut ``J_j >= floor_j * sat_j``, and the sum bounds the team objective;
+  model, the others a cut ``J_j >= floor_j * sat_j``, and the sum (plus the team tasks' weights) bounds
+  the team objective;
 - the same bound without a solve (:func:`visit_facts`), on every problem size: the visits each task implies
   whatever the others do, each at least its BFS distance in moves, give motion floors and agents decided
   unsatisfied;
@@ -171,7 +172,7 @@ class CpsatConfig:
     counting abstraction; the model grows linearly with the team). ``pairwise``: a co-location literal per
     pair of agents and time and a count over them (the first encoding; quadratic in the team)."""
     relaxed_bounds: bool = True
-    """Before the team search, plan every agent alone with its helpers free (:mod:`planner.encodings.relax`):
+    """Before the team search, plan every agent alone with its helpers free (:func:`relaxed_facts`):
     agents that cannot be satisfied even then get no task model, the others a motion cut, and the sum is
     an upper bound on the team objective."""
     relaxed_max_cells: int = 50_000
@@ -333,7 +334,7 @@ class AgentFacts:
     hint: Mapping[int, list[int]] = field(default_factory=dict)
     """A team plan found before (the quick first solve, :func:`_solve_escalating`), hinted first."""
 
-    def team_bound(self, n_agents: int, m: int, not_all: bool = False, team_weights: int = 0) -> float | None:
+    def team_bound(self, n_agents: int, m: int, not_all: bool = False, *, team_weights: int) -> float | None:
         """sum_j UB_j (an agent with no fact is bounded by M, no motion), plus ``team_weights``: the team
         tasks' weights, each team task adding at most its weight (weight * rho_t, docs/design.md §10.2).
 
@@ -597,7 +598,8 @@ def _solve_escalating(
 
     Measured (``bench/tune_cpsat.py``): the relaxed solves halve the case study's time to proof but made the
     Figure 3 worlds, which CP-SAT proves at once, 3-4x slower. The answer is the better plan of the two
-    solves; progress reports only improvements, so it stays monotone across them.
+    solves; progress reports only improvements, so it stays monotone across them. A problem with required
+    tasks gets the relaxed solves first and one solve (its conflict is shrunk within that solve's limit).
     """
     started = time.perf_counter()
     best: list[int] = []
@@ -622,7 +624,10 @@ def _solve_escalating(
     plain = dataclasses.replace(
         config, relaxed_bounds=False, neighbourhoods_alone_above=None, polish_above=None
     )
-    if config.quick_solve_s <= 0:  # the relaxed solves first, then one solve
+    required = any(agent.required for agent in problem.agents) or any(t.required for t in problem.team_tasks)
+    if config.quick_solve_s <= 0 or required:
+        # The relaxed solves first, then one solve. With required tasks always: that one solve keeps the whole
+        # limit for shrinking a conflict (docs/design.md §10.3), which a quick solve would cut to its 1 s.
         first = RawSolution("unknown", None, None, None, 0, BACKEND, _parameters(params, config))
     else:
         hurried = plain
@@ -637,8 +642,8 @@ def _solve_escalating(
     first = dataclasses.replace(
         first, parameters={**first.parameters, "max_time_in_seconds": params.time_limit_s}
     )
-    if first.status in ("optimal", "infeasible") or left <= 0 or (stop is not None and stop()):
-        return first  # proven either way (infeasible: required tasks that cannot all hold)
+    if first.status == "optimal" or left <= 0 or (stop is not None and stop()):
+        return first
     relaxed_started = time.perf_counter()
     budget = relaxed_started + config.relaxed_share * params.time_limit_s
     try:
@@ -764,7 +769,8 @@ def _solve_team(
         if polish and answer.trajectories is not None:
             # Nothing found in time: the search from its own start (a replan's warm start, else everyone
             # staying put), with the bound the facts give.
-            bound = facts.team_bound(len(problem.agents), params.M, not_all, _team_weights(problem, params))
+            weights = _team_weights(problem, params)
+            bound = facts.team_bound(len(problem.agents), params.M, not_all, team_weights=weights)
             answer = dataclasses.replace(answer, bound=bound)
             start = _problem_start(problem, params)
             answer = _polish(
@@ -780,7 +786,8 @@ def _solve_team(
         if config.polarity:
             objective = _exact_objective(builder, trajectories)
     bound = _bound(run.solver)
-    relaxed_bound = facts.team_bound(len(problem.agents), params.M, not_all, _team_weights(problem, params))
+    weights = _team_weights(problem, params)
+    relaxed_bound = facts.team_bound(len(problem.agents), params.M, not_all, team_weights=weights)
     if relaxed_bound is not None:
         bound = relaxed_bound if bound is None else min(bound, relaxed_bound)
     answer = RawSolution(

@@ -10,12 +10,39 @@ import logging
 import sys
 
 
+class PoolDisconnects(logging.Filter):
+    """One WARNING line for SQLAlchemy's pool failing to reset a connection the database dropped.
+
+    When PostgreSQL terminates a session (a restart, a failover, an administrator), the pool's reset of
+    that connection on its return fails, and the pool logs "Exception during reset or similar" at ERROR
+    with the driver's traceback, then discards the connection, as it should: the request that used it
+    has had its answer (a 503 or a retry, docs/design.md §6.5). A traceback in the log would say something
+    went wrong in catplan; the record keeps its message and the error's first line, at WARNING. Other
+    records, and pool errors that are not the driver's OperationalError or InterfaceError (PEP 249's
+    classes for a lost connection), keep their tracebacks.
+    """
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        error = record.exc_info[1] if record.exc_info else None
+        lost = error is not None and any(
+            cls.__name__ in ("OperationalError", "InterfaceError") for cls in type(error).__mro__
+        )
+        if record.name.startswith("sqlalchemy.pool") and lost:
+            lines = str(error).strip().splitlines()
+            record.msg = f"{record.getMessage()}: {type(error).__name__}: {lines[0] if lines else ''}"
+            record.args = None
+            record.exc_info = record.exc_text = None
+            record.levelno, record.levelname = logging.WARNING, "WARNING"
+        return True
+
+
 def configure_logging(level: str, role: str) -> None:
     """Send this process's log records to stderr at ``level``, each tagged with ``role``."""
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(
         logging.Formatter(f"%(asctime)s %(levelname)s [{role}] %(name)s: %(message)s", "%Y-%m-%dT%H:%M:%S")
     )
+    handler.addFilter(PoolDisconnects())
     root = logging.getLogger()
     for existing in list(root.handlers):
         root.removeHandler(existing)

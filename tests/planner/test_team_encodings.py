@@ -21,6 +21,8 @@ from typing import Any
 
 import pytest
 
+from planner.encodings import cpsat
+from planner.encodings.base import RawSolution, SolveParams
 from planner.encodings.cpsat import (
     DEFAULT_CONFIG,
     AgentFacts,
@@ -428,14 +430,40 @@ def test_a_required_task_the_facts_refute_is_the_conflict_alone() -> None:
     """r0 must reach A and stay on B throughout, which no trajectory does, though each visit alone is
     possible (the visits see nothing). Its relaxed solve, where the task is not required, proves it
     unsatisfiable (required there, the relaxed model would be infeasible and prove nothing); the team model
-    then refutes it at once: ``infeasible``, conflict ["r0"], with the relaxed solves first or after."""
+    then refutes it without a search: ``infeasible``, conflict ["r0"], and no CP-SAT phase ran."""
     problem = lone_carrier(required=True)
     params = params_for(problem)
     assert not visit_facts(problem, params).unsatisfiable
     assert relaxed_facts(problem, params, DEFAULT_CONFIG, time.perf_counter() + 60).unsatisfiable == {0}
-    for config in (DEFAULT_CONFIG, replace(DEFAULT_CONFIG, quick_solve_s=0.0)):
-        stats = SearchStats()
-        raw = solve_with_config(problem, params, config, None, None, stats)
-        assert (raw.status, raw.conflict) == ("infeasible", ["r0"])
-        # The quick solve's proof of infeasibility is the answer: no relaxed solves after it.
-        assert (stats.relaxed_s > 0) == (config.quick_solve_s == 0)
+    stats = SearchStats()
+    raw = solve_with_config(problem, params, DEFAULT_CONFIG, None, None, stats)
+    assert (raw.status, raw.conflict) == ("infeasible", ["r0"])
+    assert stats.relaxed_s > 0 and stats.phases == []
+
+
+def test_required_tasks_get_the_relaxed_solves_first_and_one_solve_with_the_whole_limit(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """No quick 1 s solve before the relaxed ones for a problem with required tasks: its one solve shrinks a
+    conflict within the whole limit (docs/design.md §10.3), not within the quick solve's second. Without
+    required tasks the quick solve comes first (and proves this small problem)."""
+    limits: list[float] = []
+    real = cpsat._solve_team
+
+    def recording(problem: Problem, params: SolveParams, *args: Any, **kwargs: Any) -> RawSolution:
+        limits.append(params.time_limit_s)
+        return real(problem, params, *args, **kwargs)
+
+    monkeypatch.setattr(cpsat, "_solve_team", recording)
+    for required, expected in ((False, [10.0, 1.0]), (True, None)):
+        limits.clear()
+        problem = lone_carrier(required=False)
+        if required:
+            agents = (replace(problem.agents[0], required=True),)
+            problem = replace(problem, agents=agents)
+        raw = solve_with_config(problem, params_for(problem, time_limit_s=10), DEFAULT_CONFIG)
+        assert raw.status == "optimal"
+        if expected is not None:
+            assert limits == expected
+        else:
+            assert len(limits) == 2 and limits[0] == 10.0 and 9.0 < limits[1] < 10.0, limits

@@ -90,7 +90,7 @@ def assert_facts_hold(problem: Problem, facts: AgentFacts) -> None:
             assert not satisfiable[j], j
         if satisfiable[j]:
             assert problem.options.M - best[j] >= facts.motion_floor.get(j, 0), j
-    bound = facts.team_bound(len(problem.agents), problem.options.M)
+    bound = facts.team_bound(len(problem.agents), problem.options.M, team_weights=0)
     assert bound is None or bound >= brute_force_optimum(problem)
 
 
@@ -109,7 +109,11 @@ def test_the_relaxed_bound_of_each_agent_is_never_below_its_best_team_performanc
 
 def visit_floors(problem: Problem) -> tuple[dict[int, int], frozenset[int], float | None]:
     facts = visit_facts(problem, params_for(problem))
-    return dict(facts.motion_floor), facts.unsatisfiable, facts.team_bound(len(problem.agents), 50)
+    return (
+        dict(facts.motion_floor),
+        facts.unsatisfiable,
+        facts.team_bound(len(problem.agents), 50, team_weights=0),
+    )
 
 
 def test_visits_worked_by_hand() -> None:
@@ -235,7 +239,7 @@ def test_team_tasks_add_their_weights_to_the_visit_bound() -> None:
     }
     problem = load_problem(data)
     facts = visit_facts(problem, params_for(problem))
-    assert facts.team_bound(1, 50) == 48  # the agents' part alone
+    assert facts.team_bound(1, 50, team_weights=0) == 48  # the agents' part alone
     assert facts.team_bound(1, 50, team_weights=50) == 48 + 50
     raw = solve_cpsat(problem, params_for(problem))
     assert (raw.status, raw.objective) == ("optimal", 98)
@@ -974,7 +978,7 @@ def test_twenty_agents_in_eight_seconds_get_the_search_s_plan_and_the_visits_bou
         == scored.objective
         > _score_of(problem, params, [a.stay_path(30) for a in problem.agents])[0]
     )
-    assert raw.bound == visit_facts(problem, params).team_bound(len(problem.agents), params.M)
+    assert raw.bound == visit_facts(problem, params).team_bound(len(problem.agents), params.M, team_weights=0)
 
 
 GOAL_TASK = {"id": "goal", "task": "F[0,5] count(wheels @ Goal) >= 1"}
@@ -1006,17 +1010,26 @@ def test_required_tasks_keep_the_team_model_whatever_the_size(kind: str) -> None
     # Nor the search from the team model's unproven plan at the end of the limit, for the same reason.
     assert team_config(problem, DEFAULT_CONFIG).polish_above is None
     assert team_config(soft, DEFAULT_CONFIG).polish_above == DEFAULT_CONFIG.polish_above
+    # The decoupled bound stays on with team and required tasks alike (docs/design.md §4.1).
+    for kept in (team_config(problem, DEFAULT_CONFIG), team_config(soft, DEFAULT_CONFIG)):
+        assert kept.relaxed_bounds and kept.visit_bounds
 
 
 def test_a_small_problem_keeps_the_team_model_however_short_its_limit() -> None:
     """The threshold counts a limit under a second as one: a problem of at most 6000 position cells builds
-    in a few tenths of a second (here one with a team task, which has no relaxed bounds to shield it)."""
+    in a few tenths of a second (here one with a team task and without the relaxed bounds, whose quick
+    solve would keep the team model anyway). Over the threshold, the same problem gets the search alone."""
     problem = stranded_team(team_tasks=[GOAL_TASK])
     above = DEFAULT_CONFIG.neighbourhoods_alone_above
     assert above is not None and above * 0.01 < position_cells(problem) < above
+    config = replace(DEFAULT_CONFIG, relaxed_bounds=False)
     stats = SearchStats()
-    solve_with_config(problem, params_for(problem, time_limit_s=0.01), DEFAULT_CONFIG, None, None, stats)
-    assert "neighbourhoods-alone" not in stats.phases
+    solve_with_config(problem, params_for(problem, time_limit_s=0.01), config, None, None, stats)
+    assert "neighbourhoods-alone" not in stats.phases, stats.phases
+    stats = SearchStats()
+    lower = replace(config, neighbourhoods_alone_above=position_cells(problem) / 2)
+    solve_with_config(problem, params_for(problem, time_limit_s=0.01), lower, None, None, stats)
+    assert stats.phases[0] == "neighbourhoods-alone", stats.phases
 
 
 def test_a_large_problem_with_a_team_task_is_planned_by_the_search_alone() -> None:

@@ -1,0 +1,80 @@
+"""The processes' log lines (service/runtime/logs.py): one line per record, and a connection the database
+dropped never logged with a traceback (docs/design.md §6.5)."""
+
+from __future__ import annotations
+
+import io
+import logging
+import sys
+from collections.abc import Iterator
+
+import psycopg
+import pytest
+
+from service.runtime.logs import configure_logging
+
+
+@pytest.fixture
+def stderr(monkeypatch: pytest.MonkeyPatch) -> Iterator[io.StringIO]:
+    """configure_logging for this test, writing to a fresh stderr; the root logger as it was afterwards."""
+    stream = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", stream)
+    root = logging.getLogger()
+    saved = (list(root.handlers), root.level)
+    configure_logging("INFO", "api")
+    try:
+        yield stream
+    finally:
+        for handler in list(root.handlers):
+            root.removeHandler(handler)
+        for handler in saved[0]:
+            root.addHandler(handler)
+        root.setLevel(saved[1])
+
+
+def taken(stream: io.StringIO) -> list[str]:
+    """The lines written so far, and the stream emptied."""
+    lines = stream.getvalue().splitlines()
+    stream.seek(0)
+    stream.truncate()
+    return lines
+
+
+def log_with_traceback(logger: str, message: str, error: BaseException) -> None:
+    try:
+        raise error
+    except BaseException:
+        logging.getLogger(logger).error(message, exc_info=True)
+
+
+def test_a_failed_reset_of_a_dropped_connection_is_one_warning_line(stderr: io.StringIO) -> None:
+    # What SQLAlchemy's pool logs when PostgreSQL terminated the session under a connection it returns.
+    dropped = psycopg.errors.AdminShutdown("terminating connection due to administrator command\nmore text")
+    log_with_traceback("sqlalchemy.pool.impl.QueuePool", "Exception during reset or similar", dropped)
+    (line,) = taken(stderr)
+    assert line.endswith(
+        " WARNING [api] sqlalchemy.pool.impl.QueuePool: Exception during reset or similar: "
+        "AdminShutdown: terminating connection due to administrator command"
+    ), line
+    # A connection lost by PEP 249's other class too.
+    closing = psycopg.InterfaceError("the connection is lost")
+    log_with_traceback("sqlalchemy.pool.impl.QueuePool", "Exception closing connection", closing)
+    (line,) = taken(stderr)
+    assert line.endswith(
+        " WARNING [api] sqlalchemy.pool.impl.QueuePool: Exception closing connection: "
+        "InterfaceError: the connection is lost"
+    ), line
+
+
+@pytest.mark.parametrize(
+    ("logger", "error"),
+    [
+        ("sqlalchemy.pool.impl.QueuePool", ValueError("a bug in a reset hook")),  # not a lost connection
+        ("service.runtime.worker", psycopg.OperationalError("server closed the connection")),  # not the pool
+    ],
+)
+def test_other_errors_keep_their_traceback(stderr: io.StringIO, logger: str, error: BaseException) -> None:
+    log_with_traceback(logger, "something failed", error)
+    lines = taken(stderr)
+    assert lines[0].endswith(f" ERROR [api] {logger}: something failed"), lines
+    assert lines[1] == "Traceback (most recent call last):" and type(error).__name__ in lines[-1]
