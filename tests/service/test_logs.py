@@ -47,23 +47,29 @@ def log_with_traceback(logger: str, message: str, error: BaseException) -> None:
         logging.getLogger(logger).error(message, exc_info=True)
 
 
-def test_a_failed_reset_of_a_dropped_connection_is_one_warning_line(stderr: io.StringIO) -> None:
-    # What SQLAlchemy's pool logs when PostgreSQL terminated the session under a connection it returns.
-    dropped = psycopg.errors.AdminShutdown("terminating connection due to administrator command\nmore text")
-    log_with_traceback("sqlalchemy.pool.impl.QueuePool", "Exception during reset or similar", dropped)
+@pytest.mark.parametrize(
+    ("message", "error", "summary"),
+    [
+        # What SQLAlchemy's pool logs when PostgreSQL terminated the session under a connection it returns.
+        (
+            "Exception during reset or similar",
+            psycopg.errors.AdminShutdown("terminating connection due to administrator command\nmore text"),
+            "AdminShutdown: terminating connection due to administrator command",
+        ),
+        # A connection lost by PEP 249's other class too.
+        (
+            "Exception closing connection",
+            psycopg.InterfaceError("the connection is lost"),
+            "InterfaceError: the connection is lost",
+        ),
+    ],
+)
+def test_a_pool_error_on_a_dropped_connection_is_one_warning_line(
+    stderr: io.StringIO, message: str, error: BaseException, summary: str
+) -> None:
+    log_with_traceback("sqlalchemy.pool.impl.QueuePool", message, error)
     (line,) = taken(stderr)
-    assert line.endswith(
-        " WARNING [api] sqlalchemy.pool.impl.QueuePool: Exception during reset or similar: "
-        "AdminShutdown: terminating connection due to administrator command"
-    ), line
-    # A connection lost by PEP 249's other class too.
-    closing = psycopg.InterfaceError("the connection is lost")
-    log_with_traceback("sqlalchemy.pool.impl.QueuePool", "Exception closing connection", closing)
-    (line,) = taken(stderr)
-    assert line.endswith(
-        " WARNING [api] sqlalchemy.pool.impl.QueuePool: Exception closing connection: "
-        "InterfaceError: the connection is lost"
-    ), line
+    assert line.endswith(f" WARNING [api] sqlalchemy.pool.impl.QueuePool: {message}: {summary}"), line
 
 
 @pytest.mark.parametrize(
