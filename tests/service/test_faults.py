@@ -236,9 +236,15 @@ def test_sqlite_locked_by_another_writer(server_factory: Callable[..., Server]) 
     assert server.query("SELECT count(*) FROM jobs") == [(3,)]
     log = server.log_path.read_text()
     assert "Traceback" not in log
-    # The worker met the lock as well (claiming or heartbeating): logged, and its end.
-    assert re.search(r"database unavailable \((claim|heartbeat)\): OperationalError: database is locked", log)
-    assert "database reachable again" in log
+    # The worker met the lock as well: logged, and its end. In its claim loop or heartbeat (an outage, which
+    # ends "reachable again"), or in a job's final write if the lock came while it finished one (a retried
+    # write, which ends "went through"); which one depends on where the worker was when the lock came.
+    met = re.search(r"database unavailable \((\w+)\): OperationalError: database is locked", log)
+    assert met is not None, log
+    if met[1] in ("claim", "heartbeat"):
+        assert "database reachable again" in log
+    else:
+        assert re.search(rf"{met[1]} went through after \d+ tries", log), log
     print(
         f"SQLite lock: a read took {read_s * 1000:.0f} ms, a write waited {waited_s:.2f} s, "
         f"a 503 came after {refused_s:.2f} s"
