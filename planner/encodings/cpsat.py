@@ -459,7 +459,7 @@ def team_config(problem: Problem, config: CpsatConfig) -> CpsatConfig:
     problems): a required task must go through the team model's assumptions, and from a start that breaks it
     no step of a few agents may be feasible. Team tasks that are not required keep it (its steps re-plan the
     agents a team task counts, :func:`_team_helpers`)."""
-    required = any(agent.required for agent in problem.agents) or any(t.required for t in problem.team_tasks)
+    required = bool(problem.required_ids())
     if not problem.team_tasks and not required:
         return config
     return dataclasses.replace(
@@ -542,12 +542,8 @@ def _evaluation(problem: Problem, params: SolveParams, trajectories: Sequence[Se
     too). A trajectory the evaluator refuses is a fault of the encoding's, reported as such."""
     if params.M != problem.options.M:
         problem = dataclasses.replace(problem, options=problem.options.model_copy(update={"M": params.M}))
-    named = {
-        agent.id: [problem.nodes[q] for q in path]
-        for agent, path in zip(problem.agents, trajectories, strict=True)
-    }
     try:
-        return evaluate(problem, named, collaboration=params.collaboration)
+        return evaluate(problem, problem.named(trajectories), collaboration=params.collaboration)
     except TrajectoryError as refused:
         raise SolveError(
             f"internal error: the cpsat encoding produced an invalid trajectory: {refused}"
@@ -624,7 +620,7 @@ def _solve_escalating(
     plain = dataclasses.replace(
         config, relaxed_bounds=False, neighbourhoods_alone_above=None, polish_above=None
     )
-    required = any(agent.required for agent in problem.agents) or any(t.required for t in problem.team_tasks)
+    required = bool(problem.required_ids())
     if config.quick_solve_s <= 0 or required:
         # The relaxed solves first, then one solve. With required tasks always: that one solve keeps the whole
         # limit for shrinking a conflict (docs/design.md §10.3), which a quick solve would cut to its 1 s.
