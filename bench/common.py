@@ -12,6 +12,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from planner.encodings.base import RawSolution
+from planner.evaluator import Evaluation, evaluate
+from planner.problem import Problem
+
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
@@ -54,3 +58,17 @@ def write(name: str, payload: dict[str, Any], markdown: str) -> None:
     (RESULTS / f"{name}.json").write_text(json.dumps(payload, indent=2) + "\n")
     header = "\n".join(f"- {k}: {v}" for k, v in payload["machine"].items())
     (RESULTS / f"{name}.md").write_text(f"{markdown}\n\n{header}\n")
+
+
+def rescored(problem: Problem, raw: RawSolution, what: str) -> Evaluation | None:
+    """The reference evaluator's score of ``raw``'s plan (None without one); raises when it disagrees with the
+    encoding's objective or the plan breaks a required task (``what`` names the run in the message)."""
+    if raw.trajectories is None:
+        return None
+    scored = evaluate(problem, problem.named(raw.trajectories))
+    if scored.objective != raw.objective or scored.unmet_required:
+        raise AssertionError(
+            f"{what}: objective {raw.objective}, the evaluator says {scored.objective}"
+            f" (required tasks broken: {scored.unmet_required})"
+        )
+    return scored

@@ -31,10 +31,9 @@ import time
 from dataclasses import dataclass, replace
 from typing import Any
 
-from bench.common import machine, write
+from bench.common import machine, rescored, write
 from planner.encodings.base import Progress, SolveParams
 from planner.encodings.cpsat import DEFAULT_CONFIG, CpsatConfig, SearchStats, _build, solve_with_config
-from planner.evaluator import evaluate
 from planner.instances import team_problem, team_tasks_problem
 from planner.problem import Problem, load_problem
 from planner.solve import workers_for
@@ -166,14 +165,8 @@ def solve_row(
     wall = time.perf_counter() - started
     satisfied = None
     team_satisfied = "-"
-    if raw.trajectories is not None:
-        named = {
-            a.id: [problem.nodes[q] for q in path]
-            for a, path in zip(problem.agents, raw.trajectories, strict=True)
-        }
-        scored = evaluate(problem, named)
-        if scored.objective != raw.objective:
-            raise AssertionError(f"objective {raw.objective} but the evaluator says {scored.objective}")
+    scored = rescored(problem, raw, f"{size}, seed {seed}, {encoding}")
+    if scored is not None:
         satisfied = sum(a.satisfied for a in scored.agents)
         team_satisfied = f"{sum(t.satisfied for t in scored.team_tasks)}/{len(scored.team_tasks)}"
         if not first:

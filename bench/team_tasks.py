@@ -38,10 +38,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bench.common import machine, write
+from bench.common import machine, rescored, write
 from bench.team_scale import ENCODINGS
 from planner.encodings.cpsat import solve_with_config
-from planner.evaluator import evaluate
 from planner.instances import team_tasks_problem
 from planner.problem import Problem, load_problem
 from planner.solve import resolve_params
@@ -85,14 +84,8 @@ def solved(world: str, name: str, setting: str, problem: Problem) -> Row:
     agents = team = "-"
     motion = None
     bound = raw.bound
-    if raw.trajectories is not None:
-        named = {
-            a.id: [problem.nodes[q] for q in path]
-            for a, path in zip(problem.agents, raw.trajectories, strict=True)
-        }
-        scored = evaluate(problem, named)
-        if scored.objective != raw.objective or scored.unmet_required:
-            raise AssertionError(f"{world}, {name}, {setting}: the evaluator disagrees ({scored})")
+    scored = rescored(problem, raw, f"{world}, {name}, {setting}")
+    if scored is not None:
         agents = f"{sum(a.satisfied for a in scored.agents)}/{len(scored.agents)}"
         if scored.team_tasks:
             team = f"{sum(t.satisfied for t in scored.team_tasks)}/{len(scored.team_tasks)}"

@@ -363,6 +363,14 @@ class Problem:
         """The weight a team task is scored with: its own, or M (docs/design.md §10.2)."""
         return self.options.M if task.weight is None else task.weight
 
+    def named(self, trajectories: Sequence[Sequence[int]]) -> dict[str, list[str]]:
+        """Node-index trajectories (one per agent, in ``agents`` order) as the evaluator and plans take them:
+        node ids by agent id."""
+        return {
+            agent.id: [self.nodes[q] for q in path]
+            for agent, path in zip(self.agents, trajectories, strict=True)
+        }
+
     def required_ids(self) -> list[str]:
         """The ids of the required tasks: agents' (by agent id), then team tasks', in problem order."""
         return [a.id for a in self.agents if a.required] + [t.id for t in self.team_tasks if t.required]

@@ -148,10 +148,7 @@ def solve(
             executed_until=problem.executed_until,
             conflict=raw.conflict if raw.status == "infeasible" else None,
         )
-    named = {
-        agent.id: [problem.nodes[q] for q in path]
-        for agent, path in zip(problem.agents, raw.trajectories, strict=True)
-    }
+    named = problem.named(raw.trajectories)
     try:
         scored = evaluate(problem, named)
     except TrajectoryError as exc:
@@ -213,7 +210,7 @@ def _not_worse_than_warm(problem: Problem, params: SolveParams, raw: RawSolution
     if not params.warm_start or raw.status == "infeasible":
         return raw
     paths = [list(params.warm_start[j]) for j in range(len(problem.agents))]
-    named = {a.id: [problem.nodes[q] for q in path] for a, path in zip(problem.agents, paths, strict=True)}
+    named = problem.named(paths)
     scored = evaluate(problem, named)
     score = scored.objective
     if scored.unmet_required:

@@ -103,10 +103,7 @@ def params_for(problem: Problem, *, time_limit_s: float = 30.0, workers: int = 1
 
 
 def named(problem: Problem, trajectories: Sequence[Sequence[int]]) -> dict[str, list[str]]:
-    return {
-        agent.id: [problem.nodes[q] for q in path]
-        for agent, path in zip(problem.agents, trajectories, strict=True)
-    }
+    return problem.named(trajectories)
 
 
 def score(problem: Problem, trajectories: Sequence[Sequence[int]]) -> int:

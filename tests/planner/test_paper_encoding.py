@@ -104,9 +104,7 @@ def make_problem(
 
 
 def names(problem: Problem, trajectories: list[list[int]]) -> dict[str, list[str]]:
-    return {
-        a.id: [problem.nodes[q] for q in path] for a, path in zip(problem.agents, trajectories, strict=True)
-    }
+    return problem.named(trajectories)
 
 
 def all_paths(problem: Problem, start: int) -> list[list[int]]:
