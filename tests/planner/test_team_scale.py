@@ -94,6 +94,13 @@ def assert_facts_hold(problem: Problem, facts: AgentFacts) -> None:
     assert bound is None or bound >= brute_force_optimum(problem)
 
 
+def reported_objectives(reports: Sequence[Progress]) -> list[int]:
+    """Each progress report's objective, in order; every report must carry one."""
+    objectives = [r.objective for r in reports if r.objective is not None]
+    assert len(objectives) == len(reports), reports
+    return objectives
+
+
 def no_deadline() -> float:
     return time.perf_counter() + 60
 
@@ -686,8 +693,7 @@ def test_a_big_team_starts_with_the_neighbourhood_search_and_reports_monotone_pr
     assert stats.phases[0].startswith("neighbourhoods:") and stats.phases[0] != "neighbourhoods:0"
     assert raw.trajectories is not None and raw.objective == score(problem, raw.trajectories)
     assert raw.objective == brute_force_optimum_of(problem)
-    objectives = [r.objective for r in reports if r.objective is not None]
-    assert len(objectives) == len(reports)
+    objectives = reported_objectives(reports)
     assert objectives == sorted(objectives) and len(set(objectives)) == len(objectives)
     assert objectives[-1] == raw.objective
     without = solve_with_config(
@@ -725,8 +731,8 @@ def test_polish_improves_an_unproven_answer_and_reports_it_with_the_answers_boun
     (phase,) = stats.phases
     found = int(phase.removeprefix("polish:"))
     assert found >= 1 and better.solutions == 3 + found
-    objectives = [r.objective for r in reports if r.objective is not None]
-    assert len(objectives) == len(reports) and objectives == sorted(set(objectives))
+    objectives = reported_objectives(reports)
+    assert objectives == sorted(set(objectives))
     assert objectives[0] > answer.objective
     assert objectives[-1] == better.objective and all(r.bound == 1000.0 for r in reports)
     assert [r.solutions for r in reports] == list(range(4, 4 + len(reports)))
@@ -789,8 +795,8 @@ def test_the_team_model_leaves_the_end_of_the_limit_to_the_search_above_the_thre
     assert stats.phases[-1].startswith("polish:") and stats.phases[-1] != "polish:0"
     assert raw.trajectories is not None and raw.objective == score(problem, raw.trajectories)
     assert raw.objective == brute_force_optimum_of(problem)
-    objectives = [r.objective for r in reports if r.objective is not None]
-    assert len(objectives) == len(reports) and objectives == sorted(set(objectives))
+    objectives = reported_objectives(reports)
+    assert objectives == sorted(set(objectives))
     assert objectives[-1] == raw.objective
     stats = SearchStats()
     raw = solve_with_config(problem, params, replace(config, polish_above=per_second), None, None, stats)
@@ -859,8 +865,8 @@ def test_an_unproven_team_plan_is_polished(monkeypatch: pytest.MonkeyPatch) -> N
     # The search started from the team model's plan (the first extracted: the full phase's), and progress
     # rose strictly across the switch, with bounds that never rose.
     assert starts and starts[0] == team_plans[0]
-    objectives = [r.objective for r in reports if r.objective is not None]
-    assert len(objectives) == len(reports) >= 2 and objectives == sorted(set(objectives))
+    objectives = reported_objectives(reports)
+    assert len(objectives) >= 2 and objectives == sorted(set(objectives))
     assert objectives[-1] == raw.objective
     bounds = [r.bound for r in reports if r.bound is not None]
     assert bounds == sorted(bounds, reverse=True)
@@ -948,8 +954,7 @@ def test_a_team_too_large_for_its_time_limit_is_planned_by_the_neighbourhood_sea
     assert raw.trajectories is not None and raw.objective == score(problem, raw.trajectories)
     assert raw.objective == brute_force_optimum_of(problem)
     assert raw.bound is not None and raw.bound >= raw.objective
-    objectives = [r.objective for r in reports if r.objective is not None]
-    assert len(objectives) == len(reports)
+    objectives = reported_objectives(reports)
     assert objectives == sorted(objectives) and objectives[-1] == raw.objective
     # Under the threshold (the default's 6000 a second here), the team model alone, as before.
     stats = SearchStats()
