@@ -129,6 +129,17 @@ def wait_status(store: Store, job_id: str, statuses: set[str], timeout: float = 
     raise AssertionError(f"job {job_id} stayed {store.get(job_id).status}")
 
 
+def wait_logged(caplog: pytest.LogCaptureFixture, text: str, timeout: float = 10) -> None:
+    """Wait until a record containing ``text`` has been logged (by the worker's thread)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if any(text in record.getMessage() for record in caplog.records):
+            return
+        time.sleep(0.02)
+    logged = [record.getMessage() for record in caplog.records]
+    raise AssertionError(f"no record with {text!r} in {timeout} s: {logged}")
+
+
 def test_solves_a_job_with_the_real_solver(store: Store, settings: Settings, run_worker: Any) -> None:
     job_id = enqueue(store, settings, tag=5)
     worker = Worker(store, settings)
@@ -305,13 +316,15 @@ def test_the_result_is_written_once_the_database_is_back(
     with caplog.at_level(logging.INFO, logger="service.runtime.worker"):
         run_worker(Worker(flaky, settings, solve_fn=lambda problem, options, **_: stub_plan(problem)))
         job = wait_status(store, job_id, {"succeeded", "failed"})
+        # The worker logs the success after the write that made the job succeeded: wait for that line
+        # too (a fresh-clone run once read the records in between).
+        wait_logged(caplog, "finish went through after 4 tries")
     assert job.status == "succeeded" and job.attempts == 1  # retried, not reclaimed
     assert flaky.finish_calls == 4
     assert len(store.trajectories(job_id)) == 1
     down = [r for r in caplog.records if "database unavailable (finish)" in r.getMessage()]
     assert len(down) == 1, "an outage is logged once, not once per try"
     assert down[0].exc_info is None and "server closed the connection" in down[0].getMessage()
-    assert any("finish went through after 4 tries" in r.getMessage() for r in caplog.records)
 
 
 @pytest.mark.timing
