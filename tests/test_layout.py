@@ -6,6 +6,8 @@ The rules for service/'s layers are in ``tests/test_service_layers.py``.
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -61,3 +63,22 @@ def test_case_study_copies_equal_their_source_in_examples(copy: Path) -> None:
 
 def test_every_case_study_fixture_has_a_source() -> None:
     assert set(FIXTURES.glob("case_study_*_agents_*.json")) <= set(CASE_STUDY_SOURCES)
+
+
+@pytest.mark.processes
+def test_the_command_line_starts_without_the_database_layer() -> None:
+    """Every ``catplan`` command builds the whole parser; building it loads no SQLAlchemy, Alembic or web
+    framework (they took most of a second of each ``catplan validate`` when the keys command imported
+    them at its top). Checked in a fresh interpreter, whose ``sys.modules`` nothing else has filled."""
+    script = (
+        "import sys\n"
+        "from planner import cli\n"
+        "from service.runtime.cli import add_service_commands\n"
+        "cli.build_parser(add_service_commands)\n"
+        "print(' '.join(sorted({m.split('.')[0] for m in sys.modules})))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    loaded = set(done.stdout.split())
+    assert "planner" in loaded and "argparse" in loaded, done.stdout
+    assert not loaded & {"sqlalchemy", "alembic", "sqlmodel", "fastapi", "uvicorn", "psycopg"}, done.stdout

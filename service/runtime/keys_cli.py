@@ -12,17 +12,13 @@ import json
 import re
 import sys
 from datetime import timedelta
-from typing import Any
-
-from sqlalchemy.exc import SQLAlchemyError
+from typing import TYPE_CHECKING, Any
 
 from planner import cli as planner_cli
-from service.jobs.db import StartupError, describe_error, make_engine
 from service.jobs.keys import TENANT_PATTERN, Scope
-from service.jobs.migrations import prepare_database
-from service.jobs.store import KeyNotFound, Store, StoreError
-from service.jobs.tables import ApiKey, utcnow
-from service.settings import Settings
+
+if TYPE_CHECKING:
+    from service.jobs.tables import ApiKey
 
 EXAMPLES = (
     "examples:\n"
@@ -65,6 +61,16 @@ def add_keys_command(subs: Any) -> None:
 
 
 def cmd_keys(args: argparse.Namespace) -> int:
+    # The database layer (SQLAlchemy, Alembic) is imported here, not at the top: every `catplan` command
+    # builds this parser, and those imports took most of a second of `catplan validate`'s start.
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from service.jobs.db import StartupError, describe_error, make_engine
+    from service.jobs.migrations import prepare_database
+    from service.jobs.store import KeyNotFound, Store, StoreError
+    from service.jobs.tables import utcnow
+    from service.settings import Settings
+
     if args.action == "create" and not re.match(TENANT_PATTERN, args.tenant):
         print(f"error: tenant {args.tenant!r} must match {TENANT_PATTERN}", file=sys.stderr)
         return planner_cli.EXIT_BAD_INPUT
@@ -112,6 +118,8 @@ def cmd_keys(args: argparse.Namespace) -> int:
 
 def state(row: ApiKey) -> str:
     """active, expired or revoked."""
+    from service.jobs.tables import utcnow  # loaded by cmd_keys already
+
     if row.revoked_at is not None:
         return "revoked"
     if row.expires_at is not None and row.expires_at <= utcnow():
