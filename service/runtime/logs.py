@@ -9,6 +9,29 @@ from __future__ import annotations
 import logging
 import sys
 
+LOST_SQLSTATES = ("08", "57P01", "57P02", "57P03")
+"""SQLSTATEs of a connection that ended or cannot be had now: class 08 (connection exception), and the
+administrator, crash and startup shutdowns."""
+
+
+def lost_connection(error: BaseException) -> bool:
+    """Whether a driver error says the connection is gone or the database is briefly unusable.
+
+    PEP 249's InterfaceError (a closed connection); an OperationalError of psycopg without a SQLSTATE (lost
+    on the client side: "server closed the connection unexpectedly") or with one of :data:`LOST_SQLSTATES`;
+    SQLite's "database is locked". Other OperationalErrors (a full disk, out of memory, a deadlock, a
+    cancelled query) are not: they keep their tracebacks.
+    """
+    names = {cls.__name__ for cls in type(error).__mro__}
+    if "InterfaceError" in names:
+        return True
+    if "OperationalError" not in names:
+        return False
+    if type(error).__module__.startswith("sqlite3"):
+        return "database is locked" in str(error)
+    sqlstate = getattr(error, "sqlstate", None)
+    return sqlstate is None or sqlstate.startswith(LOST_SQLSTATES)
+
 
 class PoolDisconnects(logging.Filter):
     """One WARNING line for SQLAlchemy's pool failing to reset a connection the database dropped.
@@ -18,16 +41,13 @@ class PoolDisconnects(logging.Filter):
     with the driver's traceback, then discards the connection, as it should: the request that used it
     has had its answer (a 503 or a retry, docs/design.md §6.5). A traceback in the log would say something
     went wrong in catplan; the record keeps its message and the error's first line, at WARNING. Other
-    records, and pool errors that are not the driver's OperationalError or InterfaceError (PEP 249's
-    classes for a lost connection), keep their tracebacks.
+    records, and pool errors that are not a lost connection (:func:`lost_connection`), keep their
+    tracebacks.
     """
 
     def filter(self, record: logging.LogRecord) -> bool:
         error = record.exc_info[1] if record.exc_info else None
-        lost = error is not None and any(
-            cls.__name__ in ("OperationalError", "InterfaceError") for cls in type(error).__mro__
-        )
-        if record.name.startswith("sqlalchemy.pool") and lost:
+        if record.name.startswith("sqlalchemy.pool") and error is not None and lost_connection(error):
             lines = str(error).strip().splitlines()
             record.msg = f"{record.getMessage()}: {type(error).__name__}: {lines[0] if lines else ''}"
             record.args = None

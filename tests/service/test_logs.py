@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import logging
+import sqlite3
 import sys
 from collections.abc import Iterator
 
@@ -62,6 +63,18 @@ def log_with_traceback(logger: str, message: str, error: BaseException) -> None:
             psycopg.InterfaceError("the connection is lost"),
             "InterfaceError: the connection is lost",
         ),
+        # Lost on the client side: psycopg has no SQLSTATE for it.
+        (
+            "Exception during reset or similar",
+            psycopg.OperationalError("server closed the connection unexpectedly"),
+            "OperationalError: server closed the connection unexpectedly",
+        ),
+        # SQLite's file locked by another writer past the busy timeout: an outage too (docs/design.md §6.5).
+        (
+            "Exception during reset or similar",
+            sqlite3.OperationalError("database is locked"),
+            "OperationalError: database is locked",
+        ),
     ],
 )
 def test_a_pool_error_on_a_dropped_connection_is_one_warning_line(
@@ -76,6 +89,10 @@ def test_a_pool_error_on_a_dropped_connection_is_one_warning_line(
     ("logger", "error"),
     [
         ("sqlalchemy.pool.impl.QueuePool", ValueError("a bug in a reset hook")),  # not a lost connection
+        # Errors of the database's own, not of the connection: the same class, other SQLSTATEs or text.
+        ("sqlalchemy.pool.impl.QueuePool", psycopg.errors.DiskFull("could not extend file")),
+        ("sqlalchemy.pool.impl.QueuePool", psycopg.errors.DeadlockDetected("deadlock detected")),
+        ("sqlalchemy.pool.impl.QueuePool", sqlite3.OperationalError("database or disk is full")),
         ("service.runtime.worker", psycopg.OperationalError("server closed the connection")),  # not the pool
     ],
 )
