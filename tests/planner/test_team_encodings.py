@@ -388,8 +388,12 @@ def test_the_facts_are_exercised_beside_team_tasks() -> None:
         facts = all_facts(problem)
         kind = "required" if problem.required_ids() else "soft"
         seen[f"unsatisfiable, {kind}"] += len(facts.unsatisfiable)
+        # A required agent decided unsatisfiable: the conflict found before any search.
+        refuted = [j for j in facts.unsatisfiable if problem.agents[j].required]
+        seen["unsatisfiable, the agent required"] += len(refuted)
         seen[f"floor, {kind}"] += sum(1 for f in facts.motion_floor.values() if f > 0)
-    for feature in ("unsatisfiable, required", "unsatisfiable, soft", "floor, required", "floor, soft"):
+    features = ("unsatisfiable, required", "unsatisfiable, soft", "floor, required", "floor, soft")
+    for feature in (*features, "unsatisfiable, the agent required"):
         assert seen[feature] > 0, (feature, seen)
 
 

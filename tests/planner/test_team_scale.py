@@ -90,7 +90,8 @@ def assert_facts_hold(problem: Problem, facts: AgentFacts) -> None:
             assert not satisfiable[j], j
         if satisfiable[j]:
             assert problem.options.M - best[j] >= facts.motion_floor.get(j, 0), j
-    bound = facts.team_bound(len(problem.agents), problem.options.M, team_weights=0)
+    weights = sum(problem.team_weight(task) for task in problem.team_tasks)
+    bound = facts.team_bound(len(problem.agents), problem.options.M, team_weights=weights)
     assert bound is None or bound >= brute_force_optimum(problem)
 
 
@@ -1201,7 +1202,7 @@ def test_the_quick_solve_s_all_satisfied_phase_keeps_the_time_it_has_in_the_whol
     """With ``quick_all_satisfied_full`` the quick first solve (1 s) gives its all-satisfied phase
     ``all_satisfied_share`` of the WHOLE limit (0.2 x 10 s = 2 s, capped by the quick solve's 1 s; 0.2 x 3 s
     = 0.6 s; 0.2 s of a 1 s limit), not of its own 1 s; off (the default), 0.2 of the 1 s. The solves after
-    it keep the configured share."""
+    it keep the configured share (the quick solve's answer is reported unproven, so that one follows)."""
     calls: list[tuple[float, float]] = []
     real = cpsat._solve_team
 
@@ -1209,7 +1210,8 @@ def test_the_quick_solve_s_all_satisfied_phase_keeps_the_time_it_has_in_the_whol
         problem: Problem, params: SolveParams, config: CpsatConfig, *args: Any, **kwargs: Any
     ) -> RawSolution:
         calls.append((params.time_limit_s, config.all_satisfied_share))
-        return real(problem, params, config, *args, **kwargs)
+        answer = real(problem, params, config, *args, **kwargs)
+        return replace(answer, status="feasible") if len(calls) == 2 else answer
 
     monkeypatch.setattr(cpsat, "_solve_team", recording)
     problem = line_problem(["F[0,4] <A>", "F[0,4] <A>"], [[], []])
@@ -1217,7 +1219,7 @@ def test_the_quick_solve_s_all_satisfied_phase_keeps_the_time_it_has_in_the_whol
     solve_with_config(problem, params_for(problem, time_limit_s=limit), config)
     assert calls[0] == (limit, 0.2)  # the solve itself, which escalates (a small problem)
     assert calls[1][0] == min(1.0, limit) and calls[1][1] == pytest.approx(share)  # the quick solve
-    assert all(s == 0.2 for _, s in calls[2:])
+    assert len(calls) == 3 and calls[2][1] == 0.2, calls  # the solve after the relaxed ones
 
 
 def test_a_search_alone_that_improves_nothing_answers_with_its_start() -> None:
