@@ -182,7 +182,7 @@ class CpsatConfig:
     found 141-150 with them and 229 without in the same 30 s, for a bound of 498 instead of 500."""
     quick_solve_s: float = 1.0
     """Where the relaxed bounds would be used: the time of the first solve without them (see
-    :func:`_solve_escalating`); 0 computes them first."""
+    :func:`_solve_escalating`); 0 computes them first, as a problem with required tasks always does."""
     quick_all_satisfied_full: bool = False
     """Whether the quick first solve's all-satisfied phase may run as long as it would in the whole solve
     (``all_satisfied_share`` of the whole limit, up to the quick solve's own limit) instead of that share of
@@ -661,8 +661,11 @@ def _solve_escalating(
     bounds = [b for b in (first.bound, second.bound) if b is not None]
     bound = min(bounds) if bounds else None
     parameters = {**chosen.parameters, "max_time_in_seconds": params.time_limit_s}
-    return dataclasses.replace(
-        chosen, bound=bound, solutions=first.solutions + second.solutions, parameters=parameters
+    # The quick solve's plan may reach the bound the second solve proved without that solve finding it again.
+    return _proven_by_bound(
+        dataclasses.replace(
+            chosen, bound=bound, solutions=first.solutions + second.solutions, parameters=parameters
+        )
     )
 
 

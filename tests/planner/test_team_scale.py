@@ -1222,6 +1222,29 @@ def test_the_quick_solve_s_all_satisfied_phase_keeps_the_time_it_has_in_the_whol
     assert len(calls) == 3 and calls[2][1] == 0.2, calls  # the solve after the relaxed ones
 
 
+def test_the_quick_solve_s_plan_reaching_the_second_solve_s_bound_is_reported_optimal(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The quick solve finds the optimum without proving it; the second solve (after the relaxed ones)
+    proves the bound but stops at a worse plan: the answer is the quick plan, optimal, at that bound."""
+    problem = line_problem(["F[0,4] <A>", "F[0,4] <A>"], [[], []])
+    best = solve_with_config(problem, params_for(problem), replace(DEFAULT_CONFIG, decompose=False))
+    assert best.status == "optimal" and best.objective is not None and best.trajectories is not None
+    stay = [list(path) for path in cpsat._problem_start(problem, params_for(problem))]
+    answers = iter(
+        [
+            replace(best, status="feasible", bound=best.objective + 50.0, solutions=1),
+            replace(best, status="feasible", trajectories=stay, objective=score(problem, stay), solutions=2),
+        ]
+    )
+    monkeypatch.setattr(cpsat, "_solve_team", lambda *args, **kwargs: next(answers))
+    raw = cpsat._solve_escalating(
+        problem, params_for(problem), replace(DEFAULT_CONFIG, decompose=False), None, None, SearchStats()
+    )
+    assert (raw.status, raw.objective, raw.bound, raw.solutions) == ("optimal", best.objective, best.bound, 3)
+    assert raw.trajectories == best.trajectories
+
+
 def test_a_search_alone_that_improves_nothing_answers_with_its_start() -> None:
     """Both agents' tasks hold where they stand: the steps find nothing better, and the team model, on a
     threshold of 1 cell a second, does not fit the time left; the answer is everyone staying put, scored."""
