@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+import catplan_client
+from service.runtime import remote_cli
 from tests.conftest import CASE_STUDY_SOURCES, FIXTURES, ROOT
 
 FORBIDDEN = ("fastapi", "sqlmodel", "sqlalchemy", "starlette", "uvicorn", "service", "psycopg", "httpx")
@@ -69,7 +71,8 @@ def test_every_case_study_fixture_has_a_source() -> None:
 def test_the_command_line_starts_without_the_database_layer() -> None:
     """Every ``catplan`` command builds the whole parser; building it loads no SQLAlchemy, Alembic or web
     framework (they took most of a second of each ``catplan validate`` when the keys command imported
-    them at its top). Checked in a fresh interpreter, whose ``sys.modules`` nothing else has filled."""
+    them at its top), nor the HTTP client the remote commands use when they run. Checked in a fresh
+    interpreter, whose ``sys.modules`` nothing else has filled."""
     script = (
         "import sys\n"
         "from planner import cli\n"
@@ -81,4 +84,10 @@ def test_the_command_line_starts_without_the_database_layer() -> None:
     assert done.returncode == 0, done.stderr
     loaded = set(done.stdout.split())
     assert "planner" in loaded and "argparse" in loaded, done.stdout
-    assert not loaded & {"sqlalchemy", "alembic", "sqlmodel", "fastapi", "uvicorn", "psycopg"}, done.stdout
+    heavy = {"sqlalchemy", "alembic", "sqlmodel", "fastapi", "uvicorn", "psycopg", "httpx", "catplan_client"}
+    assert not loaded & heavy, sorted(loaded & heavy)
+
+
+def test_the_remote_commands_default_server_is_the_client_s() -> None:
+    """The remote commands spell out the client's default server (so that their parser needs no client)."""
+    assert remote_cli.DEFAULT_SERVER == catplan_client.DEFAULT_SERVER

@@ -23,14 +23,19 @@ import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import httpx
-
-from catplan_client import CatplanError, Client, EndEvent, JobOut, ProgressEvent, ProgressOut, StatusEvent
-from catplan_client.client import DEFAULT_SERVER
 from planner import cli as planner_cli
 from service.jobs.status import JobStatus
+
+if TYPE_CHECKING:
+    from catplan_client import Client, JobOut, ProgressOut
+
+# The client library and httpx are imported by the remote commands when they run, not here: every `catplan`
+# command builds this parser, and they were a third of a local command's start (`python -X importtime`).
+DEFAULT_SERVER = "http://127.0.0.1:8000"
+"""``catplan_client.DEFAULT_SERVER``, spelled out so that building the parser needs no client (a test
+checks the two agree)."""
 
 SERVER_ENV = "CATPLAN_SERVER"
 TOKEN_ENV = "CATPLAN_TOKEN"
@@ -82,6 +87,8 @@ REPLAN_USAGE = (
 
 
 def _client(args: argparse.Namespace) -> Client:
+    from catplan_client import Client
+
     return Client(args.server, token=args.token or None, timeout=args.timeout)
 
 
@@ -90,6 +97,10 @@ def _remote(func: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Nam
 
     @functools.wraps(func)
     def wrapper(args: argparse.Namespace) -> int:
+        import httpx
+
+        from catplan_client import CatplanError
+
         try:
             return func(args)
         except CatplanError as error:
@@ -126,6 +137,8 @@ def _exit_of(job: JobOut) -> int:
 def _follow(client: Client, job_id: str) -> None:
     """Show the job's events until it ends: the live progress line of ``catplan solve`` on a terminal,
     one line per event on stderr otherwise."""
+    from catplan_client import EndEvent, ProgressEvent, StatusEvent
+
     live = sys.stderr.isatty()
     update, close = planner_cli._live_progress(live)
     try:
