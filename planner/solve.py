@@ -15,6 +15,7 @@ from importlib.metadata import version
 from planner.encodings.base import (
     Progress,
     ProgressCallback,
+    ProgressThrottle,
     RawSolution,
     SolveParams,
     StopCheck,
@@ -119,8 +120,11 @@ def solve(
     if warm_start is not None:
         params = dataclasses.replace(params, warm_start=warm_trajectories(problem, warm_start))
     encoding = _encoding(opts.encoding)  # importing OR-Tools the first time is not part of the solve
+    throttle = ProgressThrottle(on_progress) if on_progress is not None else None
     started = time.perf_counter()
-    raw = _not_worse_than_warm(problem, params, encoding(problem, params, on_progress, stop))
+    raw = _not_worse_than_warm(problem, params, encoding(problem, params, throttle, stop))
+    if throttle is not None:
+        throttle.flush()
     elapsed = time.perf_counter() - started
     info = SolverInfo(
         backend=raw.backend,

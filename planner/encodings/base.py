@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
@@ -24,6 +25,50 @@ class Progress:
 ProgressCallback = Callable[[Progress], None]
 StopCheck = Callable[[], bool]
 """Polled by the encoding (at least every 0.2 s); returning True stops the search, keeping the incumbent."""
+
+PROGRESS_INTERVAL_S = 0.25
+"""The least time between two progress reports a caller of :func:`planner.solve.solve` receives."""
+
+
+class ProgressThrottle:
+    """Relays progress reports to ``on_progress``: the first at once, then at most one per ``interval_s``.
+
+    A report that comes sooner is held back: the next report that is due replaces it, and :meth:`flush`
+    sends it if none came, so the stream ends on the last one. An encoding throttles its own solver's
+    reports, but a solve made of several (a quick solve, then another, docs/design.md §4.1) has several
+    such streams; this one, around the whole solve, keeps the caller's interval across their seams.
+    Thread-safe (CP-SAT reports from its own threads).
+    """
+
+    def __init__(
+        self,
+        on_progress: ProgressCallback,
+        interval_s: float = PROGRESS_INTERVAL_S,
+        clock: Callable[[], float] | None = None,
+    ) -> None:
+        self._on_progress = on_progress
+        self._interval_s = interval_s
+        self._clock = clock if clock is not None else time.perf_counter
+        self._last: float | None = None
+        self._pending: Progress | None = None
+        self._lock = threading.Lock()
+
+    def __call__(self, progress: Progress) -> None:
+        with self._lock:
+            now = self._clock()
+            if self._last is not None and now - self._last < self._interval_s:
+                self._pending = progress
+                return
+            self._last, self._pending = now, None
+            self._on_progress(progress)
+
+    def flush(self) -> None:
+        """Send the report held back, if any."""
+        with self._lock:
+            if self._pending is not None:
+                self._last = self._clock()
+                self._on_progress(self._pending)
+                self._pending = None
 
 
 @dataclass(frozen=True)

@@ -73,6 +73,7 @@ from ortools.sat.python import cp_model
 from ortools.util.python.sorted_interval_list import Domain
 
 from planner.encodings.base import (
+    PROGRESS_INTERVAL_S,
     Progress,
     ProgressCallback,
     RawSolution,
@@ -122,9 +123,6 @@ UP = 1
 DOWN = 2
 """Direction ``phi => lit``: the literal must be true whenever the sub-formula holds."""
 BOTH = UP | DOWN
-
-PROGRESS_INTERVAL_S = 0.25
-"""At most ~4 progress reports per second (the first solution is always reported)."""
 
 BACKEND = "CP-SAT"
 

@@ -21,7 +21,14 @@ from typing import Any
 import pytest
 
 import planner.solve as solve_module
-from planner.encodings.base import Progress, ProgressCallback, RawSolution, SolveParams, StopCheck
+from planner.encodings.base import (
+    Progress,
+    ProgressCallback,
+    ProgressThrottle,
+    RawSolution,
+    SolveParams,
+    StopCheck,
+)
 from planner.errors import ProblemError, SolveError, TrajectoryError, VerificationError
 from planner.evaluator import evaluate
 from planner.instances import figure3_problem, team_problem
@@ -419,6 +426,70 @@ def test_progress_reports_are_throttled_and_never_get_worse() -> None:
     assert plan.objective is not None and objectives[-1] is not None
     assert plan.objective >= objectives[-1]
     assert plan.bound is not None and plan.bound <= min(p.bound for p in progress if p.bound is not None)
+
+
+def report(objective: int) -> Progress:
+    return Progress(objective, 100.0, None, 0.0, objective)
+
+
+def test_the_throttle_sends_the_first_report_at_once_and_then_one_per_interval() -> None:
+    """Clock 0 (sent), 0.1 (held), 0.2 (held, replacing it), 0.3 (due: sent, the held one dropped), 0.4
+    (held), then flush: the held one is sent; a second flush sends nothing."""
+    now = [0.0]
+    sent: list[int | None] = []
+    throttle = ProgressThrottle(lambda p: sent.append(p.objective), 0.25, clock=lambda: now[0])
+    for t, objective in [(0.0, 1), (0.1, 2), (0.2, 3), (0.3, 4), (0.4, 5)]:
+        now[0] = t
+        throttle(report(objective))
+    assert sent == [1, 4]
+    throttle.flush()
+    throttle.flush()
+    assert sent == [1, 4, 5]
+
+
+def test_the_throttle_spaces_reports_from_a_flush_and_sends_nothing_when_nothing_is_held() -> None:
+    now = [0.0]
+    sent: list[int | None] = []
+    throttle = ProgressThrottle(lambda p: sent.append(p.objective), 0.25, clock=lambda: now[0])
+    throttle.flush()
+    assert sent == []
+    throttle(report(1))
+    now[0] = 0.1
+    throttle(report(2))
+    now[0] = 0.2
+    throttle.flush()  # sent at 0.2: the next report is due at 0.45
+    now[0] = 0.4
+    throttle(report(3))
+    now[0] = 0.5
+    throttle(report(4))
+    assert sent == [1, 2, 4]
+
+
+def test_a_solve_made_of_two_solves_keeps_the_interval_across_their_seam(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """An encoding whose two phases each report at once (as two CP-SAT reporters do): the caller of solve()
+    still gets them an interval apart, and the last one at the end."""
+    problem = load_problem(fixture("case_study_3_agents_nocat.json"))
+    real = solve_module._encoding(problem.options.encoding)
+
+    def two_phases(
+        problem: Problem, params: SolveParams, on_progress: ProgressCallback | None, stop: StopCheck | None
+    ) -> RawSolution:
+        raw = real(problem, params, None, stop)
+        assert on_progress is not None and raw.objective is not None
+        for solutions in (1, 2):  # the first phase's report, then at once the second's
+            on_progress(Progress(raw.objective - 3 + solutions, raw.bound, None, 0.1 * solutions, solutions))
+        during.append(len(received))
+        return raw
+
+    monkeypatch.setattr(solve_module, "_encoding", lambda name: two_phases)
+    received: list[tuple[float, int]] = []
+    during: list[int] = []
+    plan = solve(problem, on_progress=lambda p: received.append((time.perf_counter(), p.solutions)))
+    assert during == [1]  # the second report was held back while the solve went on
+    assert [solutions for _, solutions in received] == [1, 2]  # and sent at its end
+    assert plan.objective is not None
 
 
 def test_the_paper_encoding_reports_its_final_incumbent() -> None:
