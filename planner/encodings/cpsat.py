@@ -1698,8 +1698,9 @@ class _Builder:
         """Ids of required tasks whose truth literal folded to false."""
         self._agent_index = {agent.id: j for j, agent in enumerate(problem.agents)}
         self._helpers_at: dict[tuple[str, int], dict[int, list[tuple[int, Lit]]]] = {}
-        self._collab_cache: dict[Hashable, tuple[Lit, int, set[int]]] = {}
         """(capability, time) -> node -> the (agent, position literal) pairs of agents with it there."""
+        self._collab_cache: dict[Hashable, dict[int, tuple[Lit, int, set[int]]]] = {}
+        """(aug part, al part, m_aug, m_al, time) -> node -> :meth:`_collaboration_at`'s entry."""
 
     def build(self) -> _Variables:
         """Every build step in order; returns the variable container."""
@@ -2080,6 +2081,15 @@ class _Builder:
         """
         if not self.x[j][k]:
             return False
+        if (
+            self.params.collaboration
+            and cat.aug is not None
+            and self.relaxed is None
+            and self.config.helpers == "count"
+        ):
+            # Before the label literal: the counting form reads the label node by node and never needs it
+            # (built anyway, it cost the 20-agent model 138k unused implications, a fifth of its clauses).
+            return self.cat_by_counts(j, cat, k, need)
         label = self.label(j, cat.label, k)
         if cat.negated:
             label = _neg(label)
@@ -2087,8 +2097,6 @@ class _Builder:
             return label  # the paper's baseline, or a missing aug part: the label alone decides
         if self.relaxed is not None:
             return self.gate(("cat", j, cat, k), False, [label, self.free_collaboration(cat, k)], need)
-        if self.config.helpers == "count":
-            return self.cat_by_counts(j, cat, k, need)
         augmented = self.at_least(j, cat.aug, k, need)
         # A missing al part means always available; n < m is NOT (n >= m), so it needs the flipped directions.
         available = True if cat.al is None else _neg(self.at_least(j, cat.al, k, _flip(need)))
@@ -2165,7 +2173,7 @@ class _Builder:
         """The CAT with its helpers counted per node (``helpers = "count"``).
 
         For each node q agent j can be at, the CAT's value there is a constant True where q decides the label
-        part, else the node's collaboration literal (:meth:`collaboration_at`). The CAT literal g then needs
+        part, else the node's collaboration literal (:meth:`_collaboration_at`). The CAT literal g then needs
         ``g & x[j][k][q] => value_q`` (UP) and ``x[j][k][q] & value_q => g`` (DOWN): one clause per node,
         never a pair of agents.
         """
@@ -2174,12 +2182,29 @@ class _Builder:
         if entry is not None and entry.done & need == need:
             return entry.lit
         self.check()
+        assert cat.aug is not None
         at = self.x[j][k]
         carriers = self.problem.labels.get(cat.label, frozenset())
+        # n_j counts the OTHER agents, so for an agent that has the capability itself the threshold on the
+        # node's count (which then includes j) is one higher.
+        caps = self.problem.agents[j].capabilities
+        m_aug = cat.aug.count + (cat.aug.capability in caps)
+        m_al = 0 if cat.al is None else cat.al.count + (cat.al.capability in caps)
+        # Agents of one kind ask for the same literals at every node: one table per kind and time (its key
+        # hashed once here, not once per node: this loop runs once per (agent, time, node)).
+        table = self._collab_cache.setdefault((cat.aug, cat.al, m_aug, m_al, k), {})
         values: dict[int, Lit] = {}
+        read: list[set[int]] = []
         for q in at:
-            holds = (q in carriers) != cat.negated
-            values[q] = True if holds else self.collaboration_at(j, cat, q, k, need)
+            if (q in carriers) != cat.negated:
+                values[q] = True
+                continue
+            known = table.get(q)
+            if known is None or known[1] & need != need:
+                known = self._collaboration_at(j, cat, (m_aug, m_al), q, k, need, table)
+            values[q] = known[0]
+            read.append(known[2])
+        self.reads[j].update(*read)
         if len(at) == 1:
             (value,) = values.values()
             return value
@@ -2209,24 +2234,23 @@ class _Builder:
 
         return self.reified(key, need, up, down)
 
-    def collaboration_at(self, j: int, cat: Cat, q: int, k: int, need: int) -> Lit:
-        """``n_j^{c_aug}(k) >= m_aug and n_j^{c_al}(k) < m_al`` for agent j standing at node q at time k.
-
-        n_j counts the OTHER agents, so for an agent that has the capability itself the threshold on the
-        node's count (which then includes j) is one higher. The literal is shared by every agent of the same
-        kind.
-        """
+    def _collaboration_at(
+        self,
+        j: int,
+        cat: Cat,
+        thresholds: tuple[int, int],
+        q: int,
+        k: int,
+        need: int,
+        table: dict[int, tuple[Lit, int, set[int]]],
+    ) -> tuple[Lit, int, set[int]]:
+        """``N^{c_aug}(q, k) >= m_aug and N^{c_al}(q, k) < m_al`` (``thresholds``: m_aug, m_al, counted with
+        agent j) for agent j standing at node q at time k, entered into its kind's ``table`` as (literal,
+        directions done, the helpers it reads, for :meth:`idle_agents`); the literal is shared by every
+        agent of the same kind."""
         assert cat.aug is not None
-        caps = self.problem.agents[j].capabilities
-        m_aug = cat.aug.count + (cat.aug.capability in caps)
-        m_al = 0 if cat.al is None else cat.al.count + (cat.al.capability in caps)
-        # Agents of one kind ask for the same literal on every node: answer repeats from a flat cache, with
-        # the helpers it reads (for idle_agents).
-        fast = (cat.aug, cat.al, m_aug, m_al, q, k)
-        known = self._collab_cache.get(fast)
-        if known is not None and known[1] & need == need:
-            self.reads[j].update(known[2])
-            return known[0]
+        m_aug, m_al = thresholds
+        known = table.get(q)
         before = self.reads[j]
         self.reads[j] = set()
         augmented = self.threshold(j, cat.aug.capability, m_aug, q, k, need)
@@ -2237,11 +2261,10 @@ class _Builder:
             key = ("collab@", cat.aug.capability, m_aug, cat.al.capability, m_al, q, k)
             lit = self.gate(key, True, [augmented, available], need)
         read = self.reads[j]
-        before |= read
-        self.reads[j] = before
+        self.reads[j] = before  # the caller adds what this node reads
         done = need | (known[1] if known is not None else 0)
-        self._collab_cache[fast] = (lit, done, read | (known[2] if known is not None else set()))
-        return lit
+        entry = table[q] = (lit, done, read | (known[2] if known is not None else set()))
+        return entry
 
     def threshold(self, j: int, capability: str, m: int, q: int, k: int, need: int) -> Lit:
         """``N^c(q, k) >= m``: at least ``m`` agents with capability c are at node q at time k (j may be one).

@@ -103,14 +103,16 @@ def test_a_departure_frees_the_agents_it_helped_to_find_other_helpers() -> None:
     data = river("aerial1", "aerial2", "ground1", "ground2")
     parent = solved(data)
     assert parent.status == "optimal" and all(a.satisfied for a in parent.agents)
-    helped = {
-        (a.id, assist.time): assist.helpers
+    # Each ground agent's first step on the river, where one carrier alone takes it: that carrier leaves one
+    # step before it, so the agent (still south of the river, its Goal north) must cross with another.
+    # The first step, not any: a later one may be a wait on the water that an equally good plan skips.
+    first = {
+        (a.id, a.assists[0].time): a.assists[0].helpers
         for a in parent.agents
-        if a.id.startswith("ground")
-        for assist in a.assists
+        if a.id.startswith("ground") and a.assists and len(a.assists[0].helpers) == 1
     }
-    # The latest crossing: its helper leaves one step before it.
-    (ground, when), helpers = max(helpers_at for helpers_at in helped.items() if len(helpers_at[1]) == 1)
+    assert first, "the parent plan has no crossing with a single carrier"
+    (ground, when), helpers = max(first.items())
     gone, k = helpers[0], when - 1
     new = replanned(data, parent, Observation(time=k, departed=[gone]))
     assert new.status == "optimal"

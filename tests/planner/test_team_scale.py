@@ -334,6 +334,24 @@ def test_the_counting_model_equals_brute_force_on_crowded_instances(seed: int) -
         assert raw.trajectories is not None and score(problem, raw.trajectories) == best
 
 
+def test_a_counted_cat_builds_no_label_literal_of_its_own() -> None:
+    """The counting form reads a CAT's label node by node (a constant True where the node decides it), so a
+    literal for the label would only add unused implications, one per reachable node. The ground agents'
+    ``<!Water, {carry,1}, {wheels,1}>`` and the aerial agents' ``<Upload, {WiFi,1}>`` have helpers; the
+    ground agents' ``<Goal>`` (no helpers) still gets literals (here Scenic never has two nodes within an
+    aerial agent's reach, so it is always a position literal or a constant), and the pairwise form, which
+    needs the label literal, builds Water's and Upload's too."""
+    problem = load_problem(team_problem(6, 20, 10, 0))  # 4 nodes each of Goal, Scenic, Upload
+
+    def labelled(config: CpsatConfig) -> set[str]:
+        builder = _Builder(problem, params_for(problem), config)
+        builder.build()
+        return {key[2] for key in builder.memo if isinstance(key, tuple) and key[0] == "label"}
+
+    assert labelled(DEFAULT_CONFIG) == {"Goal"}
+    assert labelled(replace(DEFAULT_CONFIG, helpers="pairwise")) == {"Goal", "Water", "Upload"}
+
+
 @pytest.mark.parametrize("seed", range(12))
 def test_two_workers_with_the_core_search_equal_brute_force(seed: int) -> None:
     """With 2 workers the portfolio asks for CP-SAT's core-based search as the full-problem solver (CP-SAT
