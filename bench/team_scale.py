@@ -90,6 +90,9 @@ ENCODINGS: dict[str, CpsatConfig] = {
     # The quick first solve's all-satisfied phase with its share of the whole limit instead of 0.2 of the
     # quick solve's 1 s (CpsatConfig.quick_all_satisfied_full; tried 2026-12-22, not kept).
     "quick-full": replace(DEFAULT_CONFIG, quick_all_satisfied_full=True),
+    # A CAT with counted helpers without the (redundant) literal for its label
+    # (CpsatConfig.counted_label_literals, measured 2026-12-22 with bench/trees.py and left on).
+    "no-label-literals": replace(DEFAULT_CONFIG, counted_label_literals=False),
     # The team model at every size: no neighbourhood search alone for problems too large for it.
     "team-model": replace(DEFAULT_CONFIG, neighbourhoods_alone_above=None),
     # The neighbourhood search alone at every size (past the relaxed bounds' sizes), never the team model.

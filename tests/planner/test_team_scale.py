@@ -334,13 +334,13 @@ def test_the_counting_model_equals_brute_force_on_crowded_instances(seed: int) -
         assert raw.trajectories is not None and score(problem, raw.trajectories) == best
 
 
-def test_a_counted_cat_builds_no_label_literal_of_its_own() -> None:
+def test_a_counted_cat_builds_its_label_literal_only_when_asked() -> None:
     """The counting form reads a CAT's label node by node (a constant True where the node decides it), so a
-    literal for the label would only add unused implications, one per reachable node. The ground agents'
-    ``<!Water, {carry,1}, {wheels,1}>`` and the aerial agents' ``<Upload, {WiFi,1}>`` have helpers; the
-    ground agents' ``<Goal>`` (no helpers) still gets literals (here Scenic never has two nodes within an
-    aerial agent's reach, so it is always a position literal or a constant), and the pairwise form, which
-    needs the label literal, builds Water's and Upload's too."""
+    literal for the label is redundant; ``counted_label_literals`` (on: measured to help the 20-agent search)
+    decides whether it is built. The ground agents' ``<!Water, {carry,1}, {wheels,1}>`` and the aerial
+    agents' ``<Upload, {WiFi,1}>`` have helpers; the ground agents' ``<Goal>`` (no helpers) gets literals
+    either way (here Scenic never has two nodes within an aerial agent's reach, so it is always a position
+    literal or a constant), and the pairwise form, which reads the label literal, builds all three."""
     problem = load_problem(team_problem(6, 20, 10, 0))  # 4 nodes each of Goal, Scenic, Upload
 
     def labelled(config: CpsatConfig) -> set[str]:
@@ -348,8 +348,20 @@ def test_a_counted_cat_builds_no_label_literal_of_its_own() -> None:
         builder.build()
         return {key[2] for key in builder.memo if isinstance(key, tuple) and key[0] == "label"}
 
-    assert labelled(DEFAULT_CONFIG) == {"Goal"}
+    assert labelled(DEFAULT_CONFIG) == {"Goal", "Water", "Upload"}
+    assert labelled(replace(DEFAULT_CONFIG, counted_label_literals=False)) == {"Goal"}
     assert labelled(replace(DEFAULT_CONFIG, helpers="pairwise")) == {"Goal", "Water", "Upload"}
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_counting_model_without_label_literals_equals_brute_force(seed: int) -> None:
+    problem = crowded_problem(seed)
+    raw = solve_with_config(
+        problem, params_for(problem), replace(DEFAULT_CONFIG, counted_label_literals=False)
+    )
+    best = brute_force_optimum(problem)
+    assert (raw.status, raw.objective, raw.bound) == ("optimal", best, best)
+    assert raw.trajectories is not None and score(problem, raw.trajectories) == best
 
 
 @pytest.mark.parametrize("seed", range(12))

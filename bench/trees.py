@@ -1,0 +1,184 @@
+"""Two checkouts side by side: this tree's team-scale build (and the case study) against another tree's.
+
+Why: a change of the model builder is judged by its ratio to the code before it, measured in the same run so
+that the machine's load (which moves absolute times by 2x on these shared machines) hits both alike. The
+other tree is any checkout of this project, e.g. ``git worktree add /tmp/base HEAD`` made before the change.
+Each measurement runs in a fresh process of its tree (no shared caches), the trees alternating pair by pair.
+
+Run::
+
+    git worktree add /tmp/base HEAD            # before the change
+    .venv/bin/python -m bench.trees --base /tmp/base --agents 20 --pairs 5
+    .venv/bin/python -m bench.trees --base /tmp/base --agents 5 10 20 --pairs 3 --case-study-runs 10
+    .venv/bin/python -m bench.trees --base /tmp/base --agents --solve 6 10 --seeds 5
+
+Reported per team size: build CPU and wall time of each tree (median over the pairs), the model's size, and
+the ratio this/base of the medians; with ``--case-study-runs N``, each tree's median wall time over N solves
+of the paper's 3- and 5-agent case studies per pair; with ``--solve SIZES``, each tree solves
+``bench/team_scale.py``'s worlds of those team sizes (its default setting and time limits), seed by seed,
+the trees alternating. Results go to ``bench/results/trees{tag}.{json,md}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+from bench.common import machine, write
+
+HERE = Path(__file__).resolve().parent.parent
+
+BUILD = """
+import json, time
+from planner.encodings.base import SolveParams
+from planner.encodings.cpsat import DEFAULT_CONFIG, _build
+from planner.instances import team_problem
+from planner.problem import load_problem
+problem = load_problem(team_problem({agents}, 30, 30, 0))
+params = SolveParams(time_limit_s=600, random_seed=0, num_workers=1, collaboration=True, M=50)
+started, cpu = time.perf_counter(), time.process_time()
+builder, _ = _build(problem, params, DEFAULT_CONFIG)
+print(json.dumps({{"wall": time.perf_counter() - started, "cpu": time.process_time() - cpu,
+                  "model": builder.stats().split(", {{")[0]}}))
+"""
+
+CASE_STUDY = """
+import json, time
+from pathlib import Path
+from planner.problem import load_problem
+from planner.solve import solve
+times = {{}}
+for name in ("case_study_3_agents.json", "case_study_5_agents.json"):
+    problem = load_problem(json.loads(Path("examples", name).read_text()))
+    runs = []
+    for _ in range({runs}):
+        started = time.perf_counter()
+        plan = solve(problem, problem.options)
+        runs.append(time.perf_counter() - started)
+        assert plan.status == "optimal", plan.status
+    times[name] = runs
+print(json.dumps(times))
+"""
+
+SOLVE = """
+import dataclasses, json
+from bench.team_scale import SIZES, solve_row
+print(json.dumps(dataclasses.asdict(solve_row(SIZES[{agents}], {seed}, "default"))))
+"""
+
+
+def run_in(tree: Path, script: str) -> Any:
+    """Run ``script`` with ``tree`` as working directory and import root; its last output line is JSON."""
+    command = [sys.executable, "-c", script]
+    done = subprocess.run(command, cwd=tree, env={"PYTHONPATH": str(tree)}, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"{tree}: the measurement failed:\n{done.stderr}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def commit_of(tree: Path) -> str:
+    """The tree's commit, ``-dirty`` when it has uncommitted changes (``git describe``)."""
+    done = subprocess.run(
+        ["git", "-C", str(tree), "describe", "--always", "--dirty"], capture_output=True, text=True
+    )
+    return done.stdout.strip() or "unknown"
+
+
+def _solved_cell(row: dict[str, Any]) -> str:
+    optimal = "-" if row["optimal_s"] is None else f"{row['optimal_s']:.2f} s"
+    return f"{row['status']}, {optimal}, {row['objective']} / {row['bound']}"
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--base", type=Path, required=True, help="the other checkout")
+    parser.add_argument("--agents", nargs="*", type=int, default=[20], help="team sizes to build")
+    parser.add_argument("--pairs", type=int, default=3, help="alternating pairs per measurement")
+    parser.add_argument("--case-study-runs", type=int, default=0, help="case-study solves per tree and pair")
+    parser.add_argument("--solve", nargs="*", type=int, default=[], help="team sizes to solve (team_scale)")
+    parser.add_argument("--seeds", type=int, default=3, help="seeds per solved size")
+    parser.add_argument("--first-seed", type=int, default=0, help="the first seed (then the next ones)")
+    parser.add_argument("--tag", default="", help="suffix of the result files")
+    args = parser.parse_args(argv)
+    base = args.base.resolve()
+    if not (base / "planner" / "encodings" / "cpsat.py").is_file():
+        parser.error(f"{base} is not a checkout of this project")
+    trees = {"this": HERE, "base": base}
+    commits = {name: commit_of(tree) for name, tree in trees.items()}
+    builds: dict[int, dict[str, list[dict[str, Any]]]] = {}
+    for agents in args.agents:
+        builds[agents] = {"this": [], "base": []}
+        for _ in range(args.pairs):
+            for name, tree in trees.items():
+                builds[agents][name].append(run_in(tree, BUILD.format(agents=agents)))
+    solves: dict[str, dict[str, list[float]]] = {"this": {}, "base": {}}
+    if args.case_study_runs:
+        for _ in range(args.pairs):
+            for name, tree in trees.items():
+                for case, runs in run_in(tree, CASE_STUDY.format(runs=args.case_study_runs)).items():
+                    solves[name].setdefault(case, []).extend(runs)
+
+    solved: dict[int, dict[str, list[dict[str, Any]]]] = {}
+    for agents in args.solve:
+        solved[agents] = {"this": [], "base": []}
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
+            for name, tree in trees.items():
+                solved[agents][name].append(run_in(tree, SOLVE.format(agents=agents, seed=seed)))
+
+    lines = [
+        "# This tree against a base tree (bench/trees.py)",
+        "",
+        f"This tree: {commits['this']}; base: {commits['base']}. Builds and case studies: medians over"
+        f" {args.pairs} alternating pairs, each in a fresh process.",
+    ]
+    if builds:
+        lines += [
+            "",
+            "| agents (30x30, T=30) | this: CPU / wall | base: CPU / wall | CPU ratio | wall ratio "
+            "| model (this; base) |",
+            "|---|---|---|---|---|---|",
+        ]
+    for agents, rows in builds.items():
+        cpu = {name: statistics.median(r["cpu"] for r in rows[name]) for name in trees}
+        wall = {name: statistics.median(r["wall"] for r in rows[name]) for name in trees}
+        lines.append(
+            f"| {agents} | {cpu['this']:.2f} s / {wall['this']:.2f} s | {cpu['base']:.2f} s / "
+            f"{wall['base']:.2f} s | {cpu['this'] / cpu['base']:.2f} | {wall['this'] / wall['base']:.2f} | "
+            f"{rows['this'][0]['model']}; {rows['base'][0]['model']} |"
+        )
+    if args.case_study_runs:
+        lines += ["", "| case study | this: median s | base: median s | ratio |", "|---|---|---|---|"]
+        for case in solves["this"]:
+            mine, theirs = (statistics.median(solves[name][case]) for name in ("this", "base"))
+            lines.append(f"| {case} | {mine:.3f} | {theirs:.3f} | {mine / theirs:.2f} |")
+    if solved:
+        lines += [
+            "",
+            "| team | seed | this: status, time to optimum, objective / bound | base: the same |",
+            "|---|---|---|---|",
+        ]
+        for by_tree in solved.values():
+            for this, other in zip(by_tree["this"], by_tree["base"], strict=True):
+                cells = [_solved_cell(r) for r in (this, other)]
+                lines.append(f"| {this['size']} | {this['seed']} | {cells[0]} | {cells[1]} |")
+    payload = {
+        "machine": machine(),
+        "base": str(base),
+        "commits": commits,
+        "builds": builds,
+        "case_study": solves,
+        "solves": solved,
+    }
+    write(f"trees{args.tag}", payload, "\n".join(lines))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
