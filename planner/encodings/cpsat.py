@@ -2142,18 +2142,16 @@ class _Builder:
         self.counts["labels"] += 1
 
         def define(g: Lit) -> None:
+            # Each side's implications ``x => L`` (``x => !L``) as one enforced AND, ``!L => all of them
+            # false`` (``L => ...``): CP-SAT loads it as the same binary clauses, from one call instead of one
+            # per node (a label literal has hundreds).
+            self.model.add_bool_and([_neg(lit) for lit in inside]).only_enforce_if(_neg(g))
+            self.model.add_bool_or([*inside, _neg(g)])
             if 8 * len(inside) < len(outside):
                 # Few carriers (a Goal among hundreds of nodes): L <=> OR(carriers) from that side alone;
                 # exactly-one then decides the others, and hundreds of implications per time are saved.
-                for lit in inside:
-                    self.model.add_implication(lit, g)
-                self.model.add_bool_or([*inside, _neg(g)])
                 return
-            for lit in inside:
-                self.model.add_implication(lit, g)
-            for lit in outside:
-                self.model.add_implication(lit, _neg(g))
-            self.model.add_bool_or([*inside, _neg(g)])
+            self.model.add_bool_and([_neg(lit) for lit in outside]).only_enforce_if(g)
             self.model.add_bool_or([*outside, g])
 
         return self.reified(key, BOTH, define, lambda g: None)
