@@ -172,13 +172,13 @@ class CpsatConfig:
     counted_label_literals: bool = True
     """Whether a CAT with counted helpers still gets a literal for its label (``label in L(q_j(k))``, tied
     to the position literals: :meth:`_Builder.label`). The counting form's clauses read the label node by
-    node and never that literal, so it is redundant: on the 20-agent worlds 138k of the 770k constraints.
-    Kept, as measured with ``bench/trees.py`` (this code without the literal beside the code with it, in one
-    run; bench/README.md; ``bench/team_scale.py`` now has the setting ``no-label-literals``): without it the
-    20-agent model builds in 0.85-0.88x the time and the 5-agent case study's one search path proves its
-    optimum in 0.56x, but on 9 seeds of 20 agents in 60 s the team search fell from a good plan to a poor
-    one on three (738 to 209, 408 to -18, 641 to 259) and gained 25-85 on three; 10 and 15 agents were
-    even."""
+    node and never that literal, so it is redundant. Kept, as measured with ``bench/trees.py`` (the code
+    without the literal beside the code with it, in one run; bench/README.md; ``bench/team_scale.py`` has
+    the setting ``no-label-literals``): without it the 20-agent model built in 0.87x the CPU time (its
+    definition was then an implication a node, 138k of the 770k constraints; now it is four constraints a
+    literal) and the 5-agent case study's one search path proved its optimum in 0.56x, but on 9 seeds of 20
+    agents in 60 s the team search fell from a good plan to a poor one on three (738 to 209, 408 to -18, 641
+    to 259) and gained 25-85 on three; 10 and 15 agents were even."""
     relaxed_bounds: bool = True
     """Before the team search, plan every agent alone with its helpers free (:func:`relaxed_facts`):
     agents that cannot be satisfied even then get no task model, the others a motion cut, and the sum is
@@ -2097,11 +2097,11 @@ class _Builder:
             and self.relaxed is None
             and self.config.helpers == "count"
         )
-        if counted and not self.config.counted_label_literals:
-            return self.cat_by_counts(j, cat, k, need)
-        label = self.label(j, cat.label, k)  # redundant where counted (CpsatConfig.counted_label_literals)
         if counted:
+            if self.config.counted_label_literals:
+                self.label(j, cat.label, k)  # redundant, kept as measured: CpsatConfig.counted_label_literals
             return self.cat_by_counts(j, cat, k, need)
+        label = self.label(j, cat.label, k)
         if cat.negated:
             label = _neg(label)
         if not self.params.collaboration or cat.aug is None:
