@@ -73,9 +73,9 @@ from ortools.sat.python import cp_model
 from ortools.util.python.sorted_interval_list import Domain
 
 from planner.encodings.base import (
-    PROGRESS_INTERVAL_S,
     Progress,
     ProgressCallback,
+    ProgressThrottle,
     RawSolution,
     RawStatus,
     SolveParams,
@@ -2535,40 +2535,27 @@ def _exact_objective(builder: _Builder, trajectories: Sequence[Sequence[int]]) -
 
 
 class _ProgressReporter(cp_model.CpSolverSolutionCallback):
-    """Reports each new incumbent to ``on_progress``: the first at once, then at most every 0.25 s."""
+    """Reports each new incumbent to ``on_progress`` through a :class:`ProgressThrottle`: the first at once,
+    then at most one per ``PROGRESS_INTERVAL_S``, and :meth:`flush` sends the last one held back."""
 
     def __init__(self, on_progress: ProgressCallback | None, started: float) -> None:
         super().__init__()
-        self._on_progress = on_progress
+        self._throttle = ProgressThrottle(on_progress) if on_progress is not None else None
         self._started = started
-        self._last_report = -1.0
-        self._pending: Progress | None = None
         self._lock = threading.Lock()
         self.solutions = 0
 
     def on_solution_callback(self) -> None:
         objective = round(self.objective_value)
         bound = float(self.best_objective_bound)
-        now = time.perf_counter()
-        with self._lock:
+        elapsed = time.perf_counter() - self._started
+        with self._lock:  # counted and relayed in one step, so that the reports keep their order
             self.solutions += 1
-            progress = Progress(
-                objective, bound, gap_of(objective, bound), now - self._started, self.solutions
-            )
-            if self.solutions == 1 or now - self._last_report >= PROGRESS_INTERVAL_S:
-                self._last_report = now
-                self._pending = None
-                self._emit(progress)
-            else:
-                self._pending = progress
+            if self._throttle is not None:
+                progress = Progress(objective, bound, gap_of(objective, bound), elapsed, self.solutions)
+                self._throttle(progress)
 
     def flush(self) -> None:
         """Report the last incumbent if throttling held it back, so the stream ends on the final one."""
-        with self._lock:
-            if self._pending is not None:
-                self._emit(self._pending)
-                self._pending = None
-
-    def _emit(self, progress: Progress) -> None:
-        if self._on_progress is not None:
-            self._on_progress(progress)
+        if self._throttle is not None:
+            self._throttle.flush()
