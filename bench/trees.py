@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -34,17 +35,9 @@ from bench.common import machine, write
 HERE = Path(__file__).resolve().parent.parent
 
 BUILD = """
-import json, time
-from planner.encodings.base import SolveParams
-from planner.encodings.cpsat import DEFAULT_CONFIG, _build
-from planner.instances import team_problem
-from planner.problem import load_problem
-problem = load_problem(team_problem({agents}, 30, 30, 0))
-params = SolveParams(time_limit_s=600, random_seed=0, num_workers=1, collaboration=True, M=50)
-started, cpu = time.perf_counter(), time.process_time()
-builder, _ = _build(problem, params, DEFAULT_CONFIG)
-print(json.dumps({{"wall": time.perf_counter() - started, "cpu": time.process_time() - cpu,
-                  "model": builder.stats().split(", {{")[0]}}))
+import json
+from bench.team_scale import build_row
+print(json.dumps(build_row({agents}, 0, "default")))
 """
 
 CASE_STUDY = """
@@ -75,7 +68,8 @@ print(json.dumps(dataclasses.asdict(solve_row(SIZES[{agents}], {seed}, "default"
 def run_in(tree: Path, script: str) -> Any:
     """Run ``script`` with ``tree`` as working directory and import root; its last output line is JSON."""
     command = [sys.executable, "-c", script]
-    done = subprocess.run(command, cwd=tree, env={"PYTHONPATH": str(tree)}, capture_output=True, text=True)
+    environment = {**os.environ, "PYTHONPATH": str(tree)}
+    done = subprocess.run(command, cwd=tree, env=environment, capture_output=True, text=True)
     if done.returncode != 0:
         raise SystemExit(f"{tree}: the measurement failed:\n{done.stderr}")
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -146,8 +140,8 @@ def main(argv: list[str] | None = None) -> None:
             "|---|---|---|---|---|---|",
         ]
     for agents, rows in builds.items():
-        cpu = {name: statistics.median(r["cpu"] for r in rows[name]) for name in trees}
-        wall = {name: statistics.median(r["wall"] for r in rows[name]) for name in trees}
+        cpu = {name: statistics.median(r["build_cpu_s"] for r in rows[name]) for name in trees}
+        wall = {name: statistics.median(r["build_s"] for r in rows[name]) for name in trees}
         lines.append(
             f"| {agents} | {cpu['this']:.2f} s / {wall['this']:.2f} s | {cpu['base']:.2f} s / "
             f"{wall['base']:.2f} s | {cpu['this'] / cpu['base']:.2f} | {wall['this'] / wall['base']:.2f} | "
