@@ -51,8 +51,8 @@ from __future__ import annotations
 
 import contextvars
 import re
+import threading
 from dataclasses import dataclass
-from functools import cache
 from typing import Any, NoReturn
 
 from lark import Lark, Token, Transformer
@@ -349,10 +349,30 @@ class _Build(Transformer[Token, Any]):
         return self._node(Implies(left.formula, right.formula), left.position, left, right)
 
 
-@cache
+_built_parser: list[Lark] = []
+_parser_lock = threading.Lock()
+
+
 def _parser() -> Lark:
-    """The one parser instance, built on first use (grammar analysis takes a few milliseconds)."""
-    return Lark(_GRAMMAR, parser="lalr", lexer="contextual", transformer=_Build(), maybe_placeholders=False)
+    """The one parser instance, built on first use (grammar analysis takes a few milliseconds).
+
+    Built under a lock: the API's request threads parse at once as soon as it starts, and lark reads its
+    grammar with ``ast.literal_eval``, which two threads must not run together on CPython 3.11 (the AST
+    recursion-depth count is shared: "SystemError: AST constructor recursion depth mismatch", CPython
+    gh-106905). A fresh-clone run of the test suite met it: a valid formula answered with 422.
+    """
+    if not _built_parser:
+        with _parser_lock:
+            if not _built_parser:
+                built = Lark(
+                    _GRAMMAR,
+                    parser="lalr",
+                    lexer="contextual",
+                    transformer=_Build(),
+                    maybe_placeholders=False,
+                )
+                _built_parser.append(built)
+    return _built_parser[0]
 
 
 def parse(text: str, *, max_depth: int = DEFAULT_MAX_DEPTH, team: bool = False) -> Formula:

@@ -4,11 +4,15 @@ associativity, whitespace, the printer's exact output, and every error kind with
 from __future__ import annotations
 
 import json
+import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
+from lark import Lark
 
+from planner import syntax
 from planner.errors import FormulaSyntaxError
 from planner.formula import (
     Always,
@@ -451,3 +455,38 @@ def test_odd_characters_are_syntax_errors(text: str, position: int) -> None:
 def test_any_character_may_be_quoted() -> None:
     assert parse('<"\ud800\x00\U0001f600">') == Cat("\ud800\x00\U0001f600")
     assert to_text(Cat("\x00")) == '<"\x00">'
+
+
+def test_the_parser_is_built_once_when_threads_parse_at_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Threads that parse their first formula together (the API's request threads just after it starts)
+    share one build of the parser: lark reads its grammar with ``ast.literal_eval``, which two threads must
+    not run together on CPython 3.11 (a fresh-clone run answered a valid formula with 422 for it). The build
+    is slowed down here so that all four threads arrive while it runs."""
+    real = Lark
+    builds: list[int] = []
+
+    def slow_lark(*args: Any, **kwargs: Any) -> Any:
+        builds.append(1)
+        time.sleep(0.2)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(syntax, "Lark", slow_lark)
+    monkeypatch.setattr(syntax, "_built_parser", [])
+    barrier = threading.Barrier(4)
+    parsed: list[Formula] = []
+    errors: list[BaseException] = []
+
+    def first_parse() -> None:
+        barrier.wait()
+        try:
+            parsed.append(parse("F[0,5] <Goal> & G[0,5] <!Water, {carry,1}, {wheels,1}>"))
+        except BaseException as error:
+            errors.append(error)
+
+    threads = [threading.Thread(target=first_parse) for _ in range(4)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert errors == [] and builds == [1]
+    assert len(parsed) == 4 and all(formula == parsed[0] for formula in parsed)
