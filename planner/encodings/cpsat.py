@@ -58,6 +58,7 @@ is :func:`solve_cpsat`; :func:`solve_with_config` lets benchmarks and tests swit
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import itertools
 import logging
@@ -66,6 +67,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Literal, TypeAlias
 
@@ -281,6 +283,21 @@ class CpsatConfig:
     does not change, so the search takes the same steps on a busy machine, only more slowly). Measured on 10
     agents, 20x20, T = 20: 0.2 reached -70 in 15 s of CPU, 0.5 only -77 in 21 s; hinting the step's task
     and motion literals too (beside the positions) stopped every step from improving."""
+    neighbourhood_pipeline: bool = True
+    """Build the next neighbourhood's model while CP-SAT searches the current one (on one worker), when the
+    solve may use two threads (``num_workers`` >= 2): CP-SAT releases the GIL while it searches, so the Python
+    build and the search share the two cores instead of taking turns. The next model is built from the
+    incumbent as it was before the current step's answer (so which answer arrives first chooses nothing),
+    and its answer replaces only its own agents' trajectories in the incumbent, kept if the evaluator scores
+    the result higher (:func:`_improve_by_neighbourhoods`). Measured in bench/README.md ("The neighbourhood
+    search in a pipeline")."""
+    neighbourhood_step_parameters: Mapping[str, ParamValue] = field(
+        default_factory=lambda: {"optimize_with_core": True, "linearization_level": 0}
+    )
+    """Extra CP-SAT parameters of a neighbourhood step's solve on one worker, pipelined or not (over
+    ``solver_parameters``): the core-based search, as the 2-worker steps get from ``portfolio``, without the
+    LP (on one worker CP-SAT's default search improved the steps of the 30- and 50-agent worlds less,
+    measured in bench/README.md)."""
     presolve_max_variables: int | None = 150_000
     """Above this many model variables CP-SAT's presolve is switched off. Measured on 20 agents, 30x30,
     T = 30 (270k variables): presolve alone took 38 s of a 60 s limit, and the search without it reached
@@ -1359,6 +1376,28 @@ class _Incumbent:
     """Each team task's satisfaction, in ``problem.team_tasks`` order."""
 
 
+@dataclass
+class _Step:
+    """One neighbourhood's model, built from the incumbent ``base``, and the solver that searches it."""
+
+    group: tuple[int, ...]
+    builder: _Builder
+    variables: _Variables
+    base: _Incumbent
+    solver: cp_model.CpSolver = field(default_factory=cp_model.CpSolver)
+
+
+@dataclass
+class _StepAnswer:
+    """What a neighbourhood's search found: the whole team's trajectories (the step's agents re-planned, the
+    others as in the step's base) and their exact score."""
+
+    trajectories: list[list[int]]
+    objective: int
+    satisfied: list[bool]
+    team_satisfied: list[bool]
+
+
 def _improve_by_neighbourhoods(
     problem: Problem,
     params: SolveParams,
@@ -1378,6 +1417,14 @@ def _improve_by_neighbourhoods(
     step's optimum is the team objective with the others fixed. The incumbent is hinted, so a step never
     returns worse; a better one replaces it and is reported at once. Sizes grow from
     ``config.neighbourhood_size`` to ``config.neighbourhood_max_size`` when a pass finds nothing.
+
+    Pipelined (``config.neighbourhood_pipeline`` with two threads or more): step i + 1's model is built while
+    step i searches on one worker. It is built from the incumbent before step i's answer, so its answer,
+    which re-plans only its own agents, is put into the current incumbent and scored by the evaluator there
+    (another step may have moved the agents it counted on). Either way the steps taken are a function of
+    the problem and the parameters alone, as long as no search reaches its wall-clock cap
+    (``config.neighbourhood_solve_s``) before its deterministic one; how many of them fit before the
+    deadline is the machine's.
     """
     n = len(problem.agents)
     first = _problem_start(problem, params) if start is None else [list(path) for path in start]
@@ -1388,60 +1435,130 @@ def _improve_by_neighbourhoods(
     helpers = _helpers_by_distance(problem, params, reach)
     team_helpers = _team_helpers(problem, reach)
     step_config = dataclasses.replace(config, all_satisfied_first=False, freeze_idle=False, hint=True)
-    size = min(config.neighbourhood_size, n)
-    while size <= min(config.neighbourhood_max_size, n):
-        improved = False
-        for group in _neighbourhoods(
-            problem, helpers, best.satisfied, size, team_helpers, best.team_satisfied
-        ):
-            if time.perf_counter() >= deadline or (stop is not None and stop()):
-                return best
-            fixed = {i: best.trajectories[i] for i in range(n) if i not in group}
-            hint = {j: best.trajectories[j] for j in group}
-            try:
-                builder = _Builder(
-                    problem, params, step_config, facts=AgentFacts(hint=hint), check=check, fixed=fixed
-                )
-                variables = builder.build()
-            except BuildInterrupted:
-                return best
-            solver = cp_model.CpSolver()
-            limit = min(config.neighbourhood_solve_s, deadline - time.perf_counter())
-            # No presolve: on these small models it took the whole step before the hint was even tried.
-            parameters = {**_parameters(params, step_config), "cp_model_presolve": False}
-            parameters["max_deterministic_time"] = config.neighbourhood_solve_det
-            _apply(solver, {**parameters, "max_time_in_seconds": max(0.01, limit)})
-            with StopWatcher(stop, solver.stop_search):
-                status = solver.solve(builder.model)
-            log.debug(
-                "neighbourhood %s: %s, %s in %.3f s, objective %s (incumbent %d)",
-                group,
-                builder.stats(),
-                solver.status_name(status),
-                solver.wall_time,
-                round(solver.objective_value) if status in (cp_model.OPTIMAL, cp_model.FEASIBLE) else None,
-                best.objective,
+    pipelined = config.neighbourhood_pipeline and params.num_workers >= 2
+    one_worker = pipelined or params.num_workers == 1
+    # No presolve: on these small models it took the whole step before the hint was even tried.
+    parameters: dict[str, ParamValue] = {
+        **_parameters(dataclasses.replace(params, num_workers=1) if pipelined else params, step_config),
+        **(config.neighbourhood_step_parameters if one_worker else {}),
+        "cp_model_presolve": False,
+        "max_deterministic_time": config.neighbourhood_solve_det,
+    }
+
+    def build(group: tuple[int, ...]) -> _Step | None:
+        """The group's model from the incumbent ``best``; None once the deadline or a stop interrupts it."""
+        if time.perf_counter() >= deadline or (stop is not None and stop()):
+            return None
+        fixed = {i: best.trajectories[i] for i in range(n) if i not in group}
+        hint = {j: best.trajectories[j] for j in group}
+        try:
+            builder = _Builder(
+                problem, params, step_config, facts=AgentFacts(hint=hint), check=check, fixed=fixed
             )
-            best.steps += 1
-            if status not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
-                continue
-            trajectories = variables.extract(solver)
-            if status != cp_model.OPTIMAL and config.polarity:
-                # Unproven, the solver's task literals may be below the truth (as its objective may): the
-                # evaluator's verdict, so that the next pass does not re-plan tasks that already hold.
-                objective, satisfied, team_satisfied = _scores(problem, params, trajectories)
-            else:
-                objective = round(solver.objective_value)
-                satisfied = [_value(solver, sat) for sat in builder.sat]
-                team_satisfied = [_value(solver, sat) for sat in builder.team_sat]
-            if objective > best.objective:
-                best = _Incumbent(
-                    trajectories, objective, satisfied, best.solutions + 1, best.steps, team_satisfied
-                )
-                improved = True
-                report(best)
-        if not improved:
-            size += 1
+            variables = builder.build()
+        except BuildInterrupted:
+            return None
+        return _Step(group, builder, variables, best)
+
+    def search(step: _Step) -> _StepAnswer | None:
+        """Search the step's model (in the pipeline's thread when pipelined): its answer if it beats its
+        base, else None."""
+        solver = step.solver
+        limit = min(config.neighbourhood_solve_s, deadline - time.perf_counter())
+        _apply(solver, {**parameters, "max_time_in_seconds": max(0.01, limit)})
+        with StopWatcher(stop, solver.stop_search):
+            status = solver.solve(step.builder.model)
+        found = status in (cp_model.OPTIMAL, cp_model.FEASIBLE)
+        log.debug(
+            "neighbourhood %s: %s, %s in %.3f s, objective %s (base %d)",
+            step.group,
+            step.builder.stats(),
+            solver.status_name(status),
+            solver.wall_time,
+            round(solver.objective_value) if found else None,
+            step.base.objective,
+        )
+        if not found:
+            return None
+        trajectories = step.variables.extract(solver)
+        if status != cp_model.OPTIMAL and config.polarity:
+            # Unproven, the solver's task literals may be below the truth (as its objective may): the
+            # evaluator's verdict, so that the next pass does not re-plan tasks that already hold.
+            objective, satisfied, team_satisfied = _scores(problem, params, trajectories)
+        else:
+            objective = round(solver.objective_value)
+            satisfied = [_value(solver, sat) for sat in step.builder.sat]
+            team_satisfied = [_value(solver, sat) for sat in step.builder.team_sat]
+        if objective <= step.base.objective:
+            return None
+        return _StepAnswer(trajectories, objective, satisfied, team_satisfied)
+
+    def take(step: _Step, answer: _StepAnswer | None) -> bool:
+        """Count the step and keep its answer if it beats the incumbent; whether it did."""
+        nonlocal best
+        best.steps += 1
+        if answer is None:
+            return False
+        if step.base is not best:
+            # Built from an older incumbent: its agents' new paths in the current one, scored there.
+            trajectories = [list(path) for path in best.trajectories]
+            for j in step.group:
+                trajectories[j] = answer.trajectories[j]
+            answer = _StepAnswer(trajectories, *_scores(problem, params, trajectories))
+        if answer.objective <= best.objective:
+            return False
+        best = _Incumbent(
+            answer.trajectories,
+            answer.objective,
+            answer.satisfied,
+            best.solutions + 1,
+            best.steps,
+            answer.team_satisfied,
+        )
+        report(best)
+        return True
+
+    size = min(config.neighbourhood_size, n)
+    with contextlib.ExitStack() as cleanup:
+        pool = None
+        if pipelined:
+            pool = cleanup.enter_context(ThreadPoolExecutor(max_workers=1, thread_name_prefix="catplan-step"))
+        running: tuple[_Step, Future[_StepAnswer | None]] | None = None
+
+        def settle() -> bool:
+            """Wait for the running step's search and take its answer; whether it improved the incumbent."""
+            nonlocal running
+            if running is None:
+                return False
+            step, future = running
+            running = None
+            return take(step, future.result())
+
+        def abandon() -> None:
+            # Should the build of the next model fail, the running search is told to stop before the pool
+            # waits for it (the pool's exit runs after this callback).
+            if running is not None:
+                running[0].solver.stop_search()
+
+        cleanup.callback(abandon)
+        while size <= min(config.neighbourhood_max_size, n):
+            improved = False
+            for group in _neighbourhoods(
+                problem, helpers, best.satisfied, size, team_helpers, best.team_satisfied
+            ):
+                step = build(group)
+                if pool is None:
+                    if step is None:
+                        return best
+                    improved |= take(step, search(step))
+                    continue
+                improved |= settle()
+                if step is None:
+                    return best
+                running = (step, pool.submit(search, step))
+            improved |= settle()
+            if not improved:
+                size += 1
     return best
 
 

@@ -15,6 +15,7 @@ import json
 import random
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import replace
@@ -579,6 +580,150 @@ def test_the_neighbourhood_search_satisfies_a_task_that_needs_a_helper_to_move()
     assert best.objective == brute_force_optimum_of(problem), best.trajectories
     assert [r.objective for r in reports] == sorted({r.objective for r in reports})  # strictly better each
     assert reports and reports[-1].objective == best.objective
+
+
+def shared_carrier() -> Problem:
+    """Two ground agents on either side of one carrier, each with its goal across one Water node: ``g1`` west
+    over ``w1`` to ``G1``, ``g2`` east over ``w2`` to ``G2``, all three starting on ``a``. The carrier can
+    take both across, one after the other (hand-worked optimum: each ground agent moves twice, the carrier
+    ``a -> w1 -> a -> w2`` three times: 3 * 50 - 7 = 143; edges are directed, the goals dead ends). The
+    search's first two neighbourhoods, (g1, carrier) and (g2, carrier), both need the carrier."""
+    ground = "F[0,5] <{goal}> & G[0,5] <!Water, {{carry,1}}>"
+    return load_problem(
+        {
+            "environment": {
+                "graph": {
+                    "nodes": ["G1", "w1", "a", "w2", "G2"],
+                    "edges": [["a", "w1"], ["w1", "a"], ["w1", "G1"], ["a", "w2"], ["w2", "a"], ["w2", "G2"]],
+                },
+                "labels": {"Water": ["w1", "w2"], "Goal1": ["G1"], "Goal2": ["G2"]},
+            },
+            "agents": [
+                {"id": "g1", "capabilities": ["wheels"], "start": "a", "task": ground.format(goal="Goal1")},
+                {"id": "g2", "capabilities": ["wheels"], "start": "a", "task": ground.format(goal="Goal2")},
+                {"id": "carrier", "capabilities": ["carry"], "start": "a", "task": "G[0,5] <!Lava>"},
+            ],
+            "options": {"M": 50},
+        }
+    )
+
+
+@pytest.mark.parametrize("pipeline", [True, False])
+def test_the_neighbourhood_search_shares_a_helper_between_two_steps(
+    pipeline: bool, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Pipelined, the second step is built before the first one's answer (so from the start) and its answer
+    is scored in the incumbent the first step left, where it takes the carrier from g1; the search still
+    ends at the optimum, and every incumbent it reports carries the evaluator's score of its plan."""
+    problem = shared_carrier()
+    config = replace(DEFAULT_CONFIG, neighbourhood_pipeline=pipeline)
+    params = params_for(problem, workers=2)
+    stay = [agent.stay_path(problem.horizon) for agent in problem.agents]
+    start = _score_of(problem, params, stay)[0]
+    assert start == 50 - 2 * 50  # the carrier's task holds, both ground agents' fail
+    reports: list[_Incumbent] = []
+    caplog.set_level("DEBUG", logger="planner.encodings.cpsat")
+    best = _improve_by_neighbourhoods(
+        problem, params, config, time.perf_counter() + 20, None, lambda i: reports.append(i)
+    )
+    assert best.objective == 143 and best.satisfied == [True, True, True]
+    for report in reports:
+        assert report.objective == _score_of(problem, params, report.trajectories)[0]
+    assert [r.objective for r in reports] == sorted({r.objective for r in reports})
+    # Which incumbent each step was built from: pipelined, the second step's is still the start.
+    bases = [
+        int(r.message.rsplit("(base ", 1)[1].rstrip(")")) for r in caplog.records if "(base " in r.message
+    ]
+    assert len(bases) == best.steps >= 3
+    assert bases[0] == start
+    assert (bases[1] == start) == pipeline
+    # The same search on one thread (no pipeline whatever the config) takes the sequential steps.
+    one = _improve_by_neighbourhoods(
+        problem, params_for(problem), config, time.perf_counter() + 20, None, lambda i: None
+    )
+    assert one.objective == 143
+
+
+def test_the_pipelined_neighbourhood_search_takes_the_same_steps_on_every_run() -> None:
+    """Each step's search is capped in deterministic time and built from an incumbent the timing does not
+    choose, so two runs give the same plan, step count and reports."""
+    problem = load_problem(team_problem(6, 8, 10, seed=2))
+    params = params_for(problem, workers=2)
+    runs = []
+    for _ in range(2):
+        reports: list[_Incumbent] = []
+        best = _improve_by_neighbourhoods(
+            problem, params, DEFAULT_CONFIG, time.perf_counter() + 60, None, reports.append
+        )
+        runs.append((best.trajectories, best.steps, [r.objective for r in reports]))
+        assert best.objective == evaluate(problem, named(problem, best.trajectories)).objective
+    assert runs[0] == runs[1]
+    assert runs[0][2], "the search improved on staying put"
+
+
+def test_a_failing_build_stops_the_running_step_search_and_leaves_no_thread(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """An error while the next model is built (here the second build) propagates; the search running beside
+    it is told to stop and joined, so no step thread outlives the call."""
+    problem = load_problem(team_problem(20, 30, 30, seed=1))
+    calls = [0]
+    build = _Builder.build
+
+    def failing(self: _Builder) -> Any:
+        calls[0] += 1
+        if calls[0] == 2:
+            raise RuntimeError("the second build fails")
+        return build(self)
+
+    monkeypatch.setattr(_Builder, "build", failing)
+    stops: list[cp_model.CpSolver] = []
+    stop_search = cp_model.CpSolver.stop_search
+
+    def recorded(self: cp_model.CpSolver) -> None:
+        stops.append(self)
+        stop_search(self)
+
+    monkeypatch.setattr(cp_model.CpSolver, "stop_search", recorded)
+    # A long step search: without the stop, the call would wait for its whole 30 s cap.
+    config = replace(DEFAULT_CONFIG, neighbourhood_solve_det=1e6, neighbourhood_solve_s=30.0)
+    started = time.perf_counter()
+    with pytest.raises(RuntimeError, match="the second build fails"):
+        _improve_by_neighbourhoods(
+            problem, params_for(problem, workers=2), config, time.perf_counter() + 60, None, lambda i: None
+        )
+    assert calls[0] == 2 and len(stops) == 1  # the first step's search, stopped
+    assert time.perf_counter() - started < 10
+    assert not [t for t in threading.enumerate() if t.name.startswith("catplan-step")]
+
+
+def test_a_stop_ends_the_pipelined_search_with_the_incumbent() -> None:
+    """A stop while a step searches in the pipeline's thread: the call returns its incumbent soon after,
+    with the evaluator's score, and leaves no step thread."""
+    problem = load_problem(team_problem(20, 30, 30, seed=1))
+    reports: list[_Incumbent] = []
+    stopped: list[float] = []
+
+    def stop() -> bool:
+        if reports and not stopped:
+            stopped.append(time.perf_counter())
+        return bool(reports)
+
+    best = _improve_by_neighbourhoods(
+        problem,
+        params_for(problem, workers=2),
+        DEFAULT_CONFIG,
+        time.perf_counter() + 120,
+        stop,
+        reports.append,
+    )
+    assert stopped and time.perf_counter() - stopped[0] < 3
+    assert (
+        best.objective
+        == reports[-1].objective
+        == evaluate(problem, named(problem, best.trajectories)).objective
+    )
+    assert not [t for t in threading.enumerate() if t.name.startswith("catplan-step")]
 
 
 def brute_force_optimum_of(problem: Problem) -> int:
