@@ -97,6 +97,10 @@ ENCODINGS: dict[str, CpsatConfig] = {
     "team-model": replace(DEFAULT_CONFIG, neighbourhoods_alone_above=None),
     # The neighbourhood search alone at every size (past the relaxed bounds' sizes), never the team model.
     "search-alone": replace(DEFAULT_CONFIG, neighbourhoods_alone_above=0.0),
+    # The neighbourhood search's steps one after the other (each built, then searched on the solve's workers:
+    # on 2, as before 2026-12-23), and pipelined with CP-SAT's default search on the step's one worker.
+    "sequential-steps": replace(DEFAULT_CONFIG, neighbourhood_pipeline=False),
+    "pipeline-plain": replace(DEFAULT_CONFIG, neighbourhood_step_parameters={}),
     # The team model with the whole limit: no neighbourhood search from its plan in the last quarter.
     "no-polish": replace(DEFAULT_CONFIG, polish_above=None),
     # CP-SAT search choices for the proof on small teams (6 agents), each beside the default: probing and
