@@ -1435,10 +1435,13 @@ def test_a_search_alone_that_improves_nothing_answers_with_its_start() -> None:
     assert (raw.status, raw.bound) == ("optimal", 20.0)
 
 
-def test_the_neighbourhood_search_of_a_replan_keeps_the_history_and_starts_from_the_warm_start() -> None:
+@pytest.mark.parametrize("workers", [1, 2])  # the steps one after the other, and pipelined
+def test_the_neighbourhood_search_of_a_replan_keeps_the_history_and_starts_from_the_warm_start(
+    workers: int,
+) -> None:
     problem = stranded_team(history={"ground": ["a", "a"], "carrier": ["a", "a"]})
     stay = [agent.stay_path(problem.horizon) for agent in problem.agents]
-    params = replace(params_for(problem), warm_start=dict(enumerate(stay)))
+    params = replace(params_for(problem, workers=workers), warm_start=dict(enumerate(stay)))
     reports: list[_Incumbent] = []
     best = _improve_by_neighbourhoods(
         problem, params, DEFAULT_CONFIG, time.perf_counter() + 20, None, lambda i: reports.append(i)
