@@ -193,7 +193,14 @@ def test_a_worker_that_lost_its_lease_discards_its_result(
     run_worker(Worker(store, slow, worker_id="w1", solve_fn=solver))
     assert solver.started.wait(10)
     time.sleep(0.5)
-    claim = store.claim_next("w2", 30)  # the lease expired: another worker takes the job
+    # The lease expired: another worker takes the job. A claim skips a row another transaction holds locked
+    # (FOR UPDATE SKIP LOCKED on PostgreSQL), such as the old worker's progress write of the moment, so w2
+    # tries again as a worker's poll loop does (one try failed a suite run on a loaded machine).
+    claim = store.claim_next("w2", 30)
+    deadline = time.monotonic() + 5
+    while claim is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+        claim = store.claim_next("w2", 30)
     assert claim is not None and claim.job_id == job_id and claim.attempt == 2
     deadline = time.monotonic() + 5
     while solver.stopped_after is None and time.monotonic() < deadline:
