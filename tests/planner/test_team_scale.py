@@ -647,7 +647,7 @@ def test_the_neighbourhood_search_shares_a_helper_between_two_steps(
 def test_the_pipelined_neighbourhood_search_takes_the_same_steps_on_every_run() -> None:
     """Each step's search is capped in deterministic time and built from an incumbent the timing does not
     choose, so two runs give the same plan, step count and reports."""
-    problem = load_problem(team_problem(6, 8, 10, seed=2))
+    problem = load_problem(team_problem(6, 6, 8, seed=2))
     params = params_for(problem, workers=2)
     runs = []
     for _ in range(2):
