@@ -1745,6 +1745,11 @@ def _flip(need: int) -> int:
     return ((need & UP) << 1) | ((need & DOWN) >> 1)
 
 
+_Holders: TypeAlias = tuple[dict[int, int], dict[int, list[tuple[int, Lit]]]]
+"""The agents with one capability that may be at each node at one time: node -> how many are there for certain
+(their path is given), and node -> (agent, position literal) of the others."""
+
+
 @dataclass
 class _Entry:
     lit: Lit
@@ -1824,9 +1829,11 @@ class _Builder:
         self.refuted: list[str] = []
         """Ids of required tasks whose truth literal folded to false."""
         self._agent_index = {agent.id: j for j, agent in enumerate(problem.agents)}
-        self._helpers_at: dict[tuple[str, int], dict[int, list[tuple[int, Lit]]]] = {}
-        """(capability, time) -> node -> the (agent, position literal) pairs of agents with it there."""
-        self._collab_cache: dict[Hashable, dict[int, tuple[Lit, int, set[int]]]] = {}
+        self._helpers_at: dict[tuple[str, int], _Holders] = {}
+        """(capability, time) -> the agents with it that may be at each node (:data:`_Holders`)."""
+        self._folded_labels: dict[Hashable, Lit] = {}
+        """("label", agent, label, time) -> the label's value where it needs no literal (:meth:`label`)."""
+        self._collab_cache: dict[Hashable, dict[int, tuple[Lit, int, tuple[int, ...]]]] = {}
         """(aug part, al part, m_aug, m_al, time) -> node -> :meth:`_collaboration_at`'s entry."""
 
     def build(self) -> _Variables:
@@ -2242,19 +2249,28 @@ class _Builder:
         label no reachable node carries (or every one does) folds to a constant, and a single carrier (or
         non-carrier) is its own position literal.
         """
+        key = ("label", j, label, k)
+        # Asked for by every window that reads time k, and each answer reads hundreds of nodes: both the
+        # literals and the folded answers are kept.
+        entry = self.memo.get(key)
+        if entry is not None:
+            return entry.lit
+        if key in self._folded_labels:
+            return self._folded_labels[key]
         at = self.x[j][k]
         carriers = self.problem.labels.get(label, frozenset())
         inside = [lit for q, lit in at.items() if q in carriers]
         outside = [lit for q, lit in at.items() if q not in carriers]
+        folded: Lit | None = None
         if not inside or not outside:
-            return bool(inside)
-        if len(inside) == 1:
-            return inside[0]
-        if len(outside) == 1:
-            return _neg(outside[0])
-        key = ("label", j, label, k)
-        if key in self.memo:
-            return self.memo[key].lit
+            folded = bool(inside)
+        elif len(inside) == 1:
+            folded = inside[0]
+        elif len(outside) == 1:
+            folded = _neg(outside[0])
+        if folded is not None:
+            self._folded_labels[key] = folded
+            return folded
         self.check()
         self.counts["labels"] += 1
 
@@ -2320,14 +2336,14 @@ class _Builder:
         # hashed once here, not once per node: this loop runs once per (agent, time, node)).
         table = self._collab_cache.setdefault((cat.aug, cat.al, m_aug, m_al, k), {})
         values: dict[int, Lit] = {}
-        read: list[set[int]] = []
+        read: list[tuple[int, ...]] = []
         for q in at:
             if (q in carriers) != cat.negated:
                 values[q] = True
                 continue
             known = table.get(q)
             if known is None or known[1] & need != need:
-                known = self._collaboration_at(j, cat, (m_aug, m_al), q, k, need, table)
+                known = self._collaboration_at(cat, (m_aug, m_al), q, k, need, table)
             values[q] = known[0]
             read.append(known[2])
         self.reads[j].update(*read)
@@ -2345,83 +2361,102 @@ class _Builder:
 
         def up(g: Lit) -> None:
             not_g = g.Not()
+            never = []
             for q, value in values.items():
                 if value is False:
-                    add_or([not_g, at[q].Not()])
+                    never.append(at[q].Not())
                 elif value is not True:
                     add_or([not_g, at[q].Not(), value])
+            if never:
+                # g => not at q, for every node q where the CAT cannot hold: one enforced AND, which CP-SAT
+                # loads as the same binary clauses, for one call instead of one per node.
+                self.model.add_bool_and(never).only_enforce_if(g)
 
         def down(g: Lit) -> None:
+            always = []
             for q, value in values.items():
                 if value is True:
-                    add_or([at[q].Not(), g])
+                    always.append(at[q].Not())
                 elif value is not False:
                     add_or([at[q].Not(), _neg(value), g])
+            if always:
+                self.model.add_bool_and(always).only_enforce_if(g.Not())  # at q => g, where q decides it
 
         return self.reified(key, need, up, down)
 
     def _collaboration_at(
         self,
-        j: int,
         cat: Cat,
         thresholds: tuple[int, int],
         q: int,
         k: int,
         need: int,
-        table: dict[int, tuple[Lit, int, set[int]]],
-    ) -> tuple[Lit, int, set[int]]:
+        table: dict[int, tuple[Lit, int, tuple[int, ...]]],
+    ) -> tuple[Lit, int, tuple[int, ...]]:
         """``N^{c_aug}(q, k) >= m_aug and N^{c_al}(q, k) < m_al`` (``thresholds``: m_aug, m_al, counted with
-        agent j) for agent j standing at node q at time k, entered into its kind's ``table`` as (literal,
-        directions done, the helpers it reads, for :meth:`idle_agents`); the literal is shared by every
-        agent of the same kind."""
+        the agent standing at node q at time k), entered into its kind's ``table`` as (literal, directions
+        done, the helpers it reads, for :meth:`idle_agents`); the literal is shared by every agent of the same
+        kind. This runs once per (kind, time, node), so the usual outcomes (a constant, or one helper's
+        position literal) are settled here without a gate."""
         assert cat.aug is not None
         m_aug, m_al = thresholds
+        lit, read = self.threshold(cat.aug.capability, m_aug, q, k, need)
+        if cat.al is not None and lit is not False:
+            # No help can come here (lit False): the al part is not read, so no gate is made for it.
+            crowded, also = self.threshold(cat.al.capability, m_al, q, k, _flip(need))
+            if crowded is True:
+                lit = False
+            elif crowded is not False:
+                key = ("collab@", cat.aug.capability, m_aug, cat.al.capability, m_al, q, k)
+                lit = self.gate(key, True, [lit, _neg(crowded)], need)
+                read += also
         known = table.get(q)
-        before = self.reads[j]
-        self.reads[j] = set()
-        augmented = self.threshold(j, cat.aug.capability, m_aug, q, k, need)
-        if cat.al is None:
-            lit = augmented
-        else:
-            available = _neg(self.threshold(j, cat.al.capability, m_al, q, k, _flip(need)))
-            key = ("collab@", cat.aug.capability, m_aug, cat.al.capability, m_al, q, k)
-            lit = self.gate(key, True, [augmented, available], need)
-        read = self.reads[j]
-        self.reads[j] = before  # the caller adds what this node reads
-        done = need | (known[1] if known is not None else 0)
-        entry = table[q] = (lit, done, read | (known[2] if known is not None else set()))
+        if known is not None:
+            need |= known[1]
+            read += known[2]
+        entry = table[q] = (lit, need, read)
         return entry
 
-    def threshold(self, j: int, capability: str, m: int, q: int, k: int, need: int) -> Lit:
-        """``N^c(q, k) >= m``: at least ``m`` agents with capability c are at node q at time k (j may be one).
+    def threshold(self, capability: str, m: int, q: int, k: int, need: int) -> tuple[Lit, tuple[int, ...]]:
+        """``N^c(q, k) >= m``: at least ``m`` agents with capability c are at node q at time k, and the agents
+        whose position literals it reads (for :meth:`idle_agents`; none when it folds to a constant).
 
-        Folded: m <= 0 always holds, fewer candidates than m never; m = 1 is an OR of position literals,
-        m = the number of candidates an AND; otherwise a reified linear count. ``j`` only records whose
-        positions agent j's task reads (for :meth:`idle_agents`).
+        Folded: m <= 0 always holds, fewer candidates than m never; m = 1 with one candidate is its position
+        literal, m = 1 an OR of position literals, m = the number of candidates an AND; otherwise a reified
+        linear count.
         """
         if m <= 0:
-            return True
-        candidates = self._holders_at(capability, k).get(q, ())
-        m -= sum(1 for _, lit in candidates if lit is True)
-        rest = [lit for _, lit in candidates if not isinstance(lit, bool)]
+            return True, ()
+        sure, free = self._holders_at(capability, k)
+        m -= sure.get(q, 0)
         if m <= 0:
-            return True
-        if len(rest) < m:
-            return False
-        if j >= 0:
-            self.reads[j].update(i for i, lit in candidates if not isinstance(lit, bool))
-        return self.count_at_least(("thr", capability, m, q, k), rest, m, need, "thresholds")
+            return True, ()
+        pairs = free.get(q, ())
+        if len(pairs) < m:
+            return False, ()
+        if len(pairs) == 1:
+            i, lit = pairs[0]
+            return lit, (i,)
+        lits = [lit for _, lit in pairs]
+        return (
+            self.count_at_least(("thr", capability, m, q, k), lits, m, need, "thresholds"),
+            tuple(i for i, _ in pairs),
+        )
 
-    def _holders_at(self, capability: str, k: int) -> dict[int, list[tuple[int, Lit]]]:
-        """Node -> (agent, position literal) of each agent with ``capability`` that may be there at k."""
+    def _holders_at(self, capability: str, k: int) -> _Holders:
+        """The agents with ``capability`` that may be at each node at time k (:data:`_Holders`)."""
         here = self._helpers_at.get((capability, k))
         if here is None:
-            here = {}
+            sure: dict[int, int] = {}
+            free: dict[int, list[tuple[int, Lit]]] = {}
             for i, other in enumerate(self.problem.agents):
                 if capability in other.capabilities:
                     for node, lit in self.x[i][k].items():
-                        here.setdefault(node, []).append((i, lit))
-            self._helpers_at[(capability, k)] = here
+                        if lit is True:
+                            sure[node] = sure.get(node, 0) + 1
+                        elif lit is not False:
+                            free.setdefault(node, []).append((i, lit))
+            here = self._helpers_at[(capability, k)] = (sure, free)
         return here
 
     def team_count(self, atom: Count, k: int, need: int) -> Lit:
@@ -2430,10 +2465,11 @@ class _Builder:
         m = atom.count + 1 if atom.at_most else atom.count
         want = _flip(need) if atom.at_most else need
         carriers = self.problem.labels.get(atom.label, frozenset())
-        nodes = [q for q in self._holders_at(atom.capability, k) if (q in carriers) != atom.negated]
+        sure, free = self._holders_at(atom.capability, k)
+        nodes = [q for q in sure.keys() | free.keys() if (q in carriers) != atom.negated]
         some = True if m <= 0 else None
         if some is None:
-            kids = [self.threshold(-1, atom.capability, m, q, k, want) for q in sorted(nodes)]
+            kids = [self.threshold(atom.capability, m, q, k, want)[0] for q in sorted(nodes)]
             some = self.gate(
                 ("team_count", atom.capability, m, atom.label, atom.negated, k), False, kids, want
             )
