@@ -8,6 +8,7 @@ Each measurement runs in a fresh process of its tree (no shared caches), the tre
 Run::
 
     git worktree add /tmp/base HEAD            # before the change
+    .venv/bin/python -m bench.trees --base /tmp/base --agents --steps 30 50 --pairs 5
     .venv/bin/python -m bench.trees --base /tmp/base --agents 20 --pairs 5
     .venv/bin/python -m bench.trees --base /tmp/base --agents 5 10 20 --pairs 3 --case-study-runs 10
     .venv/bin/python -m bench.trees --base /tmp/base --agents --solve 6 10 --seeds 5
@@ -16,7 +17,10 @@ Reported per team size: build CPU and wall time of each tree (median over the pa
 the ratio this/base of the medians; with ``--case-study-runs N``, each tree's median wall time over N solves
 of the paper's 3- and 5-agent case studies per pair; with ``--solve SIZES``, each tree solves
 ``bench/team_scale.py``'s worlds of those team sizes (its default setting and time limits), seed by seed,
-the trees alternating. Results go to ``bench/results/trees{tag}.{json,md}``.
+the trees alternating; with ``--steps SIZES``, each tree builds the first ``--step-count`` models of the
+neighbourhood search's first pass on those teams' 30x30 worlds with horizon 30 (seed ``--first-seed``), every
+other agent staying put, as the search builds them (the steps' CPU and wall time in all, the first step's
+model). Results go to ``bench/results/trees{tag}.{json,md}``.
 """
 
 from __future__ import annotations
@@ -58,6 +62,37 @@ for name in ("case_study_3_agents.json", "case_study_5_agents.json"):
 print(json.dumps(times))
 """
 
+STEPS = """
+import dataclasses, json, time
+from planner.encodings.base import SolveParams
+from planner.encodings.cpsat import (
+    DEFAULT_CONFIG, AgentFacts, _Builder, _helpers_by_distance, _neighbourhoods, _problem_start,
+    _start_distances,
+)
+from planner.instances import team_problem
+from planner.problem import load_problem
+problem = load_problem(team_problem({agents}, 30, 30, {seed}))
+n = len(problem.agents)
+params = SolveParams(time_limit_s=30, random_seed=0, num_workers=2, collaboration=True, M=50)
+config = dataclasses.replace(DEFAULT_CONFIG, all_satisfied_first=False, freeze_idle=False, hint=True)
+start = _problem_start(problem, params)
+helpers = _helpers_by_distance(problem, params, _start_distances(problem))
+groups = _neighbourhoods(problem, helpers, [False] * n, DEFAULT_CONFIG.neighbourhood_size)[: {steps}]
+cpu, wall = time.process_time(), time.perf_counter()
+sizes = []
+for group in groups:
+    fixed = {{i: start[i] for i in range(n) if i not in group}}
+    builder = _Builder(
+        problem, params, config, facts=AgentFacts(hint={{j: start[j] for j in group}}), fixed=fixed
+    )
+    builder.build()
+    sizes.append(builder.stats().split(", {{")[0])
+print(json.dumps({{
+    "build_cpu_s": time.process_time() - cpu, "build_s": time.perf_counter() - wall, "model": sizes[0],
+    "steps": len(groups),
+}}))
+"""
+
 SOLVE = """
 import dataclasses, json
 from bench.team_scale import SIZES, solve_row
@@ -88,6 +123,17 @@ def _solved_cell(row: dict[str, Any]) -> str:
     return f"{row['status']}, {optimal}, {row['objective']} / {row['bound']}"
 
 
+def _build_line(what: str, rows: dict[str, list[dict[str, Any]]]) -> str:
+    """One table row: each tree's median CPU and wall time over its measurements, their ratios, the models."""
+    cpu = {name: statistics.median(r["build_cpu_s"] for r in rows[name]) for name in rows}
+    wall = {name: statistics.median(r["build_s"] for r in rows[name]) for name in rows}
+    return (
+        f"| {what} | {cpu['this']:.2f} s / {wall['this']:.2f} s | {cpu['base']:.2f} s / "
+        f"{wall['base']:.2f} s | {cpu['this'] / cpu['base']:.2f} | {wall['this'] / wall['base']:.2f} | "
+        f"{rows['this'][0]['model']}; {rows['base'][0]['model']} |"
+    )
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -97,6 +143,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--pairs", type=int, default=3, help="alternating pairs per measurement")
     parser.add_argument("--case-study-runs", type=int, default=0, help="case-study solves per tree and pair")
     parser.add_argument("--solve", nargs="*", type=int, default=[], help="team sizes to solve (team_scale)")
+    parser.add_argument("--steps", nargs="*", type=int, default=[], help="team sizes of the step builds")
+    parser.add_argument("--step-count", type=int, default=12, help="step models per measurement")
     parser.add_argument("--seeds", type=int, default=3, help="seeds per solved size")
     parser.add_argument("--first-seed", type=int, default=0, help="the first seed (then the next ones)")
     parser.add_argument("--tag", default="", help="suffix of the result files")
@@ -112,6 +160,13 @@ def main(argv: list[str] | None = None) -> None:
         for _ in range(args.pairs):
             for name, tree in trees.items():
                 builds[agents][name].append(run_in(tree, BUILD.format(agents=agents)))
+    steps: dict[int, dict[str, list[dict[str, Any]]]] = {}
+    for agents in args.steps:
+        steps[agents] = {"this": [], "base": []}
+        script = STEPS.format(agents=agents, seed=args.first_seed, steps=args.step_count)
+        for _ in range(args.pairs):
+            for name, tree in trees.items():
+                steps[agents][name].append(run_in(tree, script))
     solves: dict[str, dict[str, list[float]]] = {"this": {}, "base": {}}
     if args.case_study_runs:
         for _ in range(args.pairs):
@@ -140,13 +195,17 @@ def main(argv: list[str] | None = None) -> None:
             "|---|---|---|---|---|---|",
         ]
     for agents, rows in builds.items():
-        cpu = {name: statistics.median(r["build_cpu_s"] for r in rows[name]) for name in trees}
-        wall = {name: statistics.median(r["build_s"] for r in rows[name]) for name in trees}
-        lines.append(
-            f"| {agents} | {cpu['this']:.2f} s / {wall['this']:.2f} s | {cpu['base']:.2f} s / "
-            f"{wall['base']:.2f} s | {cpu['this'] / cpu['base']:.2f} | {wall['this'] / wall['base']:.2f} | "
-            f"{rows['this'][0]['model']}; {rows['base'][0]['model']} |"
-        )
+        lines.append(_build_line(str(agents), rows))
+    if steps:
+        lines += [
+            "",
+            f"| neighbourhood steps (first {args.step_count} of the first pass, seed {args.first_seed}) "
+            "| this: CPU / wall | base: CPU / wall | CPU ratio | wall ratio "
+            "| first step's model (this; base) |",
+            "|---|---|---|---|---|---|",
+        ]
+    for agents, rows in steps.items():
+        lines.append(_build_line(f"{agents} agents, 30x30, T=30", rows))
     if args.case_study_runs:
         lines += ["", "| case study | this: median s | base: median s | ratio |", "|---|---|---|---|"]
         for case in solves["this"]:
@@ -167,6 +226,7 @@ def main(argv: list[str] | None = None) -> None:
         "base": str(base),
         "commits": commits,
         "builds": builds,
+        "steps": steps,
         "case_study": solves,
         "solves": solved,
     }
