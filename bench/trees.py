@@ -9,6 +9,7 @@ Run::
 
     git worktree add /tmp/base HEAD            # before the change
     .venv/bin/python -m bench.trees --base /tmp/base --agents --steps 30 50 --pairs 5
+    .venv/bin/python -m bench.trees --base /tmp/base --agents --same-models 40
     .venv/bin/python -m bench.trees --base /tmp/base --agents 20 --pairs 5
     .venv/bin/python -m bench.trees --base /tmp/base --agents 5 10 20 --pairs 3 --case-study-runs 10
     .venv/bin/python -m bench.trees --base /tmp/base --agents --solve 6 10 --seeds 5
@@ -20,7 +21,10 @@ of the paper's 3- and 5-agent case studies per pair; with ``--solve SIZES``, eac
 the trees alternating; with ``--steps SIZES``, each tree builds the first ``--step-count`` models of the
 neighbourhood search's first pass on those teams' 30x30 worlds with horizon 30 (seed ``--first-seed``), every
 other agent staying put, as the search builds them (the steps' CPU and wall time in all, the first step's
-model). Results go to ``bench/results/trees{tag}.{json,md}``.
+model); with ``--same-models N``, whether both trees build the same CP-SAT models (a hash of each model's
+text) for the team worlds of 6, 10 and 20 agents, 10 with team tasks, the case studies, N random small
+problems and the 50-agent world's first four neighbourhood steps: a change meant only to build faster must
+leave them all alike. Results go to ``bench/results/trees{tag}.{json,md}``.
 """
 
 from __future__ import annotations
@@ -93,6 +97,45 @@ print(json.dumps({{
 }}))
 """
 
+MODELS = """
+import dataclasses, hashlib, json
+from pathlib import Path
+from planner.encodings.base import SolveParams
+from planner.encodings.cpsat import (
+    DEFAULT_CONFIG, AgentFacts, _Builder, _build, _helpers_by_distance, _neighbourhoods, _problem_start,
+    _start_distances,
+)
+from planner.instances import random_small_problem, team_problem, team_tasks_problem
+from planner.problem import load_problem
+def digest(model):
+    return hashlib.sha256(str(model.proto).encode()).hexdigest()[:16]
+params = SolveParams(time_limit_s=600, random_seed=0, num_workers=1, collaboration=True, M=50)
+worlds = {{f"team_problem({{n}}, {{g}}, {{t}}, 0)": team_problem(n, g, t, 0)
+          for n, g, t in ((6, 10, 15), (10, 20, 20), (20, 30, 30))}}
+worlds["team_tasks_problem(10, 20, 20, 0)"] = team_tasks_problem(10, 20, 20, 0)
+for name in ("case_study_3_agents", "case_study_5_agents"):
+    worlds[name] = json.loads(Path("planner", "examples", name + ".json").read_text())
+worlds.update({{f"random_small_problem({{seed}})": random_small_problem(seed) for seed in range({small})}})
+digests = {{}}
+for name, data in worlds.items():
+    problem = load_problem(data)
+    own = dataclasses.replace(params, collaboration=problem.options.collaboration, M=problem.options.M)
+    digests[name] = digest(_build(problem, own, DEFAULT_CONFIG)[0].model)
+problem = load_problem(team_problem(50, 30, 30, 1))
+n = len(problem.agents)
+config = dataclasses.replace(DEFAULT_CONFIG, all_satisfied_first=False, freeze_idle=False, hint=True)
+start = _problem_start(problem, params)
+helpers = _helpers_by_distance(problem, params, _start_distances(problem))
+for group in _neighbourhoods(problem, helpers, [False] * n, DEFAULT_CONFIG.neighbourhood_size)[:4]:
+    fixed = {{i: start[i] for i in range(n) if i not in group}}
+    builder = _Builder(
+        problem, params, config, facts=AgentFacts(hint={{j: start[j] for j in group}}), fixed=fixed
+    )
+    builder.build()
+    digests[f"50-agent step {{group}}"] = digest(builder.model)
+print(json.dumps(digests))
+"""
+
 SOLVE = """
 import dataclasses, json
 from bench.team_scale import SIZES, solve_row
@@ -145,6 +188,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--solve", nargs="*", type=int, default=[], help="team sizes to solve (team_scale)")
     parser.add_argument("--steps", nargs="*", type=int, default=[], help="team sizes of the step builds")
     parser.add_argument("--step-count", type=int, default=12, help="step models per measurement")
+    parser.add_argument("--same-models", type=int, default=None, help="compare models (N small ones)")
     parser.add_argument("--seeds", type=int, default=3, help="seeds per solved size")
     parser.add_argument("--first-seed", type=int, default=0, help="the first seed (then the next ones)")
     parser.add_argument("--tag", default="", help="suffix of the result files")
@@ -167,6 +211,9 @@ def main(argv: list[str] | None = None) -> None:
         for _ in range(args.pairs):
             for name, tree in trees.items():
                 steps[agents][name].append(run_in(tree, script))
+    models: dict[str, dict[str, str]] = {}
+    if args.same_models is not None:
+        models = {name: run_in(tree, MODELS.format(small=args.same_models)) for name, tree in trees.items()}
     solves: dict[str, dict[str, list[float]]] = {"this": {}, "base": {}}
     if args.case_study_runs:
         for _ in range(args.pairs):
@@ -206,6 +253,14 @@ def main(argv: list[str] | None = None) -> None:
         ]
     for agents, rows in steps.items():
         lines.append(_build_line(f"{agents} agents, 30x30, T=30", rows))
+    if models:
+        differ = [name for name, digest in models["this"].items() if models["base"].get(name) != digest]
+        lines += [
+            "",
+            f"Models compared: {len(models['this'])}; the same in both trees:"
+            f" {len(models['this']) - len(differ)}"
+            + (f"; different: {', '.join(differ)}." if differ else "."),
+        ]
     if args.case_study_runs:
         lines += ["", "| case study | this: median s | base: median s | ratio |", "|---|---|---|---|"]
         for case in solves["this"]:
@@ -227,6 +282,7 @@ def main(argv: list[str] | None = None) -> None:
         "commits": commits,
         "builds": builds,
         "steps": steps,
+        "models": models,
         "case_study": solves,
         "solves": solved,
     }

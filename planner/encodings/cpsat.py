@@ -2361,26 +2361,18 @@ class _Builder:
 
         def up(g: Lit) -> None:
             not_g = g.Not()
-            never = []
             for q, value in values.items():
                 if value is False:
-                    never.append(at[q].Not())
+                    add_or([not_g, at[q].Not()])
                 elif value is not True:
                     add_or([not_g, at[q].Not(), value])
-            if never:
-                # g => not at q, for every node q where the CAT cannot hold: one enforced AND, which CP-SAT
-                # loads as the same binary clauses, for one call instead of one per node.
-                self.model.add_bool_and(never).only_enforce_if(g)
 
         def down(g: Lit) -> None:
-            always = []
             for q, value in values.items():
                 if value is True:
-                    always.append(at[q].Not())
+                    add_or([at[q].Not(), g])
                 elif value is not False:
                     add_or([at[q].Not(), _neg(value), g])
-            if always:
-                self.model.add_bool_and(always).only_enforce_if(g.Not())  # at q => g, where q decides it
 
         return self.reified(key, need, up, down)
 
@@ -2401,15 +2393,16 @@ class _Builder:
         assert cat.aug is not None
         m_aug, m_al = thresholds
         lit, read = self.threshold(cat.aug.capability, m_aug, q, k, need)
-        if cat.al is not None and lit is not False:
-            # No help can come here (lit False): the al part is not read, so no gate is made for it.
+        if cat.al is not None:
+            # Built even where no help can come (lit False), where nothing reads it: left so, because the
+            # team model's search was measured with these literals in it.
             crowded, also = self.threshold(cat.al.capability, m_al, q, k, _flip(need))
+            read += also
             if crowded is True:
                 lit = False
-            elif crowded is not False:
+            elif crowded is not False and lit is not False:
                 key = ("collab@", cat.aug.capability, m_aug, cat.al.capability, m_al, q, k)
                 lit = self.gate(key, True, [lit, _neg(crowded)], need)
-                read += also
         known = table.get(q)
         if known is not None:
             need |= known[1]

@@ -1450,20 +1450,3 @@ def test_the_neighbourhood_search_of_a_replan_keeps_the_history_and_starts_from_
     assert evaluate(problem, named(problem, best.trajectories)).objective == best.objective
     assert best.satisfied == [True] * len(problem.agents)  # the goal is still reachable from time 1
     assert reports and reports[0].objective > _score_of(problem, params, stay)[0]
-
-
-def test_a_cat_reads_its_availability_only_where_help_can_come() -> None:
-    """``<!Water, {carry,1}, {wheels,1}>`` holds on a wet node only if a carrier is there and no other wheeled
-    agent: where no carrier can be at that time the CAT is false whatever the wheeled agents do, so no
-    threshold on them is built there. The model is otherwise the same: the brute-force tests of the
-    counting model check its optimum."""
-    problem = load_problem(team_problem(6, 10, 8, 1))
-    builder = _Builder(problem, params_for(problem), DEFAULT_CONFIG)
-    builder.build()
-    crowding = [
-        (key[3], key[4]) for key in builder.memo if isinstance(key, tuple) and key[:2] == ("thr", "wheels")
-    ]
-    assert crowding, "the world has wet nodes that a carrier and two wheeled agents can share"
-    for q, k in crowding:
-        sure, free = builder._holders_at("carry", k)
-        assert q in sure or q in free, f"a wheels threshold at node {q}, time {k}, where no carrier can be"
