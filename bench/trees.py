@@ -66,31 +66,41 @@ for name in ("case_study_3_agents.json", "case_study_5_agents.json"):
 print(json.dumps(times))
 """
 
-STEPS = """
-import dataclasses, json, time
-from planner.encodings.base import SolveParams
+FIRST_STEPS = """
+import dataclasses
 from planner.encodings.cpsat import (
     DEFAULT_CONFIG, AgentFacts, _Builder, _helpers_by_distance, _neighbourhoods, _problem_start,
     _start_distances,
 )
+# The step models' setting, as cpsat._improve_by_neighbourhoods sets it (written out: the base tree may be
+# older than any helper that would give it).
+STEP_CONFIG = dataclasses.replace(DEFAULT_CONFIG, all_satisfied_first=False, freeze_idle=False, hint=True)
+def first_steps(problem, params, count):
+    # The first ``count`` neighbourhoods of the search's first pass from everyone staying put, and a function
+    # that builds one's model as the search does (the others' paths given, the group hinted).
+    n = len(problem.agents)
+    start = _problem_start(problem, params)
+    helpers = _helpers_by_distance(problem, params, _start_distances(problem))
+    groups = _neighbourhoods(problem, helpers, [False] * n, DEFAULT_CONFIG.neighbourhood_size)[:count]
+    def build(group):
+        fixed = {i: start[i] for i in range(n) if i not in group}
+        hint = {j: start[j] for j in group}
+        builder = _Builder(problem, params, STEP_CONFIG, facts=AgentFacts(hint=hint), fixed=fixed)
+        builder.build()
+        return builder
+    return groups, build
+"""
+
+STEPS = """
+import json, time
+from planner.encodings.base import SolveParams
 from planner.instances import team_problem
 from planner.problem import load_problem
 problem = load_problem(team_problem({agents}, 30, 30, {seed}))
-n = len(problem.agents)
 params = SolveParams(time_limit_s=30, random_seed=0, num_workers=2, collaboration=True, M=50)
-config = dataclasses.replace(DEFAULT_CONFIG, all_satisfied_first=False, freeze_idle=False, hint=True)
-start = _problem_start(problem, params)
-helpers = _helpers_by_distance(problem, params, _start_distances(problem))
-groups = _neighbourhoods(problem, helpers, [False] * n, DEFAULT_CONFIG.neighbourhood_size)[: {steps}]
+groups, build = first_steps(problem, params, {steps})
 cpu, wall = time.process_time(), time.perf_counter()
-sizes = []
-for group in groups:
-    fixed = {{i: start[i] for i in range(n) if i not in group}}
-    builder = _Builder(
-        problem, params, config, facts=AgentFacts(hint={{j: start[j] for j in group}}), fixed=fixed
-    )
-    builder.build()
-    sizes.append(builder.stats().split(", {{")[0])
+sizes = [build(group).stats().split(", {{")[0] for group in groups]
 print(json.dumps({{
     "build_cpu_s": time.process_time() - cpu, "build_s": time.perf_counter() - wall, "model": sizes[0],
     "steps": len(groups),
@@ -101,10 +111,7 @@ MODELS = """
 import dataclasses, hashlib, json
 from pathlib import Path
 from planner.encodings.base import SolveParams
-from planner.encodings.cpsat import (
-    DEFAULT_CONFIG, AgentFacts, _Builder, _build, _helpers_by_distance, _neighbourhoods, _problem_start,
-    _start_distances,
-)
+from planner.encodings.cpsat import DEFAULT_CONFIG, _build
 from planner.instances import random_small_problem, team_problem, team_tasks_problem
 from planner.problem import load_problem
 def digest(model):
@@ -121,18 +128,9 @@ for name, data in worlds.items():
     problem = load_problem(data)
     own = dataclasses.replace(params, collaboration=problem.options.collaboration, M=problem.options.M)
     digests[name] = digest(_build(problem, own, DEFAULT_CONFIG)[0].model)
-problem = load_problem(team_problem(50, 30, 30, 1))
-n = len(problem.agents)
-config = dataclasses.replace(DEFAULT_CONFIG, all_satisfied_first=False, freeze_idle=False, hint=True)
-start = _problem_start(problem, params)
-helpers = _helpers_by_distance(problem, params, _start_distances(problem))
-for group in _neighbourhoods(problem, helpers, [False] * n, DEFAULT_CONFIG.neighbourhood_size)[:4]:
-    fixed = {{i: start[i] for i in range(n) if i not in group}}
-    builder = _Builder(
-        problem, params, config, facts=AgentFacts(hint={{j: start[j] for j in group}}), fixed=fixed
-    )
-    builder.build()
-    digests[f"50-agent step {{group}}"] = digest(builder.model)
+groups, build = first_steps(load_problem(team_problem(50, 30, 30, 1)), params, 4)
+for group in groups:
+    digests[f"50-agent step {{group}}"] = digest(build(group).model)
 print(json.dumps(digests))
 """
 
@@ -207,13 +205,14 @@ def main(argv: list[str] | None = None) -> None:
     steps: dict[int, dict[str, list[dict[str, Any]]]] = {}
     for agents in args.steps:
         steps[agents] = {"this": [], "base": []}
-        script = STEPS.format(agents=agents, seed=args.first_seed, steps=args.step_count)
+        script = FIRST_STEPS + STEPS.format(agents=agents, seed=args.first_seed, steps=args.step_count)
         for _ in range(args.pairs):
             for name, tree in trees.items():
                 steps[agents][name].append(run_in(tree, script))
     models: dict[str, dict[str, str]] = {}
     if args.same_models is not None:
-        models = {name: run_in(tree, MODELS.format(small=args.same_models)) for name, tree in trees.items()}
+        script = FIRST_STEPS + MODELS.format(small=args.same_models)
+        models = {name: run_in(tree, script) for name, tree in trees.items()}
     solves: dict[str, dict[str, list[float]]] = {"this": {}, "base": {}}
     if args.case_study_runs:
         for _ in range(args.pairs):
