@@ -166,6 +166,24 @@ def cats(formula: Formula) -> Iterator[Cat]:
             yield node
 
 
+def signed_cats(formula: Formula) -> Iterator[tuple[Cat, bool]]:
+    """Every CAT occurrence with its polarity: True where it occurs under an even number of negations (the
+    left side of ``->`` counts as one), so that making the CAT hold can only help the formula hold."""
+    stack: list[tuple[Formula, bool]] = [(formula, True)]
+    while stack:
+        node, positive = stack.pop()
+        match node:
+            case Cat():
+                yield node, positive
+            case Not(child):
+                stack.append((child, not positive))
+            case Implies(left, right):
+                stack.append((right, positive))
+                stack.append((left, not positive))
+            case _:
+                stack.extend((child, positive) for child in reversed(children(node)))
+
+
 def team_atoms(formula: Formula) -> Iterator[TeamAtom]:
     """Every ``count(...)`` and ``agent(...)`` occurrence in the tree."""
     for node in walk(formula):

@@ -104,6 +104,7 @@ from planner.formula import (
     Until,
     cats,
     children,
+    signed_cats,
     team_atoms,
     walk,
 )
@@ -1274,23 +1275,42 @@ def _start_distances(problem: Problem) -> list[dict[int, int]]:
     return [_distances(problem, agent.start) for agent in problem.agents]
 
 
+def _capabilities_helping(problem: Problem, params: SolveParams) -> list[set[str]]:
+    """Per agent, the capabilities whose holders can make one of its CATs help its task: the aug part's of a
+    CAT that occurs positively, the al part's of one that occurs negatively (crowding it then helps). An al
+    part's capability of a positive CAT (the ground agents' ``{wheels,1}``) is read but can only hinder."""
+    helping: list[set[str]] = [set() for _ in problem.agents]
+    if params.collaboration:
+        for j, agent in enumerate(problem.agents):
+            for cat, positive in signed_cats(agent.task):
+                part = cat.aug if positive else cat.al
+                if part is not None:
+                    helping[j].add(part.capability)
+    return helping
+
+
 def _helpers_by_distance(
     problem: Problem, params: SolveParams, reach: Sequence[Mapping[int, int]]
 ) -> list[list[int]]:
     """For each agent j, the other agents that have a capability j's task reads and can reach a node j can
-    reach (``reach``: :func:`_start_distances`), nearest start first (ties by index): the agents whose moves
-    can change j's CATs."""
+    reach (``reach``: :func:`_start_distances`): the agents whose moves can change j's CATs. Those that can
+    help come first (a capability of :func:`_capabilities_helping`: the carriers of a ground agent), then
+    those that can only hinder (the other ground agents, which only crowd its carrier); nearest start first
+    within each, ties by index. So a neighbourhood of two re-plans an agent with the nearest agent that can
+    help it (docs/design.md §4.1)."""
     reads = _capabilities_read(problem, params)
+    helping = _capabilities_helping(problem, params)
     helpers: list[list[int]] = []
     for j, dist in enumerate(reach):
-        near: list[tuple[int, int]] = []
+        near: list[tuple[bool, int, int]] = []
         for i, other in enumerate(problem.agents):
             if i == j or not reads[j] & other.capabilities:
                 continue
             common = reach[i].keys() & dist.keys()
             if common:
-                near.append((dist.get(other.start, 2 * problem.horizon), i))
-        helpers.append([i for _, i in sorted(near)])
+                hinders_only = not helping[j] & other.capabilities
+                near.append((hinders_only, dist.get(other.start, 2 * problem.horizon), i))
+        helpers.append([i for *_, i in sorted(near)])
     return helpers
 
 

@@ -27,7 +27,9 @@ from planner.formula import (
     Part,
     TrueF,
     Until,
+    cats,
     depth,
+    signed_cats,
 )
 from planner.problem import load_problem
 from planner.syntax import parse, quote_name, to_text
@@ -99,6 +101,22 @@ CATS = [
 @pytest.mark.parametrize(("text", "expected"), CATS)
 def test_cats(text: str, expected: Cat) -> None:
     assert parse(text) == expected
+
+
+def test_signed_cats_gives_each_occurrence_its_polarity() -> None:
+    """Hand-worked: a negation flips the sign, so does the left side of ``->``; temporal operators and both
+    sides of ``U`` keep it."""
+    formula = parse("!<a> & (<b> -> G[0,2] <c, {x,1}>) | (<d> U[0,1] !!<e>) & !(<f> -> <g>)")
+    assert [(cat.label, positive) for cat, positive in signed_cats(formula)] == [
+        ("a", False),
+        ("b", False),
+        ("c", True),
+        ("d", True),
+        ("e", True),
+        ("f", True),
+        ("g", False),
+    ]
+    assert [cat for cat, _ in signed_cats(formula)] == list(cats(formula))
 
 
 KEYWORDS_AS_NAMES = [

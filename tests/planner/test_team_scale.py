@@ -34,6 +34,7 @@ from planner.encodings.cpsat import (
     SearchStats,
     _apply,
     _Builder,
+    _helpers_by_distance,
     _improve_by_neighbourhoods,
     _Incumbent,
     _neighbourhoods,
@@ -606,6 +607,68 @@ def shared_carrier() -> Problem:
             "options": {"M": 50},
         }
     )
+
+
+def crowded_crossing(negated: bool = False) -> Problem:
+    """A ground agent whose goal lies across two Water nodes, with a second ground agent and a carrier on its
+    start: the second one is as near and comes first by index, but it has no ``carry``, so it can only crowd
+    the carrier (the availability part ``{wheels,1}``). The others' tasks hold where they stand: the carrier's
+    ``F[0,5] <Home>`` at time 0, the second ground agent's ``G[0,5] <Home>`` while it stays. Hand-worked
+    optimum: the ground agent crosses with the carrier beside it on w1 and w2 (3 and 2 moves), the second one
+    stays: 3 * 50 - 5 = 145. ``negated``: the ground agent's CAT negated instead (the second ground agent can
+    then only help, by crowding, and the carrier only hinder)."""
+    cat = "<!Water, {carry,1}, {wheels,1}>"
+    task = f"F[0,5] <Goal> & G[0,5] {'!' if negated else ''}{cat}"
+    return load_problem(
+        {
+            "environment": {
+                "graph": {"nodes": ["a", "w1", "w2", "g"], "edges": [["a", "w1"], ["w1", "w2"], ["w2", "g"]]},
+                "labels": {"Water": ["w1", "w2"], "Goal": ["g"], "Home": ["a"]},
+            },
+            "agents": [
+                {"id": "ground", "capabilities": ["wheels"], "start": "a", "task": task},
+                {"id": "ground2", "capabilities": ["wheels"], "start": "a", "task": "G[0,5] <Home>"},
+                {"id": "carrier", "capabilities": ["carry"], "start": "a", "task": "F[0,5] <Home>"},
+            ],
+            "options": {"M": 50},
+        }
+    )
+
+
+def test_an_agent_s_helpers_that_can_help_come_before_those_that_can_only_crowd_it() -> None:
+    problem = crowded_crossing()
+    params = params_for(problem)
+    reach = _start_distances(problem)
+    # All three start on a: by distance and index the second ground agent would come first.
+    assert _helpers_by_distance(problem, params, reach)[0] == [2, 1]
+    # Negated, the CAT holds where the carrier is NOT there or the node is crowded: the order flips.
+    negated = crowded_crossing(negated=True)
+    assert _helpers_by_distance(negated, params_for(negated), _start_distances(negated))[0] == [1, 2]
+    # Neither other agent's task reads a capability: they have no helpers.
+    assert _helpers_by_distance(problem, params, reach)[1:] == [[], []]
+    # Without collaboration no CAT counts helpers.
+    alone = dataclasses.replace(params, collaboration=False)
+    assert _helpers_by_distance(problem, alone, reach) == [[], [], []]
+
+
+def test_a_neighbourhood_of_two_pairs_a_stranded_agent_with_its_carrier() -> None:
+    """With neighbourhoods of at most two agents, the ground agent is re-planned with the carrier, not with
+    the nearer-by-index ground agent that cannot carry it: the search reaches the brute-force optimum."""
+    problem = crowded_crossing()
+    params = params_for(problem)
+    config = replace(DEFAULT_CONFIG, neighbourhood_size=2, neighbourhood_max_size=2)
+    best = _improve_by_neighbourhoods(problem, params, config, time.perf_counter() + 20, None, lambda i: None)
+    assert best.satisfied == [True, True, True]
+    assert best.objective == evaluate(problem, named(problem, best.trajectories)).objective
+    # Brute force over the ground agent's and the carrier's paths; the second ground agent stays (its task
+    # holds there, and moving it can only cost moves and crowd the carrier).
+    stay = problem.agents[1].stay_path(problem.horizon)
+    optimum = max(
+        score(problem, [list(g), stay, list(c)])
+        for g in paths(problem, problem.agents[0].start)
+        for c in paths(problem, problem.agents[2].start)
+    )
+    assert best.objective == optimum == 3 * 50 - 5
 
 
 @pytest.mark.parametrize("pipeline", [True, False])
