@@ -161,7 +161,8 @@ def commit_of(tree: Path) -> str:
 
 def _solved_cell(row: dict[str, Any]) -> str:
     optimal = "-" if row["optimal_s"] is None else f"{row['optimal_s']:.2f} s"
-    return f"{row['status']}, {optimal}, {row['objective']} / {row['bound']}"
+    tasks = "-" if row["satisfied"] is None else f"{row['satisfied']}/{row['agents']}"
+    return f"{row['status']}, {optimal}, {row['objective']} / {row['bound']}, {tasks}"
 
 
 def _build_line(what: str, rows: dict[str, list[dict[str, Any]]]) -> str:
@@ -268,7 +269,7 @@ def main(argv: list[str] | None = None) -> None:
     if solved:
         lines += [
             "",
-            "| team | seed | this: status, time to optimum, objective / bound | base: the same |",
+            "| team | seed | this: status, time to optimum, objective / bound, tasks | base: the same |",
             "|---|---|---|---|",
         ]
         for by_tree in solved.values():
