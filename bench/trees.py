@@ -13,19 +13,22 @@ Run::
     .venv/bin/python -m bench.trees --base /tmp/base --agents 20 --pairs 5
     .venv/bin/python -m bench.trees --base /tmp/base --agents 5 10 20 --pairs 3 --case-study-runs 10
     .venv/bin/python -m bench.trees --base /tmp/base --agents --solve 6 10 --seeds 5
+    .venv/bin/python -m bench.trees --base /tmp/base --agents --search 30 50 --seeds 6 --step-budget 45
 
 Reported per team size: build CPU and wall time of each tree (median over the pairs), the model's size, and
 the ratio this/base of the medians; with ``--case-study-runs N``, each tree's median wall time over N solves
 of the paper's 3- and 5-agent case studies per pair; with ``--solve SIZES``, each tree solves
-``bench/team_scale.py``'s worlds of those team sizes (its default setting and time limits), seed by seed,
-the trees alternating; with ``--steps SIZES``, each tree builds the first ``--step-count`` models of the
+``bench/team_scale.py``'s worlds of those team sizes (its default setting and time limits), seed by seed, the
+trees alternating; with ``--steps SIZES``, each tree builds the first ``--step-count`` models of the
 neighbourhood search's first pass on those teams' 30x30 worlds with horizon 30 (seed ``--first-seed``), every
 other agent staying put, as the search builds them (the steps' CPU and wall time in all, the first step's
-model); with ``--same-models N``, whether both trees build the same CP-SAT models (a hash of each model's
-text) for the team worlds of 6, 10 and 20 agents, 10 with team tasks, the case studies, N random small
-problems and the 50-agent world's first four neighbourhood steps: a change meant only to build faster must
-leave them all alike. Results go to ``bench/results/trees{tag}.{json,md}``.
-"""
+model); with ``--search SIZES``, the neighbourhood search alone on those worlds (30x30, T=30), stopped after
+``--step-budget`` steps: its plan does not depend on the machine's speed, as a time limit's does (each step is
+capped in deterministic time), so two searches are compared step for step; with ``--same-models N``, whether
+both trees build the same CP-SAT models (a hash of each model's text) for the team worlds of 6, 10 and 20
+agents, 10 with team tasks, the case studies, N random small problems and the 50-agent world's first four
+neighbourhood steps: a change meant only to build faster must leave them all alike. Results go to
+``bench/results/trees{tag}.{json,md}``."""
 
 from __future__ import annotations
 
@@ -141,6 +144,36 @@ print(json.dumps(dataclasses.asdict(solve_row(SIZES[{agents}], {seed}, "default"
 """
 
 
+SEARCH = """
+import json, time
+from planner.encodings import cpsat
+from planner.encodings.base import SolveParams
+from planner.instances import team_problem
+from planner.problem import load_problem
+# The search alone, stopped after its {budget}th step model: each step's search is capped in deterministic
+# time, so the plan is a function of the code and the world, whatever the machine's speed.
+built = [0]
+build = cpsat._Builder.build
+def counted(self):
+    if 0 < len(self.frozen) < len(self.problem.agents):  # a step's model: some agents' paths given
+        built[0] += 1
+        if built[0] > {budget}:
+            raise cpsat.BuildInterrupted("step budget spent")
+    return build(self)
+cpsat._Builder.build = counted
+problem = load_problem(team_problem({agents}, 30, 30, {seed}))
+params = SolveParams(time_limit_s=3600, random_seed=0, num_workers=2, collaboration=True, M=50)
+started = time.perf_counter()
+best = cpsat._improve_by_neighbourhoods(
+    problem, params, cpsat.DEFAULT_CONFIG, started + 3600, None, lambda incumbent: None
+)
+print(json.dumps({{
+    "agents": {agents}, "seed": {seed}, "steps": best.steps, "objective": best.objective,
+    "satisfied": sum(best.satisfied), "wall_s": round(time.perf_counter() - started, 1),
+}}))
+"""
+
+
 def run_in(tree: Path, script: str) -> Any:
     """Run ``script`` with ``tree`` as working directory and import root; its last output line is JSON."""
     command = [sys.executable, "-c", script]
@@ -188,6 +221,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--steps", nargs="*", type=int, default=[], help="team sizes of the step builds")
     parser.add_argument("--step-count", type=int, default=12, help="step models per measurement")
     parser.add_argument("--same-models", type=int, default=None, help="compare models (N small ones)")
+    parser.add_argument("--search", nargs="*", type=int, default=[], help="team sizes of the search alone")
+    parser.add_argument("--step-budget", type=int, default=45, help="steps of the search alone")
     parser.add_argument("--seeds", type=int, default=3, help="seeds per solved size")
     parser.add_argument("--first-seed", type=int, default=0, help="the first seed (then the next ones)")
     parser.add_argument("--tag", default="", help="suffix of the result files")
@@ -227,6 +262,14 @@ def main(argv: list[str] | None = None) -> None:
         for seed in range(args.first_seed, args.first_seed + args.seeds):
             for name, tree in trees.items():
                 solved[agents][name].append(run_in(tree, SOLVE.format(agents=agents, seed=seed)))
+
+    searched: dict[int, dict[str, list[dict[str, Any]]]] = {}
+    for agents in args.search:
+        searched[agents] = {"this": [], "base": []}
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
+            for name, tree in trees.items():
+                script = SEARCH.format(agents=agents, seed=seed, budget=args.step_budget)
+                searched[agents][name].append(run_in(tree, script))
 
     lines = [
         "# This tree against a base tree (bench/trees.py)",
@@ -276,6 +319,19 @@ def main(argv: list[str] | None = None) -> None:
             for this, other in zip(by_tree["this"], by_tree["base"], strict=True):
                 cells = [_solved_cell(r) for r in (this, other)]
                 lines.append(f"| {this['size']} | {this['seed']} | {cells[0]} | {cells[1]} |")
+    if searched:
+        lines += [
+            "",
+            f"| team (30x30, T=30) | seed | this: objective, tasks ({args.step_budget} steps, wall s) "
+            "| base: the same |",
+            "|---|---|---|---|",
+        ]
+        for agents, by_tree in searched.items():
+            for this, other in zip(by_tree["this"], by_tree["base"], strict=True):
+                cells = [
+                    f"{r['objective']}, {r['satisfied']}/{agents} ({r['wall_s']} s)" for r in (this, other)
+                ]
+                lines.append(f"| {agents} agents | {this['seed']} | {cells[0]} | {cells[1]} |")
     payload = {
         "machine": machine(),
         "base": str(base),
@@ -285,6 +341,7 @@ def main(argv: list[str] | None = None) -> None:
         "models": models,
         "case_study": solves,
         "solves": solved,
+        "searches": searched,
     }
     write(f"trees{args.tag}", payload, "\n".join(lines))
     print("\n".join(lines))

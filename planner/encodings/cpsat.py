@@ -1365,19 +1365,28 @@ def _neighbourhoods(
     size: int,
     team_helpers: Sequence[Sequence[int]] = (),
     team_satisfied: Sequence[bool] = (),
+    rotation: int = 0,
 ) -> list[tuple[int, ...]]:
     """The neighbourhoods of one pass: for each unsatisfied team task, its first agents (see
     :func:`_team_helpers`), ``size`` of them or as many as its counts ask for (:func:`_team_need`) if more;
-    then each unsatisfied agent with its ``size - 1`` nearest helpers, then each satisfied one (its moves may
-    shrink), duplicates dropped."""
+    then each unsatisfied agent with ``size - 1`` of its helpers, then each satisfied one with its nearest
+    (its moves may shrink), duplicates dropped.
+
+    ``rotation``: how many passes at this size came before. An agent still unsatisfied after them takes the
+    helpers after those it was given then (wrapping around its list): re-planned again with the same nearest
+    helper, it mostly found nothing, that helper being busy with others (docs/design.md §4.1)."""
     groups = [
         tuple(sorted(team_helpers[t][: max(size, _team_need(problem.team_tasks[t]))]))
         for t, held in enumerate(team_satisfied)
         if not held and team_helpers[t]
     ]
-    order = [j for j in range(len(problem.agents)) if not satisfied[j]]
-    order += [j for j in range(len(problem.agents)) if satisfied[j]]
-    groups += [tuple(sorted({j, *helpers[j][: size - 1]})) for j in order]
+    for j in range(len(problem.agents)):
+        if not satisfied[j]:
+            near = helpers[j]
+            first = rotation * (size - 1)
+            chosen = [near[(first + i) % len(near)] for i in range(min(size - 1, len(near)))]
+            groups.append(tuple(sorted({j, *chosen})))
+    groups += [tuple(sorted({j, *helpers[j][: size - 1]})) for j, held in enumerate(satisfied) if held]
     return list(dict.fromkeys(groups))
 
 
@@ -1561,10 +1570,11 @@ def _improve_by_neighbourhoods(
                 running[0].solver.stop_search()
 
         cleanup.callback(abandon)
+        rotation = 0  # passes taken at the current size (see _neighbourhoods)
         while size <= min(config.neighbourhood_max_size, n):
             improved = False
             for group in _neighbourhoods(
-                problem, helpers, best.satisfied, size, team_helpers, best.team_satisfied
+                problem, helpers, best.satisfied, size, team_helpers, best.team_satisfied, rotation
             ):
                 step = build(group)
                 if pool is None:
@@ -1577,8 +1587,9 @@ def _improve_by_neighbourhoods(
                     return best
                 running = (step, pool.submit(search, step))
             improved |= settle()
+            rotation += 1
             if not improved:
-                size += 1
+                size, rotation = size + 1, 0
     return best
 
 

@@ -671,6 +671,77 @@ def test_a_neighbourhood_of_two_pairs_a_stranded_agent_with_its_carrier() -> Non
     assert best.objective == optimum == 3 * 50 - 5
 
 
+def busy_carrier() -> Problem:
+    """Two ground agents, each with its own goal across one Water node (``g1``: a1 -> w1 -> G1, ``g2``: a2 ->
+    v1 -> G2), and two carriers that can each reach both Water nodes but serve only one (edges go one way):
+    ``c1`` on h, first by index, ``c2`` on b. Neither ground agent can reach a carrier's start, so both
+    carriers rank alike by distance, c1 first. The carriers' tasks hold where they start. Hand-worked
+    optimum: both ground agents cross (2 moves each), each with a carrier beside it (1 move each): 4 * 50 - 6
+    = 194. Why no plan beats it: a plan with a task failing scores at most 3 * 50 - 50 = 100; with all
+    holding, each ground agent moves at least twice and each needs a carrier on its Water node, which is one
+    move from either carrier's start and a dead end for it."""
+    ground = "F[0,5] <{goal}> & G[0,5] <!Water, {{carry,1}}, {{wheels,1}}>"
+    return load_problem(
+        {
+            "environment": {
+                "graph": {
+                    "nodes": ["a1", "w1", "G1", "a2", "v1", "G2", "h", "b"],
+                    "edges": [
+                        ["a1", "w1"],
+                        ["w1", "G1"],
+                        ["a2", "v1"],
+                        ["v1", "G2"],
+                        ["h", "w1"],
+                        ["h", "v1"],
+                        ["b", "w1"],
+                        ["b", "v1"],
+                    ],
+                },
+                "labels": {"Water": ["w1", "v1"], "Goal1": ["G1"], "Goal2": ["G2"], "Home": ["h", "b"]},
+            },
+            "agents": [
+                {"id": "g1", "capabilities": ["wheels"], "start": "a1", "task": ground.format(goal="Goal1")},
+                {"id": "g2", "capabilities": ["wheels"], "start": "a2", "task": ground.format(goal="Goal2")},
+                {"id": "c1", "capabilities": ["carry"], "start": "h", "task": "F[0,5] <Home>"},
+                {"id": "c2", "capabilities": ["carry"], "start": "b", "task": "F[0,5] <Home>"},
+            ],
+            "options": {"M": 50},
+        }
+    )
+
+
+def test_a_pass_rotates_an_unsatisfied_agent_s_helpers() -> None:
+    problem = busy_carrier()
+    helpers = _helpers_by_distance(problem, params_for(problem), _start_distances(problem))
+    # The carriers, c1 first (a tie by distance); the other ground agent shares no node with either.
+    assert helpers == [[2, 3], [2, 3], [], []]
+    satisfied = [True, False, True, True]
+
+    def passes(rotation: int, size: int = 2) -> list[tuple[int, ...]]:
+        return _neighbourhoods(problem, helpers, satisfied, size, rotation=rotation)
+
+    # The unsatisfied g2 first, with its first helper, then the next one pass after pass, wrapping around;
+    # the satisfied agents keep their first (the carriers' tasks read nobody: alone).
+    assert passes(0) == [(1, 2), (0, 2), (2,), (3,)]
+    assert passes(1) == [(1, 3), (0, 2), (2,), (3,)]
+    assert passes(2) == passes(0)
+    # At size 3 the window of two helpers holds both.
+    assert passes(0, 3) == passes(1, 3) == [(1, 2, 3), (0, 2, 3), (2,), (3,)]
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_second_pass_pairs_the_agent_left_behind_with_its_next_carrier(workers: int) -> None:
+    """Neighbourhoods of at most two agents: the first pass gives c1 to one ground agent; re-planning the
+    other with c1 again cannot gain (c1 would leave the first), so the second pass pairs it with c2. The
+    search reaches the optimum (:func:`busy_carrier`)."""
+    problem = busy_carrier()
+    config = replace(DEFAULT_CONFIG, neighbourhood_size=2, neighbourhood_max_size=2)
+    params = params_for(problem, workers=workers)
+    best = _improve_by_neighbourhoods(problem, params, config, time.perf_counter() + 20, None, lambda i: None)
+    assert best.satisfied == [True] * 4
+    assert best.objective == evaluate(problem, named(problem, best.trajectories)).objective == 4 * 50 - 6
+
+
 @pytest.mark.parametrize("pipeline", [True, False])
 def test_the_neighbourhood_search_shares_a_helper_between_two_steps(
     pipeline: bool, caplog: pytest.LogCaptureFixture
