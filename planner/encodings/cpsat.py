@@ -1276,9 +1276,9 @@ def _start_distances(problem: Problem) -> list[dict[int, int]]:
 
 
 def _capabilities_helping(problem: Problem, params: SolveParams) -> list[set[str]]:
-    """Per agent, the capabilities whose holders can make one of its CATs help its task: the aug part's of a
-    CAT that occurs positively, the al part's of one that occurs negatively (crowding it then helps). An al
-    part's capability of a positive CAT (the ground agents' ``{wheels,1}``) is read but can only hinder."""
+    """Per agent, the capabilities whose holders can make one of its CATs help its task: that of the aug part
+    of a CAT occurring positively, and that of the al part of one occurring negatively (crowding it then
+    helps). The al part of a positive CAT (the ground agents' ``{wheels,1}``) is read but can only hinder."""
     helping: list[set[str]] = [set() for _ in problem.agents]
     if params.collaboration:
         for j, agent in enumerate(problem.agents):
