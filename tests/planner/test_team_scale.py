@@ -679,7 +679,7 @@ def busy_carrier() -> Problem:
     optimum: both ground agents cross (2 moves each), each with a carrier beside it (1 move each): 4 * 50 - 6
     = 194. Why no plan beats it: a plan with a task failing scores at most 3 * 50 - 50 = 100; with all
     holding, each ground agent moves at least twice and each needs a carrier on its Water node, which is one
-    move from either carrier's start and a dead end for it."""
+    move from either carrier's start; a carrier there cannot reach the other Water node."""
     ground = "F[0,5] <{goal}> & G[0,5] <!Water, {{carry,1}}, {{wheels,1}}>"
     return load_problem(
         {
