@@ -1380,10 +1380,9 @@ def _neighbourhoods(
         for t, held in enumerate(team_satisfied)
         if not held and team_helpers[t]
     ]
-    for j in range(len(problem.agents)):
+    first = rotation * (size - 1)  # where this pass's window of helpers starts
+    for j, near in enumerate(helpers):
         if not satisfied[j]:
-            near = helpers[j]
-            first = rotation * (size - 1)
             chosen = [near[(first + i) % len(near)] for i in range(min(size - 1, len(near)))]
             groups.append(tuple(sorted({j, *chosen})))
     groups += [tuple(sorted({j, *helpers[j][: size - 1]})) for j, held in enumerate(satisfied) if held]
