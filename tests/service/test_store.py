@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import multiprocessing
 import threading
+import time
 from collections.abc import Callable, Iterator
 from datetime import datetime, timedelta
 from pathlib import Path
@@ -390,6 +391,10 @@ def _claim_all(url: str, name: str, start: Any, results: Any) -> None:
     claimed = []
     while (claim := store.claim_next(name, 60)) is not None:
         claimed.append(claim.job_id)
+        # A real worker runs what it claimed before claiming again. Without this pause, one host that
+        # loops claim after claim can drain the whole queue on SQLite while the others sleep in the busy
+        # handler's backoff (seen in CI: one host took all 90), and the test no longer makes them compete.
+        time.sleep(0.005)
     engine.dispose()
     results.put((name, claimed))
 
