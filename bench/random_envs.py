@@ -6,7 +6,10 @@ with and without collaboration by `cpsat`. Reports mean individual agent perform
 distribution and how many solves were proven optimal, as a table and a PNG plot (needs the `bench`
 extra for matplotlib). Usage::
 
-    python -m bench.random_envs [--trials 20] [--sizes 5 10 20 30 50] [--time-limit 60]
+    python -m bench.random_envs [--trials 20] [--sizes 5 10 20 30 50] [--time-limit 60] [--tag _DATE]
+
+Without ``--tag`` the run replaces the committed ``results/random_envs.{md,json,png}`` (the figures
+bench/README.md shows); a check run gives a tag and keeps them.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=20)
     parser.add_argument("--sizes", type=int, nargs="+", default=[5, 10, 20, 30, 50])
     parser.add_argument("--time-limit", type=float, default=60.0)
+    parser.add_argument("--tag", default="", help="suffix of the result files (none: replace the committed)")
     args = parser.parse_args()
     results: list[dict[str, Any]] = []
     for size in args.sizes:
@@ -73,11 +77,11 @@ def main() -> None:
         )
     table = "\n".join(lines)
     print(table)
-    write("random_envs", {"machine": machine(), "rows": results}, table)
-    plot(results)
+    write(f"random_envs{args.tag}", {"machine": machine(), "rows": results}, table)
+    plot(results, f"random_envs{args.tag}.png")
 
 
-def plot(results: list[dict[str, Any]]) -> None:
+def plot(results: list[dict[str, Any]], name: str) -> None:
     try:
         import matplotlib
 
@@ -98,7 +102,7 @@ def plot(results: list[dict[str, Any]]) -> None:
     left.legend()
     right.legend()
     fig.tight_layout()
-    fig.savefig(RESULTS / "random_envs.png", dpi=120)
+    fig.savefig(RESULTS / name, dpi=120)
 
 
 if __name__ == "__main__":
