@@ -90,6 +90,9 @@ ENCODINGS: dict[str, CpsatConfig] = {
     # The quick first solve's all-satisfied phase with its share of the whole limit instead of 0.2 of the
     # quick solve's 1 s (CpsatConfig.quick_all_satisfied_full; tried 2026-12-22, not kept).
     "quick-full": replace(DEFAULT_CONFIG, quick_all_satisfied_full=True),
+    # The quick first solve at every team size, as before 2026-12-24: teams of 6 agents or more now get
+    # their relaxed solves first (CpsatConfig.relaxed_first_min_agents).
+    "quick-first": replace(DEFAULT_CONFIG, relaxed_first_min_agents=None),
     # A CAT with counted helpers without the (redundant) literal for its label
     # (CpsatConfig.counted_label_literals, measured 2026-12-22 with bench/trees.py and left on).
     "no-label-literals": replace(DEFAULT_CONFIG, counted_label_literals=False),

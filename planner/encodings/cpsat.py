@@ -194,6 +194,14 @@ class CpsatConfig:
     quick_solve_s: float = 1.0
     """Where the relaxed bounds would be used: the time of the first solve without them (see
     :func:`_solve_escalating`); 0 computes them first, as a problem with required tasks always does."""
+    relaxed_first_min_agents: int | None = 6
+    """Teams of at least this many agents skip the quick solve: the relaxed solves come first, then one
+    solve (None: the quick solve at every team size). Measured side by side (2026-12-23, bench/README.md,
+    "Relaxed bounds first"): on the 6-agent worlds of ``bench/team_scale.py`` (10x10, T = 15) the quick
+    solve proved 1 of 10 seeds and its second was lost on the others (proofs 0.8-1.2 s sooner; median of
+    seeds 0-4 4.87 s against 5.94 s), while on the 3-agent worlds it proved 4 of 5 (0.25-0.9 s against
+    0.45-1.2 s relaxed first) and on the case study and Figure 3 worlds it is 1.1-2.5x faster. The price
+    of skipping it is a later first plan: after the relaxed solves, 0.4-1.0 s instead of 0.2-0.4 s."""
     quick_all_satisfied_full: bool = False
     """Whether the quick first solve's all-satisfied phase may run as long as it would in the whole solve
     (``all_satisfied_share`` of the whole limit, up to the quick solve's own limit) instead of that share of
@@ -616,7 +624,8 @@ def _solve_escalating(
     stats: SearchStats,
 ) -> RawSolution:
     """A quick solve without the relaxed bounds first; only if it proves nothing, the relaxed solves and a
-    second solve that starts from the first one's plan.
+    second solve that starts from the first one's plan. Teams of ``relaxed_first_min_agents`` or more, and
+    problems with required tasks, have no quick solve: the relaxed solves, then one solve.
 
     Measured (``bench/tune_cpsat.py``): the relaxed solves halve the case study's time to proof but made the
     Figure 3 worlds, which CP-SAT proves at once, 3-4x slower. The answer is the better plan of the two
@@ -647,9 +656,12 @@ def _solve_escalating(
         config, relaxed_bounds=False, neighbourhoods_alone_above=None, polish_above=None
     )
     required = bool(problem.required_ids())
-    if config.quick_solve_s <= 0 or required:
+    least = config.relaxed_first_min_agents
+    large = least is not None and len(problem.agents) >= least
+    if config.quick_solve_s <= 0 or required or large:
         # The relaxed solves first, then one solve. With required tasks always: that one solve keeps the whole
-        # limit for shrinking a conflict (docs/design.md §10.3), which a quick solve would cut to its 1 s.
+        # limit for shrinking a conflict (docs/design.md §10.3), which a quick solve would cut to its 1 s. A
+        # large team: the quick solve rarely proves it, and its second is lost (relaxed_first_min_agents).
         first = RawSolution("unknown", None, None, None, 0, BACKEND, _parameters(params, config))
     else:
         hurried = plain

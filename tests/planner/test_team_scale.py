@@ -1490,16 +1490,65 @@ def test_a_team_task_without_a_weight_is_scored_with_the_solve_s_m_everywhere() 
     assert alone.objective == raw.objective and alone.bound == len(problem.agents) * 80 + 80
 
 
-def test_the_quick_first_solve_of_a_small_problem_does_not_count_as_its_time_limit() -> None:
+@pytest.mark.parametrize("relaxed_first", [False, True])
+def test_the_quick_first_solve_of_a_small_problem_does_not_count_as_its_time_limit(
+    relaxed_first: bool,
+) -> None:
     """A small problem (relaxed bounds on) is first solved for 1 s (``quick_solve_s``): its cells per second
-    of that 1 s are over the threshold, of its whole limit not, so the team model solves it throughout."""
+    of that 1 s are over the threshold, of its whole limit not, so the team model solves it throughout. So
+    does the one solve after the relaxed ones that a team of 8 gets by default
+    (``relaxed_first_min_agents``)."""
     problem = load_problem(team_problem(8, 10, 15, seed=0))
     above = DEFAULT_CONFIG.neighbourhoods_alone_above
     assert above is not None and 3 * above > position_cells(problem) > above
+    least = DEFAULT_CONFIG.relaxed_first_min_agents
+    assert least is not None and len(problem.agents) >= least
+    config = DEFAULT_CONFIG if relaxed_first else replace(DEFAULT_CONFIG, relaxed_first_min_agents=None)
     stats = SearchStats()
-    raw = solve_with_config(problem, params_for(problem, time_limit_s=3), DEFAULT_CONFIG, None, None, stats)
+    raw = solve_with_config(problem, params_for(problem, time_limit_s=3), config, None, None, stats)
     assert "neighbourhoods-alone" not in stats.phases and stats.phases[0].startswith("full:"), stats.phases
+    assert len(stats.phases) == (1 if relaxed_first else 2), stats.phases
+    assert stats.relaxed_s > 0
     assert raw.trajectories is not None
+
+
+@pytest.mark.parametrize(("agents", "quick"), [(5, True), (6, False)])
+def test_teams_of_relaxed_first_min_agents_get_their_relaxed_solves_before_any_team_solve(
+    monkeypatch: pytest.MonkeyPatch, agents: int, quick: bool
+) -> None:
+    """Below ``relaxed_first_min_agents`` (6) a small problem is solved for 1 s without the relaxed bounds,
+    then (that quick answer reported unproven here) once more with their facts; from 6 agents on the relaxed
+    solves come first and then one solve, with their facts. Both find the same optimum."""
+    assert DEFAULT_CONFIG.relaxed_first_min_agents == 6
+    calls: list[tuple[float, bool]] = []
+    real = cpsat._solve_team
+
+    def recording(
+        problem: Problem,
+        params: SolveParams,
+        config: CpsatConfig,
+        on_progress: Any,
+        stop: Any,
+        stats: SearchStats,
+        facts: AgentFacts | None = None,
+    ) -> RawSolution:
+        calls.append((params.time_limit_s, facts is not None))
+        quick_one = len(calls) == 2 and facts is None  # counted before the call: the outer one ends last
+        answer = real(problem, params, config, on_progress, stop, stats, facts)
+        return replace(answer, status="feasible", bound=None) if quick_one else answer
+
+    monkeypatch.setattr(cpsat, "_solve_team", recording)
+    problem = line_problem(["F[0,4] <A>"] * agents, [[]] * agents)
+    stats = SearchStats()
+    config = replace(DEFAULT_CONFIG, decompose=False)
+    raw = solve_with_config(problem, params_for(problem, time_limit_s=10), config, None, None, stats)
+    assert calls[0] == (10, False)  # the solve itself, which escalates (a small problem)
+    if quick:
+        assert calls[1] == (1.0, False) and len(calls) == 3 and calls[2][1], calls
+    else:
+        assert len(calls) == 2 and calls[1][1] and calls[1][0] < 10, calls
+    assert stats.relaxed_s > 0
+    assert (raw.status, raw.objective) == ("optimal", agents * (50 - 2))
 
 
 @pytest.mark.parametrize(
