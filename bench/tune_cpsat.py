@@ -43,6 +43,11 @@ run the core-based search as their full-problem solver, ``CpsatConfig.portfolio`
 and case5 in 0.35 s median against 0.55 s and 0.68 s for one worker, ``--reps 5 --settings default no-visits
 w2 w2-own``, load 1.7; bench/README.md says why small teams keep one worker anyway.)
 
+"relaxed-first" (the relaxed bounds before any solve, no quick 1 s solve; ``--reps 5 --settings default
+relaxed-first``, 2026-12-23, load 1.5): case3 and case5 1.08-1.10x the default's wall time, the nocat cases
+1.34x, the random worlds 1.02-2.55x. So these small teams keep the quick solve; teams of 6 agents or more,
+where it rarely proves, skip it (``CpsatConfig.relaxed_first_min_agents``, bench/README.md).
+
 So: 1 worker (the portfolio of 2+ workers on 2 cores spends its time on subsolvers that do not help the
 proof; on a hard 7x7 6-agent instance w4 sometimes finds better incumbents in a few seconds, w8 does not);
 symmetry breaking by performance is the single biggest win; then the distance cuts, the all-satisfied first
