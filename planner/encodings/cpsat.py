@@ -196,12 +196,13 @@ class CpsatConfig:
     :func:`_solve_escalating`); 0 computes them first, as a problem with required tasks always does."""
     relaxed_first_min_agents: int | None = 6
     """Teams of at least this many agents skip the quick solve: the relaxed solves come first, then one
-    solve (None: the quick solve at every team size). Measured side by side (2026-12-23, bench/README.md,
-    "Relaxed bounds first"): on the 6-agent worlds of ``bench/team_scale.py`` (10x10, T = 15) the quick
-    solve proved 1 of 10 seeds and its second was lost on the others (proofs 0.8-1.2 s sooner; median of
-    seeds 0-4 4.87 s against 5.94 s), while on the 3-agent worlds it proved 4 of 5 (0.25-0.9 s against
-    0.45-1.2 s relaxed first) and on the case study and Figure 3 worlds it is 1.1-2.5x faster. The price
-    of skipping it is a later first plan: after the relaxed solves, 0.4-1.0 s instead of 0.2-0.4 s."""
+    solve (None: the quick solve at every team size). Measured side by side (2026-12-24, bench/README.md,
+    "Relaxed bounds first for 6 agents or more"): on the 6-agent worlds of ``bench/team_scale.py`` (10x10,
+    T = 15) the quick solve proved 1 of 10 seeds and its second was lost on the others (proofs 0.9-1.3 s
+    sooner on 8 of 9; median of seeds 0-4 5.02 s against 6.03 s), while on the 3-agent worlds it proved 4
+    of 5 sooner, and on the case study and the Figure 3 worlds it is 1.02-2.55x faster than the relaxed
+    solves first. The price of skipping it is a later first plan: after the relaxed solves, 0.45-1.01 s
+    instead of 0.19-0.47 s."""
     quick_all_satisfied_full: bool = False
     """Whether the quick first solve's all-satisfied phase may run as long as it would in the whole solve
     (``all_satisfied_share`` of the whole limit, up to the quick solve's own limit) instead of that share of
