@@ -628,8 +628,10 @@ def _solve_escalating(
     second solve that starts from the first one's plan. Teams of ``relaxed_first_min_agents`` or more, and
     problems with required tasks, have no quick solve: the relaxed solves, then one solve.
 
-    Measured (``bench/tune_cpsat.py``): the relaxed solves halve the case study's time to proof but made the
-    Figure 3 worlds, which CP-SAT proves at once, 3-4x slower. The answer is the better plan of the two
+    Measured (``bench/tune_cpsat.py``): the relaxed solves first made the Figure 3 worlds, which CP-SAT proves
+    at once, 3-4x slower (1.02-2.55x in the run of 2026-12-23, whose case study searched the same with and
+    without them, 1.08-1.10x the time with their cost; an earlier run had found them halving the case
+    study's time to proof). The answer is the better plan of the two
     solves; progress reports only improvements, so it stays monotone across them. A problem with required
     tasks gets the relaxed solves first and one solve (its conflict is shrunk within that solve's limit).
     """
