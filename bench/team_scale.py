@@ -93,6 +93,8 @@ ENCODINGS: dict[str, CpsatConfig] = {
     # The quick first solve at every team size, as before 2026-12-24: teams of 6 agents or more now get
     # their relaxed solves first (CpsatConfig.relaxed_first_min_agents).
     "quick-first": replace(DEFAULT_CONFIG, relaxed_first_min_agents=None),
+    # The relaxed single-agent solves one after the other, as before 2026-12-24 (CpsatConfig.relaxed_threads).
+    "relaxed-one-thread": replace(DEFAULT_CONFIG, relaxed_threads=False),
     # A CAT with counted helpers without the (redundant) literal for its label
     # (CpsatConfig.counted_label_literals, measured 2026-12-22 with bench/trees.py and left on).
     "no-label-literals": replace(DEFAULT_CONFIG, counted_label_literals=False),

@@ -63,6 +63,7 @@ import dataclasses
 import itertools
 import logging
 import math
+import os
 import threading
 import time
 from collections import deque
@@ -214,6 +215,9 @@ class CpsatConfig:
     would have found."""
     relaxed_share: float = 0.1
     """Share of the time limit the relaxed single-agent solves may take together."""
+    relaxed_threads: bool = True
+    """Run the distinct relaxed solves on as many threads as the call has workers (:func:`relaxed_facts`);
+    off: one after the other on the caller's thread."""
     relaxed_agent_s: float = 0.3
     """Cap on one relaxed single-agent solve: past it, its proven bound is kept. (On 20x20 worlds a single
     agent took CP-SAT 1.5-7 s to prove, and the team search did better with that time; on 10x10 and the
@@ -1213,26 +1217,67 @@ def relaxed_facts(
     satisfied j moves at least M - UB_j times. Agents with the same start, capabilities and task share one
     solve. An agent whose solve is cut short by the budget keeps the solver's proven bound, or no fact; the
     facts found when the budget is spent are kept. A ``stop`` raises :class:`BuildInterrupted`.
+
+    The solves are independent, one CP-SAT worker each, so they run on as many threads as the call has
+    workers (``params.num_workers``, at most the machine's cores; ``config.relaxed_threads``): CP-SAT
+    solves without Python's lock, and on 2 cores the 6-agent worlds' six solves took 0.51-0.58x the time of
+    one after the other, with the same bounds (2026-12-24, bench/README.md, "The relaxed solves on two
+    threads").
     """
     check = _build_check(budget, stop, BudgetSpent)
     m, horizon = params.M, problem.horizon
+    first_of: dict[Hashable, int] = {}
+    """Each distinct solve's key and the first agent that asks for it."""
+    keys: list[Hashable] = []
+    others_of: list[dict[str, int]] = []
+    for j, agent in enumerate(problem.agents):
+        others = _others_with(problem, j)
+        key: Hashable = (
+            agent.start,
+            agent.capabilities,
+            agent.task,
+            _presence(agent),
+            tuple(sorted(others.items())),
+        )
+        first_of.setdefault(key, j)
+        keys.append(key)
+        others_of.append(others)
+    threads = max(1, min(params.num_workers, os.cpu_count() or 1, len(first_of)))
+    if not config.relaxed_threads:
+        threads = 1
+    waiting = [len(first_of)]
+    lock = threading.Lock()
+
+    def solve(key: Hashable) -> tuple[float | None, list[int] | None]:
+        """One distinct solve, with an even share of the budget left among the solves not yet started."""
+        with lock:
+            share = max(0.01, (budget - time.perf_counter()) * threads / max(1, waiting[0]))
+            waiting[0] -= 1
+        j = first_of[key]
+        check()
+        return _solve_relaxed(
+            problem, j, others_of[j], params, config, min(share, config.relaxed_agent_s), check
+        )
+
+    solved: dict[Hashable, tuple[float | None, list[int] | None]] = {}
+    if threads == 1:
+        for key in first_of:
+            try:
+                solved[key] = solve(key)
+            except BudgetSpent:
+                break
+    else:
+        with ThreadPoolExecutor(threads, thread_name_prefix="catplan-relaxed") as pool:
+            futures = {key: pool.submit(solve, key) for key in first_of}
+            for key, future in futures.items():
+                with contextlib.suppress(BudgetSpent):  # a stop (BuildInterrupted) propagates
+                    solved[key] = future.result()
     unsat: set[int] = set()
     floors: dict[int, int] = {}
     bounds: dict[int, float] = {}
     paths: dict[int, list[int]] = {}
-    solved: dict[Hashable, tuple[float | None, list[int] | None]] = {}
-    for j, agent in enumerate(problem.agents):
-        others = _others_with(problem, j)
-        key = (agent.start, agent.capabilities, agent.task, _presence(agent), tuple(sorted(others.items())))
-        if key not in solved:
-            share = max(0.01, (budget - time.perf_counter()) / max(1, len(problem.agents) - j))
-            share = min(share, config.relaxed_agent_s)
-            try:
-                check()
-                solved[key] = _solve_relaxed(problem, j, others, params, config, share, check)
-            except BudgetSpent:
-                break
-        upper, path = solved[key]
+    for j, key in enumerate(keys):
+        upper, path = solved.get(key, (None, None))
         if upper is None:
             continue
         bounds[j] = upper
@@ -1242,7 +1287,7 @@ def relaxed_facts(
             unsat.add(j)
         elif m - upper > 0:
             floors[j] = math.ceil(m - upper - 1e-9)
-    log.debug("relaxed facts: %d unsatisfiable, floors %s", len(unsat), floors)
+    log.debug("relaxed facts: %d unsatisfiable, floors %s (%d threads)", len(unsat), floors, threads)
     return AgentFacts(frozenset(unsat), floors, bounds, paths)
 
 

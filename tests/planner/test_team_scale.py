@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import random
 import subprocess
 import sys
@@ -30,6 +31,7 @@ from planner.encodings.base import Progress, RawSolution, SolveParams
 from planner.encodings.cpsat import (
     DEFAULT_CONFIG,
     AgentFacts,
+    BuildInterrupted,
     CpsatConfig,
     SearchStats,
     _apply,
@@ -115,6 +117,92 @@ def test_the_relaxed_bound_of_each_agent_is_never_below_its_best_team_performanc
     facts = relaxed_facts(problem, params, DEFAULT_CONFIG, no_deadline())
     assert set(facts.upper_bounds) == set(range(len(problem.agents)))
     assert_facts_hold(problem, facts)
+
+
+def facts_of(facts: AgentFacts) -> tuple[Any, ...]:
+    return (facts.unsatisfiable, dict(facts.motion_floor), dict(facts.upper_bounds), dict(facts.trajectories))
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_the_relaxed_solves_on_two_threads_prove_what_they_prove_one_after_the_other(
+    monkeypatch: pytest.MonkeyPatch, seed: int
+) -> None:
+    """``params.num_workers`` threads run the distinct solves at once; each is the same solve, so the facts
+    are the same (and they hold: brute force)."""
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    problem = tiny_problem(seed)
+    one = relaxed_facts(problem, params_for(problem, workers=1), DEFAULT_CONFIG, no_deadline())
+    two = relaxed_facts(problem, params_for(problem, workers=2), DEFAULT_CONFIG, no_deadline())
+    assert facts_of(two) == facts_of(one)
+    assert_facts_hold(problem, two)
+
+
+def test_the_relaxed_solves_of_a_team_run_on_as_many_threads_as_it_has_workers(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A 6-agent world: with 2 workers (and 2 cores) its six distinct solves run on two pool threads, two
+    at a time, and give the facts one thread gives; with 1 worker, or 1 core, they run on the caller's
+    thread. The time cap per solve is lifted, so that no solve is cut short by the other's load."""
+    problem = load_problem(team_problem(6, 10, 15, seed=4))
+    config = replace(DEFAULT_CONFIG, relaxed_agent_s=20.0)
+    running: list[int] = [0]
+    seen: list[tuple[str, int]] = []
+    lock = threading.Lock()
+    real = cpsat._solve_relaxed
+
+    def recording(*args: Any) -> tuple[float | None, list[int] | None]:
+        with lock:
+            running[0] += 1
+            seen.append((threading.current_thread().name, running[0]))
+        try:
+            time.sleep(0.05)  # long enough for the other thread to start its own
+            return real(*args)
+        finally:
+            with lock:
+                running[0] -= 1
+
+    monkeypatch.setattr(cpsat, "_solve_relaxed", recording)
+    results = {}
+    for workers, cores in ((1, 2), (2, 1), (2, 2)):
+        monkeypatch.setattr(os, "cpu_count", lambda cores=cores: cores)
+        seen.clear()
+        facts = relaxed_facts(
+            problem, params_for(problem, workers=workers), config, time.perf_counter() + 120
+        )
+        results[workers, cores] = facts_of(facts)
+        names = {name for name, _ in seen}
+        assert len(seen) == 6, seen
+        if (workers, cores) == (2, 2):
+            assert names and all(name.startswith("catplan-relaxed") for name in names), names
+            assert max(count for _, count in seen) == 2, seen
+        else:
+            assert names == {threading.current_thread().name}, names
+            assert max(count for _, count in seen) == 1, seen
+    assert results[2, 2] == results[1, 2] == results[2, 1]
+    assert len(results[2, 2][2]) == 6  # every agent got its bound
+    # Switched off, one thread whatever the workers and cores.
+    seen.clear()
+    off = replace(config, relaxed_threads=False)
+    facts = relaxed_facts(problem, params_for(problem, workers=2), off, time.perf_counter() + 120)
+    assert {name for name, _ in seen} == {threading.current_thread().name}
+    assert facts_of(facts) == results[2, 2]
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_spent_relaxed_budget_leaves_no_facts_and_a_stop_interrupts_the_relaxed_solves(
+    monkeypatch: pytest.MonkeyPatch, workers: int
+) -> None:
+    """A budget already spent: every solve gives up at once and no fact is claimed (the team search then goes
+    on without them). A stop: :class:`BuildInterrupted`, on one thread as on two, within a moment."""
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    problem = load_problem(team_problem(6, 10, 15, seed=0))
+    params = params_for(problem, workers=workers)
+    spent = relaxed_facts(problem, params, DEFAULT_CONFIG, time.perf_counter() - 1)
+    assert facts_of(spent) == (frozenset(), {}, {}, {})
+    started = time.perf_counter()
+    with pytest.raises(BuildInterrupted):
+        relaxed_facts(problem, params, DEFAULT_CONFIG, no_deadline(), stop=lambda: True)
+    assert time.perf_counter() - started < 2
 
 
 def visit_floors(problem: Problem) -> tuple[dict[int, int], frozenset[int], float | None]:
