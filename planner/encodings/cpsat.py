@@ -1249,9 +1249,10 @@ def relaxed_facts(
     lock = threading.Lock()
 
     def solve(key: Hashable) -> tuple[float | None, list[int] | None]:
-        """One distinct solve, with an even share of the budget left among the solves not yet started."""
+        """One distinct solve, with an even share of the budget left among the solves not yet started (each
+        thread takes its own share), never past the budget itself."""
         with lock:
-            share = max(0.01, (budget - time.perf_counter()) * threads / max(1, waiting[0]))
+            share = max(0.01, (budget - time.perf_counter()) * min(1.0, threads / max(1, waiting[0])))
             waiting[0] -= 1
         j = first_of[key]
         check()
@@ -1267,11 +1268,16 @@ def relaxed_facts(
             except BudgetSpent:
                 break
     else:
-        with ThreadPoolExecutor(threads, thread_name_prefix="catplan-relaxed") as pool:
+        pool = ThreadPoolExecutor(threads, thread_name_prefix="catplan-relaxed")
+        try:
             futures = {key: pool.submit(solve, key) for key in first_of}
             for key, future in futures.items():
                 with contextlib.suppress(BudgetSpent):  # a stop (BuildInterrupted) propagates
                     solved[key] = future.result()
+        finally:
+            # After a stop the solves not yet started are dropped, as the loop above drops them on one thread;
+            # the running ones end at their next check (or their own time limit, at most relaxed_agent_s).
+            pool.shutdown(wait=True, cancel_futures=True)
     unsat: set[int] = set()
     floors: dict[int, int] = {}
     bounds: dict[int, float] = {}

@@ -203,6 +203,20 @@ def test_a_spent_relaxed_budget_leaves_no_facts_and_a_stop_interrupts_the_relaxe
     with pytest.raises(BuildInterrupted):
         relaxed_facts(problem, params, DEFAULT_CONFIG, no_deadline(), stop=lambda: True)
     assert time.perf_counter() - started < 2
+    # The solves not yet started when the stop is seen are dropped, not run: of the six distinct solves,
+    # at most one a thread, begun before the stop was polled (each held here for 0.5 s), gets to its solve.
+    calls: list[int] = []
+    real = cpsat._solve_relaxed
+
+    def slow(*args: Any) -> tuple[float | None, list[int] | None]:
+        calls.append(1)
+        time.sleep(0.5)
+        return real(*args)
+
+    monkeypatch.setattr(cpsat, "_solve_relaxed", slow)
+    with pytest.raises(BuildInterrupted):
+        relaxed_facts(problem, params, DEFAULT_CONFIG, no_deadline(), stop=lambda: True)
+    assert len(calls) <= workers, calls
 
 
 def visit_floors(problem: Problem) -> tuple[dict[int, int], frozenset[int], float | None]:
