@@ -33,7 +33,8 @@ from typing import Any
 
 from bench.common import machine, rescored, write
 from planner.encodings.base import Progress, SolveParams
-from planner.encodings.cpsat import DEFAULT_CONFIG, CpsatConfig, SearchStats, _build, solve_with_config
+from planner.encodings.cpsat import DEFAULT_CONFIG, CpsatConfig, SearchStats, solve_with_config
+from planner.encodings.cpsat_model import _build
 from planner.instances import team_problem, team_tasks_problem
 from planner.problem import Problem, load_problem
 from planner.solve import workers_for

@@ -71,11 +71,16 @@ print(json.dumps(times))
 
 FIRST_STEPS = """
 import dataclasses
-from planner.encodings.cpsat import (
-    DEFAULT_CONFIG, AgentFacts, _Builder, _helpers_by_distance, _neighbourhoods, _problem_start,
-    _start_distances,
-)
-# The step models' setting, as cpsat._improve_by_neighbourhoods sets it (written out: the base tree may be
+from planner.encodings.cpsat import DEFAULT_CONFIG
+try:  # the encoding in modules (since 2026-12-24)
+    from planner.encodings.cpsat_config import AgentFacts
+    from planner.encodings.cpsat_model import _Builder, _problem_start
+    from planner.encodings.cpsat_neighbourhoods import _helpers_by_distance, _neighbourhoods, _start_distances
+except ImportError:  # a tree from before: all of it in planner/encodings/cpsat.py
+    from planner.encodings.cpsat import (
+        AgentFacts, _Builder, _helpers_by_distance, _neighbourhoods, _problem_start, _start_distances,
+    )
+# The step models' setting, as _improve_by_neighbourhoods sets it (written out: the base tree may be
 # older than any helper that would give it).
 STEP_CONFIG = dataclasses.replace(DEFAULT_CONFIG, all_satisfied_first=False, freeze_idle=False, hint=True)
 def first_steps(problem, params, count):
@@ -114,7 +119,11 @@ MODELS = """
 import dataclasses, hashlib, json
 from pathlib import Path
 from planner.encodings.base import SolveParams
-from planner.encodings.cpsat import DEFAULT_CONFIG, _build
+from planner.encodings.cpsat import DEFAULT_CONFIG
+try:
+    from planner.encodings.cpsat_model import _build
+except ImportError:  # a tree from before the encoding was split into modules
+    from planner.encodings.cpsat import _build
 from planner.instances import random_small_problem, team_problem, team_tasks_problem
 from planner.problem import load_problem
 def digest(model):
@@ -148,23 +157,28 @@ SEARCH = """
 import json, time
 from planner.encodings import cpsat
 from planner.encodings.base import SolveParams
+try:
+    from planner.encodings.cpsat_model import _Builder
+    from planner.encodings.cpsat_neighbourhoods import _improve_by_neighbourhoods
+except ImportError:  # a tree from before the encoding was split into modules
+    _Builder, _improve_by_neighbourhoods = cpsat._Builder, cpsat._improve_by_neighbourhoods
 from planner.instances import team_problem
 from planner.problem import load_problem
 # The search alone, stopped after its {budget}th step model: each step's search is capped in deterministic
 # time, so the plan is a function of the code and the world, whatever the machine's speed.
 built = [0]
-build = cpsat._Builder.build
+build = _Builder.build
 def counted(self):
     if 0 < len(self.frozen) < len(self.problem.agents):  # a step's model: some agents' paths given
         built[0] += 1
         if built[0] > {budget}:
             raise cpsat.BuildInterrupted("step budget spent")
     return build(self)
-cpsat._Builder.build = counted
+_Builder.build = counted
 problem = load_problem(team_problem({agents}, 30, 30, {seed}))
 params = SolveParams(time_limit_s=3600, random_seed=0, num_workers=2, collaboration=True, M=50)
 started = time.perf_counter()
-best = cpsat._improve_by_neighbourhoods(
+best = _improve_by_neighbourhoods(
     problem, params, cpsat.DEFAULT_CONFIG, started + 3600, None, lambda incumbent: None
 )
 print(json.dumps({{

@@ -31,19 +31,9 @@ import pytest
 from ortools.sat.python import cp_model
 
 from planner.encodings.base import Progress, SolveParams
-from planner.encodings.cpsat import (
-    DEFAULT_CONFIG,
-    SearchStats,
-    _build,
-    _Builder,
-    _exact_objective,
-    _fix,
-    _ProgressReporter,
-    _stay_put,
-    _Variables,
-    solve_cpsat,
-    solve_with_config,
-)
+from planner.encodings.cpsat import DEFAULT_CONFIG, SearchStats, solve_cpsat, solve_with_config
+from planner.encodings.cpsat_model import _build, _Builder, _exact_objective, _fix, _Variables
+from planner.encodings.cpsat_run import _ProgressReporter, _stay_put
 from planner.errors import SolveError
 from planner.evaluator import evaluate
 from planner.formula import (

@@ -12,7 +12,8 @@ from collections.abc import Iterator
 
 import pytest
 
-from planner.encodings.cpsat import DEFAULT_CONFIG, _Builder, solve_with_config
+from planner.encodings.cpsat import DEFAULT_CONFIG, solve_with_config
+from planner.encodings.cpsat_model import _Builder
 from planner.encodings.paper import solve_paper
 from planner.errors import TrajectoryError
 from planner.evaluator import check_trajectories

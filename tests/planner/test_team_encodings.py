@@ -27,11 +27,11 @@ from planner.encodings.cpsat import (
     DEFAULT_CONFIG,
     AgentFacts,
     SearchStats,
-    _merged,
     relaxed_facts,
     solve_with_config,
     visit_facts,
 )
+from planner.encodings.cpsat_bounds import _merged
 from planner.evaluator import Evaluation, evaluate
 from planner.formula import (
     AgentAt,

@@ -26,7 +26,7 @@ from typing import Any
 import pytest
 from ortools.sat.python import cp_model
 
-from planner.encodings import cpsat
+from planner.encodings import cpsat, cpsat_bounds, cpsat_model, cpsat_neighbourhoods, cpsat_run
 from planner.encodings.base import Progress, RawSolution, SolveParams
 from planner.encodings.cpsat import (
     DEFAULT_CONFIG,
@@ -34,17 +34,7 @@ from planner.encodings.cpsat import (
     BuildInterrupted,
     CpsatConfig,
     SearchStats,
-    _apply,
-    _Builder,
-    _helpers_by_distance,
-    _improve_by_neighbourhoods,
-    _Incumbent,
-    _neighbourhoods,
     _polish,
-    _score_of,
-    _start_distances,
-    _team_helpers,
-    _team_need,
     independent_groups,
     position_cells,
     relaxed_facts,
@@ -53,6 +43,17 @@ from planner.encodings.cpsat import (
     team_config,
     visit_facts,
 )
+from planner.encodings.cpsat_model import _Builder, _score_of
+from planner.encodings.cpsat_neighbourhoods import (
+    _helpers_by_distance,
+    _improve_by_neighbourhoods,
+    _Incumbent,
+    _neighbourhoods,
+    _start_distances,
+    _team_helpers,
+    _team_need,
+)
+from planner.encodings.cpsat_run import _apply
 from planner.errors import SolveError
 from planner.evaluator import evaluate
 from planner.instances import team_problem
@@ -148,7 +149,7 @@ def test_the_relaxed_solves_of_a_team_run_on_as_many_threads_as_it_has_workers(
     running: list[int] = [0]
     seen: list[tuple[str, int]] = []
     lock = threading.Lock()
-    real = cpsat._solve_relaxed
+    real = cpsat_bounds._solve_relaxed
 
     def recording(*args: Any) -> tuple[float | None, list[int] | None]:
         with lock:
@@ -161,7 +162,7 @@ def test_the_relaxed_solves_of_a_team_run_on_as_many_threads_as_it_has_workers(
             with lock:
                 running[0] -= 1
 
-    monkeypatch.setattr(cpsat, "_solve_relaxed", recording)
+    monkeypatch.setattr(cpsat_bounds, "_solve_relaxed", recording)
     results = {}
     for workers, cores in ((1, 2), (2, 1), (2, 2)):
         monkeypatch.setattr(os, "cpu_count", lambda cores=cores: cores)
@@ -206,14 +207,14 @@ def test_a_spent_relaxed_budget_leaves_no_facts_and_a_stop_interrupts_the_relaxe
     # The solves not yet started when the stop is seen are dropped, not run: of the six distinct solves,
     # at most one a thread, begun before the stop was polled (each held here for 0.5 s), gets to its solve.
     calls: list[int] = []
-    real = cpsat._solve_relaxed
+    real = cpsat_bounds._solve_relaxed
 
     def slow(*args: Any) -> tuple[float | None, list[int] | None]:
         calls.append(1)
         time.sleep(0.5)
         return real(*args)
 
-    monkeypatch.setattr(cpsat, "_solve_relaxed", slow)
+    monkeypatch.setattr(cpsat_bounds, "_solve_relaxed", slow)
     with pytest.raises(BuildInterrupted):
         relaxed_facts(problem, params, DEFAULT_CONFIG, no_deadline(), stop=lambda: True)
     assert len(calls) <= workers, calls
@@ -1061,7 +1062,7 @@ def test_the_search_of_a_big_model_is_handed_a_deadline_a_margin_per_variable_be
     problem = load_problem(team_problem(10, 20, 20, seed=0))
     config = replace(DEFAULT_CONFIG, decompose=False, relaxed_bounds=False, neighbourhoods_alone_above=None)
     seen: list[tuple[int, float]] = []
-    real = cpsat._solve
+    real = cpsat_run._solve
 
     def spy(phase: str, model: cp_model.CpModel, parameters: Any, deadline: float, *rest: Any) -> Any:
         seen.append((len(model.proto.variables), deadline))
@@ -1226,7 +1227,7 @@ def test_the_team_model_leaves_the_end_of_the_limit_to_the_search_above_the_thre
 def record_search_starts(monkeypatch: pytest.MonkeyPatch) -> list[list[list[int]]]:
     """The start plan of every neighbourhood search the solve runs, recorded as it is called."""
     starts: list[list[list[int]]] = []
-    real_search = cpsat._improve_by_neighbourhoods
+    real_search = cpsat_neighbourhoods._improve_by_neighbourhoods
 
     def recording_start(*args: Any) -> Any:
         starts.append([list(path) for path in args[6]])
@@ -1240,7 +1241,7 @@ def test_an_unproven_team_plan_is_polished(monkeypatch: pytest.MonkeyPatch) -> N
     """The team model's search stopped at its first solution (CP-SAT's ``stop_after_first_solution`` on its
     full phase only; the steps of the search keep theirs), so its plan is unproven: the search goes on from
     it to the brute-force optimum."""
-    real = cpsat._solve
+    real = cpsat_run._solve
 
     def first_solution_only(phase: str, model: cp_model.CpModel, parameters: Any, *rest: Any) -> Any:
         if phase == "full":
@@ -1250,14 +1251,14 @@ def test_an_unproven_team_plan_is_polished(monkeypatch: pytest.MonkeyPatch) -> N
     monkeypatch.setattr(cpsat, "_solve", first_solution_only)
     starts = record_search_starts(monkeypatch)
     team_plans: list[list[list[int]]] = []
-    real_extract = cpsat._Variables.extract
+    real_extract = cpsat_model._Variables.extract
 
     def recording_plan(self: Any, solver: cp_model.CpSolver) -> list[list[int]]:
         plan: list[list[int]] = real_extract(self, solver)
         team_plans.append(plan)
         return plan
 
-    monkeypatch.setattr(cpsat._Variables, "extract", recording_plan)
+    monkeypatch.setattr(cpsat_model._Variables, "extract", recording_plan)
     problem = stranded_team()
     params = params_for(problem, time_limit_s=10)
     per_second = position_cells(problem) / params.time_limit_s
@@ -1690,7 +1691,7 @@ def test_the_quick_solve_s_plan_reaching_the_second_solve_s_bound_is_reported_op
     problem = line_problem(["F[0,4] <A>", "F[0,4] <A>"], [[], []])
     best = solve_with_config(problem, params_for(problem), replace(DEFAULT_CONFIG, decompose=False))
     assert best.status == "optimal" and best.objective is not None and best.trajectories is not None
-    stay = [list(path) for path in cpsat._problem_start(problem, params_for(problem))]
+    stay = [list(path) for path in cpsat_model._problem_start(problem, params_for(problem))]
     answers = iter(
         [
             replace(best, status="feasible", bound=best.objective + 50.0, solutions=1),
