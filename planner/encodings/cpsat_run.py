@@ -1,7 +1,7 @@
 """Running CP-SAT on a built model for the ``cpsat`` encoding (docs/design.md §4.1): the solver's
 parameters (:func:`_parameters`, :func:`_apply`), one solve with its stop watcher and progress reports
 (:func:`_solve`), the conflicting required tasks of an infeasible model (:func:`_conflict`), and the
-everyone-stays answer when no search ran (:func:`_stay_put`).
+everyone-stays answer when no solve found a plan (:func:`_stay_put`).
 """
 
 from __future__ import annotations
