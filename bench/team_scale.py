@@ -109,6 +109,10 @@ ENCODINGS: dict[str, CpsatConfig] = {
     "pipeline-plain": replace(DEFAULT_CONFIG, neighbourhood_step_parameters={}),
     # The team model with the whole limit: no neighbourhood search from its plan in the last quarter.
     "no-polish": replace(DEFAULT_CONFIG, polish_above=None),
+    # The neighbourhood search's sizes: up to 5 agents a step (from 2, growing when a pass improves nothing),
+    # and 3 from the start (CpsatConfig.neighbourhood_size and neighbourhood_max_size: 2 and 3).
+    "max-size-5": replace(DEFAULT_CONFIG, neighbourhood_max_size=5),
+    "size-3": replace(DEFAULT_CONFIG, neighbourhood_size=3),
     # CP-SAT search choices for the proof on small teams (6 agents), each beside the default: probing and
     # linearization at level 2, CP-SAT's symmetry detection, lb_tree_search as the full-problem solver, and
     # two full-problem solvers (core beside max_lp, core beside objective_shaving).

@@ -147,7 +147,12 @@ class CpsatConfig:
     """The share of the limit the polish takes from the team model's search (0 to 1; at 1 the team model is
     built but not searched)."""
     neighbourhood_size: int = 2
+    """Agents a neighbourhood step re-plans at first (an unsatisfied agent and its nearest helper)."""
     neighbourhood_max_size: int = 3
+    """The largest step: the size grows by one, up to this, after a pass that improves nothing. Measured side
+    by side (2026-12-24, ``bench/team_scale.py --encodings default max-size-5 size-3``, bench/README.md): up
+    to 5 gave the same objectives on 30 agents in 30 s and was within the runs' noise on 20 and 50; starting
+    at 3 was worse on 30 agents (25-27 of 30 tasks against 27-28) and 50 (31-39 of 50 against 41-43)."""
     neighbourhood_hint: bool = False
     """Hint the team model with the search's plan (else with everyone staying put, as without the search).
     Measured (``bench/team_scale.py``, 10 agents, 20x20, T = 20, 30 s): hinted, the team model ended at or
