@@ -69,17 +69,19 @@ for name in ("case_study_3_agents.json", "case_study_5_agents.json"):
 print(json.dumps(times))
 """
 
+ENCODING = """
+from planner.encodings import cpsat
+try:  # the encoding in modules (since 2026-12-24)
+    from planner.encodings import cpsat_model, cpsat_neighbourhoods
+except ImportError:  # a tree from before: all of it in planner/encodings/cpsat.py
+    cpsat_model = cpsat_neighbourhoods = cpsat
+"""
+"""The modules the snippets below take the encoding's private names from, in either layout of a tree
+(prepended to each script that uses them)."""
+
 FIRST_STEPS = """
 import dataclasses
-from planner.encodings.cpsat import DEFAULT_CONFIG
-try:  # the encoding in modules (since 2026-12-24)
-    from planner.encodings.cpsat_config import AgentFacts
-    from planner.encodings.cpsat_model import _Builder, _problem_start
-    from planner.encodings.cpsat_neighbourhoods import _helpers_by_distance, _neighbourhoods, _start_distances
-except ImportError:  # a tree from before: all of it in planner/encodings/cpsat.py
-    from planner.encodings.cpsat import (
-        AgentFacts, _Builder, _helpers_by_distance, _neighbourhoods, _problem_start, _start_distances,
-    )
+from planner.encodings.cpsat import DEFAULT_CONFIG, AgentFacts
 # The step models' setting, as _improve_by_neighbourhoods sets it (written out: the base tree may be
 # older than any helper that would give it).
 STEP_CONFIG = dataclasses.replace(DEFAULT_CONFIG, all_satisfied_first=False, freeze_idle=False, hint=True)
@@ -87,13 +89,15 @@ def first_steps(problem, params, count):
     # The first ``count`` neighbourhoods of the search's first pass from everyone staying put, and a function
     # that builds one's model as the search does (the others' paths given, the group hinted).
     n = len(problem.agents)
-    start = _problem_start(problem, params)
-    helpers = _helpers_by_distance(problem, params, _start_distances(problem))
-    groups = _neighbourhoods(problem, helpers, [False] * n, DEFAULT_CONFIG.neighbourhood_size)[:count]
+    start = cpsat_model._problem_start(problem, params)
+    reach = cpsat_neighbourhoods._start_distances(problem)
+    helpers = cpsat_neighbourhoods._helpers_by_distance(problem, params, reach)
+    size = DEFAULT_CONFIG.neighbourhood_size
+    groups = cpsat_neighbourhoods._neighbourhoods(problem, helpers, [False] * n, size)[:count]
     def build(group):
         fixed = {i: start[i] for i in range(n) if i not in group}
         hint = {j: start[j] for j in group}
-        builder = _Builder(problem, params, STEP_CONFIG, facts=AgentFacts(hint=hint), fixed=fixed)
+        builder = cpsat_model._Builder(problem, params, STEP_CONFIG, facts=AgentFacts(hint=hint), fixed=fixed)
         builder.build()
         return builder
     return groups, build
@@ -120,10 +124,6 @@ import dataclasses, hashlib, json
 from pathlib import Path
 from planner.encodings.base import SolveParams
 from planner.encodings.cpsat import DEFAULT_CONFIG
-try:
-    from planner.encodings.cpsat_model import _build
-except ImportError:  # a tree from before the encoding was split into modules
-    from planner.encodings.cpsat import _build
 from planner.instances import random_small_problem, team_problem, team_tasks_problem
 from planner.problem import load_problem
 def digest(model):
@@ -139,7 +139,7 @@ digests = {{}}
 for name, data in worlds.items():
     problem = load_problem(data)
     own = dataclasses.replace(params, collaboration=problem.options.collaboration, M=problem.options.M)
-    digests[name] = digest(_build(problem, own, DEFAULT_CONFIG)[0].model)
+    digests[name] = digest(cpsat_model._build(problem, own, DEFAULT_CONFIG)[0].model)
 groups, build = first_steps(load_problem(team_problem(50, 30, 30, 1)), params, 4)
 for group in groups:
     digests[f"50-agent step {{group}}"] = digest(build(group).model)
@@ -155,30 +155,24 @@ print(json.dumps(dataclasses.asdict(solve_row(SIZES[{agents}], {seed}, "default"
 
 SEARCH = """
 import json, time
-from planner.encodings import cpsat
 from planner.encodings.base import SolveParams
-try:
-    from planner.encodings.cpsat_model import _Builder
-    from planner.encodings.cpsat_neighbourhoods import _improve_by_neighbourhoods
-except ImportError:  # a tree from before the encoding was split into modules
-    _Builder, _improve_by_neighbourhoods = cpsat._Builder, cpsat._improve_by_neighbourhoods
 from planner.instances import team_problem
 from planner.problem import load_problem
 # The search alone, stopped after its {budget}th step model: each step's search is capped in deterministic
 # time, so the plan is a function of the code and the world, whatever the machine's speed.
 built = [0]
-build = _Builder.build
+build = cpsat_model._Builder.build
 def counted(self):
     if 0 < len(self.frozen) < len(self.problem.agents):  # a step's model: some agents' paths given
         built[0] += 1
         if built[0] > {budget}:
             raise cpsat.BuildInterrupted("step budget spent")
     return build(self)
-_Builder.build = counted
+cpsat_model._Builder.build = counted
 problem = load_problem(team_problem({agents}, 30, 30, {seed}))
 params = SolveParams(time_limit_s=3600, random_seed=0, num_workers=2, collaboration=True, M=50)
 started = time.perf_counter()
-best = _improve_by_neighbourhoods(
+best = cpsat_neighbourhoods._improve_by_neighbourhoods(
     problem, params, cpsat.DEFAULT_CONFIG, started + 3600, None, lambda incumbent: None
 )
 print(json.dumps({{
@@ -255,13 +249,15 @@ def main(argv: list[str] | None = None) -> None:
     steps: dict[int, dict[str, list[dict[str, Any]]]] = {}
     for agents in args.steps:
         steps[agents] = {"this": [], "base": []}
-        script = FIRST_STEPS + STEPS.format(agents=agents, seed=args.first_seed, steps=args.step_count)
+        script = (
+            ENCODING + FIRST_STEPS + STEPS.format(agents=agents, seed=args.first_seed, steps=args.step_count)
+        )
         for _ in range(args.pairs):
             for name, tree in trees.items():
                 steps[agents][name].append(run_in(tree, script))
     models: dict[str, dict[str, str]] = {}
     if args.same_models is not None:
-        script = FIRST_STEPS + MODELS.format(small=args.same_models)
+        script = ENCODING + FIRST_STEPS + MODELS.format(small=args.same_models)
         models = {name: run_in(tree, script) for name, tree in trees.items()}
     solves: dict[str, dict[str, list[float]]] = {"this": {}, "base": {}}
     if args.case_study_runs:
@@ -282,7 +278,7 @@ def main(argv: list[str] | None = None) -> None:
         searched[agents] = {"this": [], "base": []}
         for seed in range(args.first_seed, args.first_seed + args.seeds):
             for name, tree in trees.items():
-                script = SEARCH.format(agents=agents, seed=seed, budget=args.step_budget)
+                script = ENCODING + SEARCH.format(agents=agents, seed=seed, budget=args.step_budget)
                 searched[agents][name].append(run_in(tree, script))
 
     lines = [
