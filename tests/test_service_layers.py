@@ -58,8 +58,9 @@ def layer(module: str) -> str:
     return parts[1] if len(parts) > 1 else "(package)"
 
 
-def graph(modules: dict[str, Path]) -> dict[str, set[str]]:
-    known = set(modules)
+def graph(modules: dict[str, Path], known: set[str] | None = None) -> dict[str, set[str]]:
+    """Each module's imports among ``known`` (by default: ``modules`` themselves), itself left out."""
+    known = set(modules) if known is None else known
     return {name: set(imports_of(path, known)) - {name} for name, path in modules.items()}
 
 

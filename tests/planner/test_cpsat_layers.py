@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import ROOT
-from tests.test_service_layers import cycles, imports_of
+from tests.test_service_layers import cycles, graph
 
 ENCODINGS = ROOT / "planner" / "encodings"
 
@@ -31,8 +31,7 @@ MODULES: dict[str, Path] = {f"planner.encodings.{p.stem}": p for p in sorted(ENC
 
 
 def cpsat_imports(modules: dict[str, Path]) -> dict[str, set[str]]:
-    known = set(RANK) | set(modules)
-    return {name: set(imports_of(path, known)) - {name} for name, path in modules.items()}
+    return graph(modules, set(RANK) | set(modules))
 
 
 def upward(modules: dict[str, Path]) -> list[tuple[str, str]]:
