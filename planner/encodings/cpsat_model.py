@@ -13,6 +13,7 @@ exact objectives.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import time
 from collections import deque
@@ -20,7 +21,7 @@ from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, TypeAlias
 
-from ortools.sat.python import cp_model
+from ortools.sat.python import cp_model, cp_model_helper
 from ortools.util.python.sorted_interval_list import Domain
 
 from planner.encodings.base import (
@@ -294,6 +295,7 @@ class _Builder:
         self.config = config
         self.model = cp_model.CpModel()
         self.new_bool = _bool_maker(self.model)
+        self.add_or = _bool_or_adder(self.model)
         self.horizon = problem.horizon
         self.n_agents = len(problem.agents)
         self.memo: dict[Hashable, _Entry] = {}
@@ -316,6 +318,8 @@ class _Builder:
         self.refuted: list[str] = []
         """Ids of required tasks whose truth literal folded to false."""
         self._agent_index = {agent.id: j for j, agent in enumerate(problem.agents)}
+        self._holders: dict[str, tuple[int, ...]] = {}
+        """capability -> the agents that have it, in order (:meth:`_holders_at_node`)."""
         self._helpers_at: dict[tuple[str, int], _Holders] = {}
         """(capability, time) -> the agents with it that may be at each node (:data:`_Holders`)."""
         self._folded_labels: dict[Hashable, Lit] = {}
@@ -386,7 +390,7 @@ class _Builder:
                 return
             if lit is not False:
                 keep.append(lit)
-        self.model.add_bool_or(keep)
+        self.add_or(keep)
 
     def reified(
         self, key: Hashable, need: int, up: Callable[[Lit], object], down: Callable[[Lit], object]
@@ -429,14 +433,14 @@ class _Builder:
                 key,
                 need,
                 lambda g: self.model.add_bool_and(rest).only_enforce_if(g),
-                lambda g: self.model.add_bool_or([_neg(lit) for lit in rest] + [g]),
+                lambda g: self.add_or([_neg(lit) for lit in rest] + [g]),
             )
 
         def down_or(g: Lit) -> None:
             for lit in rest:
                 self.model.add_implication(lit, g)
 
-        return self.reified(key, need, lambda g: self.model.add_bool_or([*rest, _neg(g)]), down_or)
+        return self.reified(key, need, lambda g: self.add_or([*rest, _neg(g)]), down_or)
 
     def need(self, want: int) -> int:
         """The directions to add: what the occurrence wants, or both without polarity."""
@@ -498,7 +502,7 @@ class _Builder:
             for q, succ in enumerate(self.problem.successors):
                 for nxt in succ:
                     predecessors.setdefault(nxt, []).append(q)
-        add_or = self.model.add_bool_or
+        add_or = self.add_or
         for per_time in self.x:
             for k in range(self.horizon):
                 self.check()
@@ -525,7 +529,7 @@ class _Builder:
         The cost is minimised, so only ``moved >= x[j,k,q] - x[j,k+1,q]`` is needed (DOWN); the converse is
         added without polarity. Where the node at k is fixed (k = 0), moved is just the negated stay literal.
         """
-        add_or = self.model.add_bool_or
+        add_or = self.add_or
         for per_time in self.x:
             steps: list[Lit] = []
             for k in range(self.horizon):
@@ -766,13 +770,13 @@ class _Builder:
             # false`` (``L => ...``): CP-SAT loads it as the same binary clauses, from one call instead of one
             # per node (a label literal has hundreds).
             self.model.add_bool_and([_neg(lit) for lit in inside]).only_enforce_if(_neg(g))
-            self.model.add_bool_or([*inside, _neg(g)])
+            self.add_or([*inside, _neg(g)])
             if 8 * len(inside) < len(outside):
                 # Few carriers (a Goal among hundreds of nodes): L <=> OR(carriers) from that side alone;
                 # exactly-one then decides the others, and hundreds of implications per time are saved.
                 return
             self.model.add_bool_and([_neg(lit) for lit in outside]).only_enforce_if(g)
-            self.model.add_bool_or([*outside, g])
+            self.add_or([*outside, g])
 
         return self.reified(key, BOTH, define, lambda g: None)
 
@@ -844,7 +848,7 @@ class _Builder:
 
         # Here every at[q] and g are variables (a single node returned above), so the clauses go in as they
         # are: this runs once per (agent, time, node), the build's largest family (clause() would re-check).
-        add_or = self.model.add_bool_or
+        add_or = self.add_or
 
         def up(g: Lit) -> None:
             not_g = g.Not()
@@ -907,11 +911,10 @@ class _Builder:
         """
         if m <= 0:
             return True, ()
-        sure, free = self._holders_at(capability, k)
-        m -= sure.get(q, 0)
+        sure, pairs = self._holders_at_node(capability, q, k)
+        m -= sure
         if m <= 0:
             return True, ()
-        pairs = free.get(q, ())
         if len(pairs) < m:
             return False, ()
         if len(pairs) == 1:
@@ -922,6 +925,29 @@ class _Builder:
             self.count_at_least(("thr", capability, m, q, k), lits, m, need, "thresholds"),
             tuple(i for i, _ in pairs),
         )
+
+    def _holders_at_node(self, capability: str, q: int, k: int) -> tuple[int, list[tuple[int, Lit]]]:
+        """One node's entry of :meth:`_holders_at`: how many agents with ``capability`` are at node q at time
+        k for certain, and (agent, position literal) of those that may be, in agent order.
+
+        Looked up agent by agent instead of from the whole time's table: a CAT reads the counts of some
+        nodes only (the ground agents' Water), and the table costs a pass over every node of every holder:
+        about 0.2 s of the 20-agent world's 2.5 s build (bench/README.md).
+        """
+        holders = self._holders.get(capability)
+        if holders is None:
+            holders = self._holders[capability] = tuple(
+                i for i, other in enumerate(self.problem.agents) if capability in other.capabilities
+            )
+        sure = 0
+        pairs: list[tuple[int, Lit]] = []
+        for i in holders:
+            lit = self.x[i][k].get(q, False)
+            if lit is True:
+                sure += 1
+            elif lit is not False:
+                pairs.append((i, lit))
+        return sure, pairs
 
     def _holders_at(self, capability: str, k: int) -> _Holders:
         """The agents with ``capability`` that may be at each node at time k (:data:`_Holders`)."""
@@ -1116,6 +1142,21 @@ def _bool_maker(model: cp_model.CpModel) -> Callable[[], Lit]:
         return lambda: model.new_bool_var("")
     proto, boolean = model.model_proto, Domain(0, 1)
     return lambda: int_var(proto).with_domain(boolean)
+
+
+def _bool_or_adder(model: cp_model.CpModel) -> Callable[[Sequence[Lit]], object]:
+    """``model.add_bool_or`` for a list of literals, without its Python wrapper where the release allows.
+
+    In OR-Tools 9.15 ``add_bool_or`` is a Python method packing its arguments for the C++ method
+    ``_add_bool_argument_constraint``; calling that one directly (bound to its kind) adds the same constraint
+    in 0.82x the time (bench/README.md), and the build adds one per (agent, time, node) cell for each of
+    the motion and CAT parts. A release without it (older ones) gets ``add_bool_or``.
+    """
+    direct = getattr(model, "_add_bool_argument_constraint", None)
+    kind = getattr(getattr(cp_model_helper, "BoolArgumentConstraint", None), "bool_or", None)
+    if direct is None or kind is None:
+        return model.add_bool_or
+    return functools.partial(direct, kind)
 
 
 def _presence(agent: Agent) -> Hashable:

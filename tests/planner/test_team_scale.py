@@ -458,6 +458,49 @@ def test_a_counted_cat_builds_its_label_literal_only_when_asked() -> None:
     assert labelled(replace(DEFAULT_CONFIG, helpers="pairwise")) == {"Goal", "Water", "Upload"}
 
 
+def test_a_node_s_holders_are_the_time_table_s_entry_for_that_node() -> None:
+    """What a CAT's threshold reads (``_holders_at_node``, looked up agent by agent) and what a team count
+    reads (``_holders_at``, the whole time's table) are two views of the same positions: for every
+    capability, time and node they agree, the agents in order, and an agent whose path is given counts as
+    there for certain where it stands."""
+    problem = load_problem(team_problem(6, 10, 8, 0))
+    builder = _Builder(problem, params_for(problem), DEFAULT_CONFIG, frozen=frozenset({0, 1}))
+    builder.build()
+    capabilities = sorted({c for agent in problem.agents for c in agent.capabilities})
+    sure_seen = free_seen = 0
+    for capability in capabilities:
+        for k in range(problem.horizon + 1):
+            sure, free = builder._holders_at(capability, k)
+            for q in range(len(problem.successors)):
+                got = builder._holders_at_node(capability, q, k)
+                assert got == (sure.get(q, 0), free.get(q, [])), (capability, q, k)
+                sure_seen += got[0]
+                free_seen += len(got[1])
+    assert len(capabilities) == 3 and sure_seen > 0 and free_seen > 0
+
+
+def test_the_direct_clause_call_adds_what_add_bool_or_adds() -> None:
+    direct, usual = cp_model.CpModel(), cp_model.CpModel()
+    for model, add in ((direct, cpsat_model._bool_or_adder(direct)), (usual, usual.add_bool_or)):
+        a, b, c = (model.new_bool_var(name) for name in "abc")
+        add([a, b.Not(), c])
+        add([a.Not()])
+        add([])
+    assert len(direct.proto.constraints) == 3
+    assert str(direct.proto) == str(usual.proto)
+
+
+def test_a_release_without_the_direct_clause_call_gets_add_bool_or() -> None:
+    class Older:
+        """A model as older OR-Tools releases have it: ``add_bool_or`` and nothing under it."""
+
+        def add_bool_or(self, literals: Sequence[Any]) -> None:
+            raise AssertionError("not called here")
+
+    older = Older()
+    assert cpsat_model._bool_or_adder(older) == older.add_bool_or
+
+
 @pytest.mark.parametrize("seed", range(12))
 def test_the_counting_model_without_label_literals_equals_brute_force(seed: int) -> None:
     problem = crowded_problem(seed)
