@@ -1150,13 +1150,39 @@ def _bool_or_adder(model: cp_model.CpModel) -> Callable[[Sequence[Lit]], object]
     In OR-Tools 9.15 ``add_bool_or`` is a Python method packing its arguments for the C++ method
     ``_add_bool_argument_constraint``; calling that one directly (bound to its kind) adds the same constraint
     in 0.82x the time (bench/README.md), and the build adds one per (agent, time, node) cell for each of
-    the motion and CAT parts. A release without it (older ones) gets ``add_bool_or``.
+    the motion and CAT parts. That method is private, so it is used only where :func:`_direct_bool_or`
+    finds it adding what ``add_bool_or`` adds; any other release gets ``add_bool_or``.
     """
-    direct = getattr(model, "_add_bool_argument_constraint", None)
-    kind = getattr(getattr(cp_model_helper, "BoolArgumentConstraint", None), "bool_or", None)
-    if direct is None or kind is None:
+    kind = _direct_bool_or()
+    if kind is None:
         return model.add_bool_or
-    return functools.partial(direct, kind)
+    return functools.partial(getattr(model, _DIRECT_BOOL_OR), kind)
+
+
+_DIRECT_BOOL_OR = "_add_bool_argument_constraint"
+"""The C++ method under ``CpModel.add_bool_or`` in OR-Tools 9.15 (private: see :func:`_direct_bool_or`)."""
+
+
+@functools.cache
+def _direct_bool_or() -> Any:
+    """The kind argument under which this release's ``CpModel._add_bool_argument_constraint`` adds the
+    clause ``add_bool_or`` adds, or None where it has no such method or it does something else: probed once
+    a process, on a two-literal clause."""
+    kind = getattr(getattr(cp_model_helper, "BoolArgumentConstraint", None), "bool_or", None)
+    if kind is None or not hasattr(cp_model.CpModel, _DIRECT_BOOL_OR):
+        return None
+    direct, usual = cp_model.CpModel(), cp_model.CpModel()
+    try:
+        for model, add in (
+            (direct, functools.partial(getattr(direct, _DIRECT_BOOL_OR), kind)),
+            (usual, usual.add_bool_or),
+        ):
+            a, b = model.new_bool_var("a"), model.new_bool_var("b")
+            add([a, b.Not()])
+        same = str(direct.proto) == str(usual.proto)
+    except Exception:  # a private method of another release may take other arguments: use the public one
+        return None
+    return kind if same else None
 
 
 def _presence(agent: Agent) -> Hashable:

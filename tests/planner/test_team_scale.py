@@ -18,13 +18,14 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import pytest
-from ortools.sat.python import cp_model
+from ortools.sat.python import cp_model, cp_model_helper
 
 from planner.encodings import cpsat, cpsat_bounds, cpsat_model, cpsat_neighbourhoods, cpsat_run
 from planner.encodings.base import Progress, RawSolution, SolveParams
@@ -490,15 +491,41 @@ def test_the_direct_clause_call_adds_what_add_bool_or_adds() -> None:
     assert str(direct.proto) == str(usual.proto)
 
 
-def test_a_release_without_the_direct_clause_call_gets_add_bool_or() -> None:
-    class Older:
-        """A model as older OR-Tools releases have it: ``add_bool_or`` and nothing under it."""
+@pytest.fixture
+def fresh_probe() -> Iterator[None]:
+    """The direct clause call is probed once a process: probe again, and forget what a test made it see."""
+    cpsat_model._direct_bool_or.cache_clear()
+    yield
+    cpsat_model._direct_bool_or.cache_clear()
 
-        def add_bool_or(self, literals: Sequence[Any]) -> None:
-            raise AssertionError("not called here")
 
-    older = Older()
-    assert cpsat_model._bool_or_adder(older) == older.add_bool_or
+def test_this_release_gets_the_direct_clause_call(fresh_probe: None) -> None:
+    model = cp_model.CpModel()
+    assert cpsat_model._bool_or_adder(model) != model.add_bool_or
+
+
+def test_a_release_without_the_direct_clause_call_gets_add_bool_or(
+    fresh_probe: None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(cpsat_model, "cp_model_helper", SimpleNamespace())  # no BoolArgumentConstraint
+    model = cp_model.CpModel()
+    add = cpsat_model._bool_or_adder(model)
+    assert add == model.add_bool_or
+    add([model.new_bool_var("a"), model.new_bool_var("b")])
+    assert str(model.proto.constraints[0]).startswith("bool_or")
+
+
+@pytest.mark.parametrize("kind", ["not a kind", "bool_and"])
+def test_a_direct_clause_call_that_does_not_add_the_clause_gets_add_bool_or(
+    kind: str, fresh_probe: None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A later release may keep the private method and change what it takes (here: a kind it rejects) or
+    does (here: a kind that adds a conjunction)."""
+    real = cp_model_helper.BoolArgumentConstraint
+    other = SimpleNamespace(bool_or=getattr(real, kind, 12345))
+    monkeypatch.setattr(cpsat_model, "cp_model_helper", SimpleNamespace(BoolArgumentConstraint=other))
+    model = cp_model.CpModel()
+    assert cpsat_model._bool_or_adder(model) == model.add_bool_or
 
 
 @pytest.mark.parametrize("seed", range(12))
