@@ -2,9 +2,9 @@
 arrives while the model is still being built is honoured (docs/design.md §4.4).
 
 The problem is 20 agents on a 50x50 grid with horizon 98 (4.95M of the 5M cells, agents x nodes x (T + 1),
-the API accepts), whose CP-SAT model takes far longer than the limits here to build, and so does the first
-model of the neighbourhood search that replaces it at these limits; the same from the command line is in
-tests/planner/test_team_scale.py.
+the API accepts), whose CP-SAT model takes far longer than the limits here to build; the first model of the
+neighbourhood search that replaces it at these limits took 3.6 s to build on the development machine
+(2026-12-24). The same from the command line is in tests/planner/test_team_scale.py.
 """
 
 from __future__ import annotations
@@ -41,11 +41,17 @@ def test_a_job_at_the_caps_finishes_within_its_time_limit(server_factory: Any) -
         response = client.post("/v1/jobs", json=caps_problem(4.0))
         assert response.status_code == 202, response.text
         done = wait_for(client, response.json()["id"], finished, timeout=60)
-    assert seconds(done, "started_at", "finished_at") < 4.0 + MARGIN_S, done
-    # A model (at these cells a second, the neighbourhood search's first step's) was still being built at
-    # the limit: the job ends without a plan, and says why.
-    assert (done["status"], done["plan_status"]) == ("failed", "unknown"), done
-    assert "no plan within the time limit of 4 s" in done["error"], done
+        assert seconds(done, "started_at", "finished_at") < 4.0 + MARGIN_S, done
+        # The neighbourhood search's first step's model takes about the limit to build: either it was built
+        # in time and the job has the search's plan (its start, everyone staying put, unless that step
+        # improved it), or the limit came first and the job ends without a plan, and says why.
+        if done["status"] == "succeeded":
+            assert done["plan_status"] == "feasible", done
+            plan = client.get(f"/v1/jobs/{done['id']}/plan").json()
+            assert len(plan["agents"]) == 20, plan
+        else:
+            assert (done["status"], done["plan_status"]) == ("failed", "unknown"), done
+            assert "no plan within the time limit of 4 s" in done["error"], done
 
 
 @pytest.mark.processes
