@@ -18,6 +18,8 @@ Run::
     .venv/bin/python -m bench.team_scale --sizes 6 10 --seeds 2
     .venv/bin/python -m bench.team_scale --no-solve            # the build table only
     .venv/bin/python -m bench.team_scale --sizes 30 --team-tasks --build-agents   # with two team tasks
+    .venv/bin/python -m bench.team_scale --sizes 6 --sites 3 --encodings default groups-at-once \
+        --build-agents                                       # 3 sites of 6 agents: independent groups
 
 Every plan is re-scored by the reference evaluator (a mismatch raises). Results go to
 ``bench/results/team_scale.{json,md}`` with the machine, command and date.
@@ -35,7 +37,7 @@ from bench.common import machine, rescored, write
 from planner.encodings.base import Progress, SolveParams
 from planner.encodings.cpsat import DEFAULT_CONFIG, CpsatConfig, SearchStats, solve_with_config
 from planner.encodings.cpsat_model import _build
-from planner.instances import team_problem, team_tasks_problem
+from planner.instances import sites_problem, team_problem, team_tasks_problem
 from planner.problem import Problem, load_problem
 from planner.solve import workers_for
 
@@ -96,6 +98,9 @@ ENCODINGS: dict[str, CpsatConfig] = {
     "quick-first": replace(DEFAULT_CONFIG, relaxed_first_min_agents=None),
     # The relaxed single-agent solves one after the other, as before 2026-12-24 (CpsatConfig.relaxed_threads).
     "relaxed-one-thread": replace(DEFAULT_CONFIG, relaxed_threads=False),
+    # Independent groups on as many threads as the call has workers, each with the workers left to its
+    # thread (CpsatConfig.parallel_groups; measured 2026-12-24 and left off).
+    "groups-at-once": replace(DEFAULT_CONFIG, parallel_groups=True),
     # A CAT with counted helpers without the (redundant) literal for its label
     # (CpsatConfig.counted_label_literals, measured 2026-12-22 with bench/trees.py and left on).
     "no-label-literals": replace(DEFAULT_CONFIG, counted_label_literals=False),
@@ -152,16 +157,24 @@ class Row:
     """Team tasks satisfied, "k/n" (empty for worlds without team tasks, "-" without a plan)."""
 
 
-def problem_for(size: Size, seed: int, team_tasks: bool = False) -> Problem:
-    """The size's world; with ``team_tasks``, bench/team_tasks.py's two team tasks added."""
+def problem_for(size: Size, seed: int, team_tasks: bool = False, sites: int = 0) -> Problem:
+    """The size's world; with ``team_tasks``, bench/team_tasks.py's two team tasks added; with ``sites``,
+    that many of the size's worlds side by side that no agent can travel between (``sites_problem``)."""
+    if sites:
+        return load_problem(sites_problem(sites, size.agents, size.grid, size.horizon, seed))
     make = team_tasks_problem if team_tasks else team_problem
     return load_problem(make(size.agents, size.grid, size.horizon, seed))
 
 
 def solve_row(
-    size: Size, seed: int, encoding: str, workers: int | None = None, team_tasks: bool = False
+    size: Size,
+    seed: int,
+    encoding: str,
+    workers: int | None = None,
+    team_tasks: bool = False,
+    sites: int = 0,
 ) -> Row:
-    problem = problem_for(size, seed, team_tasks)
+    problem = problem_for(size, seed, team_tasks, sites)
     workers = workers_for(problem) if workers is None else workers
     params = SolveParams(
         time_limit_s=size.time_limit_s,
@@ -194,7 +207,8 @@ def solve_row(
     return Row(
         size=f"{size.agents} agents {size.grid}x{size.grid} T={size.horizon}"
         + ("" if SIZES.get(size.agents) == size else f" {size.time_limit_s:g} s")
-        + (" +2 team tasks" if team_tasks else ""),
+        + (" +2 team tasks" if team_tasks else "")
+        + (f" x {sites} sites" if sites else ""),
         seed=seed,
         encoding=encoding,
         relaxed_s=round(stats.relaxed_s, 3),
@@ -203,7 +217,7 @@ def solve_row(
         first_plan_s=round(first[0], 3) if first else None,
         optimal_s=round(wall, 3) if raw.status == "optimal" else None,
         satisfied=satisfied,
-        agents=size.agents,
+        agents=size.agents * max(1, sites),
         objective=raw.objective,
         bound=raw.bound,
         gap=None if gap is None else round(gap, 4),
@@ -325,6 +339,12 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="add bench/team_tasks.py's two team tasks to every world (soft, weight M)",
     )
+    parser.add_argument(
+        "--sites",
+        type=int,
+        default=0,
+        help="solve that many worlds of each size side by side, apart (planner.instances.sites_problem)",
+    )
     args = parser.parse_args(argv)
     unknown = [s for s in args.sizes if s not in SIZES]
     if unknown:
@@ -344,7 +364,7 @@ def main(argv: list[str] | None = None) -> None:
                         else replace(SIZES[n], time_limit_s=args.time_limit)
                     )
                     for workers in [fixed_workers] if fixed_workers else args.workers or [None]:
-                        row = solve_row(size, seed, encoding, workers, args.team_tasks)
+                        row = solve_row(size, seed, encoding, workers, args.team_tasks, args.sites)
                         rows.append(row)
                         print(solve_table([row]).splitlines()[-1], flush=True)
     builds: list[dict[str, Any]] = []

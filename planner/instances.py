@@ -172,6 +172,42 @@ def team_problem(n_agents: int, size: int, horizon: int, seed: int) -> dict[str,
     }
 
 
+def sites_problem(n_sites: int, agents_per_site: int, size: int, horizon: int, seed: int) -> dict[str, Any]:
+    """A fleet spread over ``n_sites`` sites that no agent can travel between: site s is
+    :func:`team_problem` ``(agents_per_site, size, horizon, seed * 1000 + s)``, given as one graph of
+    disjoint grids. Its nodes are ``"s<s>/<row>,<col>"`` and its agents ``"s<s>/<id>"``; each site is an
+    independent group of the ``cpsat`` encoding (docs/design.md §4.1), the benchmark family of
+    ``bench/team_scale.py --sites``."""
+    if n_sites < 1:
+        raise ValueError("sites_problem needs at least one site")
+    nodes: list[str] = []
+    edges: list[list[str]] = []
+    labels: dict[str, list[str]] = {}
+    agents: list[dict[str, Any]] = []
+    for site in range(n_sites):
+        world = team_problem(agents_per_site, size, horizon, seed * 1000 + site)
+
+        def name(node: str, site: int = site) -> str:
+            return f"s{site}/{node}"
+
+        for r in range(size):
+            for c in range(size):
+                nodes.append(name(f"{r},{c}"))
+                if c + 1 < size:
+                    edges.append([name(f"{r},{c}"), name(f"{r},{c + 1}")])
+                if r + 1 < size:
+                    edges.append([name(f"{r},{c}"), name(f"{r + 1},{c}")])
+        for label, carriers in world["environment"]["labels"].items():
+            labels.setdefault(label, []).extend(name(node) for node in carriers)
+        for agent in world["agents"]:
+            agents.append({**agent, "id": name(agent["id"]), "start": name(agent["start"])})
+    return {
+        "environment": {"graph": {"nodes": nodes, "edges": edges, "undirected": True}, "labels": labels},
+        "agents": agents,
+        "options": {"M": 50},
+    }
+
+
 def team_tasks_problem(n_agents: int, size: int, horizon: int, seed: int) -> dict[str, Any]:
     """:func:`team_problem` with two soft team tasks (docs/design.md §10) of weight M: no wheeled agent on a
     Goal until a carrier has been on Scenic, and at some step two wheeled agents on one Goal node. The

@@ -72,9 +72,11 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import os
 import threading
 import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 
 from ortools.sat.python import cp_model
 
@@ -198,42 +200,82 @@ def solve_with_config(
 
     Two agents interact when one's task reads a capability the other has and both can reach a common node
     within the horizon; the connected groups of that relation share nothing (no count one reads can change
-    with the other's moves), so the team optimum is the sum of the groups' optima. Groups are solved one
-    after the other, each with a share of the remaining time in proportion to its agents; progress reports
-    the whole team's objective (groups not yet solved count as staying put).
+    with the other's moves), so the team optimum is the sum of the groups' optima. By default the groups are
+    solved one after the other, each with the call's workers. With ``config.parallel_groups`` they run on as
+    many threads as the call has workers (its thread budget: at most the cores and the groups), each group
+    with the workers left to its thread. Measured and off (bench/README.md): on 2 cores, 6-agent groups on
+    one worker each, two at a time, bounded far worse than one after the other on two. A group starting when
+    ``R`` seconds are left and ``F`` threads are free (its own included) gets ``R * F * (its agents / agents
+    of the groups not yet started, its own included)``, at most ``R``: on one thread, its share of what is
+    left. Progress reports the whole team's objective: each group's latest, a group not yet reporting
+    counted as staying put.
     """
     stats = SearchStats() if stats is None else stats
     config = team_config(problem, config)
     groups = independent_groups(problem, params) if config.decompose else [list(range(len(problem.agents)))]
     if len(groups) == 1:
         return _solve_team(problem, params, config, on_progress, stop, stats)
-    started = time.perf_counter()
-    deadline = started + params.time_limit_s
+    threads = 1
+    if config.parallel_groups:
+        threads = max(1, min(params.num_workers, os.cpu_count() or 1, len(groups)))
+    workers = max(1, params.num_workers // threads)
+    deadline = time.perf_counter() + params.time_limit_s
     subproblems = [dataclasses.replace(problem, agents=tuple(problem.agents[j] for j in g)) for g in groups]
-    pending = [_stay_put_score(sub, params) for sub in subproblems]
-    finished = 0
-    answers: list[RawSolution] = []
+    stay_scores = [_stay_put_score(sub, params) for sub in subproblems]
+    latest = list(stay_scores)
+    """Per group: its latest reported objective, its answer's once it has one (staying put before)."""
+    parts = [SearchStats() for _ in groups]
     lock = threading.Lock()
-    for index, sub in enumerate(subproblems):
-        left_agents = sum(len(g) for g in groups[index:])
-        share = max(0.01, (deadline - time.perf_counter()) * len(groups[index]) / left_agents)
-        rest = sum(pending[index + 1 :])
+    waiting = {"agents": len(problem.agents), "running": 0}
+    failed = threading.Event()
 
-        def relay(progress: Progress, offset: int = finished + rest) -> None:
+    def stopped() -> bool:
+        return failed.is_set() or (stop is not None and stop())
+
+    def solve_group(index: int) -> RawSolution:
+        sub, group = subproblems[index], groups[index]
+        with lock:
+            left = deadline - time.perf_counter()
+            free = threads - waiting["running"]
+            share = max(0.01, min(left, left * free * len(group) / waiting["agents"]))
+            waiting["agents"] -= len(group)
+            waiting["running"] += 1
+
+        def relay(progress: Progress) -> None:
             with lock:
-                objective = None if progress.objective is None else progress.objective + offset
+                total = None
+                if progress.objective is not None:
+                    latest[index] = progress.objective
+                    total = sum(latest)
                 if on_progress is not None:
-                    on_progress(dataclasses.replace(progress, objective=objective, bound=None, gap=None))
+                    on_progress(dataclasses.replace(progress, objective=total, bound=None, gap=None))
 
-        warm = {i: params.warm_start[g] for i, g in enumerate(groups[index]) if g in params.warm_start}
-        part = dataclasses.replace(params, time_limit_s=share, warm_start=warm)
-        answer = _solve_team(sub, part, dataclasses.replace(config, decompose=False), relay, stop, stats)
+        warm = {i: params.warm_start[g] for i, g in enumerate(group) if g in params.warm_start}
+        part = dataclasses.replace(params, time_limit_s=share, warm_start=warm, num_workers=workers)
+        alone = dataclasses.replace(config, decompose=False)
+        try:
+            answer = _solve_team(sub, part, alone, relay, stopped, parts[index])
+        except BaseException:
+            failed.set()  # the other groups stop at their next check, and the error reaches the caller
+            raise
+        finally:
+            with lock:
+                waiting["running"] -= 1
         if answer.trajectories is None:
             stay = [agent.stay_path(problem.horizon) for agent in sub.agents]
-            answer = RawSolution("feasible", stay, pending[index], None, 1, BACKEND, answer.parameters)
-        answers.append(answer)
+            answer = RawSolution("feasible", stay, stay_scores[index], None, 1, BACKEND, answer.parameters)
         assert answer.objective is not None
-        finished += answer.objective
+        with lock:
+            latest[index] = answer.objective
+        return answer
+
+    if threads == 1:
+        answers = [solve_group(index) for index in range(len(groups))]
+    else:
+        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="cpsat-group") as pool:
+            futures = [pool.submit(solve_group, index) for index in range(len(groups))]
+            answers = [future.result() for future in futures]
+    _merge_stats(stats, parts)
     trajectories: list[list[int]] = [[] for _ in problem.agents]
     for group, answer in zip(groups, answers, strict=True):
         assert answer.trajectories is not None
@@ -245,16 +287,32 @@ def solve_with_config(
     return RawSolution(
         status="optimal" if optimal else "feasible",
         trajectories=trajectories,
-        objective=finished,
+        objective=sum(a.objective for a in answers if a.objective is not None),
         bound=bound,
         solutions=sum(a.solutions for a in answers),
         backend=BACKEND,
         parameters={
             **answers[0].parameters,
             "max_time_in_seconds": params.time_limit_s,
+            "num_workers": params.num_workers,
             "groups": len(groups),
+            "group_threads": threads,
+            "group_workers": workers,
         },
     )
+
+
+def _merge_stats(into: SearchStats, parts: Sequence[SearchStats]) -> None:
+    """Add the groups' search statistics to the call's, in group order (the model: the last group's)."""
+    for part in parts:
+        into.phases.extend(part.phases)
+        into.relaxed_s += part.relaxed_s
+        into.build_s += part.build_s
+        into.model = part.model or into.model
+        into.wall_s += part.wall_s
+        into.deterministic_s += part.deterministic_s
+        into.conflicts += part.conflicts
+        into.branches += part.branches
 
 
 def team_config(problem: Problem, config: CpsatConfig) -> CpsatConfig:

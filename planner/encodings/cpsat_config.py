@@ -88,6 +88,12 @@ class CpsatConfig:
     on every problem size: motion cuts, agents decided unsatisfied, and a bound on the team objective."""
     decompose: bool = True
     """Solve groups of agents that cannot interact separately (see :func:`solve_with_config`)."""
+    parallel_groups: bool = False
+    """Solve those groups on as many threads as the call has workers (at most the cores and the groups), each
+    with the workers left to its thread; off: one after the other, each with all the workers. Off: on 2
+    cores, 6-agent groups on one worker each bounded far worse than one after the other on two (18-agent
+    sites worlds, gaps 5.8% and 31.8% against 0.2% and 1.7%; bench/README.md). The call's workers are its
+    thread budget, so the groups cannot have both."""
     polarity: bool = True
     """Reify sub-formulas only in the directions their occurrences need (else: full equivalence)."""
     transitions: Literal["backward", "forward", "both"] = "backward"

@@ -57,7 +57,7 @@ from planner.encodings.cpsat_neighbourhoods import (
 from planner.encodings.cpsat_run import _apply
 from planner.errors import SolveError
 from planner.evaluator import evaluate
-from planner.instances import team_problem
+from planner.instances import sites_problem, team_problem
 from planner.problem import Problem, load_problem
 from tests.planner.test_cpsat import (
     SEEDS,
@@ -626,6 +626,155 @@ def test_progress_of_groups_solved_apart_reports_whole_team_objectives() -> None
     assert all(r is not None and stay <= r <= (raw.objective or 0) for r in reports)
 
 
+def test_sites_are_the_team_worlds_side_by_side_and_apart() -> None:
+    data = sites_problem(2, 3, 4, 5, 7)
+    problem = load_problem(data)
+    sites = [load_problem(team_problem(3, 4, 5, 7 * 1000 + site)) for site in range(2)]
+    assert [agent.id for agent in problem.agents] == [
+        f"s{site}/{agent.id}" for site, world in enumerate(sites) for agent in world.agents
+    ]
+    assert len(problem.successors) == sum(len(world.successors) for world in sites)
+    assert independent_groups(problem, params_for(problem)) == [[0, 1, 2], [3, 4, 5]]
+    # Each site plans as its own world: the fleet's optimum is the sum of the sites' optima.
+    fleet = solve_cpsat(problem, params_for(problem))
+    alone = [solve_cpsat(world, params_for(world)) for world in sites]
+    assert fleet.status == "optimal" and all(a.status == "optimal" for a in alone)
+    assert fleet.objective == sum(a.objective or 0 for a in alone)
+    with pytest.raises(ValueError, match="at least one site"):
+        sites_problem(0, 3, 4, 5, 7)
+
+
+AT_ONCE = replace(DEFAULT_CONFIG, parallel_groups=True)
+"""Independent groups on as many threads as the call has workers (measured, and off by default)."""
+
+
+def test_groups_at_once_give_what_one_after_the_other_gives() -> None:
+    """At once, 2 workers are 2 threads (at most the cores and the groups) of 1 worker each; one after the
+    other (the default), each group gets both. The call's workers are its thread budget either way."""
+    cores = os.cpu_count() or 1
+    for problem in (two_far_pairs(), load_problem(sites_problem(3, 3, 4, 5, 1))):
+        groups = len(independent_groups(problem, params_for(problem)))
+        params = params_for(problem, workers=2)
+        together = solve_with_config(problem, params, AT_ONCE)
+        apart = solve_with_config(problem, params, DEFAULT_CONFIG)
+        threads = min(2, cores, groups)
+        assert (together.parameters["group_threads"], together.parameters["group_workers"]) == (
+            threads,
+            2 // threads,
+        )
+        assert (apart.parameters["group_threads"], apart.parameters["group_workers"]) == (1, 2)
+        assert together.parameters["num_workers"] == apart.parameters["num_workers"] == 2
+        assert together.status == apart.status == "optimal"
+        assert together.objective == apart.objective
+        assert together.trajectories is not None
+        assert score(problem, together.trajectories) == together.objective
+        one = solve_with_config(problem, params_for(problem, workers=1), AT_ONCE)
+        assert one.parameters["group_threads"] == 1  # a budget of one thread
+        assert one.objective == together.objective
+
+
+def record_group_solves(
+    monkeypatch: pytest.MonkeyPatch, hold_s: float, fail_first: bool = False
+) -> list[dict[str, Any]]:
+    """Replace the team solve of each group by one that holds ``hold_s`` (polling its stop) and answers
+    nothing (so the group stays put), recording its time limit, workers, start and end; the first group's
+    raises after 0.1 s with ``fail_first``."""
+    calls: list[dict[str, Any]] = []
+
+    def fake(
+        sub: Problem, params: SolveParams, config: CpsatConfig, on_progress: Any, stop: Any, stats: Any
+    ) -> RawSolution:
+        call = {"limit": params.time_limit_s, "workers": params.num_workers, "start": time.perf_counter()}
+        calls.append(call)
+        first = sub.agents[0].id.startswith("s0/")
+        while time.perf_counter() - call["start"] < hold_s and not (stop is not None and stop()):
+            if fail_first and first and time.perf_counter() - call["start"] > 0.1:
+                raise SolveError("a group's solve failed")
+            time.sleep(0.01)
+        call["end"] = time.perf_counter()
+        call["stopped"] = stop is not None and stop()
+        return RawSolution("unknown", None, None, None, 0, "cpsat", {"num_workers": params.num_workers})
+
+    monkeypatch.setattr(cpsat, "_solve_team", fake)
+    return calls
+
+
+def test_two_threads_solve_two_groups_at_once_and_share_the_time_by_the_agents_left(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    problem = load_problem(sites_problem(3, 3, 4, 5, 1))
+    calls = record_group_solves(monkeypatch, hold_s=0.3)
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)  # two cores, two workers: two threads of one
+    raw = solve_with_config(problem, params_for(problem, time_limit_s=9.0, workers=2), AT_ONCE)
+    assert raw.parameters["group_threads"] == 2
+    assert raw.trajectories is not None and raw.status == "feasible"
+    assert raw.objective == score(problem, raw.trajectories)  # everyone stays put
+    first, second, third = sorted(calls, key=lambda call: call["start"])
+    assert first["start"] < second["start"] < first["end"]  # the first two at once
+    assert third["start"] >= min(first["end"], second["end"]) - 0.01  # the third when a thread is free
+    # 9 s left: the first with 2 threads free and 3 of the 9 agents (9 * 2 * 3 / 9), the second with 1 free
+    # and 3 of the 6 left (9 * 1 * 3 / 6), the third all that is left after 0.3 s (3 of 3).
+    assert first["limit"] == pytest.approx(6.0, abs=0.05)
+    assert second["limit"] == pytest.approx(4.5, abs=0.05)
+    assert third["limit"] == pytest.approx(9.0 - 0.3, abs=0.2)
+    assert {call["workers"] for call in calls} == {1}
+
+
+def test_one_after_the_other_each_group_gets_its_share_and_all_the_workers(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    problem = load_problem(sites_problem(3, 3, 4, 5, 1))
+    calls = record_group_solves(monkeypatch, hold_s=0.1)
+    raw = solve_with_config(problem, params_for(problem, time_limit_s=9.0, workers=2), DEFAULT_CONFIG)
+    assert raw.parameters["group_threads"] == 1
+    first, second, third = calls
+    assert first["end"] <= second["start"] and second["end"] <= third["start"]
+    assert first["limit"] == pytest.approx(3.0, abs=0.05)  # 9 s * 3 / 9 agents
+    assert second["limit"] == pytest.approx((9.0 - 0.1) / 2, abs=0.05)  # 3 of the 6 left
+    assert third["limit"] == pytest.approx(9.0 - 0.2, abs=0.05)
+    assert {call["workers"] for call in calls} == {2}
+
+
+def test_a_failing_group_stops_the_others_and_its_error_reaches_the_caller(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    problem = load_problem(sites_problem(2, 3, 4, 5, 1))
+    calls = record_group_solves(monkeypatch, hold_s=20.0, fail_first=True)
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    started = time.perf_counter()
+    with pytest.raises(SolveError, match="a group's solve failed"):
+        solve_with_config(problem, params_for(problem, time_limit_s=30.0, workers=2), AT_ONCE)
+    assert time.perf_counter() - started < 2.0
+    others = [call for call in calls if "stopped" in call]
+    assert len(calls) == 2 and len(others) == 1 and others[0]["stopped"]
+
+
+def test_progress_of_groups_on_two_threads_reports_whole_team_objectives(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    problem = load_problem(sites_problem(2, 3, 4, 5, 1))
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    reports: list[int | None] = []
+    stats = SearchStats()
+    raw = solve_with_config(
+        problem,
+        params_for(problem, workers=2),
+        AT_ONCE,
+        lambda p: reports.append(p.objective),
+        None,
+        stats,
+    )
+    stay = score(problem, [[agent.start] * (problem.horizon + 1) for agent in problem.agents])
+    objectives = [r for r in reports if r is not None]
+    assert objectives and len(objectives) == len(reports)
+    assert all(stay <= r <= (raw.objective or 0) for r in objectives)
+    assert objectives == sorted(objectives)  # each group's reports rise, and so does their sum
+    assert raw.status == "optimal" and objectives[-1] == raw.objective
+    assert raw.parameters["group_threads"] == 2
+    # Both groups' phases are in the call's statistics.
+    assert sum(phase.startswith(("full", "quick")) for phase in stats.phases) >= 2
+
+
 # -- good plans early: the neighbourhood search (models with some agents' paths given) -----------------------
 
 
@@ -1114,9 +1263,13 @@ def test_the_cli_at_the_caps_ends_within_its_time_limit(tmp_path: Path) -> None:
         timeout=120,
     )
     wall = time.perf_counter() - started
-    assert done.returncode == 3, done.stderr  # no plan within the limit: exit code 3, the plan JSON says why
     plan = json.loads(done.stdout)
-    assert (plan["status"], plan["agents"]) == ("unknown", [])
+    # The neighbourhood search's first step's model took 3.6 s to build here (2026-12-24): no plan within
+    # the limit is exit code 3 with the plan JSON saying why; a faster machine may build it in time.
+    if done.returncode == 3:
+        assert (plan["status"], plan["agents"]) == ("unknown", []), done.stderr
+    else:
+        assert (done.returncode, plan["status"], len(plan["agents"])) == (0, "feasible", 20), done.stderr
     assert plan["solve_seconds"] < 3.0 * 1.1, plan["solve_seconds"]
     # Beyond the solve: the interpreter's start and the imports (OR-Tools), a few seconds on a loaded machine.
     assert wall < 3.0 + 8.0, wall
