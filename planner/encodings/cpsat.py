@@ -117,6 +117,7 @@ from planner.encodings.cpsat_run import (
     _parameters,
     _ProgressReporter,
     _Run,
+    _search_margin_s,
     _solve,
     _stay_put,
 )
@@ -154,28 +155,12 @@ and extracting the plan and its exact objective follow. Measured on 6- to 15-age
 at load average 3-4: the solve ended 5-11% past the limit with the whole limit, 1-5% past it (or within
 it) with this share."""
 
-SOLVE_MARGIN_S_PER_VARIABLE = 15e-6
-"""On big models CP-SAT stops later than its time limit, by more than the 5% above: once its main search has
-started, a stop (the limit or ``stop_search``) waited 1.6-4.2 s on 20 agents (270k variables, one worker;
-limits of 6 and 12 s) and 4.2-8.9 s on 50 agents (600k variables, limits of 12.5-14.3 s; one worker and a
-required task, or two workers), measured with the solve alone and inside the team solve (12 s ended at
-14.5-16.2 s, 14 s at 21.2-21.9 s); during the model's loading it stops on time.
-So the search of a model of more than :data:`SOLVE_MARGIN_FROM_VARIABLES` variables must end this much per
-variable before the limit (4 s and 9 s at those sizes)."""
-
-SOLVE_MARGIN_FROM_VARIABLES = 150_000
-"""Models up to this size keep the 95% share alone: the overrun was measured on bigger ones only (where
-presolve is off, ``CpsatConfig.presolve_max_variables``), and on small models the margin would take most of
-a short limit (a 1 s quick solve of 8k variables would lose an eighth of it)."""
-
 
 def _search_deadline(started: float, time_limit_s: float, n_variables: int) -> float:
     """When the team model's search must end: at 95% of the limit (:data:`SOLVE_SHARE`), and for a model of
-    more than :data:`SOLVE_MARGIN_FROM_VARIABLES` variables no later than the limit less its margin."""
-    deadline = started + SOLVE_SHARE * time_limit_s
-    if n_variables > SOLVE_MARGIN_FROM_VARIABLES:
-        deadline = min(deadline, started + time_limit_s - SOLVE_MARGIN_S_PER_VARIABLE * n_variables)
-    return deadline
+    more than ``SOLVE_MARGIN_FROM_VARIABLES`` variables no later than the limit less its margin
+    (:func:`planner.encodings.cpsat_run._search_margin_s`)."""
+    return min(started + SOLVE_SHARE * time_limit_s, started + time_limit_s - _search_margin_s(n_variables))
 
 
 def solve_cpsat(

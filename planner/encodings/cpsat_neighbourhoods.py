@@ -36,7 +36,7 @@ from planner.encodings.cpsat_model import (
     _value,
     _Variables,
 )
-from planner.encodings.cpsat_run import _apply, _parameters
+from planner.encodings.cpsat_run import _apply, _parameters, _search_margin_s
 from planner.formula import (
     AgentAt,
     signed_cats,
@@ -273,7 +273,13 @@ def _improve_by_neighbourhoods(
         """Search the step's model (in the pipeline's thread when pipelined): its answer if it beats its
         base, else None."""
         solver = step.solver
-        limit = min(config.neighbourhood_solve_s, deadline - time.perf_counter())
+        # A step model at the size caps (346k variables) took 0.7-0.9 s to load into CP-SAT whatever its time
+        # limit: its search keeps the team model's margin per variable, and does not start without it.
+        margin = _search_margin_s(len(step.builder.model.proto.variables))
+        limit = min(config.neighbourhood_solve_s, deadline - margin - time.perf_counter())
+        if limit <= 0:
+            log.debug("neighbourhood %s: %s, no time left to search it", step.group, step.builder.stats())
+            return None
         _apply(solver, {**parameters, "max_time_in_seconds": max(0.01, limit)})
         with StopWatcher(stop, solver.stop_search):
             status = solver.solve(step.builder.model)

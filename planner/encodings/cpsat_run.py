@@ -46,6 +46,29 @@ class _Run:
         return bool(self.status in (cp_model.OPTIMAL, cp_model.FEASIBLE))
 
 
+SOLVE_MARGIN_S_PER_VARIABLE = 15e-6
+"""On big models CP-SAT stops later than its time limit, by more than the 5% above: once its main search has
+started, a stop (the limit or ``stop_search``) waited 1.6-4.2 s on 20 agents (270k variables, one worker;
+limits of 6 and 12 s) and 4.2-8.9 s on 50 agents (600k variables, limits of 12.5-14.3 s; one worker and a
+required task, or two workers), measured with the solve alone and inside the team solve (12 s ended at
+14.5-16.2 s, 14 s at 21.2-21.9 s); during the model's loading it stops on time.
+So the search of a model of more than ``SOLVE_MARGIN_FROM_VARIABLES`` variables must end this much per
+variable before the limit (4 s and 9 s at those sizes)."""
+
+SOLVE_MARGIN_FROM_VARIABLES = 150_000
+"""Models up to this size keep the 95% share alone: the overrun was measured on bigger ones only (where
+presolve is off, ``CpsatConfig.presolve_max_variables``), and on small models the margin would take most of
+a short limit (a 1 s quick solve of 8k variables would lose an eighth of it)."""
+
+
+def _search_margin_s(n_variables: int) -> float:
+    """How long before its deadline the search of a model of ``n_variables`` must be told to end: the margin
+    per variable above ``SOLVE_MARGIN_FROM_VARIABLES``, else none. The team model's search
+    (``cpsat._search_deadline``) and the neighbourhood search's steps (a step model at the size caps took
+    0.7-0.9 s to load into CP-SAT whatever its time limit, bench/README.md) both keep it."""
+    return SOLVE_MARGIN_S_PER_VARIABLE * n_variables if n_variables > SOLVE_MARGIN_FROM_VARIABLES else 0.0
+
+
 def _solve(
     phase: str,
     model: cp_model.CpModel,

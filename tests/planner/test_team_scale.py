@@ -905,6 +905,35 @@ def test_the_neighbourhood_search_satisfies_a_task_that_needs_a_helper_to_move()
     assert reports and reports[-1].objective == best.objective
 
 
+def test_a_step_model_too_big_for_the_time_left_is_not_searched(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A step model above ``SOLVE_MARGIN_FROM_VARIABLES`` keeps the team model's margin per variable before
+    the deadline; where that margin is more than the time left, CP-SAT is not started (loading a step model
+    at the caps alone took 0.7-0.9 s). Lowered here to the tiny world's models: 10 s of margin against 20 s
+    left on the first steps keeps the search; 30 s of margin stops every step."""
+    problem = stranded_team()
+    params = params_for(problem)
+    monkeypatch.setattr(cpsat_run, "SOLVE_MARGIN_FROM_VARIABLES", 10)
+    solves: list[int] = []
+    real = cp_model.CpSolver.solve
+
+    def counted(self: cp_model.CpSolver, model: cp_model.CpModel, *rest: Any) -> Any:
+        solves.append(len(model.proto.variables))
+        return real(self, model, *rest)
+
+    monkeypatch.setattr(cp_model.CpSolver, "solve", counted)
+    for per_variable, searched in ((30.0, False), (1e-9, True)):
+        monkeypatch.setattr(cpsat_run, "SOLVE_MARGIN_S_PER_VARIABLE", per_variable)
+        solves.clear()
+        best = _improve_by_neighbourhoods(
+            problem, params, DEFAULT_CONFIG, time.perf_counter() + 20, None, lambda i: None
+        )
+        big = [variables for variables in solves if variables > 10]  # steps whose cells did not all fold
+        assert bool(big) == searched, (per_variable, solves)
+        stay = [agent.stay_path(problem.horizon) for agent in problem.agents]
+        assert (best.trajectories == stay) != searched  # searched, the steps carry the ground agent over
+        assert best.steps > 0
+
+
 def shared_carrier() -> Problem:
     """Two ground agents on either side of one carrier, each with its goal across one Water node: ``g1`` west
     over ``w1`` to ``G1``, ``g2`` east over ``w2`` to ``G2``, all three starting on ``a``. The carrier can
@@ -1281,7 +1310,7 @@ def test_the_search_of_a_big_model_is_handed_a_deadline_a_margin_per_variable_be
     """CP-SAT overruns its own time limit on big models by seconds (``SOLVE_MARGIN_S_PER_VARIABLE``), so
     the team model's search is handed the limit less that margin, not just 95% of it. (The margin starts at
     150k variables; lowered here so that a model that builds in a second shows it.)"""
-    monkeypatch.setattr(cpsat, "SOLVE_MARGIN_FROM_VARIABLES", 10_000)
+    monkeypatch.setattr(cpsat_run, "SOLVE_MARGIN_FROM_VARIABLES", 10_000)
     problem = load_problem(team_problem(10, 20, 20, seed=0))
     config = replace(DEFAULT_CONFIG, decompose=False, relaxed_bounds=False, neighbourhoods_alone_above=None)
     seen: list[tuple[int, float]] = []
@@ -1296,7 +1325,7 @@ def test_the_search_of_a_big_model_is_handed_a_deadline_a_margin_per_variable_be
     raw = solve_with_config(problem, params_for(problem, time_limit_s=5, workers=2), config)
     assert raw.trajectories is not None and seen
     for variables, deadline in seen:
-        margin = cpsat.SOLVE_MARGIN_S_PER_VARIABLE * variables
+        margin = cpsat_run.SOLVE_MARGIN_S_PER_VARIABLE * variables
         # The solve's clock starts a little after ``started`` (the routing): 0.2 s of slack for it, less than
         # the margin exceeds the 5% share (0.25 s), so that 95% of the limit would fail the test.
         assert margin - 0.05 * 5 > 0.2, variables
@@ -1305,7 +1334,7 @@ def test_the_search_of_a_big_model_is_handed_a_deadline_a_margin_per_variable_be
 
 def test_the_search_deadline_keeps_the_share_on_small_models_and_the_margin_on_big_ones() -> None:
     share = cpsat.SOLVE_SHARE
-    assert cpsat.SOLVE_MARGIN_FROM_VARIABLES == 150_000
+    assert cpsat_run.SOLVE_MARGIN_FROM_VARIABLES == 150_000
     # The case study's 1-2k variables, and a quick 1 s solve of 8k: 95% of the limit, no margin.
     assert cpsat._search_deadline(100.0, 1.0, 8_336) == 100.0 + share * 1.0
     assert cpsat._search_deadline(100.0, 30.0, 150_000) == 100.0 + share * 30.0
