@@ -217,6 +217,9 @@ def solve_with_config(
     def stopped() -> bool:
         return failed.is_set() or (stop is not None and stop())
 
+    # One after the other, a failure ends the call by itself: the caller's own stop check then.
+    group_stop = stopped if threads > 1 else stop
+
     def solve_group(index: int) -> RawSolution:
         sub, group = subproblems[index], groups[index]
         with lock:
@@ -239,7 +242,7 @@ def solve_with_config(
         part = dataclasses.replace(params, time_limit_s=share, warm_start=warm, num_workers=workers)
         alone = dataclasses.replace(config, decompose=False)
         try:
-            answer = _solve_team(sub, part, alone, relay, stopped, parts[index])
+            answer = _solve_team(sub, part, alone, relay, group_stop, parts[index])
         except BaseException:
             failed.set()  # the other groups stop at their next check, and the error reaches the caller
             raise

@@ -47,13 +47,14 @@ class _Run:
 
 
 SOLVE_MARGIN_S_PER_VARIABLE = 15e-6
-"""On big models CP-SAT stops later than its time limit, by more than the 5% above: once its main search has
-started, a stop (the limit or ``stop_search``) waited 1.6-4.2 s on 20 agents (270k variables, one worker;
-limits of 6 and 12 s) and 4.2-8.9 s on 50 agents (600k variables, limits of 12.5-14.3 s; one worker and a
-required task, or two workers), measured with the solve alone and inside the team solve (12 s ended at
-14.5-16.2 s, 14 s at 21.2-21.9 s); during the model's loading it stops on time.
-So the search of a model of more than ``SOLVE_MARGIN_FROM_VARIABLES`` variables must end this much per
-variable before the limit (4 s and 9 s at those sizes)."""
+"""On big models CP-SAT stops later than its time limit, by more than the 5% the team model's search leaves
+(``cpsat.SOLVE_SHARE``): once its main search has started, a stop (the limit or ``stop_search``) waited
+1.6-4.2 s on 20 agents (270k variables, one worker; limits of 6 and 12 s) and 4.2-8.9 s on 50 agents (600k
+variables, limits of 12.5-14.3 s; one worker and a required task, or two workers), measured with the solve
+alone and inside the team solve (12 s ended at 14.5-16.2 s, 14 s at 21.2-21.9 s). Before that, loading the
+model takes what it takes: 0.7-0.9 s for a 346k-variable neighbourhood step's model with limits of 0.01 to
+0.5 s (2026-12-24). So the search of a model of more than ``SOLVE_MARGIN_FROM_VARIABLES`` variables must end
+this much per variable before the limit (4 s and 9 s at those sizes)."""
 
 SOLVE_MARGIN_FROM_VARIABLES = 150_000
 """Models up to this size keep the 95% share alone: the overrun was measured on bigger ones only (where
