@@ -175,9 +175,9 @@ def team_problem(n_agents: int, size: int, horizon: int, seed: int) -> dict[str,
 def sites_problem(n_sites: int, agents_per_site: int, size: int, horizon: int, seed: int) -> dict[str, Any]:
     """A fleet spread over ``n_sites`` sites that no agent can travel between: site s is
     :func:`team_problem` ``(agents_per_site, size, horizon, seed * 1000 + s)``, given as one graph of
-    disjoint grids. Its nodes are ``"s<s>/<row>,<col>"`` and its agents ``"s<s>/<id>"``; each site is an
-    independent group of the ``cpsat`` encoding (docs/design.md §4.1), the benchmark family of
-    ``bench/team_scale.py --sites``."""
+    disjoint grids. Its nodes are ``"s<s>/<row>,<col>"`` and its agents ``"s<s>/<id>"``; agents of two sites
+    are never in one independent group of the ``cpsat`` encoding (docs/design.md §4.1). The benchmark
+    family of ``bench/team_scale.py --sites``."""
     if n_sites < 1:
         raise ValueError("sites_problem needs at least one site")
     nodes: list[str] = []

@@ -257,13 +257,22 @@ def solve_with_config(
             latest[index] = answer.objective
         return answer
 
-    if threads == 1:
-        answers = [solve_group(index) for index in range(len(groups))]
-    else:
-        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="cpsat-group") as pool:
-            futures = [pool.submit(solve_group, index) for index in range(len(groups))]
-            answers = [future.result() for future in futures]
-    _merge_stats(stats, parts)
+    def unless_failed(index: int) -> RawSolution | None:
+        # A group not yet started when another failed is not started at all.
+        return None if failed.is_set() else solve_group(index)
+
+    try:
+        if threads == 1:
+            answers = [solve_group(index) for index in range(len(groups))]
+        else:
+            with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="cpsat-group") as pool:
+                futures = [pool.submit(unless_failed, index) for index in range(len(groups))]
+            errors = [error for future in futures if (error := future.exception()) is not None]
+            if errors:
+                raise errors[0]
+            answers = [answer for future in futures if (answer := future.result()) is not None]
+    finally:
+        _merge_stats(stats, parts)  # what the groups spent, also when one of them failed
     trajectories: list[list[int]] = [[] for _ in problem.agents]
     for group, answer in zip(groups, answers, strict=True):
         assert answer.trajectories is not None
@@ -291,7 +300,8 @@ def solve_with_config(
 
 
 def _merge_stats(into: SearchStats, parts: Sequence[SearchStats]) -> None:
-    """Add the groups' search statistics to the call's, in group order (the model: the last group's)."""
+    """Add the groups' search statistics to the call's, in group order (the model: that of the last group
+    that built one); ``relaxed_s`` is their sum."""
     for part in parts:
         into.phases.extend(part.phases)
         into.relaxed_s += part.relaxed_s

@@ -931,8 +931,8 @@ class _Builder:
         k for certain, and (agent, position literal) of those that may be, in agent order.
 
         Looked up agent by agent instead of from the whole time's table: a CAT reads the counts of some
-        nodes only (the ground agents' Water), and the table costs a pass over every node of every holder:
-        about 0.2 s of the 20-agent world's 2.5 s build (bench/README.md).
+        nodes only (the ground agents' Water), and the table costs a pass over every node of every holder
+        (0.41 s of the 20-agent world's 4.3 s build under cProfile, bench/README.md).
         """
         holders = self._holders.get(capability)
         if holders is None:
@@ -1164,7 +1164,7 @@ _DIRECT_BOOL_OR = "_add_bool_argument_constraint"
 
 
 @functools.cache
-def _direct_bool_or() -> Any:
+def _direct_bool_or() -> cp_model_helper.BoolArgumentConstraint | None:
     """The kind argument under which this release's ``CpModel._add_bool_argument_constraint`` adds the
     clause ``add_bool_or`` adds, or None where it has no such method or it does something else: probed once
     a process, on a two-literal clause."""

@@ -180,7 +180,8 @@ class _Incumbent:
     solutions: int = 0
     """Improvements found (0: still the start)."""
     steps: int = 0
-    """Neighbourhood models built and searched (0: none was built in time)."""
+    """Neighbourhood models built, each searched or, when no time was left for its search (the margin of
+    ``cpsat_run._search_margin_s``), skipped (0: none was built in time)."""
     team_satisfied: list[bool] = field(default_factory=list)
     """Each team task's satisfaction, in ``problem.team_tasks`` order."""
 
@@ -273,8 +274,9 @@ def _improve_by_neighbourhoods(
         """Search the step's model (in the pipeline's thread when pipelined): its answer if it beats its
         base, else None."""
         solver = step.solver
-        # A step model at the size caps (346k variables) took 0.7-0.9 s to load into CP-SAT whatever its time
-        # limit: its search keeps the team model's margin per variable, and does not start without it.
+        # A step model at the size caps (346k variables) overran its time limit as the team model does (4 s
+        # and 6 s took 6.3 and 9.4 s; bench/README.md): its search keeps the team model's margin per
+        # variable, and does not start without it.
         margin = _search_margin_s(len(step.builder.model.proto.variables))
         limit = min(config.neighbourhood_solve_s, deadline - margin - time.perf_counter())
         if limit <= 0:

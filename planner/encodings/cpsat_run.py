@@ -51,10 +51,11 @@ SOLVE_MARGIN_S_PER_VARIABLE = 15e-6
 (``cpsat.SOLVE_SHARE``): once its main search has started, a stop (the limit or ``stop_search``) waited
 1.6-4.2 s on 20 agents (270k variables, one worker; limits of 6 and 12 s) and 4.2-8.9 s on 50 agents (600k
 variables, limits of 12.5-14.3 s; one worker and a required task, or two workers), measured with the solve
-alone and inside the team solve (12 s ended at 14.5-16.2 s, 14 s at 21.2-21.9 s). Before that, loading the
-model takes what it takes: 0.7-0.9 s for a 346k-variable neighbourhood step's model with limits of 0.01 to
-0.5 s (2026-12-24). So the search of a model of more than ``SOLVE_MARGIN_FROM_VARIABLES`` variables must end
-this much per variable before the limit (4 s and 9 s at those sizes)."""
+alone and inside the team solve (12 s ended at 14.5-16.2 s, 14 s at 21.2-21.9 s). A neighbourhood step's
+model at the size caps (346k variables, 2026-12-24) did the same: limits of 4 and 6 s took 6.3 and 9.4 s;
+and loading it alone took 0.55-0.9 s whatever the limit (0.01 to 1 s). So the search of a model of more
+than ``SOLVE_MARGIN_FROM_VARIABLES`` variables must end this much per variable before the limit (4 s and
+9 s at those sizes, 5.2 s for that step)."""
 
 SOLVE_MARGIN_FROM_VARIABLES = 150_000
 """Models up to this size keep the 95% share alone: the overrun was measured on bigger ones only (where
@@ -65,8 +66,8 @@ a short limit (a 1 s quick solve of 8k variables would lose an eighth of it)."""
 def _search_margin_s(n_variables: int) -> float:
     """How long before its deadline the search of a model of ``n_variables`` must be told to end: the margin
     per variable above ``SOLVE_MARGIN_FROM_VARIABLES``, else none. The team model's search
-    (``cpsat._search_deadline``) and the neighbourhood search's steps (a step model at the size caps took
-    0.7-0.9 s to load into CP-SAT whatever its time limit, bench/README.md) both keep it."""
+    (``cpsat._search_deadline``) and the neighbourhood search's steps (bench/README.md, "The neighbourhood
+    steps' margin") both keep it."""
     return SOLVE_MARGIN_S_PER_VARIABLE * n_variables if n_variables > SOLVE_MARGIN_FROM_VARIABLES else 0.0
 
 

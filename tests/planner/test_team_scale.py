@@ -677,8 +677,8 @@ def record_group_solves(
     monkeypatch: pytest.MonkeyPatch, hold_s: float, fail_first: bool = False
 ) -> list[dict[str, Any]]:
     """Replace the team solve of each group by one that holds ``hold_s`` (polling its stop) and answers
-    nothing (so the group stays put), recording its time limit, workers, start and end; the first group's
-    raises after 0.1 s with ``fail_first``."""
+    nothing (so the group stays put), recording its time limit, workers, start and end (and a phase
+    ``fake`` in its statistics); the first group's raises after 0.1 s with ``fail_first``."""
     calls: list[dict[str, Any]] = []
 
     def fake(
@@ -686,6 +686,7 @@ def record_group_solves(
     ) -> RawSolution:
         call = {"limit": params.time_limit_s, "workers": params.num_workers, "start": time.perf_counter()}
         calls.append(call)
+        stats.phases.append("fake")
         first = sub.agents[0].id.startswith("s0/")
         while time.perf_counter() - call["start"] < hold_s and not (stop is not None and stop()):
             if fail_first and first and time.perf_counter() - call["start"] > 0.1:
@@ -705,6 +706,7 @@ def test_two_threads_solve_two_groups_at_once_and_share_the_time_by_the_agents_l
     problem = load_problem(sites_problem(3, 3, 4, 5, 1))
     calls = record_group_solves(monkeypatch, hold_s=0.3)
     monkeypatch.setattr(os, "cpu_count", lambda: 2)  # two cores, two workers: two threads of one
+    started = time.perf_counter()
     raw = solve_with_config(problem, params_for(problem, time_limit_s=9.0, workers=2), AT_ONCE)
     assert raw.parameters["group_threads"] == 2
     assert raw.trajectories is not None and raw.status == "feasible"
@@ -712,11 +714,11 @@ def test_two_threads_solve_two_groups_at_once_and_share_the_time_by_the_agents_l
     first, second, third = sorted(calls, key=lambda call: call["start"])
     assert first["start"] < second["start"] < first["end"]  # the first two at once
     assert third["start"] >= min(first["end"], second["end"]) - 0.01  # the third when a thread is free
-    # 9 s left: the first with 2 threads free and 3 of the 9 agents (9 * 2 * 3 / 9), the second with 1 free
-    # and 3 of the 6 left (9 * 1 * 3 / 6), the third all that is left after 0.3 s (3 of 3).
-    assert first["limit"] == pytest.approx(6.0, abs=0.05)
-    assert second["limit"] == pytest.approx(4.5, abs=0.05)
-    assert third["limit"] == pytest.approx(9.0 - 0.3, abs=0.2)
+    # About 9 s left: the first with 2 threads free and 3 of the 9 agents (9 * 2 * 3 / 9), the second with 1
+    # free and 3 of the 6 left (9 * 1 * 3 / 6), the third all that is left when it starts (3 of 3).
+    assert first["limit"] == pytest.approx(6.0, abs=0.1)
+    assert second["limit"] == pytest.approx(4.5, abs=0.1)
+    assert third["limit"] == pytest.approx(started + 9.0 - third["start"], abs=0.1)
     assert {call["workers"] for call in calls} == {1}
 
 
@@ -725,28 +727,35 @@ def test_one_after_the_other_each_group_gets_its_share_and_all_the_workers(
 ) -> None:
     problem = load_problem(sites_problem(3, 3, 4, 5, 1))
     calls = record_group_solves(monkeypatch, hold_s=0.1)
+    started = time.perf_counter()
     raw = solve_with_config(problem, params_for(problem, time_limit_s=9.0, workers=2), DEFAULT_CONFIG)
     assert raw.parameters["group_threads"] == 1
     first, second, third = calls
     assert first["end"] <= second["start"] and second["end"] <= third["start"]
-    assert first["limit"] == pytest.approx(3.0, abs=0.05)  # 9 s * 3 / 9 agents
-    assert second["limit"] == pytest.approx((9.0 - 0.1) / 2, abs=0.05)  # 3 of the 6 left
-    assert third["limit"] == pytest.approx(9.0 - 0.2, abs=0.05)
+    left = [started + 9.0 - call["start"] for call in calls]  # what was left as each started
+    assert first["limit"] == pytest.approx(left[0] * 3 / 9, abs=0.05)
+    assert second["limit"] == pytest.approx(left[1] * 3 / 6, abs=0.05)
+    assert third["limit"] == pytest.approx(left[2], abs=0.05)
     assert {call["workers"] for call in calls} == {2}
 
 
 def test_a_failing_group_stops_the_others_and_its_error_reaches_the_caller(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    problem = load_problem(sites_problem(2, 3, 4, 5, 1))
+    problem = load_problem(sites_problem(3, 3, 4, 5, 1))
     calls = record_group_solves(monkeypatch, hold_s=20.0, fail_first=True)
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    stats = SearchStats()
     started = time.perf_counter()
     with pytest.raises(SolveError, match="a group's solve failed"):
-        solve_with_config(problem, params_for(problem, time_limit_s=30.0, workers=2), AT_ONCE)
+        solve_with_config(
+            problem, params_for(problem, time_limit_s=30.0, workers=2), AT_ONCE, None, None, stats
+        )
     assert time.perf_counter() - started < 2.0
+    # The second group, running, saw its stop; the third, not started yet, was never started.
     others = [call for call in calls if "stopped" in call]
     assert len(calls) == 2 and len(others) == 1 and others[0]["stopped"]
+    assert stats.phases == ["fake", "fake"]  # what the groups did reaches the caller's statistics even so
 
 
 def test_progress_of_groups_on_two_threads_reports_whole_team_objectives(
@@ -907,9 +916,10 @@ def test_the_neighbourhood_search_satisfies_a_task_that_needs_a_helper_to_move()
 
 def test_a_step_model_too_big_for_the_time_left_is_not_searched(monkeypatch: pytest.MonkeyPatch) -> None:
     """A step model above ``SOLVE_MARGIN_FROM_VARIABLES`` keeps the team model's margin per variable before
-    the deadline; where that margin is more than the time left, CP-SAT is not started (loading a step model
-    at the caps alone took 0.7-0.9 s). Lowered here to the tiny world's models: 10 s of margin against 20 s
-    left on the first steps keeps the search; 30 s of margin stops every step."""
+    the deadline; where that margin is more than the time left, CP-SAT is not started (a step model at the
+    caps overran 4 and 6 s limits by 2.3 and 3.4 s). The threshold is lowered here to 10 variables, below
+    the tiny world's step models: at 30 s a variable no step is searched within the 20 s given, at 1e-9 s
+    every one is."""
     problem = stranded_team()
     params = params_for(problem)
     monkeypatch.setattr(cpsat_run, "SOLVE_MARGIN_FROM_VARIABLES", 10)
@@ -1292,6 +1302,7 @@ def test_the_cli_at_the_caps_ends_within_its_time_limit(tmp_path: Path) -> None:
         timeout=120,
     )
     wall = time.perf_counter() - started
+    assert done.returncode in (0, 3), done.stderr
     plan = json.loads(done.stdout)
     # The neighbourhood search's first step's model took 3.6 s to build here (2026-12-24): no plan within
     # the limit is exit code 3 with the plan JSON saying why; a faster machine may build it in time.

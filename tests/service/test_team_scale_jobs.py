@@ -43,8 +43,9 @@ def test_a_job_at_the_caps_finishes_within_its_time_limit(server_factory: Any) -
         done = wait_for(client, response.json()["id"], finished, timeout=60)
         assert seconds(done, "started_at", "finished_at") < 4.0 + MARGIN_S, done
         # The neighbourhood search's first step's model takes about the limit to build: either it was built
-        # in time and the job has the search's plan (its start, everyone staying put, unless that step
-        # improved it), or the limit came first and the job ends without a plan, and says why.
+        # in time and the job has the search's plan (its start, everyone staying put: on this machine no
+        # time is left to search the step, whose margin is 5.2 s), or the limit came first and the job ends
+        # without a plan, and says why.
         if done["status"] == "succeeded":
             assert done["plan_status"] == "feasible", done
             plan = client.get(f"/v1/jobs/{done['id']}/plan").json()
