@@ -192,8 +192,8 @@ def solve_with_config(
     one worker each, two at a time, bounded far worse than one after the other on two. A group starting when
     ``R`` seconds are left and ``F`` threads are free (its own included) gets ``R * F * (its agents / agents
     of the groups not yet started, its own included)``, at most ``R``: on one thread, its share of what is
-    left. Progress reports the whole team's objective: each group's latest, a group not yet reporting
-    counted as staying put.
+    left. Progress reports the whole team's objective (each group's latest, a group not yet reporting
+    counted as staying put), the solutions of all groups and the time since the call began.
     """
     stats = SearchStats() if stats is None else stats
     config = team_config(problem, config)
@@ -204,11 +204,14 @@ def solve_with_config(
     if config.parallel_groups:
         threads = max(1, min(params.num_workers, os.cpu_count() or 1, len(groups)))
     workers = max(1, params.num_workers // threads)
-    deadline = time.perf_counter() + params.time_limit_s
+    started = time.perf_counter()
+    deadline = started + params.time_limit_s
     subproblems = [dataclasses.replace(problem, agents=tuple(problem.agents[j] for j in g)) for g in groups]
     stay_scores = [_stay_put_score(sub, params) for sub in subproblems]
     latest = list(stay_scores)
     """Per group: its latest reported objective, its answer's once it has one (staying put before)."""
+    found = [0] * len(groups)
+    """Per group: the solutions it has reported (its answer's count once it has one)."""
     parts = [SearchStats() for _ in groups]
     lock = threading.Lock()
     waiting = {"agents": len(problem.agents), "running": 0}
@@ -230,13 +233,24 @@ def solve_with_config(
             waiting["running"] += 1
 
         def relay(progress: Progress) -> None:
+            # The whole call's report: the team's objective, its solutions and its time so far (a group's
+            # own count and clock start again with it).
             with lock:
                 total = None
                 if progress.objective is not None:
                     latest[index] = progress.objective
                     total = sum(latest)
+                found[index] = max(found[index], progress.solutions)
                 if on_progress is not None:
-                    on_progress(dataclasses.replace(progress, objective=total, bound=None, gap=None))
+                    team = dataclasses.replace(
+                        progress,
+                        objective=total,
+                        bound=None,
+                        gap=None,
+                        elapsed_s=time.perf_counter() - started,
+                        solutions=sum(found),
+                    )
+                    on_progress(team)
 
         warm = {i: params.warm_start[g] for i, g in enumerate(group) if g in params.warm_start}
         part = dataclasses.replace(params, time_limit_s=share, warm_start=warm, num_workers=workers)
@@ -255,6 +269,7 @@ def solve_with_config(
         assert answer.objective is not None
         with lock:
             latest[index] = answer.objective
+            found[index] = max(found[index], answer.solutions)
         return answer
 
     def unless_failed(index: int) -> RawSolution | None:

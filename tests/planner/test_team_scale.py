@@ -618,12 +618,18 @@ def test_groups_solved_apart_give_the_team_optimum() -> None:
 
 def test_progress_of_groups_solved_apart_reports_whole_team_objectives() -> None:
     problem = two_far_pairs()
-    reports: list[int | None] = []
-    raw = solve_cpsat(problem, params_for(problem), lambda p: reports.append(p.objective))
+    progress: list[Progress] = []
+    raw = solve_cpsat(problem, params_for(problem), progress.append)
+    reports = [p.objective for p in progress]
     assert reports and all(r is not None for r in reports)
     # The first report is of the first group's first plan beside the second group staying put.
     stay = score(problem, [[agent.start] * (problem.horizon + 1) for agent in problem.agents])
     assert all(r is not None and stay <= r <= (raw.objective or 0) for r in reports)
+    # The call's clock and solutions, not each group's own (which start again with the second group).
+    elapsed = [p.elapsed_s for p in progress]
+    solutions = [p.solutions for p in progress]
+    assert elapsed == sorted(elapsed) and solutions == sorted(solutions)
+    assert solutions[-1] >= 2  # at least one plan of each group
 
 
 def test_sites_are_the_team_worlds_side_by_side_and_apart() -> None:
@@ -763,21 +769,17 @@ def test_progress_of_groups_on_two_threads_reports_whole_team_objectives(
 ) -> None:
     problem = load_problem(sites_problem(2, 3, 4, 5, 1))
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
-    reports: list[int | None] = []
+    progress: list[Progress] = []
     stats = SearchStats()
-    raw = solve_with_config(
-        problem,
-        params_for(problem, workers=2),
-        AT_ONCE,
-        lambda p: reports.append(p.objective),
-        None,
-        stats,
-    )
+    raw = solve_with_config(problem, params_for(problem, workers=2), AT_ONCE, progress.append, None, stats)
+    reports = [p.objective for p in progress]
     stay = score(problem, [[agent.start] * (problem.horizon + 1) for agent in problem.agents])
     objectives = [r for r in reports if r is not None]
     assert objectives and len(objectives) == len(reports)
     assert all(stay <= r <= (raw.objective or 0) for r in objectives)
     assert objectives == sorted(objectives)  # each group's reports rise, and so does their sum
+    assert [p.solutions for p in progress] == sorted(p.solutions for p in progress)
+    assert [p.elapsed_s for p in progress] == sorted(p.elapsed_s for p in progress)
     assert raw.status == "optimal" and objectives[-1] == raw.objective
     assert raw.parameters["group_threads"] == 2
     # Both groups' phases are in the call's statistics.
