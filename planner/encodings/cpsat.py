@@ -214,7 +214,8 @@ def solve_with_config(
     """Per group: the solutions it has reported (its answer's count once it has one)."""
     parts = [SearchStats() for _ in groups]
     lock = threading.Lock()
-    waiting = {"agents": len(problem.agents), "running": 0}
+    waiting_agents = len(problem.agents)  # of the groups not yet started
+    running = 0  # groups being solved
     failed = threading.Event()
 
     def stopped() -> bool:
@@ -224,13 +225,14 @@ def solve_with_config(
     group_stop = stopped if threads > 1 else stop
 
     def solve_group(index: int) -> RawSolution:
+        nonlocal waiting_agents, running
         sub, group = subproblems[index], groups[index]
         with lock:
             left = deadline - time.perf_counter()
-            free = threads - waiting["running"]
-            share = max(0.01, min(left, left * free * len(group) / waiting["agents"]))
-            waiting["agents"] -= len(group)
-            waiting["running"] += 1
+            free = threads - running
+            share = max(0.01, min(left, left * free * len(group) / waiting_agents))
+            waiting_agents -= len(group)
+            running += 1
 
         def relay(progress: Progress) -> None:
             # The whole call's report: the team's objective, its solutions and its time so far (a group's
@@ -262,7 +264,7 @@ def solve_with_config(
             raise
         finally:
             with lock:
-                waiting["running"] -= 1
+                running -= 1
         if answer.trajectories is None:
             stay = [agent.stay_path(problem.horizon) for agent in sub.agents]
             answer = RawSolution("feasible", stay, stay_scores[index], None, 1, BACKEND, answer.parameters)

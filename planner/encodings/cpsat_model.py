@@ -319,7 +319,7 @@ class _Builder:
         """Ids of required tasks whose truth literal folded to false."""
         self._agent_index = {agent.id: j for j, agent in enumerate(problem.agents)}
         self._holders: dict[str, tuple[int, ...]] = {}
-        """capability -> the agents that have it, in order (:meth:`_holders_at_node`)."""
+        """capability -> the agents that have it, in order (:meth:`_holders_of`)."""
         self._helpers_at: dict[tuple[str, int], _Holders] = {}
         """(capability, time) -> the agents with it that may be at each node (:data:`_Holders`)."""
         self._folded_labels: dict[Hashable, Lit] = {}
@@ -934,14 +934,9 @@ class _Builder:
         nodes only (the ground agents' Water), and the table costs a pass over every node of every holder
         (0.41 s of the 20-agent world's 4.3 s build under cProfile, bench/README.md).
         """
-        holders = self._holders.get(capability)
-        if holders is None:
-            holders = self._holders[capability] = tuple(
-                i for i, other in enumerate(self.problem.agents) if capability in other.capabilities
-            )
         sure = 0
         pairs: list[tuple[int, Lit]] = []
-        for i in holders:
+        for i in self._holders_of(capability):
             lit = self.x[i][k].get(q, False)
             if lit is True:
                 sure += 1
@@ -949,19 +944,27 @@ class _Builder:
                 pairs.append((i, lit))
         return sure, pairs
 
+    def _holders_of(self, capability: str) -> tuple[int, ...]:
+        """The agents that have ``capability``, in order (made once per capability)."""
+        holders = self._holders.get(capability)
+        if holders is None:
+            holders = self._holders[capability] = tuple(
+                i for i, other in enumerate(self.problem.agents) if capability in other.capabilities
+            )
+        return holders
+
     def _holders_at(self, capability: str, k: int) -> _Holders:
         """The agents with ``capability`` that may be at each node at time k (:data:`_Holders`)."""
         here = self._helpers_at.get((capability, k))
         if here is None:
             sure: dict[int, int] = {}
             free: dict[int, list[tuple[int, Lit]]] = {}
-            for i, other in enumerate(self.problem.agents):
-                if capability in other.capabilities:
-                    for node, lit in self.x[i][k].items():
-                        if lit is True:
-                            sure[node] = sure.get(node, 0) + 1
-                        elif lit is not False:
-                            free.setdefault(node, []).append((i, lit))
+            for i in self._holders_of(capability):
+                for node, lit in self.x[i][k].items():
+                    if lit is True:
+                        sure[node] = sure.get(node, 0) + 1
+                    elif lit is not False:
+                        free.setdefault(node, []).append((i, lit))
             here = self._helpers_at[(capability, k)] = (sure, free)
         return here
 
