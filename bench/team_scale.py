@@ -108,6 +108,9 @@ ENCODINGS: dict[str, CpsatConfig] = {
     "team-model": replace(DEFAULT_CONFIG, neighbourhoods_alone_above=None),
     # The neighbourhood search alone at every size (past the relaxed bounds' sizes), never the team model.
     "search-alone": replace(DEFAULT_CONFIG, neighbourhoods_alone_above=0.0),
+    # The search-alone and polish thresholds as rates at every size, as before 2026-12-24: no fall past
+    # CpsatConfig.team_model_square_from cells (50 agents on 30x30, T = 30 kept the team model from 92 s).
+    "rate-alone": replace(DEFAULT_CONFIG, team_model_square_from=None),
     # The neighbourhood search's steps one after the other (each built, then searched on the solve's workers:
     # on 2, as before 2026-12-23), and pipelined with CP-SAT's default search on the step's one worker.
     "sequential-steps": replace(DEFAULT_CONFIG, neighbourhood_pipeline=False),

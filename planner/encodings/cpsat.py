@@ -43,7 +43,8 @@ Around the model (:func:`solve_with_config`):
   ones), a large-neighbourhood search before the team model (:func:`_solve_neighbourhoods_first`): a few
   agents re-planned at a time with the others' paths given (constants in the model);
 - problems too large for the team model in their time limit (over ``neighbourhoods_alone_above`` position
-  cells per second of it) get that neighbourhood search alone, bounded by the visits;
+  cells per second of it, a rate that falls with the size past ``team_model_square_from`` cells:
+  :func:`team_model_too_large`) get that neighbourhood search alone, bounded by the visits;
 - agents whose task is decided whatever the plan and whom no open task reads are frozen at their start
   (:meth:`_Builder.idle_agents`); when M makes the objective lexicographic, the model is first solved with
   every task required;
@@ -140,6 +141,7 @@ __all__ = [
     "solve_cpsat",
     "solve_with_config",
     "team_config",
+    "team_model_too_large",
     "visit_facts",
     "visits",
 ]
@@ -509,16 +511,17 @@ def _solve_team(
     cells = len(problem.agents) * len(problem.nodes) * (problem.horizon + 1)
     if config.relaxed_bounds and cells <= config.relaxed_max_cells:
         return _solve_escalating(problem, params, config, on_progress, stop, stats)
-    above, polish_above = config.neighbourhoods_alone_above, config.polish_above
+    polish_above = config.polish_above
     polish = False
     """Whether the team model's search leaves the end of the limit to :func:`_polish`."""
-    if facts is None and (above is not None or polish_above is not None):
+    if facts is None and (config.neighbourhoods_alone_above is not None or polish_above is not None):
         positions = position_cells(problem)  # those the model would have, not the upper bound above
-        # A limit under a second counts as one: a problem of at most ``above`` cells builds in a few tenths
-        # of a second and keeps the team model however short its limit.
+        # A limit under a second counts as one: a problem of at most ``neighbourhoods_alone_above`` cells
+        # builds in a few tenths of a second and keeps the team model however short its limit.
         seconds = max(1.0, params.time_limit_s)
-        polish = polish_above is not None and positions > polish_above * seconds
-        if above is not None and positions > above * seconds:
+        scale = _size_scale(config, positions)
+        polish = polish_above is not None and positions > polish_above * scale * seconds
+        if team_model_too_large(config, positions, seconds):
             alone = dataclasses.replace(config, neighbourhood_share=1.0, neighbourhood_hint=True)
             stats.phases.append("neighbourhoods-alone")
             return _solve_neighbourhoods_first(
@@ -684,6 +687,23 @@ def position_cells(problem: Problem) -> int:
     return total
 
 
+def team_model_too_large(config: CpsatConfig, cells: int, seconds: float) -> bool:
+    """Whether a problem of ``cells`` position cells (:func:`position_cells`) is too large for the team model
+    in ``seconds`` (docs/design.md §4.1): over ``config.neighbourhoods_alone_above`` cells a second, a rate
+    that past ``config.team_model_square_from`` cells falls as ``team_model_square_from / cells``
+    (:func:`_size_scale`). The first None: never too large; the second: the rate alone."""
+    rate = config.neighbourhoods_alone_above
+    return rate is not None and cells > rate * _size_scale(config, cells) * seconds
+
+
+def _size_scale(config: CpsatConfig, cells: int) -> float:
+    """What the cells-a-second thresholds (``neighbourhoods_alone_above``, ``polish_above``) are multiplied
+    by for a problem of ``cells`` position cells: 1 up to ``config.team_model_square_from``, then
+    ``team_model_square_from / cells``."""
+    square_from = config.team_model_square_from
+    return 1.0 if square_from is None or cells <= square_from else square_from / cells
+
+
 def _solve_neighbourhoods_first(
     problem: Problem,
     params: SolveParams,
@@ -736,8 +756,7 @@ def _solve_neighbourhoods_first(
     rest = params.time_limit_s - (time.perf_counter() - started)
     # The team model after the search alone only where it is no longer too large for the time left (its
     # ``cells``, counted by the caller).
-    above = config.neighbourhoods_alone_above
-    team_fits = not alone or cells is None or above is None or cells <= above * rest
+    team_fits = not alone or cells is None or not team_model_too_large(config, cells, rest)
     if alone and not team_fits and searched.steps == 0:
         # No neighbourhood model was built in time (at the size caps): no plan, like an unfinished build.
         return RawSolution("unknown", None, None, None, 0, BACKEND, parameters)

@@ -133,7 +133,21 @@ class CpsatConfig:
     (30x30, T = 30; 10.7k and 18k cells a second) the search alone satisfied 23-63% of the tasks where the
     team model satisfied 0-2; on 20 agents in 30 s (7.2k a second) it was better on 3 of 4 runs. 20 agents
     in 60 s (3.6k a second) keep the team model. Off for problems with required tasks
-    (:func:`team_config`); team tasks that are not required keep it. None: never."""
+    (:func:`team_config`); team tasks that are not required keep it. None: never. Past
+    ``team_model_square_from`` cells the rate falls with the size (:func:`team_model_too_large`)."""
+    team_model_square_from: float | None = 170_000.0
+    """Position cells past which the limit the team model needs grows with the square of its cells: past
+    it, ``neighbourhoods_alone_above`` and ``polish_above`` are multiplied by ``team_model_square_from /
+    cells`` (:func:`team_model_too_large`). So 20 agents on 30x30 with T = 30 (216k cells) keep the team
+    model from 46 s on, 30 agents (322k) from 101 s, 50 agents (532-548k) from 278-294 s (the rate alone:
+    36, 54 and 89-91 s). Why: at one rate of cells a second, a bigger team's model did worse against the
+    search alone. Measured side by side (2026-12-24, ``bench/team_scale.py --encodings default search-alone``
+    and ``team-model search-alone``; bench/README.md, "The team model's size, not only its rate"): at 3.6k
+    cells a second the team model was better on 20 agents (60 s, 2 seeds of 3) and worse on 50 (150 s, both
+    seeds); on 30 agents even in 60 s and better in 120 s; on 50 agents worse in 120 s, and in 240 s (no
+    polish then) even on one seed and 19 tasks against 48 on the other. The value lies between what those
+    runs allow (144k to about 200k); a longer polish band (2500 cells a second scaled alike) follows from
+    the rule and was not measured on its own. None: the rates as they are at every size."""
     neighbourhood_share: float = 0.1
     """Share of the time limit the neighbourhood search may take before the team model is built."""
     polish_above: float | None = 2_500.0
@@ -148,7 +162,7 @@ class CpsatConfig:
     (where the team model clicked, -4% to -9% on three seeds, +4% on one). On 15 agents (20x20, T = 20, 30 s;
     1.6k cells a second) it lost one seed of three (41 against 440) and on 10 agents it was even, so smaller
     models keep the whole limit. The threshold lies between those two measured rates (not measured itself).
-    None: never."""
+    Past ``team_model_square_from`` cells it falls with the size as the other rate does. None: never."""
     polish_share: float = 0.25
     """The share of the limit the polish takes from the team model's search (0 to 1; at 1 the team model is
     built but not searched)."""

@@ -42,6 +42,7 @@ from planner.encodings.cpsat import (
     solve_cpsat,
     solve_with_config,
     team_config,
+    team_model_too_large,
     visit_facts,
 )
 from planner.encodings.cpsat_model import _Builder, _score_of
@@ -1640,6 +1641,80 @@ def test_a_team_too_large_for_its_time_limit_is_planned_by_the_neighbourhood_sea
         problem, params, replace(config, neighbourhoods_alone_above=6000.0), None, None, stats
     )
     assert "neighbourhoods-alone" not in stats.phases and raw.objective == brute_force_optimum_of(problem)
+
+
+def test_team_model_too_large_worked_by_hand() -> None:
+    linear = replace(DEFAULT_CONFIG, neighbourhoods_alone_above=100.0, team_model_square_from=None)
+    assert not team_model_too_large(linear, 1000, 10.0) and team_model_too_large(linear, 1000, 9.9)
+    # Past 500 cells the rate falls as 500 / cells: 1000 cells need 1000 / 100 * 1000 / 500 = 20 s.
+    square = replace(linear, team_model_square_from=500.0)
+    assert not team_model_too_large(square, 1000, 20.0) and team_model_too_large(square, 1000, 19.9)
+    # 2000 cells need 2000 / 100 * 2000 / 500 = 80 s: four times as long for twice the cells.
+    assert not team_model_too_large(square, 2000, 80.0) and team_model_too_large(square, 2000, 79.9)
+    # Up to 500 cells, the rate as it is.
+    assert not team_model_too_large(square, 500, 5.0) and team_model_too_large(square, 500, 4.9)
+    # No rate: never too large, whatever the size; a rate of 0: always.
+    assert not team_model_too_large(replace(square, neighbourhoods_alone_above=None), 10**9, 1.0)
+    assert team_model_too_large(replace(square, neighbourhoods_alone_above=0.0), 1, 1e9)
+
+
+def test_a_team_past_the_square_threshold_needs_a_longer_limit_for_the_team_model() -> None:
+    """With a limit the rate alone lets the team model have, a problem past ``team_model_square_from`` cells
+    gets the search alone; without that threshold the same problem and limit keep the team model. (A 0.01 s
+    limit counts as 1 s, and neither answer is awaited: the choice is the first phase.)"""
+    problem = stranded_team(team_tasks=[GOAL_TASK])
+    cells = position_cells(problem)
+    params = params_for(problem, time_limit_s=0.01)
+    rate = replace(DEFAULT_CONFIG, relaxed_bounds=False, neighbourhoods_alone_above=float(cells))
+    for square_from, alone in ((None, False), (float(cells), False), (cells / 2, True)):
+        config = replace(rate, team_model_square_from=square_from)
+        assert team_model_too_large(config, cells, 1.0) == alone
+        stats = SearchStats()
+        solve_with_config(problem, params, config, None, None, stats)
+        assert (stats.phases[:1] == ["neighbourhoods-alone"]) == alone, (square_from, stats.phases)
+
+
+def test_the_default_thresholds_on_the_measured_worlds() -> None:
+    """What the defaults choose on the worlds measured side by side (30x30, T = 30; bench/README.md,
+    2026-12-24): 20 agents keep the team model in 60 s, 30 agents in 120 s but not in 60 s (even there),
+    and 50 agents get the search alone in 120, 150 and 240 s, where the team model did worse."""
+    cells = {n: position_cells(load_problem(team_problem(n, 30, 30, seed=0))) for n in (20, 30, 50)}
+    assert not team_model_too_large(DEFAULT_CONFIG, cells[20], 60.0)
+    assert not team_model_too_large(DEFAULT_CONFIG, cells[30], 120.0)
+    assert team_model_too_large(DEFAULT_CONFIG, cells[30], 60.0)
+    for seconds in (120.0, 150.0, 240.0):
+        assert team_model_too_large(DEFAULT_CONFIG, cells[50], seconds)
+    # The rate alone gave 50 agents the team model from 92 s on (548k cells at 6000 a second).
+    rate_alone = replace(DEFAULT_CONFIG, team_model_square_from=None)
+    assert not team_model_too_large(rate_alone, cells[50], 120.0)
+
+
+def test_the_polish_threshold_falls_with_the_size_as_the_search_alone_s_does(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A team model past ``team_model_square_from`` cells is handed to the polish at a limit where the rate
+    alone leaves it the whole limit (the polish itself recorded, not run: this small problem is proven)."""
+    handed: list[str] = []
+
+    def recording_polish(problem: Problem, params: SolveParams, config: Any, *rest: Any) -> RawSolution:
+        answer: RawSolution = rest[2]  # (deadline, stop, answer, ...)
+        handed.append(answer.status)
+        return answer
+
+    monkeypatch.setattr(cpsat, "_polish", recording_polish)
+    problem = stranded_team(team_tasks=[GOAL_TASK])
+    cells = position_cells(problem)
+    params = params_for(problem, time_limit_s=3)
+    # 3 s at cells / 2 a second: under the polish rate as it is, over it halved past cells / 2.
+    base = replace(
+        DEFAULT_CONFIG, relaxed_bounds=False, neighbourhoods_alone_above=None, polish_above=cells / 2
+    )
+    for square_from, polished in ((None, False), (float(cells), False), (cells / 2, True)):
+        handed.clear()
+        config = replace(base, team_model_square_from=square_from)
+        raw = solve_with_config(problem, params, config)
+        assert raw.trajectories is not None and raw.objective == score(problem, raw.trajectories)
+        assert handed == (["optimal"] if polished else []), (square_from, handed)
 
 
 @pytest.mark.slow

@@ -17,11 +17,11 @@ from tests.service.test_store import new_job
 
 def hungry_problem() -> dict[str, Any]:
     """20 agents on a 50 x 50 grid over 98 steps: just inside the size limits, and its model build grows
-    past a gigabyte (about 50 MiB/s, measured), far past the 250 MiB bound below. The hour-long limit keeps
-    it under the position cells per second above which the neighbourhood search, with its far smaller
-    models, would replace the team model (``CpsatConfig.neighbourhoods_alone_above``)."""
+    past a gigabyte (about 50 MiB/s, measured), far past the 250 MiB bound below. The day-long limit keeps
+    it the team model (its 3.4M position cells need 11.4k s: ``cpsat.team_model_too_large``); in less the
+    neighbourhood search, with its far smaller models, would replace it."""
     data = team_problem(20, 50, 98, seed=1)
-    data["options"] = {"M": 200, "time_limit_s": 3600}
+    data["options"] = {"M": 200, "time_limit_s": 86_400}
     return data
 
 
@@ -31,7 +31,7 @@ def test_a_job_over_the_memory_bound_fails_and_the_next_one_succeeds(server_fact
         "CATPLAN_WORKER_MEMORY_MB": "250",
         "CATPLAN_MAX_ATTEMPTS": "2",
         "CATPLAN_MAX_BODY_BYTES": "4194304",
-        "CATPLAN_MAX_TIME_LIMIT_S": "3600",
+        "CATPLAN_MAX_TIME_LIMIT_S": "86400",
     }
     server = server_factory(workers=1, env=env)
     with server.client() as client:

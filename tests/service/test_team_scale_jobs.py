@@ -59,16 +59,16 @@ def test_a_job_at_the_caps_finishes_within_its_time_limit(server_factory: Any) -
 @pytest.mark.parametrize(
     "time_limit_s",
     [
-        # 4.95M cells in 300 s is over CpsatConfig.neighbourhoods_alone_above (6000 a second): the cancel
-        # reaches the build of the neighbourhood search's first step.
+        # 3.4M position cells in 300 s are too many for the team model (cpsat.team_model_too_large: it
+        # needs 11.4k s at this size): the cancel reaches the build of the neighbourhood search's first step.
         300.0,
-        # In an hour, under it: the cancel reaches the team model's build.
-        3600.0,
+        # In a day, not: the cancel reaches the team model's build.
+        86_400.0,
     ],
 )
 @pytest.mark.timing
 def test_a_cancel_during_the_model_build_is_honoured(server_factory: Any, time_limit_s: float) -> None:
-    env = {"CATPLAN_MAX_BODY_BYTES": str(1 << 20), "CATPLAN_MAX_TIME_LIMIT_S": "3600"}
+    env = {"CATPLAN_MAX_BODY_BYTES": str(1 << 20), "CATPLAN_MAX_TIME_LIMIT_S": "86400"}
     server: Server = server_factory(workers=1, env=env)
     with server.client() as client:
         job = client.post("/v1/jobs", json=caps_problem(time_limit_s)).json()
