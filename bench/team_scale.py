@@ -104,7 +104,9 @@ ENCODINGS: dict[str, CpsatConfig] = {
     # A CAT with counted helpers without the (redundant) literal for its label
     # (CpsatConfig.counted_label_literals, measured 2026-12-22 with bench/trees.py and left on).
     "no-label-literals": replace(DEFAULT_CONFIG, counted_label_literals=False),
-    # The team model at every size: no neighbourhood search alone for problems too large for it.
+    # The team model at every size: no neighbourhood search alone for problems too large for it. (Its polish
+    # threshold falls past CpsatConfig.team_model_square_from cells since 2026-12-24: team_scale_50_240 ran
+    # before, without the polish at 240 s.)
     "team-model": replace(DEFAULT_CONFIG, neighbourhoods_alone_above=None),
     # The neighbourhood search alone at every size (past the relaxed bounds' sizes), never the team model.
     "search-alone": replace(DEFAULT_CONFIG, neighbourhoods_alone_above=0.0),

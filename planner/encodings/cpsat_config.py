@@ -136,18 +136,19 @@ class CpsatConfig:
     (:func:`team_config`); team tasks that are not required keep it. None: never. Past
     ``team_model_square_from`` cells the rate falls with the size (:func:`team_model_too_large`)."""
     team_model_square_from: float | None = 170_000.0
-    """Position cells past which the limit the team model needs grows with the square of its cells: past
-    it, ``neighbourhoods_alone_above`` and ``polish_above`` are multiplied by ``team_model_square_from /
-    cells`` (:func:`team_model_too_large`). So 20 agents on 30x30 with T = 30 (216k cells) keep the team
-    model from 46 s on, 30 agents (322k) from 101 s, 50 agents (532-548k) from 278-294 s (the rate alone:
-    36, 54 and 89-91 s). Why: at one rate of cells a second, a bigger team's model did worse against the
-    search alone. Measured side by side (2026-12-24, ``bench/team_scale.py --encodings default search-alone``
-    and ``team-model search-alone``; bench/README.md, "The team model's size, not only its rate"): at 3.6k
-    cells a second the team model was better on 20 agents (60 s, 2 seeds of 3) and worse on 50 (150 s, both
-    seeds); on 30 agents even in 60 s and better in 120 s; on 50 agents worse in 120 s, and in 240 s (no
-    polish then) even on one seed and 19 tasks against 48 on the other. The value lies between what those
-    runs allow (144k to about 200k); a longer polish band (2500 cells a second scaled alike) follows from
-    the rule and was not measured on its own. None: the rates as they are at every size."""
+    """Position cells past which the limit the team model needs grows with the square of its cells: past it,
+    ``neighbourhoods_alone_above`` and ``polish_above`` are multiplied by ``team_model_square_from / cells``
+    (:func:`team_model_too_large`). So 20 agents on 30x30 with T = 30 (216k cells) keep the team model from 46
+    s on, 30 agents (322k) from 102 s, 50 agents (533-548k) from 279-295 s (the rate alone: 37, 54 and 89-92
+    s). Why: at one rate of cells a second, a bigger team's model did worse against the search alone. Measured
+    side by side (2026-12-24, ``bench/team_scale.py --encodings default search-alone`` and ``team-model
+    search-alone``; bench/README.md, "The team model's size, not only its rate"): at about 3.6k cells a second
+    the team model was better on 20 agents (60 s, 2 seeds of 3) and worse on 50 (150 s, both seeds); on 30
+    agents even in 60 s and better in 120 s; on 50 agents worse in 120 s, and in 240 s (no polish then) 19
+    tasks against 48 on one seed, even (1574 against 1566) on the other. The value lies between what those
+    runs allow (144k to about 200k); a longer polish band (2500 cells a second scaled alike) follows from the
+    rule and was not measured on its own. Positive (0 would send every problem to the search alone). None: the
+    rates as they are at every size."""
     neighbourhood_share: float = 0.1
     """Share of the time limit the neighbourhood search may take before the team model is built."""
     polish_above: float | None = 2_500.0

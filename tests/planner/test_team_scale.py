@@ -36,6 +36,7 @@ from planner.encodings.cpsat import (
     CpsatConfig,
     SearchStats,
     _polish,
+    _size_scale,
     independent_groups,
     position_cells,
     relaxed_facts,
@@ -1675,18 +1676,23 @@ def test_a_team_past_the_square_threshold_needs_a_longer_limit_for_the_team_mode
 
 
 def test_the_default_thresholds_on_the_measured_worlds() -> None:
-    """What the defaults choose on the worlds measured side by side (30x30, T = 30; bench/README.md,
-    2026-12-24): 20 agents keep the team model in 60 s, 30 agents in 120 s but not in 60 s (even there),
-    and 50 agents get the search alone in 120, 150 and 240 s, where the team model did worse."""
-    cells = {n: position_cells(load_problem(team_problem(n, 30, 30, seed=0))) for n in (20, 30, 50)}
-    assert not team_model_too_large(DEFAULT_CONFIG, cells[20], 60.0)
-    assert not team_model_too_large(DEFAULT_CONFIG, cells[30], 120.0)
-    assert team_model_too_large(DEFAULT_CONFIG, cells[30], 60.0)
-    for seconds in (120.0, 150.0, 240.0):
-        assert team_model_too_large(DEFAULT_CONFIG, cells[50], seconds)
-    # The rate alone gave 50 agents the team model from 92 s on (548k cells at 6000 a second).
-    rate_alone = replace(DEFAULT_CONFIG, team_model_square_from=None)
-    assert not team_model_too_large(rate_alone, cells[50], 120.0)
+    """What the defaults choose on the worlds measured side by side (30x30, T = 30, seeds 0 and 1;
+    bench/README.md, 2026-12-24): 20 agents keep the team model in 60 s, polished; 30 agents keep it in 120 s
+    but not in 60 s (even there); 50 agents get the search alone in 120, 150 and 240 s, where the team model
+    did worse (or, on one seed in 240 s, even)."""
+    for seed in (0, 1):
+        cells = {n: position_cells(load_problem(team_problem(n, 30, 30, seed))) for n in (20, 30, 50)}
+        assert not team_model_too_large(DEFAULT_CONFIG, cells[20], 60.0)
+        polish_above = DEFAULT_CONFIG.polish_above
+        assert polish_above is not None
+        assert cells[20] > polish_above * _size_scale(DEFAULT_CONFIG, cells[20]) * 60.0
+        assert not team_model_too_large(DEFAULT_CONFIG, cells[30], 120.0)
+        assert team_model_too_large(DEFAULT_CONFIG, cells[30], 60.0)
+        for seconds in (120.0, 150.0, 240.0):
+            assert team_model_too_large(DEFAULT_CONFIG, cells[50], seconds), (seed, seconds)
+        # The rate alone gave 50 agents the team model from 89-92 s on (533k-548k cells at 6000 a second).
+        rate_alone = replace(DEFAULT_CONFIG, team_model_square_from=None)
+        assert not team_model_too_large(rate_alone, cells[50], 120.0)
 
 
 def test_the_polish_threshold_falls_with_the_size_as_the_search_alone_s_does(

@@ -346,14 +346,21 @@ def start_server(
             stdin=subprocess.DEVNULL,
         )
     server = Server(port, data_dir, process, log_path, token=token, workers=workers, database=database)
-    deadline = time.monotonic() + 60
+    started = time.monotonic()
+    deadline = started + 60
     path = "/readyz" if workers else "/healthz"
     while True:
         if process.poll() is not None:
             raise RuntimeError(f"server exited during start-up:\n{server.log_tail()}")
         try:
-            if httpx.get(server.url + path, timeout=2).status_code == 200:
-                break
+            answer = httpx.get(server.url + path, timeout=2)
+            if answer.status_code == 200:
+                # /readyz is 200 from the first worker's heartbeat on; under load the others' first
+                # heartbeats came later (a test reading "workers" right after start-up saw 1 of 2 in a CI
+                # run, 2026-12-24). So wait for all of them, up to 30 s; past that, as before, one will do.
+                alive = int(answer.json()["workers"]) if workers else 0
+                if alive >= workers or time.monotonic() > started + 30:
+                    break
         except httpx.TransportError:
             pass
         if time.monotonic() > deadline:

@@ -7,7 +7,9 @@ from typing import Any
 
 import pytest
 
+from planner.encodings.cpsat import DEFAULT_CONFIG, position_cells, team_model_too_large
 from planner.instances import team_problem
+from planner.problem import load_problem
 from service.jobs.db import make_engine
 from service.jobs.store import Store
 from service.settings import Settings
@@ -33,6 +35,8 @@ def test_a_job_over_the_memory_bound_fails_and_the_next_one_succeeds(server_fact
         "CATPLAN_MAX_BODY_BYTES": "4194304",
         "CATPLAN_MAX_TIME_LIMIT_S": "86400",
     }
+    # The team model's build, not the search's small step models (see hungry_problem).
+    assert not team_model_too_large(DEFAULT_CONFIG, position_cells(load_problem(hungry_problem())), 86_400)
     server = server_factory(workers=1, env=env)
     with server.client() as client:
         hungry = client.post("/v1/jobs", json=hungry_problem())

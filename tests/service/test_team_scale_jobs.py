@@ -15,7 +15,9 @@ from typing import Any
 
 import pytest
 
+from planner.encodings.cpsat import DEFAULT_CONFIG, position_cells, team_model_too_large
 from planner.instances import team_problem
+from planner.problem import load_problem
 from tests.service.conftest import Server, finished, wait_for
 
 MARGIN_S = 1.0
@@ -68,6 +70,9 @@ def test_a_job_at_the_caps_finishes_within_its_time_limit(server_factory: Any) -
 )
 @pytest.mark.timing
 def test_a_cancel_during_the_model_build_is_honoured(server_factory: Any, time_limit_s: float) -> None:
+    # Which build the cancel reaches: the search's first step in 300 s, the team model's in a day.
+    cells = position_cells(load_problem(caps_problem(time_limit_s)))
+    assert team_model_too_large(DEFAULT_CONFIG, cells, time_limit_s) == (time_limit_s < 86_400)
     env = {"CATPLAN_MAX_BODY_BYTES": str(1 << 20), "CATPLAN_MAX_TIME_LIMIT_S": "86400"}
     server: Server = server_factory(workers=1, env=env)
     with server.client() as client:
