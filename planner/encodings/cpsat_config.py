@@ -145,10 +145,11 @@ class CpsatConfig:
     search-alone``; bench/README.md, "The team model's size, not only its rate"): at about 3.6k cells a second
     the team model was better on 20 agents (60 s, 2 seeds of 3) and worse on 50 (150 s, both seeds); on 30
     agents even in 60 s and better in 120 s; on 50 agents worse in 120 s, and in 240 s (no polish then) 19
-    tasks against 48 on one seed, even (1574 against 1566) on the other. The value lies between what those
-    runs allow (144k to about 200k); a longer polish band (2500 cells a second scaled alike) follows from the
-    rule and was not measured on its own. Positive (0 would send every problem to the search alone). None: the
-    rates as they are at every size."""
+    tasks against 48 on one seed, even (1574 against 1566) on the other; in 300 s, where the rule gives the
+    team model with the polish, one seed each way (1497 against 1577, 1745 against 1570). The value lies
+    between what those runs allow (144k to about 200k); a longer polish band (2500 cells a second scaled
+    alike) follows from the rule and was not measured on its own. Positive (0 would send every problem to the
+    search alone). None: the rates as they are at every size."""
     neighbourhood_share: float = 0.1
     """Share of the time limit the neighbourhood search may take before the team model is built."""
     polish_above: float | None = 2_500.0
