@@ -141,6 +141,7 @@ __all__ = [
     "solve_cpsat",
     "solve_with_config",
     "team_config",
+    "team_model_polished",
     "team_model_too_large",
     "visit_facts",
     "visits",
@@ -511,16 +512,14 @@ def _solve_team(
     cells = len(problem.agents) * len(problem.nodes) * (problem.horizon + 1)
     if config.relaxed_bounds and cells <= config.relaxed_max_cells:
         return _solve_escalating(problem, params, config, on_progress, stop, stats)
-    polish_above = config.polish_above
     polish = False
     """Whether the team model's search leaves the end of the limit to :func:`_polish`."""
-    if facts is None and (config.neighbourhoods_alone_above is not None or polish_above is not None):
+    if facts is None and (config.neighbourhoods_alone_above is not None or config.polish_above is not None):
         positions = position_cells(problem)  # those the model would have, not the upper bound above
         # A limit under a second counts as one: a problem of at most ``neighbourhoods_alone_above`` cells
         # builds in a few tenths of a second and keeps the team model however short its limit.
         seconds = max(1.0, params.time_limit_s)
-        scale = _size_scale(config, positions)
-        polish = polish_above is not None and positions > polish_above * scale * seconds
+        polish = team_model_polished(config, positions, seconds)
         if team_model_too_large(config, positions, seconds):
             alone = dataclasses.replace(config, neighbourhood_share=1.0, neighbourhood_hint=True)
             stats.phases.append("neighbourhoods-alone")
@@ -693,6 +692,14 @@ def team_model_too_large(config: CpsatConfig, cells: int, seconds: float) -> boo
     that past ``config.team_model_square_from`` cells falls as ``team_model_square_from / cells``
     (:func:`_size_scale`). The first None: never too large; the second: the rate alone."""
     rate = config.neighbourhoods_alone_above
+    return rate is not None and cells > rate * _size_scale(config, cells) * seconds
+
+
+def team_model_polished(config: CpsatConfig, cells: int, seconds: float) -> bool:
+    """Whether the team model's search of a problem of ``cells`` position cells leaves the end of a limit of
+    ``seconds`` to :func:`_polish`: over ``config.polish_above`` cells a second, scaled as in
+    :func:`team_model_too_large` (which decides first whether the team model runs at all). None: never."""
+    rate = config.polish_above
     return rate is not None and cells > rate * _size_scale(config, cells) * seconds
 
 

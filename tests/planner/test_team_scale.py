@@ -36,13 +36,13 @@ from planner.encodings.cpsat import (
     CpsatConfig,
     SearchStats,
     _polish,
-    _size_scale,
     independent_groups,
     position_cells,
     relaxed_facts,
     solve_cpsat,
     solve_with_config,
     team_config,
+    team_model_polished,
     team_model_too_large,
     visit_facts,
 )
@@ -1657,6 +1657,10 @@ def test_team_model_too_large_worked_by_hand() -> None:
     # No rate: never too large, whatever the size; a rate of 0: always.
     assert not team_model_too_large(replace(square, neighbourhoods_alone_above=None), 10**9, 1.0)
     assert team_model_too_large(replace(square, neighbourhoods_alone_above=0.0), 1, 1e9)
+    # The polish's rate falls alike: 100 a second past 500 cells, 1000 cells polished up to 20 s.
+    polish = replace(square, polish_above=100.0)
+    assert team_model_polished(polish, 1000, 19.9) and not team_model_polished(polish, 1000, 20.0)
+    assert not team_model_polished(replace(polish, polish_above=None), 10**9, 1.0)
 
 
 def test_a_team_past_the_square_threshold_needs_a_longer_limit_for_the_team_model() -> None:
@@ -1683,9 +1687,7 @@ def test_the_default_thresholds_on_the_measured_worlds() -> None:
     for seed in (0, 1):
         cells = {n: position_cells(load_problem(team_problem(n, 30, 30, seed))) for n in (20, 30, 50)}
         assert not team_model_too_large(DEFAULT_CONFIG, cells[20], 60.0)
-        polish_above = DEFAULT_CONFIG.polish_above
-        assert polish_above is not None
-        assert cells[20] > polish_above * _size_scale(DEFAULT_CONFIG, cells[20]) * 60.0
+        assert team_model_polished(DEFAULT_CONFIG, cells[20], 60.0)
         assert not team_model_too_large(DEFAULT_CONFIG, cells[30], 120.0)
         assert team_model_too_large(DEFAULT_CONFIG, cells[30], 60.0)
         for seconds in (120.0, 150.0, 240.0):
