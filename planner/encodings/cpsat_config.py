@@ -8,6 +8,7 @@ and the neighbourhood search can read them without importing the solve flow that
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, TypeAlias
@@ -226,6 +227,69 @@ class CpsatConfig:
     plans (140 against 159); other worker counts keep CP-SAT's own list (not measured: this machine has 2
     cores). Required tasks are assumptions, with which CP-SAT searches on one thread whatever it is given, so
     :func:`planner.solve.default_workers` gives such problems one worker."""
+
+    def __post_init__(self) -> None:
+        """Reject a value outside its field's range with a ValueError naming the field and the range: a
+        setting written in code (a benchmark's, a test's) would otherwise fail far from where it was written,
+        or not at all (``team_model_square_from = 0`` would send every problem to the search alone)."""
+        for name, allowed in _CHOICES.items():
+            value = getattr(self, name)
+            if value not in allowed:
+                raise ValueError(f"CpsatConfig.{name} must be one of {sorted(allowed)}, not {value!r}")
+        for name, (low, high, flags) in _RANGES.items():
+            value = getattr(self, name)
+            if value is None and "optional" in flags:
+                continue
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or ("integer" in flags and not isinstance(value, int))
+                or math.isnan(value)
+                or not low <= value <= high
+                or ("above" in flags and value == low)
+            ):
+                wanted = "an integer" if "integer" in flags else "a number"
+                if high < math.inf:
+                    wanted += f" from {low} to {high}"
+                else:
+                    wanted += f" above {low}" if "above" in flags else f" of at least {low}"
+                wanted += " or None" if "optional" in flags else ""
+                raise ValueError(f"CpsatConfig.{name} must be {wanted}, not {value!r}")
+        if any(isinstance(n, bool) or not isinstance(n, int) or n < 1 for n in self.portfolio):
+            raise ValueError(
+                f"CpsatConfig.portfolio's keys must be worker counts (1 or more), not {list(self.portfolio)}"
+            )
+
+
+_CHOICES: dict[str, frozenset[str]] = {
+    "helpers": frozenset({"count", "pairwise"}),
+    "transitions": frozenset({"backward", "forward", "both"}),
+    "symmetry": frozenset({"none", "performance"}),
+}
+"""The fields of :class:`CpsatConfig` that take one of a few names (their ``Literal`` types)."""
+
+_RANGES: dict[str, tuple[float, float, frozenset[str]]] = {
+    "relaxed_max_cells": (0, math.inf, frozenset({"integer"})),
+    "quick_solve_s": (0, math.inf, frozenset()),
+    "relaxed_first_min_agents": (1, math.inf, frozenset({"integer", "optional"})),
+    "relaxed_share": (0, 1, frozenset()),
+    "relaxed_agent_s": (0, math.inf, frozenset({"above"})),
+    "all_satisfied_share": (0, 1, frozenset()),
+    "neighbourhood_min_agents": (1, math.inf, frozenset({"integer"})),
+    "neighbourhoods_alone_above": (0, math.inf, frozenset({"optional"})),
+    "team_model_square_from": (0, math.inf, frozenset({"optional", "above"})),
+    "neighbourhood_share": (0, 1, frozenset()),
+    "polish_above": (0, math.inf, frozenset({"optional"})),
+    "polish_share": (0, 1, frozenset()),
+    "neighbourhood_size": (1, math.inf, frozenset({"integer"})),
+    "neighbourhood_max_size": (1, math.inf, frozenset({"integer"})),
+    "neighbourhood_solve_s": (0, math.inf, frozenset({"above"})),
+    "neighbourhood_solve_det": (0, math.inf, frozenset({"above"})),
+    "presolve_max_variables": (0, math.inf, frozenset({"integer", "optional"})),
+}
+"""The numeric fields of :class:`CpsatConfig`: (lowest, highest, flags), checked by its ``__post_init__``.
+Flags: ``integer`` (a whole number), ``optional`` (None allowed), ``above`` (the lowest value itself is not
+allowed)."""
 
 
 DEFAULT_CONFIG = CpsatConfig()
