@@ -728,9 +728,11 @@ def _solve_neighbourhoods_first(
 
     Alone (share 1: problems too large for the team model, ``cells`` of them): the search runs to 90% of the
     limit, growing its neighbourhoods while time is left; the team model follows only if the time left is no
-    longer too short for it. Its answer is the search's best plan (its start if nothing was better, none if
-    no step's model was built in time) with the visits' bound (M per agent where they are off) plus each
-    team task's weight, optimal where it reaches that bound.
+    longer too short for it, which never happens where the caller counted the ``cells`` (it chose the search
+    alone because the whole limit was too short, so what is left is too), only where it passes none (the
+    settings ``neighbourhoods`` with ``neighbourhood_share`` 1). Its answer is the search's best plan (its
+    start if nothing was better, none if no step's model was built in time) with the visits' bound (M per
+    agent where they are off) plus each team task's weight, optimal where it reaches that bound.
 
     ``started``: when the caller's clock began (the time limit counts from there; counting the cells takes
     a few tenths of a second at the size caps)."""
@@ -762,7 +764,8 @@ def _solve_neighbourhoods_first(
     stats.phases.append(f"neighbourhoods:{searched.solutions}")
     rest = params.time_limit_s - (time.perf_counter() - started)
     # The team model after the search alone only where it is no longer too large for the time left (its
-    # ``cells``, counted by the caller).
+    # ``cells``, counted by the caller). With cells this is never so (the caller's test was on the whole
+    # limit); it is kept as a test rather than assumed, so that a caller counting otherwise stays right.
     team_fits = not alone or cells is None or not team_model_too_large(config, cells, rest)
     if alone and not team_fits and searched.steps == 0:
         # No neighbourhood model was built in time (at the size caps): no plan, like an unfinished build.

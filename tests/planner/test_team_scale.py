@@ -1621,6 +1621,32 @@ def test_position_cells_are_what_the_builder_creates(seed: int) -> None:
     assert position_cells(replanned) == built_cells(replanned)
 
 
+TEAM_PHASES = ("all_satisfied:", "full:")
+"""The phases the team model's solves record in ``SearchStats.phases``."""
+
+
+def test_the_search_first_with_the_whole_limit_is_followed_by_the_team_model() -> None:
+    """``neighbourhoods`` with ``neighbourhood_share`` 1 (bench/team_scale.py's ``neighbourhoods-only``) on a
+    problem the size leaves to the team model: the search alone first, then the team model in what is left,
+    the only way the team model follows the search alone."""
+    problem = stranded_team()
+    config = replace(
+        DEFAULT_CONFIG,
+        decompose=False,
+        relaxed_bounds=False,
+        neighbourhoods=True,
+        neighbourhood_share=1.0,
+        neighbourhood_hint=True,
+    )
+    stats = SearchStats()
+    raw = solve_with_config(problem, params_for(problem, time_limit_s=10), config, None, None, stats)
+    assert "neighbourhoods-alone" not in stats.phases
+    assert stats.phases[0].startswith("neighbourhoods:") and stats.phases[0] != "neighbourhoods:0"
+    assert [phase for phase in stats.phases[1:] if phase.startswith(TEAM_PHASES)], stats.phases
+    assert raw.trajectories is not None and raw.objective == score(problem, raw.trajectories)
+    assert raw.status == "optimal" and raw.objective == brute_force_optimum_of(problem)
+
+
 def test_a_team_too_large_for_its_time_limit_is_planned_by_the_neighbourhood_search_alone() -> None:
     problem = stranded_team()
     params = params_for(problem, time_limit_s=10)
@@ -1631,6 +1657,8 @@ def test_a_team_too_large_for_its_time_limit_is_planned_by_the_neighbourhood_sea
     raw = solve_with_config(problem, params, config, reports.append, None, stats)
     assert stats.phases[0] == "neighbourhoods-alone"
     assert stats.phases[1].startswith("neighbourhoods:") and stats.phases[1] != "neighbourhoods:0"
+    # No team model after it: the limit left is shorter than the one found too short for it.
+    assert not [phase for phase in stats.phases if phase.startswith(TEAM_PHASES)], stats.phases
     assert raw.trajectories is not None and raw.objective == score(problem, raw.trajectories)
     assert raw.objective == brute_force_optimum_of(problem)
     assert raw.bound is not None and raw.bound >= raw.objective
