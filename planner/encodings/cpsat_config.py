@@ -148,9 +148,11 @@ class CpsatConfig:
     agents even in 60 s and better in 120 s; on 50 agents worse in 120 s, and in 240 s (no polish then) 19
     tasks against 48 on one seed, even (1574 against 1566) on the other; in 300 s, where the rule gives the
     team model with the polish, one seed each way (1497 against 1577, 1745 against 1570). The value lies
-    between what those runs allow (144k to about 200k); a longer polish band (2500 cells a second scaled
-    alike) follows from the rule and was not measured on its own. Positive (0 would send every problem to the
-    search alone). None: the rates as they are at every size."""
+    between what those runs allow (144k to about 200k). The longer polish band that follows (2500 cells a
+    second scaled alike: 20 agents polished up to 110 s instead of 86, 30 up to 244 s instead of 129) was
+    measured after, against the rate alone: 20 agents in 90 s 521, 754, 646 against 413, 754, 640; 30 agents
+    in 180 s 942, 1065 against 929, 1068 (``--encodings default rate-alone``, bench/README.md). Above 0 (0
+    would send every problem to the search alone). None: the rates as they are at every size."""
     neighbourhood_share: float = 0.1
     """Share of the time limit the neighbourhood search may take before the team model is built."""
     polish_above: float | None = 2_500.0
