@@ -757,7 +757,10 @@ def _solve_neighbourhoods_first(
         # Alone, the search stops where the team model's build would (BUILD_SHARE: freeing a step's partial
         # model and scoring the answer take the rest), and grows its neighbourhoods while time is left.
         deadline = started + BUILD_SHARE * params.time_limit_s
-        config = dataclasses.replace(config, neighbourhood_max_size=len(problem.agents))
+        # At least the first size (CpsatConfig checks that it does not exceed the largest).
+        config = dataclasses.replace(
+            config, neighbourhood_max_size=max(len(problem.agents), config.neighbourhood_size)
+        )
     else:
         deadline = started + config.neighbourhood_share * params.time_limit_s
     searched = _improve_by_neighbourhoods(problem, params, config, deadline, stop, report)

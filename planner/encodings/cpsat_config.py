@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Literal, TypeAlias
 
 Lit: TypeAlias = Any
@@ -152,7 +152,8 @@ class CpsatConfig:
     second scaled alike: 20 agents polished up to 110 s instead of 86, 30 up to 244 s instead of 129) was
     measured after, against the rate alone: 20 agents in 90 s 521, 754, 646 against 413, 754, 640; 30 agents
     in 180 s 942, 1065 against 929, 1068 (``--encodings default rate-alone``, bench/README.md). Above 0 (0
-    would send every problem to the search alone). None: the rates as they are at every size."""
+    would send every problem past ``relaxed_max_cells`` without required tasks to the search alone). None:
+    the rates as they are at every size."""
     neighbourhood_share: float = 0.1
     """Share of the time limit the neighbourhood search may take before the team model is built."""
     polish_above: float | None = 2_500.0
@@ -233,10 +234,15 @@ class CpsatConfig:
     def __post_init__(self) -> None:
         """Reject a value outside its field's range with a ValueError naming the field and the range: a
         setting written in code (a benchmark's, a test's) would otherwise fail far from where it was written,
-        or not at all (``team_model_square_from = 0`` would send every problem to the search alone)."""
+        or not at all (``team_model_square_from = 0`` would send every problem too big for the relaxed bounds
+        and without required tasks to the search alone)."""
+        for spec in fields(self):
+            value = getattr(self, spec.name)
+            if spec.type == "bool" and not isinstance(value, bool):
+                raise ValueError(f"CpsatConfig.{spec.name} must be True or False, not {value!r}")
         for name, allowed in _CHOICES.items():
             value = getattr(self, name)
-            if value not in allowed:
+            if not isinstance(value, str) or value not in allowed:
                 raise ValueError(f"CpsatConfig.{name} must be one of {sorted(allowed)}, not {value!r}")
         for name, (low, high, flags) in _RANGES.items():
             value = getattr(self, name)
@@ -257,9 +263,20 @@ class CpsatConfig:
                     wanted += f" above {low}" if "above" in flags else f" of at least {low}"
                 wanted += " or None" if "optional" in flags else ""
                 raise ValueError(f"CpsatConfig.{name} must be {wanted}, not {value!r}")
-        if any(isinstance(n, bool) or not isinstance(n, int) or n < 1 for n in self.portfolio):
+        if self.neighbourhood_size > self.neighbourhood_max_size:
+            # The search would take no step at all (its sizes run from the first up to the largest).
             raise ValueError(
-                f"CpsatConfig.portfolio's keys must be worker counts (1 or more), not {list(self.portfolio)}"
+                f"CpsatConfig.neighbourhood_size ({self.neighbourhood_size}) must not exceed "
+                f"neighbourhood_max_size ({self.neighbourhood_max_size})"
+            )
+        portfolio = self.portfolio
+        if not isinstance(portfolio, Mapping) or any(
+            isinstance(n, bool) or not isinstance(n, int) or n < 1 or not isinstance(v, str) or not v
+            for n, v in portfolio.items()
+        ):
+            raise ValueError(
+                "CpsatConfig.portfolio must map worker counts (1 or more) to CP-SAT subsolver names "
+                f"(comma-separated), not {portfolio!r}"
             )
 
 

@@ -63,7 +63,23 @@ def test_the_defaults_and_every_setting_the_benchmarks_and_the_solve_use_are_val
         ({"helpers": "pairs"}, "helpers must be one of ['count', 'pairwise'], not 'pairs'"),
         ({"transitions": "sideways"}, "transitions must be one of ['backward', 'both', 'forward']"),
         ({"symmetry": "lex"}, "symmetry must be one of ['none', 'performance'], not 'lex'"),
-        ({"portfolio": {0: "core"}}, "portfolio's keys must be worker counts (1 or more), not [0]"),
+        ({"helpers": ["count"]}, "helpers must be one of ['count', 'pairwise'], not ['count']"),
+        (
+            {"portfolio": {0: "core"}},
+            "portfolio must map worker counts (1 or more) to CP-SAT subsolver names",
+        ),
+        (
+            {"portfolio": {2: ["core"]}},
+            "portfolio must map worker counts (1 or more) to CP-SAT subsolver names",
+        ),
+        ({"portfolio": {2: ""}}, "portfolio must map worker counts"),
+        ({"portfolio": None}, "portfolio must map worker counts (1 or more) to CP-SAT subsolver names"),
+        (
+            {"neighbourhood_size": 3, "neighbourhood_max_size": 2},
+            "neighbourhood_size (3) must not exceed neighbourhood_max_size (2)",
+        ),
+        ({"decompose": "no"}, "decompose must be True or False, not 'no'"),
+        ({"polarity": 1}, "polarity must be True or False, not 1"),
     ],
 )
 def test_a_value_out_of_range_is_rejected_with_the_field_and_its_range(
@@ -92,6 +108,8 @@ def test_a_value_out_of_range_is_rejected_with_the_field_and_its_range(
         {"quick_solve_s": 0},
         {"relaxed_max_cells": 0},
         {"neighbourhood_size": 1, "neighbourhood_max_size": 1},
+        {"relaxed_share": 0.0, "all_satisfied_share": 1.0},
+        {"neighbourhood_size": 3, "neighbourhood_max_size": 3},
         {"portfolio": {}},
         {"portfolio": {1: "core", 8: "default_lp"}},
     ],
@@ -116,3 +134,42 @@ def test_every_numeric_field_has_a_range_and_every_named_one_its_choices() -> No
     assert named == set(cpsat_config._CHOICES)
     for name in named:
         assert set(typing.get_args(hints[name])) == cpsat_config._CHOICES[name], name
+
+
+def test_every_true_or_false_field_takes_only_true_or_false() -> None:
+    hints = typing.get_type_hints(CpsatConfig)
+    flags = [f.name for f in dataclasses.fields(CpsatConfig) if hints[f.name] is bool]
+    assert len(flags) > 10
+    for name in flags:
+        for value in (True, False):
+            kept: dict[str, Any] = {name: value}
+            assert getattr(replace(DEFAULT_CONFIG, **kept), name) is value
+        wrong: dict[str, Any] = {name: "yes"}
+        with pytest.raises(ValueError, match=f"^CpsatConfig.{name} must be True or False, not 'yes'$"):
+            replace(DEFAULT_CONFIG, **wrong)
+
+
+def test_the_search_alone_on_a_team_smaller_than_the_first_neighbourhood_still_searches() -> None:
+    """The search alone grows its neighbourhoods up to the whole team. On a team smaller than the first size
+    the team's size would be below it, which CpsatConfig rejects: the first size is kept as the largest
+    (the search itself starts at the team's size)."""
+    from planner.encodings.cpsat import solve_with_config
+    from planner.encodings.cpsat_config import SearchStats
+    from planner.problem import load_problem
+    from tests.planner.test_cpsat import brute_force_optimum, params_for
+
+    problem = load_problem(
+        {
+            "environment": {"grid": {"rows": 1, "cols": 3}, "labels": {"Goal": ["0,2"]}},
+            "agents": [{"id": "r", "capabilities": [], "start": "0,0", "task": "F[0,3] <Goal>"}],
+        }
+    )
+    config = replace(
+        DEFAULT_CONFIG, relaxed_bounds=False, neighbourhoods_alone_above=0.0, neighbourhood_size=2
+    )
+    stats = SearchStats()
+    raw = solve_with_config(problem, params_for(problem, time_limit_s=5), config, None, None, stats)
+    assert stats.phases[:1] == ["neighbourhoods-alone"] and stats.phases[1] != "neighbourhoods:0", (
+        stats.phases
+    )
+    assert raw.status == "optimal" and raw.objective == brute_force_optimum(problem)
