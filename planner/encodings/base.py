@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -98,6 +99,22 @@ class RawSolution:
     parameters: dict[str, str | int | float | bool] = field(default_factory=dict)
     conflict: list[str] | None = None
     """With status ``infeasible``: required task ids that cannot all hold together (docs/design.md §10.3)."""
+
+
+NO_BOUND = 1e30
+"""A solver bound this large or larger stands for "no bound" (an infinity in effect)."""
+
+
+def integral_bound(bound: float, objective: int | None = None) -> float | None:
+    """A solver's bound on the objective, rounded down to an integer: every objective value is one (M, rho_j,
+    J_j and the team tasks' weights are integers, docs/design.md §3.3), and the solver's float may carry a
+    rounding error on either side of the integer it stands for (CP-SAT reported 198.99999999999997 with an
+    optimum of 199 on a small instance). Never below ``objective`` (a plan's exact score cannot exceed a
+    valid bound); None where the solver has no bound (not finite, or at least :data:`NO_BOUND`)."""
+    if not math.isfinite(bound) or abs(bound) >= NO_BOUND:
+        return None
+    tightened = float(math.floor(bound + 1e-6))
+    return tightened if objective is None else max(tightened, float(objective))
 
 
 def gap_of(objective: int | None, bound: float | None) -> float | None:

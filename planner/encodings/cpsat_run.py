@@ -24,6 +24,7 @@ from planner.encodings.base import (
     StopCheck,
     StopWatcher,
     gap_of,
+    integral_bound,
 )
 from planner.encodings.cpsat_config import BACKEND, REPEATED_PARAMETERS, CpsatConfig, ParamValue, SearchStats
 from planner.encodings.cpsat_model import _Builder, _evaluation
@@ -167,8 +168,8 @@ def _stay_put(
 
 
 def _bound(solver: cp_model.CpSolver) -> float | None:
-    bound = float(solver.best_objective_bound)
-    return bound if abs(bound) < 1e30 else None
+    """The solver's bound on the objective, as an integer (:func:`integral_bound`), or None."""
+    return integral_bound(float(solver.best_objective_bound))
 
 
 def _parameters(params: SolveParams, config: CpsatConfig) -> dict[str, ParamValue]:
@@ -213,7 +214,7 @@ class _ProgressReporter(cp_model.CpSolverSolutionCallback):
 
     def on_solution_callback(self) -> None:
         objective = round(self.objective_value)
-        bound = float(self.best_objective_bound)
+        bound = integral_bound(float(self.best_objective_bound), objective)
         elapsed = time.perf_counter() - self._started
         with self._lock:  # counted and relayed in one step, so that the reports keep their order
             self.solutions += 1

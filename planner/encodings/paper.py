@@ -58,7 +58,6 @@ from __future__ import annotations
 
 import itertools
 import logging
-import math
 import threading
 import time
 from collections.abc import Sequence
@@ -76,6 +75,7 @@ from planner.encodings.base import (
     StopCheck,
     StopWatcher,
     gap_of,
+    integral_bound,
 )
 from planner.errors import SolveError
 from planner.formula import (
@@ -766,14 +766,6 @@ def objective_of(pm: PaperModel, trajectories: list[list[int]]) -> int:
 # --------------------------------------------------------------------------------------------------------
 
 
-def _tighten(bound: float, objective: int | None) -> float | None:
-    """SCIP's dual bound, rounded down: every objective value is an integer (M, rho and J are)."""
-    if not math.isfinite(bound):
-        return None
-    tightened = float(math.floor(bound + 1e-6))
-    return tightened if objective is None else max(tightened, float(objective))
-
-
 class RepeatedInterrupt:
     """``on_stop`` for :class:`StopWatcher`: ``InterruptSolve``, repeated every 50 ms until the solve returns.
 
@@ -874,7 +866,7 @@ def solve_paper(
     if status == "optimal" and objective is not None:
         bound = float(objective)
     elif status == "feasible":
-        bound = _tighten(solver.Objective().BestBound(), objective)
+        bound = integral_bound(solver.Objective().BestBound(), objective)  # SCIP's dual bound
     else:
         bound = None  # MPSolver reports 0 as the "best bound" of a solve that ended without a solution
     elapsed = time.monotonic() - started

@@ -11,6 +11,7 @@ encoding returns; the second half runs the real encodings with stops, tiny time 
 from __future__ import annotations
 
 import itertools
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -28,6 +29,7 @@ from planner.encodings.base import (
     RawSolution,
     SolveParams,
     StopCheck,
+    integral_bound,
 )
 from planner.errors import ProblemError, SolveError, TrajectoryError, VerificationError
 from planner.evaluator import evaluate
@@ -251,6 +253,31 @@ def test_a_feasible_plan_carries_the_bound_and_the_gap(monkeypatch: pytest.Monke
     plan = solve(tiny())
     assert (plan.status, plan.objective, plan.bound) == ("feasible", 0, 99.0)
     assert plan.gap == 99.0  # (bound - objective) / max(1, |objective|)
+
+
+@pytest.mark.parametrize(
+    ("bound", "objective", "expected"),
+    [
+        (198.99999999999997, None, 199.0),  # a rounding error below the integer it stands for (CP-SAT, seen)
+        (199.00000000000003, None, 199.0),  # and above
+        (199.0, None, 199.0),
+        (199.5, None, 199.0),  # no integer objective above 199 is possible
+        (-0.5, None, -1.0),
+        (-41.0, None, -41.0),
+        (198.0, 199, 199.0),  # never below a plan's exact score
+        (200.7, 199, 200.0),
+        (math.inf, None, None),
+        (-math.inf, 5, None),
+        (math.nan, None, None),
+        (1e30, None, None),
+        (-1e30, None, None),
+        (9.9e29, None, 9.9e29),
+    ],
+)
+def test_a_solver_bound_is_rounded_down_to_an_integer(
+    bound: float, objective: int | None, expected: float | None
+) -> None:
+    assert integral_bound(bound, objective) == expected
 
 
 # -- the real encodings: override and solver info ------------------------------------------------------------

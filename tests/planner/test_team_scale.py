@@ -62,6 +62,7 @@ from planner.evaluator import evaluate
 from planner.instances import sites_problem, team_problem
 from planner.problem import Problem, load_problem
 from tests.planner.test_cpsat import (
+    ALTERNATIVES,
     SEEDS,
     brute_force_optimum,
     count_group_trajectories,
@@ -74,6 +75,9 @@ from tests.planner.test_cpsat import (
     tiny_problem,
 )
 from tests.planner.test_replan_encodings import with_presence
+
+EVERYTHING_OFF = ALTERNATIVES["everything-off"]
+"""Every model switch of the encoding the other way round from the defaults."""
 
 
 def best_per_agent(problem: Problem) -> tuple[list[int], list[bool]]:
@@ -440,6 +444,19 @@ def test_the_counting_model_equals_brute_force_on_crowded_instances(seed: int) -
         raw = solve_with_config(problem, params_for(problem), config)
         assert (raw.status, raw.objective, raw.bound) == ("optimal", best, best), config
         assert raw.trajectories is not None and score(problem, raw.trajectories) == best
+
+
+def test_a_bound_a_rounding_error_below_the_optimum_is_reported_as_the_optimum() -> None:
+    """Found by a soak of 12.6k brute-force comparisons (2026-12-24): on this instance, with every model
+    switch off, CP-SAT's best_objective_bound was 198.99999999999997 for the optimum 199. Every objective
+    value is an integer, so the bound and every progress report's bound are rounded down to one
+    (``base.integral_bound``)."""
+    problem = crowded_problem(3280)
+    reports: list[Progress] = []
+    raw = solve_with_config(problem, params_for(problem), EVERYTHING_OFF, reports.append)
+    assert (raw.status, raw.objective) == ("optimal", brute_force_optimum(problem))
+    assert raw.bound is not None and raw.bound == raw.objective
+    assert reports and all(r.bound is None or float(r.bound).is_integer() for r in reports), reports
 
 
 def test_a_counted_cat_builds_its_label_literal_only_when_asked() -> None:
