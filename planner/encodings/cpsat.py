@@ -690,25 +690,26 @@ def team_model_too_large(config: CpsatConfig, cells: int, seconds: float) -> boo
     """Whether a problem of ``cells`` position cells (:func:`position_cells`) is too large for the team model
     in ``seconds`` (docs/design.md §4.1): over ``config.neighbourhoods_alone_above`` cells a second, a rate
     that past ``config.team_model_square_from`` cells falls as ``team_model_square_from / cells``
-    (:func:`_size_scale`). The first None: never too large; the second: the rate alone."""
-    rate = config.neighbourhoods_alone_above
-    return rate is not None and cells > rate * _size_scale(config, cells) * seconds
+    (:func:`_over_scaled_rate`). The first None: never too large; the second: the rate alone."""
+    return _over_scaled_rate(config, config.neighbourhoods_alone_above, cells, seconds)
 
 
 def team_model_polished(config: CpsatConfig, cells: int, seconds: float) -> bool:
     """Whether the team model's search of a problem of ``cells`` position cells leaves the end of a limit of
     ``seconds`` to :func:`_polish`: over ``config.polish_above`` cells a second, scaled as in
     :func:`team_model_too_large` (which decides first whether the team model runs at all). None: never."""
-    rate = config.polish_above
-    return rate is not None and cells > rate * _size_scale(config, cells) * seconds
+    return _over_scaled_rate(config, config.polish_above, cells, seconds)
 
 
-def _size_scale(config: CpsatConfig, cells: int) -> float:
-    """What the cells-a-second thresholds (``neighbourhoods_alone_above``, ``polish_above``) are multiplied
-    by for a problem of ``cells`` position cells: 1 up to ``config.team_model_square_from``, then
-    ``team_model_square_from / cells``."""
+def _over_scaled_rate(config: CpsatConfig, rate: float | None, cells: int, seconds: float) -> bool:
+    """Whether ``cells`` position cells are more than ``rate`` cells a second over ``seconds``, the rate (one
+    of ``neighbourhoods_alone_above``, ``polish_above``; None: never) multiplied by 1 up to
+    ``config.team_model_square_from`` cells and by ``team_model_square_from / cells`` past it."""
+    if rate is None:
+        return False
     square_from = config.team_model_square_from
-    return 1.0 if square_from is None or cells <= square_from else square_from / cells
+    scale = 1.0 if square_from is None or cells <= square_from else square_from / cells
+    return cells > rate * scale * seconds
 
 
 def _solve_neighbourhoods_first(

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
-from typing import Any, Literal, TypeAlias
+from dataclasses import dataclass, field
+from typing import Any, Literal, TypeAlias, get_args, get_origin, get_type_hints
 
 Lit: TypeAlias = Any
 """A CP-SAT literal (a Boolean variable or its negation) or a Python ``bool`` for a folded constant."""
@@ -236,10 +236,10 @@ class CpsatConfig:
         setting written in code (a benchmark's, a test's) would otherwise fail far from where it was written,
         or not at all (``team_model_square_from = 0`` would send every problem too big for the relaxed bounds
         and without required tasks to the search alone)."""
-        for spec in fields(self):
-            value = getattr(self, spec.name)
-            if spec.type == "bool" and not isinstance(value, bool):
-                raise ValueError(f"CpsatConfig.{spec.name} must be True or False, not {value!r}")
+        for name in _FLAGS:
+            value = getattr(self, name)
+            if not isinstance(value, bool):
+                raise ValueError(f"CpsatConfig.{name} must be True or False, not {value!r}")
         for name, allowed in _CHOICES.items():
             value = getattr(self, name)
             if not isinstance(value, str) or value not in allowed:
@@ -280,12 +280,13 @@ class CpsatConfig:
             )
 
 
+_HINTS = get_type_hints(CpsatConfig)
+_FLAGS: tuple[str, ...] = tuple(name for name, hint in _HINTS.items() if hint is bool)
+"""The True/False fields of :class:`CpsatConfig`, read from its annotations."""
 _CHOICES: dict[str, frozenset[str]] = {
-    "helpers": frozenset({"count", "pairwise"}),
-    "transitions": frozenset({"backward", "forward", "both"}),
-    "symmetry": frozenset({"none", "performance"}),
+    name: frozenset(get_args(hint)) for name, hint in _HINTS.items() if get_origin(hint) is Literal
 }
-"""The fields of :class:`CpsatConfig` that take one of a few names (their ``Literal`` types)."""
+"""The fields of :class:`CpsatConfig` that take one of a few names: their ``Literal`` types' values."""
 
 _RANGES: dict[str, tuple[float, float, frozenset[str]]] = {
     "relaxed_max_cells": (0, math.inf, frozenset({"integer"})),

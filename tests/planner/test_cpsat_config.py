@@ -120,20 +120,20 @@ def test_every_value_at_the_ends_of_its_range_is_kept(changes: dict[str, Any]) -
 
 
 def test_every_numeric_field_has_a_range_and_every_named_one_its_choices() -> None:
-    """A field added later must be given its range (or its choices) here, or it goes unchecked."""
+    """A numeric field added later must be given its range in ``_RANGES``, or it goes unchecked; the named
+    fields' choices and the True/False fields are read from the annotations."""
     hints = typing.get_type_hints(CpsatConfig)
     numeric = {
         f.name
         for f in dataclasses.fields(CpsatConfig)
         if hints[f.name] in (int, float, int | None, float | None)
     }
-    named = {
-        f.name for f in dataclasses.fields(CpsatConfig) if typing.get_origin(hints[f.name]) is typing.Literal
-    }
     assert numeric == set(cpsat_config._RANGES)
-    assert named == set(cpsat_config._CHOICES)
-    for name in named:
-        assert set(typing.get_args(hints[name])) == cpsat_config._CHOICES[name], name
+    assert cpsat_config._CHOICES == {
+        "helpers": {"count", "pairwise"},
+        "transitions": {"backward", "forward", "both"},
+        "symmetry": {"none", "performance"},
+    }
 
 
 def test_every_true_or_false_field_takes_only_true_or_false() -> None:
