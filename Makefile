@@ -8,7 +8,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test test-fast lint typecheck pytest pytest-fast smoke bench openapi clean
+.PHONY: run test test-fast lint typecheck pytest pytest-fast smoke soak bench openapi clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -47,6 +47,24 @@ pytest-fast: $(STAMP)
 test: lint typecheck pytest smoke
 
 test-fast: lint typecheck pytest-fast
+
+# The checks of the solvers against brute force on other seeds than the suite's (tests/planner/seeds.py):
+# SOAK_ROUNDS rounds, round r with every seed range moved up by SOAK_FROM + 1000 r. It stops at the first round
+# that fails; pytest names the failing seeds, and the line before them the offset to reproduce them with.
+SOAK_FROM   ?= 1000
+SOAK_ROUNDS ?= 10
+
+soak: $(STAMP)
+	@case "$(SOAK_FROM)" in ''|*[!0-9]*) \
+		echo "make soak: SOAK_FROM must be a whole number, not '$(SOAK_FROM)'"; exit 2;; esac
+	@case "$(SOAK_ROUNDS)" in ''|0|*[!0-9]*) \
+		echo "make soak: SOAK_ROUNDS must be a whole number of at least 1, not '$(SOAK_ROUNDS)'"; exit 2;; esac
+	@for round in $$(seq 0 $$(( $(SOAK_ROUNDS) - 1 ))); do \
+		offset=$$(( $(SOAK_FROM) + 1000 * round )); \
+		echo "soak: round $$(( round + 1 )) of $(SOAK_ROUNDS), CATPLAN_SOAK_OFFSET=$$offset"; \
+		CATPLAN_SOAK_OFFSET=$$offset $(BIN)/pytest -n $(PYTEST_WORKERS) -q -m soak -p no:cacheprovider tests/planner \
+			|| exit 1; \
+	done
 
 bench: $(STAMP)
 	$(BIN)/python -m bench.paper_case_study

@@ -23,7 +23,7 @@ def test_every_setting_is_documented(name: str) -> None:
     assert f"`CATPLAN_{name.upper()}`" in README
 
 
-TEST_VARIABLES = {"TEST_POSTGRES_URL"}
+TEST_VARIABLES = {"TEST_POSTGRES_URL", "SOAK_OFFSET"}
 """Variables the tests read (not the service): the README names them under "Running the tests"."""
 
 

@@ -54,6 +54,7 @@ from planner.formula import (
 from planner.problem import Problem, load_problem
 from planner.syntax import to_text
 from tests.conftest import EXPECTED, fixture
+from tests.planner.seeds import over_seeds, seeds
 
 LABELS = ("A", "B", "Z")
 """Z is carried by no node: such a label never holds (docs/design.md §2)."""
@@ -208,7 +209,7 @@ def tiny_problem(seed: int) -> Problem:
     return problem.with_options(M=m, collaboration=rng.random() < 0.7)
 
 
-SEEDS = range(30)
+SEEDS = seeds(30)
 
 
 def test_the_random_instances_exercise_every_feature() -> None:
@@ -244,7 +245,7 @@ def test_the_random_instances_exercise_every_feature() -> None:
     assert [w for w in wanted if seen[w] == 0] == []
 
 
-@pytest.mark.parametrize("seed", SEEDS)
+@over_seeds(SEEDS)
 def test_optimum_equals_brute_force_under_every_model_choice(seed: int) -> None:
     problem = tiny_problem(seed)
     best = brute_force_optimum(problem)
@@ -275,7 +276,7 @@ def model_objective_of(builder: _Builder, variables: _Variables, trajectories: l
     return round(solver.objective_value)
 
 
-@pytest.mark.parametrize("seed", SEEDS)
+@over_seeds(SEEDS)
 def test_the_model_with_the_positions_fixed_scores_any_trajectory_as_the_evaluator(seed: int) -> None:
     """The polarity argument of ``_Builder`` on which an unproven incumbent's exact objective rests
     (``_exact_objective`` takes the evaluator's score for it): with the positions fixed and the symmetry

@@ -28,6 +28,7 @@ from planner.plan import Plan
 from planner.problem import Encoding, Options, Problem, load_problem
 from planner.solve import solve
 from tests.conftest import EXPECTED, fixture
+from tests.planner.seeds import seeds
 
 TIME_LIMIT_S = 120.0
 """Generous per-solve limit: every instance here is proven optimal in seconds; the limit guards a hang."""
@@ -56,7 +57,8 @@ class Family:
 
 # The brief's range (issue 3 item 8): grids 2x2 to 5x5, 2 to 4 agents, horizons up to 8. SLOW adds more seeds
 # and a family of bigger formulas (budget 10: deeper nesting, more CATs per task).
-FAST = (Family("small", range(0, 48), max_side=5, max_agents=4, max_horizon=8),)
+# FAST moves under a soak (tests/planner/seeds.py); SLOW and the monotone pool stay where they are.
+FAST = (Family("small", seeds(48), max_side=5, max_agents=4, max_horizon=8),)
 SLOW = (
     Family("more", range(1000, 1100), max_side=5, max_agents=4, max_horizon=8),
     Family("deep", range(500, 540), max_side=5, max_agents=4, max_horizon=10, budget=10),
@@ -197,6 +199,7 @@ def test_the_instance_sets_cover_every_operator_cat_shape_and_setting(families: 
 # -- the two encodings agree ---------------------------------------------------------------------------------
 
 
+@pytest.mark.soak
 @pytest.mark.parametrize("case", cases(FAST), ids=case_id)
 def test_both_encodings_prove_the_same_optimum(case: tuple[str, int]) -> None:
     problem = problem_of(*case)
@@ -271,6 +274,7 @@ def test_collaboration_off_is_never_better_on_the_case_study(agents: int) -> Non
     assert off.objective < on.objective
 
 
+@pytest.mark.soak
 @pytest.mark.parametrize("case", cases(FAST), ids=case_id)
 def test_each_setting_s_optimum_dominates_the_other_setting_s_plan(case: tuple[str, int]) -> None:
     # Holds for every instance (negations included): the optimum under one setting is at least the score,

@@ -58,6 +58,7 @@ from planner.formula import (
 from planner.problem import Problem, load_problem
 from tests.conftest import EXPECTED
 from tests.conftest import fixture as fixture_data
+from tests.planner.seeds import over_seeds, seeds
 
 CAT_OPTIMUM = EXPECTED["case_study_3_agents_cat.json"]["objective"]  # 140
 NOCAT_OPTIMUM = EXPECTED["case_study_3_agents_nocat.json"]["objective"]  # 44
@@ -233,7 +234,7 @@ def random_instance(seed: int) -> tuple[Problem, bool]:
             return problem, seed % 4 != 3  # collaboration on, or the paper's baseline
 
 
-SEEDS = list(range(24))
+SEEDS = seeds(24)
 
 
 def test_random_instances_cover_every_operator_and_special_case() -> None:
@@ -257,7 +258,7 @@ def test_random_instances_cover_every_operator_and_special_case() -> None:
     assert all(seen[key] > 0 for key in needed), seen
 
 
-@pytest.mark.parametrize("seed", SEEDS)
+@over_seeds(SEEDS)
 def test_matches_brute_force_optimum(seed: int) -> None:
     problem, collaboration = random_instance(seed)
     raw = solve_paper(problem, params_for(problem, collaboration=collaboration))

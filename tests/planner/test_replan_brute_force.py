@@ -8,19 +8,18 @@ from __future__ import annotations
 import random
 from typing import Any
 
-import pytest
-
 from planner.evaluator import evaluate
 from planner.plan import Plan
 from planner.problem import Problem, load_problem
 from planner.replan import Observation, replan_problem
 from planner.solve import solve
 from planner.syntax import to_text
+from tests.planner.seeds import over_seeds, seeds
 from tests.planner.test_cpsat import tiny_problem
 from tests.planner.test_replan_encodings import brute_force_optimum
 from tests.planner.test_team_encodings import environment_of
 
-SEEDS = [seed for seed in range(30) if tiny_problem(seed).horizon >= 2]
+SEEDS = [seed for seed in seeds(30) if tiny_problem(seed).horizon >= 2]
 
 
 def as_json(problem: Problem) -> dict[str, Any]:
@@ -59,7 +58,7 @@ def test_most_tiny_problems_are_long_enough_to_replan() -> None:
     assert len(SEEDS) >= 20
 
 
-@pytest.mark.parametrize("seed", SEEDS)
+@over_seeds(SEEDS)
 def test_replanning_along_the_own_prefix_keeps_the_optimum(seed: int) -> None:
     data = as_json(tiny_problem(seed))
     parent = solved(load_problem(data))
@@ -68,7 +67,7 @@ def test_replanning_along_the_own_prefix_keeps_the_optimum(seed: int) -> None:
     assert plan.objective == best == parent.objective
 
 
-@pytest.mark.parametrize("seed", SEEDS)
+@over_seeds(SEEDS)
 def test_a_deviation_is_replanned_to_the_best_plan_from_where_the_agent_is(seed: int) -> None:
     problem = tiny_problem(seed)
     data = as_json(problem)
@@ -86,7 +85,7 @@ def test_a_deviation_is_replanned_to_the_best_plan_from_where_the_agent_is(seed:
     assert {a.id: a.trajectory[k] for a in plan.agents}[mover.id] == observed
 
 
-@pytest.mark.parametrize("seed", SEEDS)
+@over_seeds(SEEDS)
 def test_a_departure_is_replanned_to_the_best_plan_of_those_who_stay(seed: int) -> None:
     data = as_json(tiny_problem(seed))
     parent = solved(load_problem(data))

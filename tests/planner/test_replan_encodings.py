@@ -19,6 +19,7 @@ from planner.errors import TrajectoryError
 from planner.evaluator import check_trajectories
 from planner.problem import Agent, Problem
 from planner.solve import solve
+from tests.planner.seeds import over_seeds, seeds
 from tests.planner.test_cpsat import ALTERNATIVES, params_for, paths, score, tiny_problem
 from tests.planner.test_replan_evaluator import agent as spec
 from tests.planner.test_replan_evaluator import world
@@ -72,7 +73,7 @@ def brute_force_optimum(problem: Problem) -> int:
     return max(score(problem, group) for group in group_trajectories(problem))
 
 
-SEEDS = range(30)
+SEEDS = seeds(30)
 
 
 def test_the_replanned_instances_exercise_history_departures_and_joins() -> None:
@@ -88,7 +89,7 @@ def test_the_replanned_instances_exercise_history_departures_and_joins() -> None
     assert all(seen[key] >= 3 for key in ("history", "departs", "joins", "departed before k", "k > 0")), seen
 
 
-@pytest.mark.parametrize("seed", SEEDS)
+@over_seeds(SEEDS)
 def test_cpsat_optimum_equals_brute_force_with_history_departures_and_joins(seed: int) -> None:
     problem = with_presence(tiny_problem(seed), seed)
     best = brute_force_optimum(problem)
@@ -114,7 +115,7 @@ def test_a_replan_at_k_has_fewer_variables_than_the_original() -> None:
     assert sizes == sorted(sizes, reverse=True) and sizes[-1] < sizes[0], sizes
 
 
-@pytest.mark.parametrize("seed", SEEDS)
+@over_seeds(SEEDS)
 def test_paper_optimum_equals_brute_force_with_history_departures_and_joins(seed: int) -> None:
     problem = with_presence(tiny_problem(seed), seed)
     raw = solve_paper(problem, params_for(problem))
@@ -158,7 +159,7 @@ def test_both_encodings_agree_with_brute_force_where_absence_decides(name: str) 
 
 
 @pytest.mark.parametrize("encoding", ["cpsat", "paper"])
-@pytest.mark.parametrize("seed", range(0, 30, 5))
+@over_seeds(SEEDS[::5])
 def test_a_warm_start_changes_no_optimum(encoding: str, seed: int) -> None:
     """Hinted with random walks (made consistent with the history), both encodings still prove the
     brute-force optimum, and a hint that is the optimum itself is kept."""

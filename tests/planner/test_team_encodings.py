@@ -50,6 +50,7 @@ from planner.plan import Plan
 from planner.problem import Encoding, Problem, load_problem
 from planner.solve import solve
 from planner.syntax import to_text
+from tests.planner.seeds import over_seeds, seeds
 from tests.planner.test_cpsat import (
     CAPABILITIES,
     LABELS,
@@ -172,7 +173,7 @@ def satisfiable(scored: Sequence[Evaluation], ids: set[str], problem: Problem) -
     return False
 
 
-SEEDS = range(24)
+SEEDS = seeds(24)
 
 
 @cache
@@ -244,13 +245,13 @@ def check_against_brute_force(problem: Problem, scored: list[Evaluation], plan: 
     assert [t.model_dump() for t in again.team_tasks] == [t.model_dump() for t in plan.team_tasks]
 
 
-@pytest.mark.parametrize("seed", SEEDS)
+@over_seeds(SEEDS)
 def test_cpsat_agrees_with_brute_force(seed: int) -> None:
     problem, scored = case(seed)
     check_against_brute_force(problem, scored, solved(problem, "cpsat"))
 
 
-@pytest.mark.parametrize("seed", [*SEEDS[::2], *SEEDS[1::4]])
+@over_seeds([*SEEDS[::2], *SEEDS[1::4]])
 def test_paper_agrees_with_brute_force(seed: int) -> None:
     problem, scored = case(seed)
     check_against_brute_force(problem, scored, solved(problem, "paper"))
@@ -342,7 +343,7 @@ def all_facts(problem: Problem) -> AgentFacts:
     return _merged(relaxed, visit_facts(problem, params))
 
 
-@pytest.mark.parametrize("seed", SEEDS)
+@over_seeds(SEEDS)
 def test_the_decoupled_bound_holds_beside_team_and_required_tasks(seed: int) -> None:
     """The facts are about each agent's own task in every plan, so team tasks (which only add weight * rho)
     and required tasks (which only remove plans) leave them true: brute force over every group trajectory,
@@ -361,7 +362,7 @@ def test_the_decoupled_bound_holds_beside_team_and_required_tasks(seed: int) -> 
     assert bound is not None and bound >= max(e.objective for e in scored)
 
 
-@pytest.mark.parametrize("seed", SEEDS)
+@over_seeds(SEEDS)
 def test_cpsat_with_the_relaxed_bounds_first_agrees_with_brute_force(seed: int) -> None:
     """The solve with the relaxed solves before the team model (no quick solve first), so that their facts
     prune and cut the model: the brute-force optimum, or ``infeasible`` with a minimal conflict."""

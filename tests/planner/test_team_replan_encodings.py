@@ -15,11 +15,12 @@ import pytest
 from planner.evaluator import Evaluation, evaluate
 from planner.formula import AgentAt, Count, walk
 from planner.problem import Problem, load_problem
+from tests.planner.seeds import over_seeds, seeds
 from tests.planner.test_cpsat import named
 from tests.planner.test_replan_encodings import group_trajectories, with_presence
 from tests.planner.test_team_encodings import check_against_brute_force, solved, team_problem
 
-SEEDS = range(24)
+SEEDS = seeds(24)
 
 
 def line_world(team_task: str, **h_presence: int) -> Problem:
@@ -92,13 +93,13 @@ def test_the_instances_have_absent_agents_that_team_atoms_read() -> None:
     assert all(value >= 3 for value in seen.values()) and len(seen) == 3, seen
 
 
-@pytest.mark.parametrize("seed", SEEDS)
+@over_seeds(SEEDS)
 def test_cpsat_agrees_with_brute_force_on_replanned_team_tasks(seed: int) -> None:
     problem, scored = case(seed)
     check_against_brute_force(problem, scored, solved(problem, "cpsat"))
 
 
-@pytest.mark.parametrize("seed", SEEDS[::2])
+@over_seeds(SEEDS[::2])
 def test_paper_agrees_with_brute_force_on_replanned_team_tasks(seed: int) -> None:
     problem, scored = case(seed)
     check_against_brute_force(problem, scored, solved(problem, "paper"))

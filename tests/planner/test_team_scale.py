@@ -61,6 +61,7 @@ from planner.errors import SolveError
 from planner.evaluator import evaluate
 from planner.instances import sites_problem, team_problem
 from planner.problem import Problem, load_problem
+from tests.planner.seeds import over_seeds, seeds
 from tests.planner.test_cpsat import (
     ALTERNATIVES,
     SEEDS,
@@ -118,7 +119,7 @@ def no_deadline() -> float:
     return time.perf_counter() + 60
 
 
-@pytest.mark.parametrize("seed", SEEDS)
+@over_seeds(SEEDS)
 def test_the_relaxed_bound_of_each_agent_is_never_below_its_best_team_performance(seed: int) -> None:
     problem = tiny_problem(seed)
     params = params_for(problem)
@@ -131,7 +132,7 @@ def facts_of(facts: AgentFacts) -> tuple[Any, ...]:
     return (facts.unsatisfiable, dict(facts.motion_floor), dict(facts.upper_bounds), dict(facts.trajectories))
 
 
-@pytest.mark.parametrize("seed", SEEDS)
+@over_seeds(SEEDS)
 def test_the_relaxed_solves_on_two_threads_prove_what_they_prove_one_after_the_other(
     monkeypatch: pytest.MonkeyPatch, seed: int
 ) -> None:
@@ -291,6 +292,10 @@ def test_visits_of_a_replanned_agent_start_from_its_anchor() -> None:
     assert visit_floors(dataclasses.replace(window, agents=(missed,)))[1] == {0}
 
 
+VISIT_SEEDS = seeds(40)
+"""The seeds of :func:`visit_problem` the visit facts are checked on."""
+
+
 def visit_problem(seed: int) -> Problem:
     """One or two agents on a 1x4 line or a 2x3 grid with a single A node and two B nodes, tasks built from
     the shapes the visits read (windows, negation, until, conjunction, CATs with and without helpers), so
@@ -336,8 +341,9 @@ def visit_problem(seed: int) -> Problem:
     raise AssertionError("no small enough instance drawn")
 
 
+@pytest.mark.soak
 @pytest.mark.parametrize(
-    ("make", "seed"), [(tiny_problem, s) for s in SEEDS] + [(visit_problem, s) for s in range(40)]
+    ("make", "seed"), [(tiny_problem, s) for s in SEEDS] + [(visit_problem, s) for s in VISIT_SEEDS]
 )
 def test_the_visit_facts_hold_in_every_team_plan(make: Callable[[int], Problem], seed: int) -> None:
     problem = make(seed)
@@ -374,7 +380,7 @@ def test_team_tasks_add_their_weights_to_the_visit_bound() -> None:
 def test_the_visit_facts_are_exercised() -> None:
     """The instances reach every kind of fact: floors, unsatisfiable agents, and agents with neither."""
     floors = unsat = plain = 0
-    for seed in range(40):
+    for seed in VISIT_SEEDS:
         problem = visit_problem(seed)
         facts = visit_facts(problem, params_for(problem))
         floors += len(facts.motion_floor)
@@ -399,6 +405,10 @@ def test_an_agent_that_needs_a_helper_nobody_has_is_decided_unsatisfied() -> Non
     assert facts.motion_floor == {1: 2}  # r1 must walk two steps to A
     raw = solve_cpsat(problem, params_for(problem))
     assert (raw.status, raw.objective) == ("optimal", -50 + 48)
+
+
+CROWDED_SEEDS = seeds(12)
+"""The seeds of :func:`crowded_problem` the brute-force tests below run on."""
 
 
 def crowded_problem(seed: int) -> Problem:
@@ -436,7 +446,7 @@ def crowded_problem(seed: int) -> Problem:
     raise AssertionError("no small enough instance drawn")
 
 
-@pytest.mark.parametrize("seed", range(12))
+@over_seeds(CROWDED_SEEDS)
 def test_the_counting_model_equals_brute_force_on_crowded_instances(seed: int) -> None:
     problem = crowded_problem(seed)
     best = brute_force_optimum(problem)
@@ -547,7 +557,7 @@ def test_a_direct_clause_call_that_does_not_add_the_clause_gets_add_bool_or(
     assert cpsat_model._bool_or_adder(model) == model.add_bool_or
 
 
-@pytest.mark.parametrize("seed", range(12))
+@over_seeds(CROWDED_SEEDS)
 def test_the_counting_model_without_label_literals_equals_brute_force(seed: int) -> None:
     problem = crowded_problem(seed)
     raw = solve_with_config(
@@ -558,7 +568,7 @@ def test_the_counting_model_without_label_literals_equals_brute_force(seed: int)
     assert raw.trajectories is not None and score(problem, raw.trajectories) == best
 
 
-@pytest.mark.parametrize("seed", range(12))
+@over_seeds(CROWDED_SEEDS)
 def test_two_workers_with_the_core_search_equal_brute_force(seed: int) -> None:
     """With 2 workers the portfolio asks for CP-SAT's core-based search as the full-problem solver (CP-SAT
     drops it on some of these tiny models and runs ``default_lp``, listed second); the core search reads the
@@ -825,7 +835,7 @@ def given_paths_score(problem: Problem, group: list[list[int]]) -> tuple[int, li
     return round(solver.objective_value), [sat is True for sat in builder.sat]
 
 
-@pytest.mark.parametrize("seed", SEEDS)
+@over_seeds(SEEDS)
 def test_a_model_with_every_path_given_scores_like_the_evaluator(seed: int) -> None:
     problem = tiny_problem(seed)
     for group in sample_groups(problem, random.Random(seed), 8):
@@ -835,7 +845,7 @@ def test_a_model_with_every_path_given_scores_like_the_evaluator(seed: int) -> N
         assert satisfied == [a.satisfied for a in scored.agents], (seed, group)
 
 
-@pytest.mark.parametrize("seed", range(12))
+@over_seeds(CROWDED_SEEDS)
 def test_a_model_with_every_path_given_scores_team_tasks_like_the_evaluator(seed: int) -> None:
     from tests.planner.test_team_encodings import team_problem as with_team_tasks
 
@@ -856,7 +866,7 @@ def test_most_tiny_problems_have_a_team() -> None:
     assert len(TEAM_SEEDS) >= 20
 
 
-@pytest.mark.parametrize("seed", TEAM_SEEDS)
+@over_seeds(TEAM_SEEDS)
 def test_a_step_with_the_other_paths_given_finds_the_best_path_of_the_free_agent(seed: int) -> None:
     """The neighbourhood step's model: the last agent free, the others on random paths; its optimum is the
     best team objective over the free agent's paths alone (brute force), the others' tasks included."""
@@ -1630,7 +1640,7 @@ def test_position_cells_worked_by_hand() -> None:
     assert position_cells(gone) == 3
 
 
-@pytest.mark.parametrize("seed", SEEDS)
+@over_seeds(SEEDS)
 def test_position_cells_are_what_the_builder_creates(seed: int) -> None:
     problem = tiny_problem(seed)
     assert position_cells(problem) == built_cells(problem)
