@@ -845,7 +845,7 @@ def test_a_model_with_every_path_given_scores_like_the_evaluator(seed: int) -> N
         assert satisfied == [a.satisfied for a in scored.agents], (seed, group)
 
 
-@over_seeds(CROWDED_SEEDS)
+@over_seeds(seeds(12))
 def test_a_model_with_every_path_given_scores_team_tasks_like_the_evaluator(seed: int) -> None:
     from tests.planner.test_team_encodings import team_problem as with_team_tasks
 
