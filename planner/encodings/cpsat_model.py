@@ -293,7 +293,7 @@ class _Builder:
         (:meth:`free_collaboration`)."""
         self.params = params
         self.config = config
-        self.model = cp_model.CpModel()
+        self.model = _acyclic(cp_model.CpModel())
         self.new_bool = _bool_maker(self.model)
         self.add_or = _bool_or_adder(self.model)
         self.horizon = problem.horizon
@@ -365,7 +365,7 @@ class _Builder:
 
     def all_satisfied_model(self) -> cp_model.CpModel:
         """A copy of the model in which every task must hold at time 0."""
-        model = self.model.clone()
+        model = _acyclic(self.model.clone())
         for sat in self.sat:
             if not isinstance(sat, bool):
                 _fix(model, sat, True)
@@ -1132,6 +1132,22 @@ class _Builder:
                     self.model.add_hint(lit, True)
 
 
+def _acyclic(model: cp_model.CpModel) -> cp_model.CpModel:
+    """``model`` without the pre-PEP 8 aliases OR-Tools 9.15 sets on every instance (``AddBoolOr`` for
+    ``add_bool_or`` and 60 more), returned for chaining.
+
+    Each alias wraps a bound method of the model itself, so every model is a reference cycle that only the
+    cyclic garbage collector frees: a model dropped at the end of a solve, a neighbourhood step or a
+    relaxed bound kept its C++ model (hundreds of MB for a big team) until the next full collection, and
+    the builds after it took longer (bench/README.md: 0.64-0.76x the CPU of builds one after the other in
+    one process, half the memory a worker holds between 20-agent jobs). The planner calls the PEP 8 names
+    only; a release without the aliases has nothing to remove.
+    """
+    for name in [name for name in vars(model) if name[:1].isupper()]:
+        delattr(model, name)
+    return model
+
+
 def _bool_maker(model: cp_model.CpModel) -> Callable[[], Lit]:
     """A maker of new unnamed Boolean variables of ``model``.
 
@@ -1174,7 +1190,7 @@ def _direct_bool_or() -> cp_model_helper.BoolArgumentConstraint | None:
     kind = getattr(getattr(cp_model_helper, "BoolArgumentConstraint", None), "bool_or", None)
     if kind is None or not hasattr(cp_model.CpModel, _DIRECT_BOOL_OR):
         return None
-    direct, usual = cp_model.CpModel(), cp_model.CpModel()
+    direct, usual = _acyclic(cp_model.CpModel()), _acyclic(cp_model.CpModel())
     try:
         for model, add in (
             (direct, functools.partial(getattr(direct, _DIRECT_BOOL_OR), kind)),

@@ -27,7 +27,7 @@ from planner.encodings.base import (
     integral_bound,
 )
 from planner.encodings.cpsat_config import BACKEND, REPEATED_PARAMETERS, CpsatConfig, ParamValue, SearchStats
-from planner.encodings.cpsat_model import _Builder, _evaluation
+from planner.encodings.cpsat_model import _acyclic, _Builder, _evaluation
 from planner.errors import SolveError
 
 # One logger for the whole encoding, as before it was split into modules.
@@ -136,7 +136,7 @@ def _conflict(
     i = 0
     while i < len(core) and len(core) > 1:
         trial = core[:i] + core[i + 1 :]
-        model = builder.model.clone()
+        model = _acyclic(builder.model.clone())
         model.clear_assumptions()
         model.add_assumptions([lits[task_id] for task_id in trial])
         check = cp_model.CpSolver()

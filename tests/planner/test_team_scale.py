@@ -11,6 +11,7 @@ groups; a problem near the size caps for the time limit and the stop.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import os
 import random
@@ -18,6 +19,7 @@ import subprocess
 import sys
 import threading
 import time
+import weakref
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -46,7 +48,7 @@ from planner.encodings.cpsat import (
     team_model_too_large,
     visit_facts,
 )
-from planner.encodings.cpsat_model import _Builder, _score_of
+from planner.encodings.cpsat_model import _acyclic, _Builder, _score_of
 from planner.encodings.cpsat_neighbourhoods import (
     _helpers_by_distance,
     _improve_by_neighbourhoods,
@@ -61,6 +63,7 @@ from planner.errors import SolveError
 from planner.evaluator import evaluate
 from planner.instances import sites_problem, team_problem
 from planner.problem import Problem, load_problem
+from planner.solve import solve
 from tests.planner.seeds import over_seeds, seeds
 from tests.planner.test_cpsat import (
     ALTERNATIVES,
@@ -555,6 +558,76 @@ def test_a_direct_clause_call_that_does_not_add_the_clause_gets_add_bool_or(
     monkeypatch.setattr(cpsat_model, "cp_model_helper", SimpleNamespace(BoolArgumentConstraint=other))
     model = cp_model.CpModel()
     assert cpsat_model._bool_or_adder(model) == model.add_bool_or
+
+
+def test_a_model_without_the_pre_pep8_aliases_still_builds_and_solves() -> None:
+    model = _acyclic(cp_model.CpModel())
+    assert not [name for name in vars(model) if name[:1].isupper()]
+    a, b = model.new_bool_var("a"), model.new_bool_var("b")
+    model.add_bool_or([a, b])
+    model.maximize(a + b)
+    clone = _acyclic(model.clone())
+    solver = cp_model.CpSolver()
+    assert solver.solve(clone) == cp_model.OPTIMAL and solver.objective_value == 2
+
+
+@pytest.fixture
+def models_made(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[weakref.ref[cp_model.CpModel]]]:
+    """A weak reference to every CP-SAT model made while the test runs, the cyclic collector switched off:
+    a model still alive at the end is held by a reference cycle (or by something that still holds it)."""
+    made: list[weakref.ref[cp_model.CpModel]] = []
+    init = cp_model.CpModel.__init__
+
+    def recording(self: cp_model.CpModel, *args: Any, **kwargs: Any) -> None:
+        init(self, *args, **kwargs)
+        made.append(weakref.ref(self))
+
+    monkeypatch.setattr(cp_model.CpModel, "__init__", recording)
+    cpsat_model._direct_bool_or()  # probed once a process, outside what the test counts
+    gc.collect()
+    gc.disable()
+    try:
+        yield made
+    finally:
+        gc.enable()
+
+
+def test_the_models_of_a_solve_are_freed_when_it_returns(
+    models_made: list[weakref.ref[cp_model.CpModel]],
+) -> None:
+    """OR-Tools 9.15 makes every model a reference cycle (its pre-PEP 8 aliases), which kept a dropped model
+    until a full collection; the planner's models have them removed (``cpsat_model._acyclic``), so the
+    relaxed models, the team model and the neighbourhood steps' are freed as soon as they are dropped."""
+    problem = load_problem(team_problem(6, 6, 6, 0))
+    plan = solve(problem, problem.options.model_copy(update={"time_limit_s": 20, "num_workers": 1}))
+    assert plan.status == "optimal"
+    assert len(models_made) >= 4  # relaxed models (one per agent) and the team model
+    assert [ref for ref in models_made if ref() is not None] == []
+
+
+def test_the_clones_of_a_conflict_search_are_freed_too(
+    models_made: list[weakref.ref[cp_model.CpModel]],
+) -> None:
+    """The conflict of required tasks is narrowed on clones of the team model (``cpsat_run._conflict``)."""
+    from tests.planner.test_team_encodings import HARMLESS, LEAVE, STAY, two_nodes
+
+    tasks = [{**STAY, "required": True}, {**LEAVE, "required": True}, {**HARMLESS, "required": True}]
+    problem = two_nodes(tasks, r1_required=True)
+    plan = solve(problem, problem.options.model_copy(update={"num_workers": 1}))
+    assert (plan.status, plan.conflict) == ("infeasible", ["stay-on-A", "leave-A"])
+    assert len(models_made) >= 3
+    assert [ref for ref in models_made if ref() is not None] == []
+
+
+def test_the_all_satisfied_copy_is_freed_too(models_made: list[weakref.ref[cp_model.CpModel]]) -> None:
+    problem = load_problem(team_problem(3, 4, 4, 0))
+    builder = _Builder(problem, params_for(problem), DEFAULT_CONFIG)
+    builder.build()
+    copy = builder.all_satisfied_model()
+    assert len(copy.proto.constraints) == len(builder.model.proto.constraints)
+    del builder, copy
+    assert len(models_made) == 2
+    assert [ref for ref in models_made if ref() is not None] == []
 
 
 @over_seeds(CROWDED_SEEDS)
