@@ -14,12 +14,15 @@ Run::
     .venv/bin/python -m bench.trees --base /tmp/base --agents 5 10 20 --pairs 3 --case-study-runs 10
     .venv/bin/python -m bench.trees --base /tmp/base --agents --solve 6 10 --seeds 5
     .venv/bin/python -m bench.trees --base /tmp/base --agents --search 30 50 --seeds 6 --step-budget 45
+    .venv/bin/python -m bench.trees --base /tmp/base --agents --sequence 5 10 20 30 50 --pairs 3
 
 Reported per team size: build CPU and wall time of each tree (median over the pairs), the model's size, and
 the ratio this/base of the medians; with ``--case-study-runs N``, each tree's median wall time over N solves
 of the paper's 3- and 5-agent case studies per pair; with ``--solve SIZES``, each tree solves
 ``bench/team_scale.py``'s worlds of those team sizes (its default setting and time limits), seed by seed, the
-trees alternating; with ``--steps SIZES``, each tree builds the first ``--step-count`` models of the
+trees alternating; with ``--sequence SIZES``, the team models of those sizes (30x30, T=30, seed 0) built one
+after the other in one process per tree and pair, as a long-lived worker builds its jobs' models; with
+``--steps SIZES``, each tree builds the first ``--step-count`` models of the
 neighbourhood search's first pass on those teams' 30x30 worlds with horizon 30 (seed ``--first-seed``), every
 other agent staying put, as the search builds them (the steps' CPU and wall time in all, the first step's
 model); with ``--search SIZES``, the neighbourhood search alone on those worlds (30x30, T=30), stopped after
@@ -50,6 +53,14 @@ import json
 from bench.team_scale import build_row
 print(json.dumps(build_row({agents}, 0, "default")))
 """
+
+SEQUENCE = """
+import json
+from bench.team_scale import build_row
+print(json.dumps([build_row(agents, 0, "default") for agents in {sizes}]))
+"""
+"""The team models of several sizes built one after the other in one process, as a long-lived worker builds
+its jobs' models: what a model left behind by the one before costs (``--sequence``)."""
 
 CASE_STUDY = """
 import json, time
@@ -226,6 +237,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--pairs", type=int, default=3, help="alternating pairs per measurement")
     parser.add_argument("--case-study-runs", type=int, default=0, help="case-study solves per tree and pair")
     parser.add_argument("--solve", nargs="*", type=int, default=[], help="team sizes to solve (team_scale)")
+    parser.add_argument(
+        "--sequence", nargs="*", type=int, default=[], help="team sizes built one after another, one process"
+    )
     parser.add_argument("--steps", nargs="*", type=int, default=[], help="team sizes of the step builds")
     parser.add_argument("--step-count", type=int, default=12, help="step models per measurement")
     parser.add_argument("--same-models", type=int, default=None, help="compare models (N small ones)")
@@ -246,6 +260,13 @@ def main(argv: list[str] | None = None) -> None:
         for _ in range(args.pairs):
             for name, tree in trees.items():
                 builds[agents][name].append(run_in(tree, BUILD.format(agents=agents)))
+    sequence: dict[int, dict[str, list[dict[str, Any]]]] = {}
+    for agents in args.sequence:
+        sequence[agents] = {"this": [], "base": []}
+    for _ in range(args.pairs if args.sequence else 0):
+        for name, tree in trees.items():
+            for row in run_in(tree, SEQUENCE.format(sizes=list(args.sequence))):
+                sequence[row["agents"]][name].append(row)
     steps: dict[int, dict[str, list[dict[str, Any]]]] = {}
     for agents in args.steps:
         steps[agents] = {"this": [], "base": []}
@@ -296,6 +317,16 @@ def main(argv: list[str] | None = None) -> None:
         ]
     for agents, rows in builds.items():
         lines.append(_build_line(str(agents), rows))
+    if sequence:
+        sizes = ", ".join(str(n) for n in args.sequence)
+        lines += [
+            "",
+            f"| built one after the other in one process ({sizes} agents, 30x30, T=30) | this: CPU / wall "
+            "| base: CPU / wall | CPU ratio | wall ratio | model (this; base) |",
+            "|---|---|---|---|---|---|",
+        ]
+    for agents, rows in sequence.items():
+        lines.append(_build_line(f"{agents} agents", rows))
     if steps:
         lines += [
             "",
@@ -352,6 +383,7 @@ def main(argv: list[str] | None = None) -> None:
         "case_study": solves,
         "solves": solved,
         "searches": searched,
+        "sequence": sequence,
     }
     write(f"trees{args.tag}", payload, "\n".join(lines))
     print("\n".join(lines))
