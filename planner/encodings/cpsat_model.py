@@ -1139,9 +1139,10 @@ def _acyclic(model: cp_model.CpModel) -> cp_model.CpModel:
     Each alias wraps a bound method of the model itself, so every model is a reference cycle that only the
     cyclic garbage collector frees: a model dropped at the end of a solve, a neighbourhood step or a
     relaxed bound kept its C++ model (hundreds of MB for a big team) until the next full collection, and
-    the builds after it took longer (bench/README.md: 0.64-0.76x the CPU of builds one after the other in
-    one process, half the memory a worker holds between 20-agent jobs). The planner calls the PEP 8 names
-    only; a release without the aliases has nothing to remove.
+    the builds after it took longer (bench/README.md: without the aliases, 10- to 30-agent builds one after
+    another in one process take 0.75-0.85x the CPU, and a worker holds about half the memory between
+    20-agent jobs). The planner calls the PEP 8 names only; a release without the aliases has nothing to
+    remove.
     """
     for name in [name for name in vars(model) if name[:1].isupper()]:
         delattr(model, name)
