@@ -11,7 +11,8 @@ too slow for every run, not for a night.
 The tests that count what the instances exercise (every operator, negated CATs, counts above 1, ...) read the
 same ranges but are not marked ``soak``: they guard the fixed ranges against a change of the generators. A
 moved range may lack a rare feature (the 24 team instances from seed 1000 have no required agent decided
-unsatisfiable), which says nothing about the solvers; over many moved ranges every feature comes back.
+unsatisfiable), which says nothing about the solvers: of ten moved ranges (offsets 1000 to 10000), seven
+lacked one feature of one such test, and each of those tests held on at least seven of the ten.
 """
 
 from __future__ import annotations
