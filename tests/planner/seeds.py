@@ -3,10 +3,10 @@
 The tests that check an encoding against brute force (or one encoding against the other) on seeded random
 instances take their seeds from :func:`seeds` and are parametrised by :func:`over_seeds`, which marks them
 ``soak``. A normal run uses the fixed ranges the suite has always used: quick and the same every time. With
-``CATPLAN_SOAK_OFFSET=N`` in the environment every range moves up by N, so ``make soak`` (README: "Soak")
-runs the same checks on instances no normal run sees. Why: the suite's few hundred instances did not show a
-bound a rounding error below the optimum that 12.6k fresh ones did (docs/design.md §4.4); such a soak is
-too slow for every run, not for a night.
+``CATPLAN_SOAK_OFFSET=N`` in the environment every range moves up by N, so ``make soak`` (README: "Running the
+tests") runs the same checks on instances no normal run sees. Why: the suite's few hundred instances did not
+show a bound a rounding error below the optimum that 12.6k fresh ones did (docs/design.md §4.4); such a soak
+is too slow for every run, not for a night.
 
 The tests that count what the instances exercise (every operator, negated CATs, counts above 1, ...) read the
 same ranges but are not marked ``soak``: they guard the fixed ranges against a change of the generators. A
