@@ -263,10 +263,12 @@ def main(argv: list[str] | None = None) -> None:
     sequence: dict[int, dict[str, list[dict[str, Any]]]] = {}
     for agents in args.sequence:
         sequence[agents] = {"this": [], "base": []}
-    for _ in range(args.pairs if args.sequence else 0):
-        for name, tree in trees.items():
-            for row in run_in(tree, SEQUENCE.format(sizes=list(args.sequence))):
-                sequence[row["agents"]][name].append(row)
+    if args.sequence:
+        script = SEQUENCE.format(sizes=list(args.sequence))
+        for _ in range(args.pairs):
+            for name, tree in trees.items():
+                for row in run_in(tree, script):
+                    sequence[row["agents"]][name].append(row)
     steps: dict[int, dict[str, list[dict[str, Any]]]] = {}
     for agents in args.steps:
         steps[agents] = {"this": [], "base": []}

@@ -596,8 +596,9 @@ def test_the_models_of_a_solve_are_freed_when_it_returns(
     models_made: list[weakref.ref[cp_model.CpModel]],
 ) -> None:
     """OR-Tools 9.15 makes every model a reference cycle (its pre-PEP 8 aliases), which kept a dropped model
-    until a full collection; the planner's models have them removed (``cpsat_model._acyclic``), so the
-    relaxed models, the team model and the neighbourhood steps' are freed as soon as they are dropped."""
+    until a full collection; the planner's models have them removed (``cpsat_model._acyclic``), so a solve's
+    models (here the relaxed ones and the team model; a neighbourhood step's comes from the same builder) are
+    freed as soon as they are dropped."""
     problem = load_problem(team_problem(6, 6, 6, 0))
     plan = solve(problem, problem.options.model_copy(update={"time_limit_s": 20, "num_workers": 1}))
     assert plan.status == "optimal"
