@@ -402,6 +402,27 @@ def test_evaluate_error_paths_point_into_the_request(shared_server: Server) -> N
 
 
 @pytest.mark.processes
+def test_a_body_without_content_type_is_refused_on_every_route(shared_server: Server) -> None:
+    """A body must be declared JSON: with no Content-Type (what a browser's cross-site fetch() of an untyped
+    body sends, with no CORS preflight) or another media type, every route that reads a body answers 415
+    and stores nothing. Before, the routes with a body model answered 422 "(root): Input should be a valid
+    dictionary" and /v1/validate read the body as JSON."""
+    with shared_server.client() as client:
+        parent = client.post("/v1/jobs?wait=20", json=tiny_problem(7)).json()
+        assert parent["status"] == "succeeded", parent
+        before = [job["id"] for job in client.get("/v1/jobs", params={"limit": 200}).json()["items"]]
+        routes = ["/v1/jobs", f"/v1/jobs/{parent['id']}/replan", "/v1/evaluate", "/v1/validate", "/v1/keys"]
+        for path in routes:
+            untyped = client.post(path, content=json.dumps(tiny_problem()).encode())
+            assert "content-type" not in untyped.request.headers  # httpx names no type for raw content
+            detail = assert_problem(untyped, 415, "unsupported-media-type")["detail"]
+            assert "this request has none" in detail, (path, detail)
+            response = client.post(path, **raw(json.dumps(tiny_problem()).encode(), "text/plain"))
+            assert "not 'text/plain'" in assert_problem(response, 415, "unsupported-media-type")["detail"]
+        assert [job["id"] for job in client.get("/v1/jobs", params={"limit": 200}).json()["items"]] == before
+
+
+@pytest.mark.processes
 def test_unauthenticated_requests_are_refused(shared_server: Server) -> None:
     with shared_server.client(auth=False) as client:
         for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": "Basic czNjcmV0LXRva2Vu"}):

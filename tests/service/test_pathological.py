@@ -164,6 +164,96 @@ def test_json_too_deep_to_decode_is_422_on_every_body(server: Server, path: str)
     check_refusal(response, attack)
 
 
+# -- unpaired surrogates -------------------------------------------------------------------------------------
+
+
+def unpaired(what: str, unit: str) -> str:
+    """The message naming an unpaired surrogate, ``unit`` as its escape (``\\ud800``)."""
+    return (
+        f"{what} holds an unpaired UTF-16 surrogate ({unit}), which is not a character: send the character "
+        "itself, or both halves of its surrogate pair"
+    )
+
+
+def labelled(label: str) -> dict[str, Any]:
+    """The tiny problem with its goal label renamed to ``label``."""
+    problem = tiny_problem()
+    problem["environment"]["labels"] = {label: ["0,2"]}
+    problem["agents"][0]["task"] = f'F[0,2] <"{label}">'
+    return problem
+
+
+UNKNOWN_JOB = "00000000-0000-0000-0000-000000000000"
+
+# (id, path, body, Content-Type, the issues expected as (path, message)). ``json.dumps`` writes a lone
+# surrogate as its escape (``\ud800``), which Python's decoder reads back as that lone surrogate.
+SURROGATES: list[tuple[str, str, bytes, str | None, list[tuple[str, str]]]] = [
+    ("validate-task", "/v1/validate", json.dumps(problem_with(task="F[0,2] <\ud800>")).encode(),
+     "application/json", [("agents[0].task", unpaired("the string", "\\ud800"))]),
+    ("jobs-label-key", "/v1/jobs", json.dumps(labelled("\ud800")).encode(), "application/json",
+     [("environment.labels", unpaired("the key '\\ud800'", "\\ud800")),
+      ("agents[0].task", unpaired("the string", "\\ud800"))]),
+    # Not an escape but the three bytes UTF-8 would give U+D800, which Python's decoder also lets through.
+    ("jobs-raw-bytes", "/v1/jobs",
+     json.dumps(labelled("G\ud800"), ensure_ascii=False).encode(errors="surrogatepass"), "application/json",
+     [("environment.labels", unpaired("the key 'G\\ud800'", "\\ud800")),
+      ("agents[0].task", unpaired("the string", "\\ud800"))]),
+    # UTF-16 JSON, which the decoder reads too (a lone half is written as itself there, no escape needed).
+    ("validate-utf-16", "/v1/validate",
+     json.dumps(problem_with(task="F[0,2] <\ud800>"), ensure_ascii=False).encode("utf-16", "surrogatepass"),
+     "application/json", [("agents[0].task", unpaired("the string", "\\ud800"))]),
+    ("jobs-json-suffix", "/v1/jobs", json.dumps(problem_with(task="F[0,2] <\udfff>")).encode(),
+     "application/problem+json", [("agents[0].task", unpaired("the string", "\\udfff"))]),
+    ("evaluate-trajectory-key", "/v1/evaluate",
+     json.dumps({"problem": tiny_problem(), "trajectories": {"\udc00": ["0,0", "0,1", "0,2"]}}).encode(),
+     "application/json", [("trajectories", unpaired("the key '\\udc00'", "\\udc00"))]),
+    # Refused before the job is looked up, as any body that does not validate is.
+    ("replan-history", f"/v1/jobs/{UNKNOWN_JOB}/replan",
+     json.dumps({"observation": {"time": 1, "history": {"a": ["0,0", "0,1\udbff"]}}}).encode(),
+     "application/json", [("observation.history.a[1]", unpaired("the string", "\\udbff"))]),
+    ("keys-name", "/v1/keys", json.dumps({"name": "k\ud800", "tenant": "t", "scope": "read"}).encode(),
+     "application/json", [("name", unpaired("the string", "\\ud800"))]),
+]  # fmt: skip
+
+
+@pytest.mark.processes
+@pytest.mark.parametrize(
+    ("path", "body", "content_type", "expected"),
+    [case[1:] for case in SURROGATES],
+    ids=[case[0] for case in SURROGATES],
+)
+def test_an_unpaired_surrogate_is_422_naming_its_field_on_every_body(
+    server: Server, path: str, body: bytes, content_type: str | None, expected: list[tuple[str, str]]
+) -> None:
+    """Each route that reads a body answers 422 with the field path, not a 500 from whatever first tries to
+    encode the text (the answer, the Idempotency hash, the store); and nothing is stored."""
+    jobs_before = server.query("SELECT count(*) FROM jobs")
+    headers = {"content-type": content_type} if content_type else {}
+    with server.client() as client:
+        response = client.post(path, content=body, headers=headers)
+    assert response.status_code == 422, response.text
+    assert response.headers["content-type"] == PROBLEM_MEDIA_TYPE
+    problem = response.json()
+    assert problem["type"] == problem_type("validation-error")
+    assert [(e["path"], e["message"]) for e in problem["errors"]] == expected
+    count = len(expected)
+    assert problem["detail"] == f"{count} validation error{'s' * (count > 1)}: " + "; ".join(
+        f"{where}: {message}" for where, message in expected
+    )
+    assert server.query("SELECT count(*) FROM jobs") == jobs_before
+
+
+@pytest.mark.processes
+def test_an_escaped_surrogate_pair_is_one_character_and_accepted(server: Server) -> None:
+    """Only an unpaired half is refused: both halves of a pair (``\\ud83d\\ude00``) are the character."""
+    body = json.dumps(labelled("Goal\U0001f600")).encode()
+    assert b"\\ud83d\\ude00" in body
+    with server.client() as client:
+        response = client.post("/v1/validate", content=body, headers=JSON)
+    assert response.status_code == 200, response.text
+    assert response.json() == {"valid": True, "errors": [], "warnings": [], "horizon": 2}
+
+
 # -- 100 MB --------------------------------------------------------------------------------------------------
 
 

@@ -13,7 +13,7 @@ _DESCRIPTIONS = {
     404: "No such job (another tenant's job is answered exactly like an unknown id).",
     409: "The job is in a state that does not allow this.",
     413: "The body is larger than the configured limit (refused before it is parsed).",
-    415: "The body is not `application/json`.",
+    415: "The body is not declared `application/json` (or another `+json` type), or has no Content-Type.",
     422: "The request is well-formed JSON but invalid: every error is listed with its field path.",
     429: "The job queue, or the tenant's share of it, is full; retry after the seconds in `Retry-After`.",
     500: "Internal error (details are in the server log, never in the response).",
