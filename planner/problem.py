@@ -32,6 +32,11 @@ from planner.syntax import parse
 Encoding = Literal["cpsat", "paper"]
 
 DEFAULT_M = 50
+MAX_WEIGHT = 1_000_000
+"""The largest M and team-task weight. The objective, at most 64 agents' M plus the team tasks' weights, then
+stays far inside the range where both encodings' arithmetic is exact (CP-SAT's integers; SCIP's doubles,
+whose gap test must tell one move apart). No ranking needs more: from M = 16,001 on, one more satisfied
+task (2M) outweighs all the team's motion (at most 64 agents x 500 moves)."""
 """The paper's M; an omitted M is this, or T_p + 1 where the planning horizon T_p is 50 or more."""
 
 
@@ -183,8 +188,9 @@ class TeamTaskSpec(BaseModel):
     weight: int | None = Field(
         default=None,
         ge=1,
+        le=MAX_WEIGHT,
         description="What satisfying it is worth: the task adds `weight * rho` to the objective. Omitted: "
-        "M, which exceeds any one agent's motion cost.",
+        "M, which exceeds any one agent's motion cost. At most 1,000,000.",
         examples=[50],
     )
     required: bool = Field(
@@ -238,9 +244,10 @@ class OptionsSpec(_SolveOptions):
     M: int | None = Field(
         default=None,
         ge=1,
+        le=MAX_WEIGHT,
         description="Weight of satisfaction in each agent's performance `M * rho - J`; must exceed the "
-        "planning horizon T_p. Omitted: the smallest valid value at least 50, `max(50, T_p + 1)` (the plan "
-        "reports the M used).",
+        "planning horizon T_p, and is at most 1,000,000. Omitted: the smallest valid value at least 50, "
+        "`max(50, T_p + 1)` (the plan reports the M used).",
         examples=[50],
     )
 
@@ -249,7 +256,10 @@ class Options(_SolveOptions):
     """Solve options as a problem is solved with them: M decided (see :func:`default_m`)."""
 
     M: int = Field(
-        default=DEFAULT_M, ge=1, description="Weight of satisfaction; exceeds the planning horizon."
+        default=DEFAULT_M,
+        ge=1,
+        le=MAX_WEIGHT,
+        description="Weight of satisfaction; exceeds the planning horizon, at most 1,000,000.",
     )
 
 

@@ -60,7 +60,7 @@ import itertools
 import logging
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -241,6 +241,10 @@ class PaperModel:
     """team_satisfied[t] = (rho_t + 1) / 2 for team task t."""
     required: frozenset[str] | None = None
     """The ids of the tasks :func:`add_required` makes hard; None: the problem's required tasks."""
+    check: Callable[[], None] = field(default=lambda: None)
+    """Called in the build loops (once per agent and time, and per formula node read): raises
+    :class:`BuildStopped` once the time limit has passed or a stop was asked for. It adds nothing to the
+    model."""
 
     @property
     def horizon(self) -> int:
@@ -283,13 +287,16 @@ def add_transitions(pm: PaperModel) -> None:
     solver, T = pm.solver, pm.horizon
     for j, agent in enumerate(pm.problem.agents):
         for k in range(T + 1):
+            pm.check()
             for q, q2 in pm.edges:
                 pm.z[j, q, q2, k] = solver.BoolVar(f"z[{j},{q}->{q2},{k}]")
         for q in range(len(pm.problem.nodes)):
             solver.Add(pm.z[j, q, q, 0] == (1 if q == agent.start else 0), f"c1[{j},{q}]")
         for k in range(T + 1):
+            pm.check()
             solver.Add(solver.Sum([pm.z[j, q, q2, k] for q, q2 in pm.edges]) == 1, f"c2[{j},{k}]")
         for k in range(T):
+            pm.check()
             for q, succ in enumerate(pm.problem.successors):
                 leave = solver.Sum([pm.z[j, q, q2, k + 1] for q2 in succ])
                 solver.Add(pm.occupancy(j, q, k) == leave, f"c3[{j},{q},{k}]")
@@ -306,6 +313,7 @@ def add_executed(pm: PaperModel) -> None:
     solver = pm.solver
     for j, agent in enumerate(pm.problem.agents):
         for k in range(1, pm.horizon + 1):
+            pm.check()
             tag = f"[{j},{k}]"
             fixed, before = agent.fixed(k), agent.fixed(k - 1)
             if fixed is not None:
@@ -321,6 +329,7 @@ def add_node_indices(pm: PaperModel) -> None:
     solver, n_q = pm.solver, len(pm.problem.nodes)
     for j in range(len(pm.problem.agents)):
         for k in range(pm.horizon + 1):
+            pm.check()
             ind = solver.IntVar(1, n_q, f"ind[{j},{k}]")
             weighted = solver.Sum([(q + 1) * pm.z[j, p, q, k] for q in range(n_q) for p in pm.preds[q]])
             solver.Add(ind == weighted, f"ind_def[{j},{k}]")
@@ -366,6 +375,7 @@ def add_colocation(pm: PaperModel) -> None:
     for j in range(len(agents)):
         for j2 in colocation_partners(pm, j):
             for k in range(pm.horizon + 1):
+                pm.check()
                 tag = f"[{j},{j2},{k}]"
                 alpha = pm.solver.BoolVar(f"alpha{tag}")
                 if not (agents[j].present(k) and agents[j2].present(k)):
@@ -412,6 +422,7 @@ def add_counts(pm: PaperModel) -> None:
         }
         for c, others in counted.items():
             for k in range(pm.horizon + 1):
+                pm.check()
                 count = solver.IntVar(0, len(others), f"n[{j},{c},{k}]")
                 solver.Add(count == solver.Sum([pm.alpha[j, j2, k] for j2 in others]), f"n_def[{j},{c},{k}]")
                 pm.n[j, c, k] = count
@@ -452,6 +463,7 @@ def add_cat_parts(pm: PaperModel) -> None:
         }
         for (kind, c, m), part in parts.items():
             for k in range(pm.horizon + 1):
+                pm.check()
                 tag = f"{kind}[{j},{c},{m},{k}]"
                 var = solver.BoolVar(f"z_{tag}")
                 if part.fixed is not None:
@@ -472,6 +484,7 @@ def add_labels(pm: PaperModel) -> None:
     for j in range(len(pm.problem.agents)):
         for cat in pm.rules[j]:
             for k in range(pm.horizon + 1):
+                pm.check()
                 label_var(pm, j, cat.label, cat.negated, k)
 
 
@@ -539,6 +552,7 @@ def _truth(pm: PaperModel, j: int, node: Formula, k: int) -> Var:
     found = pm.truth.get(key)
     if found is not None:
         return found
+    pm.check()
     if k > pm.horizon:
         raise SolveError(
             f"the task of agent {pm.problem.agents[j].id!r} reads time {k} past T_p = {pm.horizon}"
@@ -615,6 +629,7 @@ def add_team_counts(pm: PaperModel) -> None:
             holders_ = holders(pm.problem, atom.capability)
             for q in _counted_nodes(pm, atom):
                 for k in range(pm.horizon + 1):
+                    pm.check()
                     if (atom.capability, q, k) in pm.team_count:
                         continue
                     count = solver.IntVar(0, len(holders_), f"N[{atom.capability},{q},{k}]")
@@ -680,6 +695,7 @@ def add_costs(pm: PaperModel) -> None:
     """
     solver = pm.solver
     for j in range(len(pm.problem.agents)):
+        pm.check()
         moves = solver.Sum(
             [pm.z[j, q, q2, k] for k in range(1, pm.horizon + 1) for q, q2 in pm.edges if q != q2]
         )
@@ -717,13 +733,69 @@ BUILD_STEPS = (
 )
 
 
-def build_model(problem: Problem, params: SolveParams, required: frozenset[str] | None = None) -> PaperModel:
-    """The whole MIP of section IV.B: every build step, in order (``required``: see PaperModel.required)."""
+class BuildStopped(Exception):
+    """Raised inside the MIP build when the time limit has passed or (``requested``) a stop was asked for."""
+
+    def __init__(self, message: str, requested: bool) -> None:
+        super().__init__(message)
+        self.requested = requested
+
+
+def build_check(deadline: float, stop: StopCheck | None = None) -> Callable[[], None]:
+    """A :attr:`PaperModel.check`: raises :class:`BuildStopped` past ``deadline`` (``time.monotonic``), or
+    once ``stop()`` says so (polled at most every 50 ms: it may take a lock)."""
+    polled = [0.0]
+
+    def check() -> None:
+        now = time.monotonic()
+        if now > deadline:
+            raise BuildStopped("time limit reached while building the MIP", requested=False)
+        if stop is not None and now - polled[0] >= 0.05:
+            polled[0] = now
+            if stop():
+                raise BuildStopped("stopped while building the MIP", requested=True)
+
+    return check
+
+
+def build_model(
+    problem: Problem,
+    params: SolveParams,
+    required: frozenset[str] | None = None,
+    check: Callable[[], None] | None = None,
+) -> PaperModel:
+    """The whole MIP of section IV.B: every build step, in order (``required``: see PaperModel.required).
+
+    ``check`` (see :attr:`PaperModel.check`, e.g. :func:`build_check`) may raise :class:`BuildStopped` in the
+    build loops: a big problem's MIP takes minutes and gigabytes to build, which its time limit and a
+    cancel must be able to cut short. It changes nothing in the model.
+    """
     pm = new_model(problem, params)
     pm.required = required
+    if check is not None:
+        pm.check = check
     for step in BUILD_STEPS:
         step(pm)
     return pm
+
+
+_EXACT_GAP = "limits/absgap = 0.999\n"
+"""SCIP's absolute gap limit, in its parameter syntax: a plan's objective is an integer, so a dual bound less
+than 1 above the incumbent proves it optimal (and SCIP reports the gap limit as optimal)."""
+
+
+def _exact_parameters() -> Any:
+    """pywraplp's parameters with no relative gap, so that only :data:`_EXACT_GAP` ends the search early.
+
+    pywraplp's default relative MIP gap, 1e-4, lets SCIP call a plan optimal when the bound is within
+    1e-4 of its objective; once the objective exceeds 10^4 (M = 10^6 on the case study's three agents) that
+    is more than one move, and SCIP stopped at a plan 8 moves worse than the optimum while reporting it
+    optimal. A relative gap of 0 alone made SCIP run to the time limit on the case study (objective 140,
+    "feasible" after 30 s): its bound does not reach the incumbent exactly.
+    """
+    parameters = pywraplp.MPSolverParameters()
+    parameters.SetDoubleParam(pywraplp.MPSolverParameters.RELATIVE_MIP_GAP, 0.0)
+    return parameters
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -809,7 +881,25 @@ def solve_paper(
     SCIP's ``randomization/randomseedshift``. One :class:`Progress` is reported, at the end.
     """
     started = time.monotonic()
-    pm = build_model(problem, params)
+    try:
+        pm = build_model(problem, params, check=build_check(started + params.time_limit_s, stop))
+    except BuildStopped as exc:
+        # No model, so no incumbent: "unknown", as a solve that found nothing in its time (docs/design.md §5).
+        elapsed = time.monotonic() - started
+        log.debug("paper MIP: %s after %.3f s", exc, elapsed)
+        if on_progress is not None:
+            on_progress(Progress(None, None, None, elapsed, 0))
+        built_in: dict[str, str | int | float | bool] = {
+            "interface": "pywraplp",
+            "num_threads": 1,
+            "num_workers_requested": params.num_workers,
+            "random_seed": params.random_seed,
+            "collaboration": params.collaboration,
+            "M": params.M,
+            "stopped": exc.requested,
+            "build_interrupted": True,
+        }
+        return RawSolution("unknown", None, None, None, 0, BACKEND, built_in)
     solver = pm.solver
     built = time.monotonic() - started
     remaining = max(0.01, params.time_limit_s - built)
@@ -819,7 +909,7 @@ def solve_paper(
     # 60 s limit) and overruns the time limit by seconds.
     solver.SetNumThreads(1)
     seed_set = solver.SetSolverSpecificParametersAsString(
-        f"randomization/randomseedshift = {params.random_seed}\n"
+        f"randomization/randomseedshift = {params.random_seed}\n{_EXACT_GAP}"
     )
     add_warm_start(pm)
     log.debug(
@@ -833,7 +923,7 @@ def solve_paper(
     interrupt = RepeatedInterrupt(solver)
     with StopWatcher(None if already else stop, interrupt) as watcher:
         try:
-            code = pywraplp.Solver.NOT_SOLVED if already else solver.Solve()
+            code = pywraplp.Solver.NOT_SOLVED if already else solver.Solve(_exact_parameters())
         finally:
             interrupt.finished.set()
     stopped = already or watcher.triggered
@@ -900,10 +990,14 @@ def _conflict(problem: Problem, params: SolveParams, deadline: float) -> list[st
         left = deadline - time.monotonic()
         if left <= 0:
             return core
-        pm = build_model(problem, params, frozenset(trial))
+        try:
+            pm = build_model(problem, params, frozenset(trial), build_check(deadline))
+        except BuildStopped:
+            return core
+        left = deadline - time.monotonic()
         pm.solver.SetTimeLimit(max(1, round(left * 1000)))
         pm.solver.SetNumThreads(1)
-        if pm.solver.Solve() == pywraplp.Solver.INFEASIBLE:
+        if pm.solver.Solve(_exact_parameters()) == pywraplp.Solver.INFEASIBLE:
             core = trial
         else:
             i += 1  # feasible without it (or not shown otherwise in time): it stays in the conflict

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import json
 import random
 import threading
 import time
@@ -55,8 +56,9 @@ from planner.formula import (
     horizon,
     walk,
 )
-from planner.problem import Problem, load_problem
-from tests.conftest import EXPECTED
+from planner.problem import MAX_WEIGHT, Problem, load_problem
+from planner.solve import solve
+from tests.conftest import EXAMPLES, EXPECTED
 from tests.conftest import fixture as fixture_data
 from tests.planner.seeds import over_seeds, seeds
 
@@ -756,3 +758,70 @@ def test_collaboration_off_in_params_overrides_the_problem() -> None:
     alone = solve_paper(problem, params_for(problem, collaboration=False))
     assert helped.objective == 10 + 10 and alone.objective == -10 + 10  # L never holds at n0 at k = 0
     assert_consistent(problem, alone, collaboration=False)
+
+
+def long_build_problem() -> Problem:
+    """One agent on a 100 x 100 grid with ``G[0,300] F[0,199] <Goal>``: inside the size caps, but building its
+    MIP takes minutes and gigabytes (still building after 60 s before the build honoured the limit)."""
+    return load_problem(
+        {
+            "environment": {"grid": {"rows": 100, "cols": 100}, "labels": {"Goal": ["99,99"]}},
+            "agents": [{"id": "x", "start": "0,0", "task": "G[0,300] F[0,199] <Goal>"}],
+        }
+    )
+
+
+def test_the_time_limit_cuts_a_long_build_short() -> None:
+    problem = long_build_problem()
+    reports: list[Progress] = []
+    started = time.monotonic()
+    raw = solve_paper(problem, params_for(problem, time_limit_s=1.0), on_progress=reports.append)
+    elapsed = time.monotonic() - started
+    assert (raw.status, raw.trajectories, raw.objective, raw.bound) == ("unknown", None, None, None)
+    assert raw.parameters["build_interrupted"] is True and raw.parameters["stopped"] is False
+    assert len(reports) == 1 and reports[0].objective is None
+    assert (
+        elapsed < 1.0 + 5.0
+    )  # the check runs per agent and time and per formula node; slack for a busy machine
+
+
+def test_a_stop_during_a_long_build_is_honoured() -> None:
+    """A cancelled job's stop reaches the build, not only SCIP's search (the limit here is a minute)."""
+    problem = long_build_problem()
+    started = time.monotonic()
+    raw = solve_paper(
+        problem, params_for(problem, time_limit_s=60), stop=lambda: time.monotonic() - started > 0.5
+    )
+    elapsed = time.monotonic() - started
+    assert (raw.status, raw.trajectories) == ("unknown", None)
+    assert raw.parameters["build_interrupted"] is True and raw.parameters["stopped"] is True
+    assert elapsed < 0.5 + 5.0
+
+
+def test_the_check_changes_nothing_in_the_model() -> None:
+    """A build with a check that never fires has the same variables and constraints as one without."""
+    problem = fixture("case_study_3_agents_cat.json")
+    calls = [0]
+
+    def count() -> None:
+        calls[0] += 1
+
+    plain = build_model(problem, params_for(problem))
+    checked = build_model(problem, params_for(problem), check=count)
+    assert calls[0] > 100  # it is called in the loops, not once
+    assert checked.solver.NumVariables() == plain.solver.NumVariables()
+    assert checked.solver.NumConstraints() == plain.solver.NumConstraints()
+    assert checked.solver.ExportModelAsLpFormat(False) == plain.solver.ExportModelAsLpFormat(False)
+
+
+def test_a_large_m_is_still_solved_exactly() -> None:
+    """At the largest M the paper MIP proves the same optimum as cpsat. With pywraplp's default relative gap
+    (1e-4) SCIP stopped 3 moves short here (2999991 against 2999994) and called that optimal."""
+    data = json.loads((EXAMPLES / "bridge_inspection.json").read_text(encoding="utf-8"))
+    data["options"] = {**data.get("options", {}), "M": MAX_WEIGHT, "time_limit_s": 60}
+    problem = load_problem(data)
+    paper = solve(problem, problem.options.model_copy(update={"encoding": "paper"}))
+    cpsat = solve(problem, problem.options.model_copy(update={"encoding": "cpsat"}))
+    assert (paper.status, cpsat.status) == ("optimal", "optimal")
+    assert paper.objective == cpsat.objective
+    assert evaluate(problem, {a.id: a.trajectory for a in paper.agents}).objective == paper.objective
