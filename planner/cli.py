@@ -50,11 +50,70 @@ def _read_json(path: str, what: str) -> Any:
     except UnicodeDecodeError as exc:
         raise InputError(f"{what} {path!r} is not UTF-8 text") from exc
     try:
-        return json.loads(text)
+        data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise InputError(
             f"{what} {path!r} is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
         ) from exc
+    except RecursionError as exc:  # Python's decoder recurses per nesting level
+        raise InputError(
+            f"{what} {path!r} is not valid JSON here: its arrays and objects nest too deeply"
+        ) from exc
+    if "\\u" in text or path == "-":  # an escape (or stdin read with surrogateescape) makes one
+        _refuse_surrogates(data, what, path)
+    return data
+
+
+def _refuse_surrogates(data: Any, what: str, path: str) -> None:
+    """Refuse a lone UTF-16 surrogate escape (``"\\ud800"``): ``json.loads`` takes it, but no UTF-8 text can
+    hold it, so printing or writing it later fails. Iterative, for arbitrarily deep documents."""
+    stack = [data]
+    while stack:
+        item = stack.pop()
+        if isinstance(item, dict):
+            stack.extend(item.keys())
+            stack.extend(item.values())
+        elif isinstance(item, list):
+            stack.extend(item)
+        elif isinstance(item, str):
+            try:
+                item.encode("utf-8")
+            except UnicodeEncodeError as exc:
+                raise InputError(
+                    f"{what} {path!r} holds an unpaired UTF-16 surrogate escape in the string "
+                    + (f"{item!a}" if len(item) <= 60 else f"{item[:60]!a}...")
+                ) from exc
+
+
+def _with_flags(problem: Problem, changes: dict[str, Any], flags: dict[str, str]) -> Problem:
+    """``problem.with_options(**changes)``, each bad value reported under its command-line flag."""
+    try:
+        return problem.with_options(**changes)
+    except ProblemError as exc:
+        named = [
+            f"{flags.get(issue.path.removeprefix('options.'), issue.path)}: {issue.message}"
+            for issue in exc.issues
+        ]
+        raise InputError("; ".join(named)) from exc
+
+
+def _writable(path: str, what: str) -> None:
+    """Refuse an output path that cannot be written before the work that fills it (a solve may be long)."""
+    target = Path(path)
+    if target.is_dir():
+        raise InputError(f"cannot write {what} {path!r}: it is a directory")
+    parent = target.parent
+    if not parent.is_dir():
+        raise InputError(f"cannot write {what} {path!r}: no directory {str(parent)!r}")
+    if not os.access(parent, os.W_OK) or (target.exists() and not os.access(target, os.W_OK)):
+        raise InputError(f"cannot write {what} {path!r}: permission denied")
+
+
+def _write_text(path: str, text: str, what: str) -> None:
+    try:
+        Path(path).write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"cannot write {what} {path!r}: {exc.strerror or exc}") from exc
 
 
 def _load_problem_file(path: str) -> Problem:
@@ -146,6 +205,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
     problem = _load_problem_file(args.problem)
     if not args.json:
         _warn(problem)
+    if args.svg:
+        _writable(args.svg, "picture")
     changes: dict[str, Any] = {}
     if args.encoding:
         changes["encoding"] = args.encoding
@@ -156,23 +217,28 @@ def cmd_solve(args: argparse.Namespace) -> int:
     if args.workers is not None:
         changes["num_workers"] = args.workers
     if changes:
-        problem = problem.with_options(**changes)
+        problem = _with_flags(problem, changes, _SOLVE_FLAGS)
     on_progress, close = _live_progress(not args.json and sys.stderr.isatty())
     try:
         plan = solve(problem, on_progress=on_progress)
     finally:
         close()
-    if args.svg:
-        from planner.render import render_svg
-
-        Path(args.svg).write_text(render_svg(problem, plan), encoding="utf-8")
+    # The plan first: should the picture still fail to be written, the solve's answer is not lost.
     if args.json:
         print(plan.model_dump_json(indent=2))
     else:
         _report(plan)
-        if args.svg:
+    if args.svg:
+        from planner.render import render_svg
+
+        _write_text(args.svg, render_svg(problem, plan), "picture")
+        if not args.json:
             print(f"picture written to {args.svg}")
     return EXIT_NO_PLAN if plan.objective is None else EXIT_OK
+
+
+_SOLVE_FLAGS = {"time_limit_s": "--time-limit", "num_workers": "--workers", "encoding": "--encoding"}
+"""The options ``solve`` sets from its flags, by option name (for the errors of :func:`_with_flags`)."""
 
 
 def _read_plan(path: str) -> Plan:
@@ -199,7 +265,10 @@ def _read_observation(args: argparse.Namespace) -> Any:
     data: Any = {} if args.observed is None else _read_json(args.observed, "observation")
     if not isinstance(data, dict):
         raise InputError(f"observation {args.observed!r} must be a JSON object")
-    if data.setdefault("time", args.time) != args.time:
+    given = data.setdefault("time", args.time)
+    if not isinstance(given, int) or isinstance(given, bool):
+        raise InputError(f"observation {args.observed!r}: 'time' must be an integer, not {given!r}")
+    if given != args.time:
         raise InputError(f"observation {args.observed!r} is for time {data['time']}, not --time {args.time}")
     if args.depart:
         departed = data.get("departed", [])
@@ -223,7 +292,7 @@ def cmd_replan(args: argparse.Namespace) -> int:
     if not args.json:
         _warn(problem)
     if args.time_limit is not None:
-        problem = problem.with_options(time_limit_s=args.time_limit)
+        problem = _with_flags(problem, {"time_limit_s": args.time_limit}, _SOLVE_FLAGS)
     plan = solve(problem, warm_start=spec.warm_start)
     if args.json:
         print(plan.model_dump_json(indent=2))
@@ -288,6 +357,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     from planner.evaluator import evaluate
     from planner.render import render_svg
 
+    _writable(args.output, "picture")
     problem = _load_problem_file(args.problem)
     data = _read_json(args.plan, "plan")
     trajectories = _trajectories_from_plan(data, args.plan)
@@ -305,7 +375,7 @@ def cmd_render(args: argparse.Namespace) -> int:
         team_tasks=scored.team_tasks,
         collaboration=problem.options.collaboration,
     )
-    Path(args.output).write_text(render_svg(problem, plan), encoding="utf-8")
+    _write_text(args.output, render_svg(problem, plan), "picture")
     print(f"picture written to {args.output}", file=sys.stderr)
     return EXIT_OK
 

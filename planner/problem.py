@@ -214,6 +214,7 @@ class _SolveOptions(BaseModel):
         default=30.0,
         gt=0,
         le=86_400,
+        allow_inf_nan=False,  # NaN was refused as "less than or equal to 86400", which misled
         description="Solver time limit in seconds; the best plan found by then is returned.",
         examples=[10],
     )
@@ -396,8 +397,13 @@ class Problem:
         return node in self.labels.get(label, frozenset())
 
     def with_options(self, **changes: Any) -> Problem:
-        """The same problem with some options replaced (validated again, e.g. M against the horizon)."""
-        options = Options.model_validate({**self.options.model_dump(), **changes})
+        """The same problem with some options replaced (validated again, e.g. M against the horizon).
+
+        Raises :class:`ProblemError` naming each bad option (``options.time_limit_s``, ...)."""
+        try:
+            options = Options.model_validate({**self.options.model_dump(), **changes})
+        except ValidationError as exc:
+            raise ProblemError(issues_from_validation_error(exc, "options", Options)) from exc
         if options.M <= self.horizon:
             raise ProblemError([Issue("options.M", _m_message(options.M, self.horizon))])
         return Problem(

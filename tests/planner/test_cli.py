@@ -489,3 +489,104 @@ def test_replan_rejects_a_plan_that_is_not_one(plan_file: Path, tmp_path: Path) 
         "plan.agents[0].trajectory[0]",
     )
     assert_bad_input(catplan("replan", CAT3, plan_file), "the following arguments are required: --time")
+
+
+# -- bad input the decoder or the options let through before ---------------------------------------------
+
+
+def test_json_nested_too_deeply_for_the_decoder_is_bad_input(tmp_path: Path) -> None:
+    """Python's JSON decoder recurses per level: 100,000 nested arrays raised a RecursionError (exit 1)."""
+    path = tmp_path / "deep.json"
+    path.write_text("[" * 100_000 + "]" * 100_000, encoding="utf-8")
+    assert_bad_input(catplan("validate", path), "is not valid JSON here", "nest too deeply")
+
+
+def surrogate_problem() -> str:
+    """The case study with a label named by an escaped lone surrogate (legal JSON text, no legal UTF-8)."""
+    data = json.loads(CAT3.read_text(encoding="utf-8"))
+    data["environment"]["labels"]["SURROGATE"] = ["0,0"]
+    return json.dumps(data).replace("SURROGATE", "\\ud800")
+
+
+def test_a_lone_surrogate_escape_is_bad_input(tmp_path: Path) -> None:
+    path = tmp_path / "surrogate.json"
+    path.write_text(surrogate_problem(), encoding="utf-8")
+    assert_bad_input(catplan("validate", path), "unpaired UTF-16 surrogate escape", "'\\ud800'")
+    assert_bad_input(catplan("validate", "-", stdin=surrogate_problem()), "problem '-'", "surrogate")
+
+
+@pytest.mark.parametrize(
+    ("flags", "fragments"),
+    [
+        (["--time-limit", "0"], ["--time-limit: Input should be greater than 0"]),
+        (["--time-limit", "nan"], ["--time-limit: Input should be a finite number"]),
+        (["--time-limit", "100000", "--workers", "65"], ["--time-limit: ", "--workers: ", "64"]),
+        (["--workers", "0"], ["--workers: Input should be greater than or equal to 1"]),
+    ],
+)
+def test_solve_names_the_flag_of_a_bad_option(flags: list[str], fragments: list[str]) -> None:
+    assert_bad_input(catplan("solve", CAT3, *flags), *fragments)
+
+
+def test_replan_names_the_flag_of_a_bad_time_limit(plan_file: Path) -> None:
+    assert_bad_input(
+        catplan("replan", CAT3, plan_file, "--time", "2", "--time-limit", "-1"), "--time-limit: "
+    )
+
+
+def test_an_m_or_a_weight_above_the_limit_is_bad_input(tmp_path: Path) -> None:
+    data = json.loads(CAT3.read_text(encoding="utf-8"))
+    data["options"] = {**data.get("options", {}), "M": 1_000_001}
+    data["team_tasks"] = [{"id": "t", "task": "F[0,3] count(carry @ Goal) >= 1", "weight": 10**17}]
+    assert_bad_input(
+        catplan("validate", write_json(tmp_path / "heavy.json", data)),
+        "options.M: Input should be less than or equal to 1000000",
+        "team_tasks[0].weight: Input should be less than or equal to 1000000",
+    )
+
+
+@pytest.mark.parametrize("where", ["missing-directory", "directory"])
+def test_solve_refuses_a_picture_path_it_cannot_write_before_solving(tmp_path: Path, where: str) -> None:
+    target = tmp_path / "nowhere" / "plan.svg" if where == "missing-directory" else tmp_path
+    result = catplan("solve", CAT3, "--svg", target)
+    assert_bad_input(result, "cannot write picture", str(target))
+
+
+def test_solve_prints_the_plan_even_when_the_picture_cannot_be_written(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The path passes the check before the solve and is taken away after it (here, while the picture is
+    drawn; in the command's own process, so that the moment is certain): the plan is printed all the same."""
+    import planner.render
+    from planner.cli import main
+
+    target = tmp_path / "gone" / "plan.svg"
+    target.parent.mkdir()
+    draw = planner.render.render_svg
+
+    def draw_then_remove(*args: Any, **kwargs: Any) -> str:
+        target.parent.rmdir()
+        return draw(*args, **kwargs)
+
+    monkeypatch.setattr(planner.render, "render_svg", draw_then_remove)
+    code = main(["solve", str(CAT3), "--json", "--svg", str(target), "--time-limit", "5"])
+    out, err = capsys.readouterr()
+    assert code == 2, err
+    assert json.loads(out)["objective"] is not None
+    assert "cannot write picture" in err and str(target) in err
+
+
+def test_render_refuses_an_output_it_cannot_write(tmp_path: Path) -> None:
+    plan = write_json(tmp_path / "plan.json", figure_4_plan())
+    assert_bad_input(catplan("render", CAT3, plan, "-o", tmp_path), "cannot write picture", "is a directory")
+    missing = tmp_path / "no" / "story.svg"
+    assert_bad_input(catplan("render", CAT3, plan, "-o", missing), "cannot write picture", "no directory")
+
+
+@pytest.mark.parametrize("time", ["3", True, 2.0, None])
+def test_replan_refuses_an_observation_time_that_is_not_an_integer(
+    plan_file: Path, tmp_path: Path, time: Any
+) -> None:
+    observed = write_json(tmp_path / "seen.json", {"time": time})
+    result = catplan("replan", CAT3, plan_file, "--time", "2", "--observed", observed)
+    assert_bad_input(result, "'time' must be an integer")
