@@ -18,7 +18,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import re
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal, TypeVar, get_args
 
@@ -455,8 +455,16 @@ def name_key(name: str) -> str:
     return _SEPARATORS.sub("", name).casefold()
 
 
-def closest(name: str, candidates: Iterable[str]) -> str | None:
-    """The candidate ``name`` was most likely meant to be, or None (same key first, then spelling)."""
+HINT_CANDIDATES_MAX = 2_000
+"""Above this many candidates :func:`closest` offers no guess: each guess compares the name with every
+candidate, and a problem may name hundreds of unknown labels (40,000 labels took over a minute)."""
+
+
+def closest(name: str, candidates: Collection[str]) -> str | None:
+    """The candidate ``name`` was most likely meant to be, or None (same key first, then spelling; none among
+    more than :data:`HINT_CANDIDATES_MAX` candidates)."""
+    if len(candidates) > HINT_CANDIDATES_MAX:
+        return None
     pool = [c for c in dict.fromkeys(candidates) if c != name]
     same = [c for c in pool if name_key(c) == name_key(name)]
     if same:
@@ -852,7 +860,7 @@ class _Compiler:
 
     def _unknown_node(self, name: str, index: Mapping[str, int]) -> str:
         # A close match is offered among an explicit graph's ids, not among a grid's "row,col" ones.
-        guess = closest(name, index) if self.graph_ids and len(index) <= 2_000 else None
+        guess = closest(name, index) if self.graph_ids else None
         return f"unknown node {name!r}" + (f": did you mean {guess!r}?" if guess is not None else "")
 
     def _environment(
@@ -1068,11 +1076,12 @@ class _Compiler:
         """Labels no node carries and capabilities no agent has (each only where it can be known)."""
         complete_team = all(d.capabilities is not None for d in drafts)
         team_caps = {cap for d in drafts for cap in d.capabilities or ()}
+        carried = [] if labels is None else [name for name, members in labels.items() if members]
         for path, task in tasks:
             named_labels, named_caps = _names(task)
             for label in named_labels:
                 if labels is not None and not labels.get(label) and label not in self.similar:
-                    hint = _hint(label, [name for name, members in labels.items() if members])
+                    hint = _hint(label, carried)
                     self.warnings.append(
                         Issue(path, f"label {label!r} is carried by no node: it never holds{hint}")
                     )
@@ -1116,7 +1125,7 @@ def _in_file_order(issues: list[Issue]) -> list[Issue]:
     return sorted(issues, key=key)
 
 
-def _hint(name: str, candidates: Iterable[str]) -> str:
+def _hint(name: str, candidates: Collection[str]) -> str:
     guess = closest(name, candidates)
     return f" (did you mean {guess!r}?)" if guess is not None else ""
 

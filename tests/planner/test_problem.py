@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 from planner.errors import ProblemError
-from planner.problem import Limits, load_problem
+from planner.problem import HINT_CANDIDATES_MAX, Limits, closest, load_problem
 from tests.conftest import FIXTURES
 
 
@@ -361,3 +361,23 @@ def test_errors_are_listed_in_the_order_of_the_file() -> None:
         "agents[1].start",
         "options.time_limit",
     ]
+
+
+def test_no_guess_is_offered_among_too_many_candidates() -> None:
+    """Each guess compares the name with every candidate: a problem with 40,000 labels and 1,000 unknown ones
+    took over a minute to validate."""
+    names = [f"Label{i:05d}" for i in range(HINT_CANDIDATES_MAX)]
+    assert closest("Label00007x", names) == "Label00007"
+    assert closest("Label00007x", [*names, "Other"]) is None
+
+
+def test_many_unknown_labels_among_many_labels_are_reported_quickly() -> None:
+    """Above the cap every label no node carries still gets its warning, only without a guess."""
+    data = base()
+    data["environment"]["labels"] = {f"Lab{i:05d}": ["0,0"] for i in range(HINT_CANDIDATES_MAX + 1)}
+    data["agents"][0]["task"] = " & ".join(f"F[0,3] <Lab{i:05d}x>" for i in range(50))
+    problem = load_problem(data)
+    unknown = [
+        w for w in problem.warnings if w.path == "agents[0].task" and "carried by no node" in w.message
+    ]
+    assert len(unknown) == 50 and not any("did you mean" in w.message for w in unknown)
