@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 
@@ -19,6 +20,15 @@ from planner.render.legend import ROW_HEIGHT, draw_legend, legend_rows
 from planner.render.scene import Scene
 from planner.render.style import AgentStyle
 from planner.render.svg import CHAR_WIDTH, FONT, SVG_NS, Svg, clip, num, pt, ranges, text_width
+
+_NOT_XML = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\ud800-\udfff\ufffe\uffff]")
+"""Characters XML 1.0 has no place for, not even as references; ElementTree writes them as they are."""
+
+
+def _xml_characters(text: str) -> str:
+    """``text`` with every character XML cannot hold replaced by U+FFFD: names (agent ids, labels) may carry
+    control characters, and one raw NUL made the whole picture unreadable to every XML parser."""
+    return _NOT_XML.sub("\ufffd", text)
 
 
 class Picture:
@@ -109,7 +119,7 @@ class Picture:
         )
         self._panel(root, pad, panel_y, panel)
         ET.indent(root, space=" ")
-        return ET.tostring(root, encoding="unicode") + "\n"
+        return _xml_characters(ET.tostring(root, encoding="unicode")) + "\n"
 
     def _defs(self, root: ET.Element) -> None:
         svg = self.svg

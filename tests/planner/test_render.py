@@ -710,3 +710,18 @@ def test_a_plan_without_team_tasks_has_no_team_heading() -> None:
     problem, plan = case_study()
     root = parse(render_svg(problem, plan))
     assert not any(e.text == "Team tasks" for e in texts(root, "heading"))
+
+
+def test_names_with_control_characters_still_give_well_formed_xml() -> None:
+    """XML has no place for most control characters, not even as references, and ElementTree writes them
+    raw: an agent id with a NUL made the picture unreadable. They are drawn as U+FFFD."""
+    problem = grid_problem(
+        1, 2, {"Goal\x07": ["0,1"]}, [{"id": "r\x00\x1b1", "start": "0,0", "task": 'F[0,1] <"Goal\x07">'}]
+    )
+    plan = make_plan({"r\x00\x1b1": ["0,0", "0,1"]})
+    svg = render_svg(problem, plan)
+    root = parse(svg)  # raised ParseError ("not well-formed (invalid token)") before
+    (path,) = [p for p in root.iter(f"{{{NS['s']}}}path") if p.get("class") == TRAJECTORY_CLASS]
+    assert path.get("data-agent") == "r\ufffd\ufffd1"
+    assert "Goal\ufffd" in svg
+    assert not re.search("[\x00-\x08\x0b\x0c\x0e-\x1f]", svg)
