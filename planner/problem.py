@@ -85,6 +85,9 @@ class GraphSpec(BaseModel):
     )
 
 
+ONE_SHAPE = "give exactly one of 'grid' or 'graph'"
+
+
 class EnvironmentSpec(BaseModel):
     """The environment: exactly one of ``grid`` or ``graph``, and the labels its nodes carry."""
 
@@ -108,7 +111,7 @@ class EnvironmentSpec(BaseModel):
     @model_validator(mode="after")
     def _one_shape(self) -> EnvironmentSpec:
         if (self.grid is None) == (self.graph is None):
-            raise ValueError("give exactly one of 'grid' or 'graph'")
+            raise ValueError(ONE_SHAPE)
         return self
 
 
@@ -610,6 +613,10 @@ class _Compiler:
             return None, None
         labels = _quiet(_LABELS.validate_python, raw.get("labels", {})) if "labels" not in bad else None
         given = [key for key in ("grid", "graph") if raw.get(key) is not None]
+        if len(given) != 1 and bad:
+            # The "exactly one" check is the model's after-validator, which pydantic skips once a field
+            # failed (``bad`` is empty only when that check itself is what failed, and it reported then).
+            self.error("environment", ONE_SHAPE)
         if len(given) != 1 or given[0] in bad:
             return None, labels
         shape: GridSpec | GraphSpec | None = _quiet(

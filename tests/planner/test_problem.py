@@ -381,3 +381,37 @@ def test_many_unknown_labels_among_many_labels_are_reported_quickly() -> None:
         w for w in problem.warnings if w.path == "agents[0].task" and "carried by no node" in w.message
     ]
     assert len(unknown) == 50 and not any("did you mean" in w.message for w in unknown)
+
+
+@pytest.mark.parametrize(
+    ("environment", "expected"),
+    [
+        (
+            {"labels": 5},
+            [
+                ("environment.labels", "Input should be a valid dictionary"),
+                ("environment", "give exactly one of 'grid' or 'graph'"),
+            ],
+        ),
+        (
+            {"labels": 5, "grid": {"rows": 2, "cols": 2}, "graph": {"nodes": ["a"], "edges": []}},
+            [
+                ("environment.labels", "Input should be a valid dictionary"),
+                ("environment", "give exactly one of 'grid' or 'graph'"),
+            ],
+        ),
+        ({"labels": {}}, [("environment", "give exactly one of 'grid' or 'graph'")]),  # once, not twice
+        (
+            {"labels": 5, "grid": {"rows": 2, "cols": 2}},
+            [("environment.labels", "Input should be a valid dictionary")],
+        ),
+    ],
+    ids=["bad-labels-no-shape", "bad-labels-two-shapes", "no-shape", "bad-labels-one-shape"],
+)
+def test_a_missing_or_doubled_shape_is_reported_beside_a_bad_field(
+    environment: dict[str, Any], expected: list[tuple[str, str]]
+) -> None:
+    """The "exactly one shape" check is the model's, which pydantic skips once a field failed: with labels
+    invalid it went unreported."""
+    data = {"environment": environment, "agents": [{"id": "x", "start": "0,0", "task": "true"}]}
+    assert [e for e in errors_of(data) if e[0].startswith("environment")] == expected
