@@ -830,7 +830,15 @@ class _Compiler:
         if not isinstance(raw, list):
             self.error("team_tasks", f"should be a list of team tasks, not {_json_type(raw)}")
             return []
-        read = [(i, self._read(TeamTaskSpec, item, f"team_tasks[{i}]")[0]) for i, item in enumerate(raw)]
+        read = []
+        for i, item in enumerate(raw):
+            spec, bad = self._read(TeamTaskSpec, item, f"team_tasks[{i}]")
+            if spec is None and bad and bad <= {"weight", "required"}:
+                # Their errors are recorded; the id and the formula are still checked (every error at once),
+                # the problem being refused anyway.
+                rest = {key: value for key, value in item.items() if key not in bad}
+                spec = _quiet(TeamTaskSpec.model_validate, rest)
+            read.append((i, spec))
         return [(i, spec) for i, spec in read if spec is not None]
 
     def _team_tasks(self, drafts: list[_AgentDraft]) -> list[tuple[int, TeamTask]]:

@@ -415,3 +415,23 @@ def test_a_missing_or_doubled_shape_is_reported_beside_a_bad_field(
     invalid it went unreported."""
     data = {"environment": environment, "agents": [{"id": "x", "start": "0,0", "task": "true"}]}
     assert [e for e in errors_of(data) if e[0].startswith("environment")] == expected
+
+
+def test_a_team_task_with_a_bad_weight_still_has_its_formula_checked() -> None:
+    """A bad weight or required flag dropped the whole team task from the checks, so an unknown agent in its
+    formula went unreported until the weight was fixed."""
+    data = base()
+    data["team_tasks"] = [
+        {"id": "t", "task": "F[0,2] agent(z @ Goal)", "weight": 0, "required": "maybe"},
+        {"id": "a", "task": "F[0,2] count(carry @ Goal) >= 1", "weight": 10**7},
+    ]
+    assert errors_of(data) == [
+        ("team_tasks[0].weight", "Input should be greater than or equal to 1"),
+        ("team_tasks[0].required", "Input should be a valid boolean, unable to interpret input"),
+        ("team_tasks[0].task", "unknown agent 'z' in agent(...)"),
+        ("team_tasks[1].weight", "Input should be less than or equal to 1000000"),
+        (
+            "team_tasks[1].id",
+            "team task id 'a' is also the id of agents[0]: a conflict names tasks by id, so they must differ",
+        ),
+    ]
