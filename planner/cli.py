@@ -28,7 +28,7 @@ from typing import Any, NoReturn
 
 from planner.errors import FormulaSyntaxError, PlannerError, ProblemError, SolveError, TrajectoryError
 from planner.plan import AgentPlan, Plan, conflict_text
-from planner.problem import Problem, load_problem
+from planner.problem import Problem, load_problem, unpaired_surrogates
 
 EXIT_OK = 0
 EXIT_INTERNAL = 1
@@ -60,29 +60,13 @@ def _read_json(path: str, what: str) -> Any:
             f"{what} {path!r} is not valid JSON here: its arrays and objects nest too deeply"
         ) from exc
     if "\\u" in text or path == "-":  # an escape (or stdin read with surrogateescape) makes one
-        _refuse_surrogates(data, what, path)
+        found = unpaired_surrogates(data)
+        if found:
+            raise InputError(
+                f"{what} {path!r} holds an unpaired UTF-16 surrogate escape: "
+                + "; ".join(issue.render() for issue in found)
+            )
     return data
-
-
-def _refuse_surrogates(data: Any, what: str, path: str) -> None:
-    """Refuse a lone UTF-16 surrogate escape (``"\\ud800"``): ``json.loads`` takes it, but no UTF-8 text can
-    hold it, so printing or writing it later fails. Iterative, for arbitrarily deep documents."""
-    stack = [data]
-    while stack:
-        item = stack.pop()
-        if isinstance(item, dict):
-            stack.extend(item.keys())
-            stack.extend(item.values())
-        elif isinstance(item, list):
-            stack.extend(item)
-        elif isinstance(item, str):
-            try:
-                item.encode("utf-8")
-            except UnicodeEncodeError as exc:
-                raise InputError(
-                    f"{what} {path!r} holds an unpaired UTF-16 surrogate escape in the string "
-                    + (f"{item!a}" if len(item) <= 60 else f"{item[:60]!a}...")
-                ) from exc
 
 
 def _with_flags(problem: Problem, changes: dict[str, Any], flags: dict[str, str]) -> Problem:

@@ -539,6 +539,68 @@ def issues_from_validation_error(
     return found
 
 
+_SURROGATE = re.compile("[\ud800-\udfff]")
+"""A surrogate in decoded JSON text: always an unpaired one, as the decoder joins an escaped pair into one."""
+
+MAX_SURROGATE_ISSUES = 10
+"""At most this many unpaired surrogates are named at once (a document may hold thousands)."""
+
+_Trail = tuple[Any, str | int] | None
+"""Where a value is in a document: None at the root, else (the parent's trail, the key or index in it)."""
+
+
+def unpaired_surrogates(data: Any) -> list[Issue]:
+    """An issue for each string of decoded JSON ``data``, key or value, that holds an unpaired UTF-16
+    surrogate, with its field path; in document order, at most :data:`MAX_SURROGATE_ISSUES`.
+
+    ``json.loads`` reads an escaped lone surrogate (``"\\ud800"``), but no UTF-8 text can hold one, so
+    whatever prints, stores or answers it later fails; the CLI and the API refuse such a document with these
+    issues. A key that holds one is reported at the path of its object, since its own path could not be
+    written. Walked with a stack, not recursion: the decoder reads JSON nested deeper than Python recurses.
+    """
+    issues: list[Issue] = []
+    # (a value or a key, where it is, whether it is a key): a key is checked just before its value.
+    stack: list[tuple[Any, _Trail, bool]] = [(data, None, False)]
+    while stack and len(issues) < MAX_SURROGATE_ISSUES:
+        value, trail, is_key = stack.pop()
+        if isinstance(value, str):
+            found = _SURROGATE.search(value)
+            if found is None:
+                continue
+            what = "the string"
+            if is_key:
+                # Escaped, so that the message can be encoded; cut, as a key can be as long as the document.
+                shown = value[:40].encode("utf-8", "backslashreplace").decode() + "..." * (len(value) > 40)
+                what = f"the key '{shown}'"
+            issues.append(Issue(_trail_path(trail), _surrogate_message(what, found)))
+        elif isinstance(value, dict):
+            entries: list[tuple[Any, _Trail, bool]] = []
+            for key, child in value.items():
+                entries.append((key, trail, True))
+                if _SURROGATE.search(key) is None:  # else its value's path could not be written either
+                    entries.append((child, (trail, key), False))
+            stack.extend(reversed(entries))
+        elif isinstance(value, list):
+            stack.extend((value[i], (trail, i), False) for i in reversed(range(len(value))))
+    return issues
+
+
+def _surrogate_message(what: str, found: re.Match[str]) -> str:
+    return (
+        f"{what} holds an unpaired UTF-16 surrogate (\\u{ord(found.group()):04x}), which is not a character: "
+        "send the character itself, or both halves of its surrogate pair"
+    )
+
+
+def _trail_path(trail: _Trail) -> str:
+    """A trail of :func:`unpaired_surrogates` as a field path (:func:`_loc`): ``agents[0].task``."""
+    parts: list[str | int] = []
+    while trail is not None:
+        trail, part = trail
+        parts.append(part)
+    return _loc(reversed(parts))
+
+
 # ---- loading -------------------------------------------------------------------------------------------
 
 

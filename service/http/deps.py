@@ -21,14 +21,14 @@ import re
 import threading
 import time
 from collections.abc import Awaitable, Callable
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from service.http.errors import ApiProblem
+from planner.problem import unpaired_surrogates
+from service.http.errors import ApiProblem, issues_out
 from service.http.metrics import HttpMetrics
-from service.http.schemas import IssueOut
 from service.jobs.keys import (
     OPEN,
     Principal,
@@ -206,7 +206,7 @@ async def require_json(request: Request) -> None:
         data = await request.json()  # FastAPI's decoding, cached on the request (/v1/validate decodes later)
     except (ValueError, RecursionError):
         return  # not JSON: the route answers it as it answers any other malformed body
-    issues = unpaired_surrogates(data)
+    issues = issues_out(unpaired_surrogates(data))
     if issues:
         detail = f"{len(issues)} validation error{'s' if len(issues) != 1 else ''}: " + "; ".join(
             f"{i.path}: {i.message}" for i in issues[:3]
@@ -220,15 +220,6 @@ _SURROGATE_BYTES = re.compile(rb"\\u[dD][89a-fA-F]|\xed[\xa0-\xbf]")
 """What UTF-8 JSON holding a surrogate must contain: an escape of one (``\\ud800`` to ``\\udfff``, paired or
 not) or the three bytes UTF-8 would give one, which is not UTF-8 but which Python's JSON decoder reads."""
 
-_SURROGATE = re.compile("[\ud800-\udfff]")
-"""A surrogate in decoded text: always an unpaired one, as the decoder joins an escaped pair into one."""
-
-MAX_SURROGATE_ISSUES = 10
-"""At most this many unpaired surrogates are named in one answer (a body may hold thousands)."""
-
-_Trail = tuple[Any, str | int] | None
-"""Where a value is in the body: None at the root, else (the parent's trail, the key or index in it)."""
-
 
 def _may_hold_surrogates(body: bytes) -> bool:
     """Whether ``body`` needs :func:`unpaired_surrogates`: two substring searches over the bytes, and a
@@ -239,56 +230,3 @@ def _may_hold_surrogates(body: bytes) -> bool:
     if json.detect_encoding(body) not in ("utf-8", "utf-8-sig"):
         return True
     return (b"\\u" in body or b"\xed" in body) and _SURROGATE_BYTES.search(body) is not None
-
-
-def unpaired_surrogates(data: Any) -> list[IssueOut]:
-    """An issue for each string of decoded JSON ``data``, key or value, that holds an unpaired UTF-16
-    surrogate, with its field path; in document order, at most :data:`MAX_SURROGATE_ISSUES`.
-
-    A key that holds one is reported at the path of its object, since its own path could not be written.
-    Walked with a stack, not recursion: the decoder reads JSON nested deeper than Python recurses.
-    """
-    issues: list[IssueOut] = []
-    # (a value or a key, where it is, whether it is a key): a key is checked just before its value.
-    stack: list[tuple[Any, _Trail, bool]] = [(data, None, False)]
-    while stack and len(issues) < MAX_SURROGATE_ISSUES:
-        value, trail, is_key = stack.pop()
-        if isinstance(value, str):
-            found = _SURROGATE.search(value)
-            if found is None:
-                continue
-            what = "the string"
-            if is_key:
-                # Escaped, so that the message can be encoded; cut, as a key can be as long as the body.
-                shown = value[:40].encode("utf-8", "backslashreplace").decode() + "..." * (len(value) > 40)
-                what = f"the key '{shown}'"
-            issues.append(IssueOut(path=_path(trail), message=_surrogate_message(what, found)))
-        elif isinstance(value, dict):
-            entries: list[tuple[Any, _Trail, bool]] = []
-            for key, child in value.items():
-                entries.append((key, trail, True))
-                if _SURROGATE.search(key) is None:  # else its value's path could not be written either
-                    entries.append((child, (trail, key), False))
-            stack.extend(reversed(entries))
-        elif isinstance(value, list):
-            stack.extend((value[i], (trail, i), False) for i in reversed(range(len(value))))
-    return issues
-
-
-def _surrogate_message(what: str, found: re.Match[str]) -> str:
-    return (
-        f"{what} holds an unpaired UTF-16 surrogate (\\u{ord(found.group()):04x}), which is not a character: "
-        "send the character itself, or both halves of its surrogate pair"
-    )
-
-
-def _path(trail: _Trail) -> str:
-    """A trail of :func:`unpaired_surrogates` as a field path in the planner's style: ``agents[0].task``."""
-    parts: list[str | int] = []
-    while trail is not None:
-        trail, part = trail
-        parts.append(part)
-    out = ""
-    for part in reversed(parts):
-        out += f"[{part}]" if isinstance(part, int) else ("." if out else "") + part
-    return out or "(root)"
