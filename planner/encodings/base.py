@@ -31,6 +31,36 @@ PROGRESS_INTERVAL_S = 0.25
 """The least time between two progress reports a caller of :func:`planner.solve.solve` receives."""
 
 
+class BuildInterrupted(Exception):
+    """Raised inside a model build (of either encoding) once the time limit has passed or a stop was asked
+    for."""
+
+
+def build_check(
+    deadline: float,
+    stop: StopCheck | None,
+    late: type[BuildInterrupted] = BuildInterrupted,
+    clock: Callable[[], float] = time.perf_counter,
+) -> Callable[[], None]:
+    """A check for the build loops: raises ``late`` once ``clock()`` passes ``deadline``, BuildInterrupted
+    once ``stop()`` says so.
+
+    ``stop`` is polled at most every 50 ms (it may take a lock); the clock on every call.
+    """
+    polled = [0.0]
+
+    def check() -> None:
+        now = clock()
+        if now > deadline:
+            raise late("time limit reached while building the model")
+        if stop is not None and now - polled[0] >= 0.05:
+            polled[0] = now
+            if stop():
+                raise BuildInterrupted("stop requested while building the model")
+
+    return check
+
+
 class ProgressThrottle:
     """Relays progress reports to ``on_progress``: the first at once, then at most one per ``interval_s``.
 

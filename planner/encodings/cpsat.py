@@ -49,8 +49,8 @@ Around the model (:func:`solve_with_config`):
   (:meth:`_Builder.idle_agents`); when M makes the objective lexicographic, the model is first solved with
   every task required;
 - the time limit covers all of it: every build loop checks the clock and the stop request
-  (:func:`_build_check`), so a problem at the size caps ends within its limit, and a cancel during the
-  build is honoured at once.
+  (:func:`planner.encodings.base.build_check`), so a problem at the size caps ends within its limit, and a
+  cancel during the build is honoured at once.
 
 ``bench/tune_cpsat.py`` and ``bench/team_scale.py`` measured each of these choices (numbers in their
 docstrings and bench/README.md); the defaults of :class:`CpsatConfig` are what paid. The public entry point
@@ -88,6 +88,7 @@ from planner.encodings.base import (
     RawStatus,
     SolveParams,
     StopCheck,
+    build_check,
     gap_of,
 )
 from planner.encodings.cpsat_bounds import _merged, relaxed_facts, visit_facts, visits
@@ -103,7 +104,6 @@ from planner.encodings.cpsat_config import (
 )
 from planner.encodings.cpsat_model import (
     _build,
-    _build_check,
     _capabilities_read,
     _distances,
     _exact_objective,
@@ -531,7 +531,7 @@ def _solve_team(
     parameters = _parameters(params, config)
     # The build stops at 90% of the limit: freeing a partial model at the size caps took another 15% of the
     # time it had been building (0.6 s after 4 s), and the answer must come within the limit.
-    check = _build_check(started + BUILD_SHARE * params.time_limit_s, stop)
+    check = build_check(started + BUILD_SHARE * params.time_limit_s, stop)
     facts = AgentFacts() if facts is None else facts
     if config.visit_bounds:
         facts = _merged(facts, visit_facts(problem, params))

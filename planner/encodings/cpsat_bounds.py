@@ -25,9 +25,10 @@ from ortools.sat.python import cp_model
 from planner.encodings.base import (
     SolveParams,
     StopCheck,
+    build_check,
 )
 from planner.encodings.cpsat_config import AgentFacts, BudgetSpent, CpsatConfig
-from planner.encodings.cpsat_model import _build_check, _Builder, _collaboration_never, _distances, _presence
+from planner.encodings.cpsat_model import _Builder, _collaboration_never, _distances, _presence
 from planner.encodings.cpsat_run import _apply, _bound, _parameters
 from planner.formula import (
     Always,
@@ -193,7 +194,7 @@ def relaxed_facts(
     one after the other, with the same bounds (2026-12-24, bench/README.md, "The relaxed solves on two
     threads").
     """
-    check = _build_check(budget, stop, BudgetSpent)
+    check = build_check(budget, stop, BudgetSpent)
     m, horizon = params.M, problem.horizon
     first_of: dict[Hashable, int] = {}
     """Each distinct solve's key and the first agent that asks for it."""

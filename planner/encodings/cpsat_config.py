@@ -13,6 +13,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, TypeAlias, get_args, get_origin, get_type_hints
 
+from planner.encodings.base import BuildInterrupted as BuildInterrupted  # where the encodings import it
+
 Lit: TypeAlias = Any
 """A CP-SAT literal (a Boolean variable or its negation) or a Python ``bool`` for a folded constant."""
 
@@ -313,10 +315,6 @@ allowed)."""
 
 
 DEFAULT_CONFIG = CpsatConfig()
-
-
-class BuildInterrupted(Exception):
-    """Raised inside the model build when the time limit has passed or a stop was requested."""
 
 
 class BudgetSpent(BuildInterrupted):

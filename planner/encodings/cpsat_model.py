@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import itertools
-import time
 from collections import deque
 from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -26,9 +25,8 @@ from ortools.util.python.sorted_interval_list import Domain
 
 from planner.encodings.base import (
     SolveParams,
-    StopCheck,
 )
-from planner.encodings.cpsat_config import AgentFacts, BuildInterrupted, CpsatConfig, Lit
+from planner.encodings.cpsat_config import AgentFacts, CpsatConfig, Lit
 from planner.errors import SolveError, TrajectoryError
 from planner.evaluator import Evaluation, evaluate
 from planner.formula import (
@@ -156,27 +154,6 @@ def _build(
         if not idle:
             return builder, variables
         frozen |= idle
-
-
-def _build_check(
-    deadline: float, stop: StopCheck | None, late: type[BuildInterrupted] = BuildInterrupted
-) -> Callable[[], None]:
-    """A check for the build loops: raises ``late`` past ``deadline``, BuildInterrupted once ``stop()``.
-
-    ``stop`` is polled at most every 50 ms (it may take a lock); the clock on every call.
-    """
-    polled = [0.0]
-
-    def check() -> None:
-        now = time.perf_counter()
-        if now > deadline:
-            raise late("time limit reached while building the model")
-        if stop is not None and now - polled[0] >= 0.05:
-            polled[0] = now
-            if stop():
-                raise BuildInterrupted("stop requested while building the model")
-
-    return check
 
 
 def _collaboration_never(cat: Cat, others: Mapping[str, int]) -> bool:

@@ -24,10 +24,10 @@ from planner.encodings.base import (
     SolveParams,
     StopCheck,
     StopWatcher,
+    build_check,
 )
 from planner.encodings.cpsat_config import AgentFacts, BuildInterrupted, CpsatConfig, ParamValue
 from planner.encodings.cpsat_model import (
-    _build_check,
     _Builder,
     _capabilities_read,
     _distances,
@@ -238,7 +238,7 @@ def _improve_by_neighbourhoods(
     """
     n = len(problem.agents)
     first = _problem_start(problem, params) if start is None else [list(path) for path in start]
-    check = _build_check(deadline, stop)
+    check = build_check(deadline, stop)
     objective, satisfied, team_satisfied = _scores(problem, params, first)
     best = _Incumbent(first, objective, satisfied, team_satisfied=team_satisfied)
     reach = _start_distances(problem)

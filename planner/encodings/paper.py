@@ -67,6 +67,7 @@ from typing import Any, Literal
 from ortools.linear_solver import pywraplp
 
 from planner.encodings.base import (
+    BuildInterrupted,
     Progress,
     ProgressCallback,
     RawSolution,
@@ -74,6 +75,7 @@ from planner.encodings.base import (
     SolveParams,
     StopCheck,
     StopWatcher,
+    build_check,
     gap_of,
     integral_bound,
 )
@@ -243,8 +245,8 @@ class PaperModel:
     """The ids of the tasks :func:`add_required` makes hard; None: the problem's required tasks."""
     check: Callable[[], None] = field(default=lambda: None)
     """Called in the build loops (once per agent and time, and per formula node read): raises
-    :class:`BuildStopped` once the time limit has passed or a stop was asked for. It adds nothing to the
-    model."""
+    :class:`~planner.encodings.base.BuildInterrupted` once the time limit has passed or a stop was asked
+    for. It adds nothing to the model."""
 
     @property
     def horizon(self) -> int:
@@ -733,29 +735,8 @@ BUILD_STEPS = (
 )
 
 
-class BuildStopped(Exception):
-    """Raised inside the MIP build when the time limit has passed or (``requested``) a stop was asked for."""
-
-    def __init__(self, message: str, requested: bool) -> None:
-        super().__init__(message)
-        self.requested = requested
-
-
-def build_check(deadline: float, stop: StopCheck | None = None) -> Callable[[], None]:
-    """A :attr:`PaperModel.check`: raises :class:`BuildStopped` past ``deadline`` (``time.monotonic``), or
-    once ``stop()`` says so (polled at most every 50 ms: it may take a lock)."""
-    polled = [0.0]
-
-    def check() -> None:
-        now = time.monotonic()
-        if now > deadline:
-            raise BuildStopped("time limit reached while building the MIP", requested=False)
-        if stop is not None and now - polled[0] >= 0.05:
-            polled[0] = now
-            if stop():
-                raise BuildStopped("stopped while building the MIP", requested=True)
-
-    return check
+class _TimeLimitReached(BuildInterrupted):
+    """The MIP's build ran past the time limit (a stop raises :class:`BuildInterrupted` itself)."""
 
 
 def build_model(
@@ -766,7 +747,8 @@ def build_model(
 ) -> PaperModel:
     """The whole MIP of section IV.B: every build step, in order (``required``: see PaperModel.required).
 
-    ``check`` (see :attr:`PaperModel.check`, e.g. :func:`build_check`) may raise :class:`BuildStopped` in the
+    ``check`` (see :attr:`PaperModel.check`, e.g. :func:`~planner.encodings.base.build_check`) may raise
+    :class:`~planner.encodings.base.BuildInterrupted` in the
     build loops: a big problem's MIP takes minutes and gigabytes to build, which its time limit and a
     cancel must be able to cut short. It changes nothing in the model.
     """
@@ -882,8 +864,9 @@ def solve_paper(
     """
     started = time.monotonic()
     try:
-        pm = build_model(problem, params, check=build_check(started + params.time_limit_s, stop))
-    except BuildStopped as exc:
+        check = build_check(started + params.time_limit_s, stop, _TimeLimitReached, time.monotonic)
+        pm = build_model(problem, params, check=check)
+    except BuildInterrupted as exc:
         # No model, so no incumbent: "unknown", as a solve that found nothing in its time (docs/design.md §5).
         elapsed = time.monotonic() - started
         log.debug("paper MIP: %s after %.3f s", exc, elapsed)
@@ -896,7 +879,7 @@ def solve_paper(
             "random_seed": params.random_seed,
             "collaboration": params.collaboration,
             "M": params.M,
-            "stopped": exc.requested,
+            "stopped": not isinstance(exc, _TimeLimitReached),
             "build_interrupted": True,
         }
         return RawSolution("unknown", None, None, None, 0, BACKEND, built_in)
@@ -991,8 +974,10 @@ def _conflict(problem: Problem, params: SolveParams, deadline: float) -> list[st
         if left <= 0:
             return core
         try:
-            pm = build_model(problem, params, frozenset(trial), build_check(deadline))
-        except BuildStopped:
+            pm = build_model(
+                problem, params, frozenset(trial), build_check(deadline, None, clock=time.monotonic)
+            )
+        except BuildInterrupted:
             return core
         left = deadline - time.monotonic()
         pm.solver.SetTimeLimit(max(1, round(left * 1000)))
