@@ -20,9 +20,18 @@ import difflib
 import re
 from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal, TypeVar, get_args
+from typing import Annotated, Any, Literal, TypeVar, get_args
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    TypeAdapter,
+    ValidationError,
+    model_validator,
+)
+from pydantic_core import PydanticCustomError
 
 from planner.errors import FormulaSyntaxError, Issue, ProblemError
 from planner.formula import AgentAt, Count, Formula, cats, depth, horizon, size, team_atoms
@@ -32,12 +41,57 @@ from planner.syntax import parse
 Encoding = Literal["cpsat", "paper"]
 
 DEFAULT_M = 50
+"""The paper's M; an omitted M is this, or T_p + 1 where the planning horizon T_p is 50 or more."""
 MAX_WEIGHT = 1_000_000
 """The largest M and team-task weight. The objective, at most 64 agents' M plus the team tasks' weights, then
 stays far inside the range where both encodings' arithmetic is exact (CP-SAT's integers; SCIP's doubles,
 whose gap test must tell one move apart). No ranking needs more: from M = 16,001 on, one more satisfied
 task (2M) outweighs all the team's motion (at most 64 agents x 500 moves)."""
-"""The paper's M; an omitted M is this, or T_p + 1 where the planning horizon T_p is 50 or more."""
+
+
+def _json_kind(value: object) -> str:
+    return "a boolean" if isinstance(value, bool) else "a string" if isinstance(value, str) else "a number"
+
+
+def _integer_only(value: object) -> object:
+    """Before Pydantic's int check: a JSON string or boolean is no integer (Pydantic alone reads ``"5"``
+    as 5 and ``true`` as 1, so a quoted or mistyped value would be solved as something nobody wrote)."""
+    if isinstance(value, bool | str):
+        raise PydanticCustomError(
+            "int_type", "Input should be an integer, not {kind}", {"kind": _json_kind(value)}
+        )
+    return value
+
+
+def _number_only(value: object) -> object:
+    """Before Pydantic's float check: a JSON string or boolean is no number."""
+    if isinstance(value, bool | str):
+        raise PydanticCustomError(
+            "float_type", "Input should be a number, not {kind}", {"kind": _json_kind(value)}
+        )
+    return value
+
+
+def _boolean_only(value: object) -> object:
+    """Before Pydantic's bool check: only ``true`` and ``false`` (Pydantic alone reads ``"no"``, ``0`` and
+    ``"off"`` as false, so ``"collaboration": "false "`` or a 2 would be a silent guess)."""
+    if not isinstance(value, bool):
+        raise PydanticCustomError(
+            "bool_type", "Input should be true or false, not {kind}", {"kind": _json_kind(value)}
+        )
+    return value
+
+
+JsonInt = Annotated[int, BeforeValidator(_integer_only)]
+"""An integer field of the JSON formats: a JSON number with no fractional part (``5`` or ``5.0``), never a
+string or a boolean; the formula JSON trees read their numbers the same way (:mod:`planner.formula_json`)."""
+OptionalJsonInt = Annotated[int | None, BeforeValidator(_integer_only)]
+""":data:`JsonInt` or null. The validator stands outside the union: inside it, the field's bounds would leave
+the schema (``openapi.json`` would say ``ge`` where JSON Schema says ``minimum``)."""
+JsonFloat = Annotated[float, BeforeValidator(_number_only)]
+"""A number field of the JSON formats: any JSON number, never a string or a boolean."""
+JsonBool = Annotated[bool, BeforeValidator(_boolean_only)]
+"""A boolean field of the JSON formats: ``true`` or ``false`` only."""
 
 
 def default_m(planning_horizon: int) -> int:
@@ -66,8 +120,10 @@ class GridSpec(BaseModel):
     """A ``rows`` x ``cols`` grid; node ids are ``"row,col"`` (0-based); moves go to the 4 neighbours."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    rows: int = Field(ge=1, description='Number of rows; node ids are `"row,col"`, 0-based.', examples=[5])
-    cols: int = Field(ge=1, description="Number of columns.", examples=[5])
+    rows: JsonInt = Field(
+        ge=1, description='Number of rows; node ids are `"row,col"`, 0-based.', examples=[5]
+    )
+    cols: JsonInt = Field(ge=1, description="Number of columns.", examples=[5])
 
 
 class GraphSpec(BaseModel):
@@ -80,7 +136,7 @@ class GraphSpec(BaseModel):
         description="Directed edges `[from, to]`; staying at a node is always allowed and needs no edge.",
         examples=[[["depot", "a"], ["a", "b"]]],
     )
-    undirected: bool = Field(
+    undirected: JsonBool = Field(
         default=False, description="If true every edge also gets its reverse.", examples=[True]
     )
 
@@ -142,7 +198,7 @@ class AgentSpec(BaseModel):
         "except one that departed earlier (its history ends at `departs`).",
         examples=[["2,2", "1,2"]],
     )
-    departs: int | None = Field(
+    departs: OptionalJsonInt = Field(
         default=None,
         ge=0,
         description="The agent is present at times 0..departs and absent from departs + 1 on: nowhere, "
@@ -150,14 +206,14 @@ class AgentSpec(BaseModel):
         "absent steps. At most T_p.",
         examples=[4],
     )
-    joins: int | None = Field(
+    joins: OptionalJsonInt = Field(
         default=None,
         ge=0,
         description="The agent is absent at times before `joins` and at `start` at time `joins`. At most "
         "T_p; its task is still judged from time 0 (no atom of its own holds before it joins).",
         examples=[3],
     )
-    required: bool = Field(
+    required: JsonBool = Field(
         default=False,
         description="If true, a plan must satisfy this agent's task (docs/design.md §10.3); see "
         "`team_tasks[].required`.",
@@ -188,7 +244,7 @@ class TeamTaskSpec(BaseModel):
         description=TEAM_TASK_DESCRIPTION,
         examples=["count(wheels @ Bridge) <= 0 U[0,12] count(inspect @ Bridge) >= 1"],
     )
-    weight: int | None = Field(
+    weight: OptionalJsonInt = Field(
         default=None,
         ge=1,
         le=MAX_WEIGHT,
@@ -196,7 +252,7 @@ class TeamTaskSpec(BaseModel):
         "M, which exceeds any one agent's motion cost. At most 1,000,000.",
         examples=[50],
     )
-    required: bool = Field(
+    required: JsonBool = Field(
         default=False,
         description="If true, a plan must satisfy it; when the required tasks cannot all hold the status is "
         "`infeasible` and `conflict` names a small set of them that cannot hold together.",
@@ -208,12 +264,12 @@ class _SolveOptions(BaseModel):
     """The options a problem sent and a problem solved share (every one has a default)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    collaboration: bool = Field(
+    collaboration: JsonBool = Field(
         default=True,
         description="If false, every CAT is judged by its label alone (the paper's baseline).",
         examples=[True],
     )
-    time_limit_s: float = Field(
+    time_limit_s: JsonFloat = Field(
         default=30.0,
         gt=0,
         le=86_400,
@@ -224,8 +280,10 @@ class _SolveOptions(BaseModel):
     encoding: Encoding = Field(
         default="cpsat", description="'cpsat' (fast) or 'paper' (the paper's MIP).", examples=["cpsat"]
     )
-    random_seed: int = Field(default=0, ge=0, le=2**31 - 1, description="Solver random seed.", examples=[0])
-    num_workers: int | None = Field(
+    random_seed: JsonInt = Field(
+        default=0, ge=0, le=2**31 - 1, description="Solver random seed.", examples=[0]
+    )
+    num_workers: OptionalJsonInt = Field(
         default=None,
         ge=1,
         le=64,
@@ -233,7 +291,7 @@ class _SolveOptions(BaseModel):
         "for larger teams with `cpsat` (measured on 2 cores; the server may cap it).",
         examples=[1],
     )
-    allow_similar_names: bool = Field(
+    allow_similar_names: JsonBool = Field(
         default=False,
         description="Allow capability or label names that differ only in case or separators (`_`, `-`, "
         "spaces) from another name in the problem, such as `WiFi` and `wifi`. Off: such a name is an error "
@@ -245,7 +303,7 @@ class _SolveOptions(BaseModel):
 class OptionsSpec(_SolveOptions):
     """Solve options as a problem sends them; every field has a default."""
 
-    M: int | None = Field(
+    M: OptionalJsonInt = Field(
         default=None,
         ge=1,
         le=MAX_WEIGHT,
@@ -259,7 +317,7 @@ class OptionsSpec(_SolveOptions):
 class Options(_SolveOptions):
     """Solve options as a problem is solved with them: M decided (see :func:`default_m`)."""
 
-    M: int = Field(
+    M: JsonInt = Field(
         default=DEFAULT_M,
         ge=1,
         le=MAX_WEIGHT,

@@ -23,14 +23,14 @@ from pydantic import BaseModel, ConfigDict, Field
 from planner.errors import Issue, ProblemError, TrajectoryError
 from planner.evaluator import check_trajectories
 from planner.plan import Plan, has_plan
-from planner.problem import AgentSpec, Problem, load_problem
+from planner.problem import AgentSpec, JsonInt, Problem, load_problem
 
 
 class Observation(BaseModel):
     """What was observed at time k of a plan's execution (docs/design.md §9)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    time: int = Field(ge=0, description="k: the time of the observation; the new plan keeps times 0..k.")
+    time: JsonInt = Field(ge=0, description="k: the time of the observation; the new plan keeps times 0..k.")
     history: dict[str, list[str]] | None = Field(
         default=None,
         description="Per agent id, its observed node ids at times 0..k (for an agent that joined later, "

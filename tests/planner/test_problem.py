@@ -427,11 +427,84 @@ def test_a_team_task_with_a_bad_weight_still_has_its_formula_checked() -> None:
     ]
     assert errors_of(data) == [
         ("team_tasks[0].weight", "Input should be greater than or equal to 1"),
-        ("team_tasks[0].required", "Input should be a valid boolean, unable to interpret input"),
+        ("team_tasks[0].required", "Input should be true or false, not a string"),
         ("team_tasks[0].task", "unknown agent 'z' in agent(...)"),
         ("team_tasks[1].weight", "Input should be less than or equal to 1000000"),
         (
             "team_tasks[1].id",
             "team task id 'a' is also the id of agents[0]: a conflict names tasks by id, so they must differ",
         ),
+    ]
+
+
+def _at(data: dict[str, Any], path: str, value: Any) -> dict[str, Any]:
+    """``data`` with ``value`` set at the dotted ``path`` (digits index a list)."""
+    *parents, last = path.split(".")
+    node: Any = data
+    for key in parents:
+        node = node[int(key)] if key.isdigit() else node.setdefault(key, {})
+    node[int(last) if last.isdigit() else last] = value
+    return data
+
+
+SCALARS = [
+    ("environment.grid.rows", "integer", 2),
+    ("agents.0.departs", "integer", 3),
+    ("agents.1.joins", "integer", 1),
+    ("agents.0.required", "boolean", True),
+    ("team_tasks.0.weight", "integer", 10),
+    ("team_tasks.0.required", "boolean", False),
+    ("options.M", "integer", 50),
+    ("options.collaboration", "boolean", True),
+    ("options.time_limit_s", "number", 5),
+    ("options.random_seed", "integer", 0),
+    ("options.num_workers", "integer", 1),
+    ("options.allow_similar_names", "boolean", False),
+]
+"""Every number and boolean of the problem format: its path, JSON type and a valid value."""
+
+MISTYPED = {
+    "integer": [("5", "a string"), (True, "a boolean"), (False, "a boolean")],
+    "number": [("5", "a string"), (True, "a boolean")],
+    "boolean": [
+        ("true", "a string"),
+        ("no", "a string"),
+        (1, "a number"),
+        (0, "a number"),
+        (0.0, "a number"),
+    ],
+}
+EXPECTED = {"integer": "an integer", "number": "a number", "boolean": "true or false"}
+
+
+def with_team_task(data: dict[str, Any]) -> dict[str, Any]:
+    data["team_tasks"] = [{"id": "t", "task": "F[0,3] count(carry @ Goal) >= 1"}]
+    return data
+
+
+@pytest.mark.parametrize(("path", "kind", "valid"), SCALARS)
+def test_a_number_or_boolean_of_the_wrong_json_type_is_refused(path: str, kind: str, valid: Any) -> None:
+    """Pydantic alone reads ``"5"`` as 5, ``true`` as 1 and ``"no"``, ``0`` as false: a quoted or mistyped
+    value was solved as something nobody wrote (``"M": true`` was M = 1). The formula trees already refused
+    such values; now the whole format does, each with its path and the type it got."""
+    loaded = load_problem(_at(with_team_task(base()), path, valid))
+    assert loaded.agents  # the valid value is accepted where the wrong types are refused
+    for value, got in MISTYPED[kind]:
+        dotted = ".".join(f"[{key}]" if key.isdigit() else key for key in path.split(".")).replace(".[", "[")
+        assert errors_of(_at(with_team_task(base()), path, value)) == [
+            (dotted, f"Input should be {EXPECTED[kind]}, not {got}")
+        ], (path, value)
+
+
+def test_integral_numbers_stay_integers_and_fractions_stay_refused() -> None:
+    """A JSON number with no fractional part is an integer (JSON Schema's reading: ``5.0`` is 5), an integer
+    is a number, and a fraction where an integer is asked stays an error."""
+    data = base()
+    data["options"] = {"M": 60.0, "time_limit_s": 7, "random_seed": 3.0}
+    options = load_problem(data).options
+    assert (options.M, options.time_limit_s, options.random_seed) == (60, 7.0, 3)
+    assert isinstance(options.M, int) and isinstance(options.time_limit_s, float)
+    data["options"] = {"M": 60.5}
+    assert errors_of(data) == [
+        ("options.M", "Input should be a valid integer, got a number with a fractional part")
     ]

@@ -391,6 +391,40 @@ def test_a_submission_gets_every_error_at_once_in_plain_words(shared_server: Ser
 
 
 @pytest.mark.processes
+def test_a_quoted_number_or_a_number_for_a_boolean_is_refused_on_every_route(shared_server: Server) -> None:
+    """The problem format's numbers and booleans take JSON numbers and booleans only: ``"M": "50"`` was
+    solved as 50, ``"M": true`` as M = 1 and ``"collaboration": "no"`` as false. Refused now on every route
+    that reads a problem or an observation, each value named, and nothing is stored."""
+    problem = tiny_problem()
+    problem["options"] = {"M": "50", "collaboration": "no", "time_limit_s": True}
+    expected = [
+        ("options.collaboration", "Input should be true or false, not a string"),
+        ("options.time_limit_s", "Input should be a number, not a boolean"),
+        ("options.M", "Input should be an integer, not a string"),
+    ]
+    with shared_server.client() as client:
+        parent = client.post("/v1/jobs?wait=20", json=tiny_problem(8)).json()
+        assert parent["status"] == "succeeded", parent
+        before = [job["id"] for job in client.get("/v1/jobs", params={"limit": 200}).json()["items"]]
+        errors = assert_problem(client.post("/v1/jobs", json=problem), 422, "validation-error")["errors"]
+        assert [(e["path"], e["message"]) for e in errors] == expected
+        result = client.post("/v1/validate", json=problem).json()
+        assert result["valid"] is False
+        assert [(e["path"], e["message"]) for e in result["errors"]] == expected
+        body = {"problem": problem, "trajectories": {}}
+        errors = assert_problem(client.post("/v1/evaluate", json=body), 422, "validation-error")["errors"]
+        assert [(e["path"], e["message"]) for e in errors] == [("problem." + p, m) for p, m in expected]
+        replan = {"observation": {"time": "1"}, "options": {"random_seed": False}}
+        response = client.post(f"/v1/jobs/{parent['id']}/replan", json=replan)
+        errors = assert_problem(response, 422, "validation-error")["errors"]
+        assert [(e["path"], e["message"]) for e in errors] == [
+            ("observation.time", "Input should be an integer, not a string"),
+            ("options.random_seed", "Input should be an integer, not a boolean"),
+        ]
+        assert [job["id"] for job in client.get("/v1/jobs", params={"limit": 200}).json()["items"]] == before
+
+
+@pytest.mark.processes
 def test_evaluate_error_paths_point_into_the_request(shared_server: Server) -> None:
     with shared_server.client() as client:
         body = {"problem": tiny_problem(), "trajectories": BAD_STEP}
