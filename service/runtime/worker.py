@@ -40,7 +40,6 @@ import time
 import uuid
 from collections.abc import Callable
 from dataclasses import asdict
-from types import FrameType
 from typing import Any, TypeVar
 
 from planner.encodings.base import Progress
@@ -77,6 +76,8 @@ class _ActiveJob:
         self.claim = claim
         self.lock = threading.Lock()
         self.stop_reason: str | None = None
+        self.stop_seen = False
+        """The solve was told to stop (:meth:`should_stop` answered True): its result may be cut short."""
         self.latest: Progress | None = None
         self.latest_version = 0
         self.written_version = 0
@@ -93,7 +94,10 @@ class _ActiveJob:
                 self.stop_reason = reason
 
     def should_stop(self) -> bool:
-        return self.stop_reason is not None
+        if self.stop_reason is None:
+            return False
+        self.stop_seen = True
+        return True
 
 
 class _Outage:
@@ -285,12 +289,14 @@ class Worker:
         if reason == "lost":
             log.warning("worker %s lost the lease of job %s; its result is discarded", self.id, claim.job_id)
             return
-        if reason == "shutdown":
+        if reason == "shutdown" and active.stop_seen:  # cut short: the next attempt gets the whole limit
             released = self._retrying(
                 "release", lambda: self.store.release(claim.job_id, self.id, claim.attempt)
             )
             log.info("worker %s %s job %s", self.id, "released" if released else "lost", claim.job_id)
             return
+        if reason == "shutdown":
+            log.info("worker %s: job %s ended before the shutdown reached its solve", self.id, claim.job_id)
         final = _final_progress(plan, active.latest)
         status = self._retrying(
             "finish",
@@ -418,6 +424,40 @@ def _planner_solve(problem: Problem, options: Options, **kwargs: Any) -> Plan:
     return solve(problem, options, **kwargs)
 
 
+STOP_SIGNALS = frozenset({signal.SIGTERM, signal.SIGINT})
+
+
+def _signal_taker() -> Callable[[Callable[[int], None]], None]:
+    """Block :data:`STOP_SIGNALS` in this thread (and so in every thread started after it) and return a
+    function that starts a daemon thread calling its handler with each one as it arrives.
+
+    Not ``signal.signal``: a Python handler runs in the main thread only, between two bytecodes, and with
+    two or more CP-SAT workers the main thread sits in CP-SAT's C++ search for the whole solve (CP-SAT's
+    own threads make its callbacks), so a SIGTERM waited for the solve's end. Past the supervisor's grace
+    the worker was killed with the attempt spent, and a third restart failed the job as "abandoned"
+    (docs/design.md §6.4). ``sigwait`` on a thread of its own takes the signal at once, whatever the main
+    thread is doing. The handler is also installed the usual way: it is what runs without
+    ``pthread_sigmask`` (not POSIX), or should a thread started before this one take a signal.
+    """
+    blocking = hasattr(signal, "pthread_sigmask")
+    if blocking:
+        signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+
+    def start(handler: Callable[[int], None]) -> None:
+        for signum in STOP_SIGNALS:
+            signal.signal(signum, lambda number, _frame: handler(number))
+        if not blocking:
+            return
+
+        def take() -> None:
+            while True:
+                handler(signal.sigwait(STOP_SIGNALS))
+
+        threading.Thread(target=take, name="catplan-signals", daemon=True).start()
+
+    return start
+
+
 # -- processes ---------------------------------------------------------------------------------------------
 
 
@@ -426,6 +466,8 @@ def run_worker_process(settings: Settings | None = None, parent_pid: int | None 
 
     With ``parent_pid`` the worker also stops once its parent process is no longer that one.
     """
+    # First, before any thread exists: every thread made later inherits the blocked signals.
+    take_signals = _signal_taker()
     settings = settings or Settings()
     configure_logging(settings.log_level, f"worker-{os.getpid()}")
     # Import the encodings (OR-Tools: about a second) beside registering, so that the first job's time
@@ -438,12 +480,11 @@ def run_worker_process(settings: Settings | None = None, parent_pid: int | None 
     )
     worker = Worker(store, settings, parent_pid=parent_pid)
 
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
+    def on_signal(signum: int) -> None:
         log.info("worker %s got %s: finishing up", worker.id, signal.Signals(signum).name)
         worker.request_stop()
 
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    take_signals(on_signal)
     try:
         worker.run()
     finally:

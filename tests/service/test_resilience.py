@@ -21,6 +21,7 @@ from typing import Any
 import httpx
 import pytest
 
+from planner.instances import team_problem
 from tests.conftest import EXPECTED, ROOT
 from tests.service.conftest import (
     ENGINES,
@@ -111,6 +112,35 @@ def test_kill_9_of_a_worker_mid_solve(server_factory: Callable[..., Server]) -> 
         assert done["status"] == "succeeded" and done["attempts"] == 1, done
     assert not alive(worker)
     assert_finished_once(server, job["id"])
+
+
+def test_sigterm_during_a_two_thread_solve_releases_the_job_at_once(
+    server_factory: Callable[..., Server],
+) -> None:
+    """With two CP-SAT workers the worker's main thread is inside CP-SAT's C++ search for the whole solve, and
+    a Python signal handler runs only there: a SIGTERM waited for the solve's end (30 s here), past the
+    supervisor's grace (5 s), so the worker was killed with its attempt spent. Taken by a thread of its own,
+    the signal stops the solve at once and the job goes back to the queue without spending an attempt."""
+    server = server_factory(workers=1, env={"CATPLAN_MAX_SOLVER_THREADS": "2"})
+    problem = team_problem(10, 20, 20, seed=0)  # not proven in 30 s (bench/README.md)
+    problem["options"] = {**problem.get("options", {}), "time_limit_s": 30, "num_workers": 2}
+    with server.client() as client:
+        job = client.post("/v1/jobs", json=problem).json()
+        searching = wait_for(
+            client, job["id"], lambda j: j["status"] != "queued" and j["progress"] is not None, timeout=60
+        )
+        assert searching["status"] == "running", searching
+        worker = lease_owner_pid(server, job["id"])
+        os.kill(worker, signal.SIGTERM)
+        released = wait_for(client, job["id"], lambda j: j["status"] != "running" or j["attempts"] != 1, 8)
+        assert released["status"] == "queued" and released["attempts"] == 0, released
+        # The next worker takes it as its first attempt; a cancel ends the test without its 30 s.
+        wait_for(client, job["id"], lambda j: j["status"] == "running", timeout=60)
+        assert client.delete(f"/v1/jobs/{job['id']}").status_code in (200, 202)
+        done = wait_for(client, job["id"], finished, timeout=30)
+        assert done["status"] == "cancelled" and done["attempts"] == 1, done
+    assert not alive(worker)
+    assert "did not stop within" not in server.log_tail(400)
 
 
 def test_kill_9_of_a_worker_mid_replan(server_factory: Callable[..., Server]) -> None:

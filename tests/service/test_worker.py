@@ -184,6 +184,28 @@ def test_shutdown_releases_the_job(store: Store, settings: Settings, run_worker:
     assert solver.stopped_after is not None and solver.stopped_after < 2
 
 
+def test_a_solve_that_ended_before_the_shutdown_reached_it_is_recorded(
+    store: Store, settings: Settings, run_worker: Any
+) -> None:
+    """A SIGTERM arriving as the solve returns (it never read ``stop`` after the request) no longer throws
+    the finished plan away: the job was released and solved again from scratch, with another plan."""
+    job_id = enqueue(store, settings)
+    asked: list[bool] = []
+    worker: Worker
+
+    def solve_then_shutdown(problem: Problem, options: Options, **kwargs: Any) -> Plan:
+        asked.append(kwargs["stop"]())
+        worker.request_stop()  # the signal, after the solve's last look at stop
+        return stub_plan(problem, "optimal")
+
+    worker = Worker(store, settings, solve_fn=solve_then_shutdown)
+    run_worker(worker).join(timeout=10)
+    job = store.get(job_id)
+    assert asked == [False]
+    assert job.status == "succeeded" and job.attempts == 1, job
+    assert json.loads(store.plan_json(job_id))["status"] == "optimal"
+
+
 def test_a_worker_that_lost_its_lease_discards_its_result(
     store: Store, settings: Settings, run_worker: Any
 ) -> None:
