@@ -36,6 +36,7 @@ import base64
 import binascii
 import json
 import logging
+import re
 import threading
 import time
 import uuid
@@ -1129,12 +1130,25 @@ def _encode_cursor(job: Job) -> str:
 
 
 def _decode_cursor(cursor: str) -> tuple[datetime, str]:
+    """The (creation time, job id) of the last job of a page, as :func:`_encode_cursor` wrote them.
+
+    A cursor is the client's text, so anything else is refused here, before it reaches the database: a time
+    whose conversion to UTC leaves the calendar (``9999-12-31T23:59:59-14:00`` answered 500), and an id
+    that no job can have (a lone surrogate, which the database driver cannot encode, answered 500 too).
+    """
     try:
         raw = base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4))
         created_text, job_id = json.loads(raw)
         created = datetime.fromisoformat(created_text)
-    except (binascii.Error, ValueError, TypeError) as exc:
+        if created.tzinfo is None:
+            raise ValueError("a cursor's time has a zone")
+        created = created.astimezone(UTC)
+    except (binascii.Error, ValueError, TypeError, OverflowError) as exc:
         raise InvalidCursor("this cursor was not issued by GET /v1/jobs") from exc
-    if created.tzinfo is None or not isinstance(job_id, str):
+    if not isinstance(job_id, str) or not _JOB_ID.fullmatch(job_id):
         raise InvalidCursor("this cursor was not issued by GET /v1/jobs")
     return created, job_id
+
+
+_JOB_ID = re.compile(r"[0-9A-Za-z_-]{1,64}")
+"""What a job id may be in a cursor: the ids this store makes are UUIDs (hex digits and hyphens)."""

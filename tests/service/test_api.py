@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import base64
 import json
 import time
 from typing import Any
@@ -289,6 +290,13 @@ def chunked(total: int) -> Any:
     return [b"[" + half, half + b"1]"]
 
 
+def cursor_of(created: str, job_id: Any) -> str:
+    """``GET /v1/jobs`` with a cursor made by hand the way the server makes its own (a lone surrogate in the
+    id goes in as its JSON escape, as a client may write it)."""
+    text = json.dumps([created, job_id])
+    return "/v1/jobs?cursor=" + base64.urlsafe_b64encode(text.encode()).decode().rstrip("=")
+
+
 BAD_REQUESTS: list[tuple[str, str, str, dict[str, Any], tuple[int, str]]] = [
     # (id, method, path, httpx request arguments, (expected status, problem type))
     ("malformed-json", "POST", "/v1/jobs", raw(b'{"agents": ['), (400, "malformed-json")),
@@ -309,6 +317,20 @@ BAD_REQUESTS: list[tuple[str, str, str, dict[str, Any], tuple[int, str]]] = [
     ("bad-status-filter", "GET", "/v1/jobs?status=done", {}, VALIDATION),
     ("bad-limit", "GET", "/v1/jobs?limit=0", {}, VALIDATION),
     ("bad-cursor", "GET", "/v1/jobs?cursor=not-a-cursor", {}, VALIDATION),
+    # Cursors are the client's text: crafted ones answered 500 (a time leaving the calendar in UTC, an id the
+    # database driver cannot encode) and the connection was dropped after it.
+    ("cursor-past-the-calendar", "GET", cursor_of("9999-12-31T23:59:59-14:00", "x"), {}, VALIDATION),
+    ("cursor-lone-surrogate", "GET", cursor_of("2026-12-24T14:22:52+00:00", "\ud800"), {}, VALIDATION),
+    ("cursor-no-zone", "GET", cursor_of("2026-12-24T14:22:52", "x"), {}, VALIDATION),
+    ("cursor-number-id", "GET", cursor_of("2026-12-24T14:22:52+00:00", 7), {}, VALIDATION),
+    ("audit-before-past-64-bits", "GET", f"/v1/audit?before={2**64}", {}, VALIDATION),
+    (
+        "empty-idempotency-key",
+        "POST",
+        "/v1/jobs",
+        {"json": tiny_problem(), "headers": {"Idempotency-Key": ""}},
+        VALIDATION,
+    ),
     ("negative-wait", "POST", "/v1/jobs?wait=-1", {"json": tiny_problem()}, VALIDATION),
     ("bad-last-event-id", "GET", "/v1/jobs/x/events", {"headers": {"Last-Event-ID": "abc"}}, VALIDATION),
     (

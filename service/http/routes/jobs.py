@@ -47,6 +47,7 @@ IdempotencyKey = Annotated[
     str | None,
     Header(
         alias="Idempotency-Key",
+        min_length=1,  # an empty key was stored as one: every empty-keyed submission of a tenant collided
         max_length=255,
         description="Same key and same body: the same job again. Same key, other body: 422.",
     ),

@@ -68,7 +68,9 @@ def revoke_key(key_id: KeyId, store: StoreDep, caller: Admin) -> KeyOut:
 def list_audit(
     store: StoreDep,
     caller: Admin,
-    before: Annotated[int | None, Query(ge=1, description="`next_before` of the previous page.")] = None,
+    before: Annotated[
+        int | None, Query(ge=1, le=2**63 - 1, description="`next_before` of the previous page.")
+    ] = None,
     limit: Annotated[int, Query(ge=1, le=500, description="Records per page.")] = 100,
 ) -> AuditPage:
     """Who created or cancelled which job, newest first."""
