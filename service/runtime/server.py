@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import logging
 import signal
+import socket
 from types import FrameType
 
 import uvicorn
 
 from service.http.app import create_app
-from service.jobs.db import make_engine
+from service.jobs.db import StartupError, make_engine
 from service.jobs.migrations import prepare_database
 from service.jobs.store import Store
 from service.runtime.logs import configure_logging
@@ -54,6 +55,7 @@ def serve(host: str, port: int, workers: int, settings: Settings | None = None) 
         server_header=False,
     )
     server = uvicorn.Server(config)
+    listening = _listen(host, port)  # before any worker starts: a busy port ends the command here
     supervisor = Supervisor(settings, workers) if workers > 0 else None
     if supervisor is not None:
         supervisor.start_background()
@@ -64,13 +66,39 @@ def serve(host: str, port: int, workers: int, settings: Settings | None = None) 
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, _note_signal)
     try:
-        server.run()
+        server.run(sockets=[listening])
+    except SystemExit as stopped:  # uvicorn's own startup failure (exit code 3, which means "no plan" here)
+        if stopped.code not in (None, 0):
+            raise StartupError("the API could not start; the log above says why") from None
+        raise
     finally:
+        listening.close()
         if sender is not None:
             sender.stop()
             sender.store.engine.dispose()
         if supervisor is not None:
             supervisor.stop(settings.shutdown_grace_s)
+
+
+def _listen(host: str, port: int) -> socket.socket:
+    """A socket bound to ``host:port`` for uvicorn to serve on, or :class:`StartupError` saying why not.
+
+    Bound here rather than by uvicorn, which logs a busy port only once the workers and the webhook senders
+    are running, and then exits with code 3 (the CLI's "no plan") instead of the 1 of a service that cannot
+    start (docs/design.md §7).
+    """
+    try:
+        family = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0][0]
+        sock = socket.socket(family, socket.SOCK_STREAM)
+    except OSError as error:
+        raise StartupError(f"cannot listen on {host}:{port}: {error.strerror or error}") from None
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((host, port))
+    except OSError as error:
+        sock.close()
+        raise StartupError(f"cannot listen on {host}:{port}: {error.strerror or error}") from None
+    return sock
 
 
 def _webhook_sender(settings: Settings) -> WebhookSender | None:

@@ -361,3 +361,30 @@ def test_unusable_storage_stops_the_start_with_one_line(tmp_path: Path) -> None:
         assert len(lines) == 1, (name, result.stderr)
         assert "Traceback" not in result.stderr and result.stdout == ""
         assert lines[0].startswith(expected), (name, lines[0])
+
+
+def test_a_busy_port_stops_the_start_with_exit_code_1_before_any_worker(tmp_path: Path) -> None:
+    """uvicorn found the port taken only after the workers and webhook senders were running, and exited
+    with its code 3, which the CLI's contract gives to "no plan"; a service that cannot start exits 1."""
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        full = {k: v for k, v in os.environ.items() if not k.startswith("CATPLAN_") and k != "DATABASE_URL"}
+        full.update({**FAST_ENV, "CATPLAN_DATA_DIR": str(tmp_path / "data")})
+        result = subprocess.run(
+            [sys.executable, "-m", "service.runtime.cli", "serve", "--workers", "1", "--port", str(port)],
+            cwd=ROOT,
+            env=full,
+            capture_output=True,
+            text=True,
+            timeout=60,
+            stdin=subprocess.DEVNULL,
+        )
+    assert result.returncode == 1, (result.stdout, result.stderr)
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert lines[-1] == f"error: cannot listen on 127.0.0.1:{port}: Address already in use", result.stderr
+    assert "Traceback" not in result.stderr
+    assert "started pid" not in result.stderr and "serving on" not in result.stderr, result.stderr
