@@ -20,13 +20,14 @@ table they mention is imported for type checking only); ``tests/client/test_impo
 importing this package loads none of FastAPI, Starlette, uvicorn, SQLAlchemy, SQLModel or OR-Tools.
 
 Every non-2xx answer raises :class:`CatplanError` with the problem+json members (``status``, ``title``,
-``detail``, ``type``, ``errors``...); a network failure raises :class:`httpx.TransportError`.
+``detail``, ``type``, ``errors``...); a network failure raises :class:`httpx.TransportError`; a job id that
+cannot be one (empty, ``.``, ``..``, or holding a ``/``) raises :class:`JobIdError` before any request.
 """
 
 from __future__ import annotations
 
 from catplan_client.client import DEFAULT_SERVER, AsyncClient, Client
-from catplan_client.errors import CatplanError
+from catplan_client.errors import CatplanError, JobIdError
 from catplan_client.sse import (
     EndEvent,
     JobEvent,
@@ -51,6 +52,7 @@ __all__ = [
     "EvaluationOut",
     "IssueOut",
     "JobEvent",
+    "JobIdError",
     "JobOut",
     "JobPage",
     "JobStatus",

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import builtins
 import time
+import urllib.parse
 from collections.abc import AsyncIterator, Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
@@ -19,7 +20,7 @@ from typing import Any, Generic, TypeVar
 import httpx
 from pydantic import BaseModel
 
-from catplan_client.errors import CatplanError, check
+from catplan_client.errors import CatplanError, JobIdError, check
 from catplan_client.sse import EndEvent, JobEvent, SSEDecoder, job_event
 from planner.plan import Plan
 from planner.problem import OptionsSpec, ProblemSpec
@@ -61,6 +62,20 @@ def _submission(idempotency_key: str | None, wait: float | None) -> dict[str, An
     return {"params": {"wait": wait} if wait else None, "headers": headers, "extra_read_s": wait or 0.0}
 
 
+def _job_path(job_id: str, rest: str = "") -> str:
+    """``/v1/jobs/{job_id}`` plus ``rest``, the id escaped as one path segment.
+
+    Put into the path as it was, an id holding ``/`` or ``..`` reached other routes: ``cancel("../keys/K")``
+    sent ``DELETE /v1/keys/K`` and revoked that key. Escaping alone is not enough for ``/``: the server
+    decodes ``%2F`` before routing (``get("J/plan")`` would read J's plan as a job), so an id with a ``/`` is
+    refused here, as are the empty id (the job list) and ``.`` and ``..`` (dot segments, which URLs drop).
+    No job id holds any of them; every other text is one segment, and an id no job has answers 404.
+    """
+    if not isinstance(job_id, str) or job_id in ("", ".", "..") or "/" in job_id:
+        raise JobIdError(f"not a job id: {job_id!r}")
+    return f"/v1/jobs/{urllib.parse.quote(job_id, safe='')}{rest}"
+
+
 def _parse_json(model: type[BaseModel]) -> Callable[[httpx.Response], Any]:
     return lambda response: model.model_validate_json(response.content)
 
@@ -98,11 +113,11 @@ class _Calls:
         if options is not None:
             body["options"] = _body(options)
         kwargs = _submission(idempotency_key, wait)
-        return _Call("POST", f"/v1/jobs/{job_id}/replan", _parse_json(JobOut), json=body, **kwargs)
+        return _Call("POST", _job_path(job_id, "/replan"), _parse_json(JobOut), json=body, **kwargs)
 
     @staticmethod
     def get(job_id: str) -> _Call[JobOut]:
-        return _Call("GET", f"/v1/jobs/{job_id}", _parse_json(JobOut))
+        return _Call("GET", _job_path(job_id), _parse_json(JobOut))
 
     @staticmethod
     def list(
@@ -121,19 +136,19 @@ class _Calls:
 
     @staticmethod
     def plan(job_id: str) -> _Call[Plan]:
-        return _Call("GET", f"/v1/jobs/{job_id}/plan", _parse_json(Plan))
+        return _Call("GET", _job_path(job_id, "/plan"), _parse_json(Plan))
 
     @staticmethod
     def plan_raw(job_id: str) -> _Call[bytes]:
-        return _Call("GET", f"/v1/jobs/{job_id}/plan", lambda response: response.content)
+        return _Call("GET", _job_path(job_id, "/plan"), lambda response: response.content)
 
     @staticmethod
     def plan_svg(job_id: str) -> _Call[str]:
-        return _Call("GET", f"/v1/jobs/{job_id}/plan.svg", lambda response: response.text)
+        return _Call("GET", _job_path(job_id, "/plan.svg"), lambda response: response.text)
 
     @staticmethod
     def cancel(job_id: str) -> _Call[JobOut]:
-        return _Call("DELETE", f"/v1/jobs/{job_id}", _parse_json(JobOut))
+        return _Call("DELETE", _job_path(job_id), _parse_json(JobOut))
 
     @staticmethod
     def validate(problem: Problem) -> _Call[ValidationResult]:
@@ -185,7 +200,7 @@ class _Follow:
 
     @property
     def path(self) -> str:
-        return f"/v1/jobs/{self.job_id}/events"
+        return _job_path(self.job_id, "/events")
 
     def connect(self) -> dict[str, str]:
         """The headers of the next connection; a fresh decoder (a partial event is not carried over)."""

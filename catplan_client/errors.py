@@ -100,3 +100,8 @@ def check(response: httpx.Response) -> httpx.Response:
     if response.is_success:
         return response
     raise CatplanError.of(response)
+
+
+class JobIdError(ValueError):
+    """A text that cannot be a job id (empty, ``.``, ``..`` or holding a ``/``), refused before any request:
+    put into the URL it would name another resource (see ``catplan_client.client._job_path``)."""

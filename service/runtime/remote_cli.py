@@ -99,10 +99,13 @@ def _remote(func: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Nam
     def wrapper(args: argparse.Namespace) -> int:
         import httpx
 
-        from catplan_client import CatplanError
+        from catplan_client import CatplanError, JobIdError
 
         try:
             return func(args)
+        except JobIdError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return planner_cli.EXIT_BAD_INPUT
         except CatplanError as error:
             print(f"error: {error}", file=sys.stderr)
             for issue in error.errors:

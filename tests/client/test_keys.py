@@ -20,7 +20,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from catplan_client import AsyncClient, CatplanError, Client
+from catplan_client import AsyncClient, CatplanError, Client, JobIdError
 from service.http.errors import PROBLEM_BASE, TITLES
 from tests.service.conftest import Server, start_server, tiny_problem
 from tests.service.test_remote_cli import env_for, run
@@ -167,3 +167,45 @@ def test_the_remote_cli_with_a_key(server: Server, keys: Keys, tmp_path: Path) -
         refused = run(env_for(server.url, key), "jobs")
         assert refused.returncode == 2, (key, refused.stderr)
         assert b"error: 401 Authentication required" in refused.stderr and b"Traceback" not in refused.stderr
+
+
+def test_a_job_id_is_one_path_segment_and_reaches_no_other_route(server: Server) -> None:
+    """Put into the URL as it was, ``cancel("../keys/K")`` sent ``DELETE /v1/keys/K``: an admin client
+    revoked tenant a's key, then failed parsing the key as a job. An id with a ``/`` (which the server would
+    decode before routing even if escaped), or ``.``, ``..`` or nothing, is refused before any request; any
+    other text is escaped as one segment, which no job has: 404 ``job-not-found``, in the sync and the async
+    client alike. The key still works."""
+    with server.client() as admin:
+        created = admin.post("/v1/keys", json={"name": "victim", "tenant": "a", "scope": "read"}).json()
+    refused = [f"../keys/{created['id']}", "x/plan", "../../healthz", "", ".", ".."]
+    with Client(server.url, token=TOKEN, timeout=30) as client:
+        job = client.submit(tiny_problem(4))
+        for job_id in ["x?status=queued", "x#plan", "%2e%2e", "%2Fplan", "a b", job.id + "?"]:
+            for call in (client.cancel, client.get, client.plan, client.plan_svg):
+                with pytest.raises(CatplanError) as missing:
+                    call(job_id)
+                assert_problem(missing.value, 404, "job-not-found")
+        for job_id in refused:
+            for call in (client.cancel, client.get, client.plan, client.events):
+                with pytest.raises(JobIdError, match="not a job id"):
+                    result = call(job_id)
+                    if not isinstance(result, CatplanError | str | bytes):
+                        list(result)  # events() is a generator: the check runs at its first step
+            with pytest.raises(JobIdError, match="not a job id"):
+                client.replan(job_id, {"time": 1})
+        assert client.get(job.id).id == job.id  # a real id still works
+
+    async def cancel_async() -> None:
+        async with AsyncClient(server.url, token=TOKEN, timeout=30) as client:
+            await client.cancel(refused[0])
+
+    with pytest.raises(JobIdError, match="not a job id"):
+        asyncio.run(cancel_async())
+    cancelled = run(env_for(server.url, TOKEN), "cancel", refused[0])  # the CLI: exit 2, one line
+    assert cancelled.returncode == 2, cancelled.stderr
+    assert cancelled.stderr.decode().strip() == f"error: not a job id: {refused[0]!r}"
+    with Client(server.url, token=created["key"], timeout=30) as victim:
+        assert isinstance(victim.list().items, list)  # not revoked: tenant a's read key still reads
+    with server.client() as admin:
+        listed = {key["id"]: key for key in admin.get("/v1/keys").json()["items"]}
+    assert listed[created["id"]]["revoked_at"] is None, listed[created["id"]]
