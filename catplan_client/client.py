@@ -316,9 +316,10 @@ class Client(_Base):
         (``POST /v1/jobs/{id}/replan``, docs/design.md §6.11).
 
         ``observation``: ``time`` and what happened up to it (``history`` or ``positions``, ``departed``,
-        ``joined``, ``tasks``). ``options`` replace the parent's solve options (its time limit unless
-        given). ``idempotency_key`` and ``wait`` as for :meth:`submit`. :class:`CatplanError` 409 while the
-        job has no plan, 422 (with field paths) for an observation that does not fit it.
+        ``joined``, ``tasks``). ``options`` change the parent's solve options: each one given replaces
+        the parent's, the others stay (the time limit too, unless given). ``idempotency_key`` and ``wait``
+        as for :meth:`submit`. :class:`CatplanError` 409 while the job has no plan, 422 (with field paths)
+        for an observation that does not fit it.
         """
         return self._run(_Calls.replan(job_id, observation, options, idempotency_key, wait))
 

@@ -271,8 +271,13 @@ def cmd_replan(args: argparse.Namespace) -> int:
     if not isinstance(data, dict):
         raise InputError(f"problem {args.problem!r} must be a JSON object")
     parent = _read_plan(args.plan)
+    if args.problem_out is not None:
+        _writable(args.problem_out, "problem")
     spec = replan_problem(data, parent, _read_observation(args))
     problem = load_problem(spec.problem)
+    if args.problem_out is not None:  # the problem the new plan solves: what a later replan of it reads
+        text = json.dumps(spec.problem, indent=2, ensure_ascii=False) + "\n"
+        _write_text(args.problem_out, text, "problem")
     if not args.json:
         _warn(problem)
     if args.time_limit is not None:
@@ -437,6 +442,12 @@ def add_replan_options(p: argparse.ArgumentParser, json_help: str) -> None:
     )
     p.add_argument("--time-limit", type=float, metavar="S", help="solver time limit in seconds")
     p.add_argument("--json", action="store_true", help=json_help)
+    p.add_argument(
+        "--problem-out",
+        metavar="FILE",
+        help="(local) also write the replanned problem, with the executed history: the problem a later "
+        "replan of the new plan reads",
+    )
 
 
 def add_planner_commands(subs: Any) -> None:

@@ -23,7 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from planner.errors import Issue, ProblemError, TrajectoryError
 from planner.evaluator import check_trajectories
 from planner.plan import Plan, has_plan
-from planner.problem import AgentSpec, JsonInt, Problem, load_problem
+from planner.problem import Agent, AgentSpec, JsonInt, Problem, load_problem
 
 
 class Observation(BaseModel):
@@ -76,10 +76,12 @@ def replan_problem(problem: Mapping[str, Any], plan: Plan, observation: Observat
     """
     parent = load_problem(problem)
     errors: list[Issue] = []
-    trajectories = _plan_trajectories(parent, plan, errors)
+    _check_same_execution(parent, plan, errors)
+    trajectories = _plan_trajectories(parent, plan, errors) if not errors else {}
     k = observation.time
     _check_time(parent, k, errors)
     _check_ids(parent, observation, errors)
+    _check_fixed(parent, observation, errors)
     if errors:
         raise ProblemError(errors)
     raw_agents: list[Any] = list(problem["agents"])
@@ -126,6 +128,65 @@ def replan_problem(problem: Mapping[str, Any], plan: Plan, observation: Observat
             [_translated(issue, sources) for issue in exc.warnings],
         ) from exc
     return ReplanSpec(problem=new_problem, warm_start=trajectories)
+
+
+def _check_same_execution(problem: Problem, plan: Plan, errors: list[Issue]) -> None:
+    """The plan solved this problem as far as execution goes: both fix times up to the same k.
+
+    A replan's plan read with the problem before that replan (which ``catplan replan`` is given by hand)
+    fits its trajectories, but the departures and histories of that replan are in neither: replanning it
+    again silently brought a departed agent back (docs/design.md §9.3).
+    """
+    if plan.executed_until == problem.executed_until:
+        return
+    this = (
+        "this problem has no executed history"
+        if problem.executed_until is None
+        else f"this problem's history reaches time {problem.executed_until}"
+    )
+    errors.append(
+        Issue(
+            "plan.executed_until",
+            f"the plan is of a problem executed up to time {plan.executed_until}, but {this}: give the "
+            "problem that plan solved (`catplan replan --problem-out FILE` writes it)"
+            if plan.executed_until is not None
+            else f"the plan is of a problem with no executed history, but {this}",
+        )
+    )
+
+
+def _check_fixed(problem: Problem, observation: Observation, errors: list[Issue]) -> None:
+    """What the observation says of a time the problem's own history fixes agrees with that history: those
+    times were executed already (a replan of a replan keeps its parent's past). One issue per agent, at the
+    first time that disagrees."""
+    known = {agent.id: agent for agent in problem.agents}
+    for agent_id, nodes in (observation.history or {}).items():
+        agent = known.get(agent_id)
+        if agent is None:
+            continue  # an unknown id, which _check_ids names
+        for i, name in enumerate(nodes):
+            issue = _against_history(problem, agent, agent.joins + i, name)
+            if issue is not None:
+                errors.append(Issue(f"observation.history.{agent_id}[{i}]", issue))
+                break
+    for agent_id, name in (observation.positions or {}).items():
+        agent = known.get(agent_id)
+        issue = None if agent is None else _against_history(problem, agent, observation.time, name)
+        if issue is not None:
+            errors.append(Issue(f"observation.positions.{agent_id}", issue))
+
+
+def _against_history(problem: Problem, agent: Agent, t: int, name: str) -> str | None:
+    """Why node ``name`` at time ``t`` contradicts the agent's executed history, or None if it does not."""
+    if not agent.history:
+        return None  # only the start is fixed, which the new history's own check names
+    fixed = agent.fixed(t)
+    if fixed is None or problem.nodes[fixed] == name:
+        return None
+    return (
+        f"time {t} was executed already: the problem's history has {agent.id!r} at "
+        f"{problem.nodes[fixed]!r} then, not {name!r}"
+    )
 
 
 def _plan_trajectories(problem: Problem, plan: Plan, errors: list[Issue]) -> dict[str, list[str]]:

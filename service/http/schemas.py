@@ -276,7 +276,8 @@ class ReplanRequest(BaseModel):
     )
     options: OptionsSpec | None = Field(
         default=None,
-        description="Solve options replacing the parent's (the time limit is the parent job's unless given).",
+        description="Solve options to change: each one given replaces the parent's, the others stay (the "
+        "time limit too, unless given).",
     )
 
 

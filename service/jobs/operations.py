@@ -91,13 +91,16 @@ def replan(
         raise PlanNotAvailable(
             parent.id, parent.status, f"job {parent.id} ended with plan status {plan.status}: it has no plan"
         )
-    spec = replan_problem(json.loads(parent.request), plan, observation)
-    data = dict(spec.problem)
     changes = {"time_limit_s": parent.time_limit_s}
     if options is not None:
         changes.update(options.model_dump(mode="json", exclude_unset=True))
-    data["options"] = {**data.get("options", {}), **changes}
-    problem = ProblemSpec.model_validate(data)  # replan_problem validated it; options were validated too
+    # The request's options go in before the observation is checked: checked against the parent's, a task
+    # stretched past M (with a larger M sent) or a similar name (with allow_similar_names sent) was refused
+    # with advice the request had already followed.
+    request = json.loads(parent.request)
+    request["options"] = {**request.get("options", {}), **changes}
+    spec = replan_problem(request, plan, observation)
+    problem = ProblemSpec.model_validate(spec.problem)  # replan_problem validated it, options included
     body = {"observation": observation.model_dump(mode="json"), "options": changes}
     keyed = f"replan of {parent.id}: {canonical_json(body)}"
     return _enqueue(

@@ -82,7 +82,7 @@ REPLAN_USAGE = (
     "catplan replan JOB_ID --time K [--observed FILE] [--depart ID ...] [--time-limit S] [--json]\n"
     "                      [--wait] [--idempotency-key KEY] [--server URL] [--token TOKEN]\n"
     "       catplan replan PROBLEM.json PLAN.json --time K [--observed FILE] [--depart ID ...]\n"
-    "                      [--time-limit S] [--json]"
+    "                      [--time-limit S] [--json] [--problem-out FILE]"
 )
 
 
@@ -314,6 +314,11 @@ def _replan_remote(args: argparse.Namespace) -> int:
 def cmd_replan(args: argparse.Namespace) -> int:
     """``catplan replan``: one argument is a job on a server, two are a problem and a plan file (local)."""
     if len(args.target) == 1:
+        if args.problem_out is not None:
+            raise planner_cli.InputError(
+                "--problem-out is for the local form (PROBLEM.json PLAN.json): a replan job's problem is "
+                "the server's, and its replans read it there"
+            )
         args.job_id = args.target[0]
         args.server = args.server_given or os.environ.get(SERVER_ENV) or DEFAULT_SERVER
         return _replan_remote(args)

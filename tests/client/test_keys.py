@@ -186,11 +186,11 @@ def test_a_job_id_is_one_path_segment_and_reaches_no_other_route(server: Server)
                     call(job_id)
                 assert_problem(missing.value, 404, "job-not-found")
         for job_id in refused:
-            for call in (client.cancel, client.get, client.plan, client.events):
+            for reader in (client.cancel, client.get, client.plan):
                 with pytest.raises(JobIdError, match="not a job id"):
-                    result = call(job_id)
-                    if not isinstance(result, CatplanError | str | bytes):
-                        list(result)  # events() is a generator: the check runs at its first step
+                    reader(job_id)
+            with pytest.raises(JobIdError, match="not a job id"):
+                list(client.events(job_id))  # a generator: the check runs at its first step
             with pytest.raises(JobIdError, match="not a job id"):
                 client.replan(job_id, {"time": 1})
         assert client.get(job.id).id == job.id  # a real id still works

@@ -442,6 +442,35 @@ def test_replan_with_an_observation_and_a_departure(plan_file: Path, tmp_path: P
     assert ground1["trajectory"][:2] == [stayed["ground1"]] * 2
 
 
+def test_a_chain_of_local_replans_reads_the_replanned_problem(plan_file: Path, tmp_path: Path) -> None:
+    """The local form printed the new plan only, so a second replan read the original problem with the new
+    plan: ground2, departed at 4, was back in the team at 7 and satisfied (objective 140 instead of 40).
+    ``--problem-out`` writes the problem the new plan solves; the original one is refused with that plan."""
+    first = tmp_path / "first.json"
+    replanned = catplan(
+        "replan", CAT3, plan_file, "--time", "4", "--depart", "ground2", "--json", "--problem-out", first
+    )
+    assert replanned.returncode == 0, replanned.stderr
+    plan_4 = write_json(tmp_path / "plan4.json", json.loads(replanned.stdout))
+    problem_4 = json.loads(first.read_text())
+    ground2 = next(a for a in problem_4["agents"] if a["id"] == "ground2")
+    assert ground2["departs"] == 4 and len(ground2["history"]) == 5
+    again = catplan("replan", first, plan_4, "--time", "7", "--json")
+    assert again.returncode == 0, again.stderr
+    plan_7 = json.loads(again.stdout)
+    assert plan_7["executed_until"] == 7
+    assert {a["id"]: a["satisfied"] for a in plan_7["agents"]}["ground2"] is False
+    scored = catplan("evaluate", first, write_json(tmp_path / "plan7.json", plan_7))  # still a plan of it
+    assert scored.returncode == 0 and json.loads(scored.stdout)["objective"] == plan_7["objective"]
+    assert_bad_input(
+        catplan("replan", CAT3, plan_4, "--time", "7"), "plan.executed_until", "--problem-out FILE"
+    )
+    assert_bad_input(  # an output it cannot write is refused before the solve
+        catplan("replan", CAT3, plan_file, "--time", "4", "--problem-out", tmp_path / "no" / "p.json"),
+        "cannot write problem",
+    )
+
+
 @pytest.mark.parametrize(
     ("extra", "observation", "fragments"),
     [

@@ -160,8 +160,10 @@ def plan_of(problem: dict[str, Any], trajectories: dict[str, list[str]]) -> Plan
     """A plan carrying the given trajectories (scores as the evaluator gives them)."""
     from planner.evaluator import evaluate
 
-    scored = evaluate(load_problem(problem), trajectories)
+    loaded = load_problem(problem)
+    scored = evaluate(loaded, trajectories)
     return Plan(
+        executed_until=loaded.executed_until,  # as a solve of that problem writes it
         status="feasible",
         objective=scored.objective,
         bound=None,
@@ -221,6 +223,54 @@ def test_replan_of_a_replan_keeps_the_earlier_departure() -> None:
     second = replan_problem(first, plan_of(first, later), Observation(time=3)).problem
     assert second["agents"][1]["history"] == ["1,0", "1,1"] and second["agents"][1]["departs"] == 1
     assert second["agents"][0]["history"] == PLAN["a"][:4]
+
+
+def test_a_replan_of_a_replan_cannot_rewrite_what_its_problem_already_fixed() -> None:
+    """The replanned problem fixes a's times 0..2 (0,0 0,1 0,2); an observation of its replan that puts a
+    elsewhere at one of those times was accepted, and the new plan's past differed from the parent's."""
+    first = replan_problem(base(), plan_of(base(), PLAN), Observation(time=2)).problem
+    plan = plan_of(first, PLAN)
+    cases = [
+        (
+            {"time": 3, "history": {"a": ["0,0", "0,0", "0,1", "0,2"]}},
+            "observation.history.a[1]",
+            "time 1 was executed already: the problem's history has 'a' at '0,1' then, not '0,0'",
+        ),
+        (
+            {"time": 2, "positions": {"b": "1,1"}},
+            "observation.positions.b",
+            "time 2 was executed already: the problem's history has 'b' at '1,2' then, not '1,1'",
+        ),
+    ]
+    for observation, path, message in cases:
+        with pytest.raises(ProblemError) as info:
+            replan_problem(first, plan, Observation.model_validate(observation))
+        assert [(issue.path, issue.message) for issue in info.value.issues] == [(path, message)]
+    # Agreeing with the fixed times, and changing only what came after them, is a replan like any other.
+    agreed = {"time": 3, "history": {"a": ["0,0", "0,1", "0,2", "1,2"]}, "positions": {"b": "1,2"}}
+    spec = replan_problem(first, plan, Observation.model_validate(agreed))
+    assert spec.problem["agents"][0]["history"] == ["0,0", "0,1", "0,2", "1,2"]
+    assert spec.problem["agents"][1]["history"] == ["1,0", "1,1", "1,2", "1,2"]
+
+
+def test_the_plan_of_a_replan_is_refused_with_the_problem_before_that_replan() -> None:
+    """Read with the original problem, the plan of a replan in which b departed fits its trajectories, but
+    a further replan then brought b back (the departure is in the replanned problem, not in the plan)."""
+    first = replan_problem(base(), plan_of(base(), PLAN), Observation(time=1, departed=["b"])).problem
+    plan = plan_of(first, {"a": PLAN["a"], "b": ["1,0", "1,1", "1,1", "1,1", "1,1"]})
+    assert plan.executed_until == 1
+    with pytest.raises(ProblemError) as info:
+        replan_problem(base(), plan, Observation(time=3))
+    assert [(issue.path, issue.message) for issue in info.value.issues] == [
+        (
+            "plan.executed_until",
+            "the plan is of a problem executed up to time 1, but this problem has no executed history: give "
+            "the problem that plan solved (`catplan replan --problem-out FILE` writes it)",
+        )
+    ]
+    with pytest.raises(ProblemError) as info:  # and the other way round
+        replan_problem(first, plan_of(base(), PLAN), Observation(time=3))
+    assert [issue.path for issue in info.value.issues] == ["plan.executed_until"]
 
 
 @pytest.mark.parametrize(

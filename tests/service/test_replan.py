@@ -160,6 +160,51 @@ def test_options_that_do_not_fit_are_422_naming_their_field(api: Api) -> None:
     assert [issue["path"] for issue in unknown["errors"]] == ["options.limit"]
 
 
+def test_the_requests_options_apply_before_the_observation_is_checked(api: Api) -> None:
+    """Checked against the parent's options (explicit M = 50), a task stretched to T_p = 60 with M = 100
+    sent was refused as "M = 50 must be larger than T_p = 60", and a name similar to another with
+    allow_similar_names sent as "set options.allow_similar_names": advice the request had followed."""
+    parent = solved(api, case_study(3))
+    stretched = {"time": 4, "tasks": {"ground2": "F[0,60] <Goal>"}}
+    refused = problem_of(replan(api, parent["id"], stretched), 422, "validation-error")
+    assert [issue["path"] for issue in refused["errors"]] == ["options.M"]
+    response = replan(api, parent["id"], stretched, options={"M": 100})
+    assert response.status_code == 202, response.text
+    stored = json.loads(api.store.get(response.json()["id"]).request)
+    assert stored["options"]["M"] == 100
+    similar = {"time": 4, "joined": [{"id": "g9", "capabilities": ["wifi"], "start": "4,4", "task": "true"}]}
+    refused = problem_of(replan(api, parent["id"], similar), 422, "validation-error")
+    assert "allow_similar_names" in json.dumps(refused["errors"])
+    response = replan(api, parent["id"], similar, options={"allow_similar_names": True})
+    assert response.status_code == 202, response.text
+
+
+def test_a_replan_of_a_replan_cannot_rewrite_its_parents_executed_history(api: Api) -> None:
+    """The parent replan fixed times 0..4; an observation that moves ground1 at one of them was accepted and
+    the new plan's past differed from the parent's."""
+    first = solved(api, case_study(3))
+    response = replan(api, first["id"], {"time": 4, "departed": ["ground2"]})
+    assert response.status_code == 202, response.text
+    solve_next(api)
+    second = response.json()["id"]
+    fixed = next(a["trajectory"] for a in plan_of(api, second)["agents"] if a["id"] == "ground1")[:5]
+    moved = "2,1" if fixed[1] != "2,1" else "2,3"
+    history = {"ground1": [fixed[0], moved, *fixed[2:]]}
+    body = problem_of(replan(api, second, {"time": 4, "history": history}), 422, "validation-error")
+    assert [(e["path"], e["message"]) for e in body["errors"]] == [
+        (
+            "observation.history.ground1[1]",
+            f"time 1 was executed already: the problem's history has 'ground1' at {fixed[1]!r} then, "
+            f"not {moved!r}",
+        )
+    ]
+    elsewhere = "2,1" if fixed[4] != "2,1" else "2,3"
+    positioned = replan(api, second, {"time": 4, "positions": {"ground1": elsewhere}})
+    body = problem_of(positioned, 422, "validation-error")
+    assert [e["path"] for e in body["errors"]] == ["observation.positions.ground1"]
+    assert replan(api, second, {"time": 6}).status_code == 202  # following the plan is fine
+
+
 def test_a_parent_without_a_plan_is_409(api: Api) -> None:
     queued = submit(api, case_study(3))
     body = problem_of(replan(api, queued["id"], {"time": 1}), 409, "plan-not-available")
