@@ -20,7 +20,7 @@ from planner.errors import Issue
 from planner.plan import AgentResult, PlanStatus, TeamTaskResult
 from planner.problem import OptionsSpec, ProblemSpec
 from planner.replan import Observation
-from service.jobs.keys import TENANT_PATTERN, Scope
+from service.jobs.keys import MAX_KEY_NAME, TENANT_PATTERN, Scope
 from service.jobs.status import JobStatus
 
 if TYPE_CHECKING:  # the tables only type JobOut.of and WebhookOut.of: importing the schemas loads no
@@ -408,7 +408,7 @@ class KeyCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    name: str = Field(min_length=1, max_length=200, description="Who or what holds the key.")
+    name: str = Field(min_length=1, max_length=MAX_KEY_NAME, description="Who or what holds the key.")
     tenant: str = Field(pattern=TENANT_PATTERN, description="The tenant whose jobs the key creates and sees.")
     scope: KeyScopeText = Field(
         description="`read` < `submit` (and cancel) < `admin` (everything, every tenant)."

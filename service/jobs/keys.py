@@ -22,6 +22,8 @@ from enum import StrEnum
 KEY_PREFIX = "cpk_"
 DEFAULT_TENANT = "default"
 TENANT_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
+MAX_KEY_NAME = 200
+"""The longest name of a key (its column's width), through the API and the CLI alike."""
 _KEY = re.compile(r"^cpk_([0-9a-f]{12})_([A-Za-z0-9_-]{20,100})$")
 
 

@@ -15,7 +15,7 @@ from datetime import timedelta
 from typing import TYPE_CHECKING, Any
 
 from planner import cli as planner_cli
-from service.jobs.keys import TENANT_PATTERN, Scope
+from service.jobs.keys import MAX_KEY_NAME, TENANT_PATTERN, Scope
 
 if TYPE_CHECKING:
     from service.jobs.tables import ApiKey
@@ -74,6 +74,13 @@ def cmd_keys(args: argparse.Namespace) -> int:
     if args.action == "create" and not re.match(TENANT_PATTERN, args.tenant):
         print(f"error: tenant {args.tenant!r} must match {TENANT_PATTERN}", file=sys.stderr)
         return planner_cli.EXIT_BAD_INPUT
+    if args.action == "create" and not 1 <= len(args.name) <= MAX_KEY_NAME:
+        # As POST /v1/keys refuses it: a nameless key left its audit records without a holder, and a
+        # longer name was cut to its first 200 characters without a word.
+        print(
+            f"error: --name must have 1 to {MAX_KEY_NAME} characters, not {len(args.name)}", file=sys.stderr
+        )
+        return planner_cli.EXIT_BAD_INPUT
     settings = Settings()
     try:
         prepare_database(settings)
@@ -86,7 +93,7 @@ def cmd_keys(args: argparse.Namespace) -> int:
         if args.action == "create":
             days = args.expires_in_days
             expires = utcnow() + timedelta(days=days) if days is not None else None
-            row, key = store.create_key(args.name[:200], args.tenant, Scope(args.scope), expires)
+            row, key = store.create_key(args.name, args.tenant, Scope(args.scope), expires)
             until = f"expires {row.expires_at.isoformat()}" if row.expires_at else "no expiry"
             print(
                 f"created key {row.id} ({row.name}, tenant {row.tenant}, scope {row.scope}, {until}); "

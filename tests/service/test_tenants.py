@@ -345,6 +345,9 @@ def test_the_keys_command(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsy
     assert cli.main(["keys", "revoke", "000000000000"]) == 2
     assert cli.main(["keys", "create", "--name", "x", "--tenant", "no spaces"]) == 2
     assert "must match" in capsys.readouterr().err
+    for name, length in (("", 0), ("n" * 201, 201)):  # as POST /v1/keys: it made a nameless key, or cut it
+        assert cli.main(["keys", "create", "--name", name, "--tenant", "fleet-a"]) == 2
+        assert capsys.readouterr().err == f"error: --name must have 1 to 200 characters, not {length}\n"
     for days in ("0", "-1", "soon"):
         with pytest.raises(SystemExit) as refused:
             cli.main(["keys", "create", "--name", "x", "--tenant", "fleet-a", "--expires-in-days", days])
