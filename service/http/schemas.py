@@ -196,7 +196,10 @@ class JobOut(BaseModel):
         description="Solver time limit in effect (the request's, capped by the server)."
     )
     encoding: str = Field(description="Solver encoding: `cpsat` or `paper`.")
-    progress: ProgressOut | None = Field(description="Latest solver progress, once the solver reported any.")
+    progress: ProgressOut | None = Field(
+        description="The latest solver progress of the current attempt, once it reported any; null again "
+        "when another attempt starts (after a lost worker) and once the job failed."
+    )
     objective: int | None = Field(description="Objective of the final plan, once finished with a plan.")
     plan_status: PlanStatus | None = Field(
         description="Status of the final plan: optimal, feasible, infeasible, unknown."

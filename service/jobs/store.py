@@ -580,6 +580,7 @@ class Store:
                     continue
                 job.status = check_move(job.id, job.status, JobStatus.RUNNING)
                 job.attempts += 1
+                job.progress = None  # an earlier attempt's incumbent is not this one's (nor ever the plan)
                 job.lease_owner = worker_id
                 job.lease_expires_at = now + timedelta(seconds=lease_s)
                 job.started_at = job.started_at or now
@@ -769,6 +770,7 @@ class Store:
                 return True
             job.status = check_move(job.id, job.status, JobStatus.QUEUED)
             job.attempts = max(0, job.attempts - 1)
+            job.progress = None  # the cut attempt's: the next one starts over
             job.lease_owner = None
             job.lease_expires_at = None
             job.updated_at = self.clock()
@@ -1061,6 +1063,7 @@ class Store:
         job.lease_expires_at = None
         if status == JobStatus.FAILED:
             job.error = reason
+            job.progress = None  # a failed job has no plan: an attempt's incumbent beside it misled
         data: dict[str, Any] = {"status": status}
         if reason:
             data["reason"] = reason

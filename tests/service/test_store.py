@@ -210,6 +210,32 @@ def test_attempts_are_capped(make_store: Callable[..., Store], clock: Clock) -> 
         store.plan_json(job_id)
 
 
+def test_progress_is_the_current_attempts_and_none_once_failed(
+    make_store: Callable[..., Store], clock: Clock
+) -> None:
+    """A reclaimed job showed the lost attempt's incumbent until the new attempt wrote one, and a job failed
+    after its attempts kept an incumbent beside ``objective: null`` (and no plan to fetch)."""
+    store = make_store(max_attempts=2)
+    job_id = store.create(new_job())[0].id
+    store.claim_next("w1", 5)
+    assert store.write_progress(job_id, "w1", 1, {"objective": -382, "bound": 9.0})
+    clock.advance(6)
+    assert store.claim_next("w2", 5) is not None
+    assert store.get(job_id).progress is None  # attempt 2 has reported nothing yet
+    assert store.write_progress(job_id, "w2", 2, {"objective": 5, "bound": 9.0})
+    assert store.get(job_id).progress == '{"bound":9.0,"objective":5}'
+    assert store.release(job_id, "w2", 2)  # a shutdown cuts the attempt short: its incumbent goes too
+    assert store.get(job_id).progress is None
+    claim = store.claim_next("w3", 5)
+    assert claim is not None and store.write_progress(job_id, "w3", claim.attempt, {"objective": 7})
+    clock.advance(6)
+    assert store.claim_next("w4", 5) is None  # attempts spent: failed
+    failed = store.get(job_id)
+    assert failed.status == "failed" and failed.objective is None and failed.progress is None
+    kinds = [e.type for e in store.events_after(job_id)]
+    assert kinds.count("progress") == 3  # the stream keeps what was reported when it was
+
+
 def test_heartbeat_extends_the_lease(store: Store, clock: Clock) -> None:
     job_id = store.create(new_job())[0].id
     store.claim_next("w1", 5)
