@@ -24,6 +24,7 @@ from service.http.deps import bearer_documented
 from service.http.metrics import HttpMetrics
 from service.http.middleware import (
     GuardMiddleware,
+    HeadMiddleware,
     MetricsMiddleware,
     RequestContextMiddleware,
     install_request_ids,
@@ -113,8 +114,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(health.router)
     app.include_router(docs.router)
     app.include_router(pages.router)  # the viewer page at / and its files: not API, not in the document
+    # Every route's methods, for HEAD and for the Allow header of a 405 (service.http.errors.methods_at).
+    routers = [jobs, tools, examples, keys, health, docs, pages]
+    routes = [route for module in routers for route in module.router.routes]
+    app.state.route_methods = problems.route_table([*routes, *app.router.routes])
 
-    # Outermost last: metrics see every answer, CORS headers reach refusals, the guard runs before routing.
+    # Outermost last: metrics see every answer, CORS headers reach refusals, the guard runs before routing,
+    # and HEAD is read as GET just before it.
+    app.add_middleware(HeadMiddleware)
     app.add_middleware(GuardMiddleware, settings=settings)
     if settings.cors_origins:
         app.add_middleware(

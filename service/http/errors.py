@@ -10,7 +10,9 @@ the code (the traceback goes to the log, never to the client).
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping, Sequence
+import re
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -21,7 +23,7 @@ from sqlalchemy.exc import OperationalError
 from sqlalchemy.exc import TimeoutError as PoolTimeoutError
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
-from starlette.routing import Match
+from starlette.routing import BaseRoute, Match, Route
 
 from planner.errors import Issue, ProblemError, TrajectoryError
 from planner.problem import ProblemSpec, load_problem, validation_message
@@ -236,6 +238,47 @@ def too_deep_response(request: Request) -> JSONResponse:
     return problem_response(request, 422, "validation-error", message, errors=[issue])
 
 
+STREAMING_PATHS = frozenset({"/v1/jobs/{job_id}/events"})
+"""GET routes that answer with a stream (Server-Sent Events): no HEAD, which would hold the connection
+open until the stream ends, for a body it then drops."""
+
+
+@dataclass(frozen=True)
+class RouteMethods:
+    """A route's path (its template and the compiled pattern Starlette matches) and its methods."""
+
+    pattern: re.Pattern[str]
+    path: str
+    methods: frozenset[str]
+
+    @property
+    def head(self) -> bool:
+        """Whether HEAD is answered here as GET (:class:`service.http.middleware.HeadMiddleware`)."""
+        return "GET" in self.methods and self.path not in STREAMING_PATHS
+
+
+def route_table(routes: Iterable[BaseRoute]) -> tuple[RouteMethods, ...]:
+    """The paths and methods of ``routes`` (the app's routers' own, read once when the app is made)."""
+    return tuple(
+        RouteMethods(route.path_regex, route.path, frozenset(route.methods))
+        for route in routes
+        if isinstance(route, Route) and route.methods
+    )
+
+
+def methods_at(table: Iterable[RouteMethods], path: str) -> list[str]:
+    """The methods some route takes at ``path``, sorted, with HEAD where it is answered.
+
+    Starlette's 405 names only the first route the path matched: ``/v1/jobs`` said ``Allow: POST`` although
+    GET lists the jobs there, and ``/v1/jobs/{id}`` said GET although DELETE cancels.
+    """
+    found: set[str] = set()
+    for route in table:
+        if route.pattern.match(path):
+            found |= route.methods | ({"HEAD"} if route.head else set())
+    return sorted(found)
+
+
 def install(app: FastAPI) -> None:
     """Register the handlers that turn every error into a problem+json response."""
 
@@ -269,6 +312,9 @@ def install(app: FastAPI) -> None:
                 detail += f": did you mean {meant}?"
         elif exc.status_code == 405:
             detail = f"{request.method} is not allowed on {request.url.path}"
+            allowed = methods_at(request.app.state.route_methods, request.url.path)
+            if allowed:
+                return problem_response(request, 405, slug, detail, headers={"Allow": ", ".join(allowed)})
         return problem_response(request, exc.status_code, slug, detail, headers=exc.headers)
 
     async def on_request_validation(request: Request, exc: Exception) -> JSONResponse:

@@ -37,7 +37,12 @@ from starlette.concurrency import run_in_threadpool
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.http.deps import PRINCIPAL_KEY, KeyGate, authenticate, bearer_token
-from service.http.errors import PROBLEM_MEDIA_TYPE, REQUEST_ID_KEY, problem_body
+from service.http.errors import (
+    PROBLEM_MEDIA_TYPE,
+    REQUEST_ID_KEY,
+    RouteMethods,
+    problem_body,
+)
 from service.http.metrics import HttpMetrics
 from service.jobs.keys import DEFAULT_TENANT, Principal, secret_matches
 from service.jobs.keys import Scope as KeyScope
@@ -191,6 +196,26 @@ class GuardMiddleware:
 
 _METRICS_READER = Principal(name="(metrics)", tenant=DEFAULT_TENANT, scope=KeyScope.ADMIN)
 """Who reads an open /metrics, or one read with the metrics token (it reaches nothing but /metrics)."""
+
+
+class HeadMiddleware:
+    """HEAD answered as GET would be, without the body (RFC 9110 §9.3.2): FastAPI routes take only the
+    methods they declare, so ``HEAD /healthz`` (a load balancer's probe) answered 405.
+
+    The route sees GET in a copy of the scope; the server still sees HEAD in its own and sends no body, as
+    it does for Starlette's own routes. Not for the streaming routes (:data:`STREAMING_PATHS`): their 405
+    then names the methods they take. The routes are the app's ``route_methods`` table.
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and scope["method"] == "HEAD":
+            table: tuple[RouteMethods, ...] = scope["app"].state.route_methods
+            if any(route.head and route.pattern.match(scope["path"]) for route in table):
+                scope = {**scope, "method": "GET"}
+        await self.app(scope, receive, send)
 
 
 class MetricsMiddleware:

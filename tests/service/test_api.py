@@ -479,6 +479,34 @@ def test_a_body_without_content_type_is_refused_on_every_route(shared_server: Se
 
 
 @pytest.mark.processes
+def test_head_is_get_without_a_body_and_a_405_names_every_method_of_the_path(shared_server: Server) -> None:
+    """``HEAD /healthz`` (a load balancer's probe) answered 405, and a 405 named the methods of the first
+    route its path matched: ``Allow: POST`` on /v1/jobs, whose GET lists the jobs; GET on /v1/jobs/{id},
+    whose DELETE cancels. A stream (the events) takes no HEAD: it would hold the connection for nothing."""
+    with shared_server.client() as client:
+        job = client.post("/v1/jobs?wait=20", json=tiny_problem(9)).json()
+        for path in ("/healthz", f"/v1/jobs/{job['id']}/plan", "/v1/examples", "/"):
+            got, head = client.get(path), client.head(path)
+            assert (head.status_code, head.content) == (got.status_code, b""), path
+            assert head.headers["content-type"] == got.headers["content-type"], path
+            assert head.headers["content-length"] == str(len(got.content)), path
+        assert client.head("/v1/jobs").status_code == 200
+        assert client.head("/v1/jobs/nope").status_code == 404
+        for method, path, allowed in [
+            ("PATCH", "/v1/jobs", "GET, HEAD, POST"),
+            ("PUT", f"/v1/jobs/{job['id']}", "DELETE, GET, HEAD"),
+            ("HEAD", f"/v1/jobs/{job['id']}/events", "GET"),
+            ("PUT", "/healthz", "GET, HEAD"),
+        ]:
+            response = client.request(method, path)
+            assert response.status_code == 405, (method, path, response.text)
+            assert response.headers["allow"] == allowed, (method, path)
+    with shared_server.client(auth=False) as anonymous:  # HEAD is guarded as GET is
+        assert anonymous.head("/v1/jobs").status_code == 401
+        assert anonymous.head("/healthz").status_code == 200
+
+
+@pytest.mark.processes
 def test_unauthenticated_requests_are_refused(shared_server: Server) -> None:
     with shared_server.client(auth=False) as client:
         for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": "Basic czNjcmV0LXRva2Vu"}):

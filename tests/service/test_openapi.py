@@ -164,3 +164,15 @@ def test_the_replan_operation_documents_its_answers(document: dict[str, Any]) ->
     job = document["components"]["schemas"]["JobOut"]["properties"]
     links = document["components"]["schemas"]["JobLinks"]["properties"]
     assert "parent" in job and {"parent", "replans"} <= set(links)
+
+
+def test_the_method_table_holds_every_operation_of_the_document(tmp_path: Any) -> None:
+    """HEAD and the Allow header of a 405 read ``app.state.route_methods``, built from a list of routers in
+    ``create_app``: a router left out of it would answer HEAD with 405 and leave its methods out of Allow."""
+    from service.http.app import create_app
+    from service.settings import Settings
+
+    app = create_app(Settings(data_dir=tmp_path))
+    table = {(route.path, method) for route in app.state.route_methods for method in route.methods}
+    operations = {(path, method.upper()) for path, item in app.openapi()["paths"].items() for method in item}
+    assert operations and operations <= table, operations - table
