@@ -127,7 +127,7 @@ class Supervisor:
     def check_memory(self) -> list[int]:
         """Kill the workers above the memory bound and settle their jobs; the pids killed."""
         limit = self.settings.worker_memory_mb * 2**20
-        over: list[tuple[int, int]] = []
+        over: list[tuple[int, int, _Slot, float]] = []
         with self._lock:
             if self._stopped:
                 return []
@@ -141,18 +141,33 @@ class Supervisor:
                         proc.kill()
                     proc.wait()
                     slot.memory_killed = True
-                    over.append((proc.pid, rss))
-        for pid, rss in over:
+                    over.append((proc.pid, rss, slot, time.monotonic() - slot.started))
+        for pid, rss, slot, lived in over:
             reason = (
                 f"the worker exceeded the memory bound of {self.settings.worker_memory_mb} MiB "
                 f"(CATPLAN_WORKER_MEMORY_MB): killed at {rss // 2**20} MiB"
             )
             log.warning("worker pid %d killed: %s", pid, reason)
-            self._settle(pid, reason)
-        return [pid for pid, _ in over]
+            settled = self._settle(pid, reason)
+            if settled == [] and lived < HEALTHY_AFTER_S:
+                # Over the bound within seconds of its start, holding no job: the bound is below what an
+                # idle worker takes, not a job's fault. Restarting at once looped forever (a new worker
+                # every 3 s) while every job failed; the back-off grows as after a crash instead.
+                with self._lock:
+                    slot.memory_killed = False
+                log.error(
+                    "worker pid %d went over the memory bound of %d MiB %.1f s after its start, holding no "
+                    "job: CATPLAN_WORKER_MEMORY_MB is below an idle worker's size (%d MiB here); raise it",
+                    pid,
+                    self.settings.worker_memory_mb,
+                    lived,
+                    rss // 2**20,
+                )
+        return [pid for pid, _, _, _ in over]
 
-    def _settle(self, pid: int, reason: str) -> None:
-        """Queue again (or fail) the job the killed worker ``pid`` held, without waiting for its lease."""
+    def _settle(self, pid: int, reason: str) -> list[str] | None:
+        """Queue again (or fail) the job the killed worker ``pid`` held, without waiting for its lease; the
+        jobs settled, or None if the database did not answer."""
         try:
             if self._store is None:
                 settings = self.settings
@@ -166,9 +181,10 @@ class Supervisor:
             StoreUnavailable
         ) as error:  # its lease lapses instead and the job is reclaimed as after a crash
             log.warning("could not record why worker pid %d was killed: %s", pid, error)
-            return
+            return None
         for job_id in settled:
             log.warning("job %s: %s", job_id, reason)
+        return settled
 
     def poll(self) -> None:
         """Restart workers that exited (after their back-off)."""

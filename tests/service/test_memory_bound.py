@@ -76,3 +76,39 @@ def test_the_store_settles_a_killed_workers_job(any_database: Database) -> None:
         assert bystander is not None and store.get(other.id).status == "running"  # another worker's job
     finally:
         engine.dispose()
+
+
+@pytest.mark.processes
+def test_a_bound_below_an_idle_workers_size_backs_off_and_says_why(
+    tmp_path: Any, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A bound under what an idle worker takes killed each new worker within seconds, holding no job, and
+    restarted it at once (the kill counted as a job's fault): a new worker every 3 s, forever, with every
+    job failing. Now such a kill backs off as a crash does, and the log says the setting is the cause.
+    The "worker" here is a process that only takes 120 MiB and waits."""
+    import logging
+    import sys
+    import time
+
+    from service.jobs.migrations import prepare_database
+    from service.runtime.supervisor import MIN_BACKOFF_S, Supervisor
+
+    settings = Settings(data_dir=tmp_path, worker_memory_mb=50)
+    prepare_database(settings)  # the kills are settled in its database (no job: nothing to settle)
+    hog = [sys.executable, "-c", "import time; hold = b'x' * (120 * 2**20); time.sleep(120)"]
+    supervisor = Supervisor(settings, 1, command=hog)
+    slot = supervisor._slots[0]
+    caplog.set_level(logging.WARNING, logger="service.runtime.supervisor")
+    supervisor.start()
+    try:
+        deadline = time.monotonic() + 60
+        while len(slot.history) < 4 and time.monotonic() < deadline:
+            supervisor.poll()
+            time.sleep(0.05)
+        backoff = slot.backoff
+    finally:
+        supervisor.stop(2.0)
+    assert len(slot.history) >= 4, slot.history  # killed and restarted three times
+    assert backoff >= 4 * MIN_BACKOFF_S, backoff  # doubled at each kill, not reset to the minimum
+    below = [r.getMessage() for r in caplog.records if "below an idle worker's size" in r.getMessage()]
+    assert len(below) >= 3 and "memory bound of 50 MiB" in below[0], below
