@@ -814,7 +814,8 @@ class _Compiler:
         options = self._read_options()
         tasks_horizon = max((horizon(task) for _, task in tasks), default=0)
         self._check_sizes(options, len(drafts), len(nodes), tasks_horizon)
-        if index is not None:
+        if index is not None and len(drafts) <= self.limits.max_agents:
+            # Over the cap no task was read, so T_p would be 0 and every history and join "out of range".
             agents = self._presence(drafts, agents, index, nodes, successors, tasks_horizon)
         if not options.allow_similar_names:
             self._similar_names(raw_labels, drafts, tasks)

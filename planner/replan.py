@@ -120,6 +120,9 @@ def replan_problem(problem: Mapping[str, Any], plan: Plan, observation: Observat
     if errors:
         raise ProblemError(errors)
     new_problem = {**problem, "agents": agents}
+    if observation.joined:
+        sources["agents"] = "observation.joined"  # the team's size: too many agents once they joined
+    _check_horizon(new_problem, observation, k)
     try:
         load_problem(new_problem)
     except ProblemError as exc:
@@ -128,6 +131,38 @@ def replan_problem(problem: Mapping[str, Any], plan: Plan, observation: Observat
             [_translated(issue, sources) for issue in exc.warnings],
         ) from exc
     return ReplanSpec(problem=new_problem, warm_start=trajectories)
+
+
+def _check_horizon(new_problem: Mapping[str, Any], observation: Observation, k: int) -> None:
+    """Changed tasks that end before k: one error at ``observation.tasks``, not one per agent's history.
+
+    The planning horizon is the tasks' (docs/design.md §3): tasks that all end before the observation's
+    time leave no room for the executed prefix, which every agent's history then overran ("history of 7
+    nodes ... longer than the horizon", under paths the request never sent).
+    """
+    if not observation.tasks:
+        return
+    timeless = {
+        **new_problem,
+        "agents": [
+            {key: value for key, value in agent.items() if key not in ("history", "departs", "joins")}
+            for agent in new_problem["agents"]
+        ],
+    }
+    try:
+        horizon = load_problem(timeless).horizon
+    except ProblemError:
+        return  # the problem itself has errors: loading it whole reports them where they are
+    if horizon < k:
+        raise ProblemError(
+            [
+                Issue(
+                    "observation.tasks",
+                    f"with these tasks the planning horizon is T_p = {horizon}, before the observation's "
+                    f"time {k}: a replan keeps times 0..{k}, so some task must reach time {k} at least",
+                )
+            ]
+        )
 
 
 def _check_same_execution(problem: Problem, plan: Plan, errors: list[Issue]) -> None:
@@ -286,6 +321,8 @@ _AGENT_PATH = re.compile(r"^(agents\[\d+\])(\.(\w+))?(.*)$")
 
 def _translated(issue: Issue, sources: Mapping[str, str]) -> Issue:
     """An issue of the new problem with its path moved to where the request gave that field."""
+    if issue.path in sources:  # a whole-team issue (``agents``)
+        return Issue(sources[issue.path], issue.message, issue.position, issue.snippet)
     match = _AGENT_PATH.match(issue.path)
     if match is None:
         return issue

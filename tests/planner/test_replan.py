@@ -315,6 +315,37 @@ def test_observation_errors_found_by_validation_point_into_the_observation() -> 
         assert path in [issue.path for issue in info.value.issues], (observation, info.value.issues)
 
 
+def test_tasks_that_end_before_the_observation_are_one_error_at_the_tasks() -> None:
+    """Every task changed to one ending at 2, observed at 3: each agent's history was reported "longer than
+    the horizon" under ``agents[i].history``, paths the request never sent, the cause unnamed."""
+    observation = Observation(time=3, tasks={"a": "F[0,2] <Goal>", "b": "true"})
+    with pytest.raises(ProblemError) as info:
+        replan_problem(base(), plan_of(base(), PLAN), observation)
+    assert [(issue.path, issue.message) for issue in info.value.issues] == [
+        (
+            "observation.tasks",
+            "with these tasks the planning horizon is T_p = 2, before the observation's time 3: a replan "
+            "keeps times 0..3, so some task must reach time 3 at least",
+        )
+    ]
+    # One task still reaching 3 keeps the horizon: a replan like any other.
+    spec = replan_problem(base(), plan_of(base(), PLAN), Observation(time=3, tasks={"b": "true"}))
+    assert load_problem(spec.problem).horizon == 4
+
+
+def test_too_many_joined_agents_are_one_error_at_the_joined_agents() -> None:
+    """Joining agents past the cap gave the cap under ``agents`` and, since no task was then read (T_p = 0),
+    a spurious "out of range" for every join and history."""
+    joined = [{"id": f"j{i}", "start": "0,0", "task": "true"} for i in range(63)]
+    with pytest.raises(ProblemError) as info:
+        replan_problem(
+            base(), plan_of(base(), PLAN), Observation.model_validate({"time": 2, "joined": joined})
+        )
+    assert [(issue.path, issue.message) for issue in info.value.issues] == [
+        ("observation.joined", "65 agents exceeds the limit 64")
+    ]
+
+
 def test_an_agent_not_yet_in_the_team_has_no_observation() -> None:
     data = base()
     data["agents"][1]["joins"] = 3
