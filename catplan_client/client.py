@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import builtins
+import dataclasses
 import time
 import urllib.parse
 from collections.abc import AsyncIterator, Callable, Iterator, Mapping, Sequence
@@ -91,6 +92,8 @@ class _Call(Generic[T]):
     json: Any = None
     headers: Mapping[str, str] = field(default_factory=dict)
     extra_read_s: float = 0.0
+    within_s: float | None = None
+    """At most this many seconds for the whole request (``wait_for``'s time left)."""
 
 
 class _Calls:
@@ -173,6 +176,26 @@ def _longer(timeout: httpx.Timeout, extra_read_s: float) -> httpx.Timeout:
     return httpx.Timeout(connect=timeout.connect, read=read, write=timeout.write, pool=timeout.pool)
 
 
+def _within(timeout: httpx.Timeout, seconds: float) -> httpx.Timeout:
+    """``timeout`` with no phase longer than ``seconds``."""
+
+    def cap(value: float | None) -> float:
+        return seconds if value is None else min(value, seconds)
+
+    return httpx.Timeout(
+        connect=cap(timeout.connect), read=cap(timeout.read), write=cap(timeout.write), pool=cap(timeout.pool)
+    )
+
+
+def _polled(job_id: str, deadline: float | None) -> _Call[JobOut] | None:
+    """``wait_for``'s next ``GET /v1/jobs/{id}``, bounded by the time left; None once none is left."""
+    call = _Calls.get(job_id)
+    if deadline is None:
+        return call
+    left = deadline - time.monotonic()
+    return None if left <= 0 else dataclasses.replace(call, within_s=left)
+
+
 def _headers(token: str | None, headers: Mapping[str, str] | None) -> dict[str, str]:
     out = {"User-Agent": USER_AGENT, "Accept": "application/json, application/problem+json"}
     if token:
@@ -196,6 +219,8 @@ class _Follow:
     failures: int = 0
     retry_ms: int | None = None
     done: bool = False
+    connected: bool = False
+    """A connection was answered once: later failures are a dropped stream, worth reconnecting."""
     decoder: SSEDecoder = field(default_factory=SSEDecoder)
 
     @property
@@ -223,9 +248,15 @@ class _Follow:
         return events
 
     def failed(self, error: Exception) -> float:
-        """Count a failed or dropped connection; the delay before the next one, or raise ``error``."""
+        """Count a failed or dropped connection; the delay before the next one, or raise ``error``.
+
+        A server never reached (the first connection refused, a wrong URL) raises at once, as every other
+        call does: retried like a dropped stream it took 181 s of silence to raise.
+        """
         self.failures += 1
-        if self.failures > self.max_reconnects:
+        if self.failures > self.max_reconnects or (
+            not self.connected and isinstance(error, httpx.ConnectError)
+        ):
             raise error
         if self.reconnect_delay is not None:
             base = self.reconnect_delay
@@ -250,6 +281,8 @@ class _Base:
             kwargs["json"] = call.json
         if call.extra_read_s:
             kwargs["timeout"] = _longer(self.timeout, call.extra_read_s)
+        if call.within_s is not None:
+            kwargs["timeout"] = _within(kwargs.get("timeout", self.timeout), call.within_s)
         return kwargs
 
 
@@ -378,11 +411,20 @@ class Client(_Base):
         return self._run(_Calls.evaluate(problem, trajectories))
 
     def wait_for(self, job_id: str, timeout: float | None = None, *, poll_s: float = 1.0) -> JobOut:
-        """Poll the job until it is finished; :class:`TimeoutError` after ``timeout`` seconds."""
+        """Poll the job until it is finished; :class:`TimeoutError` after ``timeout`` seconds, a request
+        in progress included (a server slow to answer held it past its timeout)."""
         deadline = None if timeout is None else time.monotonic() + timeout
         delay = 0.05
         while True:
-            job = self.get(job_id)
+            call = _polled(job_id, deadline)
+            if call is None:
+                raise TimeoutError(f"job {job_id} is not finished after {timeout} s")
+            try:
+                job = self._run(call)
+            except httpx.TimeoutException as slow:
+                if deadline is None or time.monotonic() < deadline:
+                    raise
+                raise TimeoutError(f"job {job_id}: no answer from the server within {timeout} s") from slow
             if _terminal(job):
                 return job
             if deadline is not None:
@@ -406,7 +448,8 @@ class Client(_Base):
         ``last_event_id`` resumes after that event. A dropped connection (or a 502/503/504) is reopened
         with ``Last-Event-ID`` after the server's ``retry`` delay (or ``reconnect_delay`` seconds), doubling
         on each failure in a row up to 30 s; after ``max_reconnects`` failures in a row the last error is
-        raised. Other error answers (404) raise :class:`CatplanError` at once.
+        raised. Other error answers (404) raise :class:`CatplanError` at once, and a server never reached
+        (the first connection refused) :class:`httpx.ConnectError`.
         """
         follow = _Follow(job_id, last_event_id, reconnect_delay, max_reconnects)
         while True:
@@ -418,6 +461,7 @@ class Client(_Base):
                     if not response.is_success:
                         response.read()
                         check(response)
+                    follow.connected = True
                     for chunk in response.iter_text():
                         yield from follow.feed(chunk)
                         if follow.done:
@@ -546,7 +590,15 @@ class AsyncClient(_Base):
         deadline = None if timeout is None else time.monotonic() + timeout
         delay = 0.05
         while True:
-            job = await self.get(job_id)
+            call = _polled(job_id, deadline)
+            if call is None:
+                raise TimeoutError(f"job {job_id} is not finished after {timeout} s")
+            try:
+                job = await self._run(call)
+            except httpx.TimeoutException as slow:
+                if deadline is None or time.monotonic() < deadline:
+                    raise
+                raise TimeoutError(f"job {job_id}: no answer from the server within {timeout} s") from slow
             if _terminal(job):
                 return job
             if deadline is not None:
@@ -576,6 +628,7 @@ class AsyncClient(_Base):
                     if not response.is_success:
                         await response.aread()
                         check(response)
+                    follow.connected = True
                     async for chunk in response.aiter_text():
                         for event in follow.feed(chunk):
                             yield event
