@@ -83,3 +83,13 @@ def test_wait_for_ends_at_its_timeout_even_while_a_request_is_unanswered(silent_
     with pytest.raises(TimeoutError, match="within 1 s"):
         asyncio.run(wait())
     assert 0.9 < time.monotonic() - started < 4
+
+
+@pytest.mark.parametrize("key", ["", "clé", "tab\there", "x" * 256])
+def test_an_idempotency_key_that_no_header_can_carry_is_refused_before_any_request(key: str) -> None:
+    """``"clé"`` raised httpx's ``UnicodeEncodeError``; an empty key was sent (and stored as a key)."""
+    with Client(f"http://127.0.0.1:{closed_port()}", timeout=5) as client:  # nothing is sent
+        with pytest.raises(ValueError, match="an idempotency key is 1 to 255 printable ASCII characters"):
+            client.submit({"agents": []}, idempotency_key=key)
+        with pytest.raises(ValueError, match="printable ASCII"):
+            client.replan("job", {"time": 1}, idempotency_key=key)
