@@ -21,13 +21,14 @@ importing this package loads none of FastAPI, Starlette, uvicorn, SQLAlchemy, SQ
 
 Every non-2xx answer raises :class:`CatplanError` with the problem+json members (``status``, ``title``,
 ``detail``, ``type``, ``errors``...); a network failure raises :class:`httpx.TransportError`; a job id that
-cannot be one (empty, ``.``, ``..``, or holding a ``/``) raises :class:`JobIdError` before any request.
+cannot be one (empty, ``.``, ``..``, or holding a ``/``) raises :class:`JobIdError`, and any other argument
+no request can carry :class:`RequestError` (both ValueErrors), before any request.
 """
 
 from __future__ import annotations
 
 from catplan_client.client import DEFAULT_SERVER, AsyncClient, Client
-from catplan_client.errors import CatplanError, JobIdError
+from catplan_client.errors import CatplanError, JobIdError, RequestError
 from catplan_client.sse import (
     EndEvent,
     JobEvent,
@@ -62,6 +63,7 @@ __all__ = [
     "ProblemSpec",
     "ProgressEvent",
     "ProgressOut",
+    "RequestError",
     "SSEDecoder",
     "ServerSentEvent",
     "StatusEvent",

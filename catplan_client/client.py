@@ -21,7 +21,7 @@ from typing import Any, Generic, TypeVar
 import httpx
 from pydantic import BaseModel
 
-from catplan_client.errors import CatplanError, JobIdError, check
+from catplan_client.errors import CatplanError, JobIdError, RequestError, check
 from catplan_client.sse import EndEvent, JobEvent, SSEDecoder, job_event
 from planner.plan import Plan
 from planner.problem import OptionsSpec, ProblemSpec
@@ -61,15 +61,14 @@ def _submission(idempotency_key: str | None, wait: float | None) -> dict[str, An
     """The headers, parameters and longer read of a call that creates a job.
 
     An idempotency key is a header: printable ASCII, 1 to 255 characters, as the server takes it. Anything
-    else raises :class:`ValueError` here (httpx raised ``UnicodeEncodeError`` for ``"clé"``, and the server
-    refuses an empty key).
+    else raises :class:`RequestError` here (httpx raised ``UnicodeEncodeError`` for ``"clé"``, and the
+    server refuses an empty key).
     """
     if idempotency_key is not None and not (
         0 < len(idempotency_key) <= 255 and idempotency_key.isascii() and idempotency_key.isprintable()
     ):
-        raise ValueError(
-            f"an idempotency key is 1 to 255 printable ASCII characters, not {idempotency_key!r}"
-        )
+        shown = repr(idempotency_key)
+        raise RequestError(f"an idempotency key is 1 to 255 printable ASCII characters, not {shown}")
     headers = {"Idempotency-Key": idempotency_key} if idempotency_key is not None else {}
     return {"params": {"wait": wait} if wait else None, "headers": headers, "extra_read_s": wait or 0.0}
 

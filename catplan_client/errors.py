@@ -102,6 +102,11 @@ def check(response: httpx.Response) -> httpx.Response:
     raise CatplanError.of(response)
 
 
-class JobIdError(ValueError):
+class RequestError(ValueError):
+    """An argument no request can carry, refused by the client before it sends anything (an idempotency key
+    that is no header value, a job id that is no path segment)."""
+
+
+class JobIdError(RequestError):
     """A text that cannot be a job id (empty, ``.``, ``..`` or holding a ``/``), refused before any request:
     put into the URL it would name another resource (see ``catplan_client.client._job_path``)."""

@@ -99,11 +99,11 @@ def _remote(func: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Nam
     def wrapper(args: argparse.Namespace) -> int:
         import httpx
 
-        from catplan_client import CatplanError, JobIdError
+        from catplan_client import CatplanError, RequestError
 
         try:
             return func(args)
-        except JobIdError as error:
+        except RequestError as error:  # an argument the client refused before sending anything
             print(f"error: {error}", file=sys.stderr)
             return planner_cli.EXIT_BAD_INPUT
         except CatplanError as error:

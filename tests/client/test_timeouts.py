@@ -1,6 +1,7 @@
 """The client's waits end when they say: a server never reached, and one that does not answer in time.
 
-No catplan server here: a port nothing listens on, and a socket that accepts and then says nothing.
+No catplan server here: a port nothing listens on, and a socket that accepts and then says nothing. The
+client's own refusals (an idempotency key no header carries) come before any request, in the CLI too.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from collections.abc import Iterator
 import httpx
 import pytest
 
-from catplan_client import AsyncClient, Client
+from catplan_client import AsyncClient, Client, RequestError
 
 
 def closed_port() -> int:
@@ -91,5 +92,28 @@ def test_an_idempotency_key_that_no_header_can_carry_is_refused_before_any_reque
     with Client(f"http://127.0.0.1:{closed_port()}", timeout=5) as client:  # nothing is sent
         with pytest.raises(ValueError, match="an idempotency key is 1 to 255 printable ASCII characters"):
             client.submit({"agents": []}, idempotency_key=key)
-        with pytest.raises(ValueError, match="printable ASCII"):
+        with pytest.raises(RequestError, match="printable ASCII"):
             client.replan("job", {"time": 1}, idempotency_key=key)
+
+
+@pytest.mark.processes
+def test_the_remote_cli_refuses_such_a_key_with_exit_code_2() -> None:
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    catplan = Path(sys.executable).parent / "catplan"
+    problem = Path(__file__).resolve().parents[2] / "examples" / "case_study_3_agents.json"
+    env = {"CATPLAN_SERVER": f"http://127.0.0.1:{closed_port()}", "PATH": "/usr/bin:/bin"}
+    result = subprocess.run(
+        [str(catplan), "submit", str(problem), "--idempotency-key", "clé"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+        check=False,
+    )
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.strip() == (
+        "error: an idempotency key is 1 to 255 printable ASCII characters, not 'clé'"
+    )
