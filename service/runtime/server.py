@@ -87,11 +87,8 @@ def _listen(host: str, port: int) -> socket.socket:
     are running, and then exits with code 3 (the CLI's "no plan") instead of the 1 of a service that cannot
     start (docs/design.md §7).
     """
-    try:
-        family = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0][0]
-        sock = socket.socket(family, socket.SOCK_STREAM)
-    except OSError as error:
-        raise StartupError(f"cannot listen on {host}:{port}: {error.strerror or error}") from None
+    # As uvicorn picks it: IPv6 for an address with a colon, else IPv4 (``localhost`` is then 127.0.0.1).
+    sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM)
     try:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         sock.bind((host, port))
