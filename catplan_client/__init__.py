@@ -20,15 +20,16 @@ table they mention is imported for type checking only); ``tests/client/test_impo
 importing this package loads none of FastAPI, Starlette, uvicorn, SQLAlchemy, SQLModel or OR-Tools.
 
 Every non-2xx answer raises :class:`CatplanError` with the problem+json members (``status``, ``title``,
-``detail``, ``type``, ``errors``...); a network failure raises :class:`httpx.TransportError`; a job id that
-cannot be one (empty, ``.``, ``..``, or holding a ``/``) raises :class:`JobIdError`, and any other argument
-no request can carry :class:`RequestError` (both ValueErrors), before any request.
+``detail``, ``type``, ``errors``...), and a 2xx answer the client cannot read (a proxy's page, a server of
+another version) its subclass :class:`ResponseError`; a network failure raises :class:`httpx.TransportError`;
+a job id that cannot be one (empty, ``.``, ``..``, or holding a ``/``) raises :class:`JobIdError`, and any
+other argument no request can carry :class:`RequestError` (both ValueErrors), before any request.
 """
 
 from __future__ import annotations
 
 from catplan_client.client import DEFAULT_SERVER, AsyncClient, Client
-from catplan_client.errors import CatplanError, JobIdError, RequestError
+from catplan_client.errors import CatplanError, JobIdError, RequestError, ResponseError
 from catplan_client.sse import (
     EndEvent,
     JobEvent,
@@ -64,6 +65,7 @@ __all__ = [
     "ProgressEvent",
     "ProgressOut",
     "RequestError",
+    "ResponseError",
     "SSEDecoder",
     "ServerSentEvent",
     "StatusEvent",

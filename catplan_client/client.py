@@ -19,9 +19,9 @@ from importlib.metadata import PackageNotFoundError, version
 from typing import Any, Generic, TypeVar
 
 import httpx
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 
-from catplan_client.errors import CatplanError, JobIdError, RequestError, check
+from catplan_client.errors import CatplanError, JobIdError, RequestError, ResponseError, check
 from catplan_client.sse import EndEvent, JobEvent, SSEDecoder, job_event
 from planner.plan import Plan
 from planner.problem import OptionsSpec, ProblemSpec
@@ -88,7 +88,15 @@ def _job_path(job_id: str, rest: str = "") -> str:
 
 
 def _parse_json(model: type[BaseModel]) -> Callable[[httpx.Response], Any]:
-    return lambda response: model.model_validate_json(response.content)
+    """Read a 2xx answer as ``model``; :class:`ResponseError` if it is not one."""
+
+    def parse(response: httpx.Response) -> Any:
+        try:
+            return model.model_validate_json(response.content)
+        except ValidationError as error:
+            raise ResponseError.unreadable(model.__name__, error, response) from None
+
+    return parse
 
 
 @dataclass(frozen=True)
@@ -246,7 +254,10 @@ class _Follow:
         return headers
 
     def feed(self, text: str) -> builtins.list[JobEvent]:
-        events = [job_event(raw) for raw in self.decoder.feed(text)]
+        try:
+            events = [job_event(raw) for raw in self.decoder.feed(text)]
+        except ValueError as error:  # pydantic's ValidationError among them; an event with no numeric id
+            raise ResponseError.unreadable("job event", error, where=f"GET {self.path}") from None
         self.retry_ms = self.decoder.retry
         if events:
             self.failures = 0
@@ -302,7 +313,8 @@ class Client(_Base):
     ``base_url`` is the server (``http://127.0.0.1:8000``); ``token`` the bearer token the server requires
     (``CATPLAN_AUTH_TOKEN`` there); ``timeout`` seconds for connecting and for each read (an
     :class:`httpx.Timeout` for finer control); ``transport`` replaces httpx's (tests, proxies). Every
-    non-2xx answer raises :class:`CatplanError`; a failed connection raises :class:`httpx.TransportError`.
+    non-2xx answer raises :class:`CatplanError`, a 2xx answer that is not the result :class:`ResponseError`
+    (a subclass); a failed connection raises :class:`httpx.TransportError`.
     """
 
     def __init__(

@@ -1,4 +1,5 @@
-"""The one exception every non-2xx answer of the API raises, carrying its RFC 9457 problem details."""
+"""The one exception every non-2xx answer of the API raises, carrying its RFC 9457 problem details, and its
+subclass for a 2xx answer this client cannot read."""
 
 from __future__ import annotations
 
@@ -91,6 +92,39 @@ class CatplanError(Exception):
             job_id=body.get("job_id"),
             request_id=body.get("request_id"),
             body=body,
+            response=response,
+        )
+
+
+class ResponseError(CatplanError):
+    """A 2xx answer this client cannot read: not JSON, or JSON not of the shape it asked for (a proxy's page
+    answered 200, a server of another version). A :class:`CatplanError`, so one ``except`` covers every answer
+    that is not the result; ``status`` is the answer's, ``detail`` says what did not parse and where, and
+    ``response`` is the answer (None for an event of the stream, which is read piece by piece).
+
+    Before, pydantic's ``ValidationError`` escaped from the client's internals with no word of the request.
+    """
+
+    @classmethod
+    def unreadable(
+        cls, what: str, error: ValueError, response: httpx.Response | None = None, *, where: str = ""
+    ) -> ResponseError:
+        """The error of an answer that is not a ``what`` (``where``: the request, when there is no
+        response); ``error`` the parser's (a pydantic ``ValidationError``'s first issue is named)."""
+        if response is not None:
+            with contextlib.suppress(RuntimeError):  # a response built by hand has no request
+                where = f"{response.request.method} {response.request.url.path}"
+            kind = response.headers.get("content-type", "no Content-Type")
+            where = f"{where} answered {response.status_code} ({kind})".strip()
+        reason = str(error)
+        if isinstance(error, ValidationError) and (issues := error.errors()):
+            place = ".".join(str(part) for part in issues[0]["loc"]) or "(root)"
+            more = f" (and {len(issues) - 1} more)" if len(issues) > 1 else ""
+            reason = f"{place}: {issues[0]['msg']}{more}"
+        return cls(
+            response.status_code if response is not None else 200,
+            "Unreadable answer",
+            f"{where}: not a {what}: {reason}",
             response=response,
         )
 

@@ -12,8 +12,11 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
@@ -135,6 +138,37 @@ def test_bad_files_and_an_unreachable_server(tmp_path: Path) -> None:
     assert b"Traceback" not in unreachable.stderr
     helped = run(env, "submit", "--help")
     assert helped.returncode == 0 and b"CATPLAN_SERVER" in helped.stdout and b"exit codes" in helped.stdout
+
+
+def test_a_server_answering_200_with_a_page_is_a_failing_server(tmp_path: Path) -> None:
+    """A proxy's login page with status 200 (a real HTTP server): exit 1 with what did not parse, where the
+    client's internals let pydantic's ValidationError out as a traceback."""
+
+    class Portal(BaseHTTPRequestHandler):
+        def do_GET(self) -> None:
+            page = b"<html>Please sign in to the hotel WiFi</html>"
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html")
+            self.send_header("Content-Length", str(len(page)))
+            self.end_headers()
+            self.wfile.write(page)
+
+        def log_message(self, format: str, *args: Any) -> None:
+            pass
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), Portal)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        done = run(env_for(f"http://127.0.0.1:{server.server_address[1]}"), "status", "j1")
+    finally:
+        server.shutdown()
+        server.server_close()
+    assert done.returncode == 1 and not done.stdout, done
+    assert done.stderr.startswith(
+        b"error: 200 Unreadable answer: GET /v1/jobs/j1 answered 200 (text/html): not a JobOut: "
+        b"(root): Invalid JSON"
+    ), done.stderr
+    assert b"Traceback" not in done.stderr
 
 
 def test_replan_remotely_and_locally(server_factory: ServerFactory, tmp_path: Path) -> None:
