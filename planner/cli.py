@@ -28,7 +28,7 @@ from typing import Any, NoReturn
 
 from planner.errors import FormulaSyntaxError, PlannerError, ProblemError, SolveError, TrajectoryError
 from planner.plan import AgentPlan, Plan, conflict_text
-from planner.problem import Problem, load_problem, unpaired_surrogates
+from planner.problem import Problem, decode_json, load_problem, unpaired_surrogates
 
 EXIT_OK = 0
 EXIT_INTERNAL = 1
@@ -50,7 +50,7 @@ def _read_json(path: str, what: str) -> Any:
     except UnicodeDecodeError as exc:
         raise InputError(f"{what} {path!r} is not UTF-8 text") from exc
     try:
-        data = json.loads(text)
+        data, repeated = decode_json(text)
     except json.JSONDecodeError as exc:
         raise InputError(
             f"{what} {path!r} is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
@@ -66,6 +66,8 @@ def _read_json(path: str, what: str) -> Any:
                 f"{what} {path!r} holds an unpaired UTF-16 surrogate escape: "
                 + "; ".join(issue.render() for issue in found)
             )
+    if repeated:
+        raise InputError(f"{what} {path!r} repeats a key: " + "; ".join(issue.render() for issue in repeated))
     return data
 
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import json
 import re
 from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -601,7 +602,8 @@ _SURROGATE = re.compile("[\ud800-\udfff]")
 """A surrogate in decoded JSON text: always an unpaired one, as the decoder joins an escaped pair into one."""
 
 MAX_SURROGATE_ISSUES = 10
-"""At most this many unpaired surrogates are named at once (a document may hold thousands)."""
+"""At most this many unpaired surrogates (or repeated keys, :func:`decode_json`) are named at once (a
+document may hold thousands)."""
 
 _Trail = tuple[Any, str | int] | None
 """Where a value is in a document: None at the root, else (the parent's trail, the key or index in it)."""
@@ -648,6 +650,49 @@ def _surrogate_message(what: str, found: re.Match[str]) -> str:
         f"{what} holds an unpaired UTF-16 surrogate (\\u{ord(found.group()):04x}), which is not a character: "
         "send the character itself, or both halves of its surrogate pair"
     )
+
+
+def decode_json(text: str | bytes) -> tuple[Any, list[Issue]]:
+    """``json.loads(text)``, and an issue for each key that occurs more than once in one object, at the key's
+    field path, in document order, at most :data:`MAX_SURROGATE_ISSUES`.
+
+    JSON (RFC 8259 §4) leaves open what a repeated name means; Python keeps the last value, other readers the
+    first or both. A problem with ``"task"`` twice in an agent, or an agent twice in ``positions``, would be
+    planned on one of them with no word of the other, so the CLI and the API refuse the document with these
+    issues. Malformed text raises as ``json.loads`` does (``RecursionError`` too, for deep nesting).
+    """
+    repeated: dict[int, tuple[dict[str, Any], dict[str, int]]] = {}
+
+    def build(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+        built = dict(pairs)
+        if len(built) < len(pairs):
+            counted: dict[str, int] = {}
+            for key, _ in pairs:
+                counted[key] = counted.get(key, 0) + 1
+            # The object is kept in the entry, so its id is not reused by another while this runs.
+            repeated[id(built)] = (built, {key: n for key, n in counted.items() if n > 1})
+        return built
+
+    data = json.loads(text, object_pairs_hook=build)
+    issues: list[Issue] = []
+    stack: list[tuple[Any, _Trail]] = [(data, None)] if repeated else []
+    while stack and len(issues) < MAX_SURROGATE_ISSUES:
+        value, trail = stack.pop()
+        if isinstance(value, dict):
+            entry = repeated.get(id(value))
+            if entry is not None and entry[0] is value:
+                issues += [
+                    Issue(
+                        _trail_path((trail, key)),
+                        f"the key {key!r} occurs {n} times in one object, and JSON does not say which one "
+                        "counts: keep one",
+                    )
+                    for key, n in entry[1].items()
+                ]
+            stack.extend(reversed([(child, (trail, key)) for key, child in value.items()]))
+        elif isinstance(value, list):
+            stack.extend((value[i], (trail, i)) for i in reversed(range(len(value))))
+    return data, issues[:MAX_SURROGATE_ISSUES]
 
 
 def _trail_path(trail: _Trail) -> str:

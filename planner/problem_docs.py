@@ -29,8 +29,9 @@ HEADER = """\
 
 A problem is one JSON object: the environment the agents move on, the team with one task per agent, and
 solve options. It is what `POST /v1/jobs`, `POST /v1/validate` and `catplan solve | validate` take. No
-field outside the ones below is allowed (an unknown field is an error that names the field meant), and
-`catplan validate FILE.json` or `POST /v1/validate` report every error and warning of a problem at once.
+field outside the ones below is allowed (an unknown field is an error that names the field meant), no key
+may occur twice in one object, and `catplan validate FILE.json` or `POST /v1/validate` report every error
+and warning of a problem at once.
 Names (node ids, labels, capabilities) are matched exactly; two names that differ only in case or
 separators (`WiFi` and `wifi`) are an error unless `options.allow_similar_names` is true.
 """

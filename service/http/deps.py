@@ -26,9 +26,10 @@ from typing import Annotated
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from planner.problem import unpaired_surrogates
+from planner.problem import decode_json, unpaired_surrogates
 from service.http.errors import ApiProblem, issues_out
 from service.http.metrics import HttpMetrics
+from service.http.schemas import IssueOut
 from service.jobs.keys import (
     OPEN,
     Principal,
@@ -173,8 +174,8 @@ async def bearer_documented(
 
 
 async def require_json(request: Request) -> None:
-    """Refuse a body that is not declared JSON with 415, and JSON holding an unpaired UTF-16 surrogate with
-    422 naming where (:func:`unpaired_surrogates`).
+    """Refuse a body that is not declared JSON with 415, and with 422 naming where JSON holding an unpaired
+    UTF-16 surrogate (:func:`unpaired_surrogates`) or a key twice in one object (:func:`decode_json`).
 
     A body without a Content-Type is refused too: a browser sends one from a script of any other site without
     asking the server first (no CORS preflight), and a server that runs open (``make run``'s) would take it
@@ -183,7 +184,8 @@ async def require_json(request: Request) -> None:
 
     Every route that reads a body depends on this, and it runs after FastAPI has decoded the JSON but before
     the body is validated, so no lone surrogate reaches a model, the planner, the store or a response: none
-    of them can encode one as UTF-8, so each would answer 500.
+    of them can encode one as UTF-8, so each would answer 500. A repeated key FastAPI's decoding settles
+    silently (the last one counts), so a problem would be planned without the value a client also sent.
     """
     content_type = request.headers.get("content-type")
     if content_type is None:
@@ -200,13 +202,21 @@ async def require_json(request: Request) -> None:
             f"send the body as `Content-Type: application/json`, not {media or 'an empty media type'!r}",
         )
     body = await request.body()
-    if not _may_hold_surrogates(body):
-        return
+    if _may_hold_surrogates(body):
+        try:
+            data = await request.json()  # FastAPI's decoding, cached on the request
+        except (ValueError, RecursionError):
+            return  # not JSON: the route answers it as it answers any other malformed body
+        _refuse(issues_out(unpaired_surrogates(data)))
     try:
-        data = await request.json()  # FastAPI's decoding, cached on the request (/v1/validate decodes later)
+        _, repeated = decode_json(body)  # a second decoding (0.4 ms for a 50-agent problem), to see repeats
     except (ValueError, RecursionError):
-        return  # not JSON: the route answers it as it answers any other malformed body
-    issues = issues_out(unpaired_surrogates(data))
+        return
+    _refuse(issues_out(repeated))
+
+
+def _refuse(issues: list[IssueOut]) -> None:
+    """422 with ``issues``, if there are any."""
     if issues:
         detail = f"{len(issues)} validation error{'s' if len(issues) != 1 else ''}: " + "; ".join(
             f"{i.path}: {i.message}" for i in issues[:3]

@@ -544,6 +544,25 @@ def test_a_lone_surrogate_escape_is_bad_input(tmp_path: Path) -> None:
     assert_bad_input(catplan("validate", "-", stdin=surrogate_problem()), "problem '-'", "surrogate")
 
 
+def test_a_repeated_key_is_bad_input_naming_where(tmp_path: Path) -> None:
+    """The case study with agent 0's task written twice: json.loads keeps the second silently; the CLI stops
+    naming the key (the problem file, and a plan file given to evaluate)."""
+    text = CAT3.read_text(encoding="utf-8")
+    first = json.loads(text)["agents"][0]["task"]
+    doubled = text.replace('"task":', f'"task": {json.dumps(first)}, "task":', 1)
+    path = tmp_path / "doubled.json"
+    path.write_text(doubled, encoding="utf-8")
+    said = "agents[0].task: the key 'task' occurs 2 times in one object"
+    assert_bad_input(catplan("validate", path), f"problem {str(path)!r} repeats a key: ", said)
+    assert_bad_input(catplan("solve", "-", stdin=doubled), "problem '-' repeats a key", said)
+    plan = json.dumps(figure_4_plan())
+    plan_path = tmp_path / "plan.json"
+    repeated = plan.replace('"trajectory":', '"trajectory": [], "trajectory":', 1)
+    plan_path.write_text(repeated, encoding="utf-8")
+    said = "agents[0].trajectory: the key 'trajectory' occurs 2 times"
+    assert_bad_input(catplan("evaluate", CAT3, plan_path), "repeats a key", said)
+
+
 @pytest.mark.parametrize(
     ("flags", "fragments"),
     [

@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 from planner.errors import ProblemError
-from planner.problem import HINT_CANDIDATES_MAX, Limits, closest, load_problem
+from planner.problem import HINT_CANDIDATES_MAX, Limits, closest, decode_json, load_problem
 from tests.conftest import FIXTURES
 
 
@@ -508,3 +508,41 @@ def test_integral_numbers_stay_integers_and_fractions_stay_refused() -> None:
     assert errors_of(data) == [
         ("options.M", "Input should be a valid integer, got a number with a fractional part")
     ]
+
+
+def repeated(path: str, key: str, times: int = 2) -> tuple[str, str]:
+    return (
+        path,
+        f"the key {key!r} occurs {times} times in one object, and JSON does not say which one counts: "
+        "keep one",
+    )
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ('{"a": 1, "b": 2}', []),
+        ('[{"a": 1}, {"a": 2}]', []),  # the same key in two objects is no repeat
+        ('{"a": 1, "a": 2}', [repeated("a", "a")]),
+        ('{"a": 1, "b": {"x": 1, "x": 2, "x": 3}, "a": 2}', [repeated("a", "a"), repeated("b.x", "x", 3)]),
+        # In document order, inside lists too; a repeated key whose values are objects is read into as well.
+        (
+            '{"agents": [{"id": "g"}, {"id": "u", "task": "F <A>", "task": "F <B>"}], '
+            '"positions": {"g": "0,0", "g": "0,1"}}',
+            [repeated("agents[1].task", "task"), repeated("positions.g", "g")],
+        ),
+        ('{"e": {"l": {"G": [1], "G": [2]}}, "e": {}}', [repeated("e", "e")]),  # the first e is not read
+    ],
+)
+def test_decode_json_names_each_repeated_key_at_its_path(text: str, expected: list[tuple[str, str]]) -> None:
+    data, issues = decode_json(text)
+    assert data == json.loads(text)  # the value as the standard decoder gives it (the last one counts)
+    assert [(issue.path, issue.message) for issue in issues] == expected
+
+
+def test_decode_json_names_at_most_ten_repeats_and_raises_as_json_loads() -> None:
+    text = "[" + ", ".join(f'{{"k{i}": 1, "k{i}": 2}}' for i in range(25)) + "]"
+    data, issues = decode_json(text.encode())  # bytes too, as the API reads them
+    assert len(data) == 25 and [issue.path for issue in issues] == [f"[{i}].k{i}" for i in range(10)]
+    with pytest.raises(json.JSONDecodeError):
+        decode_json('{"a": 1,')

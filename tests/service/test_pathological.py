@@ -254,6 +254,70 @@ def test_an_escaped_surrogate_pair_is_one_character_and_accepted(server: Server)
     assert response.json() == {"valid": True, "errors": [], "warnings": [], "horizon": 2}
 
 
+def twice(body: dict[str, Any] | bytes, key: str, first: Any) -> bytes:
+    """``body`` as JSON with the first ``"key":`` member preceded by another of the same key, ``first``."""
+    text = body.decode() if isinstance(body, bytes) else json.dumps(body)
+    assert f'"{key}":' in text
+    return text.replace(f'"{key}":', f'"{key}": {json.dumps(first)}, "{key}":', 1).encode()
+
+
+def occurs(key: str, times: int = 2) -> str:
+    said = f"the key {key!r} occurs {times} times in one object"
+    return said + ", and JSON does not say which one counts: keep one"
+
+
+# (id, path, body, the issues expected as (path, message), the status of the body without the repeat): a key
+# twice in one object, on every body route. The key's body has an empty name, so that no key is ever created
+# (the first one would close this open server to the other tests).
+REPEATS: list[tuple[str, str, bytes, list[tuple[str, str]], int]] = [
+    ("validate-task", "/v1/validate", twice(tiny_problem(), "task", "F[0,1] <Goal>"),
+     [("agents[0].task", occurs("task"))], 200),
+    ("jobs-label", "/v1/jobs", twice(tiny_problem(), "Goal", ["0,1"]),
+     [("environment.labels.Goal", occurs("Goal"))], 202),
+    ("jobs-two-places", "/v1/jobs",
+     twice(twice(tiny_problem(), "M", 99), "grid", {"rows": 3, "cols": 3}),
+     [("environment.grid", occurs("grid")), ("options.M", occurs("M"))], 202),
+    ("evaluate-trajectory", "/v1/evaluate",
+     twice({"problem": tiny_problem(), "trajectories": {"a": ["0,0", "0,1", "0,2"]}}, "a", ["0,0"] * 3),
+     [("trajectories.a", occurs("a"))], 200),
+    ("replan-history", f"/v1/jobs/{UNKNOWN_JOB}/replan",
+     twice({"observation": {"time": 1, "history": {"a": ["0,0", "0,1"]}}}, "time", 2),
+     [("observation.time", occurs("time"))], 404),
+    ("keys-scope", "/v1/keys", twice({"name": "", "tenant": "t", "scope": "read"}, "scope", "admin"),
+     [("scope", occurs("scope"))], 422),
+]  # fmt: skip
+
+
+@pytest.mark.processes
+@pytest.mark.parametrize(
+    ("path", "body", "expected", "single_status"),
+    [case[1:] for case in REPEATS],
+    ids=[case[0] for case in REPEATS],
+)
+def test_a_key_twice_in_one_object_is_422_naming_it_on_every_body(
+    server: Server, path: str, body: bytes, expected: list[tuple[str, str]], single_status: int
+) -> None:
+    """FastAPI's decoder keeps the last of a repeated key with no word; the server names it and stores
+    nothing (a key given ``read`` and ``admin`` in one body is refused, not granted either)."""
+    jobs_before = server.query("SELECT count(*) FROM jobs")
+    with server.client() as client:
+        response = client.post(path, content=body, headers=JSON)
+        assert response.status_code == 422, response.text
+        assert response.headers["content-type"] == PROBLEM_MEDIA_TYPE
+        problem = response.json()
+        assert problem["type"] == problem_type("validation-error")
+        assert [(e["path"], e["message"]) for e in problem["errors"]] == expected
+        count = len(expected)
+        assert problem["detail"] == f"{count} validation error{'s' * (count > 1)}: " + "; ".join(
+            f"{where}: {message}" for where, message in expected
+        )
+        assert server.query("SELECT count(*) FROM jobs") == jobs_before
+        # The same body with the repeat taken out (json.loads keeps the last) gets what any body would.
+        single = client.post(path, content=json.dumps(json.loads(body)), headers=JSON)
+    assert single.status_code == single_status, single.text
+    assert "occurs" not in single.text
+
+
 # -- 100 MB --------------------------------------------------------------------------------------------------
 
 
