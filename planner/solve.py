@@ -122,7 +122,9 @@ def solve(
     encoding = _encoding(opts.encoding)  # importing OR-Tools the first time is not part of the solve
     throttle = ProgressThrottle(on_progress) if on_progress is not None else None
     started = time.perf_counter()
-    raw = _not_worse_than_warm(problem, params, encoding(problem, params, throttle, stop))
+    warm = _warm_plan(problem, params)
+    report = throttle if throttle is None or warm is None else _floored(throttle, warm[1])
+    raw = _not_worse_than_warm(encoding(problem, params, report, stop), warm)
     if throttle is not None:
         throttle.flush()
     elapsed = time.perf_counter() - started
@@ -205,20 +207,39 @@ def solve(
     )
 
 
-def _not_worse_than_warm(problem: Problem, params: SolveParams, raw: RawSolution) -> RawSolution:
-    """The encoding's answer, or the warm start where that scores better (docs/design.md §9: a replan's
-    first incumbent is its parent plan made consistent, so a search cut short never returns less).
-
-    A warm start that breaks a required task (docs/design.md §10.3: what was observed may have made it
-    impossible) is no plan: the search's answer stands, ``infeasible`` with its conflict included."""
-    if not params.warm_start or raw.status == "infeasible":
-        return raw
+def _warm_plan(problem: Problem, params: SolveParams) -> tuple[list[list[int]], int] | None:
+    """The warm start as paths in agent order with its score, or None without one, or where it breaks a
+    required task (docs/design.md §10.3: what was observed may have made that impossible), so is no plan."""
+    if not params.warm_start:
+        return None
     paths = [list(params.warm_start[j]) for j in range(len(problem.agents))]
-    named = problem.named(paths)
-    scored = evaluate(problem, named)
-    score = scored.objective
-    if scored.unmet_required:
+    scored = evaluate(problem, problem.named(paths))
+    return None if scored.unmet_required else (paths, scored.objective)
+
+
+def _floored(on_progress: ProgressCallback, floor: int) -> ProgressCallback:
+    """``on_progress`` reporting at least ``floor`` (the warm start's score) as the incumbent, its gap
+    recomputed: the solve returns the warm start where the search ends below it
+    (:func:`_not_worse_than_warm`), so that is what a stop at any moment gets. A search's first solutions may
+    score far less (a 6-agent replan's first report was -355 against its parent plan's 159), which a client
+    watching a replan would read as the plan getting worse."""
+
+    def report(progress: Progress) -> None:
+        if progress.objective is None or progress.objective < floor:
+            progress = dataclasses.replace(progress, objective=floor, gap=gap_of(floor, progress.bound))
+        on_progress(progress)
+
+    return report
+
+
+def _not_worse_than_warm(raw: RawSolution, warm: tuple[list[list[int]], int] | None) -> RawSolution:
+    """The encoding's answer, or the warm start (:func:`_warm_plan`) where that scores better (docs/design.md
+    §9: a replan's first incumbent is its parent plan made consistent, so a search cut short never returns
+    less). Where the search proved the problem infeasible (a required task), its answer stands, with its
+    conflict."""
+    if warm is None or raw.status == "infeasible":
         return raw
+    paths, score = warm
     if raw.trajectories is not None and raw.objective is not None and raw.objective >= score:
         return raw
     log.info("the warm start (%s) beats the search's answer (%s): returned instead", score, raw.objective)

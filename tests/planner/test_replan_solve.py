@@ -8,11 +8,13 @@ from typing import Any
 
 import pytest
 
+from planner.encodings.base import Progress, gap_of
 from planner.evaluator import evaluate
+from planner.instances import team_problem
 from planner.plan import Plan
 from planner.problem import load_problem
 from planner.replan import Observation, replan_problem
-from planner.solve import solve
+from planner.solve import _floored, solve
 from tests.conftest import EXAMPLES, EXPECTED
 
 
@@ -154,3 +156,35 @@ def test_a_replan_whose_required_task_can_no_longer_hold_is_infeasible_with_its_
     problem = load_problem(spec.problem)
     plan = solve(problem, problem.options.model_copy(update={"time_limit_s": 30}), warm_start=spec.warm_start)
     assert (plan.status, plan.conflict, plan.agents) == ("infeasible", ["inspect-first"], [])
+
+
+def test_progress_never_reports_less_than_the_warm_start_a_replan_returns_at_least() -> None:
+    """A 6-agent team's replan: the search's first solutions score far below the parent plan (made
+    consistent), which the solve returns where the search ends below it; so no report says less, and each
+    report's gap is the one of the objective it reports."""
+    data = team_problem(6, 10, 15, 0)
+    problem = load_problem(data)
+    parent = solve(problem, problem.options.model_copy(update={"time_limit_s": 3}))
+    spec = replan_problem(data, parent, Observation(time=2))
+    replanned_problem = load_problem(spec.problem)
+    warm = evaluate(replanned_problem, spec.warm_start).objective
+    events: list[Progress] = []
+    options = replanned_problem.options.model_copy(update={"time_limit_s": 3})
+    new = solve(replanned_problem, options, on_progress=events.append, warm_start=spec.warm_start)
+    assert new.objective is not None and new.objective >= warm
+    assert events and all(e.objective is not None and e.objective >= warm for e in events)
+    assert all(e.gap == gap_of(e.objective, e.bound) for e in events)
+    assert events[-1].objective == new.objective
+
+
+def test_floored_progress_lifts_only_the_reports_below_the_floor() -> None:
+    seen: list[Progress] = []
+    report = _floored(seen.append, 156)
+    report(Progress(objective=-355, bound=200.0, gap=2.0, elapsed_s=0.7, solutions=1))
+    report(Progress(objective=None, bound=None, gap=None, elapsed_s=0.8, solutions=0))
+    report(Progress(objective=170, bound=200.0, gap=0.5, elapsed_s=1.0, solutions=3))  # passed as it came
+    assert seen == [
+        Progress(objective=156, bound=200.0, gap=(200 - 156) / 156, elapsed_s=0.7, solutions=1),
+        Progress(objective=156, bound=None, gap=None, elapsed_s=0.8, solutions=0),
+        Progress(objective=170, bound=200.0, gap=0.5, elapsed_s=1.0, solutions=3),
+    ]
