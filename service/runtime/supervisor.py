@@ -76,6 +76,10 @@ class _Slot:
     restarts: int = 0
     history: list[int] = field(default_factory=list)
     memory_killed: bool = False
+    settling: bool = False
+    """Killed over the memory bound, its job being settled: :meth:`Supervisor.poll` leaves the slot alone
+    until :meth:`Supervisor.check_memory` has decided whose fault the kill was (the job's: restart at once; an
+    idle young worker's: back off)."""
 
 
 class Supervisor:
@@ -140,7 +144,7 @@ class Supervisor:
                     with contextlib.suppress(ProcessLookupError):
                         proc.kill()
                     proc.wait()
-                    slot.memory_killed = True
+                    slot.settling = True
                     over.append((proc.pid, rss, slot, time.monotonic() - slot.started))
         for pid, rss, slot, lived in over:
             reason = (
@@ -148,13 +152,18 @@ class Supervisor:
                 f"(CATPLAN_WORKER_MEMORY_MB): killed at {rss // 2**20} MiB"
             )
             log.warning("worker pid %d killed: %s", pid, reason)
-            settled = self._settle(pid, reason)
-            if settled == [] and lived < HEALTHY_AFTER_S:
-                # Over the bound within seconds of its start, holding no job: the bound is below what an
-                # idle worker takes, not a job's fault. Restarting at once looped forever (a new worker
-                # every 3 s) while every job failed; the back-off grows as after a crash instead.
+            # Over the bound within seconds of its start, holding no job: the bound is below what an idle
+            # worker takes, not a job's fault. Restarting at once looped forever (a new worker every 3 s)
+            # while every job failed; the back-off grows as after a crash instead. Decided before poll() may
+            # restart the slot: deciding after let a poll in between take the kill as a job's and reset the
+            # back-off to the minimum. Whatever the settling raised, the slot is released to poll() again.
+            idle = False
+            try:
+                idle = self._settle(pid, reason) == [] and lived < HEALTHY_AFTER_S
+            finally:
                 with self._lock:
-                    slot.memory_killed = False
+                    slot.memory_killed, slot.settling = not idle, False
+            if idle:
                 log.error(
                     "worker pid %d went over the memory bound of %d MiB %.1f s after its start, holding no "
                     "job: CATPLAN_WORKER_MEMORY_MB is below an idle worker's size (%d MiB here); raise it",
@@ -194,7 +203,7 @@ class Supervisor:
             now = time.monotonic()
             for slot in self._slots:
                 proc = slot.process
-                if proc is not None and proc.poll() is None:
+                if slot.settling or (proc is not None and proc.poll() is None):
                     continue
                 if proc is not None:
                     lived = now - slot.started

@@ -112,3 +112,50 @@ def test_a_bound_below_an_idle_workers_size_backs_off_and_says_why(
     assert backoff >= 4 * MIN_BACKOFF_S, backoff  # doubled at each kill, not reset to the minimum
     below = [r.getMessage() for r in caplog.records if "below an idle worker's size" in r.getMessage()]
     assert len(below) >= 3 and "memory bound of 50 MiB" in below[0], below
+
+
+@pytest.mark.processes
+def test_a_poll_while_a_memory_kill_is_settled_waits_for_its_verdict(tmp_path: Any) -> None:
+    """The watchdog kills a worker, then asks the database whether it held a job; a poll of the supervisor
+    in between took the kill for a job's fault and reset the back-off to the minimum (in CI: 0.5 s after the
+    third of three idle kills, where 2 s was due). Here the database's answer is held back while the poll
+    runs: the poll leaves the slot alone, and the verdict (no job, seconds old) doubles the back-off."""
+    import sys
+    import threading
+    import time
+
+    from service.runtime.supervisor import MIN_BACKOFF_S, Supervisor, resident_bytes
+
+    settings = Settings(data_dir=tmp_path, worker_memory_mb=50)
+    hog = [sys.executable, "-c", "import time; hold = b'x' * (120 * 2**20); time.sleep(120)"]
+    supervisor = Supervisor(settings, 1, command=hog)
+    slot = supervisor._slots[0]
+    asked, answer = threading.Event(), threading.Event()
+
+    def settle(pid: int, reason: str) -> list[str]:
+        asked.set()
+        assert answer.wait(30)
+        return []  # it held no job
+
+    supervisor._settle = settle  # type: ignore[method-assign]
+    supervisor._spawn(slot)  # no watchdog thread: this test calls check_memory itself
+    try:
+        killed = slot.process
+        assert killed is not None
+        deadline = time.monotonic() + 30
+        while (resident_bytes(killed.pid) or 0) <= 50 * 2**20 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        watchdog = threading.Thread(target=supervisor.check_memory)
+        watchdog.start()
+        assert asked.wait(30)
+        assert killed.poll() is not None  # killed, its fault not yet known
+        supervisor.poll()
+        assert slot.process is killed and slot.backoff == MIN_BACKOFF_S  # left alone
+        answer.set()
+        watchdog.join(30)
+        supervisor.poll()
+        assert slot.process is None and slot.backoff == 2 * MIN_BACKOFF_S  # backs off, as after a crash
+        assert slot.history == [killed.pid]
+    finally:
+        answer.set()
+        supervisor.stop(2.0)
