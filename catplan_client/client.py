@@ -205,13 +205,17 @@ def _within(timeout: httpx.Timeout, seconds: float) -> httpx.Timeout:
     )
 
 
-def _polled(job_id: str, deadline: float | None) -> _Call[JobOut] | None:
-    """``wait_for``'s next ``GET /v1/jobs/{id}``, bounded by the time left; None once none is left."""
+def _polled(job_id: str, deadline: float | None, first: bool) -> _Call[JobOut] | None:
+    """``wait_for``'s next ``GET /v1/jobs/{id}``, bounded by the time left; None once none is left. The
+    ``first`` is always made: with no time left (a timeout of 0) bounded by the client's own timeout, so
+    that ``wait_for(job, timeout=0)`` looks once (it said a job finished long before "is not finished")."""
     call = _Calls.get(job_id)
     if deadline is None:
         return call
     left = deadline - time.monotonic()
-    return None if left <= 0 else dataclasses.replace(call, within_s=left)
+    if left > 0:
+        return dataclasses.replace(call, within_s=left)
+    return call if first else None
 
 
 def _headers(token: str | None, headers: Mapping[str, str] | None) -> dict[str, str]:
@@ -434,11 +438,13 @@ class Client(_Base):
 
     def wait_for(self, job_id: str, timeout: float | None = None, *, poll_s: float = 1.0) -> JobOut:
         """Poll the job until it is finished; :class:`TimeoutError` after ``timeout`` seconds, a request
-        in progress included (a server slow to answer held it past its timeout)."""
+        in progress included (a server slow to answer held it past its timeout). The job is looked at
+        once whatever the timeout: ``timeout=0`` returns a finished job, and raises for any other."""
         deadline = None if timeout is None else time.monotonic() + timeout
         delay = 0.05
+        first = True
         while True:
-            call = _polled(job_id, deadline)
+            call, first = _polled(job_id, deadline, first), False
             if call is None:
                 raise TimeoutError(f"job {job_id} is not finished after {timeout} s")
             try:
@@ -611,8 +617,9 @@ class AsyncClient(_Base):
         """See :meth:`Client.wait_for`."""
         deadline = None if timeout is None else time.monotonic() + timeout
         delay = 0.05
+        first = True
         while True:
-            call = _polled(job_id, deadline)
+            call, first = _polled(job_id, deadline, first), False
             if call is None:
                 raise TimeoutError(f"job {job_id} is not finished after {timeout} s")
             try:

@@ -122,6 +122,9 @@ def test_submit_wait_plan_evaluate_list(shared_server: Server) -> None:
         job = client.wait_for(job.id, timeout=60)
         assert job.status == "succeeded" and job.objective == 140
         assert client.get(job.id) == job
+        # No time left still looks once: the job finished ("is not finished after 0 s" before).
+        assert client.wait_for(job.id, timeout=0) == job
+        assert client.wait_for(job.id, timeout=-1) == job
 
         plan = client.plan(job.id)
         assert plan.objective == 140 and [a.id for a in plan.agents] == ["aerial1", "ground1", "ground2"]
@@ -189,6 +192,8 @@ def test_cancel_a_running_job(shared_server: Server) -> None:
         for event in events:
             if isinstance(event, ProgressEvent):
                 break  # running, with an incumbent
+        with pytest.raises(TimeoutError, match=f"job {job.id} is still running after 0 s"):
+            client.wait_for(job.id, timeout=0)
         cancelled = client.cancel(job.id)
         assert cancelled.status in ("running", "cancelled")
         rest = list(events)
@@ -267,6 +272,7 @@ def test_the_async_client(shared_server: Server) -> None:
             assert ids(events) == list(range(1, len(events) + 1))
             done = await client.wait_for(job.id, timeout=30)
             assert done.objective == 140
+            assert await client.wait_for(job.id, timeout=0) == done
             plan = await client.plan(job.id)
             assert (await client.evaluate(case_study(3), plan)).objective == 140
             assert job.id in [j.id async for j in client.iter_jobs("succeeded", page_size=2)]
