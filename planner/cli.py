@@ -281,7 +281,8 @@ def cmd_replan(args: argparse.Namespace) -> int:
         text = json.dumps(spec.problem, indent=2, ensure_ascii=False) + "\n"
         _write_text(args.problem_out, text, "problem")
     if not args.json:
-        _warn(problem)
+        for issue in spec.warnings:  # at the paths of what was observed, as the errors are
+            print(f"warning: {issue.render()}", file=sys.stderr)
     if args.time_limit is not None:
         problem = _with_flags(problem, {"time_limit_s": args.time_limit}, _SOLVE_FLAGS)
     plan = solve(problem, warm_start=spec.warm_start)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import re
 from collections import deque
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -66,6 +66,9 @@ class ReplanSpec:
     """The new problem JSON: every agent's history to k, ``departs``/``joins`` filled; valid for compile."""
     warm_start: dict[str, list[str]]
     """Per agent id, the parent plan's trajectory (times 0..T_p), the hint of the new search."""
+    warnings: list[Issue] = field(default_factory=list)
+    """The new problem's warnings, at the request's paths as its errors are (``observation.joined[0].task``,
+    not ``agents[3].task``, an index the client never saw)."""
 
 
 def replan_problem(problem: Mapping[str, Any], plan: Plan, observation: Observation) -> ReplanSpec:
@@ -81,6 +84,7 @@ def replan_problem(problem: Mapping[str, Any], plan: Plan, observation: Observat
     k = observation.time
     _check_time(parent, k, errors)
     _check_ids(parent, observation, errors)
+    _check_lengths(parent, observation, errors)
     _check_fixed(parent, observation, errors)
     if errors:
         raise ProblemError(errors)
@@ -124,13 +128,14 @@ def replan_problem(problem: Mapping[str, Any], plan: Plan, observation: Observat
         sources["agents"] = "observation.joined"  # the team's size: too many agents once they joined
     _check_horizon(new_problem, observation, k)
     try:
-        load_problem(new_problem)
+        loaded = load_problem(new_problem)
     except ProblemError as exc:
         raise ProblemError(
             [_translated(issue, sources) for issue in exc.issues],
             [_translated(issue, sources) for issue in exc.warnings],
         ) from exc
-    return ReplanSpec(problem=new_problem, warm_start=trajectories)
+    warnings = [_translated(issue, sources) for issue in loaded.warnings]
+    return ReplanSpec(problem=new_problem, warm_start=trajectories, warnings=warnings)
 
 
 def _check_horizon(new_problem: Mapping[str, Any], observation: Observation, k: int) -> None:
@@ -188,6 +193,34 @@ def _check_same_execution(problem: Problem, plan: Plan, errors: list[Issue]) -> 
             else f"the plan is of a problem with no executed history, but {this}",
         )
     )
+
+
+def _check_lengths(problem: Problem, observation: Observation, errors: list[Issue]) -> None:
+    """Each observed history covers the agent's times from its join to k (or to its earlier departure).
+
+    Taken as given, a history of 3 nodes at time 4 fixed times 0..2 and planned 3 and 4 again (the plan said
+    ``executed_until: 2``); one such history among plan-given ones was blamed on the others ("agents[1]'s
+    history covers times 0..4, but agents[0]'s ends at time k = 2").
+    """
+    k = observation.time
+    known = {agent.id: agent for agent in problem.agents}
+    for agent_id, nodes in (observation.history or {}).items():
+        agent = known.get(agent_id)
+        if agent is None or agent.joins > k:
+            continue  # named by _check_ids
+        end = k if agent.departs is None or agent.departs >= k else agent.departs
+        expected = end - agent.joins + 1
+        if len(nodes) == expected:
+            continue
+        given = f"times {agent.joins}..{agent.joins + len(nodes) - 1}" if nodes else "no time"
+        until = f"up to its departure at {end}" if end < k else f"up to the observation's time {k}"
+        errors.append(
+            Issue(
+                f"observation.history.{agent_id}",
+                f"{len(nodes)} node{'s' * (len(nodes) != 1)} cover {given}, but a history gives the agent's "
+                f"nodes at times {agent.joins}..{end}, {until}: {expected} node{'s' * (expected != 1)}",
+            )
+        )
 
 
 def _check_fixed(problem: Problem, observation: Observation, errors: list[Issue]) -> None:

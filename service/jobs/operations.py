@@ -113,6 +113,7 @@ def replan(
         parent.tenant,
         parent_id=parent.id,
         keyed=keyed,
+        warnings=spec.warnings,
     )
 
 
@@ -126,15 +127,18 @@ def _enqueue(
     tenant: str,
     parent_id: str | None = None,
     keyed: str | None = None,
+    warnings: Sequence[Issue] | None = None,
 ) -> tuple[Job, bool]:
     """Validate ``spec`` and store it as a job of ``tenant``; ``keyed`` (default: the problem's canonical
-    JSON) is what its Idempotency-Key stands for, with the callback URL.
+    JSON) is what its Idempotency-Key stands for, with the callback URL. ``warnings`` (default: the
+    problem's) are the job's, a replan's at the paths of its request.
 
     The problem is serialised only once it is valid: too deep a formula is a validation error, not a
     serialiser's."""
     if callback_url is not None:
         check_callback_url(callback_url, settings.webhook_allowed_hosts, settings.webhook_secret)
     problem = load_problem(spec, settings.limits)
+    found = problem.warnings if warnings is None else warnings
     request = canonical_json(spec.model_dump(mode="json"))
     options = effective_options(spec, settings, problem.options)
     keyed = request if keyed is None else keyed
@@ -146,7 +150,7 @@ def _enqueue(
         options=options.model_dump_json(),
         time_limit_s=options.time_limit_s,
         encoding=options.encoding,
-        warnings=canonical_json([issue_json(w) for w in problem.warnings]),
+        warnings=canonical_json([issue_json(w) for w in found]),
         tenant=tenant,
         parent_id=parent_id,
     )

@@ -442,6 +442,24 @@ def test_replan_with_an_observation_and_a_departure(plan_file: Path, tmp_path: P
     assert ground1["trajectory"][:2] == [stayed["ground1"]] * 2
 
 
+def test_replan_warns_at_the_observations_paths(plan_file: Path, tmp_path: Path) -> None:
+    """A joined agent's task naming a label no node carries was warned of at ``agents[3].task``."""
+    joined = {"id": "g3", "start": "0,0", "task": "F[0,10] <Gaol>"}
+    observed = write_json(tmp_path / "seen.json", {"joined": [joined]})
+    result = catplan("replan", CAT3, plan_file, "--time", "4", "--observed", observed)
+    assert result.returncode == 0, result.stderr
+    warnings = [line for line in result.stderr.splitlines() if line.startswith("warning: ")]
+    assert len(warnings) == 1 and warnings[0].startswith("warning: observation.joined[0].task: "), warnings
+
+
+def test_replan_refuses_a_history_short_of_the_time(plan_file: Path, tmp_path: Path) -> None:
+    """A 3-node history with ``--time 4`` was taken as given: the plan said ``executed_until: 2`` while the
+    CLI printed "times 0..4 are the executed history"."""
+    observed = write_json(tmp_path / "seen.json", {"history": {"ground1": ["2,2", "2,2", "2,2"]}})
+    result = catplan("replan", CAT3, plan_file, "--time", "4", "--observed", observed)
+    assert_bad_input(result, "observation.history.ground1: 3 nodes cover times 0..2")
+
+
 def test_a_chain_of_local_replans_reads_the_replanned_problem(plan_file: Path, tmp_path: Path) -> None:
     """The local form printed the new plan only, so a second replan read the original problem with the new
     plan: ground2, departed at 4, was back in the team at 7 and satisfied (objective 140 instead of 40).

@@ -315,6 +315,78 @@ def test_observation_errors_found_by_validation_point_into_the_observation() -> 
         assert path in [issue.path for issue in info.value.issues], (observation, info.value.issues)
 
 
+def covers(nodes: int, given: str, times: str, until: str, expected: int) -> str:
+    return (
+        f"{nodes} node{'s' * (nodes != 1)} cover {given}, but a history gives the agent's nodes at times "
+        f"{times}, {until}: {expected} node{'s' * (expected != 1)}"
+    )
+
+
+AT_3 = "up to the observation's time 3"
+
+
+@pytest.mark.parametrize(
+    ("history", "expected"),
+    [
+        # Every agent's history ends at 2 while the observation says 3: taken as given, times 0..2 were fixed
+        # and 3 planned again (executed_until 2), with no word.
+        (
+            {"a": PLAN["a"][:3], "b": PLAN["b"][:3]},
+            [
+                ("observation.history.a", covers(3, "times 0..2", "0..3", AT_3, 4)),
+                ("observation.history.b", covers(3, "times 0..2", "0..3", AT_3, 4)),
+            ],
+        ),
+        # One history too long among the plan's: the error was at agents[1].history, blaming b, which the
+        # request never named ("b's history covers times 0..3, but agents[0]'s ends at time k = 4").
+        (
+            {"a": PLAN["a"]},
+            [("observation.history.a", covers(5, "times 0..4", "0..3", AT_3, 4))],
+        ),
+        ({"b": []}, [("observation.history.b", covers(0, "no time", "0..3", AT_3, 4))]),
+    ],
+)  # fmt: skip
+def test_an_observed_history_covers_the_times_up_to_the_observation(
+    history: dict[str, list[str]], expected: list[tuple[str, str]]
+) -> None:
+    with pytest.raises(ProblemError) as info:
+        replan_problem(base(), plan_of(base(), PLAN), Observation(time=3, history=history))
+    assert [(issue.path, issue.message) for issue in info.value.issues] == expected
+    spec = replan_problem(base(), plan_of(base(), PLAN), Observation(time=3, history={"a": PLAN["a"][:4]}))
+    assert load_problem(spec.problem).executed_until == 3
+
+
+def test_a_history_runs_from_the_join_to_an_earlier_departure() -> None:
+    """b joined at 1 and departed at 2 (a replan of a replan): at 3 its history covers times 1..2."""
+    data = base()
+    data["agents"][1].update(start="1,1", joins=1, departs=2, history=["1,1", "1,2"])
+    plan = plan_of(data, {"a": PLAN["a"], "b": ["1,1", "1,1", "1,2", "1,2", "1,2"]})
+    too_long = Observation(time=3, history={"b": ["1,1", "1,2", "1,2"]})
+    with pytest.raises(ProblemError) as info:
+        replan_problem(data, plan, too_long)
+    assert [(issue.path, issue.message) for issue in info.value.issues] == [
+        ("observation.history.b", covers(3, "times 1..3", "1..2", "up to its departure at 2", 2))
+    ]
+    spec = replan_problem(data, plan, Observation(time=3, history={"b": ["1,1", "1,2"]}))
+    assert spec.problem["agents"][1]["history"] == ["1,1", "1,2"]
+
+
+def test_the_warnings_of_a_replan_point_into_the_observation() -> None:
+    """A joined agent's task naming a label no node carries was warned of at ``agents[2].task``, an index
+    the client never sent; the errors of the same fields were at the observation's paths already."""
+    observation = Observation.model_validate(
+        {
+            "time": 2,
+            "joined": [{"id": "c", "start": "1,2", "task": "F[0,4] <Gaol>"}],
+            "tasks": {"b": "F[0,4] <Goal> | F[0,4] <Nowhere>"},
+        }
+    )
+    spec = replan_problem(base(), plan_of(base(), PLAN), observation)
+    paths = sorted(issue.path for issue in spec.warnings)
+    assert paths == ["observation.joined[0].task", "observation.tasks.b"]
+    assert len(spec.warnings) == len(load_problem(spec.problem).warnings)
+
+
 def test_tasks_that_end_before_the_observation_are_one_error_at_the_tasks() -> None:
     """Every task changed to one ending at 2, observed at 3: each agent's history was reported "longer than
     the horizon" under ``agents[i].history``, paths the request never sent, the cause unnamed."""

@@ -257,6 +257,31 @@ def test_an_inconsistent_observation_is_422_naming_its_field(
     assert api.get(parent["links"]["replans"], headers=ADMIN).json()["items"] == []  # nothing queued
 
 
+def test_histories_short_of_the_observations_time_are_422_each_at_its_agent(api: Api) -> None:
+    """Histories of times 0..2 sent with ``time: 4`` were taken as given: the new plan said
+    ``executed_until: 2`` and planned times 3 and 4, which the client had said were executed, again."""
+    parent = solved(api, case_study(3))
+    stay = ["2,2", "2,2", "2,2"]
+    history = {"aerial1": stay, "ground1": stay, "ground2": stay}
+    body = problem_of(replan(api, parent["id"], {"time": 4, "history": history}), 422, "validation-error")
+    assert [issue["path"] for issue in body["errors"]] == [f"observation.history.{a}" for a in history]
+    said = "3 nodes cover times 0..2, but a history gives the agent's nodes at times 0..4"
+    assert body["errors"][0]["message"].startswith(said)
+    assert api.get(parent["links"]["replans"], headers=ADMIN).json()["items"] == []  # nothing queued
+
+
+def test_a_replans_warnings_are_at_the_paths_of_its_request(api: Api) -> None:
+    """A joined agent's task naming a label no node carries: the job's warning was at ``agents[3].task``."""
+    parent = solved(api, case_study(3))
+    joined = {"id": "g3", "start": "0,0", "task": "F[0,10] <Gaol>"}
+    response = replan(api, parent["id"], {"time": 4, "joined": [joined]})
+    assert response.status_code == 202, response.text
+    child = response.json()
+    assert [w["path"] for w in child["warnings"]] == ["observation.joined[0].task"]
+    assert "Gaol" in child["warnings"][0]["message"]
+    assert api.get(f"/v1/jobs/{child['id']}", headers=ADMIN).json()["warnings"] == child["warnings"]
+
+
 def test_replans_are_idempotent_per_key_and_count_against_the_cap(tmp_path: Path) -> None:
     for api in running(Settings(data_dir=tmp_path, auth_token=TOKEN, tenant_max_jobs=2)):
         parent = solved(api, case_study(3))
