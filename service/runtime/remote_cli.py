@@ -320,6 +320,13 @@ def cmd_replan(args: argparse.Namespace) -> int:
                 "the server's, and its replans read it there"
             )
         args.job_id = args.target[0]
+        if os.path.isfile(args.job_id):
+            # A problem file without its plan was sent to the server as a job id ("not a job id", or a 404
+            # for "case_study.json"): the two forms are told apart by the number of arguments.
+            raise planner_cli.InputError(
+                f"{args.job_id!r} is a file: the local form takes a problem and its plan "
+                "(catplan replan PROBLEM.json PLAN.json --time K); one argument is a job id on a server"
+            )
         args.server = args.server_given or os.environ.get(SERVER_ENV) or DEFAULT_SERVER
         return _replan_remote(args)
     if len(args.target) == 2 and args.server_given is None and not args.wait and args.idempotency_key is None:

@@ -171,6 +171,18 @@ def test_a_server_answering_200_with_a_page_is_a_failing_server(tmp_path: Path) 
     assert b"Traceback" not in done.stderr
 
 
+def test_replan_of_a_problem_file_without_its_plan_names_the_local_form() -> None:
+    """One argument is the remote form: a problem file alone was sent as a job id ("not a job id", or, for a
+    name without a slash, "cannot talk to the server" or a 404)."""
+    alone = run(env_for(f"http://127.0.0.1:{free_port()}"), "replan", CASE_STUDY, "--time", "4")
+    assert alone.returncode == 2, alone.stderr
+    assert f"error: {str(CASE_STUDY)!r} is a file: the local form takes a problem and its plan".encode() in (
+        alone.stderr
+    )
+    assert b"catplan replan PROBLEM.json PLAN.json --time K" in alone.stderr
+    assert b"Traceback" not in alone.stderr
+
+
 def test_replan_remotely_and_locally(server_factory: ServerFactory, tmp_path: Path) -> None:
     server = server_factory(workers=1, token=TOKEN)
     env = env_for(server.url)
