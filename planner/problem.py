@@ -483,9 +483,12 @@ class Problem:
 
 
 def _m_message(m: int, horizon_value: int) -> str:
+    # Advice that holds where M was inherited too: a replan's M is its parent's, not in the request, which
+    # "leave M out" could not be followed in; null is what leaving it out means.
     return (
         f"M = {m} must be larger than the planning horizon T_p = {horizon_value} "
-        f"(M must exceed any possible motion cost; leave M out to get {default_m(horizon_value)})"
+        f"(M must exceed any possible motion cost): set M to at least {horizon_value + 1}, or to null for "
+        f"the default, {default_m(horizon_value)}, as when a problem leaves M out"
     )
 
 

@@ -346,7 +346,13 @@ def test_an_explicit_m_at_or_below_the_horizon_stays_an_error() -> None:
     data["agents"][0]["task"] = "F[0,60] <Goal>"
     data["options"] = {"M": 50}
     ((path, message),) = errors_of(data)
-    assert path == "options.M" and "T_p = 60" in message and "leave M out to get 61" in message
+    assert message == (
+        "M = 50 must be larger than the planning horizon T_p = 60 (M must exceed any possible motion cost): "
+        "set M to at least 61, or to null for the default, 61, as when a problem leaves M out"
+    )
+    assert path == "options.M"
+    data["options"] = {"M": None}  # as the advice says
+    assert load_problem(data).options.M == 61
 
 
 def test_errors_are_listed_in_the_order_of_the_file() -> None:

@@ -160,6 +160,22 @@ def test_options_that_do_not_fit_are_422_naming_their_field(api: Api) -> None:
     assert [issue["path"] for issue in unknown["errors"]] == ["options.limit"]
 
 
+def test_the_advice_of_an_inherited_m_too_small_can_be_followed(api: Api) -> None:
+    """A task stretched to 60 with the parent's M = 50: the advice said "leave M out", which a request
+    that sends no M cannot do. Both ways it now gives work."""
+    parent = solved(api, case_study(3))
+    stretched = {"time": 4, "tasks": {"ground2": "F[0,60] <Scenic>"}}
+    body = problem_of(replan(api, parent["id"], stretched), 422, "validation-error")
+    ((issue,),) = [body["errors"]]
+    assert issue["path"] == "options.M"
+    advice = "set M to at least 61, or to null for the default, 61, as when a problem leaves M out"
+    assert issue["message"].endswith(advice)
+    for options in ({"M": 61}, {"M": None}):
+        response = replan(api, parent["id"], stretched, options=options)
+        assert response.status_code == 202, (options, response.text)
+        assert json.loads(api.store.get(response.json()["id"]).request)["options"]["M"] == options["M"]
+
+
 def test_the_requests_options_apply_before_the_observation_is_checked(api: Api) -> None:
     """Checked against the parent's options (explicit M = 50), a task stretched to T_p = 60 with M = 100
     sent was refused as "M = 50 must be larger than T_p = 60", and a name similar to another with
