@@ -9,6 +9,7 @@ runs them as separate processes beside uvicorn.
 from __future__ import annotations
 
 import logging
+import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from importlib.metadata import PackageNotFoundError, version
@@ -103,6 +104,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.http_metrics = HttpMetrics()
+    # Set when the server is asked to stop (service.runtime.server): the event streams end at once, so the
+    # stop does not wait out uvicorn's graceful timeout on them and then cancel them with an error.
+    app.state.draining = threading.Event()
     install_request_ids()
 
     problems.install(app)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import signal
 import socket
+import threading
 from types import FrameType
 
 import uvicorn
@@ -44,8 +45,9 @@ def serve(host: str, port: int, workers: int, settings: Settings | None = None) 
     settings = settings or Settings()
     configure_logging(settings.log_level, "api")
     prepare_database(settings)
+    app = create_app(settings)
     config = uvicorn.Config(
-        create_app(settings),
+        app,
         host=host,
         port=port,
         log_config=None,
@@ -54,7 +56,7 @@ def serve(host: str, port: int, workers: int, settings: Settings | None = None) 
         timeout_graceful_shutdown=5,
         server_header=False,
     )
-    server = uvicorn.Server(config)
+    server = _Server(config, app.state.draining)
     listening = _listen(host, port)  # before any worker starts: a busy port ends the command here
     supervisor = Supervisor(settings, workers) if workers > 0 else None
     if supervisor is not None:
@@ -78,6 +80,20 @@ def serve(host: str, port: int, workers: int, settings: Settings | None = None) 
             sender.store.engine.dispose()
         if supervisor is not None:
             supervisor.stop(settings.shutdown_grace_s)
+
+
+class _Server(uvicorn.Server):
+    """uvicorn's server, which also sets the app's ``draining`` event when it is asked to stop, so that the
+    event streams end at once (``service.http.routes.jobs._events``) instead of holding the stop for
+    ``timeout_graceful_shutdown`` and being cancelled with an error."""
+
+    def __init__(self, config: uvicorn.Config, draining: threading.Event) -> None:
+        super().__init__(config)
+        self._draining = draining
+
+    def handle_exit(self, sig: int, frame: FrameType | None) -> None:
+        self._draining.set()
+        super().handle_exit(sig, frame)
 
 
 def _listen(host: str, port: int) -> socket.socket:

@@ -143,6 +143,34 @@ def test_sigterm_during_a_two_thread_solve_releases_the_job_at_once(
     assert "did not stop within" not in server.log_tail(400)
 
 
+def test_sigterm_with_an_event_stream_open_ends_the_stream_and_releases_the_job(
+    server_factory: Callable[..., Server],
+) -> None:
+    """A client following a running job's events held the server's stop: uvicorn waited its graceful 5 s
+    for the stream, then cancelled it with an ERROR and a traceback in the log, and only then were the
+    workers told to stop. Now the stream ends at once with a comment saying why, the job goes back to the
+    queue with no attempt spent, and the log has no error."""
+    server = server_factory(workers=1)
+    with server.client() as client:
+        job = client.post("/v1/jobs", json=long_problem(30)).json()
+        lines: list[str] = []
+        with client.stream("GET", f"/v1/jobs/{job['id']}/events", timeout=60) as stream:
+            read = stream.iter_lines()
+            for line in read:
+                lines.append(line)
+                if line == "event: progress":
+                    break  # running, with an incumbent
+            server.process.send_signal(signal.SIGTERM)
+            lines += list(read)  # to the end of the stream, which the server closes
+    assert lines[-2:] == [": the server is stopping: reconnect with Last-Event-ID", ""], lines[-4:]
+    assert server.process.wait(timeout=30) == 0, server.log_tail()
+    log = server.log_tail(400)
+    assert "timeout graceful shutdown exceeded" not in log and "Traceback" not in log, log
+    assert "Waiting for connections to close" not in log, log
+    ((status, attempts),) = server.query("SELECT status, attempts FROM jobs WHERE id = ?", job["id"])
+    assert (status, attempts) == ("queued", 0)
+
+
 def test_kill_9_of_a_worker_mid_replan(server_factory: Callable[..., Server]) -> None:
     """A replan is a job like any other: its worker killed mid-solve, it is reclaimed and finished once,
     still linked to its parent, its executed prefix kept, its plan passing the evaluator."""

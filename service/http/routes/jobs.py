@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import AsyncIterator
 from typing import Annotated
 
 import anyio
-from fastapi import APIRouter, Body, Depends, Header, Path, Query, Response
+from fastapi import APIRouter, Body, Depends, Header, Path, Query, Request, Response
 from fastapi.responses import StreamingResponse
 from pydantic import WithJsonSchema
 from starlette.concurrency import run_in_threadpool
@@ -253,6 +254,7 @@ def get_plan_svg(job_id: JobId, store: StoreDep, settings: SettingsDep, caller: 
     },
 )
 async def job_events(
+    request: Request,
     job_id: JobId,
     store: StoreDep,
     settings: SettingsDep,
@@ -274,7 +276,10 @@ async def job_events(
 ) -> StreamingResponse:
     """The job's history and live progress; the stream ends after the `end` event."""
     await run_in_threadpool(store.get, job_id, caller.visible_tenant)  # 404 before the stream starts
-    stream = _events(store, job_id, last_event_id or 0, settings.sse_poll_s, settings.sse_keepalive_s)
+    draining: threading.Event = request.app.state.draining
+    stream = _events(
+        store, job_id, last_event_id or 0, settings.sse_poll_s, settings.sse_keepalive_s, draining
+    )
     return StreamingResponse(
         stream,
         media_type="text/event-stream",
@@ -283,12 +288,26 @@ async def job_events(
 
 
 async def _events(
-    store: Store, job_id: str, after: int, poll_s: float, keepalive_s: float
+    store: Store,
+    job_id: str,
+    after: int,
+    poll_s: float,
+    keepalive_s: float,
+    draining: threading.Event,
 ) -> AsyncIterator[str]:
-    """Events of ``job_id`` numbered above ``after``, read from the database (written by any process)."""
+    """Events of ``job_id`` numbered above ``after``, read from the database (written by any process).
+
+    Once ``draining`` is set (the server is stopping) the stream ends with a comment saying so, before the
+    job's end: a client resumes with ``Last-Event-ID`` from another server or after the restart, as after a
+    dropped connection. Held open, a stream kept the stop waiting 5 s for it, and then uvicorn cancelled it
+    with an error and a traceback in the log, before the workers were even told to stop.
+    """
     yield "retry: 2000\n\n"
     last_sent = time.monotonic()
     while True:
+        if draining.is_set():
+            yield ": the server is stopping: reconnect with Last-Event-ID\n\n"
+            return
         events = await run_in_threadpool(store.events_after, job_id, after)
         for event in events:
             after = event.seq
