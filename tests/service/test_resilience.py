@@ -16,6 +16,7 @@ import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -32,6 +33,7 @@ from tests.service.conftest import (
     children_of,
     finished,
     long_problem,
+    start_server,
     tiny_problem,
     wait_for,
 )
@@ -169,6 +171,49 @@ def test_sigterm_with_an_event_stream_open_ends_the_stream_and_releases_the_job(
     assert "Waiting for connections to close" not in log, log
     ((status, attempts),) = server.query("SELECT status, attempts FROM jobs WHERE id = ?", job["id"])
     assert (status, attempts) == ("queued", 0)
+
+
+def test_the_client_follows_a_job_through_a_restart_of_the_server(
+    server_factory: Callable[..., Server], tmp_path: Path
+) -> None:
+    """The stream a stopping server ends is resumed by ``Client.events`` from the restarted one: every
+    event once, in order, to the job's end (a cancel on the new server, to spare the 30 s solve)."""
+    import threading
+
+    from catplan_client import Client, EndEvent, ProgressEvent
+
+    server = server_factory(workers=1, data_dir=tmp_path / "data")
+    with server.client() as client:
+        job_id = client.post("/v1/jobs", json=long_problem(30)).json()["id"]
+    seen: list[Any] = []
+    progressed, failed = threading.Event(), []
+
+    def follow() -> None:
+        try:
+            with Client(server.url, timeout=10) as followed:
+                for event in followed.events(job_id, reconnect_delay=0.2, max_reconnects=30):
+                    seen.append(event)
+                    if isinstance(event, ProgressEvent):
+                        progressed.set()
+        except Exception as error:  # reported below: the thread's failure is the test's
+            failed.append(error)
+            progressed.set()
+
+    follower = threading.Thread(target=follow, daemon=True)
+    follower.start()
+    assert progressed.wait(60) and not failed, failed
+    assert server.stop() == 0
+    again = start_server(tmp_path / "data", workers=1, port=server.port, database=server.database)
+    try:
+        with again.client() as client:
+            wait_for(client, job_id, lambda j: j["status"] == "running", timeout=60)
+            assert client.delete(f"/v1/jobs/{job_id}").status_code == 202
+        follower.join(60)
+        assert not follower.is_alive() and not failed, failed
+    finally:
+        again.stop()
+    assert [event.id for event in seen] == list(range(1, len(seen) + 1))
+    assert isinstance(seen[-1], EndEvent) and seen[-1].status == "cancelled"
 
 
 def test_kill_9_of_a_worker_mid_replan(server_factory: Callable[..., Server]) -> None:
