@@ -280,11 +280,14 @@ def fill(directory: Path) -> None:
             assert exc.errno == errno.ENOSPC, exc
 
 
-def start(command: str, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
+def start(command: str, env: dict[str, str], port: int | None = None) -> subprocess.CompletedProcess[str]:
+    """``catplan COMMAND`` (``serve`` with one worker, on ``port`` or a free one) to its end."""
     full = {k: v for k, v in os.environ.items() if not k.startswith("CATPLAN_") and k != "DATABASE_URL"}
     full.update(FAST_ENV)
     full.update(env)
-    args = [command, "--workers", "1", "--port", str(free_port())] if command == "serve" else [command]
+    args = [command]
+    if command == "serve":
+        args += ["--workers", "1", "--port", str(port or free_port())]
     return subprocess.run(
         [sys.executable, "-m", "service.runtime.cli", *args],
         cwd=ROOT,
@@ -372,17 +375,7 @@ def test_a_busy_port_stops_the_start_with_exit_code_1_before_any_worker(tmp_path
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
-        full = {k: v for k, v in os.environ.items() if not k.startswith("CATPLAN_") and k != "DATABASE_URL"}
-        full.update({**FAST_ENV, "CATPLAN_DATA_DIR": str(tmp_path / "data")})
-        result = subprocess.run(
-            [sys.executable, "-m", "service.runtime.cli", "serve", "--workers", "1", "--port", str(port)],
-            cwd=ROOT,
-            env=full,
-            capture_output=True,
-            text=True,
-            timeout=60,
-            stdin=subprocess.DEVNULL,
-        )
+        result = start("serve", {"CATPLAN_DATA_DIR": str(tmp_path / "data")}, port)
     assert result.returncode == 1, (result.stdout, result.stderr)
     lines = [line for line in result.stderr.splitlines() if line.strip()]
     assert lines[-1] == f"error: cannot listen on 127.0.0.1:{port}: Address already in use", result.stderr

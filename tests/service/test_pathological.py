@@ -216,6 +216,20 @@ SURROGATES: list[tuple[str, str, bytes, str | None, list[tuple[str, str]]]] = [
 ]  # fmt: skip
 
 
+def assert_refused(response: httpx.Response, expected: list[tuple[str, str]]) -> None:
+    """A 422 validation-error problem with exactly the issues ``expected`` (path, message), its detail naming
+    them."""
+    assert response.status_code == 422, response.text
+    assert response.headers["content-type"] == PROBLEM_MEDIA_TYPE
+    problem = response.json()
+    assert problem["type"] == problem_type("validation-error")
+    assert [(e["path"], e["message"]) for e in problem["errors"]] == expected
+    count = len(expected)
+    assert problem["detail"] == f"{count} validation error{'s' * (count > 1)}: " + "; ".join(
+        f"{where}: {message}" for where, message in expected
+    )
+
+
 @pytest.mark.processes
 @pytest.mark.parametrize(
     ("path", "body", "content_type", "expected"),
@@ -230,16 +244,7 @@ def test_an_unpaired_surrogate_is_422_naming_its_field_on_every_body(
     jobs_before = server.query("SELECT count(*) FROM jobs")
     headers = {"content-type": content_type} if content_type else {}
     with server.client() as client:
-        response = client.post(path, content=body, headers=headers)
-    assert response.status_code == 422, response.text
-    assert response.headers["content-type"] == PROBLEM_MEDIA_TYPE
-    problem = response.json()
-    assert problem["type"] == problem_type("validation-error")
-    assert [(e["path"], e["message"]) for e in problem["errors"]] == expected
-    count = len(expected)
-    assert problem["detail"] == f"{count} validation error{'s' * (count > 1)}: " + "; ".join(
-        f"{where}: {message}" for where, message in expected
-    )
+        assert_refused(client.post(path, content=body, headers=headers), expected)
     assert server.query("SELECT count(*) FROM jobs") == jobs_before
 
 
@@ -301,16 +306,7 @@ def test_a_key_twice_in_one_object_is_422_naming_it_on_every_body(
     nothing (a key given ``read`` and ``admin`` in one body is refused, not granted either)."""
     jobs_before = server.query("SELECT count(*) FROM jobs")
     with server.client() as client:
-        response = client.post(path, content=body, headers=JSON)
-        assert response.status_code == 422, response.text
-        assert response.headers["content-type"] == PROBLEM_MEDIA_TYPE
-        problem = response.json()
-        assert problem["type"] == problem_type("validation-error")
-        assert [(e["path"], e["message"]) for e in problem["errors"]] == expected
-        count = len(expected)
-        assert problem["detail"] == f"{count} validation error{'s' * (count > 1)}: " + "; ".join(
-            f"{where}: {message}" for where, message in expected
-        )
+        assert_refused(client.post(path, content=body, headers=JSON), expected)
         assert server.query("SELECT count(*) FROM jobs") == jobs_before
         # The same body with the repeat taken out (json.loads keeps the last) gets what any body would.
         single = client.post(path, content=json.dumps(json.loads(body)), headers=JSON)
