@@ -430,7 +430,15 @@ class KeyCreate(BaseModel):
     @field_validator("expires_at")
     @classmethod
     def _in_the_future(cls, value: datetime | None) -> datetime | None:
-        if value is not None and value <= datetime.now(UTC):
+        if value is None:
+            return value
+        try:
+            value.astimezone(UTC)  # stored in UTC, where 9999-12-31T23:59:59-14:00 is past the calendar
+        except OverflowError:
+            raise ValueError(
+                "expires_at is after 9999-12-31T23:59:59Z, the last time the store can hold"
+            ) from None
+        if value <= datetime.now(UTC):
             raise ValueError("expires_at is in the past: a key that has already expired would work nowhere")
         return value
 

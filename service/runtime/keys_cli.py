@@ -11,7 +11,7 @@ import argparse
 import json
 import re
 import sys
-from datetime import timedelta
+from datetime import UTC, datetime, timedelta
 from typing import TYPE_CHECKING, Any
 
 from planner import cli as planner_cli
@@ -37,6 +37,12 @@ def _positive_days(text: str) -> float:
         raise argparse.ArgumentTypeError(f"not a number of days: {text!r}") from None
     if not days > 0:
         raise argparse.ArgumentTypeError(f"must be more than 0, not {text}")
+    try:
+        datetime.now(UTC) + timedelta(days=days)  # 1e9 days (or inf) ended in an internal error
+    except (OverflowError, ValueError):
+        raise argparse.ArgumentTypeError(
+            f"{text} days from now is after the year 9999, the last the store can hold"
+        ) from None
     return days
 
 

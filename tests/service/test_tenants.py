@@ -215,7 +215,20 @@ def test_keys_are_stored_hashed_and_shown_once(api: Api) -> None:
     assert expired.status_code == 422, expired.text
     ((issue,),) = [expired.json()["errors"]]
     assert issue["path"] == "expires_at" and "in the past" in issue["message"]
+    # The last second of the calendar at -14:00 is past it in UTC, where the key is stored: it was a 500.
+    beyond = {**past, "expires_at": "9999-12-31T23:59:59-14:00"}
+    overflow = api.request("POST", "/v1/keys", json=beyond, headers=bearer(TOKEN))
+    assert overflow.status_code == 422, overflow.text
+    ((issue,),) = [overflow.json()["errors"]]
+    assert issue == {
+        "path": "expires_at",
+        "message": "expires_at is after 9999-12-31T23:59:59Z, the last time the store can hold",
+    }
     assert len(api.get("/v1/keys", headers=bearer(TOKEN)).json()) == 1  # only the first key was created
+    last = api.request(
+        "POST", "/v1/keys", json={**past, "expires_at": "9999-12-31T23:59:59+14:00"}, headers=bearer(TOKEN)
+    )
+    assert last.status_code == 201, last.text
 
 
 def test_keys_are_compared_by_digest_in_constant_time(api: Api, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -348,7 +361,7 @@ def test_the_keys_command(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsy
     for name, length in (("", 0), ("n" * 201, 201)):  # as POST /v1/keys: it made a nameless key, or cut it
         assert cli.main(["keys", "create", "--name", name, "--tenant", "fleet-a"]) == 2
         assert capsys.readouterr().err == f"error: --name must have 1 to 200 characters, not {length}\n"
-    for days in ("0", "-1", "soon"):
+    for days in ("0", "-1", "soon", "1e9", "inf"):  # 1e9 and inf ended in an internal error, exit 1
         with pytest.raises(SystemExit) as refused:
             cli.main(["keys", "create", "--name", "x", "--tenant", "fleet-a", "--expires-in-days", days])
         assert refused.value.code == 2
