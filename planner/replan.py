@@ -323,9 +323,20 @@ def _check_ids(problem: Problem, observation: Observation, errors: list[Issue]) 
                 )
             )
     new_ids: set[str] = set()
+    team_ids = {task.id for task in problem.team_tasks}
     for m, joined in enumerate(observation.joined):
         if joined.id in known or joined.id in new_ids:
             errors.append(Issue(f"observation.joined[{m}].id", f"agent id {joined.id!r} is taken"))
+        elif joined.id in team_ids:
+            # Found by the new problem's check, it was named at team_tasks[t].id against agents[n], an index
+            # the request never sent.
+            errors.append(
+                Issue(
+                    f"observation.joined[{m}].id",
+                    f"agent id {joined.id!r} is taken by a team task: a conflict names tasks by id, so "
+                    "they must differ",
+                )
+            )
         new_ids.add(joined.id)
 
 

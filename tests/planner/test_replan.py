@@ -387,6 +387,21 @@ def test_the_warnings_of_a_replan_point_into_the_observation() -> None:
     assert len(spec.warnings) == len(load_problem(spec.problem).warnings)
 
 
+def test_a_joined_agent_named_as_a_team_task_is_an_error_at_its_id() -> None:
+    """Found only by the new problem's check, it was named at ``team_tasks[0].id`` "also the id of
+    agents[2]", an index the request never sent."""
+    data = {**base(), "team_tasks": [{"id": "both", "task": "F[0,4] count(c @ Goal) >= 0"}]}
+    joined = {"id": "both", "start": "1,2", "task": "true"}
+    with pytest.raises(ProblemError) as info:
+        replan_problem(data, plan_of(data, PLAN), Observation.model_validate({"time": 2, "joined": [joined]}))
+    assert [(issue.path, issue.message) for issue in info.value.issues] == [
+        (
+            "observation.joined[0].id",
+            "agent id 'both' is taken by a team task: a conflict names tasks by id, so they must differ",
+        )
+    ]
+
+
 def test_tasks_that_end_before_the_observation_are_one_error_at_the_tasks() -> None:
     """Every task changed to one ending at 2, observed at 3: each agent's history was reported "longer than
     the horizon" under ``agents[i].history``, paths the request never sent, the cause unnamed."""
