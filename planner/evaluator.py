@@ -341,9 +341,11 @@ class _Semantics:
 class _TeamTrace(_Semantics):
     """The group trajectory as a team task reads it: the atoms of docs/design.md §10.1."""
 
-    def _counted(self, atom: Count, k: int) -> tuple[int, int, list[int]]:
+    def _counted(self, atom: Count, k: int, enough: int | None = None) -> tuple[int, int, list[int]]:
         """(N, the first node reaching N, the agents with the capability there): N is the largest number of
-        agents with the capability on one node carrying the label (``!label``: not carrying it), 0 if none."""
+        agents with the capability on one node carrying the label (``!label``: not carrying it), 0 if none.
+        With ``enough``, the first node (in node order) with at least that many instead: the witness's node
+        (docs/design.md §10.4), which was the fullest node rather than the first one where the count held."""
         self._check_time(k)
         best: tuple[int, int, list[int]] = (0, -1, [])
         for q in range(len(self.problem.nodes)):
@@ -358,6 +360,8 @@ class _TeamTrace(_Semantics):
             ]
             if len(here) > best[0]:
                 best = (len(here), q, here)
+            if enough is not None and len(here) >= enough:
+                return len(here), q, here
         return best
 
     def _agent_node(self, atom: AgentAt, k: int) -> tuple[int, int]:
@@ -382,7 +386,7 @@ class _TeamTrace(_Semantics):
         nodes, ids = self.problem.nodes, [a.id for a in self.problem.agents]
         match atom:
             case Count(at_most=False, count=m) if m >= 1:
-                _, q, here = self._counted(atom, k)
+                _, q, here = self._counted(atom, k, enough=m)
                 found[k, atom] = Witness(
                     time=k, atom=to_text(atom), node=nodes[q], agents=[ids[i] for i in here]
                 )

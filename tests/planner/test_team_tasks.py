@@ -293,6 +293,35 @@ def test_team_atoms_hand_worked(starts: list[str], text: str, expected: bool) ->
     assert holds(starts, text) is expected
 
 
+@pytest.mark.parametrize(
+    ("text", "node", "agents"),
+    [
+        # w0 alone on b1 reaches 1 first, in node order; the fullest node (b2, with two) was named instead.
+        ("count(wheels @ Bridge) >= 1", "b1", ["w0"]),
+        ("count(wheels @ Bridge) >= 2", "b2", ["w1", "w2"]),
+    ],
+)
+def test_a_count_witness_is_the_first_node_reaching_the_count(
+    text: str, node: str, agents: list[str]
+) -> None:
+    starts = ["b1", "b2", "b2"]
+    problem = load_problem(
+        {
+            "environment": {
+                "graph": {"nodes": ["b1", "b2", "x"], "edges": []},
+                "labels": {"Bridge": ["b1", "b2"]},
+            },
+            "agents": [
+                {"id": f"w{i}", "capabilities": ["wheels"], "start": start, "task": "true"}
+                for i, start in enumerate(starts)
+            ],
+            "team_tasks": [{"id": "t", "task": text}],
+        }
+    )
+    (team,) = evaluate(problem, {f"w{i}": [start] for i, start in enumerate(starts)}).team_tasks
+    assert team.witness == [Witness(time=0, atom=text, node=node, agents=agents)]
+
+
 def test_at_most_is_not_at_least_one_more() -> None:
     # The identity docs/design.md §10.1 states, on every placement of three agents on b1, b2, x.
     for starts in itertools.product(["b1", "b2", "x"], repeat=3):
