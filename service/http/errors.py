@@ -27,7 +27,7 @@ from starlette.routing import BaseRoute, Match, Route
 
 from planner.errors import Issue, ProblemError, TrajectoryError
 from planner.problem import ProblemSpec, load_problem, validation_message
-from service.http.schemas import IssueOut, ProblemDetails
+from service.http.schemas import EvaluateRequest, IssueOut, ProblemDetails
 from service.jobs.store import (
     IdempotencyConflict,
     InvalidCursor,
@@ -205,6 +205,16 @@ def request_validation_issues(
     return malformed, issues
 
 
+PROBLEM_AT: dict[type[BaseModel], tuple[str, ...]] = {ProblemSpec: (), EvaluateRequest: ("problem",)}
+"""Body models holding a problem, and the keys to it: their problem's errors are all answered at once."""
+
+
+def _member(body: object, keys: tuple[str, ...]) -> object:
+    for key in keys:
+        body = body.get(key) if isinstance(body, dict) else None
+    return body
+
+
 def body_model(request: Request) -> type[BaseModel] | None:
     """The model the body of the request's route is read into, if it is one."""
     field = getattr(request.scope.get("route"), "body_field", None)
@@ -323,16 +333,26 @@ def install(app: FastAPI) -> None:
         malformed, issues = request_validation_issues(exc, model)
         if malformed:
             return problem_response(request, 400, "malformed-json", issues[0].message, errors=issues)
-        if model is ProblemSpec and isinstance(exc.body, dict):
+        at = PROBLEM_AT.get(model) if model is not None else None
+        problem = _member(exc.body, at) if at is not None else None
+        if at is not None and isinstance(problem, dict):
             # A problem is answered as `POST /v1/validate` answers: every error at once (a missing field
-            # does not hide a bad formula or an unknown node), in the planner's words.
+            # does not hide a bad formula or an unknown node), in the planner's words; so is the problem in
+            # an evaluate request (its first pydantic error alone was answered, "M": true hiding a bad start).
+            inside = ("body", *at)
             others = [
-                i for e, i in zip(exc.errors(), issues, strict=True) if e.get("loc", ())[:1] != ("body",)
+                i
+                for e, i in zip(exc.errors(), issues, strict=True)
+                if tuple(e.get("loc", ()))[: len(inside)] != inside
             ]
             try:
-                await run_in_threadpool(load_problem, exc.body, request.app.state.settings.limits)
+                await run_in_threadpool(load_problem, problem, request.app.state.settings.limits)
             except ProblemError as error:
-                issues = others + issues_out(error.issues)
+                prefix = "".join(f"{key}." for key in at)
+                issues = others + [
+                    IssueOut(path=prefix + i.path, message=i.message, position=i.position, snippet=i.snippet)
+                    for i in issues_out(error.issues)
+                ]
         count = len(issues)
         detail = f"{count} validation error{'s' if count != 1 else ''}: " + "; ".join(
             f"{i.path}: {i.message}" for i in issues[:3]

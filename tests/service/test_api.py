@@ -455,6 +455,15 @@ def test_evaluate_error_paths_point_into_the_request(shared_server: Server) -> N
         body = {"problem": {**tiny_problem(), "agents": [BAD_AGENT]}, "trajectories": {}}
         errors = assert_problem(client.post("/v1/evaluate", json=body), 422, "validation-error")["errors"]
         assert "problem.agents[0].start" in [e["path"] for e in errors]
+        # Every error of the problem at once, as /v1/validate gives them: "M": true alone was answered, the
+        # unknown start hidden behind it; the trajectories' own error is kept beside them.
+        problem = {**tiny_problem(), "agents": [{**BAD_AGENT, "task": "true"}], "options": {"M": True}}
+        validated = client.post("/v1/validate", json=problem).json()["errors"]
+        assert [e["path"] for e in validated] == ["agents[0].start", "options.M"]
+        body = {"problem": problem, "trajectories": 5}
+        errors = assert_problem(client.post("/v1/evaluate", json=body), 422, "validation-error")["errors"]
+        assert [e["path"] for e in errors] == ["trajectories", "problem.agents[0].start", "problem.options.M"]
+        assert [e["message"] for e in errors[1:]] == [e["message"] for e in validated]
 
 
 @pytest.mark.processes
