@@ -87,12 +87,12 @@ class JobNotFound(StoreError):
 
 
 class IdempotencyConflict(StoreError):
-    """An Idempotency-Key was reused with a different request body."""
+    """An Idempotency-Key was reused with a different request body, or another callback URL."""
 
-    def __init__(self, key: str, job_id: str) -> None:
+    def __init__(self, key: str, job_id: str, what: str = "a different body") -> None:
         self.key = key
         self.job_id = job_id
-        super().__init__(f"Idempotency-Key {key!r} was already used for job {job_id} with a different body")
+        super().__init__(f"Idempotency-Key {key!r} was already used for job {job_id} with {what}")
 
 
 class QueueFull(StoreError):
@@ -375,9 +375,19 @@ class Store:
 
     @staticmethod
     def _replay(existing: Job, new: NewJob, key: str) -> Job:
-        if existing.request_hash != new.request_hash:
-            raise IdempotencyConflict(key, existing.id)
-        return existing
+        if existing.request_hash == new.request_hash:
+            return existing
+        # The key stands for the body and the callback URL: say which differs ("a different body" alone sent a
+        # client whose body was byte for byte the same looking for a difference that was not there).
+        differ = [] if existing.request == new.request else ["a different body"]
+        if existing.callback_url != new.callback_url:
+            differ.append(
+                "another Callback-URL"
+                if existing.callback_url and new.callback_url
+                else ("a Callback-URL" if new.callback_url else "no Callback-URL")
+                + f" (the first request had {'one' if existing.callback_url else 'none'})"
+            )
+        raise IdempotencyConflict(key, existing.id, " and ".join(differ) or "a different body")
 
     def get(self, job_id: str, tenant: str | None = None) -> Job:
         """The job, or :class:`JobNotFound`; with ``tenant``, another tenant's job is not found either

@@ -188,6 +188,20 @@ def test_the_callback_is_part_of_the_idempotent_request(tmp_path: Path) -> None:
         other_url = {**headers, "Callback-URL": "http://127.0.0.1:9/b"}
         other = await client.post("/v1/jobs", json=tiny_problem(), headers=other_url)
         assert other.status_code == 422 and other.json()["type"].endswith("/idempotency-conflict")
+        # The same body: the answer names what differs ("with a different body" sent clients looking for
+        # a difference in a body that was byte for byte the same).
+        job_id = first.json()["id"]
+        said = f"Idempotency-Key 'k1' was already used for job {job_id} with"
+        assert other.json()["detail"] == f"{said} another Callback-URL"
+        none = await client.post("/v1/jobs", json=tiny_problem(), headers={"Idempotency-Key": "k1"})
+        assert none.json()["detail"] == f"{said} no Callback-URL (the first request had one)"
+        both = await client.post("/v1/jobs", json=tiny_problem(2), headers={"Idempotency-Key": "k1"})
+        assert (
+            both.json()["detail"]
+            == f"{said} a different body and no Callback-URL (the first request had one)"
+        )
+        body = await client.post("/v1/jobs", json=tiny_problem(2), headers=headers)
+        assert body.json()["detail"] == f"{said} a different body"
 
     in_process(create_app(settings), requests)
 
