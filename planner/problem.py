@@ -1263,35 +1263,48 @@ class _Compiler:
         carried = [] if labels is None else [name for name, members in labels.items() if members]
         for path, task in tasks:
             named_labels, named_caps = _names(task)
-            for label in named_labels:
+            for label, negated in named_labels.items():
                 if labels is not None and not labels.get(label) and label not in self.similar:
                     hint = _hint(label, carried)
-                    self.warnings.append(
-                        Issue(path, f"label {label!r} is carried by no node: it never holds{hint}")
-                    )
-            for cap in named_caps:
-                if complete_team and cap not in team_caps and cap not in self.similar:
-                    self.warnings.append(
-                        Issue(
-                            path,
-                            f"capability {cap!r} is held by no agent: no helper can ever meet a "
-                            f"{{{cap},m}} part, and a {{{cap},m}} limit never binds{_hint(cap, team_caps)}",
+                    # A negated atom on it always holds: "it never holds" was said of `<!Lava>` too.
+                    holds = "it never holds"
+                    if True in negated:
+                        holds = (
+                            f"{label} never holds and !{label} always does"
+                            if False in negated
+                            else (f"!{label} always holds")
                         )
-                    )
+                    self.warnings.append(Issue(path, f"label {label!r} is carried by no node: {holds}{hint}"))
+            for cap, kinds in named_caps.items():
+                if complete_team and cap not in team_caps and cap not in self.similar:
+                    effects = []
+                    if "part" in kinds:
+                        effects.append(
+                            f"no helper can ever meet a {{{cap},m}} part, and a {{{cap},m}} limit never binds"
+                        )
+                    if "count" in kinds:
+                        effects.append(
+                            f"count({cap} @ ...) is 0 at every node: '>= m' never holds for m >= 1"
+                        )
+                    said = "; ".join(effects) + _hint(cap, team_caps)
+                    self.warnings.append(Issue(path, f"capability {cap!r} is held by no agent: {said}"))
 
 
-def _names(task: Formula) -> tuple[list[str], list[str]]:
-    """The labels and the capabilities a task names, each once, in order (CATs and team atoms alike)."""
-    labels: dict[str, None] = {}
-    caps: dict[str, None] = {}
+def _names(task: Formula) -> tuple[dict[str, set[bool]], dict[str, set[str]]]:
+    """The labels a task names, each with how (negated or not), and the capabilities, each with where (a
+    CAT ``part`` or a team ``count``), in order (CATs and team atoms alike)."""
+    labels: dict[str, set[bool]] = {}
+    caps: dict[str, set[str]] = {}
     for cat in cats(task):
-        labels[cat.label] = None
-        caps.update((part.capability, None) for part in (cat.aug, cat.al) if part is not None)
+        labels.setdefault(cat.label, set()).add(cat.negated)
+        for part in (cat.aug, cat.al):
+            if part is not None:
+                caps.setdefault(part.capability, set()).add("part")
     for atom in team_atoms(task):
-        labels[atom.label] = None
+        labels.setdefault(atom.label, set()).add(atom.negated)
         if isinstance(atom, Count):
-            caps[atom.capability] = None
-    return list(labels), list(caps)
+            caps.setdefault(atom.capability, set()).add("count")
+    return labels, caps
 
 
 def _in_file_order(issues: list[Issue]) -> list[Issue]:

@@ -169,6 +169,24 @@ def test_size_caps(mutate: Any, limits: Limits, path: str, fragment: str) -> Non
     assert any(p == path and fragment in m for p, m in found), found
 
 
+@pytest.mark.parametrize(
+    ("task", "expected"),
+    [
+        ("F[0,3] <Nowhere>", "label 'Nowhere' is carried by no node: it never holds"),
+        # "it never holds" was said of the negation too, which always holds.
+        ("G[0,3] <!Nowhere>", "label 'Nowhere' is carried by no node: !Nowhere always holds"),
+        (
+            "F[0,3] <Nowhere> | G[0,3] <!Nowhere>",
+            "label 'Nowhere' is carried by no node: Nowhere never holds and !Nowhere always does",
+        ),
+    ],
+)
+def test_an_unused_label_s_warning_says_what_its_atoms_do(task: str, expected: str) -> None:
+    data = base()
+    data["agents"][0]["task"] = task
+    assert [(w.path, w.message) for w in load_problem(data).warnings] == [("agents[0].task", expected)]
+
+
 def test_unused_label_and_missing_capability_are_warnings_not_errors() -> None:
     data = base()
     data["agents"][0]["task"] = "F[0,3] <Nowhere, {teleport,1}>"

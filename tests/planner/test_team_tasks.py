@@ -173,7 +173,16 @@ def test_team_task_names_get_the_usual_warnings() -> None:
     spec["team_tasks"][0]["task"] = "F[0,2] count(lift @ Nowhere) >= 1"
     warnings = [(w.path, w.message) for w in load_problem(spec).warnings]
     assert ("team_tasks[0].task", "label 'Nowhere' is carried by no node: it never holds") in warnings
-    assert any(path == "team_tasks[0].task" and "capability 'lift'" in text for path, text in warnings)
+    assert (
+        "team_tasks[0].task",
+        "capability 'lift' is held by no agent: count(lift @ ...) is 0 at every node: '>= m' never holds for "
+        "m >= 1",
+    ) in warnings  # it spoke of {lift,m} parts and limits, which a team atom has not
+    spec["team_tasks"][0]["task"] = "G[0,2] agent(drone @ !Nowhere)"
+    warnings = [(w.path, w.message) for w in load_problem(spec).warnings]
+    assert warnings == [
+        ("team_tasks[0].task", "label 'Nowhere' is carried by no node: !Nowhere always holds")
+    ]
 
 
 # -- the evaluator: hand-worked cases -----------------------------------------------------------------------
