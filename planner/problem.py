@@ -797,7 +797,7 @@ class _Compiler:
         if "agents" not in self.data:
             return []
         if not isinstance(raw, list):
-            self.error("agents", f"should be a list of agents, not {_json_type(raw)}")
+            self.error("agents", f"should be a list of agents, not {json_type(raw)}")
             return []
         drafts = []
         for i, item in enumerate(raw):
@@ -997,7 +997,7 @@ class _Compiler:
         """The team task objects that read (their errors recorded), with their positions in the list."""
         raw = self.data.get("team_tasks", [])
         if not isinstance(raw, list):
-            self.error("team_tasks", f"should be a list of team tasks, not {_json_type(raw)}")
+            self.error("team_tasks", f"should be a list of team tasks, not {json_type(raw)}")
             return []
         read = []
         for i, item in enumerate(raw):
@@ -1335,6 +1335,7 @@ def _quiet(read: Callable[[Any], Any], value: Any) -> Any:
         return None
 
 
-def _json_type(value: Any) -> str:
+def json_type(value: Any) -> str:
+    """A parsed JSON value's type as a sentence names it: "an object", "a list", "a string", "null"..."""
     names = {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}
     return names.get(type(value), "a number")

@@ -17,7 +17,7 @@ from typing import Any
 from planner.errors import Issue, ProblemError, TrajectoryError
 from planner.evaluator import Evaluation, evaluate
 from planner.plan import Plan, has_plan
-from planner.problem import Options, OptionsSpec, ProblemSpec, load_problem
+from planner.problem import Options, OptionsSpec, ProblemSpec, json_type, load_problem
 from planner.render import render_svg
 from planner.replan import Observation, replan_problem
 from planner.solve import default_workers
@@ -189,7 +189,7 @@ def issue_json(issue: Issue) -> dict[str, Any]:
 def validate(data: Any, settings: Settings) -> Validation:
     """Check a problem (any parsed JSON value) without solving it: every error and warning found."""
     if not isinstance(data, dict):
-        error = Issue(path="(root)", message=f"a problem is a JSON object, not {type(data).__name__}")
+        error = Issue(path="(root)", message=f"a problem is a JSON object, not {json_type(data)}")
         return Validation(errors=[error], warnings=[], horizon=None)
     try:
         problem = load_problem(data, settings.limits)

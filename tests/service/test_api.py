@@ -552,6 +552,18 @@ def test_validate(shared_server: Server) -> None:
         assert result["valid"] is True
         assert result["warnings"] and "Nowhere" in result["warnings"][0]["message"]
         assert client.post("/v1/validate", json=[1]).json()["valid"] is False
+        # In JSON's words ("not NoneType", "not str" before).
+        for body, kind in (("null", "null"), ('"x"', "a string"), ("[1]", "a list"), ("3", "a number")):
+            headers = {"Content-Type": "application/json"}
+            result = client.post("/v1/validate", content=body.encode(), headers=headers).json()
+            assert result["errors"] == [
+                {
+                    "path": "(root)",
+                    "message": f"a problem is a JSON object, not {kind}",
+                    "position": None,
+                    "snippet": None,
+                }
+            ], result
         # Errors of every kind and the warnings, in one answer; no library prefix on any message.
         mixed = tiny_problem()
         mixed["agents"] = [BAD_AGENT, {"id": "b", "task": "F[0,2] <Nowhere>"}]
