@@ -348,11 +348,7 @@ def install(app: FastAPI) -> None:
             try:
                 await run_in_threadpool(load_problem, problem, request.app.state.settings.limits)
             except ProblemError as error:
-                prefix = "".join(f"{key}." for key in at)
-                issues = others + [
-                    IssueOut(path=prefix + i.path, message=i.message, position=i.position, snippet=i.snippet)
-                    for i in issues_out(error.issues)
-                ]
+                issues = others + issues_out(error.issues, ".".join(at))  # `(root)` becomes `problem`
         count = len(issues)
         detail = f"{count} validation error{'s' if count != 1 else ''}: " + "; ".join(
             f"{i.path}: {i.message}" for i in issues[:3]

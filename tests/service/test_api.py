@@ -460,10 +460,21 @@ def test_evaluate_error_paths_point_into_the_request(shared_server: Server) -> N
         problem = {**tiny_problem(), "agents": [{**BAD_AGENT, "task": "true"}], "options": {"M": True}}
         validated = client.post("/v1/validate", json=problem).json()["errors"]
         assert [e["path"] for e in validated] == ["agents[0].start", "options.M"]
-        body = {"problem": problem, "trajectories": 5}
-        errors = assert_problem(client.post("/v1/evaluate", json=body), 422, "validation-error")["errors"]
+        mixed: dict[str, Any] = {"problem": problem, "trajectories": 5}
+        errors = assert_problem(client.post("/v1/evaluate", json=mixed), 422, "validation-error")["errors"]
         assert [e["path"] for e in errors] == ["trajectories", "problem.agents[0].start", "problem.options.M"]
         assert [e["message"] for e in errors[1:]] == [e["message"] for e in validated]
+        # An error of the whole problem is at `problem`, as when pydantic has nothing to say (not at
+        # `problem.(root)`): 64 agents on a 100 x 100 grid pass the cells' limit.
+        crowd = {**tiny_problem(), "environment": {"grid": {"rows": 100, "cols": 100}, "labels": {}}}
+        crowd["agents"] = [{"id": f"a{i}", "start": "0,0", "task": "F[0,40] <Goal>"} for i in range(64)]
+        alone = {"problem": crowd, "trajectories": {}}
+        errors = assert_problem(client.post("/v1/evaluate", json=alone), 422, "validation-error")["errors"]
+        cells = [e for e in errors if "exceeds the limit" in e["message"]]
+        assert [e["path"] for e in cells] == ["problem"], errors
+        crowd["options"] = {"M": True}
+        errors = assert_problem(client.post("/v1/evaluate", json=alone), 422, "validation-error")["errors"]
+        assert [e["path"] for e in errors if "exceeds the limit" in e["message"]] == ["problem"], errors
 
 
 @pytest.mark.processes
