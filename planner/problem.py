@@ -1268,12 +1268,10 @@ class _Compiler:
                     hint = _hint(label, carried)
                     # A negated atom on it always holds: "it never holds" was said of `<!Lava>` too.
                     holds = "it never holds"
-                    if True in negated:
-                        holds = (
-                            f"{label} never holds and !{label} always does"
-                            if False in negated
-                            else (f"!{label} always holds")
-                        )
+                    if True in negated:  # on every node, not always: an absent agent's atoms are false (§9)
+                        holds = f"!{label} holds on every node"
+                        if False in negated:
+                            holds = f"{label} never holds and {holds}"
                     self.warnings.append(Issue(path, f"label {label!r} is carried by no node: {holds}{hint}"))
             for cap, kinds in named_caps.items():
                 if complete_team and cap not in team_caps and cap not in self.similar:

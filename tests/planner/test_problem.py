@@ -174,10 +174,10 @@ def test_size_caps(mutate: Any, limits: Limits, path: str, fragment: str) -> Non
     [
         ("F[0,3] <Nowhere>", "label 'Nowhere' is carried by no node: it never holds"),
         # "it never holds" was said of the negation too, which always holds.
-        ("G[0,3] <!Nowhere>", "label 'Nowhere' is carried by no node: !Nowhere always holds"),
+        ("G[0,3] <!Nowhere>", "label 'Nowhere' is carried by no node: !Nowhere holds on every node"),
         (
             "F[0,3] <Nowhere> | G[0,3] <!Nowhere>",
-            "label 'Nowhere' is carried by no node: Nowhere never holds and !Nowhere always does",
+            "label 'Nowhere' is carried by no node: Nowhere never holds and !Nowhere holds on every node",
         ),
     ],
 )

@@ -181,7 +181,7 @@ def test_team_task_names_get_the_usual_warnings() -> None:
     spec["team_tasks"][0]["task"] = "G[0,2] agent(drone @ !Nowhere)"
     warnings = [(w.path, w.message) for w in load_problem(spec).warnings]
     assert warnings == [
-        ("team_tasks[0].task", "label 'Nowhere' is carried by no node: !Nowhere always holds")
+        ("team_tasks[0].task", "label 'Nowhere' is carried by no node: !Nowhere holds on every node")
     ]
 
 
