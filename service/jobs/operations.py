@@ -7,7 +7,6 @@ store and validates it again, which cannot fail unless the limits changed in bet
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 from collections.abc import Mapping, Sequence
@@ -22,7 +21,7 @@ from planner.render import render_svg
 from planner.replan import Observation, replan_problem
 from planner.solve import default_workers
 from service.jobs.keys import OPEN, Principal
-from service.jobs.store import NewJob, PlanNotAvailable, Store
+from service.jobs.store import NewJob, PlanNotAvailable, Store, request_hash
 from service.jobs.tables import Job
 from service.jobs.webhooks import check_callback_url
 from service.settings import Settings
@@ -142,10 +141,10 @@ def _enqueue(
     request = canonical_json(spec.model_dump(mode="json"))
     options = effective_options(spec, settings, problem.options)
     keyed = request if keyed is None else keyed
-    hashed = keyed if callback_url is None else f"{keyed}\ncallback: {callback_url}"
     new = NewJob(
         request=request,
-        request_hash=hashlib.sha256(hashed.encode()).hexdigest(),
+        request_hash=request_hash(keyed, callback_url),
+        keyed=keyed,
         callback_url=callback_url,
         options=options.model_dump_json(),
         time_limit_s=options.time_limit_s,

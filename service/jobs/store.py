@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import hashlib
 import json
 import logging
 import re
@@ -172,6 +173,15 @@ class NewJob:
     tenant: str = DEFAULT_TENANT
     parent_id: str | None = None
     """The job this one replans (docs/design.md §6.11), in the same tenant."""
+    keyed: str | None = None
+    """What an Idempotency-Key stands for besides the callback URL (a replan's parent and body), if not
+    ``request``: :func:`request_hash` of it and the callback URL is ``request_hash``. Not stored."""
+
+
+def request_hash(keyed: str, callback_url: str | None) -> str:
+    """The hash an Idempotency-Key is checked against: what it stands for, with the callback URL."""
+    hashed = keyed if callback_url is None else f"{keyed}\ncallback: {callback_url}"
+    return hashlib.sha256(hashed.encode()).hexdigest()
 
 
 @dataclass(frozen=True)
@@ -379,7 +389,9 @@ class Store:
             return existing
         # The key stands for the body and the callback URL: say which differs ("a different body" alone sent a
         # client whose body was byte for byte the same looking for a difference that was not there).
-        differ = [] if existing.request == new.request else ["a different body"]
+        keyed = new.request if new.keyed is None else new.keyed
+        same_body = request_hash(keyed, existing.callback_url) == existing.request_hash
+        differ = [] if same_body else ["a different body"]
         if existing.callback_url != new.callback_url:
             differ.append(
                 "another Callback-URL"

@@ -320,6 +320,30 @@ def test_replans_are_idempotent_per_key_and_count_against_the_cap(tmp_path: Path
         assert full.headers["retry-after"]
 
 
+def test_an_idempotency_conflict_of_a_replan_names_what_differs(tmp_path: Path) -> None:
+    """The key of a replan stands for its parent, its body and the callback URL. Judged by the stored
+    problem instead, a replan sent again with only a Callback-URL added was said to differ in that alone
+    (right), but so was a plain submission of the replan's problem with one (its body differs too)."""
+    settings = Settings(
+        data_dir=tmp_path, auth_token=TOKEN, webhook_allowed_hosts=["127.0.0.1"], webhook_secret="s"
+    )
+    for api in running(settings):
+        parent = solved(api, case_study(3))
+        key = {**ADMIN, "Idempotency-Key": "r-2"}
+        first = replan(api, parent["id"], {"time": 2}, headers=key).json()
+        said = f"Idempotency-Key 'r-2' was already used for job {first['id']} with"
+        hooked = {**key, "Callback-URL": "http://127.0.0.1:9/hook"}
+        again = problem_of(
+            replan(api, parent["id"], {"time": 2}, headers=hooked), 422, "idempotency-conflict"
+        )
+        assert again["detail"] == f"{said} a Callback-URL (the first request had none)"
+        child_problem = json.loads(api.store.get(first["id"]).request)
+        plain = api.request("POST", "/v1/jobs", json=child_problem, headers=hooked)
+        assert problem_of(plain, 422, "idempotency-conflict")["detail"] == (
+            f"{said} a different body and a Callback-URL (the first request had none)"
+        )
+
+
 def test_a_replan_is_cancelled_and_streamed_like_any_job(api: Api) -> None:
     parent = solved(api, case_study(3))
     child = replan(api, parent["id"], {"time": 2}).json()
