@@ -150,8 +150,15 @@ async def get_http_metrics(request: Request) -> HttpMetrics:
     return metrics
 
 
+async def get_draining(request: Request) -> threading.Event:
+    """Set once the server is asked to stop (``service.runtime.server``): long requests end early."""
+    draining: threading.Event = request.app.state.draining
+    return draining
+
+
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[Store, Depends(get_store)]
+DrainingDep = Annotated[threading.Event, Depends(get_draining)]
 HttpMetricsDep = Annotated[HttpMetrics, Depends(get_http_metrics)]
 Reader = Annotated[Principal, Depends(require(Scope.READ))]
 Submitter = Annotated[Principal, Depends(require(Scope.SUBMIT))]

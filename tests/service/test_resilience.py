@@ -173,6 +173,39 @@ def test_sigterm_with_an_event_stream_open_ends_the_stream_and_releases_the_job(
     assert (status, attempts) == ("queued", 0)
 
 
+def test_sigterm_during_a_waiting_submission_answers_it_with_its_job(
+    server_factory: Callable[..., Server],
+) -> None:
+    """``POST /v1/jobs?wait=30`` held the stop as an event stream did, and was then cut: the client never
+    learnt the id of the job it had created. Now the wait ends at once with the 202 of a wait that timed
+    out, naming the job."""
+    import threading
+
+    server = server_factory(workers=1)
+    answers: list[httpx.Response] = []
+
+    def submit() -> None:
+        with server.client(timeout=60) as client:
+            answers.append(client.post("/v1/jobs", params={"wait": 30}, json=long_problem(30)))
+
+    waiting = threading.Thread(target=submit, daemon=True)
+    waiting.start()
+    deadline = time.monotonic() + 60
+    while server.query("SELECT count(*) FROM jobs WHERE status = 'running'") != [(1,)]:
+        assert time.monotonic() < deadline, server.log_tail()
+        time.sleep(0.05)
+    server.process.send_signal(signal.SIGTERM)
+    waiting.join(30)
+    assert server.process.wait(timeout=30) == 0, server.log_tail()
+    (answer,) = answers
+    assert answer.status_code == 202, answer.text
+    job = answer.json()
+    assert answer.headers["location"] == f"/v1/jobs/{job['id']}" and job["status"] in ("running", "queued")
+    log = server.log_tail(400)
+    assert "timeout graceful shutdown exceeded" not in log and "Traceback" not in log, log
+    assert server.query("SELECT status, attempts FROM jobs WHERE id = ?", job["id"]) == [("queued", 0)]
+
+
 def test_the_client_follows_a_job_through_a_restart_of_the_server(
     server_factory: Callable[..., Server], tmp_path: Path
 ) -> None:

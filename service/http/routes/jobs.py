@@ -8,14 +8,14 @@ from collections.abc import AsyncIterator
 from typing import Annotated
 
 import anyio
-from fastapi import APIRouter, Body, Depends, Header, Path, Query, Request, Response
+from fastapi import APIRouter, Body, Depends, Header, Path, Query, Response
 from fastapi.responses import StreamingResponse
 from pydantic import WithJsonSchema
 from starlette.concurrency import run_in_threadpool
 
 from planner.plan import Plan
 from planner.problem import ProblemSpec
-from service.http.deps import Reader, SettingsDep, StoreDep, Submitter, require_json
+from service.http.deps import DrainingDep, Reader, SettingsDep, StoreDep, Submitter, require_json
 from service.http.errors import ApiProblem
 from service.http.responses import SVG_CSP, SVG_MEDIA_TYPE, SvgResponse
 from service.http.routes import error_responses
@@ -100,6 +100,7 @@ async def create_job(
     store: StoreDep,
     settings: SettingsDep,
     caller: Submitter,
+    draining: DrainingDep,
     idempotency_key: IdempotencyKey = None,
     wait: Wait = None,
     callback_url: CallbackUrl = None,
@@ -113,15 +114,21 @@ async def create_job(
     job, created = await run_in_threadpool(
         operations.submit, store, settings, problem, idempotency_key, callback_url, caller
     )
-    return await _accepted(store, settings, job, created, wait, response)
+    return await _accepted(store, settings, job, created, wait, response, draining)
 
 
 async def _accepted(
-    store: Store, settings: Settings, job: Job, created: bool, wait: float | None, response: Response
+    store: Store,
+    settings: Settings,
+    job: Job,
+    created: bool,
+    wait: float | None,
+    response: Response,
+    draining: threading.Event,
 ) -> JobOut:
     """The answer to a submission: the job (once finished, with ``wait``), ``Location``, 202 or 200."""
     if wait:
-        job = await _wait_for(store, job.id, min(wait, settings.max_wait_s))
+        job = await _wait_for(store, job.id, min(wait, settings.max_wait_s), draining)
     response.headers["Location"] = f"/v1/jobs/{job.id}"
     if not created:
         response.headers["Idempotent-Replayed"] = "true"
@@ -136,11 +143,13 @@ def _job_out(store: Store, job: Job) -> JobOut:
     return JobOut.of(job, *store.webhook(job.id))
 
 
-async def _wait_for(store: Store, job_id: str, seconds: float) -> Job:
+async def _wait_for(store: Store, job_id: str, seconds: float, draining: threading.Event) -> Job:
+    """The job once it finished, or as it is when ``seconds`` have passed or the server began to stop
+    (``draining``: a wait held the stop for uvicorn's 5 s grace, and was then cut with the job unnamed)."""
     deadline = time.monotonic() + seconds
     started = time.monotonic()
     job = await run_in_threadpool(store.get, job_id)
-    while job.status not in TERMINAL_STATUSES:
+    while job.status not in TERMINAL_STATUSES and not draining.is_set():
         remaining = deadline - time.monotonic()
         if remaining <= 0:
             break
@@ -254,9 +263,9 @@ def get_plan_svg(job_id: JobId, store: StoreDep, settings: SettingsDep, caller: 
     },
 )
 async def job_events(
-    request: Request,
     job_id: JobId,
     store: StoreDep,
+    draining: DrainingDep,
     settings: SettingsDep,
     caller: Reader,
     last_event_id: Annotated[
@@ -276,7 +285,6 @@ async def job_events(
 ) -> StreamingResponse:
     """The job's history and live progress; the stream ends after the `end` event."""
     await run_in_threadpool(store.get, job_id, caller.visible_tenant)  # 404 before the stream starts
-    draining: threading.Event = request.app.state.draining
     stream = _events(
         store, job_id, last_event_id or 0, settings.sse_poll_s, settings.sse_keepalive_s, draining
     )
@@ -372,6 +380,7 @@ async def replan_job(
     store: StoreDep,
     settings: SettingsDep,
     caller: Submitter,
+    draining: DrainingDep,
     idempotency_key: IdempotencyKey = None,
     wait: Wait = None,
     callback_url: CallbackUrl = None,
@@ -395,4 +404,4 @@ async def replan_job(
         callback_url,
         caller,
     )
-    return await _accepted(store, settings, job, created, wait, response)
+    return await _accepted(store, settings, job, created, wait, response, draining)
