@@ -364,23 +364,33 @@ _AGENT_PATH = re.compile(r"^(agents\[\d+\])(\.(\w+))?(.*)$")
 
 
 def _translated(issue: Issue, sources: Mapping[str, str]) -> Issue:
-    """An issue of the new problem with its path moved to where the request gave that field."""
-    if issue.path in sources:  # a whole-team issue (``agents``)
-        return Issue(sources[issue.path], issue.message, issue.position, issue.snippet)
-    match = _AGENT_PATH.match(issue.path)
+    """An issue of the new problem with its path, and the paths its message names, moved to where the
+    request gave those fields (a similar-name error listed ``agents[3].capabilities[0]``, a joined agent)."""
+    message = _IN_MESSAGE.sub(lambda found: _translated_path(found.group(0), sources), issue.message)
+    return Issue(_translated_path(issue.path, sources), message, issue.position, issue.snippet)
+
+
+_IN_MESSAGE = re.compile(r"agents\[\d+\](?:\.\w+|\[\d+\])*")
+"""An agent's field path as a message names it: ``agents[3].capabilities[0]``."""
+
+
+def _translated_path(path: str, sources: Mapping[str, str]) -> str:
+    """``path`` of the new problem where the request gave it (unchanged where the parent problem did)."""
+    if path in sources:  # a whole-team issue (``agents``), or a joined agent
+        return sources[path]
+    match = _AGENT_PATH.match(path)
     if match is None:
-        return issue
+        return path
     agent, _, name, rest = match.groups()
     field_path = f"{agent}.{name}" if name else agent
     if field_path in sources:
         source = sources[field_path]
         if source.startswith("observation.positions."):
             rest = ""  # the position is the history's last entry: the path names the position itself
-        return Issue(source + rest, issue.message, issue.position, issue.snippet)
+        return source + rest
     if agent in sources:
-        tail = issue.path[len(agent) :]
-        return Issue(sources[agent] + tail, issue.message, issue.position, issue.snippet)
-    return issue
+        return sources[agent] + path[len(agent) :]
+    return path
 
 
 def warm_trajectories(problem: Problem, warm_start: Mapping[str, Sequence[str]]) -> dict[int, list[int]]:

@@ -402,6 +402,21 @@ def test_a_joined_agent_named_as_a_team_task_is_an_error_at_its_id() -> None:
     ]
 
 
+def test_the_paths_an_error_message_names_point_into_the_observation() -> None:
+    """A similar-name error lists where the other spelling is used: a joined agent's capability was named
+    ``agents[2].capabilities[0]``, an index the request never sent."""
+    observation = Observation.model_validate(
+        {"time": 2, "joined": [{"id": "c", "capabilities": ["WiFi"], "start": "1,2", "task": "true"}],
+         "tasks": {"a": "F[0,4] <Goal, {wifi,1}>"}}
+    )  # fmt: skip
+    with pytest.raises(ProblemError) as info:
+        replan_problem(base(), plan_of(base(), PLAN), observation)
+    ((path, message),) = [(issue.path, issue.message) for issue in info.value.issues]
+    assert path == "observation.tasks.a"
+    assert "(used at observation.joined[0].capabilities[0])" in message, message
+    assert "agents[2]" not in message
+
+
 def test_tasks_that_end_before_the_observation_are_one_error_at_the_tasks() -> None:
     """Every task changed to one ending at 2, observed at 3: each agent's history was reported "longer than
     the horizon" under ``agents[i].history``, paths the request never sent, the cause unnamed."""
