@@ -28,7 +28,7 @@ from planner.errors import FormulaSyntaxError, ProblemError
 from planner.evaluator import evaluate
 from planner.formula import AgentAt, And, Count
 from planner.formula_json import formula_from_json, formula_to_json
-from planner.plan import Witness
+from planner.plan import TeamTaskResult, Witness
 from planner.problem import Problem, load_problem
 from planner.syntax import parse, to_text
 
@@ -248,9 +248,9 @@ def test_an_unmet_required_agent_task_is_reported() -> None:
     assert scored.unmet_required == ["rover"]
 
 
-def holds(starts: Sequence[str], text: str) -> bool:
-    """Whether team task ``text`` holds at time 0 with wheeled agents w0.. standing at ``starts`` on nodes b1,
-    b2 (Bridge) and x (no label), no edges (T_p = 0)."""
+def standing(starts: Sequence[str], text: str) -> TeamTaskResult:
+    """Team task ``text`` scored at time 0 with wheeled agents w0.. standing at ``starts`` on nodes b1, b2
+    (Bridge) and x (no label), no edges (T_p = 0)."""
     problem = load_problem(
         {
             "environment": {
@@ -264,8 +264,13 @@ def holds(starts: Sequence[str], text: str) -> bool:
             "team_tasks": [{"id": "t", "task": text}],
         }
     )
-    scored = evaluate(problem, {f"w{i}": [start] for i, start in enumerate(starts)})
-    return scored.team_tasks[0].satisfied
+    (team,) = evaluate(problem, {f"w{i}": [start] for i, start in enumerate(starts)}).team_tasks
+    return team
+
+
+def holds(starts: Sequence[str], text: str) -> bool:
+    """Whether team task ``text`` holds with the agents standing at ``starts`` (:func:`standing`)."""
+    return standing(starts, text).satisfied
 
 
 @pytest.mark.parametrize(
@@ -313,21 +318,7 @@ def test_team_atoms_hand_worked(starts: list[str], text: str, expected: bool) ->
 def test_a_count_witness_is_the_first_node_reaching_the_count(
     text: str, node: str, agents: list[str]
 ) -> None:
-    starts = ["b1", "b2", "b2"]
-    problem = load_problem(
-        {
-            "environment": {
-                "graph": {"nodes": ["b1", "b2", "x"], "edges": []},
-                "labels": {"Bridge": ["b1", "b2"]},
-            },
-            "agents": [
-                {"id": f"w{i}", "capabilities": ["wheels"], "start": start, "task": "true"}
-                for i, start in enumerate(starts)
-            ],
-            "team_tasks": [{"id": "t", "task": text}],
-        }
-    )
-    (team,) = evaluate(problem, {f"w{i}": [start] for i, start in enumerate(starts)}).team_tasks
+    team = standing(["b1", "b2", "b2"], text)
     assert team.witness == [Witness(time=0, atom=text, node=node, agents=agents)]
 
 
