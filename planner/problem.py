@@ -1266,9 +1266,10 @@ class _Compiler:
             for label, negated in named_labels.items():
                 if labels is not None and not labels.get(label) and label not in self.similar:
                     hint = _hint(label, carried)
-                    # A negated atom on it always holds: "it never holds" was said of `<!Lava>` too.
+                    # "It never holds" was said of `<!Lava>` too, which holds on every node (not always: an
+                    # absent agent's atoms are false, §9).
                     holds = "it never holds"
-                    if True in negated:  # on every node, not always: an absent agent's atoms are false (§9)
+                    if True in negated:
                         holds = f"!{label} holds on every node"
                         if False in negated:
                             holds = f"{label} never holds and {holds}"

@@ -392,13 +392,11 @@ class Store:
         keyed = new.request if new.keyed is None else new.keyed
         same_body = request_hash(keyed, existing.callback_url) == existing.request_hash
         differ = [] if same_body else ["a different body"]
-        if existing.callback_url != new.callback_url:
-            differ.append(
-                "another Callback-URL"
-                if existing.callback_url and new.callback_url
-                else ("a Callback-URL" if new.callback_url else "no Callback-URL")
-                + f" (the first request had {'one' if existing.callback_url else 'none'})"
-            )
+        if existing.callback_url and new.callback_url and existing.callback_url != new.callback_url:
+            differ.append("another Callback-URL")
+        elif existing.callback_url != new.callback_url:  # one of the two requests had none
+            given, had = ("a", "none") if new.callback_url else ("no", "one")
+            differ.append(f"{given} Callback-URL (the first request had {had})")
         raise IdempotencyConflict(key, existing.id, " and ".join(differ) or "a different body")
 
     def get(self, job_id: str, tenant: str | None = None) -> Job:
