@@ -279,11 +279,14 @@ class Server:
         """Read the server's database directly (``?`` placeholders, on either engine)."""
         return self.db.query(sql, *params)
 
-    def log_tail(self, lines: int = 60) -> str:
+    def log_text(self) -> str:
         try:
-            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+            return self.log_path.read_text(errors="replace")
         except OSError:
             return "(no log)"
+
+    def log_tail(self, lines: int = 60) -> str:
+        return "\n".join(self.log_text().splitlines()[-lines:])
 
     def stop(self, sig: int = signal.SIGTERM, timeout: float = 15.0) -> int | None:
         """Stop the server (and so its workers); SIGKILL everything left after ``timeout``."""
@@ -326,10 +329,31 @@ def start_server(
 ) -> Server:
     """Start ``serve('127.0.0.1', port, workers)`` with ``data_dir`` and wait until it is ready.
 
-    ``database`` (a PostgreSQL one) replaces the embedded SQLite file under ``data_dir``.
+    ``database`` (a PostgreSQL one) replaces the embedded SQLite file under ``data_dir``. Without ``port``, a
+    free port is picked, and picked again if another process takes it before the server binds it.
     """
+    if port is not None:
+        server = _start_on(data_dir, port, workers, env, token, database)
+        if server is None:
+            raise RuntimeError(f"cannot start on port {port}: Address already in use (by another process)")
+        return server
+    for _ in range(3):
+        server = _start_on(data_dir, free_port(), workers, env, token, database)
+        if server is not None:
+            return server
+    raise RuntimeError("three free ports were taken by other processes before the server could bind them")
+
+
+def _start_on(
+    data_dir: Path,
+    port: int,
+    workers: int,
+    env: dict[str, str] | None,
+    token: str | None,
+    database: Database | None,
+) -> Server | None:
+    """The server of :func:`start_server` on ``port``, or None if ``port`` was taken before it bound it."""
     data_dir.mkdir(parents=True, exist_ok=True)
-    port = port or free_port()
     full_env = service_env(data_dir, database)
     if token:
         full_env["CATPLAN_AUTH_TOKEN"] = token
@@ -346,15 +370,22 @@ def start_server(
             stdin=subprocess.DEVNULL,
         )
     server = Server(port, data_dir, process, log_path, token=token, workers=workers, database=database)
+    # The port is free when picked but not held until the server binds it: in a CI run (2026-12-24) another
+    # test's server took it first, this one exited with "Address already in use", and the test talked to the
+    # other server. An answer counts only once this server's log says it is serving on the port.
+    bound = f"serving on {server.url} "
     started = time.monotonic()
     deadline = started + 60
     path = "/readyz" if workers else "/healthz"
     while True:
         if process.poll() is not None:
-            raise RuntimeError(f"server exited during start-up:\n{server.log_tail()}")
+            log_text = server.log_tail()
+            if f"cannot listen on 127.0.0.1:{port}: Address already in use" in log_text:
+                return None
+            raise RuntimeError(f"server exited during start-up:\n{log_text}")
         try:
-            answer = httpx.get(server.url + path, timeout=2)
-            if answer.status_code == 200:
+            answer = httpx.get(server.url + path, timeout=2) if bound in server.log_text() else None
+            if answer is not None and answer.status_code == 200:
                 # /readyz is 200 from the first worker's heartbeat on; under load the others' first
                 # heartbeats came later (a test reading "workers" right after start-up saw 1 of 2 in a CI
                 # run, 2026-12-24). So wait for all of them, up to 30 s; past that, as before, one will do.
