@@ -377,6 +377,7 @@
     setStatus("…");
     for (const id of ["p-objective", "p-bound", "p-gap", "p-elapsed", "p-solutions"]) $(id).textContent = "–";
     $("job-message").textContent = "";
+    showWarnings([]);
     hideProblem($("job-error"));
     $("event-log").replaceChildren();
     $("plan").hidden = true;
@@ -389,6 +390,18 @@
     stopPlaying();
     state.plan = null;
     state.svg = null;
+  }
+
+  /** The job's validation warnings (legal but suspicious input, e.g. a label no node carries), by path. */
+  function showWarnings(warnings) {
+    $("job-warnings-list").replaceChildren(
+      ...warnings.map((warning) => {
+        const item = el("li", { class: "warning" });
+        item.append(el("code", { text: warning.path }), " ", el("span", { text: warning.message }));
+        return item;
+      }),
+    );
+    $("job-warnings").hidden = !warnings.length;
   }
 
   /** A link that shows another job of this page (a replan's parent, or one of its replans). */
@@ -423,10 +436,17 @@
     }
   }
 
+  /** The job the address names (``#job=ID``), or null. */
+  function jobInAddress() {
+    return new URLSearchParams(location.hash.slice(1)).get("job");
+  }
+
+  /** Show a job. The address follows: a new history entry (so Back returns to the job before), unless it
+   * already names this job (a reload, a typed address, Back itself). */
   async function selectJob(jobId) {
     stopFollowing();
     state.jobId = jobId;
-    history.replaceState(null, "", `#job=${encodeURIComponent(jobId)}`);
+    if (jobInAddress() !== jobId) history.pushState(null, "", `#job=${encodeURIComponent(jobId)}`);
     for (const row of document.querySelectorAll("#jobs-body tr[data-job]")) {
       if (row.dataset.job === jobId) row.setAttribute("aria-current", "true");
       else row.removeAttribute("aria-current");
@@ -438,6 +458,7 @@
       setStatus(job.status);
       showProgress(job.progress);
       $("job-message").textContent = job.error || "";
+      showWarnings(job.warnings || []);
       showLineage(job);
     } catch (err) {
       if (state.jobId === jobId) showProblem($("job-error"), err, "The job could not be read");
@@ -819,8 +840,26 @@
     });
     loadExamples();
     refreshJobs();
-    const wanted = new URLSearchParams(location.hash.slice(1)).get("job");
-    if (wanted) selectJob(wanted);
+    // The address leads: a #job= typed or pasted into this tab, Back and Forward show the job it names.
+    window.addEventListener("hashchange", followAddress);
+    window.addEventListener("popstate", followAddress);
+    followAddress();
+  }
+
+  function followAddress() {
+    const wanted = jobInAddress();
+    if (wanted && wanted !== state.jobId) selectJob(wanted);
+    else if (!wanted && state.jobId) clearJob();
+  }
+
+  /** Back to "No job selected" (an address without a job, e.g. Back to the page as first opened). */
+  function clearJob() {
+    stopFollowing();
+    stopPlaying();
+    state.jobId = null;
+    for (const row of document.querySelectorAll("#jobs-body tr[aria-current]")) row.removeAttribute("aria-current");
+    $("job-view").hidden = true;
+    $("job-empty").hidden = false;
   }
 
   start();

@@ -377,4 +377,49 @@ def test_a_replan_shows_its_executed_prefix_and_links_to_its_parent(server: Serv
     expect(page.locator("#plan-svg svg")).to_have_count(1)
     expect(page.locator("#executed-note")).to_be_hidden()
     expect(page.locator("path.executed-prefix")).to_have_count(0)
+
+    # The address follows the page and the page the address: Back returns to the replan, Forward to the
+    # parent, an address typed into the tab shows its job, and one without a job shows none.
+    assert page.url.endswith(f"#job={parent['id']}")
+    page.go_back()
+    expect(page.locator("#job-title")).to_have_attribute("title", child["id"])
+    expect(page.locator("#executed-note")).to_be_visible()
+    page.go_forward()
+    expect(page.locator("#job-title")).to_have_attribute("title", parent["id"])
+    page.goto(f"{server.url}/#job={child['id']}")
+    expect(page.locator("#job-title")).to_have_attribute("title", child["id"])
+    expect(page.locator("#executed-note")).to_contain_text("Times 0 to t = 3 were executed")
+    page.goto(f"{server.url}/#")
+    expect(page.locator("#job-empty")).to_be_visible()
+    expect(page.locator("#job-view")).to_be_hidden()
+    page.go_back()
+    expect(page.locator("#job-title")).to_have_attribute("title", child["id"])
+    assert tab.unexpected_problems() == []
+
+
+def test_a_jobs_warnings_are_shown_with_their_paths(server: Server, tab: Tab) -> None:
+    """Warnings (legal but suspicious input) are on the job: the page lists them, and a job without any shows
+    no warnings box."""
+    from playwright.sync_api import expect
+
+    problem = tiny_problem(3)
+    problem["agents"][0]["task"] = "F[0,2] <Scenic>"  # no node carries Scenic
+    with server.client() as client:
+        warned = client.post("/v1/jobs", params={"wait": 30}, json=problem).json()
+        plain = client.post("/v1/jobs", params={"wait": 30}, json=tiny_problem(4)).json()
+    (warning,) = warned["warnings"]
+    assert warning["path"] == "agents[0].task" and "Scenic" in warning["message"]
+    assert plain["warnings"] == []
+
+    page = tab.page
+    page.goto(f"{server.url}/#job={warned['id']}")
+    expect(page.locator("#job-status")).to_have_text("succeeded", timeout=SOLVE_TIMEOUT_MS)
+    items = page.locator("#job-warnings li")
+    expect(items).to_have_count(1)
+    expect(items.first.locator("code")).to_have_text("agents[0].task")
+    expect(items.first).to_contain_text(warning["message"])
+    page.goto(f"{server.url}/#job={plain['id']}")
+    expect(page.locator("#job-title")).to_have_attribute("title", plain["id"])
+    expect(page.locator("#job-status")).to_have_text("succeeded", timeout=SOLVE_TIMEOUT_MS)
+    expect(page.locator("#job-warnings")).to_be_hidden()
     assert tab.unexpected_problems() == []
