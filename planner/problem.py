@@ -867,7 +867,8 @@ class _Compiler:
             agents = self._presence(drafts, agents, index, nodes, successors, tasks_horizon)
         if not options.allow_similar_names:
             self._similar_names(raw_labels, drafts, tasks)
-        self._warnings(drafts, tasks, labels if index is not None else None)
+        # An environment refused whole (over the node cap) has no nodes: nothing can be said of its labels.
+        self._warnings(drafts, tasks, labels if index else None, options.collaboration)
         if self.errors:
             raise ProblemError(_in_file_order(self.errors), _in_file_order(self.warnings))
         m = options.M if options.M is not None else default_m(tasks_horizon)
@@ -1256,6 +1257,7 @@ class _Compiler:
         drafts: list[_AgentDraft],
         tasks: list[tuple[str, Formula]],
         labels: Mapping[str, frozenset[int]] | None,
+        collaboration: bool,
     ) -> None:
         """Labels no node carries and capabilities no agent has (each only where it can be known)."""
         complete_team = all(d.capabilities is not None for d in drafts)
@@ -1263,12 +1265,16 @@ class _Compiler:
         carried = [] if labels is None else [name for name, members in labels.items() if members]
         for path, task in tasks:
             named_labels, named_caps = _names(task)
+            helped = _helped_labels(path, task, drafts) if collaboration and complete_team else set()
             for label, negated in named_labels.items():
                 if labels is not None and not labels.get(label) and label not in self.similar:
                     hint = _hint(label, carried)
                     # "It never holds" was said of `<!Lava>` too, which holds on every node (not always: an
                     # absent agent's atoms are false, §9).
                     holds = "it never holds"
+                    if label in helped:
+                        # `<Uplaod, {WiFi,1}>` still holds where the helpers are (docs/design.md §3.2).
+                        holds = "it never holds by itself; a CAT naming it holds only where its helpers are"
                     if True in negated:
                         holds = f"!{label} holds on every node"
                         if False in negated:
@@ -1287,6 +1293,23 @@ class _Compiler:
                         )
                     said = "; ".join(effects) + _hint(cap, team_caps)
                     self.warnings.append(Issue(path, f"capability {cap!r} is held by no agent: {said}"))
+
+
+def _helped_labels(path: str, task: Formula, drafts: Sequence[_AgentDraft]) -> set[str]:
+    """The labels of agent ``path``'s un-negated CATs that can hold through helpers alone: an aug part
+    ``{c,m}`` with at least m OTHER agents that have c (n_j counts the others, docs/design.md §3.2)."""
+    match = re.fullmatch(r"agents\[(\d+)\]\.task", path)
+    if match is None:  # a team task: its atoms are counts, not CATs
+        return set()
+    j = int(match.group(1))
+    found = set()
+    for cat in cats(task):
+        if cat.aug is None or cat.negated:
+            continue
+        others = sum(cat.aug.capability in (d.capabilities or ()) for i, d in enumerate(drafts) if i != j)
+        if others >= cat.aug.count:
+            found.add(cat.label)
+    return found
 
 
 def _names(task: Formula) -> tuple[dict[str, set[bool]], dict[str, set[str]]]:

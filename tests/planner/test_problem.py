@@ -179,12 +179,43 @@ def test_size_caps(mutate: Any, limits: Limits, path: str, fragment: str) -> Non
             "F[0,3] <Nowhere> | G[0,3] <!Nowhere>",
             "label 'Nowhere' is carried by no node: Nowhere never holds and !Nowhere holds on every node",
         ),
+        # A CAT whose helpers exist still holds where they are (docs/design.md §3.2): "never" was wrong.
+        (
+            "F[0,3] <Nowhere, {carry,1}>",
+            "label 'Nowhere' is carried by no node: it never holds by itself; a CAT naming it holds only "
+            "where its helpers are",
+        ),
     ],
 )
 def test_an_unused_label_s_warning_says_what_its_atoms_do(task: str, expected: str) -> None:
     data = base()
-    data["agents"][0]["task"] = task
-    assert [(w.path, w.message) for w in load_problem(data).warnings] == [("agents[0].task", expected)]
+    data["agents"][1]["task"] = task
+    assert [(w.path, w.message) for w in load_problem(data).warnings] == [("agents[1].task", expected)]
+
+
+def test_a_cat_on_an_unused_label_whose_only_helper_is_its_own_agent_never_holds() -> None:
+    data = base()
+    data["agents"][0]["task"] = "F[0,3] <Nowhere, {carry,1}>"  # agent a is the only one with carry
+    warnings = [(w.path, w.message) for w in load_problem(data).warnings]
+    assert warnings == [("agents[0].task", "label 'Nowhere' is carried by no node: it never holds")]
+
+
+def test_without_collaboration_a_helped_cat_on_an_unused_label_never_holds() -> None:
+    data = base()
+    data["agents"][1]["task"] = "F[0,3] <Nowhere, {carry,1}>"
+    data["options"] = {"collaboration": False}
+    warnings = [(w.path, w.message) for w in load_problem(data).warnings]
+    assert warnings == [("agents[1].task", "label 'Nowhere' is carried by no node: it never holds")]
+
+
+def test_an_environment_over_the_node_cap_gets_its_error_and_no_label_warnings() -> None:
+    data = base()
+    data["environment"]["grid"] = {"rows": 101, "cols": 100}
+    with pytest.raises(ProblemError) as info:
+        load_problem(data)
+    assert [issue.path for issue in info.value.issues] == ["environment.grid"]
+    assert "exceeds the limit" in info.value.issues[0].message
+    assert info.value.warnings == []  # 'Goal' is on node 0,2: "carried by no node" would be false
 
 
 def test_unused_label_and_missing_capability_are_warnings_not_errors() -> None:
