@@ -31,7 +31,7 @@ import json
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import AliasChoices, Field, field_validator
+from pydantic import AliasChoices, Field, ValidationError, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from planner.problem import Limits
@@ -251,6 +251,21 @@ class Settings(BaseSettings):
         description="Cap on agents x nodes x (horizon + 1), the solver's position table.",
     )
 
+    @field_validator("database_url")
+    @classmethod
+    def _known_database(cls, value: str | None) -> str | None:
+        """Only the two engines the job store is built and tested on (docs/design.md §6): a typo in the
+        scheme is refused here, with what is accepted, rather than as SQLAlchemy's missing plugin."""
+        if not value:
+            return value
+        scheme = value.split("://", 1)[0] if "://" in value else ""
+        if scheme.split("+", 1)[0] not in ("sqlite", "postgresql", "postgres"):
+            raise ValueError(
+                "must be a sqlite:///PATH or postgresql://USER@HOST/DB URL"
+                + (f", not {scheme!r}" if scheme else " (it has no '://')")
+            )
+        return value
+
     @field_validator("cors_origins", "webhook_allowed_hosts", mode="before")
     @classmethod
     def _split_origins(cls, value: Any) -> Any:
@@ -260,6 +275,20 @@ class Settings(BaseSettings):
                 return json.loads(text)
             return [part.strip() for part in text.split(",") if part.strip()]
         return value
+
+    @staticmethod
+    def describe_error(error: ValidationError) -> str:
+        """One line for settings the environment got wrong, naming each variable (never its value: it may be
+        a secret)."""
+        parts = []
+        for problem in error.errors():
+            field = str(problem["loc"][0]) if problem["loc"] else ""
+            name = f"CATPLAN_{field.upper()}" if field in Settings.model_fields else field
+            if field == "database_url" or field in ("CATPLAN_DATABASE_URL", "DATABASE_URL"):
+                name = "DATABASE_URL (or CATPLAN_DATABASE_URL)"
+            message = str(problem["msg"]).removeprefix("Value error, ")
+            parts.append(f"{name}: {message}")
+        return "invalid settings: " + "; ".join(parts)
 
     @property
     def embedded_database(self) -> bool:

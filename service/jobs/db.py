@@ -34,6 +34,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
 from sqlalchemy import Engine, create_engine, event, exc, text
 from sqlalchemy.engine import Connection, make_url
 from sqlmodel import Session
@@ -49,6 +50,15 @@ _WRITE = WRITE_OPTION
 
 class StartupError(Exception):
     """The process cannot start with this configuration; the message is one line for the operator."""
+
+
+def load_settings() -> Settings:
+    """The settings from the environment, or :class:`StartupError` naming every variable that is wrong (a
+    command's one ``error:`` line instead of pydantic's multi-line dump)."""
+    try:
+        return Settings()
+    except ValidationError as error:
+        raise StartupError(Settings.describe_error(error)) from None
 
 
 def make_engine(settings: Settings) -> Engine:

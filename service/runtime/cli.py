@@ -5,7 +5,7 @@ and the remote commands of :mod:`service.runtime.remote_cli` (``submit``, ``stat
 The planner's half (``validate``, ``evaluate``, ``solve``, ``render``) lives in :mod:`planner.cli` so the
 domain package stays free of web and database code; this module adds the service's commands on top and
 shares its exit codes (0 ok, 1 internal error, 2 bad input, 3 no plan within the time limit). A service
-that cannot start (data directory, database, schema revision) exits 1 with one ``error:`` line.
+that cannot start (settings, data directory, database, schema revision) exits 1 with one ``error:`` line.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -37,22 +37,22 @@ def _startup_error(error: Exception | str) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from service.jobs.db import StartupError
+    from service.jobs.db import StartupError, load_settings
     from service.runtime.server import serve
 
     try:
-        serve(host=args.host, port=args.port, workers=args.workers)
+        serve(host=args.host, port=args.port, workers=args.workers, settings=load_settings())
     except StartupError as error:
         return _startup_error(error)
     return planner_cli.EXIT_OK
 
 
 def cmd_worker(args: argparse.Namespace) -> int:
-    from service.jobs.db import StartupError
+    from service.jobs.db import StartupError, load_settings
     from service.runtime.supervisor import run_workers
 
     try:
-        run_workers(concurrency=args.concurrency)
+        run_workers(concurrency=args.concurrency, settings=load_settings())
     except StartupError as error:
         return _startup_error(error)
     return planner_cli.EXIT_OK
@@ -64,10 +64,19 @@ def cmd_db(args: argparse.Namespace) -> int:
     from sqlalchemy.exc import SQLAlchemyError
 
     from service.jobs import migrations
-    from service.jobs.db import StartupError, check_storage, describe_error, make_engine, safe_url
-    from service.settings import Settings
+    from service.jobs.db import (
+        StartupError,
+        check_storage,
+        describe_error,
+        load_settings,
+        make_engine,
+        safe_url,
+    )
 
-    settings = Settings()
+    try:
+        settings = load_settings()
+    except StartupError as error:
+        return _startup_error(error)
     url = make_url(settings.effective_database_url)
     database = url.database if url.get_backend_name() == "sqlite" else None
     if args.action == "current" and database and database != ":memory:" and not Path(database).exists():
@@ -104,6 +113,33 @@ def cmd_openapi(args: argparse.Namespace) -> int:
     return planner_cli.EXIT_OK
 
 
+def _port(text: str) -> int:
+    """A TCP port for argparse (a bad one is exit 2 with the flag named, not an internal error at bind)."""
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is 0 to 65535, not {port}")
+    return port
+
+
+def _count(least: int) -> Callable[[str], int]:
+    """An argparse type: a whole number of at least ``least`` (``--workers -1`` was an internal error, and
+    ``--concurrency 0`` a supervisor of no workers that ran until stopped)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+        if value < least:
+            raise argparse.ArgumentTypeError(f"must be at least {least}, not {value}")
+        return value
+
+    return parse
+
+
 def _sub(subs: Any, name: str, help_text: str) -> argparse.ArgumentParser:
     return planner_cli.add_command(subs, name, help_text, SERVICE_EXAMPLES.get(name))
 
@@ -111,14 +147,20 @@ def _sub(subs: Any, name: str, help_text: str) -> argparse.ArgumentParser:
 def add_service_commands(subs: Any) -> None:
     p = _sub(subs, "serve", "Run the REST API and N supervised worker processes (SQLite by default).")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
-    p.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    p.add_argument("--port", type=_port, default=8000, help="port, 0-65535 (default 8000; 0: any free one)")
     p.add_argument(
-        "--workers", type=int, default=1, metavar="N", help="worker processes; 0 runs the API alone"
+        "--workers", type=_count(0), default=1, metavar="N", help="worker processes; 0 runs the API alone"
     )
     p.set_defaults(func=cmd_serve)
 
     p = _sub(subs, "worker", "Run worker processes only, against DATABASE_URL.")
-    p.add_argument("--concurrency", type=int, default=1, metavar="N", help="worker processes (default 1)")
+    p.add_argument(
+        "--concurrency",
+        type=_count(1),
+        default=1,
+        metavar="N",
+        help="worker processes, at least 1 (default 1)",
+    )
     p.set_defaults(func=cmd_worker)
 
     p = _sub(subs, "openapi", "Print the OpenAPI document the API serves.")

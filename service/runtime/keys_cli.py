@@ -71,11 +71,10 @@ def cmd_keys(args: argparse.Namespace) -> int:
     # builds this parser, and those imports took most of a second of `catplan validate`'s start.
     from sqlalchemy.exc import SQLAlchemyError
 
-    from service.jobs.db import StartupError, describe_error, make_engine
+    from service.jobs.db import StartupError, describe_error, load_settings, make_engine
     from service.jobs.migrations import prepare_database
     from service.jobs.store import KeyNotFound, Store, StoreError
     from service.jobs.tables import utcnow
-    from service.settings import Settings
 
     if args.action == "create" and not re.match(TENANT_PATTERN, args.tenant):
         print(f"error: tenant {args.tenant!r} must match {TENANT_PATTERN}", file=sys.stderr)
@@ -87,8 +86,8 @@ def cmd_keys(args: argparse.Namespace) -> int:
             f"error: --name must have 1 to {MAX_KEY_NAME} characters, not {len(args.name)}", file=sys.stderr
         )
         return planner_cli.EXIT_BAD_INPUT
-    settings = Settings()
     try:
+        settings = load_settings()
         prepare_database(settings)
         engine = make_engine(settings)
     except StartupError as error:

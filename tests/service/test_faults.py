@@ -381,3 +381,72 @@ def test_a_busy_port_stops_the_start_with_exit_code_1_before_any_worker(tmp_path
     assert lines[-1] == f"error: cannot listen on 127.0.0.1:{port}: Address already in use", result.stderr
     assert "Traceback" not in result.stderr
     assert "started pid" not in result.stderr and "serving on" not in result.stderr, result.stderr
+
+
+def run_catplan(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess[str]:
+    """``catplan ARGS`` with FAST_ENV and ``env``, to its end (each case below ends at once)."""
+    full = {k: v for k, v in os.environ.items() if not k.startswith("CATPLAN_") and k != "DATABASE_URL"}
+    full.update(FAST_ENV)
+    full.update(env)
+    return subprocess.run(
+        [sys.executable, "-m", "service.runtime.cli", *args],
+        cwd=ROOT,
+        env=full,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        stdin=subprocess.DEVNULL,
+    )
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["serve", "--port", "99999"], "argument --port: a port is 0 to 65535, not 99999"),
+        (["serve", "--port", "http"], "argument --port: not a whole number: 'http'"),
+        (["serve", "--workers", "-1"], "argument --workers: must be at least 0, not -1"),
+        # A supervisor of no workers ran until stopped, saying nothing.
+        (["worker", "--concurrency", "0"], "argument --concurrency: must be at least 1, not 0"),
+    ],
+)
+def test_a_bad_service_flag_is_bad_input_naming_it(tmp_path: Path, args: list[str], message: str) -> None:
+    result = run_catplan(args, {"CATPLAN_DATA_DIR": str(tmp_path / "data")})
+    assert result.returncode == 2, (result.stdout, result.stderr)
+    assert result.stderr.splitlines()[-1] == f"error: {message}", result.stderr
+    assert "Traceback" not in result.stderr and "internal error" not in result.stderr
+    assert not (tmp_path / "data").exists()  # refused before anything was started or created
+
+
+SERVICE_COMMANDS = [["serve", "--port", "0"], ["worker"], ["db", "current"], ["keys", "list"]]
+
+
+@pytest.mark.parametrize("command", SERVICE_COMMANDS)
+@pytest.mark.parametrize(
+    ("env", "message"),
+    [
+        (
+            {"CATPLAN_LEASE_S": "abc"},
+            "error: invalid settings: CATPLAN_LEASE_S: Input should be a valid number, unable to parse "
+            "string as a number",
+        ),
+        (
+            {"DATABASE_URL": "bogus://x"},
+            "error: invalid settings: DATABASE_URL (or CATPLAN_DATABASE_URL): must be a sqlite:///PATH or "
+            "postgresql://USER@HOST/DB URL, not 'bogus'",
+        ),
+        (
+            {"CATPLAN_AUTH_TOKEN": "s3cret", "CATPLAN_MAX_BODY_BYTES": "-5"},
+            "error: invalid settings: CATPLAN_MAX_BODY_BYTES: Input should be greater than or equal to",
+        ),
+    ],
+)
+def test_invalid_settings_stop_a_service_command_with_one_line(
+    tmp_path: Path, command: list[str], env: dict[str, str], message: str
+) -> None:
+    """Settings the environment got wrong were an "internal error" with pydantic's multi-line dump (or
+    SQLAlchemy's missing plugin): a service that cannot start exits 1 with one line naming the variable."""
+    result = run_catplan(command, {"CATPLAN_DATA_DIR": str(tmp_path / "data"), **env})
+    assert result.returncode == 1, (result.stdout, result.stderr)
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith(message), result.stderr
+    assert "s3cret" not in result.stderr  # names, never values
