@@ -299,7 +299,14 @@ def _report(plan: Plan) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    console = Console(highlight=False)
+    class _PipeConsole(Console):
+        def on_broken_pipe(self) -> None:
+            """The reader went away (``catplan solve P | head -1``): write the rest nowhere and let the
+            command end with its own exit code (rich's default exits 1 at once, an error that is not ours)."""
+            self.quiet = True
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+
+    console = _PipeConsole(highlight=False)
     if plan.status == "infeasible":
         console.print(f"status infeasible: {conflict_text(plan.conflict)}")
         return
@@ -311,7 +318,8 @@ def _report(plan: Plan) -> None:
     console.print(
         f"status {plan.status}, objective {plan.objective}, bound {bound}{gap}, "
         f"horizon {plan.horizon}, {plan.encoding} in {plan.solve_seconds:.3f} s"
-        + ("" if plan.collaboration else " (collaboration off)")
+        + ("" if plan.collaboration else " (collaboration off)"),
+        soft_wrap=True,  # one line, as a script reading it expects (piped, rich wraps at 80 columns)
     )
     agents = Table(title="Agents")
     for column in ("agent", "satisfied", "motion", "performance", "assists"):

@@ -656,3 +656,28 @@ def test_replan_refuses_an_observation_time_that_is_not_an_integer(
     observed = write_json(tmp_path / "seen.json", {"time": time})
     result = catplan("replan", CAT3, plan_file, "--time", "2", "--observed", observed)
     assert_bad_input(result, "'time' must be an integer")
+
+
+@pytest.mark.parametrize(("extra", "code"), [([], 0), (["--time-limit", "0.01"], 3)])
+def test_a_reader_that_goes_away_leaves_the_solve_s_own_exit_code(extra: list[str], code: int) -> None:
+    """`catplan solve P | head -1`: rich's console exited 1 at the broken pipe, an error that is not ours;
+    the command ends as it would have (0 with a plan, 3 without), with nothing on stderr."""
+    with subprocess.Popen(
+        [CATPLAN, "solve", str(CAT3), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    ) as process:
+        assert process.stdout is not None and process.stderr is not None
+        process.stdout.close()  # gone before the report is written
+        stderr = process.stderr.read().decode()
+        assert process.wait(timeout=120) == code, stderr
+    assert "Traceback" not in stderr and "error" not in stderr, stderr
+
+
+def test_the_summary_line_is_one_line_when_piped() -> None:
+    done = subprocess.run(
+        [CATPLAN, "solve", str(CAT3)], capture_output=True, text=True, timeout=120, check=False
+    )
+    assert done.returncode == 0, done.stderr
+    first = done.stdout.splitlines()[0]
+    assert re.fullmatch(
+        r"status optimal, objective 140, bound 140, gap 0\.00%, horizon 10, cpsat in [\d.]+ s", first
+    )
