@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
+from planner.formula import cats
 from planner.plan import AgentPlan, Assist, TeamTaskResult
 from planner.render.scene import Scene
 from planner.render.svg import MAX_TEXT_CHARS, clip, num
@@ -104,7 +105,7 @@ def panel_lines(scene: Scene) -> list[PanelLine]:
     if len(shown) < len(scene.assists):
         lines.append(PanelLine(f"… and {len(scene.assists) - len(shown)} more", "note"))
     if not scene.assists:
-        lines.append(PanelLine("none: no task relies on another agent's capabilities", "note"))
+        lines.append(PanelLine(f"none: {no_assist_reason(scene)}", "note"))
     if scene.plan.team_tasks:
         lines.append(PanelLine("Team tasks", "heading"))
         for task in scene.plan.team_tasks:
@@ -112,6 +113,17 @@ def panel_lines(scene: Scene) -> list[PanelLine]:
             lines.append(PanelLine(clip(first), "team"))
             lines += [PanelLine(clip(text, MAX_TEXT_CHARS - 3), "task") for text in witness[:MAX_PANEL_LINES]]
     return lines
+
+
+def no_assist_reason(scene: Scene) -> str:
+    """Why a plan has no assist: collaboration is off, no task has a CAT with an aug part (the only way to
+    rely on another agent), or there are such CATs but this plan satisfies none of them through help."""
+    if not scene.plan.collaboration:
+        return "collaboration is off (options.collaboration), so no task is helped"
+    helped = any(cat.aug is not None for agent in scene.problem.agents for cat in cats(agent.task))
+    if not helped:
+        return "no task relies on another agent's capabilities"
+    return "no task holds through another agent's help in this plan"
 
 
 def label_places(scene: Scene, label: str, limit: int = 12) -> str:

@@ -54,7 +54,10 @@ class Picture:
             legend_x + legend_w + pad,
             max((text_width(line.text, 12.5) + 20 for line in panel), default=0) + 2 * pad,
         )
-        width = max(width, text_width(self.scene.title, 18) + 2 * pad)
+        # The title and the summary line under it: the summary was cut on small maps (a 2x2 grid's picture
+        # was 479 wide and ended "0 of 1 tasks satis").
+        heading = max(text_width(self.scene.title, 18), text_width(clip(summary(self.scene), 160), 12))
+        width = max(width, heading + 2 * pad)
         height = panel_y + 18.0 * len(panel) + pad
         width, height = math.ceil(width), math.ceil(height)
 

@@ -104,7 +104,11 @@ def label_styles(labels: Sequence[str]) -> dict[str, tuple[str, str, str]]:
                 chosen[label] = slot
                 used.add(slot)
                 break
-    free = [i for i in range(len(LABEL_STYLES)) if i not in used]
+    # Unhinted labels take the entries no convention names first, and water's blue last: a "Dock" drawn as
+    # water would say something its name does not.
+    hinted = [slot for _, slot in LABEL_HINTS]
+    order = [i for i in range(len(LABEL_STYLES)) if i not in hinted] + hinted[::-1]
+    free = [i for i in order if i not in used]
     overflow = len(LABEL_STYLES)
     for label in labels:
         if label in chosen:

@@ -41,6 +41,8 @@ from planner.render.contract import (
     VIEWER_HOOKS,
     VISIT_SELECTORS,
 )
+from planner.render.style import label_styles
+from planner.render.svg import text_width
 from tests.conftest import ROOT, fixture
 
 NS = {"s": "http://www.w3.org/2000/svg"}
@@ -725,3 +727,60 @@ def test_names_with_control_characters_still_give_well_formed_xml() -> None:
     assert path.get("data-agent") == "r\ufffd\ufffd1"
     assert "Goal\ufffd" in svg
     assert not re.search("[\x00-\x08\x0b\x0c\x0e-\x1f]", svg)
+
+
+# -- small maps, plans without assists, labels without a convention (a review of the viewer, 2026-12-24) --
+
+
+def test_the_summary_line_fits_in_a_small_map_s_picture() -> None:
+    """A 2x2 grid's picture was 479 wide, and its summary line ended "... 0 of 1 tasks satis"."""
+    problem = grid_problem(2, 2, {"Goal": ["1,1"]}, [{"id": "r3", "start": "0,1", "task": "F[0,3] <Goal>"}])
+    root = parse(render_svg(problem, make_plan({"r3": ["0,1", "1,1", "1,1", "1,1"]})))
+    width = float(root.get("width") or 0)
+    (line,) = [e for e in root.iter(f"{{{NS['s']}}}text") if e.get("y") == "47"]
+    assert line.text == (
+        "status optimal · objective 49 · bound 49 · horizon T_p = 3 · 1 of 1 tasks satisfied · encoding cpsat"
+    )
+    assert text_width(line.text, 12) + 2 * 16 <= width, width
+
+
+@pytest.mark.parametrize(
+    ("task", "collaboration", "note"),
+    [
+        ("F[0,3] <Goal>", True, "none: no task relies on another agent's capabilities"),
+        ("F[0,3] <Goal, {lift,1}>", True, "none: no task holds through another agent's help in this plan"),
+        (
+            "F[0,3] <Goal, {lift,1}>",
+            False,
+            "none: collaboration is off (options.collaboration), so no task is helped",
+        ),
+    ],
+)
+def test_a_plan_without_assists_says_why(task: str, collaboration: bool, note: str) -> None:
+    """ "No task relies on another agent's capabilities" was said of every plan without an assist, also where
+    every task had CATs (a plan cut short) or collaboration was off."""
+    problem = grid_problem(
+        1,
+        3,
+        {"Goal": ["0,2"]},
+        [
+            {"id": "r", "start": "0,0", "task": task},
+            {"id": "lifter", "capabilities": ["lift"], "start": "0,2", "task": "G[0,3] <Goal>"},
+        ],
+    )
+    plan = make_plan({"r": ["0,0", "0,1", "0,2", "0,2"], "lifter": ["0,2"] * 4}).model_copy(
+        update={"collaboration": collaboration}
+    )
+    svg = render_svg(problem, plan)
+    assert note in svg
+    assert svg.count("none: ") == 1
+
+
+def test_a_label_without_a_convention_does_not_look_like_water() -> None:
+    styles = label_styles(["Dock", "Goal"])
+    water = label_styles(["Water"])["Water"]
+    assert styles["Dock"] != water and styles["Goal"] == label_styles(["Goal"])["Goal"]
+    # With more unhinted labels than free entries, water's look is still the last one handed out.
+    many = label_styles([f"Zone{i}" for i in range(7)])
+    assert water not in many.values()
+    assert label_styles([f"Zone{i}" for i in range(8)])["Zone7"] == water
