@@ -40,9 +40,14 @@ def machine() -> dict[str, Any]:
 
 
 def spread(times: list[float]) -> dict[str, float]:
-    """Median, quartiles and extremes of a sample of times (seconds)."""
+    """Median, quartiles and extremes of a sample of times (seconds).
+
+    The quartiles are "inclusive" (the sample taken as the whole population): the default "exclusive"
+    method extrapolates past the extremes on small samples (2 runs of 1.07 and 1.88 s gave q3 = 2.29 s,
+    above the max). The results on file from before this change (2026-12-24) used the exclusive one.
+    """
     ordered = sorted(times)
-    q = statistics.quantiles(ordered, n=4) if len(ordered) >= 2 else [ordered[0]] * 3
+    q = statistics.quantiles(ordered, n=4, method="inclusive") if len(ordered) >= 2 else [ordered[0]] * 3
     return {
         "n": len(ordered),
         "median": statistics.median(ordered),

@@ -37,7 +37,7 @@ def run_case(name: str, encoding: str, runs: int, limit: float) -> dict[str, Any
         start = time.perf_counter()
         plan = solve(timed)
         times.append(time.perf_counter() - start)
-        statuses.append(plan.status)
+        statuses.append(str(plan.status))  # its value ("optimal"), not the enum's repr in the tables
         objectives.append(plan.objective)
         gaps.append(plan.gap)
     n_agents = len(problem.agents)

@@ -111,6 +111,11 @@ def worlds(seeds: int) -> list[tuple[str, dict[str, Any]]]:
     return found
 
 
+def _dash(value: object) -> str:
+    """A table cell: the value, or "-" where there is none (it printed "None")."""
+    return "-" if value is None else str(value)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", type=int, default=2, help="random worlds per size")
@@ -137,7 +142,8 @@ def main() -> None:
     header += "|---|---|---|---|---|---|---|---|---|\n"
     lines = [
         f"| {r.world} | {r.variant} | {r.setting} | {r.status} | {r.seconds:.2f} s "
-        f"| {r.objective} / {r.bound} | {r.agents_satisfied} | {r.team_satisfied} | {r.motion} |"
+        f"| {_dash(r.objective)} / {_dash(r.bound)} | {r.agents_satisfied} | {r.team_satisfied} "
+        f"| {r.motion} |"
         for r in rows
     ]
     payload = {

@@ -9,7 +9,7 @@ time (insensitive to machine load) and conflicts, plus the ratio of median wall 
 Run::
 
     .venv/bin/python -m bench.tune_cpsat                     # every setting, every instance, 5 reps
-    .venv/bin/python -m bench.tune_cpsat --reps 3 --settings default w1 w2
+    .venv/bin/python -m bench.tune_cpsat --reps 3 --settings default w2 w2-own
     .venv/bin/python -m bench.tune_cpsat --list
 
 Instances: the paper's case study (``tests/fixtures``: 3 and 5 agents, with and without

@@ -140,11 +140,17 @@ def cmd_validate(args: argparse.Namespace) -> int:
     problem = _load_problem_file(args.problem)
     _warn(problem)
     print(
-        f"ok: {len(problem.agents)} agents, {len(problem.nodes)} nodes, planning horizon {problem.horizon}"
-        + (f", {len(problem.team_tasks)} team tasks" if problem.team_tasks else "")
-        + (f", {len(problem.warnings)} warnings" if problem.warnings else "")
+        f"ok: {_many(len(problem.agents), 'agent')}, {_many(len(problem.nodes), 'node')}, "
+        f"planning horizon {problem.horizon}"
+        + (f", {_many(len(problem.team_tasks), 'team task')}" if problem.team_tasks else "")
+        + (f", {_many(len(problem.warnings), 'warning')}" if problem.warnings else "")
     )
     return EXIT_OK
+
+
+def _many(count: int, noun: str) -> str:
+    """``1 agent``, ``2 agents``."""
+    return f"{count} {noun}{'' if count == 1 else 's'}"
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:

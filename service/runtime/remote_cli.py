@@ -127,7 +127,9 @@ def _remote(func: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Nam
 def _outcome(job: JobOut) -> str:
     text = f"job {job.id} {job.status}"
     if job.plan_status is not None:
-        text += f": plan {job.plan_status}, objective {job.objective}"
+        text += f": plan {job.plan_status}"
+        if job.objective is not None:  # a plan of status unknown has none ("objective None" was printed)
+            text += f", objective {job.objective}"
     if job.error:
         text += f" ({job.error})"
     return text

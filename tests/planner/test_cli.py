@@ -157,6 +157,19 @@ def test_validate_reads_stdin() -> None:
     assert result.returncode == 0 and result.stdout.startswith("ok: 3 agents, 25 nodes")
 
 
+def test_validate_counts_in_the_singular_where_there_is_one(tmp_path: Path) -> None:
+    """It said "1 agents" and "1 warnings"."""
+    path = tmp_path / "one.json"
+    problem = {
+        "environment": {"grid": {"rows": 1, "cols": 1}, "labels": {"Goal": ["0,0"]}},
+        "agents": [{"id": "a", "start": "0,0", "task": "F[0,2] <Scenic>"}],
+    }
+    path.write_text(json.dumps(problem), encoding="utf-8")
+    result = catplan("validate", path)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout == "ok: 1 agent, 1 node, planning horizon 2, 1 warning\n"
+
+
 # -- evaluate ---------------------------------------------------------------------------------------------
 
 

@@ -356,7 +356,7 @@ def write_json(path: Path, data: Any) -> Path:
 
 def test_cli_solve_prints_the_team_task_and_evaluate_scores_it(cli: Any, tmp_path: Path) -> None:
     problem_file = write_json(tmp_path / "bridge.json", bridge_spec())
-    assert cli("validate", problem_file) == (0, "ok: 2 agents, 5 nodes, planning horizon 8, 1 team tasks\n")
+    assert cli("validate", problem_file) == (0, "ok: 2 agents, 5 nodes, planning horizon 8, 1 team task\n")
     code, out = cli("solve", problem_file, "--json")
     assert code == 0
     plan = json.loads(out)

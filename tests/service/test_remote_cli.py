@@ -101,6 +101,17 @@ def test_remote_commands_end_to_end(server_factory: ServerFactory, tmp_path: Pat
     assert b"status running (attempt 1)" in err and b"status cancelled" in err
     assert out.decode().splitlines()[-1].startswith(f"job {long_id} cancelled")
 
+    # A job that ends without a plan says so, with no "objective None" (it was printed so).
+    impossible = tiny_problem(8)
+    impossible["agents"][0].update(task="F[0,1] <Goal>", required=True)  # the Goal is 2 moves away
+    impossible_file = tmp_path / "impossible.json"
+    impossible_file.write_text(json.dumps(impossible))
+    failed = run(env, "submit", impossible_file, "--wait")
+    assert failed.returncode == 3, failed.stderr
+    failed_id, failed_outcome = failed.stdout.decode().splitlines()
+    assert failed_outcome.startswith(f"job {failed_id} failed: plan infeasible ("), failed_outcome
+    assert "None" not in failed_outcome
+
     # Flags instead of the environment; a wrong token and an unknown job are refused (2).
     flags = run(env_for(None, None), "jobs", "--server", server.url, "--token", TOKEN)
     assert flags.returncode == 0 and long_id.encode() in flags.stdout
