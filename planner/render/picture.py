@@ -13,7 +13,7 @@ import re
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 
-from planner.render.contract import POINTS_ATTRIBUTE, TRAJECTORY_CLASS
+from planner.render.contract import ABSENT_ATTRIBUTE, POINTS_ATTRIBUTE, TRAJECTORY_CLASS
 from planner.render.describe import PanelLine, description, panel_lines, route_text, summary
 from planner.render.layout import MIN_TIME_FONT
 from planner.render.legend import ROW_HEIGHT, draw_legend, legend_rows
@@ -405,6 +405,9 @@ class Picture:
             }
             if agent.dash:
                 attrs["stroke-dasharray"] = agent.dash
+            absent = self.scene.absent[agent.index]
+            if absent:  # the viewer shows the agent nowhere at these times (its trajectory's padding)
+                attrs[ABSENT_ATTRIBUTE] = ranges(sorted(absent))
             element = svg.el(layer, "path", attrs)
             svg.el(element, "title", None, f"{agent.id}: {route_text(self.scene, path)}")
             # One arrowhead on every move, between the markers, shows the direction of travel.
@@ -489,10 +492,11 @@ class Picture:
     def _visits(self) -> list[dict[int, list[int]]]:
         """For every agent, node -> the sorted time steps it occupied that node."""
         out = []
-        for path in self.scene.paths:
+        for path, absent in zip(self.scene.paths, self.scene.absent, strict=True):
             visits: dict[int, list[int]] = {}
             for t, node in enumerate(path):
-                visits.setdefault(node, []).append(t)
+                if t not in absent:  # padding, which means nowhere (docs/design.md §9)
+                    visits.setdefault(node, []).append(t)
             out.append(visits)
         return out
 

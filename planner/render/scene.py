@@ -44,6 +44,9 @@ class Scene:
     assists: list[AssistRef]
     title: str
     tasks: dict[str, str]
+    absent: list[frozenset[int]]
+    """Per plan agent, the times it is absent (before its join, after its departure: docs/design.md §9),
+    where its trajectory holds padding that means nowhere. Empty for an agent present throughout."""
 
     @classmethod
     def build(cls, problem: Problem, plan: Plan, title: str | None) -> Scene:
@@ -78,6 +81,7 @@ class Scene:
             assists=_assists(plan, paths),
             title=title if title is not None else _default_title(plan),
             tasks={a.id: to_text(a.task) for a in problem.agents},
+            absent=_absences(problem, plan),
         )
 
 
@@ -92,6 +96,17 @@ def _trajectories(problem: Problem, plan: Plan) -> list[list[int]]:
                 raise TrajectoryError(f"unknown node {name!r}", f"agents[{i}].trajectory[{t}]")
             nodes.append(index)
         out.append(nodes)
+    return out
+
+
+def _absences(problem: Problem, plan: Plan) -> list[frozenset[int]]:
+    """The times each plan agent is absent, from the problem's joins and departures."""
+    agents = {agent.id: agent for agent in problem.agents}
+    out = []
+    for agent_plan in plan.agents:
+        agent = agents.get(agent_plan.id)
+        times = range(len(agent_plan.trajectory))
+        out.append(frozenset() if agent is None else frozenset(t for t in times if not agent.present(t)))
     return out
 
 

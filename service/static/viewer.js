@@ -523,6 +523,7 @@
   function parseTimes(text) {
     const times = new Set();
     for (const part of (text || "").split(",")) {
+      if (!part.trim()) continue; // "" is no time (Number("") is 0)
       const [a, b] = part.split("-").map(Number);
       if (Number.isNaN(a)) continue;
       for (let t = a; t <= (Number.isNaN(b) || b === undefined ? a : b); t += 1) times.add(t);
@@ -598,7 +599,10 @@
       const title = document.createElementNS(ns, "title");
       marker.append(title, circle, label);
       if (located) markers.append(marker);
-      return { id: agent.id, index, colour, trajectory: agent.trajectory, points, runAt, located, marker, title };
+      // A replan's late joiner or leaver is nowhere at these times: its trajectory only pads them (§9).
+      const absent = parseTimes(path && path.getAttribute("data-absent"));
+      const joins = agent.trajectory.findIndex((_, t) => !absent.has(t));
+      return { id: agent.id, index, colour, trajectory: agent.trajectory, points, runAt, located, marker, title, absent, joins };
     });
 
     state.visits = [...svg.querySelectorAll("g.visit[data-times], text.visit-time[data-times]")].map((node) => ({
@@ -724,10 +728,26 @@
     const rows = $("positions-body");
     rows.replaceChildren();
     for (const agent of state.agents) {
-      const node = agent.trajectory[t];
-      const before = t > 0 ? agent.trajectory[t - 1] : null;
       const executed = state.executedUntil !== null && t <= state.executedUntil;
-      const move = (t === 0 ? "start" : before === node ? "stays" : `from ${before}`) + (executed ? " (executed)" : "");
+      if (agent.absent.has(t)) {
+        const joined = t < agent.joins ? `joins at t = ${agent.joins}` : "departed";
+        agent.marker.setAttribute("display", "none");
+        rows.append(
+          el(
+            "tr",
+            { "data-agent": agent.id, class: ["absent", executed ? "executed" : null].filter(Boolean).join(" ") },
+            el("th", { scope: "row" }, swatch(agent), agent.id),
+            el("td", { class: "node", text: "—" }),
+            el("td", { class: "muted", text: joined + (executed ? " (executed)" : "") }),
+          ),
+        );
+        continue;
+      }
+      agent.marker.removeAttribute("display");
+      const node = agent.trajectory[t];
+      const before = t > 0 && !agent.absent.has(t - 1) ? agent.trajectory[t - 1] : null;
+      const first = t === 0 || before === null;
+      const move = (first ? (t === 0 ? "start" : "joins") : before === node ? "stays" : `from ${before}`) + (executed ? " (executed)" : "");
       if (agent.located) {
         const [x, y] = agent.points[agent.runAt[t]];
         agent.marker.setAttribute("transform", `translate(${x},${y})`);

@@ -423,3 +423,65 @@ def test_a_jobs_warnings_are_shown_with_their_paths(server: Server, tab: Tab) ->
     expect(page.locator("#job-status")).to_have_text("succeeded", timeout=SOLVE_TIMEOUT_MS)
     expect(page.locator("#job-warnings")).to_be_hidden()
     assert tab.unexpected_problems() == []
+
+
+def test_a_departed_and_a_joined_agent_are_shown_nowhere_while_absent(server: Server, tab: Tab) -> None:
+    """A replan where ground2 leaves at t = 4 and ground9 arrives at t = 4 (docs/design.md §9): the plan pads
+    their trajectories where they are absent, and the page showed them standing there (ground2 "stays" at
+    its last node to T_p, ground9 "start (executed)" at t = 0)."""
+    from playwright.sync_api import expect
+
+    problem = json.loads((EXAMPLES / f"{CASE_STUDY}.json").read_text())
+    joined = {"id": "ground9", "capabilities": ["wheels"], "start": "3,3", "task": "F[0,10] <Goal>"}
+    with server.client() as client:
+        parent = client.post("/v1/jobs", params={"wait": 30}, json=problem).json()
+        assert parent["status"] == "succeeded", parent
+        body = {"observation": {"time": 4, "departed": ["ground2"], "joined": [joined]}}
+        child = client.post(f"/v1/jobs/{parent['id']}/replan", params={"wait": 30}, json=body).json()
+        assert child["status"] == "succeeded", child
+        plan: dict[str, Any] = client.get(f"/v1/jobs/{child['id']}/plan").json()
+    trajectories = {agent["id"]: agent["trajectory"] for agent in plan["agents"]}
+
+    page = tab.page
+    page.goto(f"{server.url}/#job={child['id']}")
+    expect(page.locator("#plan-svg svg")).to_have_count(1, timeout=SOLVE_TIMEOUT_MS)
+    slider = page.get_by_role("slider", name=re.compile("Time step"))
+
+    def row(agent: str) -> Any:
+        return page.locator(f"#positions-body tr[data-agent='{agent}']")
+
+    def marker_shown(agent: str) -> bool:
+        shown: bool = page.evaluate(
+            "(id) => { const m = document.querySelector(`g.now-marker[data-agent='${id}']`);"
+            " return !!m && m.getAttribute('display') !== 'none'; }",
+            agent,
+        )
+        return shown
+
+    slider.fill("2")
+    expect(row("ground9").locator("td.node")).to_have_text("—")
+    expect(row("ground9")).to_contain_text("joins at t = 4")
+    expect(row("ground2").locator("td.node")).to_have_text(trajectories["ground2"][2])
+    assert not marker_shown("ground9") and marker_shown("ground2")
+    slider.fill("4")
+    expect(row("ground9").locator("td.node")).to_have_text("3,3")
+    expect(row("ground9")).to_contain_text("joins")
+    expect(row("ground2").locator("td.node")).to_have_text(trajectories["ground2"][4])
+    assert marker_shown("ground9") and marker_shown("ground2")
+    slider.fill("7")
+    expect(row("ground2").locator("td.node")).to_have_text("—")
+    expect(row("ground2")).to_contain_text("departed")
+    expect(row("ground9").locator("td.node")).to_have_text(trajectories["ground9"][7])
+    assert not marker_shown("ground2") and marker_shown("ground9")
+    # The picture has no visit of either agent at a time it is absent.
+    script = (
+        "() => [...document.querySelectorAll('#plan-svg g.visit')]"
+        ".map(g => [g.dataset.agent, g.dataset.times])"
+    )
+    for agent, times in page.evaluate(script):
+        steps = [int(t) for part in times.split(",") for t in part.split("-")]
+        if agent == "ground2":
+            assert max(steps) <= 4, (agent, times)
+        if agent == "ground9":
+            assert min(steps) >= 4, (agent, times)
+    assert tab.unexpected_problems() == []

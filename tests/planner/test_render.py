@@ -32,6 +32,7 @@ from planner.plan import Plan
 from planner.problem import Problem, load_problem
 from planner.render import render_svg
 from planner.render.contract import (
+    ABSENT_ATTRIBUTE,
     ASSIST_SELECTORS,
     DATA_ATTRIBUTES,
     MAP_SELECTOR,
@@ -625,7 +626,38 @@ def test_the_case_study_picture_has_every_hook_the_viewer_reads() -> None:
     for selector in (MAP_SELECTOR, TRAJECTORY_SELECTOR, *VISIT_SELECTORS, *ASSIST_SELECTORS):
         tag, _, rest = selector.partition(".")
         assert (tag, rest.split("[")[0]) in found, selector
-    assert set(DATA_ATTRIBUTES) <= attributes
+    # data-absent is only on agents that join late or depart (test_absent_times_are_no_visits_and_are_marked).
+    assert set(DATA_ATTRIBUTES) - {ABSENT_ATTRIBUTE} <= attributes
+    assert ABSENT_ATTRIBUTE not in attributes
+
+
+def test_absent_times_are_no_visits_and_are_marked() -> None:
+    """A replan's agent that departs or joins late (docs/design.md §9) has padding in its trajectory at the
+    times it is nowhere: the picture drew a visit box there ("0-4" for an agent that joined at 2)."""
+    problem = load_problem(
+        {
+            "environment": {"grid": {"rows": 1, "cols": 4}, "labels": {"Goal": ["0,3"]}},
+            "agents": [
+                {"id": "a", "start": "0,0", "task": "F[0,4] <Goal>"},
+                {"id": "b", "start": "0,0", "task": "F[0,4] <Goal>", "departs": 2},
+                {"id": "c", "start": "0,1", "task": "F[0,4] <Goal>", "joins": 2},
+            ],
+        }
+    )
+    plan = make_plan(
+        {
+            "a": ["0,0", "0,1", "0,2", "0,3", "0,3"],
+            "b": ["0,0", "0,1", "0,1", "0,1", "0,1"],  # departs from 0,1 after t = 2
+            "c": ["0,1", "0,1", "0,1", "0,2", "0,3"],  # joins at 0,1 at t = 2
+        },
+        satisfied={"a": True, "b": False, "c": True},
+    )
+    root = parse(render_svg(problem, plan))
+    times = {(g.get("data-agent"), g.get("data-node")): g.get("data-times") for g in groups(root, "visit")}
+    assert times[("b", "0,1")] == "1-2" and times[("c", "0,1")] == "2"
+    assert times[("a", "0,0")] == "0" and times[("c", "0,3")] == "4"
+    absent = {p.get("data-agent"): p.get(ABSENT_ATTRIBUTE) for p in root.iter(f"{{{NS['s']}}}path")}
+    assert absent["b"] == "3-4" and absent["c"] == "0-1" and absent.get("a") is None
 
 
 def test_the_viewer_script_reads_exactly_the_contract_hooks() -> None:
