@@ -461,15 +461,20 @@
       showWarnings(job.warnings || []);
       showLineage(job);
     } catch (err) {
-      if (state.jobId === jobId) showProblem($("job-error"), err, "The job could not be read");
+      if (state.jobId === jobId) {
+        setStatus(err && err.status === 404 ? "not found" : "error"); // not "…", which reads as loading
+        showProblem($("job-error"), err, "The job could not be read");
+      }
       return;
     }
+    if (job.status === "queued") $("job-message").textContent = "Waiting for a worker…";
     state.follow = follow(jobId, (type, data) => {
       if (state.jobId !== jobId) return;
       logEvent(type, data);
       if (type === "status") {
         setStatus(data.status);
         if (data.status === "running") $("job-message").textContent = data.cancel_requested ? "Cancelling…" : "Solving…";
+        if (data.status === "queued") $("job-message").textContent = "Waiting for a worker…";
       } else if (type === "progress") {
         showProgress(data);
       } else if (type === "end") {
@@ -488,11 +493,15 @@
       // the final numbers are a nicety; the plan below is what matters
     }
     if (!PLAN_STATUSES.has(end.plan_status)) {
-      $("job-message").textContent =
+      const text =
         end.error || `The job ended (${end.status}) without a plan${end.plan_status ? ` (solver: ${end.plan_status})` : ""}.`;
+      $("job-message").textContent = "";
+      if (end.status === "failed") showProblem($("job-error"), new Error(text), "The job failed");
+      else $("job-message").textContent = text;
       return;
     }
-    $("job-message").textContent = `Finished: ${end.plan_status} plan, objective ${fmtNumber(end.objective)}.`;
+    const how = end.status === "cancelled" ? "Cancelled with the best plan found before" : "Finished";
+    $("job-message").textContent = `${how}: ${end.plan_status} plan, objective ${fmtNumber(end.objective)}.`;
     await loadPlan(jobId);
   }
 

@@ -26,7 +26,7 @@ import pytest
 from planner.problem import load_problem
 from tests.browser.conftest import ARTIFACTS, Tab
 from tests.conftest import EXAMPLES
-from tests.service.conftest import Server, start_server, tiny_problem
+from tests.service.conftest import Server, finished, long_problem, start_server, tiny_problem, wait_for
 
 if TYPE_CHECKING:
     from playwright.sync_api import Page
@@ -484,4 +484,41 @@ def test_a_departed_and_a_joined_agent_are_shown_nowhere_while_absent(server: Se
             assert max(steps) <= 4, (agent, times)
         if agent == "ground9":
             assert min(steps) >= 4, (agent, times)
+    assert tab.unexpected_problems() == []
+
+
+def test_an_unknown_a_failed_and_a_cancelled_job_say_what_happened(server: Server, tab: Tab) -> None:
+    """The badge of an unknown job stayed "…" (as if loading), a failed job's error was a grey line, and a
+    job cancelled with a plan said "Finished"."""
+    from playwright.sync_api import expect
+
+    impossible = tiny_problem(9)
+    impossible["agents"][0].update(task="F[0,1] <Goal>", required=True)  # the Goal is 2 moves away
+    with server.client() as client:
+        failed = client.post("/v1/jobs", params={"wait": 30}, json=impossible).json()
+        assert (failed["status"], failed["plan_status"]) == ("failed", "infeasible"), failed
+        running = client.post("/v1/jobs", json=long_problem(60)).json()
+        wait_for(client, running["id"], lambda job: (job.get("progress") or {}).get("solutions", 0) >= 1)
+        assert client.delete(f"/v1/jobs/{running['id']}").status_code in (200, 202)
+        cancelled = wait_for(client, running["id"], finished)
+    assert (cancelled["status"], cancelled["plan_status"]) == ("cancelled", "feasible"), cancelled
+
+    page = tab.page
+    page.goto(f"{server.url}/#job=00000000-0000-4000-8000-000000000000")
+    expect(page.locator("#job-status")).to_have_text("not found")
+    expect(page.locator("#job-error")).to_contain_text("HTTP 404")
+
+    page.goto(f"{server.url}/#job={failed['id']}")
+    expect(page.locator("#job-status")).to_have_text("failed")
+    alert = page.locator("#job-error")
+    expect(alert).to_contain_text("The job failed")
+    expect(alert).to_contain_text(failed["error"])
+    expect(alert).to_have_attribute("role", "alert")
+
+    page.goto(f"{server.url}/#job={cancelled['id']}")
+    expect(page.locator("#job-status")).to_have_text("cancelled")
+    expect(page.locator("#job-message")).to_have_text(
+        re.compile(r"^Cancelled with the best plan found before: feasible plan, objective -?\d+\.$")
+    )
+    expect(page.locator("#plan-svg svg")).to_have_count(1)
     assert tab.unexpected_problems() == []
