@@ -428,7 +428,8 @@
     try {
       const { data } = await api(`${job.links.replans.replace(/^\//, "")}&limit=20`);
       if (state.jobId !== job.id || !data.items.length) return;
-      $("replans-list").replaceChildren(...data.items.map((child) => jobLink(child.id)));
+      // The separators are text between the links, not part of them (a CSS ", " was underlined with them).
+      $("replans-list").replaceChildren(...data.items.flatMap((child, i) => (i ? [", ", jobLink(child.id)] : [jobLink(child.id)])));
       $("job-replans").hidden = false;
       $("job-lineage").hidden = false;
     } catch (_) {
@@ -630,9 +631,19 @@
     $("time-max").textContent = `T_p = ${plan.horizon}`;
     const ticks = $("time-ticks");
     ticks.replaceChildren();
+    // Each tick under the slider's thumb at its time (placed, not spread: spread out, "24" of 0..24 sat at
+    // the end of a 0..25 slider), T_p always among them.
     const every = plan.horizon <= 20 ? 1 : Math.ceil(plan.horizon / 10);
-    for (let t = 0; t <= plan.horizon; t += every) {
-      ticks.append(el("span", { class: state.executedUntil !== null && t <= state.executedUntil ? "executed" : null, text: t }));
+    const times = [];
+    for (let t = 0; t <= plan.horizon; t += every) times.push(t);
+    if (times[times.length - 1] !== plan.horizon) {
+      if (plan.horizon - times[times.length - 1] < every / 2) times.pop();
+      times.push(plan.horizon);
+    }
+    for (const t of times) {
+      const tick = el("span", { class: state.executedUntil !== null && t <= state.executedUntil ? "executed" : null, text: t });
+      tick.style.left = `calc(0.35rem + (100% - 0.7rem) * ${plan.horizon ? t / plan.horizon : 0})`;
+      ticks.append(tick);
     }
 
     const results = $("results-body");

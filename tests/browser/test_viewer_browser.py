@@ -522,3 +522,46 @@ def test_an_unknown_a_failed_and_a_cancelled_job_say_what_happened(server: Serve
     )
     expect(page.locator("#plan-svg svg")).to_have_count(1)
     assert tab.unexpected_problems() == []
+
+
+def test_ticks_sit_under_their_times_and_replans_are_listed_apart(server: Server, tab: Tab) -> None:
+    """On a horizon of 25 the ticks 0, 3, ..., 24 were spread over the whole slider, "24" where the thumb
+    is at 25; the ", " between a job's replans was part of the links."""
+    from playwright.sync_api import expect
+
+    problem = {
+        "environment": {"grid": {"rows": 3, "cols": 3}, "labels": {"Goal": ["2,2"]}},
+        "agents": [{"id": "r", "start": "0,0", "task": "F[0,25] <Goal>"}],
+        "options": {"time_limit_s": 10},
+    }
+    with server.client() as client:
+        job = client.post("/v1/jobs", params={"wait": 30}, json=problem).json()
+        assert job["status"] == "succeeded", job
+        children = [
+            client.post(
+                f"/v1/jobs/{job['id']}/replan", params={"wait": 30}, json={"observation": {"time": t}}
+            ).json()
+            for t in (1, 2)
+        ]
+    page = tab.page
+    page.goto(f"{server.url}/#job={job['id']}")
+    expect(page.locator("#plan-svg svg")).to_have_count(1, timeout=SOLVE_TIMEOUT_MS)
+    ticks = page.locator("#time-ticks span")
+    labels = [int(text) for text in ticks.all_inner_texts()]
+    assert labels == [0, 3, 6, 9, 12, 15, 18, 21, 25], labels
+    track = page.locator("#time").bounding_box()
+    assert track is not None
+    inset = 0.35 * 16  # the thumb's half width the ticks are inset by (viewer.css)
+    for i, t in enumerate(labels):
+        box = ticks.nth(i).bounding_box()
+        assert box is not None
+        expected = track["x"] + inset + (track["width"] - 2 * inset) * t / 25
+        assert abs(box["x"] + box["width"] / 2 - expected) < 2, (t, box, track)
+    expect(page.locator("#replans-list a")).to_have_count(2)
+    shown = page.locator("#replans-list").inner_text()
+    names = sorted(page.locator("#replans-list a").all_inner_texts())
+    assert sorted(shown.split(", ")) == names and "," not in "".join(names), shown
+    assert {child["id"] for child in children} == set(
+        page.locator("#replans-list a").evaluate_all("links => links.map(a => a.dataset.job)")
+    )
+    assert tab.unexpected_problems() == []
