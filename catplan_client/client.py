@@ -296,7 +296,7 @@ class _Dropped(Exception):
 
 class _Base:
     def __init__(self, base_url: str, token: str | None, timeout: float | httpx.Timeout | None) -> None:
-        self.base_url = base_url.rstrip("/")
+        self.base_url = _base_url(base_url)
         self.timeout = _timeout(timeout)
         self._token = token
 
@@ -309,6 +309,19 @@ class _Base:
         if call.within_s is not None:
             kwargs["timeout"] = _within(kwargs.get("timeout", self.timeout), call.within_s)
         return kwargs
+
+
+def _base_url(text: str) -> str:
+    """The server's URL without its trailing slash, or :class:`RequestError` for one no request can go to:
+    httpx refused ``notaurl`` or ``ftp://x`` only at the first request, as a transport error (a server
+    unreachable), and ``http://`` looked the server's name up."""
+    try:
+        url = httpx.URL(text)
+    except (httpx.InvalidURL, TypeError) as error:
+        raise RequestError(f"the server URL {text!r} is not a URL: {error}") from None
+    if url.scheme not in ("http", "https") or not url.host:
+        raise RequestError(f"the server URL {text!r} must be http://HOST[:PORT] or https://HOST[:PORT]")
+    return text.rstrip("/")
 
 
 class Client(_Base):

@@ -168,11 +168,19 @@ def add_service_commands(subs: Any) -> None:
 
     p = _sub(subs, "db", "Schema migrations of the job store (DATABASE_URL, or the SQLite file in ./data).")
     actions = p.add_subparsers(dest="action", required=True, metavar="ACTION", parser_class=type(p))
-    upgrade = actions.add_parser(
-        "upgrade", help="apply the schema migrations (to the newest revision unless told)"
+    upgrade = planner_cli.add_command(
+        actions,
+        "upgrade",
+        "Apply the schema migrations (to the newest revision unless told).",
+        "example:\n  DATABASE_URL=postgresql://user@db/catplan catplan db upgrade",
     )
     upgrade.add_argument("--revision", default="head", help="target revision (default: head)")
-    current = actions.add_parser("current", help="print the database's schema revision")
+    current = planner_cli.add_command(
+        actions,
+        "current",
+        "Print the database's schema revision.",
+        "example:\n  catplan db current --check    # exit 1 unless the schema is at the newest revision",
+    )
     current.add_argument("--check", action="store_true", help="exit 1 unless it is the newest revision")
     p.set_defaults(func=cmd_db)
 

@@ -52,16 +52,28 @@ def add_keys_command(subs: Any) -> None:
         subs, "keys", "API keys of the service (DATABASE_URL, or the SQLite file in ./data).", EXAMPLES
     )
     actions = p.add_subparsers(dest="action", required=True, metavar="ACTION", parser_class=type(p))
-    create = actions.add_parser("create", help="create a key and print it (shown this once)")
+    create = planner_cli.add_command(
+        actions,
+        "create",
+        "Create a key and print it (shown this once).",
+        "example:\n  catplan keys create --name ci --tenant acme --scope submit --expires-in-days 90",
+    )
     create.add_argument("--name", required=True, help="who or what holds the key")
     create.add_argument("--tenant", required=True, help="the tenant whose jobs the key creates and sees")
     create.add_argument("--scope", choices=[s.value for s in Scope], default="submit", help="default submit")
     create.add_argument(
         "--expires-in-days", type=_positive_days, default=None, metavar="D", help="more than 0; default: none"
     )
-    listing = actions.add_parser("list", help="list the keys (never the keys themselves)")
+    listing = planner_cli.add_command(
+        actions, "list", "List the keys (never the keys themselves).", "example:\n  catplan keys list --json"
+    )
     listing.add_argument("--json", action="store_true", help="print JSON")
-    revoke = actions.add_parser("revoke", help="revoke a key (refused by every API process at once)")
+    revoke = planner_cli.add_command(
+        actions,
+        "revoke",
+        "Revoke a key (refused by every API process at once).",
+        "example:\n  catplan keys revoke KEY_ID    # the id `catplan keys list` shows",
+    )
     revoke.add_argument("key_id", help="the key's id, as `catplan keys list` shows it")
     p.set_defaults(func=cmd_keys)
 

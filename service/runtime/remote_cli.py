@@ -80,7 +80,7 @@ REPLAN_HELP = (
 REPLAN_SUMMARY = "Plan again at time K: a job on a server (JOB_ID), or a problem and its plan file here."
 REPLAN_USAGE = (
     "catplan replan JOB_ID --time K [--observed FILE] [--depart ID ...] [--time-limit S] [--json]\n"
-    "                      [--wait] [--idempotency-key KEY] [--server URL] [--token TOKEN]\n"
+    "                      [--wait] [--idempotency-key KEY] [--server URL] [--token TOKEN] [--timeout S]\n"
     "       catplan replan PROBLEM.json PLAN.json --time K [--observed FILE] [--depart ID ...]\n"
     "                      [--time-limit S] [--json] [--problem-out FILE]"
 )

@@ -8,7 +8,7 @@ import asyncio
 import httpx
 import pytest
 
-from catplan_client import AsyncClient, CatplanError, Client, ResponseError
+from catplan_client import AsyncClient, CatplanError, Client, RequestError, ResponseError
 
 PROBLEM = {
     "type": "https://catplan.dev/problems/queue-full",
@@ -133,3 +133,13 @@ def test_an_event_the_client_cannot_read_raises_response_error(stream: bytes, sa
         list(client.events("j1"))
     assert caught.value.status == 200 and caught.value.response is None
     assert caught.value.detail.startswith(f"GET /v1/jobs/j1/events: {said}"), caught.value
+
+
+@pytest.mark.parametrize("url", ["notaurl", "ftp://catplan.test", "http://", "127.0.0.1:8000"])
+def test_a_server_url_no_request_can_go_to_is_refused_at_once(url: str) -> None:
+    """httpx refused these only at the first request, as a transport error (as if the server were down)."""
+    with pytest.raises(RequestError, match="must be http://HOST"):
+        Client(url)
+    with pytest.raises(RequestError, match="must be http://HOST"):
+        AsyncClient(url)
+    assert Client("https://catplan.test:8443/").base_url == "https://catplan.test:8443"

@@ -47,6 +47,17 @@ def run(env: dict[str, str], *args: str | Path, timeout: float = 90) -> subproce
     )
 
 
+@pytest.mark.parametrize("url", ["notaurl", "ftp://x", "http://"])
+def test_a_server_url_that_is_no_http_url_is_bad_input(url: str) -> None:
+    """It was exit 1, "cannot talk to the server", as for a server that is down."""
+    done = run(env_for(url), "jobs")
+    assert done.returncode == 2, done.stderr
+    assert (
+        done.stderr.decode().strip()
+        == f"error: the server URL {url!r} must be http://HOST[:PORT] or https://HOST[:PORT]"
+    )
+
+
 def test_remote_commands_end_to_end(server_factory: ServerFactory, tmp_path: Path) -> None:
     server = server_factory(workers=1, token=TOKEN)
     env = env_for(server.url)
