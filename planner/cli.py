@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from planner.errors import FormulaSyntaxError, PlannerError, ProblemError, SolveError, TrajectoryError
-from planner.plan import AgentPlan, Plan, conflict_text
+from planner.plan import AgentPlan, Plan, conflict_text, has_plan
 from planner.problem import Problem, decode_json, load_problem, unpaired_surrogates
 
 EXIT_OK = 0
@@ -118,6 +118,11 @@ def _trajectories_from_plan(data: Any, path: str) -> dict[str, list[str]]:
     """Only ``agents[].id`` and ``agents[].trajectory`` of a plan are read (docs/design.md §7)."""
     if not isinstance(data, dict) or not isinstance(data.get("agents"), list):
         raise InputError(f"plan {path!r} must be a JSON object with an 'agents' list")
+    status = data.get("status")
+    if not data["agents"] and isinstance(status, str) and not has_plan(status):
+        # A solve that ended without a plan (`unknown`, `infeasible`): said so, as replan says it, rather
+        # than "no trajectory for agent ..." of the problem's first agent.
+        raise InputError(f"plan {path!r} has status {status}: it has no trajectories")
     out: dict[str, list[str]] = {}
     for i, agent in enumerate(data["agents"]):
         if not isinstance(agent, dict):

@@ -694,3 +694,15 @@ def test_the_summary_line_is_one_line_when_piped() -> None:
     assert re.fullmatch(
         r"status optimal, objective 140, bound 140, gap 0\.00%, horizon 10, cpsat in [\d.]+ s", first
     )
+
+
+@pytest.mark.parametrize("command", ["evaluate", "render"])
+def test_a_plan_without_trajectories_is_refused_saying_so(tmp_path: Path, command: str) -> None:
+    """A solve's `unknown` plan (no trajectories) was refused with "no trajectory for agent 'aerial1'"."""
+    plan = tmp_path / "unknown.json"
+    solved = catplan("solve", CAT3, "--time-limit", "0.01", "--json")
+    assert solved.returncode == 3, solved.stderr
+    plan.write_text(solved.stdout, encoding="utf-8")
+    assert json.loads(solved.stdout)["status"] == "unknown"
+    extra = ["-o", str(tmp_path / "out.svg")] if command == "render" else []
+    assert_bad_input(catplan(command, CAT3, plan, *extra), "has status unknown: it has no trajectories")
