@@ -225,6 +225,11 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--flood", type=int, default=200)
     parser.add_argument("--rounds", type=int, default=10)
+    parser.add_argument(
+        "--tag",
+        default="",
+        help="suffix of the results file name (without one, results/fair_queue.* is replaced)",
+    )
     args = parser.parse_args()
     runs: dict[str, dict[str, Any]] = {}
     with tempfile.TemporaryDirectory(prefix="catplan-fair-") as scratch:
@@ -239,7 +244,7 @@ def main() -> None:
         "rounds": args.rounds,
         "runs": runs,
     }
-    write("fair_queue", payload, markdown(runs, args.workers, args.flood, args.rounds))
+    write("fair_queue" + args.tag, payload, markdown(runs, args.workers, args.flood, args.rounds))
 
 
 if __name__ == "__main__":

@@ -62,7 +62,13 @@ def main() -> None:
     parser.add_argument("--paper-runs", type=int, default=1, help="paper-encoding runs per case")
     parser.add_argument("--paper-limit", type=float, default=120.0, help="paper-encoding time limit (s)")
     parser.add_argument("--skip-paper", action="store_true")
-    parser.add_argument("--cases", nargs="+", metavar="FILE", help="only these fixture files")
+    parser.add_argument(
+        "--cases",
+        nargs="+",
+        metavar="FILE",
+        choices=[name for name, _, _ in CASES],
+        help="only these fixture files",
+    )
     parser.add_argument("--tag", default="", help="suffix of the results file name")
     args = parser.parse_args()
     rows: list[tuple[str, float, float | None, dict[str, Any], dict[str, Any] | None]] = []
