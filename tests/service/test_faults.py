@@ -282,12 +282,17 @@ def fill(directory: Path) -> None:
 
 def start(command: str, env: dict[str, str], port: int | None = None) -> subprocess.CompletedProcess[str]:
     """``catplan COMMAND`` (``serve`` with one worker, on ``port`` or a free one) to its end."""
-    full = {k: v for k, v in os.environ.items() if not k.startswith("CATPLAN_") and k != "DATABASE_URL"}
-    full.update(FAST_ENV)
-    full.update(env)
     args = [command]
     if command == "serve":
         args += ["--workers", "1", "--port", str(port or free_port())]
+    return run_catplan(args, env)
+
+
+def run_catplan(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess[str]:
+    """``catplan ARGS`` with FAST_ENV and ``env`` (no other CATPLAN_* setting of this process), to its end."""
+    full = {k: v for k, v in os.environ.items() if not k.startswith("CATPLAN_") and k != "DATABASE_URL"}
+    full.update(FAST_ENV)
+    full.update(env)
     return subprocess.run(
         [sys.executable, "-m", "service.runtime.cli", *args],
         cwd=ROOT,
@@ -381,22 +386,6 @@ def test_a_busy_port_stops_the_start_with_exit_code_1_before_any_worker(tmp_path
     assert lines[-1] == f"error: cannot listen on 127.0.0.1:{port}: Address already in use", result.stderr
     assert "Traceback" not in result.stderr
     assert "started pid" not in result.stderr and "serving on" not in result.stderr, result.stderr
-
-
-def run_catplan(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess[str]:
-    """``catplan ARGS`` with FAST_ENV and ``env``, to its end (each case below ends at once)."""
-    full = {k: v for k, v in os.environ.items() if not k.startswith("CATPLAN_") and k != "DATABASE_URL"}
-    full.update(FAST_ENV)
-    full.update(env)
-    return subprocess.run(
-        [sys.executable, "-m", "service.runtime.cli", *args],
-        cwd=ROOT,
-        env=full,
-        capture_output=True,
-        text=True,
-        timeout=60,
-        stdin=subprocess.DEVNULL,
-    )
 
 
 @pytest.mark.parametrize(
