@@ -113,26 +113,18 @@ def cmd_openapi(args: argparse.Namespace) -> int:
     return planner_cli.EXIT_OK
 
 
-def _port(text: str) -> int:
-    """A TCP port for argparse (a bad one is exit 2 with the flag named, not an internal error at bind)."""
-    try:
-        port = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if not 0 <= port <= 65535:
-        raise argparse.ArgumentTypeError(f"a port is 0 to 65535, not {port}")
-    return port
-
-
-def _count(least: int) -> Callable[[str], int]:
-    """An argparse type: a whole number of at least ``least`` (``--workers -1`` was an internal error, and
-    ``--concurrency 0`` a supervisor of no workers that ran until stopped)."""
+def _whole(least: int, most: int | None = None, what: str = "a value") -> Callable[[str], int]:
+    """An argparse type: a whole number from ``least`` (to ``most``; ``what`` names it in that message). A
+    bad one is exit 2 naming the flag: ``--port 99999`` and ``--workers -1`` were internal errors,
+    ``--concurrency 0`` a supervisor of no workers that ran until stopped."""
 
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+        if most is not None and not least <= value <= most:
+            raise argparse.ArgumentTypeError(f"{what} is {least} to {most}, not {value}")
         if value < least:
             raise argparse.ArgumentTypeError(f"must be at least {least}, not {value}")
         return value
@@ -147,16 +139,21 @@ def _sub(subs: Any, name: str, help_text: str) -> argparse.ArgumentParser:
 def add_service_commands(subs: Any) -> None:
     p = _sub(subs, "serve", "Run the REST API and N supervised worker processes (SQLite by default).")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
-    p.add_argument("--port", type=_port, default=8000, help="port, 0-65535 (default 8000; 0: any free one)")
     p.add_argument(
-        "--workers", type=_count(0), default=1, metavar="N", help="worker processes; 0 runs the API alone"
+        "--port",
+        type=_whole(0, 65535, "a port"),
+        default=8000,
+        help="port, 0-65535 (default 8000; 0: any free one)",
+    )
+    p.add_argument(
+        "--workers", type=_whole(0), default=1, metavar="N", help="worker processes; 0 runs the API alone"
     )
     p.set_defaults(func=cmd_serve)
 
     p = _sub(subs, "worker", "Run worker processes only, against DATABASE_URL.")
     p.add_argument(
         "--concurrency",
-        type=_count(1),
+        type=_whole(1),
         default=1,
         metavar="N",
         help="worker processes, at least 1 (default 1)",
