@@ -2072,12 +2072,35 @@ def test_a_team_task_without_a_weight_is_scored_with_the_solve_s_m_everywhere() 
 
 @pytest.mark.parametrize("relaxed_first", [False, True])
 def test_the_quick_first_solve_of_a_small_problem_does_not_count_as_its_time_limit(
-    relaxed_first: bool,
+    monkeypatch: pytest.MonkeyPatch, relaxed_first: bool
 ) -> None:
     """A small problem (relaxed bounds on) is first solved for 1 s (``quick_solve_s``): its cells per second
-    of that 1 s are over the threshold, of its whole limit not, so the team model solves it throughout. So
-    does the one solve after the relaxed ones that a team of 8 gets by default
-    (``relaxed_first_min_agents``)."""
+    of that 1 s are over the threshold, of its whole limit not, so the team model solves it throughout, and
+    after the quick solve come the relaxed ones and a second solve with their facts. So does the one solve
+    after the relaxed ones that a team of 8 gets by default (``relaxed_first_min_agents``).
+
+    The solves are counted as calls, not as CP-SAT phases: on a slow machine the quick solve's build does not
+    fit in its 1 s and it ends with no phase (under eight busy loops here; a CI machine about 9x slower than
+    usual took 1.19 s for it, not 0.13 s). The quick answer is reported unproven, as it is here, so that the
+    second solve follows on any machine. The limits leave that second solve time after the relaxed ones."""
+    calls: list[tuple[float, bool]] = []
+    real = cpsat._solve_team
+
+    def recording(
+        problem: Problem,
+        params: SolveParams,
+        config: CpsatConfig,
+        on_progress: Any,
+        stop: Any,
+        stats: SearchStats,
+        facts: AgentFacts | None = None,
+    ) -> RawSolution:
+        calls.append((params.time_limit_s, facts is not None))
+        quick_one = len(calls) == 2 and facts is None  # counted before the call: the outer one ends last
+        answer = real(problem, params, config, on_progress, stop, stats, facts)
+        return replace(answer, status="feasible", bound=None) if quick_one else answer
+
+    monkeypatch.setattr(cpsat, "_solve_team", recording)
     problem = load_problem(team_problem(8, 10, 15, seed=0))
     above = DEFAULT_CONFIG.neighbourhoods_alone_above
     assert above is not None and 3 * above > position_cells(problem) > above
@@ -2085,9 +2108,14 @@ def test_the_quick_first_solve_of_a_small_problem_does_not_count_as_its_time_lim
     assert least is not None and len(problem.agents) >= least
     config = DEFAULT_CONFIG if relaxed_first else replace(DEFAULT_CONFIG, relaxed_first_min_agents=None)
     stats = SearchStats()
-    raw = solve_with_config(problem, params_for(problem, time_limit_s=3), config, None, None, stats)
-    assert "neighbourhoods-alone" not in stats.phases and stats.phases[0].startswith("full:"), stats.phases
-    assert len(stats.phases) == (1 if relaxed_first else 2), stats.phases
+    limit = 3.0 if relaxed_first else 6.0
+    raw = solve_with_config(problem, params_for(problem, time_limit_s=limit), config, None, None, stats)
+    assert "neighbourhoods-alone" not in stats.phases and stats.phases[-1].startswith("full:"), stats.phases
+    assert calls[0] == (limit, False), calls  # the solve itself, which escalates
+    if relaxed_first:
+        assert len(calls) == 2 and calls[1][1] and calls[1][0] < limit, calls
+    else:
+        assert calls[1] == (1.0, False) and len(calls) == 3 and calls[2][1], calls
     assert stats.relaxed_s > 0
     assert raw.trajectories is not None
 
