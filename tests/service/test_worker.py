@@ -153,6 +153,49 @@ def test_solves_a_job_with_the_real_solver(store: Store, settings: Settings, run
     assert store.live_workers(5) == 0  # deregistered on a clean exit
 
 
+def test_no_job_is_claimed_before_the_encodings_are_imported(
+    store: Store, settings: Settings, run_worker: Any
+) -> None:
+    """The worker registers while its encodings are imported (``preload``), so readiness does not wait for
+    them, but claims its first job only after: a job claimed during the import would spend its time limit
+    waiting for it. A stop during the import ends the worker at once."""
+    imported = threading.Event()
+    preload = threading.Thread(target=imported.wait, args=(30,), daemon=True)
+    preload.start()
+    job_id = enqueue(store, settings)
+
+    def stub(problem: Problem, options: Options, **_: Any) -> Plan:
+        return stub_plan(problem)
+
+    worker = Worker(store, settings, solve_fn=stub, preload=preload)
+    first = run_worker(worker)
+    deadline = time.monotonic() + 10
+    while store.live_workers(5) == 0 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert store.live_workers(5) == 1
+    time.sleep(0.5)  # 25 of the worker's polls
+    assert store.get(job_id).status == "queued"
+    done_importing = time.monotonic()
+    imported.set()
+    job = wait_status(store, job_id, {"succeeded", "failed"})
+    assert job.status == "succeeded", job.error
+    assert job.started_at is not None and time.monotonic() - done_importing < 10
+    worker.request_stop()
+    first.join(timeout=10)
+
+    blocked = threading.Thread(target=threading.Event().wait, args=(30,), daemon=True)
+    blocked.start()
+    second = enqueue(store, settings, tag=1)
+    waiting = Worker(store, settings, solve_fn=stub, preload=blocked)
+    thread = run_worker(waiting)
+    time.sleep(0.3)
+    asked = time.monotonic()
+    waiting.request_stop()
+    thread.join(timeout=5)
+    assert not thread.is_alive() and time.monotonic() - asked < 1.0
+    assert store.get(second).status == "queued"
+
+
 def test_cancel_stops_the_solve_and_keeps_the_plan(store: Store, settings: Settings, run_worker: Any) -> None:
     job_id = enqueue(store, settings)
     solver = SlowSolver()
