@@ -581,7 +581,11 @@
     const map = svg.querySelector("g.map") || svg;
     const markers = document.createElementNS(ns, "g");
     markers.setAttribute("class", "now-markers");
-    map.append(markers);
+    // Over the paths and the visits' boxes, under their time text (drawn with a halo): a dot on top hid the
+    // times of the visit it sat in, which only the map shows.
+    const timeText = map.querySelector("g.visit-times");
+    if (timeText) timeText.before(markers);
+    else map.append(markers);
 
     state.agents = plan.agents.map((agent, index) => {
       const path = svg.querySelector(`path.trajectory[data-agent="${CSS.escape(agent.id)}"]`);

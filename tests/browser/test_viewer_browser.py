@@ -110,6 +110,28 @@ def svg_state(page: Page) -> dict[str, Any]:
     return state
 
 
+def covered_times(page: Page) -> list[str]:
+    """The visits' time texts under a dot: where the point at a text's centre belongs to a now marker.
+
+    Each text is scrolled into view first (hit testing sees only the viewport), after the dots' move
+    (a 0.2 s transition) has ended."""
+    page.wait_for_timeout(300)
+    script = """() => {
+      const covered = [];
+      for (const text of document.querySelectorAll('#plan-svg svg text.visit-time')) {
+        text.scrollIntoView({block: 'center', inline: 'center'});
+        const r = text.getBoundingClientRect();
+        const hit = document.elementFromPoint(r.x + r.width / 2, r.y + r.height / 2);
+        if (hit && hit.closest('g.now-marker')) {
+          covered.push(`${text.dataset.agent} at ${text.dataset.node}: ${text.textContent}`);
+        }
+      }
+      return covered;
+    }"""
+    covered: list[str] = page.evaluate(script)
+    return covered
+
+
 def check_time(page: Page, plan: dict[str, Any], t: int) -> None:
     """The page at time t shows the plan's positions and assists at t, in the table and on the map."""
     expect_text(page, "#time-value", f"t = {t}")
@@ -134,6 +156,8 @@ def check_time(page: Page, plan: dict[str, Any], t: int) -> None:
         box_x, box_y, box_width = state["boxes"][f"{agent_id}@{node}"]
         # The dot sits in the agent's node: no farther from the node's visit box than the box is wide.
         assert abs(x - box_x) < box_width and abs(y - box_y) < box_width, (agent_id, node, t)
+    # A dot does not hide the time text of the visit it sits in, nor another agent's there.
+    assert covered_times(page) == [], t
 
 
 def test_submit_the_case_study_and_step_through_its_plan(server: Server, tab: Tab) -> None:
