@@ -2070,19 +2070,10 @@ def test_a_team_task_without_a_weight_is_scored_with_the_solve_s_m_everywhere() 
     assert alone.objective == raw.objective and alone.bound == len(problem.agents) * 80 + 80
 
 
-@pytest.mark.parametrize("relaxed_first", [False, True])
-def test_the_quick_first_solve_of_a_small_problem_does_not_count_as_its_time_limit(
-    monkeypatch: pytest.MonkeyPatch, relaxed_first: bool
-) -> None:
-    """A small problem (relaxed bounds on) is first solved for 1 s (``quick_solve_s``): its cells per second
-    of that 1 s are over the threshold, of its whole limit not, so the team model solves it throughout, and
-    after the quick solve come the relaxed ones and a second solve with their facts. So does the one solve
-    after the relaxed ones that a team of 8 gets by default (``relaxed_first_min_agents``).
-
-    The solves are counted as calls, not as CP-SAT phases: on a slow machine the quick solve's build does not
-    fit in its 1 s and it ends with no phase (under eight busy loops here; a CI machine about 9x slower than
-    usual took 1.19 s for it, not 0.13 s). The quick answer is reported unproven, as it is here, so that the
-    second solve follows on any machine. The limits leave that second solve time after the relaxed ones."""
+def recorded_team_solves(monkeypatch: pytest.MonkeyPatch) -> list[tuple[float, bool]]:
+    """Each ``cpsat._solve_team`` call from now on, as (its time limit, whether it has relaxed facts). The
+    quick first solve's answer (the second call, without facts) is reported unproven, so the solve after
+    it runs on any machine."""
     calls: list[tuple[float, bool]] = []
     real = cpsat._solve_team
 
@@ -2101,6 +2092,23 @@ def test_the_quick_first_solve_of_a_small_problem_does_not_count_as_its_time_lim
         return replace(answer, status="feasible", bound=None) if quick_one else answer
 
     monkeypatch.setattr(cpsat, "_solve_team", recording)
+    return calls
+
+
+@pytest.mark.parametrize("relaxed_first", [False, True])
+def test_the_quick_first_solve_of_a_small_problem_does_not_count_as_its_time_limit(
+    monkeypatch: pytest.MonkeyPatch, relaxed_first: bool
+) -> None:
+    """A small problem (relaxed bounds on) is first solved for 1 s (``quick_solve_s``): its cells per second
+    of that 1 s are over the threshold, of its whole limit not, so the team model solves it throughout, and
+    after the quick solve come the relaxed ones and a second solve with their facts. So does the one solve
+    after the relaxed ones that a team of 8 gets by default (``relaxed_first_min_agents``).
+
+    The solves are counted as calls, not as CP-SAT phases: on a slow machine the quick solve's build does not
+    fit in its 1 s and it ends with no phase (under eight busy loops here; a CI machine about 9x slower than
+    usual took 1.19 s for it, not 0.13 s). The quick answer is reported unproven, as it is here, so that the
+    second solve follows on any machine. The limits leave that second solve time after the relaxed ones."""
+    calls = recorded_team_solves(monkeypatch)
     problem = load_problem(team_problem(8, 10, 15, seed=0))
     above = DEFAULT_CONFIG.neighbourhoods_alone_above
     assert above is not None and 3 * above > position_cells(problem) > above
@@ -2128,24 +2136,7 @@ def test_teams_of_relaxed_first_min_agents_get_their_relaxed_solves_before_any_t
     then (that quick answer reported unproven here) once more with their facts; from 6 agents on the relaxed
     solves come first and then one solve, with their facts. Both find the same optimum."""
     assert DEFAULT_CONFIG.relaxed_first_min_agents == 6
-    calls: list[tuple[float, bool]] = []
-    real = cpsat._solve_team
-
-    def recording(
-        problem: Problem,
-        params: SolveParams,
-        config: CpsatConfig,
-        on_progress: Any,
-        stop: Any,
-        stats: SearchStats,
-        facts: AgentFacts | None = None,
-    ) -> RawSolution:
-        calls.append((params.time_limit_s, facts is not None))
-        quick_one = len(calls) == 2 and facts is None  # counted before the call: the outer one ends last
-        answer = real(problem, params, config, on_progress, stop, stats, facts)
-        return replace(answer, status="feasible", bound=None) if quick_one else answer
-
-    monkeypatch.setattr(cpsat, "_solve_team", recording)
+    calls = recorded_team_solves(monkeypatch)
     problem = line_problem(["F[0,4] <A>"] * agents, [[]] * agents)
     stats = SearchStats()
     config = replace(DEFAULT_CONFIG, decompose=False)
