@@ -197,8 +197,8 @@ class Worker:
         readiness does not wait for it). A job claimed during the import spent its time limit waiting for
         it, which a worker that has it could have solved; under load that import takes seconds. A job at the
         size caps with a 4 s limit, the first job of a new server, took 5.06-5.96 s from its start to its
-        end with six busy loops beside it, 4.36-4.66 s with this wait (three runs each; 4.16-4.20 s and
-        3.93-3.97 s with none; 2026-12-24, 2 cores)."""
+        end with six busy loops beside it, 4.36-4.66 s with this wait (three runs each); with nothing else
+        running, 4.16-4.20 s and 3.93-3.97 s (two runs each; 2026-12-24, 2 cores)."""
         preload = self._preload
         if preload is None or not preload.is_alive():
             return
