@@ -259,7 +259,9 @@ class Settings(BaseSettings):
         if not value:
             return value
         scheme = value.split("://", 1)[0] if "://" in value else ""
-        if scheme.split("+", 1)[0] not in ("sqlite", "postgresql", "postgres"):
+        # A driver may follow "sqlite" or "postgresql"; "postgres" only bare, which effective_database_url
+        # rewrites (SQLAlchemy has no dialect of that name, so "postgres+psycopg" failed as a missing plugin).
+        if scheme != "postgres" and scheme.split("+", 1)[0] not in ("sqlite", "postgresql"):
             raise ValueError(
                 "must be a sqlite:///PATH or postgresql://USER@HOST/DB URL"
                 + (f", not {scheme!r}" if scheme else " (it has no '://')")

@@ -6,6 +6,7 @@ import os
 from pathlib import Path
 
 import pytest
+from sqlalchemy.engine import make_url
 
 from service.settings import Settings
 
@@ -48,6 +49,31 @@ def test_invalid_values_are_refused(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("CATPLAN_MAX_ATTEMPTS", "0")
     with pytest.raises(ValueError, match="max_attempts"):
         Settings()
+
+
+@pytest.mark.parametrize(
+    ("url", "accepted"),
+    [
+        ("sqlite:////tmp/x.db", True),
+        ("sqlite+pysqlite:////tmp/x.db", True),
+        ("postgresql://u@db/catplan", True),
+        ("postgresql+psycopg://u@db/catplan", True),
+        ("postgres://u@db/catplan", True),
+        # SQLAlchemy knows no "postgres" dialect: only the bare scheme is rewritten to postgresql+psycopg.
+        ("postgres+psycopg://u@db/catplan", False),
+        ("mysql://u@db/catplan", False),
+        ("db/catplan", False),
+    ],
+)
+def test_only_urls_the_store_can_open_are_accepted(
+    monkeypatch: pytest.MonkeyPatch, url: str, accepted: bool
+) -> None:
+    monkeypatch.setenv("CATPLAN_DATABASE_URL", url)
+    if accepted:
+        make_url(Settings().effective_database_url).get_dialect()
+    else:
+        with pytest.raises(ValueError, match="must be a sqlite:///PATH or postgresql://USER@HOST/DB URL"):
+            Settings()
 
 
 def test_to_env_round_trips(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
