@@ -2105,9 +2105,10 @@ def test_the_quick_first_solve_of_a_small_problem_does_not_count_as_its_time_lim
     after the relaxed ones that a team of 8 gets by default (``relaxed_first_min_agents``).
 
     The solves are counted as calls, not as CP-SAT phases: on a slow machine the quick solve's build does not
-    fit in its 1 s and it ends with no phase (under eight busy loops here; a CI machine about 9x slower than
-    usual took 1.19 s for it, not 0.13 s). The quick answer is reported unproven, as it is here, so that the
-    second solve follows on any machine. The limits leave that second solve time after the relaxed ones."""
+    fit in its 1 s and it ends with no phase (under eight busy loops here; a slow CI machine took 1.19 s for
+    it, against 0.12-0.19 s here on 2026-12-24). The quick answer is reported unproven, as it is here, so
+    that the second solve follows on any machine. The limits leave that second solve time after the relaxed
+    ones."""
     calls = recorded_team_solves(monkeypatch)
     problem = load_problem(team_problem(8, 10, 15, seed=0))
     above = DEFAULT_CONFIG.neighbourhoods_alone_above
