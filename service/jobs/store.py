@@ -747,7 +747,10 @@ class Store:
                     )
                 )
             if job.cancel_requested:
-                status, reason = JobStatus.CANCELLED, "cancelled while running; the best plan found is kept"
+                # Say whether there is a plan to fetch: a cancel before the first one leaves none (GET /plan
+                # answers 409), and "the best plan found is kept" sent clients looking for it.
+                kept = "the best plan found is kept" if plan.agents else "no plan had been found"
+                status, reason = JobStatus.CANCELLED, f"cancelled while running; {kept}"
             elif plan.agents:
                 status, reason = JobStatus.SUCCEEDED, None
             elif plan.status == PlanStatus.INFEASIBLE:

@@ -265,6 +265,7 @@ def test_cancel_queued_and_running(store: Store, clock: Clock) -> None:
     job = store.get(running)
     assert job.status == "cancelled" and job.objective == 7
     assert '"objective":7' in store.plan_json(running)  # the incumbent stays readable
+    assert _status_reasons(store, running)[-1] == "cancelled while running; the best plan found is kept"
     with pytest.raises(JobNotFound):
         store.cancel("missing")
 
@@ -276,6 +277,14 @@ def test_cancelled_without_incumbent_has_no_plan(store: Store) -> None:
     assert store.finish(job_id, "w", 1, plan(status="unknown", agents=0)) == "cancelled"
     with pytest.raises(PlanNotAvailable, match="before the solver found a plan"):
         store.plan_json(job_id)
+    # The stream says so too: it said "the best plan found is kept" where there was none.
+    assert _status_reasons(store, job_id)[-1] == "cancelled while running; no plan had been found"
+
+
+def _status_reasons(store: Store, job_id: str) -> list[str | None]:
+    """The ``reason`` of each of the job's status events, in order."""
+    statuses = [json.loads(e.data) for e in store.events_after(job_id) if e.type == "status"]
+    return [data.get("reason") for data in statuses]
 
 
 def test_no_plan_within_the_time_limit_fails(store: Store) -> None:
