@@ -143,7 +143,9 @@ def team_problem(n_agents: int, size: int, horizon: int, seed: int) -> dict[str,
     agents (``WiFi``, ``wheels``): ``round(n_agents / 3)`` aerial agents, at least one, and the rest ground.
     The tasks are the case study's with their windows stretched to ``horizon``: aerial
     ``F[0,a] (<Scenic> & F[0,u] <Upload, {WiFi,1}>)`` with ``a = 6 * horizon // 10`` and ``u = horizon - a``,
-    ground ``F[0,T] <Goal> & G[0,T] <!Water, {carry,1}, {wheels,1}>``. Starts are random dry nodes, M = 50.
+    ground ``F[0,T] <Goal> & G[0,T] <!Water, {carry,1}, {wheels,1}>``. Starts are random dry nodes, M = 50,
+    or ``horizon + 1`` for a horizon of 50 or more (M must exceed the horizon: with M = 50 always, the
+    worlds at the service's caps, T = 98, were invalid problems).
     """
     if n_agents < 1 or size < 2 or horizon < 1:
         raise ValueError("team_problem needs at least one agent, a 2x2 grid and a horizon of at least 1")
@@ -168,7 +170,7 @@ def team_problem(n_agents: int, size: int, horizon: int, seed: int) -> dict[str,
     return {
         "environment": environment,
         "agents": agents,
-        "options": {"M": 50},
+        "options": {"M": max(50, horizon + 1)},
     }
 
 

@@ -1337,6 +1337,15 @@ def brute_force_optimum_of(problem: Problem) -> int:
     )
 
 
+def test_the_worlds_of_a_long_horizon_are_valid_problems() -> None:
+    """M must exceed the horizon: the generator's M = 50 made every world of a horizon of 50 or more invalid
+    (the size caps' worlds, T = 98, among them); M is then the least valid value, and stays 50 below."""
+    assert load_problem(team_problem(3, 10, 15, 0)).options.M == 50
+    assert load_problem(team_problem(3, 10, 49, 0)).options.M == 50
+    assert load_problem(team_problem(3, 10, 50, 0)).options.M == 51
+    assert load_problem(team_problem(20, 50, 98, 0)).options.M == 99
+
+
 def big_problem() -> Problem:
     """20 agents on 50x50 with horizon 98: the cell cap the API accepts (4.95M of 5M position cells)."""
     data = team_problem(20, 50, 98, seed=1)
