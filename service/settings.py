@@ -150,13 +150,15 @@ class Settings(BaseSettings):
     max_time_limit_s: float = Field(
         default=300.0,
         gt=0,
-        description="Server cap on any job's solver time limit (larger requests are capped).",
+        description="Server cap on any job's solver time limit (larger requests are capped, with a warning "
+        "on the job).",
     )
     max_solver_threads: int | None = Field(
         default=None,
         ge=1,
-        description="Cap on the solver threads one job may use; a job that names none gets the planner's "
-        "default for its size, at most the cap (unset: no cap).",
+        description="Cap on the solver threads one job may use (a job that names more is solved with the "
+        "cap, with a warning); a job that names none gets the planner's default for its size, at most the "
+        "cap (unset: no cap).",
     )
     lease_s: float = Field(
         default=15.0,

@@ -47,6 +47,32 @@ def effective_options(spec: ProblemSpec, settings: Settings, options: Options) -
     return options.model_copy(update=changes)
 
 
+def capped_warnings(spec: ProblemSpec, settings: Settings, options: Options) -> list[Issue]:
+    """A warning for each option the server's caps lowered (:func:`effective_options`): a job asked for
+    86400 s was solved with 300 s and said nothing of it."""
+    given = spec.options.model_fields_set if "options" in spec.model_fields_set else set()
+    found: list[Issue] = []
+    limit = settings.max_time_limit_s
+    if "time_limit_s" in given and options.time_limit_s > limit:
+        found.append(
+            Issue(
+                "options.time_limit_s",
+                f"{options.time_limit_s:g} s is above this server's cap of {limit:g} s "
+                f"(CATPLAN_MAX_TIME_LIMIT_S): the job is solved with {limit:g} s",
+            )
+        )
+    cap = settings.max_solver_threads
+    if cap is not None and options.num_workers is not None and options.num_workers > cap:
+        found.append(
+            Issue(
+                "options.num_workers",
+                f"{options.num_workers} threads is above this server's cap of {cap} "
+                f"(CATPLAN_MAX_SOLVER_THREADS): the job is solved with {cap}",
+            )
+        )
+    return found
+
+
 def submit(
     store: Store,
     settings: Settings,
@@ -140,6 +166,7 @@ def _enqueue(
     found = problem.warnings if warnings is None else warnings
     request = canonical_json(spec.model_dump(mode="json"))
     options = effective_options(spec, settings, problem.options)
+    found = [*found, *capped_warnings(spec, settings, problem.options)]
     keyed = request if keyed is None else keyed
     new = NewJob(
         request=request,

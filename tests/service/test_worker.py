@@ -316,6 +316,31 @@ def test_time_limit_is_capped_and_threads_limited(store: Store, settings: Settin
     wait_status(store, job.id, {"cancelled"})
 
 
+def test_an_option_the_caps_lower_is_a_warning_of_the_job(store: Store, settings: Settings) -> None:
+    """A job asked for more time or threads than the server allows is solved with the caps, and says so in
+    its warnings (it said nothing: 86400 s came back as 300 s with ``warnings: []``)."""
+    capped = settings.model_copy(update={"max_time_limit_s": 4.0, "max_solver_threads": 2})
+    problem = tiny_problem()
+    problem["options"].update(time_limit_s=500, num_workers=8)
+    job, _ = submit(store, capped, ProblemSpec.model_validate(problem), None)
+    assert [(w["path"], w["message"]) for w in json.loads(job.warnings)] == [
+        (
+            "options.time_limit_s",
+            "500 s is above this server's cap of 4 s (CATPLAN_MAX_TIME_LIMIT_S): the job is solved with 4 s",
+        ),
+        (
+            "options.num_workers",
+            "8 threads is above this server's cap of 2 (CATPLAN_MAX_SOLVER_THREADS): the job is solved "
+            "with 2",
+        ),
+    ]
+    assert json.loads(job.options)["num_workers"] == 2 and job.time_limit_s == 4.0
+    # At the caps, or under them: nothing to say.
+    problem["options"].update(time_limit_s=4, num_workers=2)
+    job, _ = submit(store, capped, ProblemSpec.model_validate(problem), None)
+    assert json.loads(job.warnings) == []
+
+
 def test_the_thread_cap_keeps_the_planners_default_below_it(settings: Settings) -> None:
     """``CATPLAN_MAX_SOLVER_THREADS`` caps; a job that names no thread count gets the planner's default for
     its size (one for a small team, two for a larger one), not the cap itself."""
