@@ -630,7 +630,7 @@ class Store:
     def _claimable(self) -> bool:
         # An idle worker asks this every ``worker_poll_s`` (10 ms), so it skips the ORM session: one statement
         # built once, on a pooled connection, took 252 microseconds of CPU a call against 565 through a
-        # session (a throwaway timing on SQLite, 2026-12-25; a worker idled at 11-13% of a core before).
+        # session (a throwaway timing on SQLite, 2026-12-24; a worker idled at 11-13% of a core before).
         with _unavailable_as_store_error(), self.engine.connect() as conn:
             return conn.execute(_CLAIMABLE, {"now": self.clock()}).first() is not None
 
