@@ -119,6 +119,9 @@ ENCODINGS: dict[str, CpsatConfig] = {
     "pipeline-plain": replace(DEFAULT_CONFIG, neighbourhood_step_parameters={}),
     # The team model with the whole limit: no neighbourhood search from its plan in the last quarter.
     "no-polish": replace(DEFAULT_CONFIG, polish_above=None),
+    # Below the polish's rate, the team model with the whole limit even where at 3/4 of it its plan satisfies
+    # fewer than half of the tasks, as before 2026-12-24 (CpsatConfig.polish_unclicked).
+    "no-unclicked-polish": replace(DEFAULT_CONFIG, polish_unclicked=False),
     # The neighbourhood search's sizes: up to 5 agents a step (from 2, growing when a pass improves nothing),
     # and 3 from the start (CpsatConfig.neighbourhood_size and neighbourhood_max_size: 2 and 3).
     "max-size-5": replace(DEFAULT_CONFIG, neighbourhood_max_size=5),
@@ -340,6 +343,9 @@ def main(argv: list[str] | None = None) -> None:
         "--time-limit", type=float, default=None, help="seconds for every size (default: each size's own)"
     )
     parser.add_argument(
+        "--horizon", type=int, default=None, help="the horizon of every size (default: each size's own)"
+    )
+    parser.add_argument(
         "--team-tasks",
         action="store_true",
         help="add bench/team_tasks.py's two team tasks to every world (soft, weight M)",
@@ -351,6 +357,8 @@ def main(argv: list[str] | None = None) -> None:
         help="solve that many worlds of each size side by side, apart (planner.instances.sites_problem)",
     )
     args = parser.parse_args(argv)
+    if args.horizon is not None and args.horizon < 1:
+        parser.error(f"--horizon must be at least 1, not {args.horizon}")
     unknown = [s for s in args.sizes if s not in SIZES]
     if unknown:
         parser.error(f"unknown sizes {unknown}; known: {list(SIZES)}")
@@ -368,6 +376,8 @@ def main(argv: list[str] | None = None) -> None:
                         if args.time_limit is None
                         else replace(SIZES[n], time_limit_s=args.time_limit)
                     )
+                    if args.horizon is not None:
+                        size = replace(size, horizon=args.horizon)
                     for workers in [fixed_workers] if fixed_workers else args.workers or [None]:
                         row = solve_row(size, seed, encoding, workers, args.team_tasks, args.sites)
                         rows.append(row)

@@ -514,6 +514,8 @@ def _solve_team(
         return _solve_escalating(problem, params, config, on_progress, stop, stats)
     polish = False
     """Whether the team model's search leaves the end of the limit to :func:`_polish`."""
+    large = facts is None
+    """Past ``relaxed_max_cells`` (the small problems come back here with their facts)."""
     if facts is None and (config.neighbourhoods_alone_above is not None or config.polish_above is not None):
         positions = position_cells(problem)  # those the model would have, not the upper bound above
         # A limit under a second counts as one: a problem of at most ``neighbourhoods_alone_above`` cells
@@ -548,7 +550,7 @@ def _solve_team(
     limit = config.presolve_max_variables
     if limit is not None and n_variables > limit:
         parameters["cp_model_presolve"] = False
-    reporter = _ProgressReporter(on_progress, started)
+    reporter = _ProgressReporter(on_progress, started, builder.sat)
     if builder.refuted:
         # A required task folded to false: it cannot hold in any plan, a conflict on its own.
         return RawSolution("infeasible", None, None, None, 0, BACKEND, parameters, [builder.refuted[0]])
@@ -572,8 +574,28 @@ def _solve_team(
             builder.forbid_all_satisfied()
             not_all = True
     stopped = run is not None and run.user_stopped
+    handed_over = False
+    """Whether the team model's search was cut for the polish because it had not clicked."""
+
+    def unclicked() -> bool:
+        """From the polish's share of the limit on, whether the team model hands the rest over to the polish
+        (:func:`not_clicked`)."""
+        nonlocal handed_over
+        if time.perf_counter() < hand_over_at:
+            return False
+        handed_over = not_clicked(reporter.satisfied, possible, reporter.room, params.M)
+        return handed_over
+
+    hand_over_at = started + (1 - config.polish_share) * params.time_limit_s
+    possible = sum(sat is not False for sat in builder.sat)
+    watch = large and not polish and config.polish_unclicked and config.polish_above is not None
     if (run is None or not run.has_solution) and not stopped and time.perf_counter() < full_deadline:
-        run = _solve("full", builder.model, parameters, full_deadline, reporter, stop, None, stats)
+        hand_over = unclicked if watch else None
+        run = _solve("full", builder.model, parameters, full_deadline, reporter, stop, None, stats, hand_over)
+        if handed_over:
+            log.debug("team model cut at %d of %d tasks for the polish", reporter.satisfied, possible)
+            stats.phases.append("handed-over")
+    polish = polish or handed_over
     reporter.flush()
 
     if run is not None and run.status == cp_model.INFEASIBLE and builder.assumed:
@@ -617,6 +639,15 @@ def _solve_team(
     if polish:
         answer = _polish(problem, params, config, deadline, stop, answer, on_progress, started, stats)
     return answer
+
+
+def not_clicked(satisfied: int, possible: int, room: int | None, m: int) -> bool:
+    """Whether a team model's search whose incumbent satisfies ``satisfied`` of the ``possible`` tasks
+    (those not proven unsatisfiable; none found yet counts as none satisfied), with its bound ``room`` above
+    it (None: no incumbent or no bound), is to be cut for the polish (``CpsatConfig.polish_unclicked``):
+    fewer than half satisfied, and a bound at least ``m`` (M) above it, room for another task (a search near
+    its proof keeps going)."""
+    return 2 * satisfied < possible and (room is None or room >= m)
 
 
 def _polish(
@@ -739,18 +770,35 @@ def _solve_neighbourhoods_first(
     a few tenths of a second at the size caps)."""
     started = time.perf_counter() if started is None else started
     best_reported: list[int | None] = [None]
+    visited = visit_facts(problem, params) if config.visit_bounds else AgentFacts()
+    team_weights = _team_weights(problem, params)
+    visit_bound = visited.team_bound(len(problem.agents), params.M, team_weights=team_weights)
+    trivial = float(len(problem.agents) * params.M + team_weights) if visit_bound is None else visit_bound
+    """A bound before any model (the team model's may never come): the visits' (P_j <= M for an agent they
+    say nothing of), plus each team task's weight (weight * rho_t <= weight). Reported with the search's
+    progress, so that a client watching it sees its gap (it saw none until the end)."""
 
     def report(incumbent: _Incumbent) -> None:
         best_reported[0] = incumbent.objective
         if on_progress is not None:
             elapsed = time.perf_counter() - started
-            on_progress(Progress(incumbent.objective, None, None, elapsed, incumbent.solutions))
+            gap = gap_of(incumbent.objective, trivial)
+            on_progress(Progress(incumbent.objective, trivial, gap, elapsed, incumbent.solutions))
 
     def improving(progress: Progress) -> None:
         if progress.objective is not None and progress.objective > (best_reported[0] or -math.inf):
             best_reported[0] = progress.objective
             if on_progress is not None:
-                on_progress(dataclasses.replace(progress, elapsed_s=time.perf_counter() - started))
+                # The team model's bound, never above the one reported with the search's plans.
+                bound = trivial if progress.bound is None else min(progress.bound, trivial)
+                on_progress(
+                    dataclasses.replace(
+                        progress,
+                        bound=bound,
+                        gap=gap_of(progress.objective, bound),
+                        elapsed_s=time.perf_counter() - started,
+                    )
+                )
 
     parameters = {**_parameters(params, config), "max_time_in_seconds": params.time_limit_s}
     alone = config.neighbourhood_share >= 1
@@ -786,15 +834,14 @@ def _solve_neighbourhoods_first(
             stats,
             AgentFacts(),
         )
-        return dataclasses.replace(
-            team, parameters={**team.parameters, "max_time_in_seconds": params.time_limit_s}
+        bound = trivial if team.bound is None else min(team.bound, trivial)
+        return _proven_by_bound(
+            dataclasses.replace(
+                team,
+                bound=bound if team.trajectories is not None else team.bound,
+                parameters={**team.parameters, "max_time_in_seconds": params.time_limit_s},
+            )
         )
-    visited = visit_facts(problem, params) if config.visit_bounds else AgentFacts()
-    team_weights = _team_weights(problem, params)
-    visit_bound = visited.team_bound(len(problem.agents), params.M, team_weights=team_weights)
-    trivial = float(len(problem.agents) * params.M + team_weights) if visit_bound is None else visit_bound
-    """The bound when the team model gives none (its build did not finish): the visits' (P_j <= M for an
-    agent they say nothing of), plus each team task's weight (weight * rho_t <= weight)."""
     # With no improvement (the search alone, steps searched), the start: everyone staying put, or a replan's
     # warm start, scored exactly like any plan.
     found = RawSolution(

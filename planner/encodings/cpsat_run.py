@@ -9,7 +9,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,7 +26,14 @@ from planner.encodings.base import (
     gap_of,
     integral_bound,
 )
-from planner.encodings.cpsat_config import BACKEND, REPEATED_PARAMETERS, CpsatConfig, ParamValue, SearchStats
+from planner.encodings.cpsat_config import (
+    BACKEND,
+    REPEATED_PARAMETERS,
+    CpsatConfig,
+    Lit,
+    ParamValue,
+    SearchStats,
+)
 from planner.encodings.cpsat_model import _acyclic, _Builder, _evaluation
 from planner.errors import SolveError
 
@@ -81,8 +88,10 @@ def _solve(
     stop: StopCheck | None,
     give_up: float | None,
     stats: SearchStats,
+    hand_over: Callable[[], bool] | None = None,
 ) -> _Run:
-    """Solve ``model`` until ``deadline``, ``stop``, or (``give_up``) a time with no solution found yet."""
+    """Solve ``model`` until ``deadline``, ``stop``, (``give_up``) a time with no solution found yet, or
+    (``hand_over``) once that returns True (polled every 0.1 s, as ``stop`` is)."""
     solver = cp_model.CpSolver()
     _apply(solver, {**parameters, "max_time_in_seconds": max(0.01, deadline - time.perf_counter())})
     found_before = reporter.solutions
@@ -93,9 +102,12 @@ def _solve(
         if stop is not None and stop():
             user_stopped = True
             return True
+        if hand_over is not None and hand_over():
+            return True
         return give_up is not None and reporter.solutions == found_before and time.perf_counter() > give_up
 
-    with StopWatcher(should_stop if (stop is not None or give_up is not None) else None, solver.stop_search):
+    watched = stop is not None or give_up is not None or hand_over is not None
+    with StopWatcher(should_stop if watched else None, solver.stop_search):
         status = solver.solve(model, reporter)
     stats.phases.append(f"{phase}:{solver.status_name(status)}")
     stats.wall_s += solver.wall_time
@@ -205,19 +217,30 @@ class _ProgressReporter(cp_model.CpSolverSolutionCallback):
     """Reports each new incumbent to ``on_progress`` through a :class:`ProgressThrottle`: the first at once,
     then at most one per ``PROGRESS_INTERVAL_S``, and :meth:`flush` sends the last one held back."""
 
-    def __init__(self, on_progress: ProgressCallback | None, started: float) -> None:
+    def __init__(
+        self, on_progress: ProgressCallback | None, started: float, tasks: Sequence[Lit] = ()
+    ) -> None:
         super().__init__()
         self._throttle = ProgressThrottle(on_progress) if on_progress is not None else None
         self._started = started
         self._lock = threading.Lock()
         self.solutions = 0
+        self._tasks = [lit for lit in tasks if not isinstance(lit, bool)]
+        self._sure = sum(lit is True for lit in tasks)
+        self.satisfied = 0
+        """How many of ``tasks`` (the agents' satisfaction literals) the last incumbent satisfies."""
+        self.room: int | None = None
+        """The last incumbent's bound less its objective (None before the first, or without a bound)."""
 
     def on_solution_callback(self) -> None:
         objective = round(self.objective_value)
         bound = integral_bound(float(self.best_objective_bound), objective)
         elapsed = time.perf_counter() - self._started
+        satisfied = self._sure + sum(bool(self.boolean_value(lit)) for lit in self._tasks)
         with self._lock:  # counted and relayed in one step, so that the reports keep their order
             self.solutions += 1
+            self.satisfied = satisfied
+            self.room = None if bound is None else round(bound) - objective
             if self._throttle is not None:
                 progress = Progress(objective, bound, gap_of(objective, bound), elapsed, self.solutions)
                 self._throttle(progress)

@@ -30,7 +30,7 @@ import pytest
 from ortools.sat.python import cp_model, cp_model_helper
 
 from planner.encodings import cpsat, cpsat_bounds, cpsat_model, cpsat_neighbourhoods, cpsat_run
-from planner.encodings.base import Progress, RawSolution, SolveParams
+from planner.encodings.base import Progress, RawSolution, SolveParams, gap_of
 from planner.encodings.cpsat import (
     DEFAULT_CONFIG,
     AgentFacts,
@@ -39,6 +39,7 @@ from planner.encodings.cpsat import (
     SearchStats,
     _polish,
     independent_groups,
+    not_clicked,
     position_cells,
     relaxed_facts,
     solve_cpsat,
@@ -375,9 +376,11 @@ def test_team_tasks_add_their_weights_to_the_visit_bound() -> None:
     assert raw.bound is None or raw.bound >= 98
     search = replace(DEFAULT_CONFIG, relaxed_bounds=False, neighbourhoods_alone_above=0.0)
     stats = SearchStats()
-    raw = solve_with_config(problem, params_for(problem), search, None, None, stats)
+    reports: list[Progress] = []
+    raw = solve_with_config(problem, params_for(problem), search, reports.append, None, stats)
     assert stats.phases[0] == "neighbourhoods-alone"
     assert (raw.status, raw.objective, raw.bound) == ("optimal", 98, 98)
+    assert reports and all(r.bound == 98 for r in reports)  # the bound with the search's progress too
 
 
 def test_the_visit_facts_are_exercised() -> None:
@@ -1486,6 +1489,16 @@ def test_a_big_team_starts_with_the_neighbourhood_search_and_reports_monotone_pr
     objectives = reported_objectives(reports)
     assert objectives == sorted(objectives) and len(set(objectives)) == len(objectives)
     assert objectives[-1] == raw.objective
+    # Every report has a bound from the search's first on (the visits'; they had none until the team
+    # model's), never rising, never below the optimum, and the answer's is no higher than the last.
+    assert all(r.bound is not None for r in reports), reports
+    bounds = [r.bound for r in reports if r.bound is not None]
+    assert bounds == sorted(bounds, reverse=True), bounds
+    assert all(r.gap == gap_of(r.objective, r.bound) for r in reports)
+    assert raw.bound is not None and bounds[-1] >= raw.bound >= raw.objective
+    facts = visit_facts(problem, params_for(problem))
+    visits = facts.team_bound(len(problem.agents), problem.options.M, team_weights=0)
+    assert bounds[0] == visits
     without = solve_with_config(
         problem,
         params_for(problem, time_limit_s=10),
@@ -1833,6 +1846,45 @@ def test_the_default_thresholds_on_the_measured_worlds() -> None:
         # The rate alone gave 50 agents the team model from 89-92 s on (533k-548k cells at 6000 a second).
         rate_alone = replace(DEFAULT_CONFIG, team_model_square_from=None)
         assert not team_model_too_large(rate_alone, cells[50], 120.0)
+
+
+def test_a_team_model_hands_over_to_the_polish_only_where_it_has_not_clicked() -> None:
+    """``not_clicked(satisfied, possible, room, M)``: fewer than half of the tasks that can hold, and a bound
+    at least M above the incumbent (or none yet)."""
+    assert not_clicked(0, 10, None, 50)  # nothing found yet
+    assert not_clicked(1, 10, 926, 50)  # the 10-agent world of the review at 30 s: -481 against 445
+    assert not_clicked(4, 10, 50, 50) and not_clicked(2, 5, None, 50)
+    assert not not_clicked(5, 10, 926, 50)  # half: the team model keeps its limit
+    assert not not_clicked(3, 5, None, 50)
+    assert not not_clicked(1, 10, 49, 50)  # within M of its bound: near its proof
+    assert not not_clicked(0, 0, None, 50)  # no task can hold: nothing to hand over for
+
+
+@pytest.mark.slow
+def test_a_team_model_that_has_not_clicked_hands_the_rest_to_the_polish() -> None:
+    """Past ``relaxed_max_cells``, below the polish's rate, a team model's search that at ``1 - polish_share``
+    of the limit satisfies fewer than half of the tasks is cut there and polished. At ``polish_share`` 1 the
+    point is the search's start, where a model of 84k position cells has no incumbent yet (its first took
+    3-5 s at 30 s limits in bench/README.md); without ``polish_unclicked`` the search keeps its limit."""
+    problem = load_problem(team_problem(10, 20, 20, seed=0))
+    params = params_for(problem, time_limit_s=6, workers=2)
+    table = len(problem.agents) * len(problem.nodes) * (problem.horizon + 1)
+    assert table > DEFAULT_CONFIG.relaxed_max_cells  # no relaxed solves: the team model with no facts
+    cells = position_cells(problem)
+    config = replace(DEFAULT_CONFIG, polish_share=1.0, polish_above=cells)  # polish_above: under its rate
+    assert not team_model_polished(config, cells, params.time_limit_s)
+    stats = SearchStats()
+    raw = solve_with_config(problem, params, config, None, None, stats)
+    assert stats.phases[0].startswith("full:") and stats.phases[1:2] == ["handed-over"], stats.phases
+    assert stats.phases[2].startswith("polish:"), stats.phases
+    assert raw.trajectories is not None and raw.objective == score(problem, raw.trajectories)
+    stay = [agent.stay_path(problem.horizon) for agent in problem.agents]
+    assert raw.objective > score(problem, stay)  # the polish improved on the start
+    stats = SearchStats()
+    short = replace(params, time_limit_s=4)
+    raw = solve_with_config(problem, short, replace(config, polish_unclicked=False), None, None, stats)
+    assert not any(phase in ("handed-over",) or phase.startswith("polish:") for phase in stats.phases)
+    assert raw.trajectories is None or raw.objective == score(problem, raw.trajectories)
 
 
 def test_the_polish_threshold_falls_with_the_size_as_the_search_alone_s_does(
