@@ -28,6 +28,7 @@ does not answer, a schema that is behind) stops the process with exit code 1 and
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -35,6 +36,19 @@ from pydantic import AliasChoices, Field, ValidationError, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from planner.problem import Limits
+
+
+def machine_cores() -> int:
+    """The CPU cores this process may run on (its affinity where the OS has one, else the machine's count).
+
+    The default cap on a job's solver threads: more CP-SAT threads than cores only share them, and a 6-agent
+    job asking for 64 on 2 cores ended at -24 where 2 threads reached 156 in the same 5 s (2026-12-24).
+    """
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # no affinity on this OS
+        return os.cpu_count() or 1
+
 
 LogLevel = Literal["debug", "info", "warning", "error", "critical"]
 
@@ -153,12 +167,12 @@ class Settings(BaseSettings):
         description="Server cap on any job's solver time limit (larger requests are capped, with a warning "
         "on the job).",
     )
-    max_solver_threads: int | None = Field(
-        default=None,
+    max_solver_threads: int = Field(
+        default_factory=lambda: machine_cores(),
         ge=1,
-        description="Cap on the solver threads one job may use (a job that names more is solved with the "
-        "cap, with a warning); a job that names none gets the planner's default for its size, at most the "
-        "cap (unset: no cap).",
+        description="Cap on the solver threads one job may use (default: the cores this process may run on; "
+        "a job that names more is solved with the cap, with a warning); a job that names none gets the "
+        "planner's default for its size, at most the cap.",
     )
     lease_s: float = Field(
         default=15.0,

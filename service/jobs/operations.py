@@ -38,12 +38,11 @@ def effective_options(spec: ProblemSpec, settings: Settings, options: Options) -
     given = spec.options.model_fields_set if "options" in spec.model_fields_set else set()
     limit = options.time_limit_s if "time_limit_s" in given else settings.default_time_limit_s
     changes: dict[str, Any] = {"time_limit_s": min(limit, settings.max_time_limit_s)}
-    if settings.max_solver_threads is not None:
-        # A cap, not a setting: a job that names no thread count keeps the planner's default for its size
-        # (planner.solve.default_workers: one for small teams and required tasks, two above), at most the cap.
-        required = any(a.required for a in spec.agents) or any(t.required for t in spec.team_tasks)
-        threads = options.num_workers or default_workers(len(spec.agents), options.encoding, required)
-        changes["num_workers"] = min(threads, settings.max_solver_threads)
+    # A cap, not a setting: a job that names no thread count keeps the planner's default for its size
+    # (planner.solve.default_workers: one for small teams and required tasks, two above), at most the cap.
+    required = any(a.required for a in spec.agents) or any(t.required for t in spec.team_tasks)
+    threads = options.num_workers or default_workers(len(spec.agents), options.encoding, required)
+    changes["num_workers"] = min(threads, settings.max_solver_threads)
     return options.model_copy(update=changes)
 
 
@@ -62,7 +61,7 @@ def capped_warnings(spec: ProblemSpec, settings: Settings, options: Options) -> 
             )
         )
     cap = settings.max_solver_threads
-    if cap is not None and options.num_workers is not None and options.num_workers > cap:
+    if options.num_workers is not None and options.num_workers > cap:
         found.append(
             Issue(
                 "options.num_workers",

@@ -25,6 +25,8 @@ def test_defaults(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     assert settings.auth_token is None and settings.cors_origins == []
     assert settings.max_time_limit_s >= settings.default_time_limit_s
     assert settings.heartbeat_s < settings.lease_s
+    # Threads are capped at the cores by default (no cap let a job run 64 CP-SAT threads on 2 cores).
+    assert settings.max_solver_threads == len(os.sched_getaffinity(0))
 
 
 def test_environment(monkeypatch: pytest.MonkeyPatch) -> None:

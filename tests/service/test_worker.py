@@ -335,6 +335,17 @@ def test_an_option_the_caps_lower_is_a_warning_of_the_job(store: Store, settings
         ),
     ]
     assert json.loads(job.options)["num_workers"] == 2 and job.time_limit_s == 4.0
+    # The default cap is the cores: 64 threads asked of this machine are its cores, with the warning.
+    cores = Settings().max_solver_threads
+    problem["options"].update(time_limit_s=4, num_workers=64)
+    job, _ = submit(
+        store,
+        settings.model_copy(update={"max_solver_threads": cores}),
+        ProblemSpec.model_validate(problem),
+        None,
+    )
+    assert json.loads(job.options)["num_workers"] == cores
+    assert [w["path"] for w in json.loads(job.warnings)] == ["options.num_workers"]
     # At the caps, or under them: nothing to say.
     problem["options"].update(time_limit_s=4, num_workers=2)
     job, _ = submit(store, capped, ProblemSpec.model_validate(problem), None)
