@@ -28,6 +28,7 @@ does not answer, a schema that is behind) stops the process with exit code 1 and
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -38,16 +39,38 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 from planner.problem import Limits
 
 
-def machine_cores() -> int:
-    """The CPU cores this process may run on (its affinity where the OS has one, else the machine's count).
+def machine_cores(cgroup: Path = Path("/sys/fs/cgroup")) -> int:
+    """The CPU cores this process may use: its affinity (where the OS has one, else the machine's count),
+    at most a container's CPU quota (cgroup v2 ``cpu.max``, or v1 ``cpu.cfs_quota_us`` over its period),
+    rounded up.
 
-    The default cap on a job's solver threads: more CP-SAT threads than cores only share them, and a 6-agent
-    job asking for 64 on 2 cores ended at -24 where 2 threads reached 156 in the same 5 s (2026-12-24).
+    A worker runs no more solver threads than this (:mod:`service.runtime.worker`): more CP-SAT threads than
+    cores only share them, and a 6-agent job given 64 on 2 cores ended at -24 where 2 threads reached 156 in
+    the same 5 s (2026-12-24).
     """
     try:
-        return len(os.sched_getaffinity(0))
+        cores = len(os.sched_getaffinity(0))
     except AttributeError:  # no affinity on this OS
-        return os.cpu_count() or 1
+        cores = os.cpu_count() or 1
+    quota = _cgroup_quota(cgroup)
+    return max(1, min(cores, quota)) if quota is not None else cores
+
+
+def _cgroup_quota(cgroup: Path) -> int | None:
+    """The CPU quota of this process's cgroup in whole cores (rounded up), or None where there is none."""
+    try:
+        quota, period = (cgroup / "cpu.max").read_text().split()[:2]  # v2: "max 100000" or "200000 100000"
+        if quota == "max":
+            return None
+        return math.ceil(int(quota) / int(period))
+    except (OSError, ValueError):
+        pass
+    try:
+        quota_us = int((cgroup / "cpu" / "cpu.cfs_quota_us").read_text())
+        period_us = int((cgroup / "cpu" / "cpu.cfs_period_us").read_text())
+    except (OSError, ValueError):
+        return None
+    return None if quota_us <= 0 or period_us <= 0 else math.ceil(quota_us / period_us)
 
 
 LogLevel = Literal["debug", "info", "warning", "error", "critical"]
@@ -167,12 +190,12 @@ class Settings(BaseSettings):
         description="Server cap on any job's solver time limit (larger requests are capped, with a warning "
         "on the job).",
     )
-    max_solver_threads: int = Field(
-        default_factory=lambda: machine_cores(),
+    max_solver_threads: int | None = Field(
+        default=None,
         ge=1,
-        description="Cap on the solver threads one job may use (default: the cores this process may run on; "
-        "a job that names more is solved with the cap, with a warning); a job that names none gets the "
-        "planner's default for its size, at most the cap.",
+        description="Cap on the solver threads one job may use (a job that names more is solved with the "
+        "cap, with a warning); a job that names none gets the planner's default for its size, at most the "
+        "cap (unset: no cap; a worker never runs more threads than its machine's cores either way).",
     )
     lease_s: float = Field(
         default=15.0,

@@ -205,7 +205,9 @@ class JobOut(BaseModel):
         description="Status of the final plan: optimal, feasible, infeasible, unknown."
     )
     error: str | None = Field(description="Why the job failed.")
-    warnings: list[IssueOut] = Field(description="Validation warnings (legal but suspicious input).")
+    warnings: list[IssueOut] = Field(
+        description="Validation warnings (legal but suspicious input), and options the server's caps lowered."
+    )
     links: JobLinks = Field(description="Related resources.")
     parent: str | None = Field(
         default=None,

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -38,18 +38,24 @@ def effective_options(spec: ProblemSpec, settings: Settings, options: Options) -
     given = spec.options.model_fields_set if "options" in spec.model_fields_set else set()
     limit = options.time_limit_s if "time_limit_s" in given else settings.default_time_limit_s
     changes: dict[str, Any] = {"time_limit_s": min(limit, settings.max_time_limit_s)}
-    # A cap, not a setting: a job that names no thread count keeps the planner's default for its size
-    # (planner.solve.default_workers: one for small teams and required tasks, two above), at most the cap.
-    required = any(a.required for a in spec.agents) or any(t.required for t in spec.team_tasks)
-    threads = options.num_workers or default_workers(len(spec.agents), options.encoding, required)
-    changes["num_workers"] = min(threads, settings.max_solver_threads)
+    if settings.max_solver_threads is not None:
+        # A cap, not a setting: a job that names no thread count keeps the planner's default for its size
+        # (planner.solve.default_workers: one for small teams and required tasks, two above), at most the cap.
+        required = any(a.required for a in spec.agents) or any(t.required for t in spec.team_tasks)
+        threads = options.num_workers or default_workers(len(spec.agents), options.encoding, required)
+        changes["num_workers"] = min(threads, settings.max_solver_threads)
     return options.model_copy(update=changes)
 
 
-def capped_warnings(spec: ProblemSpec, settings: Settings, options: Options) -> list[Issue]:
-    """A warning for each option the server's caps lowered (:func:`effective_options`): a job asked for
-    86400 s was solved with 300 s and said nothing of it."""
+def capped_warnings(
+    spec: ProblemSpec, settings: Settings, options: Options, asked: Collection[str] | None = None
+) -> list[Issue]:
+    """A warning for each option the request set (``asked``, default: the problem's own options) that the
+    server's caps lowered (:func:`effective_options`): a job asked for 86400 s was solved with 300 s and said
+    nothing of it. A replan warns of its request's options only, not of those it inherits."""
     given = spec.options.model_fields_set if "options" in spec.model_fields_set else set()
+    if asked is not None:
+        given = set(asked)
     found: list[Issue] = []
     limit = settings.max_time_limit_s
     if "time_limit_s" in given and options.time_limit_s > limit:
@@ -61,12 +67,13 @@ def capped_warnings(spec: ProblemSpec, settings: Settings, options: Options) -> 
             )
         )
     cap = settings.max_solver_threads
-    if options.num_workers is not None and options.num_workers > cap:
+    threads = options.num_workers
+    if cap is not None and "num_workers" in given and threads is not None and threads > cap:
         found.append(
             Issue(
                 "options.num_workers",
-                f"{options.num_workers} threads is above this server's cap of {cap} "
-                f"(CATPLAN_MAX_SOLVER_THREADS): the job is solved with {cap}",
+                f"{threads} threads is above this server's cap of {cap} "
+                f"(CATPLAN_MAX_SOLVER_THREADS): the job is solved with at most {cap}",
             )
         )
     return found
@@ -138,6 +145,7 @@ def replan(
         parent_id=parent.id,
         keyed=keyed,
         warnings=spec.warnings,
+        asked=set() if options is None else options.model_fields_set,
     )
 
 
@@ -152,10 +160,12 @@ def _enqueue(
     parent_id: str | None = None,
     keyed: str | None = None,
     warnings: Sequence[Issue] | None = None,
+    asked: Collection[str] | None = None,
 ) -> tuple[Job, bool]:
     """Validate ``spec`` and store it as a job of ``tenant``; ``keyed`` (default: the problem's canonical
     JSON) is what its Idempotency-Key stands for, with the callback URL. ``warnings`` (default: the
-    problem's) are the job's, a replan's at the paths of its request.
+    problem's) are the job's, a replan's at the paths of its request; ``asked`` names the options the request
+    set (default: the problem's), of which those the caps lower are warned of too (:func:`capped_warnings`).
 
     The problem is serialised only once it is valid: too deep a formula is a validation error, not a
     serialiser's."""
@@ -165,7 +175,7 @@ def _enqueue(
     found = problem.warnings if warnings is None else warnings
     request = canonical_json(spec.model_dump(mode="json"))
     options = effective_options(spec, settings, problem.options)
-    found = [*found, *capped_warnings(spec, settings, problem.options)]
+    found = [*found, *capped_warnings(spec, settings, problem.options, asked)]
     keyed = request if keyed is None else keyed
     new = NewJob(
         request=request,

@@ -46,12 +46,12 @@ from planner.encodings.base import Progress
 from planner.errors import PlannerError, ProblemError, SolveError
 from planner.plan import Plan
 from planner.problem import Options, Problem, load_problem
-from planner.solve import load_encodings, solve
+from planner.solve import load_encodings, solve, workers_for
 from service.jobs.db import make_engine
 from service.jobs.migrations import prepare_database
 from service.jobs.store import Claim, JobNotFound, LeaseState, PlanNotAvailable, Store, StoreUnavailable
 from service.runtime.logs import configure_logging
-from service.settings import Settings
+from service.settings import Settings, machine_cores
 
 log = logging.getLogger(__name__)
 
@@ -152,6 +152,7 @@ class Worker:
         self._loop_outage = _Outage()
         self._monitor_outage = _Outage()
         self._backoff = settings.worker_poll_s
+        self._cores = machine_cores()
 
     # -- lifecycle ---------------------------------------------------------------------------------------
 
@@ -295,11 +296,20 @@ class Worker:
         return {"warm_start": {agent.id: list(agent.trajectory) for agent in parent.agents}}
 
     def _reload(self, request: str, options_json: str) -> tuple[Problem, Options]:
+        """The job's problem and options, with this worker's caps: the time limit, and solver threads at
+        most this machine's cores (:func:`machine_cores`) and ``max_solver_threads``. A job asking for 64
+        threads on 2 cores ended at -24 where 2 reached 156 in the same 5 s, and overran its limit by
+        9-20% (2026-12-24); the plan's ``solver.num_workers`` says what was used."""
         problem = load_problem(json.loads(request), self.settings.limits)
         options = Options.model_validate_json(options_json)
         capped = min(options.time_limit_s, self.settings.max_time_limit_s)
         if capped != options.time_limit_s:
             options = options.model_copy(update={"time_limit_s": capped})
+        asked = options.num_workers or workers_for(problem, options.encoding)  # None: the planner's default
+        cap = min(self._cores, self.settings.max_solver_threads or asked)
+        if asked > cap:
+            log.info("worker %s: %d solver threads asked, %d used (cores or cap)", self.id, asked, cap)
+            options = options.model_copy(update={"num_workers": cap})
         return problem, options
 
     def _record(self, active: _ActiveJob, plan: Plan, model_cells: int) -> None:

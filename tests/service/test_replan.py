@@ -320,6 +320,26 @@ def test_replans_are_idempotent_per_key_and_count_against_the_cap(tmp_path: Path
         assert full.headers["retry-after"]
 
 
+def test_a_replan_warns_of_the_caps_on_its_own_options_only(tmp_path: Path) -> None:
+    """A parent that asked for more threads than the cap is warned; its replan inherits the option but did
+    not ask for it, so it is not warned at a path its request does not have, unless it asks again."""
+    for api in running(Settings(data_dir=tmp_path, auth_token=TOKEN, max_solver_threads=1)):
+        problem = case_study(3)
+        problem["options"]["num_workers"] = 4
+        parent = solved(api, problem)
+        assert [w["path"] for w in parent["warnings"]] == ["options.num_workers"]
+        child = replan(api, parent["id"], {"time": 2})
+        assert child.status_code == 202 and child.json()["warnings"] == []
+        again = replan(api, parent["id"], {"time": 2}, options={"num_workers": 3}).json()
+        assert [(w["path"], w["message"]) for w in again["warnings"]] == [
+            (
+                "options.num_workers",
+                "3 threads is above this server's cap of 1 (CATPLAN_MAX_SOLVER_THREADS): the job is solved "
+                "with at most 1",
+            )
+        ]
+
+
 def test_an_idempotency_conflict_of_a_replan_names_what_differs(tmp_path: Path) -> None:
     """The key of a replan stands for its parent, its body and the callback URL. Judged by the stored
     problem instead, a replan sent again with only a Callback-URL added was said to differ in that alone

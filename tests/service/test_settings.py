@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from sqlalchemy.engine import make_url
 
-from service.settings import Settings
+from service.settings import Settings, machine_cores
 
 
 @pytest.fixture(autouse=True)
@@ -25,8 +25,29 @@ def test_defaults(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     assert settings.auth_token is None and settings.cors_origins == []
     assert settings.max_time_limit_s >= settings.default_time_limit_s
     assert settings.heartbeat_s < settings.lease_s
-    # Threads are capped at the cores by default (no cap let a job run 64 CP-SAT threads on 2 cores).
-    assert settings.max_solver_threads == len(os.sched_getaffinity(0))
+    assert settings.max_solver_threads is None  # no cap of the server's own; workers keep to their cores
+
+
+def test_machine_cores_is_the_affinity_at_most_a_containers_quota(tmp_path: Path) -> None:
+    """A worker's thread ceiling: a container limited to 1.5 CPUs of a bigger machine has 2, not the
+    machine's count; no quota (or an unreadable one) leaves the affinity."""
+    affinity = len(os.sched_getaffinity(0))
+    assert machine_cores(tmp_path) == affinity  # no cgroup files
+    (tmp_path / "cpu.max").write_text("max 100000\n")
+    assert machine_cores(tmp_path) == affinity
+    (tmp_path / "cpu.max").write_text("150000 100000\n")
+    assert machine_cores(tmp_path) == min(affinity, 2)
+    (tmp_path / "cpu.max").write_text("50000 100000\n")
+    assert machine_cores(tmp_path) == 1
+    (tmp_path / "cpu.max").write_text("garbage\n")
+    assert machine_cores(tmp_path) == affinity
+    (tmp_path / "cpu.max").unlink()
+    (tmp_path / "cpu").mkdir()
+    (tmp_path / "cpu" / "cpu.cfs_quota_us").write_text("100000\n")
+    (tmp_path / "cpu" / "cpu.cfs_period_us").write_text("100000\n")
+    assert machine_cores(tmp_path) == 1  # cgroup v1
+    (tmp_path / "cpu" / "cpu.cfs_quota_us").write_text("-1\n")  # v1's "no quota"
+    assert machine_cores(tmp_path) == affinity
 
 
 def test_environment(monkeypatch: pytest.MonkeyPatch) -> None:

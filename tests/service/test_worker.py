@@ -25,6 +25,7 @@ from service.jobs.db import make_engine
 from service.jobs.operations import effective_options, submit
 from service.jobs.status import JobStatus
 from service.jobs.store import Store, StoreUnavailable
+from service.runtime import worker as worker_module
 from service.runtime.worker import Worker
 from service.settings import Settings
 from tests.service.conftest import Database, tiny_problem
@@ -331,25 +332,33 @@ def test_an_option_the_caps_lower_is_a_warning_of_the_job(store: Store, settings
         (
             "options.num_workers",
             "8 threads is above this server's cap of 2 (CATPLAN_MAX_SOLVER_THREADS): the job is solved "
-            "with 2",
+            "with at most 2",
         ),
     ]
     assert json.loads(job.options)["num_workers"] == 2 and job.time_limit_s == 4.0
-    # The default cap is the cores: 64 threads asked of this machine are its cores, with the warning.
-    cores = Settings().max_solver_threads
-    problem["options"].update(time_limit_s=4, num_workers=64)
-    job, _ = submit(
-        store,
-        settings.model_copy(update={"max_solver_threads": cores}),
-        ProblemSpec.model_validate(problem),
-        None,
-    )
-    assert json.loads(job.options)["num_workers"] == cores
-    assert [w["path"] for w in json.loads(job.warnings)] == ["options.num_workers"]
     # At the caps, or under them: nothing to say.
     problem["options"].update(time_limit_s=4, num_workers=2)
     job, _ = submit(store, capped, ProblemSpec.model_validate(problem), None)
     assert json.loads(job.warnings) == []
+
+
+def test_a_worker_runs_no_more_threads_than_its_cores(
+    store: Store, settings: Settings, run_worker: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With no cap of the server's, a job asking for 64 threads on a 2-core worker is solved on 2 (it ran 64:
+    -24 where 2 reached 156 in the same 5 s), and a larger team's default of 2 on a 1-core worker on 1."""
+    uncapped = settings.model_copy(update={"max_solver_threads": None})
+    for cores, asked, problem, used in ((2, 64, tiny_problem(), 2), (1, None, team_problem(6, 10, 15, 0), 1)):
+        monkeypatch.setattr(worker_module, "machine_cores", lambda cores=cores: cores, raising=False)
+        problem["options"]["num_workers"] = asked
+        job, _ = submit(store, uncapped, ProblemSpec.model_validate(problem), None)
+        assert json.loads(job.options).get("num_workers") == asked  # the job keeps what it asked for
+        solver = SlowSolver()
+        run_worker(Worker(store, uncapped, solve_fn=solver))
+        assert solver.started.wait(10)
+        assert solver.options is not None and solver.options.num_workers == used
+        store.cancel(job.id)
+        wait_status(store, job.id, {"cancelled"})
 
 
 def test_the_thread_cap_keeps_the_planners_default_below_it(settings: Settings) -> None:
