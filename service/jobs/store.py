@@ -630,7 +630,8 @@ class Store:
     def _claimable(self) -> bool:
         # An idle worker asks this every ``worker_poll_s`` (10 ms), so it skips the ORM session: one statement
         # built once, on a pooled connection, took 252 microseconds of CPU a call against 565 through a
-        # session (a throwaway timing on SQLite, 2026-12-24; a worker idled at 11-13% of a core before).
+        # session (throwaway timings on SQLite, 2026-12-24: 189-252 against 565-859 in two runs; an idle
+        # worker took 14.1% of a core before, 7.0% after: bench/idle_worker.py).
         with _unavailable_as_store_error(), self.engine.connect() as conn:
             return conn.execute(_CLAIMABLE, {"now": self.clock()}).first() is not None
 
@@ -762,7 +763,12 @@ class Store:
             if job.cancel_requested:
                 # Say whether there is a plan to fetch: a cancel before the first one leaves none (GET /plan
                 # answers 409), and "the best plan found is kept" sent clients looking for it.
-                kept = "the best plan found is kept" if plan.agents else "no plan had been found"
+                if plan.agents:
+                    kept = "the best plan found is kept"
+                elif plan.status == PlanStatus.INFEASIBLE:
+                    kept = "the conflict found is kept"  # GET /plan serves it, as for a finished job
+                else:
+                    kept = "no plan had been found"
                 status, reason = JobStatus.CANCELLED, f"cancelled while running; {kept}"
             elif plan.agents:
                 status, reason = JobStatus.SUCCEEDED, None

@@ -279,6 +279,13 @@ def test_cancelled_without_incumbent_has_no_plan(store: Store) -> None:
         store.plan_json(job_id)
     # The stream says so too: it said "the best plan found is kept" where there was none.
     assert _status_reasons(store, job_id)[-1] == "cancelled while running; no plan had been found"
+    # A proven conflict (required tasks) is kept and served like a plan, and said so.
+    proven = store.create(new_job("c"))[0].id
+    store.claim_next("w", 5)
+    store.cancel(proven)
+    assert store.finish(proven, "w", 1, plan(status="infeasible", agents=0)) == "cancelled"
+    assert '"status":"infeasible"' in store.plan_json(proven)
+    assert _status_reasons(store, proven)[-1] == "cancelled while running; the conflict found is kept"
 
 
 def _status_reasons(store: Store, job_id: str) -> list[str | None]:
