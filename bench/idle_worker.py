@@ -3,10 +3,11 @@
 Why: an idle worker polls the queue every ``worker_poll_s`` (10 ms), and on a 2-core machine what the poll
 costs is taken from the workers that solve. Each tree given (this checkout by default; another one, e.g.
 ``git worktree add /tmp/base HEAD`` made before a change, runs on this checkout's interpreter with its own
-code first on ``PYTHONPATH``) starts a server on a free port, waits until ``/readyz`` answers and the worker
-is up, lets it settle for ``--settle`` seconds, then reads the worker process's user + system CPU ticks
-(``/proc/PID/stat``) over ``--seconds``. The trees alternate run by run, so that the machine's load hits
-each alike. Results go to ``bench/results/idle_worker{tag}.{json,md}``.
+code first on ``PYTHONPATH``) starts a server on a free port, waits until ``/readyz`` answers, lets it
+settle for ``--settle`` seconds (the worker's start: it is then looked for, up to 10 s more), then reads
+the worker process's user + system CPU ticks (``/proc/PID/stat``) over ``--seconds``. The trees alternate
+run by run, so that the machine's load hits each alike. Results go to
+``bench/results/idle_worker{tag}.{json,md}``.
 
 Run::
 
@@ -48,20 +49,25 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / TICKS
 
 
-def _worker_pid(server: int) -> int:
-    """The one worker process under the server process ``server`` (its children, by /proc)."""
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-            command = (entry / "cmdline").read_bytes()
-        except OSError:
-            continue
-        parent = int(stat.rsplit(")", 1)[1].split()[1])
-        if parent == server and b"service.runtime.worker_main" in command:
-            return int(entry.name)
-    raise RuntimeError(f"no worker process under the server {server}")
+def _worker_pid(server: int, wait_s: float = 10.0) -> int:
+    """The one worker process under the server process ``server`` (its children, by /proc), waited for up
+    to ``wait_s`` (the supervisor spawns it beside readiness)."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        for entry in Path("/proc").iterdir():
+            if not entry.name.isdigit():
+                continue
+            try:
+                stat = (entry / "stat").read_text()
+                command = (entry / "cmdline").read_bytes()
+            except OSError:
+                continue
+            parent = int(stat.rsplit(")", 1)[1].split()[1])
+            if parent == server and b"service.runtime.worker_main" in command:
+                return int(entry.name)
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"no worker process under the server {server}")
+        time.sleep(0.2)
 
 
 def measure(tree: Path, seconds: float, settle: float) -> float:

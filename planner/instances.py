@@ -206,7 +206,7 @@ def sites_problem(n_sites: int, agents_per_site: int, size: int, horizon: int, s
     return {
         "environment": {"graph": {"nodes": nodes, "edges": edges, "undirected": True}, "labels": labels},
         "agents": agents,
-        "options": {"M": 50},
+        "options": {"M": max(50, horizon + 1)},  # team_problem's M
     }
 
 

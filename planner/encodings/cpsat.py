@@ -514,8 +514,9 @@ def _solve_team(
         return _solve_escalating(problem, params, config, on_progress, stop, stats)
     polish = False
     """Whether the team model's search leaves the end of the limit to :func:`_polish`."""
-    large = facts is None
-    """Past ``relaxed_max_cells`` (the small problems come back here with their facts)."""
+    large = facts is None and cells > config.relaxed_max_cells
+    """Past ``relaxed_max_cells`` (the small problems come back here with their facts, or come with
+    ``relaxed_bounds`` off: neither is watched for :func:`not_clicked`)."""
     if facts is None and (config.neighbourhoods_alone_above is not None or config.polish_above is not None):
         positions = position_cells(problem)  # those the model would have, not the upper bound above
         # A limit under a second counts as one: a problem of at most ``neighbourhoods_alone_above`` cells
@@ -583,7 +584,7 @@ def _solve_team(
         nonlocal handed_over
         if time.perf_counter() < hand_over_at:
             return False
-        handed_over = not_clicked(reporter.satisfied, possible, reporter.room, params.M)
+        handed_over = not_clicked(*reporter.standing(), possible, params.M)
         return handed_over
 
     hand_over_at = started + (1 - config.polish_share) * params.time_limit_s
@@ -593,7 +594,7 @@ def _solve_team(
         hand_over = unclicked if watch else None
         run = _solve("full", builder.model, parameters, full_deadline, reporter, stop, None, stats, hand_over)
         if handed_over:
-            log.debug("team model cut at %d of %d tasks for the polish", reporter.satisfied, possible)
+            log.debug("team model cut at %d of %d tasks for the polish", reporter.standing()[0], possible)
             stats.phases.append("handed-over")
     polish = polish or handed_over
     reporter.flush()
@@ -641,12 +642,14 @@ def _solve_team(
     return answer
 
 
-def not_clicked(satisfied: int, possible: int, room: int | None, m: int) -> bool:
+def not_clicked(satisfied: int, room: int | None, possible: int, m: int) -> bool:
     """Whether a team model's search whose incumbent satisfies ``satisfied`` of the ``possible`` tasks
-    (those not proven unsatisfiable; none found yet counts as none satisfied), with its bound ``room`` above
-    it (None: no incumbent or no bound), is to be cut for the polish (``CpsatConfig.polish_unclicked``):
-    fewer than half satisfied, and a bound at least ``m`` (M) above it, room for another task (a search near
-    its proof keeps going)."""
+    (those not proven unsatisfiable; none found yet counts as none satisfied), with its current bound
+    ``room`` above it (None: no incumbent or no bound), is to be cut for the polish
+    (``CpsatConfig.polish_unclicked``): fewer than half satisfied, and a bound at least ``m`` (M) above it,
+    room for another task (a search near its proof keeps going). ``satisfied`` counts the incumbent's
+    satisfaction literals, which may undercount where polarity leaves a literal false on a task that
+    holds: a heuristic, never a claim about the plan."""
     return 2 * satisfied < possible and (room is None or room >= m)
 
 

@@ -107,6 +107,9 @@ def _solve(
         return give_up is not None and reporter.solutions == found_before and time.perf_counter() > give_up
 
     watched = stop is not None or give_up is not None or hand_over is not None
+    if hand_over is not None:
+        reporter.forget_bound()
+        solver.best_bound_callback = reporter.on_bound
     with StopWatcher(should_stop if watched else None, solver.stop_search):
         status = solver.solve(model, reporter)
     stats.phases.append(f"{phase}:{solver.status_name(status)}")
@@ -227,10 +230,9 @@ class _ProgressReporter(cp_model.CpSolverSolutionCallback):
         self.solutions = 0
         self._tasks = [lit for lit in tasks if not isinstance(lit, bool)]
         self._sure = sum(lit is True for lit in tasks)
-        self.satisfied = 0
-        """How many of ``tasks`` (the agents' satisfaction literals) the last incumbent satisfies."""
-        self.room: int | None = None
-        """The last incumbent's bound less its objective (None before the first, or without a bound)."""
+        self._satisfied = 0
+        self._objective: int | None = None
+        self._bound: float | None = None
 
     def on_solution_callback(self) -> None:
         objective = round(self.objective_value)
@@ -239,11 +241,32 @@ class _ProgressReporter(cp_model.CpSolverSolutionCallback):
         satisfied = self._sure + sum(bool(self.boolean_value(lit)) for lit in self._tasks)
         with self._lock:  # counted and relayed in one step, so that the reports keep their order
             self.solutions += 1
-            self.satisfied = satisfied
-            self.room = None if bound is None else round(bound) - objective
+            self._satisfied, self._objective = satisfied, objective
+            self._bound = bound if self._bound is None or bound is None else min(bound, self._bound)
             if self._throttle is not None:
                 progress = Progress(objective, bound, gap_of(objective, bound), elapsed, self.solutions)
                 self._throttle(progress)
+
+    def on_bound(self, bound: float) -> None:
+        """CP-SAT's ``best_bound_callback``: the bound moves between solutions too (a search closing in on its
+        proof finds no new one)."""
+        tightened = integral_bound(bound)
+        if tightened is not None:
+            with self._lock:
+                self._bound = tightened if self._bound is None else min(tightened, self._bound)
+
+    def forget_bound(self) -> None:
+        """Drop the bound (a new phase's model: the last one's bound is not this one's)."""
+        with self._lock:
+            self._bound = None
+
+    def standing(self) -> tuple[int, int | None]:
+        """The last incumbent's satisfied tasks (of the ``tasks`` given; 0 before the first) and how far the
+        bound is above its objective (None before the first incumbent, or without a bound), read together."""
+        with self._lock:
+            if self._objective is None or self._bound is None:
+                return self._satisfied, None
+            return self._satisfied, round(self._bound) - self._objective
 
     def flush(self) -> None:
         """Report the last incumbent if throttling held it back, so the stream ends on the final one."""

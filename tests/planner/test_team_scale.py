@@ -1347,6 +1347,7 @@ def test_the_worlds_of_a_long_horizon_are_valid_problems() -> None:
     assert load_problem(team_problem(3, 10, 49, 0)).options.M == 50
     assert load_problem(team_problem(3, 10, 50, 0)).options.M == 51
     assert load_problem(team_problem(20, 50, 98, 0)).options.M == 99
+    assert load_problem(sites_problem(2, 3, 10, 60, 0)).options.M == 61  # the sites' worlds alike
 
 
 def big_problem() -> Problem:
@@ -1849,23 +1850,41 @@ def test_the_default_thresholds_on_the_measured_worlds() -> None:
 
 
 def test_a_team_model_hands_over_to_the_polish_only_where_it_has_not_clicked() -> None:
-    """``not_clicked(satisfied, possible, room, M)``: fewer than half of the tasks that can hold, and a bound
+    """``not_clicked(satisfied, room, possible, M)``: fewer than half of the tasks that can hold, and a bound
     at least M above the incumbent (or none yet)."""
-    assert not_clicked(0, 10, None, 50)  # nothing found yet
-    assert not_clicked(1, 10, 926, 50)  # the 10-agent world of the review at 30 s: -481 against 445
-    assert not_clicked(4, 10, 50, 50) and not_clicked(2, 5, None, 50)
-    assert not not_clicked(5, 10, 926, 50)  # half: the team model keeps its limit
-    assert not not_clicked(3, 5, None, 50)
-    assert not not_clicked(1, 10, 49, 50)  # within M of its bound: near its proof
-    assert not not_clicked(0, 0, None, 50)  # no task can hold: nothing to hand over for
+    assert not_clicked(0, None, 10, 50)  # nothing found yet
+    assert not_clicked(1, 926, 10, 50)  # the 10-agent world of the review at 30 s: -481 against 445
+    assert not_clicked(4, 50, 10, 50) and not_clicked(2, None, 5, 50)
+    assert not not_clicked(5, 926, 10, 50)  # half: the team model keeps its limit
+    assert not not_clicked(3, None, 5, 50)
+    assert not not_clicked(1, 49, 10, 50)  # within M of its bound: near its proof
+    assert not not_clicked(0, None, 0, 50)  # no task can hold: nothing to hand over for
+
+
+def test_the_reporter_keeps_the_bound_it_is_told_between_solutions() -> None:
+    """The hand-over reads the incumbent's standing with CP-SAT's current bound: a search that tightened its
+    bound to within M of its plan after its last solution is near its proof, not unclicked."""
+    reporter = cpsat_run._ProgressReporter(None, time.perf_counter())
+    assert reporter.standing() == (0, None)
+    reporter.on_bound(900.5)
+    assert reporter.standing() == (0, None)  # no incumbent yet
+    reporter._satisfied, reporter._objective = 3, 100  # as on_solution_callback sets them, under its lock
+    assert reporter.standing() == (3, 800)
+    reporter.on_bound(130.2)
+    assert reporter.standing() == (3, 30)
+    reporter.on_bound(400.0)  # never looser than it was
+    assert reporter.standing() == (3, 30)
+    reporter.forget_bound()
+    assert reporter.standing() == (3, None)
 
 
 @pytest.mark.slow
 def test_a_team_model_that_has_not_clicked_hands_the_rest_to_the_polish() -> None:
-    """Past ``relaxed_max_cells``, below the polish's rate, a team model's search that at ``1 - polish_share``
-    of the limit satisfies fewer than half of the tasks is cut there and polished. At ``polish_share`` 1 the
-    point is the search's start, where a model of 84k position cells has no incumbent yet (its first took
-    3-5 s at 30 s limits in bench/README.md); without ``polish_unclicked`` the search keeps its limit."""
+    """Past ``relaxed_max_cells``, below the polish's rate, a team model's search that from ``1 -
+    polish_share`` of the limit on satisfies fewer than half of the tasks is cut and polished. At
+    ``polish_share`` 1 that is from the search's start, where this model (31.5k position cells, 84k cells of
+    agents x nodes x times) has no incumbent yet (its first took 3-5 s at 30 s limits in bench/README.md);
+    without ``polish_unclicked`` the search keeps its limit."""
     problem = load_problem(team_problem(10, 20, 20, seed=0))
     params = params_for(problem, time_limit_s=6, workers=2)
     table = len(problem.agents) * len(problem.nodes) * (problem.horizon + 1)
