@@ -41,8 +41,9 @@ from planner.problem import Limits
 
 def machine_cores(cgroup: Path = Path("/sys/fs/cgroup")) -> int:
     """The CPU cores this process may use: its affinity (where the OS has one, else the machine's count),
-    at most a container's CPU quota (cgroup v2 ``cpu.max``, or v1 ``cpu.cfs_quota_us`` over its period),
-    rounded up.
+    at most the CPU quota of the cgroup mounted at ``cgroup`` (cgroup v2 ``cpu.max``, or v1
+    ``cpu.cfs_quota_us`` over its period), rounded up: in a container, the container's own (outside one the
+    root cgroup there has no quota, and the affinity stands).
 
     A worker runs no more solver threads than this (:mod:`service.runtime.worker`): more CP-SAT threads than
     cores only share them, and a 6-agent job given 64 on 2 cores ended at -24 where 2 threads reached 156 in
@@ -57,7 +58,7 @@ def machine_cores(cgroup: Path = Path("/sys/fs/cgroup")) -> int:
 
 
 def _cgroup_quota(cgroup: Path) -> int | None:
-    """The CPU quota of this process's cgroup in whole cores (rounded up), or None where there is none."""
+    """The CPU quota of the cgroup at ``cgroup`` in whole cores (rounded up), or None where it has none."""
     try:
         quota, period = (cgroup / "cpu.max").read_text().split()[:2]  # v2: "max 100000" or "200000 100000"
         if quota == "max":

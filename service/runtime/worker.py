@@ -297,9 +297,9 @@ class Worker:
 
     def _reload(self, request: str, options_json: str) -> tuple[Problem, Options]:
         """The job's problem and options, with this worker's caps: the time limit, and solver threads at
-        most this machine's cores (:func:`machine_cores`) and ``max_solver_threads``. A job asking for 64
-        threads on 2 cores ended at -24 where 2 reached 156 in the same 5 s, and overran its limit by
-        9-20% (2026-12-24); the plan's ``solver.num_workers`` says what was used."""
+        most this machine's cores (:func:`machine_cores`) and ``max_solver_threads``. A 6-agent job given
+        64 threads on 2 cores ended at -24 where 2 reached 156 in the same 5 s, 6% past the limit (8 threads:
+        9%; a review saw 20% under load; 2026-12-24); the plan's ``solver.num_workers`` says what was used."""
         problem = load_problem(json.loads(request), self.settings.limits)
         options = Options.model_validate_json(options_json)
         capped = min(options.time_limit_s, self.settings.max_time_limit_s)
