@@ -175,11 +175,11 @@ class CpsatConfig:
     """Below ``polish_above`` (problems past ``relaxed_max_cells`` cells only): the team model's search still
     has the whole limit, but if from ``1 - polish_share`` of it on its incumbent satisfies fewer than half of
     the tasks that can hold, with CP-SAT's bound at least M above it (:func:`not_clicked`), the search is cut
-    there and :func:`_polish` takes the rest. Why: the team model's
-    incumbent jumps from the stay-put region to most tasks satisfied at one moment, or not at all in the
-    limit; on 10 agents (20x20, T = 30, seed 0; 2300 cells a second at 30 s, so no polish) 30 s of team model
-    ended at -481 (1 of 10 tasks) where 20 s with the polish reached 58 (7). Measured side by side:
-    bench/README.md, "The polish when the team model has not clicked"."""
+    there and :func:`_polish` takes the rest. Why: the team model's incumbent jumps from the stay-put region
+    to most tasks satisfied at one moment, or not at all in the limit; on 10 agents (20x20, T = 30, seed 0;
+    2300 cells a second at 30 s, so no polish) 30 s of team model ended at -481 (1 of 10 tasks) where 20 s
+    with the polish reached 58 (7). Measured side by side (three runs of five seeds: 131 of 150 tasks against
+    119): bench/README.md, "The polish where the team model has not clicked"."""
     polish_share: float = 0.25
     """The share of the limit the polish takes from the team model's search (0 to 1; at 1 the team model is
     built but not searched)."""

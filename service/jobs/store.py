@@ -629,9 +629,9 @@ class Store:
 
     def _claimable(self) -> bool:
         # An idle worker asks this every ``worker_poll_s`` (10 ms), so it skips the ORM session: one statement
-        # built once, on a pooled connection, took 252 microseconds of CPU a call against 565 through a
-        # session (throwaway timings on SQLite, 2026-12-24: 189-252 against 565-859 in two runs; an idle
-        # worker took 14.1% of a core before, 7.0% after: bench/idle_worker.py).
+        # built once, on a pooled connection, took 189-252 microseconds of CPU a call against 565-859 through
+        # a session (throwaway timings on SQLite, two runs, 2026-12-24), and an idle worker 7.0% of a core
+        # against 14.1% (bench/idle_worker.py, bench/README.md).
         with _unavailable_as_store_error(), self.engine.connect() as conn:
             return conn.execute(_CLAIMABLE, {"now": self.clock()}).first() is not None
 
