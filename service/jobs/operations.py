@@ -47,15 +47,10 @@ def effective_options(spec: ProblemSpec, settings: Settings, options: Options) -
     return options.model_copy(update=changes)
 
 
-def capped_warnings(
-    spec: ProblemSpec, settings: Settings, options: Options, asked: Collection[str] | None = None
-) -> list[Issue]:
-    """A warning for each option the request set (``asked``, default: the problem's own options) that the
-    server's caps lowered (:func:`effective_options`): a job asked for 86400 s was solved with 300 s and said
-    nothing of it. A replan warns of its request's options only, not of those it inherits."""
-    given = spec.options.model_fields_set if "options" in spec.model_fields_set else set()
-    if asked is not None:
-        given = set(asked)
+def capped_warnings(settings: Settings, options: Options, given: Collection[str]) -> list[Issue]:
+    """A warning for each option the request set (``given``: a problem's own options, or a replan request's,
+    not those it inherits) that the server's caps lower (:func:`effective_options`): a job asked for 86400 s
+    was solved with 300 s and said nothing of it."""
     found: list[Issue] = []
     limit = settings.max_time_limit_s
     if "time_limit_s" in given and options.time_limit_s > limit:
@@ -175,7 +170,9 @@ def _enqueue(
     found = problem.warnings if warnings is None else warnings
     request = canonical_json(spec.model_dump(mode="json"))
     options = effective_options(spec, settings, problem.options)
-    found = [*found, *capped_warnings(spec, settings, problem.options, asked)]
+    if asked is None:
+        asked = spec.options.model_fields_set if "options" in spec.model_fields_set else set()
+    found = [*found, *capped_warnings(settings, problem.options, asked)]
     keyed = request if keyed is None else keyed
     new = NewJob(
         request=request,
@@ -222,7 +219,9 @@ def issue_json(issue: Issue) -> dict[str, Any]:
 
 
 def validate(data: Any, settings: Settings) -> Validation:
-    """Check a problem (any parsed JSON value) without solving it: every error and warning found."""
+    """Check a problem (any parsed JSON value) without solving it: every error and warning found, the
+    warnings those a job of it would carry, the server's caps included (:func:`capped_warnings`: a problem
+    asking for 86400 s was valid with no word that a job of it gets 300 s)."""
     if not isinstance(data, dict):
         error = Issue(path="(root)", message=f"a problem is a JSON object, not {json_type(data)}")
         return Validation(errors=[error], warnings=[], horizon=None)
@@ -230,7 +229,9 @@ def validate(data: Any, settings: Settings) -> Validation:
         problem = load_problem(data, settings.limits)
     except ProblemError as exc:
         return Validation(errors=list(exc.issues), warnings=list(exc.warnings), horizon=None)
-    return Validation(errors=[], warnings=list(problem.warnings), horizon=problem.horizon)
+    given = data.get("options")  # a valid problem's options are an object, or absent
+    capped = capped_warnings(settings, problem.options, set(given) if isinstance(given, dict) else set())
+    return Validation(errors=[], warnings=[*problem.warnings, *capped], horizon=problem.horizon)
 
 
 def evaluate_plan(

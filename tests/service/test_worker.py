@@ -22,7 +22,7 @@ from planner.instances import team_problem
 from planner.plan import AgentPlan, Plan
 from planner.problem import Options, Problem, ProblemSpec, load_problem
 from service.jobs.db import make_engine
-from service.jobs.operations import effective_options, submit
+from service.jobs.operations import effective_options, issue_json, submit, validate
 from service.jobs.status import JobStatus
 from service.jobs.store import Store, StoreUnavailable
 from service.runtime import worker as worker_module
@@ -336,10 +336,14 @@ def test_an_option_the_caps_lower_is_a_warning_of_the_job(store: Store, settings
         ),
     ]
     assert json.loads(job.options)["num_workers"] == 2 and job.time_limit_s == 4.0
+    # /v1/validate says what the job would (it said nothing of the caps).
+    checked = validate(problem, capped)
+    assert checked.valid and [issue_json(w) for w in checked.warnings] == json.loads(job.warnings)
     # At the caps, or under them: nothing to say.
     problem["options"].update(time_limit_s=4, num_workers=2)
     job, _ = submit(store, capped, ProblemSpec.model_validate(problem), None)
     assert json.loads(job.warnings) == []
+    assert validate(problem, capped).warnings == []
 
 
 def test_a_worker_runs_no_more_threads_than_its_cores(

@@ -39,8 +39,9 @@ router = APIRouter(prefix="/v1", tags=["tools"])
 )
 async def validate_problem(request: Request, settings: SettingsDep) -> ValidationResult:
     """Validate a problem: 200 with `valid`, every error (with field paths and formula positions) and the
-    warnings. Refused: a body that is not JSON at all (400), not declared JSON (415), or JSON that no
-    problem can be, nested too deeply to decode or holding an unpaired UTF-16 surrogate (422)."""
+    warnings a job of it would carry, an option this server's caps lower included. Refused: a body that is
+    not JSON at all (400), not declared JSON (415), or JSON that no problem can be, nested too deeply to
+    decode or holding an unpaired UTF-16 surrogate (422)."""
     raw = await request.body()
     try:
         data: Any = json.loads(raw)
