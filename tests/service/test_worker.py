@@ -358,11 +358,16 @@ def test_a_worker_runs_no_more_threads_than_its_cores(
         job, _ = submit(store, uncapped, ProblemSpec.model_validate(problem), None)
         assert json.loads(job.options).get("num_workers") == asked  # the job keeps what it asked for
         solver = SlowSolver()
-        run_worker(Worker(store, uncapped, solve_fn=solver))
+        worker = Worker(store, uncapped, solve_fn=solver)
+        thread = run_worker(worker)
         assert solver.started.wait(10)
         assert solver.options is not None and solver.options.num_workers == used
         store.cancel(job.id)
         wait_status(store, job.id, {"cancelled"})
+        # Stopped before the next job is submitted: left running, it could claim that job (CI, 2026-12-25).
+        worker.request_stop()
+        thread.join(timeout=10)
+        assert not thread.is_alive()
 
 
 def test_the_thread_cap_keeps_the_planners_default_below_it(settings: Settings) -> None:
