@@ -178,8 +178,9 @@ class CpsatConfig:
     there and :func:`_polish` takes the rest. Why: the team model's incumbent jumps from the stay-put region
     to most tasks satisfied at one moment, or not at all in the limit; on 10 agents (20x20, T = 30, seed 0;
     2300 cells a second at 30 s, so no polish) 30 s of team model ended at -481 (1 of 10 tasks) where 20 s
-    with the polish reached 58 (7). Measured side by side (three runs of five seeds: 131 of 150 tasks against
-    119): bench/README.md, "The polish where the team model has not clicked"."""
+    with the polish reached 58 (7). Measured side by side on five seeds, on the code kept: 45 of 50 tasks
+    against 42, the worst plan 89 against -223, but lower on 4 seeds (by 1 to 91) for one 406 higher
+    (bench/README.md, "The polish where the team model has not clicked")."""
     polish_share: float = 0.25
     """The share of the limit the polish takes from the team model's search (0 to 1; at 1 the team model is
     built but not searched)."""
