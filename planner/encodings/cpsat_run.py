@@ -242,7 +242,8 @@ class _ProgressReporter(cp_model.CpSolverSolutionCallback):
         with self._lock:  # counted and relayed in one step, so that the reports keep their order
             self.solutions += 1
             self._satisfied, self._objective = satisfied, objective
-            self._bound = bound if self._bound is None or bound is None else min(bound, self._bound)
+            if bound is not None:  # a solution without a bound keeps the one known (on_bound's)
+                self._bound = bound if self._bound is None else min(bound, self._bound)
             if self._throttle is not None:
                 progress = Progress(objective, bound, gap_of(objective, bound), elapsed, self.solutions)
                 self._throttle(progress)

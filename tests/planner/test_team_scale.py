@@ -1878,22 +1878,69 @@ def test_the_reporter_keeps_the_bound_it_is_told_between_solutions() -> None:
     assert reporter.standing() == (3, None)
 
 
+class _Told(cpsat_run._ProgressReporter):
+    """A reporter told its solution's values instead of reading them from a running CP-SAT search."""
+
+    def __init__(self, tasks: list[Any], true: set[int], objective: float, bound: float) -> None:
+        super().__init__(None, time.perf_counter(), tasks)
+        self.true, self.told_objective, self.told_bound = true, objective, bound
+
+    @property
+    def objective_value(self) -> float:
+        return self.told_objective
+
+    @property
+    def best_objective_bound(self) -> float:
+        return self.told_bound
+
+    def boolean_value(self, lit: Any) -> bool:
+        return lit.index in self.true
+
+
+def test_the_reporter_counts_the_incumbents_satisfied_tasks_and_keeps_a_known_bound() -> None:
+    """A solution's standing counts the tasks decided true before the search (``True``) and the literals the
+    solution sets, not those decided false; a solution that comes without a bound keeps the bound CP-SAT
+    reported before it (it dropped it, and the hand-over then read "no bound" as room to spare)."""
+    model = cp_model.CpModel()
+    x, y, z = (model.new_bool_var(name) for name in "xyz")
+    reporter = _Told([x, True, y, False, z], {x.index, z.index}, objective=100.0, bound=float("inf"))
+    reporter.on_bound(150.0)
+    reporter.on_solution_callback()
+    assert reporter.standing() == (3, 50)
+    reporter.true, reporter.told_bound = {y.index}, 120.0
+    reporter.on_solution_callback()
+    assert (reporter.standing(), reporter.solutions) == ((2, 20), 2)
+
+
 @pytest.mark.slow
-def test_a_team_model_that_has_not_clicked_hands_the_rest_to_the_polish() -> None:
+def test_a_team_model_that_has_not_clicked_hands_the_rest_to_the_polish(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     """Past ``relaxed_max_cells``, below the polish's rate, a team model's search that from ``1 -
-    polish_share`` of the limit on satisfies fewer than half of the tasks is cut and polished. At
-    ``polish_share`` 1 that is from the search's start, where this model (31.5k position cells, 84k cells of
-    agents x nodes x times) has no incumbent yet (its first took 3-5 s at 30 s limits in bench/README.md);
-    without ``polish_unclicked`` the search keeps its limit."""
+    polish_share`` of the limit on satisfies fewer than half of the tasks is cut and polished, and is not
+    asked before that time. At half of 6 s this model (31.5k position cells, 84k cells of agents x nodes x
+    times) has not clicked (its first plan took 3-5 s at 30 s limits in bench/README.md; at 4 s of 8 s a
+    review saw it satisfy none of its tasks); without ``polish_unclicked`` the search keeps its limit."""
     problem = load_problem(team_problem(10, 20, 20, seed=0))
     params = params_for(problem, time_limit_s=6, workers=2)
     table = len(problem.agents) * len(problem.nodes) * (problem.horizon + 1)
     assert table > DEFAULT_CONFIG.relaxed_max_cells  # no relaxed solves: the team model with no facts
     cells = position_cells(problem)
-    config = replace(DEFAULT_CONFIG, polish_share=1.0, polish_above=cells)  # polish_above: under its rate
+    config = replace(DEFAULT_CONFIG, polish_share=0.5, polish_above=cells)  # polish_above: under its rate
     assert not team_model_polished(config, cells, params.time_limit_s)
+    asked: list[float] = []
+    original = cpsat.not_clicked
+
+    def recording(*standing: Any) -> bool:
+        asked.append(time.perf_counter())
+        return original(*standing)
+
+    monkeypatch.setattr(cpsat, "not_clicked", recording)
     stats = SearchStats()
+    started = time.perf_counter()
     raw = solve_with_config(problem, params, config, None, None, stats)
+    monkeypatch.undo()
+    assert asked and min(asked) >= started + 0.5 * params.time_limit_s, (started, asked)
     assert stats.phases[0].startswith("full:") and stats.phases[1:2] == ["handed-over"], stats.phases
     assert stats.phases[2].startswith("polish:"), stats.phases
     assert raw.trajectories is not None and raw.objective == score(problem, raw.trajectories)
