@@ -57,8 +57,8 @@ def capped_warnings(settings: Settings, options: Options, given: Collection[str]
         found.append(
             Issue(
                 "options.time_limit_s",
-                f"{options.time_limit_s:g} s is above this server's cap of {limit:g} s "
-                f"(CATPLAN_MAX_TIME_LIMIT_S): the job is solved with {limit:g} s",
+                f"{_seconds(options.time_limit_s)} s is above this server's cap of {_seconds(limit)} s "
+                f"(CATPLAN_MAX_TIME_LIMIT_S): the job is solved with {_seconds(limit)} s",
             )
         )
     cap = settings.max_solver_threads
@@ -72,6 +72,13 @@ def capped_warnings(settings: Settings, options: Options, given: Collection[str]
             )
         )
     return found
+
+
+def _seconds(value: float) -> str:
+    """``value`` as short as it reads back the same: 86400 for 86400.0, but 300.0001 in full (``:g`` wrote
+    "300.0001 s is above the cap of 300 s" as "300 s is above the cap of 300 s")."""
+    short = f"{value:g}"
+    return short if float(short) == value else repr(value)
 
 
 def submit(

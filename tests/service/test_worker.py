@@ -344,6 +344,10 @@ def test_an_option_the_caps_lower_is_a_warning_of_the_job(store: Store, settings
     job, _ = submit(store, capped, ProblemSpec.model_validate(problem), None)
     assert json.loads(job.warnings) == []
     assert validate(problem, capped).warnings == []
+    # Just above the cap, the figures still tell the two apart (":g" wrote "4 s is above ... of 4 s").
+    problem["options"].update(time_limit_s=4.0000001)
+    (warning,) = validate(problem, capped).warnings
+    assert warning.message.startswith("4.0000001 s is above this server's cap of 4 s"), warning.message
 
 
 def test_a_worker_runs_no_more_threads_than_its_cores(
