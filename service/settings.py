@@ -39,11 +39,13 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 from planner.problem import Limits
 
 
-def machine_cores(cgroup: Path = Path("/sys/fs/cgroup")) -> int:
+def machine_cores(cgroup: Path = Path("/sys/fs/cgroup"), own: Path = Path("/proc/self/cgroup")) -> int:
     """The CPU cores this process may use: its affinity (where the OS has one, else the machine's count),
-    at most the CPU quota of the cgroup mounted at ``cgroup`` (cgroup v2 ``cpu.max``, or v1
-    ``cpu.cfs_quota_us`` over its period), rounded up: in a container, the container's own (outside one the
-    root cgroup there has no quota, and the affinity stands).
+    at most the CPU quota of its cgroup and of every cgroup above it (cgroup v2 ``cpu.max``, or v1
+    ``cpu.cfs_quota_us`` over its period), rounded up. Its cgroup is the one ``own`` (``/proc/self/cgroup``)
+    names under the hierarchy mounted at ``cgroup``: a systemd unit's ``CPUQuota=`` is its own cgroup's,
+    deeper than the mount's root, and a container with its own cgroup namespace sees its cgroup as the root.
+    A level that is not mounted (a container's view of the host's hierarchy) is passed over.
 
     A worker runs no more solver threads than this (:mod:`service.runtime.worker`): more CP-SAT threads than
     cores only share them, and a 6-agent job given 64 on 2 cores ended at -24 where 2 threads reached 156 in
@@ -53,25 +55,66 @@ def machine_cores(cgroup: Path = Path("/sys/fs/cgroup")) -> int:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # no affinity on this OS
         cores = os.cpu_count() or 1
-    quota = _cgroup_quota(cgroup)
+    v2, v1 = _own_cgroups(own)
+    quota = _v2_quota(_levels(cgroup, v2))
+    if quota is None:
+        quota = _v1_quota(_levels(cgroup / "cpu", v1))
     return max(1, min(cores, quota)) if quota is not None else cores
 
 
-def _cgroup_quota(cgroup: Path) -> int | None:
-    """The CPU quota of the cgroup at ``cgroup`` in whole cores (rounded up), or None where it has none."""
+def _own_cgroups(own: Path) -> tuple[str, str]:
+    """This process's cgroup paths from ``own`` (``/proc/self/cgroup``): the v2 one (``0::PATH``) and the v1
+    ``cpu`` controller's (``N:cpu,cpuacct:PATH``); "/" for one not listed or where the file cannot be read."""
+    v2 = v1 = "/"
     try:
-        quota, period = (cgroup / "cpu.max").read_text().split()[:2]  # v2: "max 100000" or "200000 100000"
-        if quota == "max":
-            return None
-        return math.ceil(int(quota) / int(period))
-    except (OSError, ValueError):
-        pass
-    try:
-        quota_us = int((cgroup / "cpu" / "cpu.cfs_quota_us").read_text())
-        period_us = int((cgroup / "cpu" / "cpu.cfs_period_us").read_text())
-    except (OSError, ValueError):
-        return None
-    return None if quota_us <= 0 or period_us <= 0 else math.ceil(quota_us / period_us)
+        lines = own.read_text().splitlines()
+    except OSError:
+        return v2, v1
+    for line in lines:
+        parts = line.split(":", 2)
+        if len(parts) != 3:
+            continue
+        hierarchy, controllers, path = parts
+        if hierarchy == "0" and controllers == "":
+            v2 = path
+        elif "cpu" in controllers.split(","):
+            v1 = path
+    return v2, v1
+
+
+def _levels(root: Path, path: str) -> list[Path]:
+    """The directories from cgroup ``path`` under ``root`` up to ``root`` itself, deepest first."""
+    names = [name for name in path.split("/") if name and name not in (".", "..")]
+    return [root.joinpath(*names[:depth]) for depth in range(len(names), -1, -1)]
+
+
+def _v2_quota(levels: list[Path]) -> int | None:
+    """The tightest cgroup v2 quota (``cpu.max``: "max 100000" or "150000 100000") of ``levels``, in whole
+    cores rounded up, or None where none has one."""
+    found: list[int] = []
+    for directory in levels:
+        try:
+            quota, period = (directory / "cpu.max").read_text().split()[:2]
+            if quota != "max":
+                found.append(math.ceil(int(quota) / int(period)))
+        except (OSError, ValueError):
+            continue
+    return min(found) if found else None
+
+
+def _v1_quota(levels: list[Path]) -> int | None:
+    """The tightest cgroup v1 quota (``cpu.cfs_quota_us`` over ``cpu.cfs_period_us``; -1: none) of
+    ``levels``, in whole cores rounded up, or None where none has one."""
+    found: list[int] = []
+    for directory in levels:
+        try:
+            quota_us = int((directory / "cpu.cfs_quota_us").read_text())
+            period_us = int((directory / "cpu.cfs_period_us").read_text())
+        except (OSError, ValueError):
+            continue
+        if quota_us > 0 and period_us > 0:
+            found.append(math.ceil(quota_us / period_us))
+    return min(found) if found else None
 
 
 LogLevel = Literal["debug", "info", "warning", "error", "critical"]

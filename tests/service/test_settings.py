@@ -28,26 +28,69 @@ def test_defaults(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     assert settings.max_solver_threads is None  # no cap of the server's own; workers keep to their cores
 
 
-def test_machine_cores_is_the_affinity_at_most_a_containers_quota(tmp_path: Path) -> None:
+@pytest.fixture
+def eight_cores(monkeypatch: pytest.MonkeyPatch) -> int:
+    """This process's affinity, as the OS would give it on an 8-core machine (any OS, any machine)."""
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(8)), raising=False)
+    return 8
+
+
+def test_machine_cores_is_the_affinity_at_most_a_containers_quota(tmp_path: Path, eight_cores: int) -> None:
     """A worker's thread ceiling: a container limited to 1.5 CPUs of a bigger machine has 2, not the
     machine's count; no quota (or an unreadable one) leaves the affinity."""
-    affinity = len(os.sched_getaffinity(0))
-    assert machine_cores(tmp_path) == affinity  # no cgroup files
-    (tmp_path / "cpu.max").write_text("max 100000\n")
-    assert machine_cores(tmp_path) == affinity
-    (tmp_path / "cpu.max").write_text("150000 100000\n")
-    assert machine_cores(tmp_path) == min(affinity, 2)
-    (tmp_path / "cpu.max").write_text("50000 100000\n")
-    assert machine_cores(tmp_path) == 1
-    (tmp_path / "cpu.max").write_text("garbage\n")
-    assert machine_cores(tmp_path) == affinity
-    (tmp_path / "cpu.max").unlink()
-    (tmp_path / "cpu").mkdir()
-    (tmp_path / "cpu" / "cpu.cfs_quota_us").write_text("100000\n")
-    (tmp_path / "cpu" / "cpu.cfs_period_us").write_text("100000\n")
-    assert machine_cores(tmp_path) == 1  # cgroup v1
-    (tmp_path / "cpu" / "cpu.cfs_quota_us").write_text("-1\n")  # v1's "no quota"
-    assert machine_cores(tmp_path) == affinity
+    affinity = eight_cores
+    own = tmp_path / "self-cgroup"
+    own.write_text("0::/\n")  # a container with its own cgroup namespace: its cgroup is the root
+    root = tmp_path / "fs"
+    root.mkdir()
+    assert machine_cores(root, own) == affinity  # no cgroup files
+    (root / "cpu.max").write_text("max 100000\n")
+    assert machine_cores(root, own) == affinity
+    (root / "cpu.max").write_text("150000 100000\n")
+    assert machine_cores(root, own) == 2
+    (root / "cpu.max").write_text("50000 100000\n")
+    assert machine_cores(root, own) == 1
+    (root / "cpu.max").write_text("garbage\n")
+    assert machine_cores(root, own) == affinity
+    (root / "cpu.max").unlink()
+    (root / "cpu").mkdir()
+    (root / "cpu" / "cpu.cfs_quota_us").write_text("100000\n")
+    (root / "cpu" / "cpu.cfs_period_us").write_text("100000\n")
+    assert machine_cores(root, own) == 1  # cgroup v1
+    (root / "cpu" / "cpu.cfs_quota_us").write_text("-1\n")  # v1's "no quota"
+    assert machine_cores(root, own) == affinity
+    assert machine_cores(root, tmp_path / "absent") == affinity  # no /proc/self/cgroup: the mount's root
+
+
+def test_machine_cores_reads_the_quota_of_the_process_s_own_cgroup_and_those_above(
+    tmp_path: Path, eight_cores: int
+) -> None:
+    """A systemd unit's ``CPUQuota=`` is on its own cgroup, below the mount's root (only the root was read, so
+    a worker of a unit held to one CPU ran the machine's count of threads); a quota above it binds too, and a
+    level the process cannot see (a container's view of the host's paths) is passed over."""
+    own = tmp_path / "self-cgroup"
+    root = tmp_path / "fs"
+    unit = root / "system.slice" / "catplan.service"
+    unit.mkdir(parents=True)
+    own.write_text("0::/system.slice/catplan.service\n")
+    (root / "cpu.max").write_text("max 100000\n")
+    (unit / "cpu.max").write_text("100000 100000\n")
+    assert machine_cores(root, own) == 1
+    (unit / "cpu.max").write_text("300000 100000\n")
+    assert machine_cores(root, own) == 3
+    assert machine_cores(root, tmp_path / "absent") == eight_cores  # the unit's cgroup unknown
+    (root / "system.slice" / "cpu.max").write_text("100000 100000\n")
+    assert machine_cores(root, own) == 1  # the slice's quota binds its units
+    own.write_text("0::/docker/0123abcd\n")  # not under this mount: its root's quota stands
+    (root / "cpu.max").write_text("100000 100000\n")
+    assert machine_cores(root, own) == 1
+    # cgroup v1: the cpu controller's own line names the path under its mount.
+    v1 = tmp_path / "v1"
+    (v1 / "cpu" / "user.slice").mkdir(parents=True)
+    (v1 / "cpu" / "user.slice" / "cpu.cfs_quota_us").write_text("50000\n")
+    (v1 / "cpu" / "user.slice" / "cpu.cfs_period_us").write_text("100000\n")
+    own.write_text("4:memory:/other\n2:cpu,cpuacct:/user.slice\n0::/\n")
+    assert machine_cores(v1, own) == 1
 
 
 def test_environment(monkeypatch: pytest.MonkeyPatch) -> None:
