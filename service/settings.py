@@ -95,7 +95,7 @@ def _v2_quota(levels: list[Path]) -> int | None:
     for directory in levels:
         try:
             quota, period = (directory / "cpu.max").read_text().split()[:2]
-            if quota != "max":
+            if quota != "max" and int(period) > 0:
                 found.append(math.ceil(int(quota) / int(period)))
         except (OSError, ValueError):
             continue

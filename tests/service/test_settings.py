@@ -50,8 +50,9 @@ def test_machine_cores_is_the_affinity_at_most_a_containers_quota(tmp_path: Path
     assert machine_cores(root, own) == 2
     (root / "cpu.max").write_text("50000 100000\n")
     assert machine_cores(root, own) == 1
-    (root / "cpu.max").write_text("garbage\n")
-    assert machine_cores(root, own) == affinity
+    for garbage in ("garbage\n", "100000 0\n", "100000\n", ""):
+        (root / "cpu.max").write_text(garbage)
+        assert machine_cores(root, own) == affinity, garbage
     (root / "cpu.max").unlink()
     (root / "cpu").mkdir()
     (root / "cpu" / "cpu.cfs_quota_us").write_text("100000\n")
