@@ -30,6 +30,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -56,9 +57,9 @@ def machine_cores(cgroup: Path = Path("/sys/fs/cgroup"), own: Path = Path("/proc
     except AttributeError:  # no affinity on this OS
         cores = os.cpu_count() or 1
     v2, v1 = _own_cgroups(own)
-    quota = _v2_quota(_levels(cgroup, v2))
+    quota = _tightest_quota(_levels(cgroup, v2), _v2_quota)
     if quota is None:
-        quota = _v1_quota(_levels(cgroup / "cpu", v1))
+        quota = _tightest_quota(_levels(cgroup / "cpu", v1), _v1_quota)
     return max(1, min(cores, quota)) if quota is not None else cores
 
 
@@ -88,33 +89,31 @@ def _levels(root: Path, path: str) -> list[Path]:
     return [root.joinpath(*names[:depth]) for depth in range(len(names), -1, -1)]
 
 
-def _v2_quota(levels: list[Path]) -> int | None:
-    """The tightest cgroup v2 quota (``cpu.max``: "max 100000" or "150000 100000") of ``levels``, in whole
-    cores rounded up, or None where none has one."""
+def _tightest_quota(levels: list[Path], read: Callable[[Path], tuple[int, int] | None]) -> int | None:
+    """The tightest CPU quota of ``levels`` in whole cores, rounded up: ``read`` gives a level's quota and
+    period (None: it has none); a level whose files are missing or unreadable is passed over."""
     found: list[int] = []
     for directory in levels:
         try:
-            quota, period = (directory / "cpu.max").read_text().split()[:2]
-            if quota != "max" and int(period) > 0:
-                found.append(math.ceil(int(quota) / int(period)))
+            pair = read(directory)
         except (OSError, ValueError):
             continue
+        if pair is not None:
+            found.append(math.ceil(pair[0] / pair[1]))
     return min(found) if found else None
 
 
-def _v1_quota(levels: list[Path]) -> int | None:
-    """The tightest cgroup v1 quota (``cpu.cfs_quota_us`` over ``cpu.cfs_period_us``; -1: none) of
-    ``levels``, in whole cores rounded up, or None where none has one."""
-    found: list[int] = []
-    for directory in levels:
-        try:
-            quota_us = int((directory / "cpu.cfs_quota_us").read_text())
-            period_us = int((directory / "cpu.cfs_period_us").read_text())
-        except (OSError, ValueError):
-            continue
-        if quota_us > 0 and period_us > 0:
-            found.append(math.ceil(quota_us / period_us))
-    return min(found) if found else None
+def _v2_quota(directory: Path) -> tuple[int, int] | None:
+    """A cgroup v2 level's quota and period (``cpu.max``: "max 100000" for none, or "150000 100000")."""
+    quota, period = (directory / "cpu.max").read_text().split()[:2]
+    return None if quota == "max" or int(period) <= 0 else (int(quota), int(period))
+
+
+def _v1_quota(directory: Path) -> tuple[int, int] | None:
+    """A cgroup v1 level's quota and period (``cpu.cfs_quota_us``, -1 for none, and ``cpu.cfs_period_us``)."""
+    quota_us = int((directory / "cpu.cfs_quota_us").read_text())
+    period_us = int((directory / "cpu.cfs_period_us").read_text())
+    return None if quota_us <= 0 or period_us <= 0 else (quota_us, period_us)
 
 
 LogLevel = Literal["debug", "info", "warning", "error", "critical"]
