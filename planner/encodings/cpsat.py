@@ -558,10 +558,13 @@ def _solve_team(
     run: _Run | None = None
     not_all = False
     """Proven: the tasks cannot all hold together."""
+    polish_from = started + (1 - config.polish_share) * params.time_limit_s
+    """Where the polish's share of the limit begins: the team model's search ends there when it is polished,
+    and from there on it is watched for :func:`not_clicked` when it is not."""
     full_deadline = deadline
     """When the team model's search ends: before ``deadline`` where it leaves the rest to the polish."""
     if polish:
-        full_deadline = min(deadline, started + (1 - config.polish_share) * params.time_limit_s)
+        full_deadline = min(deadline, polish_from)
     if (
         config.all_satisfied_first
         and builder.lexicographic()
@@ -577,18 +580,17 @@ def _solve_team(
     stopped = run is not None and run.user_stopped
     handed_over = False
     """Whether the team model's search was cut for the polish because it had not clicked."""
+    possible = sum(sat is not False for sat in builder.sat)
 
     def unclicked() -> bool:
         """From the polish's share of the limit on, whether the team model hands the rest over to the polish
         (:func:`not_clicked`)."""
         nonlocal handed_over
-        if time.perf_counter() < hand_over_at:
+        if time.perf_counter() < polish_from:
             return False
         handed_over = not_clicked(*reporter.standing(), possible, params.M)
         return handed_over
 
-    hand_over_at = started + (1 - config.polish_share) * params.time_limit_s
-    possible = sum(sat is not False for sat in builder.sat)
     watch = large and not polish and config.polish_unclicked and config.polish_above is not None
     if (run is None or not run.has_solution) and not stopped and time.perf_counter() < full_deadline:
         hand_over = unclicked if watch else None

@@ -242,8 +242,7 @@ class _ProgressReporter(cp_model.CpSolverSolutionCallback):
         with self._lock:  # counted and relayed in one step, so that the reports keep their order
             self.solutions += 1
             self._satisfied, self._objective = satisfied, objective
-            if bound is not None:  # a solution without a bound keeps the one known (on_bound's)
-                self._bound = bound if self._bound is None else min(bound, self._bound)
+            self._tighten(bound)  # a solution without a bound keeps the one known (on_bound's)
             if self._throttle is not None:
                 progress = Progress(objective, bound, gap_of(objective, bound), elapsed, self.solutions)
                 self._throttle(progress)
@@ -251,10 +250,13 @@ class _ProgressReporter(cp_model.CpSolverSolutionCallback):
     def on_bound(self, bound: float) -> None:
         """CP-SAT's ``best_bound_callback``: the bound moves between solutions too (a search closing in on its
         proof finds no new one)."""
-        tightened = integral_bound(bound)
-        if tightened is not None:
-            with self._lock:
-                self._bound = tightened if self._bound is None else min(tightened, self._bound)
+        with self._lock:
+            self._tighten(integral_bound(bound))
+
+    def _tighten(self, bound: float | None) -> None:
+        """Keep the tighter of ``bound`` and the one known (None: none new); the caller holds the lock."""
+        if bound is not None:
+            self._bound = bound if self._bound is None else min(bound, self._bound)
 
     def forget_bound(self) -> None:
         """Drop the bound (a new phase's model: the last one's bound is not this one's)."""
