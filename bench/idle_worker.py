@@ -18,9 +18,9 @@ Run::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -32,21 +32,9 @@ from typing import Any
 import httpx
 
 from bench.common import machine, write
+from bench.service_load import children, cpu_seconds, free_port
 
 HERE = Path(__file__).resolve().parent.parent
-TICKS = os.sysconf("SC_CLK_TCK")
-
-
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-def _cpu_s(pid: int) -> float:
-    """User + system CPU seconds of process ``pid`` so far (fields 14 and 15 of /proc/PID/stat)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / TICKS
 
 
 def _worker_pid(server: int, wait_s: float = 10.0) -> int:
@@ -54,17 +42,10 @@ def _worker_pid(server: int, wait_s: float = 10.0) -> int:
     to ``wait_s`` (the supervisor spawns it beside readiness)."""
     deadline = time.monotonic() + wait_s
     while True:
-        for entry in Path("/proc").iterdir():
-            if not entry.name.isdigit():
-                continue
-            try:
-                stat = (entry / "stat").read_text()
-                command = (entry / "cmdline").read_bytes()
-            except OSError:
-                continue
-            parent = int(stat.rsplit(")", 1)[1].split()[1])
-            if parent == server and b"service.runtime.worker_main" in command:
-                return int(entry.name)
+        for pid in children(server):
+            with contextlib.suppress(OSError):
+                if b"service.runtime.worker_main" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                    return pid
         if time.monotonic() > deadline:
             raise RuntimeError(f"no worker process under the server {server}")
         time.sleep(0.2)
@@ -72,7 +53,7 @@ def _worker_pid(server: int, wait_s: float = 10.0) -> int:
 
 def measure(tree: Path, seconds: float, settle: float) -> float:
     """One run: the idle worker's CPU seconds per wall second over ``seconds``."""
-    port = _free_port()
+    port = free_port()
     data = Path(tempfile.mkdtemp(prefix="catplan-idle-"))
     environment = {
         **os.environ,
@@ -99,9 +80,9 @@ def measure(tree: Path, seconds: float, settle: float) -> float:
             time.sleep(0.2)
         time.sleep(settle)
         worker = _worker_pid(server.pid)
-        before, started = _cpu_s(worker), time.monotonic()
+        before, started = cpu_seconds(worker), time.monotonic()
         time.sleep(seconds)
-        return (_cpu_s(worker) - before) / (time.monotonic() - started)
+        return (cpu_seconds(worker) - before) / (time.monotonic() - started)
     finally:
         os.killpg(server.pid, signal.SIGTERM)
         server.wait(timeout=30)
