@@ -19,7 +19,7 @@ from typing import Any
 
 import pytest
 
-from planner.instances import figure3_problem
+from planner.instances import figure3_problem, team_problem
 from tests.conftest import EXAMPLES, EXPECTED, FIXTURES, ROOT, fixture
 from tests.planner.test_evaluator import FIGURE_4
 
@@ -671,12 +671,22 @@ def test_replan_refuses_an_observation_time_that_is_not_an_integer(
     assert_bad_input(result, "'time' must be an integer")
 
 
+def no_plan_in_time(tmp_path: Path) -> Path:
+    """A problem whose model cannot be built in 0.01 s, so that such a limit leaves no plan (exit 3): a
+    10-agent team. The case study's model was built in 0.015-0.017 s here (2026-12-25), within the build's
+    0.009 s on a fast hour of a CI-like run, which then answered with a plan (exit 0)."""
+    return write_json(tmp_path / "team10.json", team_problem(10, 20, 20, seed=0))
+
+
 @pytest.mark.parametrize(("extra", "code"), [([], 0), (["--time-limit", "0.01"], 3)])
-def test_a_reader_that_goes_away_leaves_the_solve_s_own_exit_code(extra: list[str], code: int) -> None:
+def test_a_reader_that_goes_away_leaves_the_solve_s_own_exit_code(
+    tmp_path: Path, extra: list[str], code: int
+) -> None:
     """`catplan solve P | head -1`: rich's console exited 1 at the broken pipe, an error that is not ours;
     the command ends as it would have (0 with a plan, 3 without), with nothing on stderr."""
+    problem = CAT3 if code == 0 else no_plan_in_time(tmp_path)
     with subprocess.Popen(
-        [CATPLAN, "solve", str(CAT3), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+        [CATPLAN, "solve", str(problem), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE
     ) as process:
         assert process.stdout is not None and process.stderr is not None
         process.stdout.close()  # gone before the report is written
@@ -700,9 +710,10 @@ def test_the_summary_line_is_one_line_when_piped() -> None:
 def test_a_plan_without_trajectories_is_refused_saying_so(tmp_path: Path, command: str) -> None:
     """A solve's `unknown` plan (no trajectories) was refused with "no trajectory for agent 'aerial1'"."""
     plan = tmp_path / "unknown.json"
-    solved = catplan("solve", CAT3, "--time-limit", "0.01", "--json")
+    problem = no_plan_in_time(tmp_path)
+    solved = catplan("solve", problem, "--time-limit", "0.01", "--json")
     assert solved.returncode == 3, solved.stderr
     plan.write_text(solved.stdout, encoding="utf-8")
     assert json.loads(solved.stdout)["status"] == "unknown"
     extra = ["-o", str(tmp_path / "out.svg")] if command == "render" else []
-    assert_bad_input(catplan(command, CAT3, plan, *extra), "has status unknown: it has no trajectories")
+    assert_bad_input(catplan(command, problem, plan, *extra), "has status unknown: it has no trajectories")
