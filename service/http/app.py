@@ -9,7 +9,6 @@ runs them as separate processes beside uvicorn.
 from __future__ import annotations
 
 import logging
-import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from importlib.metadata import PackageNotFoundError, version
@@ -22,6 +21,7 @@ from starlette.types import ASGIApp
 
 from service.http import errors as problems
 from service.http.deps import bearer_documented
+from service.http.draining import Draining
 from service.http.metrics import HttpMetrics
 from service.http.middleware import (
     GuardMiddleware,
@@ -106,7 +106,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.http_metrics = HttpMetrics()
     # Set when the server is asked to stop (service.runtime.server): the event streams end at once, so the
     # stop does not wait out uvicorn's graceful timeout on them and then cancel them with an error.
-    app.state.draining = threading.Event()
+    app.state.draining = Draining()
     install_request_ids()
 
     problems.install(app)

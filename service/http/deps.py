@@ -27,6 +27,7 @@ from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from planner.problem import decode_json, unpaired_surrogates
+from service.http.draining import Draining
 from service.http.errors import ApiProblem, issues_out
 from service.http.metrics import HttpMetrics
 from service.http.schemas import IssueOut
@@ -150,15 +151,15 @@ async def get_http_metrics(request: Request) -> HttpMetrics:
     return metrics
 
 
-async def get_draining(request: Request) -> threading.Event:
+async def get_draining(request: Request) -> Draining:
     """Set once the server is asked to stop (``service.runtime.server``): long requests end early."""
-    draining: threading.Event = request.app.state.draining
+    draining: Draining = request.app.state.draining
     return draining
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[Store, Depends(get_store)]
-DrainingDep = Annotated[threading.Event, Depends(get_draining)]
+DrainingDep = Annotated[Draining, Depends(get_draining)]
 HttpMetricsDep = Annotated[HttpMetrics, Depends(get_http_metrics)]
 Reader = Annotated[Principal, Depends(require(Scope.READ))]
 Submitter = Annotated[Principal, Depends(require(Scope.SUBMIT))]

@@ -18,12 +18,12 @@ from __future__ import annotations
 import logging
 import signal
 import socket
-import threading
 from types import FrameType
 
 import uvicorn
 
 from service.http.app import create_app
+from service.http.draining import Draining
 from service.jobs.db import StartupError, make_engine
 from service.jobs.migrations import prepare_database
 from service.jobs.store import Store
@@ -87,7 +87,7 @@ class _Server(uvicorn.Server):
     event streams end at once (``service.http.routes.jobs._events``) instead of holding the stop for
     ``timeout_graceful_shutdown`` and being cancelled with an error."""
 
-    def __init__(self, config: uvicorn.Config, draining: threading.Event) -> None:
+    def __init__(self, config: uvicorn.Config, draining: Draining) -> None:
         super().__init__(config)
         self._draining = draining
 

@@ -167,10 +167,34 @@ def test_sigterm_with_an_event_stream_open_ends_the_stream_and_releases_the_job(
     assert lines[-2:] == [": the server is stopping: reconnect with Last-Event-ID", ""], lines[-4:]
     assert server.process.wait(timeout=30) == 0, server.log_tail()
     log = server.log_tail(400)
+    # Not asserted: uvicorn's "Waiting for connections to close", logged when a connection is still open
+    # 0.1 s after its stop began. A CI run (2026-12-25) logged it with the stream ended well within the
+    # grace: on a loaded machine the stream's last write can take longer than that 0.1 s.
     assert "timeout graceful shutdown exceeded" not in log and "Traceback" not in log, log
-    assert "Waiting for connections to close" not in log, log
     ((status, attempts),) = server.query("SELECT status, attempts FROM jobs WHERE id = ?", job["id"])
     assert (status, attempts) == ("queued", 0)
+
+
+def test_sigterm_ends_an_event_stream_asleep_between_its_polls(
+    server_factory: Callable[..., Server],
+) -> None:
+    """An event stream sleeps between two looks at the database (``CATPLAN_SSE_POLL_S``), and noticed the stop
+    only when it woke: with a poll of 30 s, uvicorn waited out its 5 s grace and cancelled the stream with an
+    error. The stop now wakes the sleep: the stream ends with its comment and the grace is not waited out."""
+    server = server_factory(workers=0, env={"CATPLAN_SSE_POLL_S": "30"})  # no worker: the job stays queued
+    with server.client() as client:
+        job = client.post("/v1/jobs", json=tiny_problem()).json()
+        with client.stream("GET", f"/v1/jobs/{job['id']}/events", timeout=60) as stream:
+            read = stream.iter_lines()
+            lines = [next(read), next(read)]
+            assert lines == ["retry: 2000", ""], lines
+            time.sleep(1)  # the stream has looked at the database and is asleep for 30 s
+            server.process.send_signal(signal.SIGTERM)
+            lines += list(read)
+    assert lines[-2:] == [": the server is stopping: reconnect with Last-Event-ID", ""], lines
+    assert server.process.wait(timeout=30) == 0, server.log_tail()
+    log = server.log_tail(400)
+    assert "timeout graceful shutdown exceeded" not in log and "Traceback" not in log, log
 
 
 def test_sigterm_during_a_waiting_submission_answers_it_with_its_job(

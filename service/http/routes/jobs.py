@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import AsyncIterator
 from typing import Annotated
 
-import anyio
 from fastapi import APIRouter, Body, Depends, Header, Path, Query, Response
 from fastapi.responses import StreamingResponse
 from pydantic import WithJsonSchema
@@ -16,6 +14,7 @@ from starlette.concurrency import run_in_threadpool
 from planner.plan import Plan
 from planner.problem import ProblemSpec
 from service.http.deps import DrainingDep, Reader, SettingsDep, StoreDep, Submitter, require_json
+from service.http.draining import Draining
 from service.http.errors import ApiProblem
 from service.http.responses import SVG_CSP, SVG_MEDIA_TYPE, SvgResponse
 from service.http.routes import error_responses
@@ -124,7 +123,7 @@ async def _accepted(
     created: bool,
     wait: float | None,
     response: Response,
-    draining: threading.Event,
+    draining: Draining,
 ) -> JobOut:
     """The answer to a submission: the job (once finished, with ``wait``), ``Location``, 202 or 200."""
     if wait:
@@ -143,7 +142,7 @@ def _job_out(store: Store, job: Job) -> JobOut:
     return JobOut.of(job, *store.webhook(job.id))
 
 
-async def _wait_for(store: Store, job_id: str, seconds: float, draining: threading.Event) -> Job:
+async def _wait_for(store: Store, job_id: str, seconds: float, draining: Draining) -> Job:
     """The job once it finished, or as it is when ``seconds`` have passed or the server began to stop
     (``draining``: a wait held the stop for uvicorn's 5 s grace, and was then cut with the job unnamed)."""
     deadline = time.monotonic() + seconds
@@ -155,7 +154,7 @@ async def _wait_for(store: Store, job_id: str, seconds: float, draining: threadi
             break
         # Every 10 ms for the first second (a trivial job finishes within it), then backing off to 0.5 s.
         delay = 0.01 if time.monotonic() - started < 1.0 else 0.5
-        await anyio.sleep(min(delay, remaining))
+        await draining.wait(min(delay, remaining))
         job = await run_in_threadpool(store.get, job_id)
     return job
 
@@ -301,7 +300,7 @@ async def _events(
     after: int,
     poll_s: float,
     keepalive_s: float,
-    draining: threading.Event,
+    draining: Draining,
 ) -> AsyncIterator[str]:
     """Events of ``job_id`` numbered above ``after``, read from the database (written by any process).
 
@@ -332,7 +331,7 @@ async def _events(
         if now - last_sent >= keepalive_s:
             yield ": keep-alive\n\n"
             last_sent = now
-        await anyio.sleep(poll_s)
+        await draining.wait(poll_s)
 
 
 @router.delete(
