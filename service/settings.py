@@ -267,8 +267,9 @@ class Settings(BaseSettings):
         default=0.01,
         gt=0,
         description=(
-            "How long an idle worker waits before looking for a queued job again (a cheap read that takes "
-            "no write lock; 10 ms keeps a trivial job's pick-up short, see bench/README.md)."
+            "How long an idle worker waits before looking for a queued job again (a read that takes no "
+            "write lock, and on a SQLite file only once the file changed; 10 ms keeps a trivial job's "
+            "pick-up short, see bench/README.md)."
         ),
     )
     shutdown_grace_s: float = Field(

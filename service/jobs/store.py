@@ -37,6 +37,7 @@ import binascii
 import hashlib
 import json
 import logging
+import os
 import re
 import threading
 import time
@@ -47,7 +48,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
-from sqlalchemy import Engine, and_, bindparam, case, delete, func, or_, text
+from sqlalchemy import Engine, and_, case, delete, func, or_, text
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlmodel import Session, col, select
 
@@ -240,17 +241,53 @@ def _dumps(value: Any) -> str:
     return json.dumps(value, separators=(",", ":"), sort_keys=True)
 
 
-_CLAIMABLE = (
-    select(Job.id)
-    .where(
-        or_(
-            col(Job.status) == JobStatus.QUEUED,
-            and_(col(Job.status) == JobStatus.RUNNING, col(Job.lease_expires_at) < bindparam("now")),
-        )
-    )
-    .limit(1)
+_IDLE_LOOK = select(
+    select(Job.id).where(col(Job.status) == JobStatus.QUEUED).exists(),
+    select(func.min(Job.lease_expires_at)).where(col(Job.status) == JobStatus.RUNNING).scalar_subquery(),
 )
-"""Whether any job is claimable at ``now``: queued, or running with its lease expired (a read only)."""
+"""Whether a job is queued, and the earliest lease of the running ones (a read only): a job is claimable at
+``now`` if one is queued or that lease ended before ``now``."""
+
+IDLE_RECHECK_S = 1.0
+"""Longest time an idle worker goes without reading the database while its SQLite files stay unchanged
+(:meth:`Store._claimable`)."""
+
+
+@dataclass(frozen=True)
+class _IdleLook:
+    """An idle look that found nothing to claim: the SQLite files as they were just before it, the earliest
+    lease then running, and when (``time.monotonic``) it was made."""
+
+    files: tuple[tuple[int, int, int] | None, ...]
+    lease_ends: datetime | None
+    at: float
+
+
+def _sqlite_files(engine: Engine) -> tuple[str, ...]:
+    """The database file of a SQLite engine and its write-ahead log, whose changes say that a commit may have
+    happened; none for another database or one that is not a plain file."""
+    path = engine.url.database if is_sqlite(engine) else None
+    if not path or path == ":memory:" or path.startswith("file:"):
+        return ()
+    return (path, path + "-wal")
+
+
+def _file_states(paths: tuple[str, ...]) -> tuple[tuple[int, int, int] | None, ...] | None:
+    """Each file's modification time, size and inode (None where it does not exist), or None if there are
+    no files to watch or one cannot be read."""
+    if not paths:
+        return None
+    states: list[tuple[int, int, int] | None] = []
+    for path in paths:
+        try:
+            info = os.stat(path)
+        except FileNotFoundError:
+            states.append(None)
+        except OSError:
+            return None
+        else:
+            states.append((info.st_mtime_ns, info.st_size, info.st_ino))
+    return tuple(states)
 
 
 class Store:
@@ -277,6 +314,8 @@ class Store:
         self._depth_lock = threading.Lock()
         self._depth_cache = 0
         self._depth_at = -1e9
+        self._watched = _sqlite_files(engine)
+        self._idle: _IdleLook | None = None
 
     @contextmanager
     def _write(self) -> Iterator[Session]:
@@ -628,12 +667,36 @@ class Store:
         return None  # pragma: no cover - a thousand abandoned jobs in one call: the next call goes on
 
     def _claimable(self) -> bool:
-        # An idle worker asks this every ``worker_poll_s`` (10 ms), so it skips the ORM session: one statement
-        # built once, on a pooled connection, took 189-252 microseconds of CPU a call against 565-859 through
-        # a session (throwaway timings on SQLite, two runs, 2026-12-24), and an idle worker 7.0% of a core
-        # against 14.1% (bench/idle_worker.py, bench/README.md).
+        """Whether a job may be claimable now, answered without the write lock.
+
+        An idle worker asks this every ``worker_poll_s`` (10 ms). On a SQLite file it reads the database
+        only when the file or its write-ahead log changed since its last look found nothing (every commit
+        writes one of them), when the earliest running lease that look saw has ended since (a lease
+        expires with no write), or once every :data:`IDLE_RECHECK_S`: a commit whose log write came just
+        before the look's ``stat`` but whose snapshot came after its read is missed, for at most that long.
+        Otherwise it answers False as the last look did, from two ``stat`` calls. The read is one
+        statement built once, on a pooled connection, without an ORM session. bench/idle_worker.py measures
+        an idle worker's CPU (bench/README.md).
+        """
+        files = _file_states(self._watched)  # before the read: a commit after it changes them
+        now = self.clock()
+        last = self._idle
+        if (
+            last is not None
+            and files == last.files
+            and (last.lease_ends is None or now <= last.lease_ends)
+            and time.monotonic() - last.at < IDLE_RECHECK_S
+        ):
+            return False
         with _unavailable_as_store_error(), self.engine.connect() as conn:
-            return conn.execute(_CLAIMABLE, {"now": self.clock()}).first() is not None
+            row = conn.execute(_IDLE_LOOK).one()
+        queued: bool = bool(row[0])
+        lease_ends: datetime | None = row[1]
+        claimable = queued or (lease_ends is not None and lease_ends < now)
+        self._idle = None
+        if files is not None and not claimable:
+            self._idle = _IdleLook(files, lease_ends, time.monotonic())
+        return claimable
 
     def _next_candidate(self, session: Session, now: datetime) -> Job | None:
         expired = (

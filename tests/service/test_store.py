@@ -5,6 +5,7 @@ Every test runs twice, on a migrated SQLite file and on a fresh PostgreSQL datab
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import multiprocessing
 import threading
@@ -15,9 +16,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from sqlalchemy import Engine, event
 
 from planner.plan import AgentPlan, Plan
 from service.jobs import migrations
+from service.jobs import store as store_module
 from service.jobs.db import make_engine
 from service.jobs.store import (
     IdempotencyConflict,
@@ -497,3 +500,58 @@ def test_a_database_that_does_not_answer_leaves_the_store_as_one_error(tmp_path:
     assert isinstance(info.value, StoreError)
     assert isinstance(info.value.__cause__, OperationalError)
     assert str(info.value) == "OperationalError: unable to open database file"
+
+
+def counting_reads(engine: Engine) -> list[str]:
+    """The statements ``engine`` runs from now on (appended as they run)."""
+    statements: list[str] = []
+    event.listen(engine, "before_cursor_execute", lambda _c, _cur, sql, *_: statements.append(sql))
+    return statements
+
+
+def test_an_idle_look_reads_the_database_only_once_something_changed(
+    any_database: Database, clock: Clock
+) -> None:
+    """An idle worker looks every 10 ms. On a SQLite file, looks with nothing written since the last one
+    read nothing (two ``stat`` calls answer); a job created by another process's engine is claimed at the next
+    look. PostgreSQL has no file to watch: every look reads."""
+    settings = Settings(database_url=any_database.url)
+    worker_engine, api_engine = make_engine(settings), make_engine(settings)
+    try:
+        worker, api = Store(worker_engine, clock=clock), Store(api_engine, clock=clock)
+        # The first look opens the engine's first connection, which creates the write-ahead log: a change.
+        assert [worker.claim_next("w1", 30) for _ in range(2)] == [None, None]
+        reads = counting_reads(worker_engine)
+        assert [worker.claim_next("w1", 30) for _ in range(5)] == [None] * 5
+        assert len(reads) == (0 if any_database.kind == "sqlite" else 5), reads
+        job_id = api.create(new_job())[0].id
+        claim = worker.claim_next("w1", 30)
+        assert claim is not None and claim.job_id == job_id
+    finally:
+        worker_engine.dispose()
+        api_engine.dispose()
+
+
+def test_an_idle_look_trusts_unchanged_files_for_at_most_a_second(
+    tmp_path: Path, clock: Clock, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A commit whose write-ahead log write comes just before a look's ``stat`` and whose snapshot comes after
+    its read leaves the files as the look saw them: the look after it reads the database anyway once
+    ``IDLE_RECHECK_S`` has passed. (SQLite alone: on PostgreSQL every look reads.)"""
+    engine = make_engine(Settings(database_url=f"sqlite:///{tmp_path / 'catplan.db'}"))
+    migrations.upgrade(engine)
+    try:
+        store = Store(engine, clock=clock)
+        assert store.claim_next("w1", 30) is None
+        store.create(new_job())
+        remembered = store._idle
+        assert remembered is not None
+        # That race, made by hand: the last look saw the files of after the commit, and not the job.
+        files = store_module._file_states(store._watched)
+        assert files is not None and files != remembered.files
+        store._idle = dataclasses.replace(remembered, files=files)
+        assert store.claim_next("w1", 30) is None
+        monkeypatch.setattr(store_module, "IDLE_RECHECK_S", 0.0)
+        assert store.claim_next("w1", 30) is not None
+    finally:
+        engine.dispose()
