@@ -11,47 +11,52 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import threading
 
 
 class Draining:
-    """Set once, when the server is asked to stop; read from any thread, awaited in the event loop.
+    """Set once, when the server is asked to stop; read from any thread, awaited in any event loop.
 
     :meth:`set` is called by uvicorn's signal handler, which runs in the event loop's own thread between two
-    bytecodes, so it takes no lock (the handler would deadlock on one held by the code it interrupted). It
-    wakes the waiters through ``call_soon_threadsafe``, which also wakes a loop asleep in its selector.
+    bytecodes, and a second signal's handler can run inside the first: so it takes no lock (a handler would
+    deadlock on one held by the code it interrupted, which a ``threading.Event`` takes), and the flag is a
+    plain attribute. It wakes each loop's waiters through ``call_soon_threadsafe``, which also wakes a loop
+    asleep in its selector.
     """
 
     def __init__(self) -> None:
-        self._flag = threading.Event()
-        # The event of the loop that waits last. An app is served by one loop; a test that serves it from
-        # another loop (a new TestClient) rebinds it, and a waiter of the old loop still ends at its timeout.
-        self._bound: tuple[asyncio.AbstractEventLoop, asyncio.Event] | None = None
+        self._stopping = False
+        # One event per loop that waits (an app is served by one loop; tests serve it from several). Replaced
+        # whole, never changed in place, so set() iterates a tuple that no waiter changes under it.
+        self._events: tuple[tuple[asyncio.AbstractEventLoop, asyncio.Event], ...] = ()
 
     def is_set(self) -> bool:
         """Whether the server has begun to stop."""
-        return self._flag.is_set()
+        return self._stopping
 
     def set(self) -> None:
         """Mark the server as stopping and wake every :meth:`wait` at once."""
-        self._flag.set()
-        bound = self._bound
-        if bound is not None:
-            loop, event = bound
+        self._stopping = True
+        for loop, event in self._events:
             with contextlib.suppress(RuntimeError):  # the loop is closed: nothing waits on it
                 loop.call_soon_threadsafe(event.set)
 
     async def wait(self, timeout: float) -> bool:
         """Sleep ``timeout`` seconds or until the server begins to stop; whether it has."""
-        loop = asyncio.get_running_loop()
-        bound = self._bound
-        if bound is None or bound[0] is not loop:
-            bound = self._bound = (loop, asyncio.Event())
-        # Bound before the flag is read, and set() sets the flag before it reads the binding: a set() in
+        event = self._event_of(asyncio.get_running_loop())
+        # Bound before the flag is read, and set() sets the flag before it reads the bindings: a set() in
         # between is seen here, one after it wakes the event.
-        if self._flag.is_set():
+        if self._stopping:
             return True
         with contextlib.suppress(TimeoutError):
             async with asyncio.timeout(timeout):
-                await bound[1].wait()
-        return self._flag.is_set()
+                await event.wait()
+        return self._stopping
+
+    def _event_of(self, loop: asyncio.AbstractEventLoop) -> asyncio.Event:
+        """The event ``loop``'s waiters wait on, made at its first wait (dropping closed loops' events)."""
+        for bound, event in self._events:
+            if bound is loop:
+                return event
+        event = asyncio.Event()
+        self._events = (*((b, e) for b, e in self._events if not b.is_closed()), (loop, event))
+        return event

@@ -74,7 +74,7 @@ def test_a_stop_from_a_signal_handler_wakes_a_loop_asleep_in_its_selector() -> N
 
 
 def test_a_wait_in_a_new_loop_is_woken_too() -> None:
-    """A second event loop (a new TestClient of the same app) binds the stop to itself."""
+    """A second event loop (a new TestClient of the same app) gets an event of its own."""
     draining = Draining()
 
     async def short() -> bool:
@@ -83,3 +83,30 @@ def test_a_wait_in_a_new_loop_is_woken_too() -> None:
     assert asyncio.run(short()) is False
     stopped, seconds = wait_30_s(draining, threading.Timer(0.2, draining.set).start)
     assert stopped and seconds < 5
+
+
+def test_a_stop_wakes_the_waits_of_every_live_loop() -> None:
+    """Two loops wait at once, each in a thread of its own: the stop wakes both, not only the last bound."""
+    draining = Draining()
+    waiting = threading.Barrier(3)
+    answers: list[tuple[bool, float]] = []
+
+    def in_a_loop() -> None:
+        async def main() -> tuple[bool, float]:
+            started = time.monotonic()
+            waiter = asyncio.ensure_future(draining.wait(30))
+            await asyncio.sleep(0.05)  # the wait has bound its loop
+            waiting.wait(timeout=10)
+            stopped = await waiter
+            return stopped, time.monotonic() - started
+
+        answers.append(asyncio.run(main()))
+
+    threads = [threading.Thread(target=in_a_loop) for _ in range(2)]
+    for thread in threads:
+        thread.start()
+    waiting.wait(timeout=10)
+    draining.set()
+    for thread in threads:
+        thread.join(timeout=40)
+    assert len(answers) == 2 and all(stopped and seconds < 5 for stopped, seconds in answers), answers
