@@ -252,41 +252,49 @@ IDLE_RECHECK_S = 1.0
 """Longest time an idle worker goes without reading the database while its SQLite files stay unchanged
 (:meth:`Store._claimable`)."""
 
+RACY_MTIME_NS = 50_000_000
+"""A file changed this recently (50 ms) may change again within the same tick of its filesystem's clock
+(coarse on older kernels: a tick of 4-10 ms) and at the same size (the write-ahead log rewritten from its
+start after a checkpoint), which its ``stat`` would not show: a look made then is not trusted."""
+
 
 @dataclass(frozen=True)
 class _IdleLook:
     """An idle look that found nothing to claim: the SQLite files as they were just before it, the earliest
     lease then running, and when (``time.monotonic``) it was made."""
 
-    files: tuple[tuple[int, int, int] | None, ...]
+    files: tuple[tuple[int, int, int], ...]
     lease_ends: datetime | None
     at: float
 
 
 def _sqlite_files(engine: Engine) -> tuple[str, ...]:
     """The database file of a SQLite engine and its write-ahead log, whose changes say that a commit may have
-    happened; none for another database or one that is not a plain file."""
+    happened; none for another database or one that is not a plain file. The path is resolved as SQLite
+    resolves it (a symbolic link to its target, next to which the log is), once, against today's directory."""
     path = engine.url.database if is_sqlite(engine) else None
     if not path or path == ":memory:" or path.startswith("file:"):
         return ()
+    path = os.path.realpath(path)
     return (path, path + "-wal")
 
 
-def _file_states(paths: tuple[str, ...]) -> tuple[tuple[int, int, int] | None, ...] | None:
-    """Each file's modification time, size and inode (None where it does not exist), or None if there are
-    no files to watch or one cannot be read."""
+def _file_states(paths: tuple[str, ...]) -> tuple[tuple[int, int, int], ...] | None:
+    """Each file's modification time, size and inode, or None if there is nothing to trust: no files to
+    watch, one that does not exist (the log is made by the first connection) or cannot be read, or one
+    changed within :data:`RACY_MTIME_NS`."""
     if not paths:
         return None
-    states: list[tuple[int, int, int] | None] = []
+    states: list[tuple[int, int, int]] = []
+    now = time.time_ns()
     for path in paths:
         try:
             info = os.stat(path)
-        except FileNotFoundError:
-            states.append(None)
         except OSError:
             return None
-        else:
-            states.append((info.st_mtime_ns, info.st_size, info.st_ino))
+        if now - info.st_mtime_ns < RACY_MTIME_NS:
+            return None
+        states.append((info.st_mtime_ns, info.st_size, info.st_ino))
     return tuple(states)
 
 
@@ -674,9 +682,10 @@ class Store:
         writes one of them), when the earliest running lease that look saw has ended since (a lease
         expires with no write), or once every :data:`IDLE_RECHECK_S`: a commit whose log write came just
         before the look's ``stat`` but whose snapshot came after its read is missed, for at most that long.
-        Otherwise it answers False as the last look did, from two ``stat`` calls. The read is one
-        statement built once, on a pooled connection, without an ORM session. bench/idle_worker.py measures
-        an idle worker's CPU (bench/README.md).
+        Otherwise it answers False as the last look did, from two ``stat`` calls. Files changed within
+        :data:`RACY_MTIME_NS` are not trusted. The read is one statement built once, on a pooled
+        connection, without an ORM session. bench/idle_worker.py measures an idle worker's CPU
+        (bench/README.md).
         """
         files = _file_states(self._watched)  # before the read: a commit after it changes them
         now = self.clock()

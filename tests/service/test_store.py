@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import multiprocessing
+import os
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -509,18 +510,26 @@ def counting_reads(engine: Engine) -> list[str]:
     return statements
 
 
+def settle() -> None:
+    """Wait until the files' last change is older than ``RACY_MTIME_NS``, so that a look may trust them."""
+    time.sleep(2 * store_module.RACY_MTIME_NS / 1e9)
+
+
 def test_an_idle_look_reads_the_database_only_once_something_changed(
-    any_database: Database, clock: Clock
+    any_database: Database, clock: Clock, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """An idle worker looks every 10 ms. On a SQLite file, looks with nothing written since the last one
     read nothing (two ``stat`` calls answer); a job created by another process's engine is claimed at the next
     look. PostgreSQL has no file to watch: every look reads."""
+    monkeypatch.setattr(store_module, "IDLE_RECHECK_S", 60.0)  # a slow machine's looks take no second read
     settings = Settings(database_url=any_database.url)
     worker_engine, api_engine = make_engine(settings), make_engine(settings)
     try:
         worker, api = Store(worker_engine, clock=clock), Store(api_engine, clock=clock)
         # The first look opens the engine's first connection, which creates the write-ahead log: a change.
-        assert [worker.claim_next("w1", 30) for _ in range(2)] == [None, None]
+        assert worker.claim_next("w1", 30) is None
+        settle()
+        assert worker.claim_next("w1", 30) is None
         reads = counting_reads(worker_engine)
         assert [worker.claim_next("w1", 30) for _ in range(5)] == [None] * 5
         assert len(reads) == (0 if any_database.kind == "sqlite" else 5), reads
@@ -532,26 +541,75 @@ def test_an_idle_look_reads_the_database_only_once_something_changed(
         api_engine.dispose()
 
 
-def test_an_idle_look_trusts_unchanged_files_for_at_most_a_second(
-    tmp_path: Path, clock: Clock, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """A commit whose write-ahead log write comes just before a look's ``stat`` and whose snapshot comes after
-    its read leaves the files as the look saw them: the look after it reads the database anyway once
-    ``IDLE_RECHECK_S`` has passed. (SQLite alone: on PostgreSQL every look reads.)"""
-    engine = make_engine(Settings(database_url=f"sqlite:///{tmp_path / 'catplan.db'}"))
+def sqlite_engine(path: Path) -> Engine:
+    """A migrated SQLite database at ``path``."""
+    engine = make_engine(Settings(database_url=f"sqlite:///{path}"))
     migrations.upgrade(engine)
+    return engine
+
+
+def test_an_idle_look_trusts_unchanged_files_for_at_most_a_second(tmp_path: Path, clock: Clock) -> None:
+    """A commit whose write-ahead log write comes just before a look's ``stat`` and whose snapshot comes after
+    its read leaves the files as the look saw them: a look trusts them for less than ``IDLE_RECHECK_S``
+    (1 s), and the look after that reads the database. (SQLite alone: on PostgreSQL every look reads.)"""
+    engine = sqlite_engine(tmp_path / "catplan.db")
     try:
         store = Store(engine, clock=clock)
+        assert store.claim_next("w1", 30) is None  # opens the first connection, which creates the log
+        settle()
         assert store.claim_next("w1", 30) is None
         store.create(new_job())
+        settle()
         remembered = store._idle
         assert remembered is not None
         # That race, made by hand: the last look saw the files of after the commit, and not the job.
         files = store_module._file_states(store._watched)
         assert files is not None and files != remembered.files
-        store._idle = dataclasses.replace(remembered, files=files)
+        store._idle = dataclasses.replace(remembered, files=files, at=time.monotonic() - 0.9)
         assert store.claim_next("w1", 30) is None
-        monkeypatch.setattr(store_module, "IDLE_RECHECK_S", 0.0)
+        store._idle = dataclasses.replace(remembered, files=files, at=time.monotonic() - 1.0)
         assert store.claim_next("w1", 30) is not None
     finally:
         engine.dispose()
+
+
+def test_an_idle_look_through_a_symbolic_link_watches_the_log_beside_its_target(
+    tmp_path: Path, clock: Clock, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SQLite puts the write-ahead log next to the file a link points to: watched next to the link, the log
+    was never found, no look was trusted, and each look read the database."""
+    monkeypatch.setattr(store_module, "IDLE_RECHECK_S", 60.0)
+    (tmp_path / "data").mkdir()
+    sqlite_engine(tmp_path / "data" / "catplan.db").dispose()
+    (tmp_path / "link.db").symlink_to(tmp_path / "data" / "catplan.db")
+    worker_engine, api_engine = sqlite_engine(tmp_path / "link.db"), sqlite_engine(tmp_path / "link.db")
+    try:
+        worker, api = Store(worker_engine, clock=clock), Store(api_engine, clock=clock)
+        assert worker.claim_next("w1", 30) is None
+        settle()
+        assert worker.claim_next("w1", 30) is None
+        reads = counting_reads(worker_engine)
+        assert [worker.claim_next("w1", 30) for _ in range(5)] == [None] * 5
+        assert reads == []
+        api.create(new_job())
+        assert worker.claim_next("w1", 30) is not None
+    finally:
+        worker_engine.dispose()
+        api_engine.dispose()
+
+
+def test_files_changed_within_the_racy_margin_are_not_trusted(tmp_path: Path) -> None:
+    """A file changed within ``RACY_MTIME_NS`` may change again in the same tick of a coarse clock at the same
+    size, which ``stat`` would not show; a missing file (the log before the first connection) is not
+    trusted either."""
+    files = (str(tmp_path / "catplan.db"), str(tmp_path / "catplan.db-wal"))
+    for path in files:
+        Path(path).write_bytes(b"x")
+    assert store_module._file_states(files) is None  # both just written
+    old = time.time_ns() - 10 * store_module.RACY_MTIME_NS
+    for path in files:
+        os.utime(path, ns=(old, old))
+    states = store_module._file_states(files)
+    assert states is not None and [state[:2] for state in states] == [(old, 1), (old, 1)]
+    Path(files[1]).unlink()
+    assert store_module._file_states(files) is None
