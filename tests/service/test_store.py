@@ -515,6 +515,17 @@ def settle() -> None:
     time.sleep(2 * store_module.RACY_MTIME_NS / 1e9)
 
 
+def reads_of_idle_looks(worker: Store, engine: Engine) -> list[str]:
+    """What five idle looks of ``worker`` (on ``engine``) read, once a first look has opened the engine's
+    first connection (which creates the write-ahead log, a change) and the files have settled."""
+    assert worker.claim_next("w1", 30) is None
+    settle()
+    assert worker.claim_next("w1", 30) is None
+    reads = counting_reads(engine)
+    assert [worker.claim_next("w1", 30) for _ in range(5)] == [None] * 5
+    return reads
+
+
 def test_an_idle_look_reads_the_database_only_once_something_changed(
     any_database: Database, clock: Clock, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -526,12 +537,7 @@ def test_an_idle_look_reads_the_database_only_once_something_changed(
     worker_engine, api_engine = make_engine(settings), make_engine(settings)
     try:
         worker, api = Store(worker_engine, clock=clock), Store(api_engine, clock=clock)
-        # The first look opens the engine's first connection, which creates the write-ahead log: a change.
-        assert worker.claim_next("w1", 30) is None
-        settle()
-        assert worker.claim_next("w1", 30) is None
-        reads = counting_reads(worker_engine)
-        assert [worker.claim_next("w1", 30) for _ in range(5)] == [None] * 5
+        reads = reads_of_idle_looks(worker, worker_engine)
         assert len(reads) == (0 if any_database.kind == "sqlite" else 5), reads
         job_id = api.create(new_job())[0].id
         claim = worker.claim_next("w1", 30)
@@ -585,12 +591,7 @@ def test_an_idle_look_through_a_symbolic_link_watches_the_log_beside_its_target(
     worker_engine, api_engine = sqlite_engine(tmp_path / "link.db"), sqlite_engine(tmp_path / "link.db")
     try:
         worker, api = Store(worker_engine, clock=clock), Store(api_engine, clock=clock)
-        assert worker.claim_next("w1", 30) is None
-        settle()
-        assert worker.claim_next("w1", 30) is None
-        reads = counting_reads(worker_engine)
-        assert [worker.claim_next("w1", 30) for _ in range(5)] == [None] * 5
-        assert reads == []
+        assert reads_of_idle_looks(worker, worker_engine) == []
         api.create(new_job())
         assert worker.claim_next("w1", 30) is not None
     finally:
