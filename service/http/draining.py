@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import threading
 
 
 class Draining:
@@ -26,8 +27,10 @@ class Draining:
     def __init__(self) -> None:
         self._stopping = False
         # One event per loop that waits (an app is served by one loop; tests serve it from several). Replaced
-        # whole, never changed in place, so set() iterates a tuple that no waiter changes under it.
+        # whole, never changed in place, so set() iterates a tuple that no waiter changes under it. Loops of
+        # two threads binding at once take turns on the lock, which set() never takes.
         self._events: tuple[tuple[asyncio.AbstractEventLoop, asyncio.Event], ...] = ()
+        self._binding = threading.Lock()
 
     def is_set(self) -> bool:
         """Whether the server has begun to stop."""
@@ -57,6 +60,7 @@ class Draining:
         for bound, event in self._events:
             if bound is loop:
                 return event
-        event = asyncio.Event()
-        self._events = (*((b, e) for b, e in self._events if not b.is_closed()), (loop, event))
+        with self._binding:
+            event = asyncio.Event()
+            self._events = (*((b, e) for b, e in self._events if not b.is_closed()), (loop, event))
         return event
