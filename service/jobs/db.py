@@ -36,7 +36,7 @@ from typing import Any
 
 from pydantic import ValidationError
 from sqlalchemy import Engine, create_engine, event, exc, text
-from sqlalchemy.engine import Connection, make_url
+from sqlalchemy.engine import URL, Connection, make_url
 from sqlmodel import Session
 
 from service.settings import Settings
@@ -109,9 +109,8 @@ def check_storage(settings: Settings) -> None:
 
     Raises :class:`StartupError` with one line saying which and where. Other engines: nothing to check.
     """
-    url = make_url(settings.effective_database_url)
-    database = url.database
-    if url.get_backend_name() != "sqlite" or not database or database == ":memory:":
+    database = sqlite_file(make_url(settings.effective_database_url))
+    if database is None:
         return
     path = Path(database)
     directory = path.parent
@@ -167,8 +166,8 @@ def _enable_wal(cursor: Any, busy_ms: int) -> None:
 
 
 def _sqlite_engine(url: str, settings: Settings) -> Engine:
-    database = make_url(url).database
-    if database and database != ":memory:":
+    database = sqlite_file(make_url(url))
+    if database is not None:
         Path(database).parent.mkdir(parents=True, exist_ok=True)
     engine = create_engine(
         url,
@@ -205,6 +204,14 @@ def _sqlite_engine(url: str, settings: Settings) -> Engine:
 def is_sqlite(engine: Engine) -> bool:
     """Whether the engine talks to SQLite."""
     return engine.dialect.name == "sqlite"
+
+
+def sqlite_file(url: URL) -> str | None:
+    """The database file a SQLite URL names, as written; None for another database or SQLite in memory."""
+    database = url.database
+    if url.get_backend_name() != "sqlite" or not database or database == ":memory:":
+        return None
+    return database
 
 
 @contextmanager

@@ -53,7 +53,14 @@ from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlmodel import Session, col, select
 
 from planner.plan import Plan, PlanStatus, conflict_text, has_plan
-from service.jobs.db import describe_error, is_sqlite, is_transient, read_session, write_session
+from service.jobs.db import (
+    describe_error,
+    is_sqlite,
+    is_transient,
+    read_session,
+    sqlite_file,
+    write_session,
+)
 from service.jobs.keys import DEFAULT_TENANT, OPEN, Principal, Scope, key_hash, new_key
 from service.jobs.status import JobStatus, check_move
 from service.jobs.tables import (
@@ -272,8 +279,8 @@ def _sqlite_files(engine: Engine) -> tuple[str, ...]:
     """The database file of a SQLite engine and its write-ahead log, whose changes say that a commit may have
     happened; none for another database or one that is not a plain file. The path is resolved as SQLite
     resolves it (a symbolic link to its target, next to which the log is), once, against today's directory."""
-    path = engine.url.database if is_sqlite(engine) else None
-    if not path or path == ":memory:" or path.startswith("file:"):
+    path = sqlite_file(engine.url)
+    if path is None or path.startswith("file:"):
         return ()
     path = os.path.realpath(path)
     return (path, path + "-wal")

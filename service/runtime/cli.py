@@ -71,6 +71,7 @@ def cmd_db(args: argparse.Namespace) -> int:
         load_settings,
         make_engine,
         safe_url,
+        sqlite_file,
     )
 
     try:
@@ -78,8 +79,8 @@ def cmd_db(args: argparse.Namespace) -> int:
     except StartupError as error:
         return _startup_error(error)
     url = make_url(settings.effective_database_url)
-    database = url.database if url.get_backend_name() == "sqlite" else None
-    if args.action == "current" and database and database != ":memory:" and not Path(database).exists():
+    database = sqlite_file(url)
+    if args.action == "current" and database is not None and not Path(database).exists():
         print(f"{safe_url(str(url))}: (no database file) (the newest is {migrations.head()})")
         return planner_cli.EXIT_INTERNAL if args.check else planner_cli.EXIT_OK
     try:
