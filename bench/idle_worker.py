@@ -1,18 +1,22 @@
-"""The CPU an idle worker uses: `catplan serve --workers 1` on a fresh SQLite file, no job submitted.
+"""The CPU an idle worker uses: `catplan serve --workers 1` on a fresh SQLite file (or, with
+``--postgres URL``, a fresh database on that PostgreSQL server), no job submitted.
 
 Why: an idle worker polls the queue every ``worker_poll_s`` (10 ms), and on a 2-core machine what the poll
 costs is taken from the workers that solve. Each tree given (this checkout by default; another one, e.g.
 ``git worktree add /tmp/base HEAD`` made before a change, runs on this checkout's interpreter with its own
 code first on ``PYTHONPATH``) starts a server on a free port, waits until ``/readyz`` answers, lets it
 settle for ``--settle`` seconds (the worker's start: it is then looked for, up to 10 s more), then reads
-the worker process's user + system CPU ticks (``/proc/PID/stat``) over ``--seconds``. The trees alternate
-run by run, so that the machine's load hits each alike. Results go to
-``bench/results/idle_worker{tag}.{json,md}``.
+the worker process's user + system CPU ticks (``/proc/PID/stat``) over ``--seconds``; on PostgreSQL also the
+transactions the server counted on that database meanwhile (``pg_stat_database``; its counts of other
+sessions reach it within about a second, so a 10 s window is within a tenth). The trees alternate run by run,
+so that the machine's load hits each alike. Results go to ``bench/results/idle_worker{tag}.{json,md}``.
 
 Run::
 
     .venv/bin/python -m bench.idle_worker --runs 3
     .venv/bin/python -m bench.idle_worker --base /tmp/base --runs 3 --tag _claimable
+    .venv/bin/python -m bench.idle_worker --base /tmp/base --runs 3 \
+        --postgres postgresql://postgres@127.0.0.1:5432/postgres --tag _listen
 """
 
 from __future__ import annotations
@@ -26,10 +30,14 @@ import subprocess
 import sys
 import tempfile
 import time
+import uuid
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import httpx
+from sqlalchemy.engine import make_url
 
 from bench.common import machine, write
 from bench.service_load import children, cpu_seconds, free_port
@@ -51,15 +59,60 @@ def _worker_pid(server: int, wait_s: float = 10.0) -> int:
         time.sleep(0.2)
 
 
-def measure(tree: Path, seconds: float, settle: float) -> float:
-    """One run: the idle worker's CPU seconds per wall second over ``seconds``."""
-    port = free_port()
+@dataclass
+class Run:
+    """One run's figures: the idle worker's CPU seconds per wall second, and on PostgreSQL the database's
+    transactions per second (None on SQLite)."""
+
+    cpu: float
+    transactions: float | None
+
+
+@contextlib.contextmanager
+def _database(data: Path, postgres: str | None) -> Iterator[tuple[str, Callable[[], int] | None]]:
+    """The run's database URL, and on PostgreSQL a reader of its transaction count; a fresh SQLite file under
+    ``data``, or a fresh database on the server of ``postgres`` (dropped after the run)."""
+    if postgres is None:
+        yield f"sqlite:///{data}/idle.db", None
+        return
+    import psycopg  # the postgres extra: only for this option
+
+    name = f"catplan_bench_{uuid.uuid4().hex[:12]}"
+    admin_url = make_url(postgres).set(drivername="postgresql")
+    admin = psycopg.connect(admin_url.render_as_string(hide_password=False), autocommit=True)
+
+    def transactions() -> int:
+        row = admin.execute(
+            "SELECT xact_commit + xact_rollback FROM pg_stat_database WHERE datname = %s", (name,)
+        ).fetchone()
+        admin.execute("SELECT pg_stat_clear_snapshot()")  # the next read sees the counts of then
+        return int(row[0]) if row is not None else 0
+
+    try:
+        admin.execute(f'CREATE DATABASE "{name}"')
+        yield admin_url.set(database=name).render_as_string(hide_password=False), transactions
+    finally:
+        admin.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+        admin.close()
+
+
+def measure(tree: Path, seconds: float, settle: float, postgres: str | None = None) -> Run:
+    """One run: what the idle worker takes over ``seconds`` (:class:`Run`)."""
     data = Path(tempfile.mkdtemp(prefix="catplan-idle-"))
+    with _database(data, postgres) as (url, transactions):
+        return _measure(tree, seconds, settle, data, url, transactions)
+
+
+def _measure(
+    tree: Path, seconds: float, settle: float, data: Path, url: str, transactions: Callable[[], int] | None
+) -> Run:
+    port = free_port()
     environment = {
         **os.environ,
         "PYTHONPATH": str(tree),
         "CATPLAN_DATA_DIR": str(data),
-        "DATABASE_URL": f"sqlite:///{data}/idle.db",
+        "DATABASE_URL": url,
+        "CATPLAN_AUTO_MIGRATE": "true",  # a fresh PostgreSQL database is empty (a SQLite file is made anyway)
     }
     command = [sys.executable, "-m", "service.runtime.cli", "serve", "--host", "127.0.0.1"]
     command += ["--port", str(port), "--workers", "1"]
@@ -80,11 +133,16 @@ def measure(tree: Path, seconds: float, settle: float) -> float:
             time.sleep(0.2)
         time.sleep(settle)
         worker = _worker_pid(server.pid)
+        counted = transactions() if transactions is not None else 0
         before, started = cpu_seconds(worker), time.monotonic()
         time.sleep(seconds)
-        return (cpu_seconds(worker) - before) / (time.monotonic() - started)
+        cpu = cpu_seconds(worker) - before
+        elapsed = time.monotonic() - started
+        rate = None if transactions is None else (transactions() - counted) / elapsed
+        return Run(cpu / elapsed, rate)
     finally:
-        os.killpg(server.pid, signal.SIGTERM)
+        with contextlib.suppress(ProcessLookupError):  # a server that did not start has gone already
+            os.killpg(server.pid, signal.SIGTERM)
         server.wait(timeout=30)
 
 
@@ -97,24 +155,46 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seconds", type=float, default=10.0, help="seconds measured per run")
     parser.add_argument("--settle", type=float, default=5.0, help="seconds after readiness before measuring")
     parser.add_argument("--tag", default="", help="suffix of the result files")
+    parser.add_argument(
+        "--postgres",
+        default=None,
+        metavar="URL",
+        help="a PostgreSQL server (any database of it: each run creates and drops its own) instead of SQLite",
+    )
     args = parser.parse_args(argv)
     if args.runs < 1 or args.seconds <= 0 or args.settle < 0:
         parser.error("--runs must be at least 1, --seconds above 0 and --settle at least 0")
     trees = {"this": HERE} | ({"base": args.base.resolve()} if args.base is not None else {})
-    shares: dict[str, list[float]] = {name: [] for name in trees}
+    runs: dict[str, list[Run]] = {name: [] for name in trees}
     for run in range(args.runs):
         for name, tree in trees.items():
-            share = measure(tree, args.seconds, args.settle)
-            shares[name].append(share)
-            print(f"run {run + 1} {name}: {100 * share:.1f}% of a core", flush=True)
+            measured = measure(tree, args.seconds, args.settle, args.postgres)
+            runs[name].append(measured)
+            rate = "" if measured.transactions is None else f", {measured.transactions:.1f} transactions/s"
+            print(f"run {run + 1} {name}: {100 * measured.cpu:.1f}% of a core{rate}", flush=True)
+    shares = {name: [r.cpu for r in values] for name, values in runs.items()}
     medians = {name: statistics.median(values) for name, values in shares.items()}
-    lines = ["| tree | idle worker CPU, % of a core (median) | runs |", "|---|---|---|"]
+    database = "SQLite file" if args.postgres is None else "PostgreSQL"
+    lines = [
+        f"Database: {database}.",
+        "",
+        "| tree | idle worker CPU, % of a core (median) | runs | database transactions / s (median) |",
+        "|---|---|---|---|",
+    ]
     for name, values in shares.items():
-        runs = ", ".join(f"{100 * v:.1f}" for v in values)
-        lines.append(f"| {name} ({trees[name]}) | {100 * medians[name]:.1f} | {runs} |")
+        cpu = ", ".join(f"{100 * v:.1f}" for v in values)
+        rates = [r.transactions for r in runs[name] if r.transactions is not None]
+        rate = f"{statistics.median(rates):.1f}" if rates else "-"
+        lines.append(f"| {name} ({trees[name]}) | {100 * medians[name]:.1f} | {cpu} | {rate} |")
     if "base" in medians and medians["base"] > 0:
-        lines.append(f"\nthis / base: {medians['this'] / medians['base']:.2f}")
-    result: dict[str, Any] = {"machine": machine(), "shares": shares, "medians": medians}
+        lines.append(f"\nthis / base (CPU): {medians['this'] / medians['base']:.2f}")
+    result: dict[str, Any] = {
+        "machine": machine(),
+        "database": database,
+        "shares": shares,
+        "medians": medians,
+        "transactions_per_s": {name: [r.transactions for r in values] for name, values in runs.items()},
+    }
     write(f"idle_worker{args.tag}", result, "\n".join(lines))
     print("\n".join(lines))
 

@@ -268,8 +268,8 @@ class Settings(BaseSettings):
         gt=0,
         description=(
             "How long an idle worker waits before looking for a queued job again (a read that takes no "
-            "write lock, and on a SQLite file only once the file changed; 10 ms keeps a trivial job's "
-            "pick-up short, see bench/README.md)."
+            "write lock, and only once the SQLite file changed or a PostgreSQL notification came; 10 ms "
+            "keeps a trivial job's pick-up short, see bench/README.md)."
         ),
     )
     shutdown_grace_s: float = Field(

@@ -42,7 +42,7 @@ import re
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Hashable, Iterable, Iterator, Sequence
 from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
@@ -62,6 +62,7 @@ from service.jobs.db import (
     write_session,
 )
 from service.jobs.keys import DEFAULT_TENANT, OPEN, Principal, Scope, key_hash, new_key
+from service.jobs.listen import QueueListener, notify_queued
 from service.jobs.status import JobStatus, check_move
 from service.jobs.tables import (
     ApiKey,
@@ -256,8 +257,9 @@ _IDLE_LOOK = select(
 ``now`` if one is queued or that lease ended before ``now``."""
 
 IDLE_RECHECK_S = 1.0
-"""Longest time an idle worker goes without reading the database while its SQLite files stay unchanged
-(:meth:`Store._claimable`)."""
+"""Longest time an idle worker goes without reading the database while nothing says a job was queued (its
+SQLite files unchanged, no PostgreSQL notification: :meth:`Store._claimable`); also how often a lost
+PostgreSQL listener is tried again."""
 
 RACY_MTIME_NS = 50_000_000
 """A file changed this recently (50 ms) may change again within the same tick of its filesystem's clock
@@ -267,10 +269,11 @@ start after a checkpoint), which its ``stat`` would not show: a look made then i
 
 @dataclass(frozen=True)
 class _IdleLook:
-    """An idle look that found nothing to claim: the SQLite files as they were just before it, the earliest
-    lease then running, and when (``time.monotonic``) it was made."""
+    """An idle look that found nothing to claim: what said "nothing changed" just before it (the SQLite
+    files' states, the PostgreSQL listener's), the earliest lease then running, and when (``time.monotonic``)
+    it was made."""
 
-    files: tuple[tuple[int, int, int], ...]
+    signal: Hashable
     lease_ends: datetime | None
     at: float
 
@@ -330,7 +333,22 @@ class Store:
         self._depth_cache = 0
         self._depth_at = -1e9
         self._watched = _sqlite_files(engine)
+        self._listener = (
+            QueueListener(engine, IDLE_RECHECK_S) if engine.dialect.name == "postgresql" else None
+        )
         self._idle: _IdleLook | None = None
+
+    def close(self) -> None:
+        """Release what the store holds beside its engine (the PostgreSQL queue listener's connection)."""
+        if self._listener is not None:
+            self._listener.close()
+
+    def _changes(self) -> Hashable | None:
+        """A value that changes whenever a commit may have queued a job, or None when nothing says: the SQLite
+        files' states (:func:`_file_states`), the PostgreSQL listener's (:class:`QueueListener`)."""
+        if self._listener is not None:
+            return self._listener.state()
+        return _file_states(self._watched)
 
     @contextmanager
     def _write(self) -> Iterator[Session]:
@@ -418,6 +436,7 @@ class Store:
             )
             session.add(job)
             self._event(session, job, "status", {"status": JobStatus.QUEUED})
+            notify_queued(session)
             self._audit(session, "job.created", job.id, job.tenant, actor)
             if new.parent_id is not None:
                 self._audit(session, "job.replanned", new.parent_id, job.tenant, actor)
@@ -684,22 +703,29 @@ class Store:
     def _claimable(self) -> bool:
         """Whether a job may be claimable now, answered without the write lock.
 
-        An idle worker asks this every ``worker_poll_s`` (10 ms). On a SQLite file it reads the database
-        only when the file or its write-ahead log changed since its last look found nothing (every commit
-        writes one of them), when the earliest running lease that look saw has ended since (a lease
-        expires with no write), or once every :data:`IDLE_RECHECK_S`: a commit whose log write came just
-        before the look's ``stat`` but whose snapshot came after its read is missed, for at most that long.
-        Otherwise it answers False as the last look did, from two ``stat`` calls. Files changed within
-        :data:`RACY_MTIME_NS` are not trusted. The read is one statement built once, on a pooled
-        connection, without an ORM session. bench/idle_worker.py measures an idle worker's CPU
-        (bench/README.md).
+        An idle worker asks this every ``worker_poll_s`` (10 ms). It reads the database only when something
+        says a job may have been queued since its last look found nothing (:meth:`_changes`), when the
+        earliest running lease that look saw has ended since (a lease expires with no write), or once every
+        :data:`IDLE_RECHECK_S`. Otherwise it answers False as the last look did.
+
+        - On a SQLite file the signal is the file and its write-ahead log (every commit writes one of them):
+          two ``stat`` calls. A commit whose log write came just before the look's ``stat`` but whose
+          snapshot came after its read is missed for at most that second; files changed within
+          :data:`RACY_MTIME_NS` are not trusted.
+        - On PostgreSQL it is the notifications that a commit queueing a job sends
+          (:mod:`service.jobs.listen`): a non-blocking read of the listening connection's socket. A commit
+          that does not notify (another release's) is seen within the second; a lost listener trusts
+          nothing until it is back.
+
+        The read is one statement built once, on a pooled connection, without an ORM session.
+        bench/idle_worker.py measures an idle worker's CPU (bench/README.md).
         """
-        files = _file_states(self._watched)  # before the read: a commit after it changes them
+        signal = self._changes()  # before the read: a commit after it changes what it says
         now = self.clock()
         last = self._idle
         if (
             last is not None
-            and files == last.files
+            and signal == last.signal
             and (last.lease_ends is None or now <= last.lease_ends)
             and time.monotonic() - last.at < IDLE_RECHECK_S
         ):
@@ -710,8 +736,8 @@ class Store:
         lease_ends: datetime | None = row[1]
         claimable = queued or (lease_ends is not None and lease_ends < now)
         self._idle = None
-        if files is not None and not claimable:
-            self._idle = _IdleLook(files, lease_ends, time.monotonic())
+        if signal is not None and not claimable:
+            self._idle = _IdleLook(signal, lease_ends, time.monotonic())
         return claimable
 
     def _next_candidate(self, session: Session, now: datetime) -> Job | None:
@@ -896,6 +922,7 @@ class Store:
             job.lease_expires_at = None
             job.updated_at = self.clock()
             self._event(session, job, "status", {"status": JobStatus.QUEUED, "released": True})
+            notify_queued(session)
             return True
 
     def abandon_worker_jobs(self, worker_prefix: str, reason: str) -> list[str]:
@@ -935,6 +962,7 @@ class Store:
                     job.lease_expires_at = None
                     job.updated_at = self.clock()
                     self._event(session, job, "status", {"status": JobStatus.QUEUED, "reason": reason})
+                    notify_queued(session)
                     log.warning("job %s queued again: %s (attempt %d)", job.id, reason, job.attempts)
         return settled
 

@@ -518,4 +518,5 @@ def run_worker_process(settings: Settings | None = None, parent_pid: int | None 
     try:
         worker.run()
     finally:
+        store.close()
         engine.dispose()

@@ -24,6 +24,7 @@ from service.jobs import migrations
 from service.jobs import store as store_module
 from service.jobs.db import make_engine
 from service.jobs.store import (
+    Claim,
     IdempotencyConflict,
     InvalidCursor,
     JobNotFound,
@@ -526,21 +527,32 @@ def reads_of_idle_looks(worker: Store, engine: Engine) -> list[str]:
     return reads
 
 
+def claimed_within(worker: Store, seconds: float) -> Claim | None:
+    """The first claim of ``worker``'s looks, 10 ms apart as a worker's, over at most ``seconds``."""
+    deadline = time.monotonic() + seconds
+    while True:
+        claim = worker.claim_next("w1", 30)
+        if claim is not None or time.monotonic() > deadline:
+            return claim
+        time.sleep(0.01)
+
+
 def test_an_idle_look_reads_the_database_only_once_something_changed(
     any_database: Database, clock: Clock, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """An idle worker looks every 10 ms. On a SQLite file, looks with nothing written since the last one
-    read nothing (two ``stat`` calls answer); a job created by another process's engine is claimed at the next
-    look. PostgreSQL has no file to watch: every look reads."""
+    """An idle worker looks every 10 ms. Looks with nothing queued since the last one read nothing: on a
+    SQLite file two ``stat`` calls answer, on PostgreSQL the listener's socket (no notification came). A job
+    created by another process's engine is claimed as soon as its commit shows: at the next look on SQLite,
+    once its notification has come on PostgreSQL (it travels after the commit), long before the recheck."""
     monkeypatch.setattr(store_module, "IDLE_RECHECK_S", 60.0)  # a slow machine's looks take no second read
     settings = Settings(database_url=any_database.url)
     worker_engine, api_engine = make_engine(settings), make_engine(settings)
     try:
         worker, api = Store(worker_engine, clock=clock), Store(api_engine, clock=clock)
         reads = reads_of_idle_looks(worker, worker_engine)
-        assert len(reads) == (0 if any_database.kind == "sqlite" else 5), reads
+        assert reads == []
         job_id = api.create(new_job())[0].id
-        claim = worker.claim_next("w1", 30)
+        claim = claimed_within(worker, 5.0)
         assert claim is not None and claim.job_id == job_id
     finally:
         worker_engine.dispose()
@@ -570,10 +582,10 @@ def test_an_idle_look_trusts_unchanged_files_for_at_most_a_second(tmp_path: Path
         assert remembered is not None
         # That race, made by hand: the last look saw the files of after the commit, and not the job.
         files = store_module._file_states(store._watched)
-        assert files is not None and files != remembered.files
-        store._idle = dataclasses.replace(remembered, files=files, at=time.monotonic() - 0.9)
+        assert files is not None and files != remembered.signal
+        store._idle = dataclasses.replace(remembered, signal=files, at=time.monotonic() - 0.9)
         assert store.claim_next("w1", 30) is None
-        store._idle = dataclasses.replace(remembered, files=files, at=time.monotonic() - 1.0)
+        store._idle = dataclasses.replace(remembered, signal=files, at=time.monotonic() - 1.0)
         assert store.claim_next("w1", 30) is not None
     finally:
         engine.dispose()

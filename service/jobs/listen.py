@@ -1,0 +1,133 @@
+"""The queue's wake-up call on PostgreSQL (docs/design.md §6.4): a commit that queues a job sends a
+notification on :data:`CHANNEL`, and an idle worker reads the database only once one has come since its last
+look found nothing (:class:`QueueListener`; :meth:`service.jobs.store.Store._claimable`).
+
+Why: an idle worker looks for work every ``worker_poll_s`` (10 ms). On SQLite a look that nothing could have
+changed is answered from the files' ``stat``; PostgreSQL has no file to watch, so every look was a query: a
+hundred a second per idle worker, each a round trip and a little of the server's CPU. ``NOTIFY`` is delivered
+when its transaction commits and never when it rolls back, so a notification means a job was queued; the
+look still reads at least once a second, and whenever the listening connection is not known to be alive, so
+a writer that does not notify (an older release, a hand-made row) is seen within that second.
+"""
+
+from __future__ import annotations
+
+import logging
+import select
+import threading
+import time
+from typing import Any
+
+from sqlalchemy import Engine, event, text
+from sqlmodel import Session
+
+from service.jobs.db import describe_error
+
+log = logging.getLogger(__name__)
+
+CHANNEL = "catplan_queue"
+"""The PostgreSQL notification channel of the queue (one per database: notifications do not cross them)."""
+
+_NOTIFY = text(f"NOTIFY {CHANNEL}")
+
+
+def notify_queued(session: Session) -> None:
+    """Tell idle workers, when ``session``'s transaction commits, that a job was queued (PostgreSQL only:
+    another database's session gets nothing)."""
+    if session.get_bind().dialect.name == "postgresql":
+        session.execute(_NOTIFY)
+
+
+class QueueListener:
+    """``LISTEN`` on :data:`CHANNEL` over a connection of its own, opened on the first :meth:`state` and
+    again, at most every ``retry_s``, after it was lost.
+
+    :meth:`state` drains what has arrived without waiting (a ``select`` of the socket with a zero timeout,
+    then libpq's input buffer) and answers a value that changes whenever a notification came or the
+    connection was opened again, or None when there is nothing to trust: no connection (not yet, or lost,
+    or just opened: what was sent before its ``LISTEN`` was not heard). Two equal answers mean no job was
+    queued between them, as far as notifications tell.
+    """
+
+    def __init__(self, engine: Engine, retry_s: float) -> None:
+        self._engine = engine
+        self._retry_s = retry_s
+        self._lock = threading.Lock()
+        # Its connection is the engine's too, though out of its pool: disposing of the engine closes it.
+        event.listen(engine, "engine_disposed", lambda _engine: self.close())
+        self._connection: Any = None
+        """The psycopg connection that listens (detached from the engine's pool), or None."""
+        self._opened = 0
+        """How many times a connection was opened: part of the state, so a new one never matches the old."""
+        self._heard = 0
+        """Notifications heard on the present connection."""
+        self._next_try = 0.0
+        """``time.monotonic`` before which no new connection is tried."""
+        self._failing = False
+        """Whether the last try to connect failed (the next failures are logged at debug level only)."""
+
+    def state(self) -> tuple[int, int] | None:
+        """``(connections opened, notifications heard)``, or None where nothing can be trusted (see class)."""
+        with self._lock:
+            if self._connection is None:
+                self._open()
+                return None
+            try:
+                self._drain()
+            except Exception as lost:  # the connection is gone (a restart, a terminated session): read
+                log.warning("the queue's listener lost its connection: %s", describe_error(lost))
+                self._close()
+                return None
+            return self._opened, self._heard
+
+    def close(self) -> None:
+        """Close the listening connection, if any (a later :meth:`state` opens another)."""
+        with self._lock:
+            self._close()
+
+    def _open(self) -> None:
+        now = time.monotonic()
+        if now < self._next_try:
+            return
+        self._next_try = now + self._retry_s
+        try:
+            # Through the engine, so the connection has its arguments (timeouts, TLS); detached from the pool,
+            # which neither lends it out nor closes it behind this listener's back.
+            pooled = self._engine.raw_connection()
+            connection = pooled.driver_connection
+            pooled.detach()
+            if connection is None:  # pragma: no cover - a pool hands out live connections
+                raise ConnectionError("the pool gave no connection")
+            connection.rollback()  # out of any transaction the pool's ping began, so autocommit can be set
+            connection.autocommit = True
+            connection.execute(f"LISTEN {CHANNEL}")
+        except Exception as failed:
+            level = logging.DEBUG if self._failing else logging.WARNING
+            log.log(level, "the queue's listener could not connect: %s", describe_error(failed))
+            self._failing = True
+            return
+        if self._failing:
+            log.info("the queue's listener is connected again")
+        self._failing = False
+        self._connection = connection
+        self._opened += 1
+        self._heard = 0
+
+    def _drain(self) -> None:
+        pgconn = self._connection.pgconn
+        readable, _, _ = select.select([pgconn.socket], [], [], 0)
+        if not readable:
+            return
+        pgconn.consume_input()  # raises once the server has closed the connection
+        while pgconn.notifies() is not None:
+            self._heard += 1
+        if pgconn.status != 0:  # libpq's CONNECTION_OK is 0: anything else is a connection gone bad
+            raise ConnectionError(f"connection status {pgconn.status}")
+
+    def _close(self) -> None:
+        connection, self._connection = self._connection, None
+        if connection is not None:
+            try:
+                connection.close()
+            except Exception as failed:  # closing a broken connection: nothing left to release
+                log.debug("closing the queue's listener: %s", describe_error(failed))

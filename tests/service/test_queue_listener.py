@@ -1,0 +1,169 @@
+"""The queue's wake-up call on PostgreSQL (service/jobs/listen.py, docs/design.md §6.4): an idle worker reads
+the database only after a notification that a job was queued, its second's recheck, or the loss of its
+listening connection. Real PostgreSQL databases (``CATPLAN_TEST_POSTGRES_URL``; skipped where it is unset,
+required with CI=true); the SQLite side of the idle look is in test_store.py."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from sqlalchemy import Engine, text
+
+from service.jobs import store as store_module
+from service.jobs.db import make_engine
+from service.jobs.listen import CHANNEL
+from service.jobs.store import Store
+from service.settings import Settings
+from tests.service.conftest import admin_connection, postgres_database
+from tests.service.test_store import Clock, claimed_within, counting_reads, new_job
+
+pytestmark = pytest.mark.postgres
+
+
+@dataclasses.dataclass
+class Pair:
+    """A worker's store and an API's store on one database, each on an engine of its own (two processes)."""
+
+    url: str
+    worker: Store
+    api: Store
+    worker_engine: Engine
+    api_engine: Engine
+
+    def listeners(self) -> list[int]:
+        """The backend pids of the sessions listening on the queue's channel."""
+        database = self.worker_engine.url.database
+        with admin_connection() as admin:
+            rows = admin.execute(
+                "SELECT pid FROM pg_stat_activity WHERE datname = %s AND query = %s",
+                (database, f"LISTEN {CHANNEL}"),
+            ).fetchall()
+        return [row[0] for row in rows]
+
+    def idle(self) -> None:
+        """Bring the worker to a trusted idle look: its listener open and a look since that found nothing."""
+        for _ in range(3):  # the first opens the listener, the second reads and remembers, the third trusts
+            assert self.worker.claim_next("w1", 30) is None
+        reads = counting_reads(self.worker_engine)
+        assert self.worker.claim_next("w1", 30) is None
+        assert reads == []
+
+
+@pytest.fixture
+def pair(monkeypatch: pytest.MonkeyPatch) -> Iterator[Pair]:
+    # No recheck within a test (unless it says so): what a look reads is then what the listener made it read.
+    monkeypatch.setattr(store_module, "IDLE_RECHECK_S", 60.0)
+    with postgres_database() as url:
+        settings = Settings(database_url=url)
+        worker_engine, api_engine = make_engine(settings), make_engine(settings)
+        clock = Clock()
+        try:
+            worker, api = Store(worker_engine, clock=clock), Store(api_engine, clock=clock)
+            yield Pair(url, worker, api, worker_engine, api_engine)
+        finally:
+            worker_engine.dispose()
+            api_engine.dispose()
+
+
+def test_only_a_store_that_looks_for_work_listens_and_disposing_of_its_engine_closes_it(pair: Pair) -> None:
+    job_id = pair.api.create(new_job())[0].id
+    assert pair.listeners() == []  # an API process's store opens no connection for it
+    claim = pair.worker.claim_next("w1", 30)  # opens the listener, and reads (nothing heard yet)
+    assert claim is not None and claim.job_id == job_id
+    pair.idle()
+    assert len(pair.listeners()) == 1
+    pair.worker_engine.dispose()
+    deadline = time.monotonic() + 5
+    while pair.listeners() and time.monotonic() < deadline:
+        time.sleep(0.05)  # the server ends the session a moment after the client closed it
+    assert pair.listeners() == []
+
+
+def released(pair: Pair) -> str:
+    job_id = pair.api.create(new_job())[0].id
+    other = Store(pair.api_engine)
+    claim = other.claim_next("w2", 30)
+    assert claim is not None and claim.job_id == job_id
+    pair.idle()  # the running job's lease (30 s of the store's clock) has not ended: nothing to read
+    assert other.release(job_id, "w2", claim.attempt)
+    return job_id
+
+
+def abandoned(pair: Pair) -> str:
+    job_id = pair.api.create(new_job())[0].id
+    other = Store(pair.api_engine)
+    claim = other.claim_next("host:1:w2", 30)
+    assert claim is not None and claim.job_id == job_id
+    pair.idle()
+    assert other.abandon_worker_jobs("host:1:", "its worker process was killed") == [job_id]
+    return job_id
+
+
+def created(pair: Pair) -> str:
+    pair.idle()
+    return pair.api.create(new_job())[0].id
+
+
+@pytest.mark.parametrize("queue", [created, released, abandoned])
+def test_each_way_a_job_is_queued_wakes_an_idle_worker(pair: Pair, queue: Any) -> None:
+    """A job created, given back by a worker shutting down, or put back when its worker process was killed
+    is claimed within moments by an idle worker whose looks had stopped reading (the recheck is 60 s here)."""
+    job_id = queue(pair)
+    claim = claimed_within(pair.worker, 5.0)
+    assert claim is not None and claim.job_id == job_id
+
+
+def test_a_notification_of_a_rolled_back_transaction_never_comes(pair: Pair) -> None:
+    pair.idle()
+    with pair.api_engine.connect() as conn:
+        conn.execute(text(f"NOTIFY {CHANNEL}"))
+        conn.rollback()
+    reads = counting_reads(pair.worker_engine)
+    for _ in range(20):
+        assert pair.worker.claim_next("w1", 30) is None
+        time.sleep(0.01)
+    assert reads == []
+
+
+def test_a_commit_that_does_not_notify_is_seen_within_the_recheck(
+    pair: Pair, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A writer that sends no notification (an older release's API) leaves the worker's looks trusted: the
+    job is seen once the last read is ``IDLE_RECHECK_S`` old, as on SQLite."""
+    monkeypatch.setattr(store_module, "IDLE_RECHECK_S", 1.0)
+    pair.idle()
+    monkeypatch.setattr(store_module, "notify_queued", lambda session: None)
+    pair.api.create(new_job())
+    time.sleep(0.2)  # where a notification would have come by now
+    remembered = pair.worker._idle
+    assert remembered is not None
+    pair.worker._idle = dataclasses.replace(remembered, at=time.monotonic() - 0.9)
+    assert pair.worker.claim_next("w1", 30) is None
+    pair.worker._idle = dataclasses.replace(remembered, at=time.monotonic() - 1.0)
+    assert pair.worker.claim_next("w1", 30) is not None
+
+
+def test_a_lost_listener_trusts_nothing_and_comes_back(pair: Pair) -> None:
+    """Its session terminated (a restart, an administrator), the listener hears nothing more: the looks read
+    again from the one that finds it gone, and a new listener is opened ``retry_s`` later."""
+    pair.idle()
+    (pid,) = pair.listeners()
+    with admin_connection() as admin:
+        admin.execute("SELECT pg_terminate_backend(%s)", (pid,))
+    time.sleep(0.2)  # the server's goodbye reaches the listener's socket
+    job_id = pair.api.create(new_job())[0].id  # its notification goes to nobody
+    claim = claimed_within(pair.worker, 5.0)
+    assert claim is not None and claim.job_id == job_id
+    listener = pair.worker._listener
+    assert listener is not None
+    reads = counting_reads(pair.worker_engine)
+    for _ in range(3):
+        assert pair.worker.claim_next("w1", 30) is None
+    assert len(reads) == 3  # no listener (it is tried again after 60 s here): every look reads
+    listener._next_try = 0.0  # that minute has passed
+    pair.idle()
+    assert [p for p in pair.listeners() if p != pid] == pair.listeners() != []
