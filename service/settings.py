@@ -166,7 +166,14 @@ class Settings(BaseSettings):
         ge=1,
         description="How long opening a PostgreSQL connection may take before the request fails with 503.",
     )
-    db_pool_size: int = Field(default=10, ge=1, description="Connections kept open per process.")
+    db_pool_size: int = Field(
+        default=10,
+        ge=1,
+        description=(
+            "Connections kept open per process (a worker process on PostgreSQL holds one more, its queue "
+            "listener's)."
+        ),
+    )
     db_max_overflow: int = Field(
         default=30, ge=0, description="Extra connections a process may open under load."
     )

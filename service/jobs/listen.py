@@ -12,10 +12,12 @@ a writer that does not notify (an older release, a hand-made row) is seen within
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import select
 import threading
 import time
+import weakref
 from typing import Any
 
 from sqlalchemy import Engine, event, text
@@ -53,8 +55,16 @@ class QueueListener:
         self._engine = engine
         self._retry_s = retry_s
         self._lock = threading.Lock()
-        # Its connection is the engine's too, though out of its pool: disposing of the engine closes it.
-        event.listen(engine, "engine_disposed", lambda _engine: self.close())
+        # Its connection is the engine's too, though out of its pool: disposing of the engine closes it. (A
+        # weak reference: the engine does not keep a dropped store's listener alive.)
+        listener = weakref.ref(self)
+
+        def disposed(_engine: Engine) -> None:
+            alive = listener()
+            if alive is not None:
+                alive.close()
+
+        event.listen(engine, "engine_disposed", disposed)
         self._connection: Any = None
         """The psycopg connection that listens (detached from the engine's pool), or None."""
         self._opened = 0
@@ -80,10 +90,28 @@ class QueueListener:
                 return None
             return self._opened, self._heard
 
+    def __del__(self) -> None:
+        # A store dropped without close() (its engine kept): its listener's connection goes with it.
+        connection = getattr(self, "_connection", None)  # None too where __init__ did not get that far
+        if connection is not None:
+            with contextlib.suppress(Exception):
+                connection.close()
+
     def close(self) -> None:
         """Close the listening connection, if any (a later :meth:`state` opens another)."""
         with self._lock:
             self._close()
+
+    def reopen(self) -> None:
+        """Listen on a new connection from the next :meth:`state` on: this one missed a job (the store's
+        recheck found one that no notification announced). A connection that a firewall or a NAT dropped
+        without a word to either side looks alive and hears nothing; so does a listener of a server that
+        was failed over to another one."""
+        with self._lock:
+            if self._connection is not None:
+                log.info("the queue's listener heard nothing of a queued job: listening on a new connection")
+            self._close()
+            self._next_try = 0.0
 
     def _open(self) -> None:
         now = time.monotonic()
@@ -98,13 +126,17 @@ class QueueListener:
             pooled.detach()
             if connection is None:  # pragma: no cover - a pool hands out live connections
                 raise ConnectionError("the pool gave no connection")
+        except Exception as failed:
+            self._failed(failed)
+            return
+        try:
             connection.rollback()  # out of any transaction the pool's ping began, so autocommit can be set
             connection.autocommit = True
             connection.execute(f"LISTEN {CHANNEL}")
-        except Exception as failed:
-            level = logging.DEBUG if self._failing else logging.WARNING
-            log.log(level, "the queue's listener could not connect: %s", describe_error(failed))
-            self._failing = True
+        except Exception as failed:  # e.g. a server still in recovery: this connection is of no use
+            with contextlib.suppress(Exception):
+                connection.close()
+            self._failed(failed)
             return
         if self._failing:
             log.info("the queue's listener is connected again")
@@ -112,6 +144,11 @@ class QueueListener:
         self._connection = connection
         self._opened += 1
         self._heard = 0
+
+    def _failed(self, failed: Exception) -> None:
+        level = logging.DEBUG if self._failing else logging.WARNING
+        log.log(level, "the queue's listener could not connect: %s", describe_error(failed))
+        self._failing = True
 
     def _drain(self) -> None:
         pgconn = self._connection.pgconn

@@ -715,7 +715,8 @@ class Store:
         - On PostgreSQL it is the notifications that a commit queueing a job sends
           (:mod:`service.jobs.listen`): a non-blocking read of the listening connection's socket. A commit
           that does not notify (another release's) is seen within the second; a lost listener trusts
-          nothing until it is back.
+          nothing until it is back, and one that the recheck shows to have missed a job is opened again
+          (a connection dropped by the network without a word looks alive and hears nothing).
 
         The read is one statement built once, on a pooled connection, without an ORM session.
         bench/idle_worker.py measures an idle worker's CPU (bench/README.md).
@@ -723,18 +724,21 @@ class Store:
         signal = self._changes()  # before the read: a commit after it changes what it says
         now = self.clock()
         last = self._idle
-        if (
-            last is not None
-            and signal == last.signal
-            and (last.lease_ends is None or now <= last.lease_ends)
-            and time.monotonic() - last.at < IDLE_RECHECK_S
-        ):
+        # Quiet: nothing but the time since the last read says to read.
+        quiet = (
+            last is not None and signal == last.signal and (last.lease_ends is None or now <= last.lease_ends)
+        )
+        if quiet and last is not None and time.monotonic() - last.at < IDLE_RECHECK_S:
             return False
         with _unavailable_as_store_error(), self.engine.connect() as conn:
             row = conn.execute(_IDLE_LOOK).one()
         queued: bool = bool(row[0])
         lease_ends: datetime | None = row[1]
         claimable = queued or (lease_ends is not None and lease_ends < now)
+        if quiet and queued and self._listener is not None:
+            # The recheck found a job that no notification announced: a writer that does not notify, or a
+            # listener that hears nothing though it looks alive (dropped by the network without a word).
+            self._listener.reopen()
         self._idle = None
         if signal is not None and not claimable:
             self._idle = _IdleLook(signal, lease_ends, time.monotonic())

@@ -11,7 +11,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from sqlalchemy import Engine, text
+from sqlalchemy import Engine, event, text
 
 from service.jobs import store as store_module
 from service.jobs.db import make_engine
@@ -141,7 +141,7 @@ def test_a_commit_that_does_not_notify_is_seen_within_the_recheck(
     time.sleep(0.2)  # where a notification would have come by now
     remembered = pair.worker._idle
     assert remembered is not None
-    pair.worker._idle = dataclasses.replace(remembered, at=time.monotonic() - 0.9)
+    pair.worker._idle = dataclasses.replace(remembered, at=time.monotonic() - 0.5)
     assert pair.worker.claim_next("w1", 30) is None
     pair.worker._idle = dataclasses.replace(remembered, at=time.monotonic() - 1.0)
     assert pair.worker.claim_next("w1", 30) is not None
@@ -167,3 +167,52 @@ def test_a_lost_listener_trusts_nothing_and_comes_back(pair: Pair) -> None:
     listener._next_try = 0.0  # that minute has passed
     pair.idle()
     assert [p for p in pair.listeners() if p != pid] == pair.listeners() != []
+
+
+def test_a_commit_just_after_a_looks_read_wakes_the_worker(pair: Pair) -> None:
+    """The listener is drained before the read: a job committed after the read's snapshot (here from inside
+    the read's own statement hook) is announced to the next look. Drained after the read, its notification
+    counted as already seen and the job waited for the recheck."""
+    pair.idle()
+    pair.worker._idle = None  # the next look reads
+    late: list[str] = []
+
+    def after_read(*_: Any) -> None:
+        if not late:
+            late.append(pair.api.create(new_job("late"))[0].id)
+            time.sleep(0.2)  # its notification reaches the listener's socket before the look goes on
+
+    event.listen(pair.worker_engine, "after_cursor_execute", after_read)
+    try:
+        assert pair.worker.claim_next("w1", 30) is None  # its read did not see the job
+    finally:
+        event.remove(pair.worker_engine, "after_cursor_execute", after_read)
+    claim = claimed_within(pair.worker, 5.0)
+    assert claim is not None and claim.job_id == late[0]
+
+
+def test_a_listener_that_hears_nothing_is_opened_again_once_the_recheck_finds_a_job(
+    pair: Pair, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A connection that the network dropped without a word looks alive and hears nothing (made here by
+    ``UNLISTEN``). The recheck finds the job no notification announced; the listener is then opened again,
+    and the next job is heard at once."""
+    pair.idle()
+    (deaf,) = pair.listeners()
+    listener = pair.worker._listener
+    assert listener is not None
+    listener._connection.execute("UNLISTEN *")
+    missed = pair.api.create(new_job("missed"))[0].id
+    time.sleep(0.2)
+    assert pair.worker.claim_next("w1", 30) is None  # nothing heard: the look trusts the last one
+    remembered = pair.worker._idle
+    assert remembered is not None
+    recheck_due = time.monotonic() - store_module.IDLE_RECHECK_S
+    pair.worker._idle = dataclasses.replace(remembered, at=recheck_due)
+    claim = pair.worker.claim_next("w1", 30)
+    assert claim is not None and claim.job_id == missed
+    pair.idle()
+    assert deaf not in pair.listeners() and len(pair.listeners()) == 1
+    heard = pair.api.create(new_job("heard"))[0].id
+    claim = claimed_within(pair.worker, 5.0)
+    assert claim is not None and claim.job_id == heard

@@ -569,7 +569,7 @@ def sqlite_engine(path: Path) -> Engine:
 def test_an_idle_look_trusts_unchanged_files_for_at_most_a_second(tmp_path: Path, clock: Clock) -> None:
     """A commit whose write-ahead log write comes just before a look's ``stat`` and whose snapshot comes after
     its read leaves the files as the look saw them: a look trusts them for less than ``IDLE_RECHECK_S``
-    (1 s), and the look after that reads the database. (SQLite alone: on PostgreSQL every look reads.)"""
+    (1 s), and the look after that reads the database. (SQLite here; PostgreSQL: test_queue_listener.py.)"""
     engine = sqlite_engine(tmp_path / "catplan.db")
     try:
         store = Store(engine, clock=clock)
