@@ -17,6 +17,10 @@ Run::
     .venv/bin/python -m bench.idle_worker --base /tmp/base --runs 3 --tag _claimable
     .venv/bin/python -m bench.idle_worker --base /tmp/base --runs 3 \
         --postgres postgresql://postgres@127.0.0.1:5432/postgres --tag _listen
+    .venv/bin/python -m bench.idle_worker --base /tmp/base --runs 3 --streams 50 --tag _streams
+
+With ``--streams N`` the API process is measured instead: ``catplan serve --workers 0``, N jobs submitted
+(queued for ever) and an event stream open on each, as a fleet client follows its jobs.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import uuid
 from collections.abc import Callable, Iterator
@@ -96,15 +101,43 @@ def _database(data: Path, postgres: str | None) -> Iterator[tuple[str, Callable[
         admin.close()
 
 
-def measure(tree: Path, seconds: float, settle: float, postgres: str | None = None) -> Run:
-    """One run: what the idle worker takes over ``seconds`` (:class:`Run`)."""
+def measure(tree: Path, seconds: float, settle: float, postgres: str | None = None, streams: int = 0) -> Run:
+    """One run: what the idle worker takes over ``seconds``, or with ``streams`` the API with that many event
+    streams open on queued jobs and no worker (:class:`Run`)."""
     data = Path(tempfile.mkdtemp(prefix="catplan-idle-"))
     with _database(data, postgres) as (url, transactions):
-        return _measure(tree, seconds, settle, data, url, transactions)
+        return _measure(tree, seconds, settle, data, url, transactions, streams)
+
+
+def _open_streams(port: int, count: int, stop: threading.Event) -> None:
+    """``count`` queued jobs (a 1-agent problem; no worker takes them) and an event stream open on each."""
+    problem = {
+        "environment": {"grid": {"rows": 2, "cols": 2}, "labels": {"Goal": ["1,1"]}},
+        "agents": [{"id": "a", "capabilities": [], "start": "0,0", "task": "F[0,3] <Goal>"}],
+    }
+
+    def follow(job_id: str) -> None:
+        with contextlib.suppress(httpx.HTTPError):  # the server going away at the end of the run
+            url = f"http://127.0.0.1:{port}/v1/jobs/{job_id}/events"
+            with httpx.stream("GET", url, timeout=None) as response:
+                for _ in response.iter_lines():
+                    if stop.is_set():
+                        return
+
+    for _ in range(count):
+        job = httpx.post(f"http://127.0.0.1:{port}/v1/jobs", json=problem, timeout=30)
+        job.raise_for_status()
+        threading.Thread(target=follow, args=(job.json()["id"],), daemon=True).start()
 
 
 def _measure(
-    tree: Path, seconds: float, settle: float, data: Path, url: str, transactions: Callable[[], int] | None
+    tree: Path,
+    seconds: float,
+    settle: float,
+    data: Path,
+    url: str,
+    transactions: Callable[[], int] | None,
+    streams: int,
 ) -> Run:
     port = free_port()
     environment = {
@@ -114,8 +147,11 @@ def _measure(
         "DATABASE_URL": url,
         "CATPLAN_AUTO_MIGRATE": "true",  # a fresh PostgreSQL database is empty (a SQLite file is made anyway)
     }
+    if streams:
+        environment["CATPLAN_READY_REQUIRES_WORKERS"] = "false"  # no worker: the jobs stay queued
     command = [sys.executable, "-m", "service.runtime.cli", "serve", "--host", "127.0.0.1"]
-    command += ["--port", str(port), "--workers", "1"]
+    command += ["--port", str(port), "--workers", "0" if streams else "1"]
+    stop = threading.Event()
     with open(data / "server.log", "w") as log:
         server = subprocess.Popen(
             command, cwd=tree, env=environment, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
@@ -131,8 +167,11 @@ def _measure(
             if time.monotonic() > deadline or server.poll() is not None:
                 raise RuntimeError(f"the server of {tree} did not become ready; see {data / 'server.log'}")
             time.sleep(0.2)
+        if streams:
+            _open_streams(port, streams, stop)
         time.sleep(settle)
-        worker = _worker_pid(server.pid)
+        # With streams the API itself (the server process: no worker under it); else the one worker.
+        worker = server.pid if streams else _worker_pid(server.pid)
         counted = transactions() if transactions is not None else 0
         before, started = cpu_seconds(worker), time.monotonic()
         time.sleep(seconds)
@@ -141,6 +180,7 @@ def _measure(
         rate = None if transactions is None else (transactions() - counted) / elapsed
         return Run(cpu / elapsed, rate)
     finally:
+        stop.set()
         with contextlib.suppress(ProcessLookupError):  # a server that did not start has gone already
             os.killpg(server.pid, signal.SIGTERM)
         server.wait(timeout=30)
@@ -161,24 +201,32 @@ def main(argv: list[str] | None = None) -> None:
         metavar="URL",
         help="a PostgreSQL server (any database of it: each run creates and drops its own) instead of SQLite",
     )
+    parser.add_argument(
+        "--streams",
+        type=int,
+        default=0,
+        metavar="N",
+        help="measure the API instead, with N event streams open on queued jobs and no worker",
+    )
     args = parser.parse_args(argv)
-    if args.runs < 1 or args.seconds <= 0 or args.settle < 0:
-        parser.error("--runs must be at least 1, --seconds above 0 and --settle at least 0")
+    if args.runs < 1 or args.seconds <= 0 or args.settle < 0 or args.streams < 0:
+        parser.error("--runs must be at least 1, --seconds above 0, --settle and --streams at least 0")
     trees = {"this": HERE} | ({"base": args.base.resolve()} if args.base is not None else {})
     runs: dict[str, list[Run]] = {name: [] for name in trees}
     for run in range(args.runs):
         for name, tree in trees.items():
-            measured = measure(tree, args.seconds, args.settle, args.postgres)
+            measured = measure(tree, args.seconds, args.settle, args.postgres, args.streams)
             runs[name].append(measured)
             rate = "" if measured.transactions is None else f", {measured.transactions:.1f} transactions/s"
             print(f"run {run + 1} {name}: {100 * measured.cpu:.1f}% of a core{rate}", flush=True)
     shares = {name: [r.cpu for r in values] for name, values in runs.items()}
     medians = {name: statistics.median(values) for name, values in shares.items()}
     database = "SQLite file" if args.postgres is None else "PostgreSQL"
+    what = f"API CPU with {args.streams} open event streams" if args.streams else "idle worker CPU"
     lines = [
         f"Database: {database}.",
         "",
-        "| tree | idle worker CPU, % of a core (median) | runs | database transactions / s (median) |",
+        f"| tree | {what}, % of a core (median) | runs | database transactions / s (median) |",
         "|---|---|---|---|",
     ]
     for name, values in shares.items():
@@ -191,6 +239,7 @@ def main(argv: list[str] | None = None) -> None:
     result: dict[str, Any] = {
         "machine": machine(),
         "database": database,
+        "streams": args.streams,
         "shares": shares,
         "medians": medians,
         "transactions_per_s": {name: [r.transactions for r in values] for name, values in runs.items()},

@@ -207,7 +207,12 @@ class Settings(BaseSettings):
         description="Origins allowed by CORS, comma-separated or a JSON list. Empty (default): CORS is off.",
     )
     sse_poll_s: float = Field(
-        default=0.25, gt=0, description="How often an open event stream looks for new events in the database."
+        default=0.25,
+        gt=0,
+        description=(
+            "How often an open event stream looks for new events (reading the database only once the SQLite "
+            "file changed or a PostgreSQL notification came, and once a second)."
+        ),
     )
     sse_keepalive_s: float = Field(
         default=15.0, gt=0, description="Idle time after which an event stream sends a keep-alive comment."

@@ -1,13 +1,16 @@
-"""The queue's wake-up call on PostgreSQL (docs/design.md §6.4): a commit that queues a job sends a
-notification on :data:`CHANNEL`, and an idle worker reads the database only once one has come since its last
-look found nothing (:class:`QueueListener`; :meth:`service.jobs.store.Store._claimable`).
+"""Wake-up calls on PostgreSQL (docs/design.md §6.4 and §6.5): a commit that queues a job sends a
+notification on :data:`QUEUE`, one that writes a job's event on :data:`EVENTS`, and a reader that polls
+reads the database only once one has come since its last read found nothing (:class:`Listener`; an idle
+worker's look, :meth:`service.jobs.store.Store._claimable`; an event stream or a waiting submission,
+:meth:`service.jobs.store.Store.event_signal`).
 
-Why: an idle worker looks for work every ``worker_poll_s`` (10 ms). On SQLite a look that nothing could have
-changed is answered from the files' ``stat``; PostgreSQL has no file to watch, so every look was a query: a
-hundred a second per idle worker, each a round trip and a little of the server's CPU. ``NOTIFY`` is delivered
-when its transaction commits and never when it rolls back, so a notification means a job was queued; the
-look still reads at least once a second, and whenever the listening connection is not known to be alive, so
-a writer that does not notify (an older release, a hand-made row) is seen within that second.
+Why: an idle worker looks for work every ``worker_poll_s`` (10 ms), an event stream polls every
+``sse_poll_s`` (0.25 s, two queries), a waiting submission every 10 ms for its first second. On SQLite a poll
+that nothing could have changed is answered from the files' ``stat``; PostgreSQL has no file to watch, so
+every poll was a query: a hundred a second per idle worker. ``NOTIFY`` is delivered when its transaction
+commits and never when it rolls back, so a notification means something was written; a poller still reads
+at least once a second, and whenever the listening connection is not known to be alive, so a writer that does
+not notify (an older release, a hand-made row) is seen within that second.
 """
 
 from __future__ import annotations
@@ -27,32 +30,42 @@ from service.jobs.db import describe_error
 
 log = logging.getLogger(__name__)
 
-CHANNEL = "catplan_queue"
-"""The PostgreSQL notification channel of the queue (one per database: notifications do not cross them)."""
+QUEUE = "catplan_queue"
+"""The channel of the queue: a job was queued (created, given back, put back after its worker was lost).
+(Channels are per database: notifications do not cross them.)"""
+EVENTS = "catplan_events"
+"""The channel of the jobs' events: some job has a new event (its status, its progress, its end)."""
 
-_NOTIFY = text(f"NOTIFY {CHANNEL}")
-
-
-def notify_queued(session: Session) -> None:
-    """Tell idle workers, when ``session``'s transaction commits, that a job was queued (PostgreSQL only:
-    another database's session gets nothing)."""
-    if session.get_bind().dialect.name == "postgresql":
-        session.execute(_NOTIFY)
+_NOTIFY = {channel: text(f"NOTIFY {channel}") for channel in (QUEUE, EVENTS)}
 
 
-class QueueListener:
-    """``LISTEN`` on :data:`CHANNEL` over a connection of its own, opened on the first :meth:`state` and
+def notify(session: Session, channel: str) -> None:
+    """Tell the listeners of ``channel`` (:data:`QUEUE`, :data:`EVENTS`), when ``session``'s transaction
+    commits (PostgreSQL only: another database's session sends nothing). Sent once per transaction and
+    channel: PostgreSQL folds repeats into one notification anyway, and each would be a round trip."""
+    if session.get_bind().dialect.name != "postgresql":
+        return
+    # A store's session is one transaction (service.jobs.db.write_session): what it sent is in its info.
+    sent: set[str] = session.info.setdefault("catplan_notified", set())
+    if channel not in sent:
+        session.execute(_NOTIFY[channel])
+        sent.add(channel)
+
+
+class Listener:
+    """``LISTEN`` on ``channel`` over a connection of its own, opened on the first :meth:`state` and
     again, at most every ``retry_s``, after it was lost.
 
     :meth:`state` drains what has arrived without waiting (a ``select`` of the socket with a zero timeout,
     then libpq's input buffer) and answers a value that changes whenever a notification came or the
     connection was opened again, or None when there is nothing to trust: no connection (not yet, or lost,
-    or just opened: what was sent before its ``LISTEN`` was not heard). Two equal answers mean no job was
-    queued between them, as far as notifications tell.
+    or just opened: what was sent before its ``LISTEN`` was not heard). Two equal answers mean nothing was
+    sent on the channel between them, as far as notifications tell.
     """
 
-    def __init__(self, engine: Engine, retry_s: float) -> None:
+    def __init__(self, engine: Engine, channel: str, retry_s: float) -> None:
         self._engine = engine
+        self.channel = channel
         self._retry_s = retry_s
         self._lock = threading.Lock()
         # Its connection is the engine's too, though out of its pool: disposing of the engine closes it. (A
@@ -85,7 +98,7 @@ class QueueListener:
             try:
                 self._drain()
             except Exception as lost:  # the connection is gone (a restart, a terminated session): read
-                log.warning("the queue's listener lost its connection: %s", describe_error(lost))
+                log.warning("the %s listener lost its connection: %s", self.channel, describe_error(lost))
                 self._close()
                 return None
             return self._opened, self._heard
@@ -103,13 +116,13 @@ class QueueListener:
             self._close()
 
     def reopen(self) -> None:
-        """Listen on a new connection from the next :meth:`state` on: this one missed a job (the store's
-        recheck found one that no notification announced). A connection that a firewall or a NAT dropped
+        """Listen on a new connection from the next :meth:`state` on: this one missed a notification (a
+        recheck found what none announced). A connection that a firewall or a NAT dropped
         without a word to either side looks alive and hears nothing; so does a listener of a server that
         was failed over to another one."""
         with self._lock:
             if self._connection is not None:
-                log.info("the queue's listener heard nothing of a queued job: listening on a new connection")
+                log.info("the %s listener missed a notification: listening on a new connection", self.channel)
             self._close()
             self._next_try = 0.0
 
@@ -132,14 +145,14 @@ class QueueListener:
         try:
             connection.rollback()  # out of any transaction the pool's ping began, so autocommit can be set
             connection.autocommit = True
-            connection.execute(f"LISTEN {CHANNEL}")
+            connection.execute(f"LISTEN {self.channel}")
         except Exception as failed:  # e.g. a server still in recovery: this connection is of no use
             with contextlib.suppress(Exception):
                 connection.close()
             self._failed(failed)
             return
         if self._failing:
-            log.info("the queue's listener is connected again")
+            log.info("the %s listener is connected again", self.channel)
         self._failing = False
         self._connection = connection
         self._opened += 1
@@ -147,7 +160,7 @@ class QueueListener:
 
     def _failed(self, failed: Exception) -> None:
         level = logging.DEBUG if self._failing else logging.WARNING
-        log.log(level, "the queue's listener could not connect: %s", describe_error(failed))
+        log.log(level, "the %s listener could not connect: %s", self.channel, describe_error(failed))
         self._failing = True
 
     def _drain(self) -> None:
@@ -167,4 +180,4 @@ class QueueListener:
             try:
                 connection.close()
             except Exception as failed:  # closing a broken connection: nothing left to release
-                log.debug("closing the queue's listener: %s", describe_error(failed))
+                log.debug("closing the %s listener: %s", self.channel, describe_error(failed))

@@ -62,7 +62,7 @@ from service.jobs.db import (
     write_session,
 )
 from service.jobs.keys import DEFAULT_TENANT, OPEN, Principal, Scope, key_hash, new_key
-from service.jobs.listen import QueueListener, notify_queued
+from service.jobs.listen import EVENTS, QUEUE, Listener, notify
 from service.jobs.status import JobStatus, check_move
 from service.jobs.tables import (
     ApiKey,
@@ -258,8 +258,9 @@ _IDLE_LOOK = select(
 
 IDLE_RECHECK_S = 1.0
 """Longest time an idle worker goes without reading the database while nothing says a job was queued (its
-SQLite files unchanged, no PostgreSQL notification: :meth:`Store._claimable`); also how often a lost
-PostgreSQL listener is tried again."""
+SQLite files unchanged, no PostgreSQL notification: :meth:`Store._claimable`), and an event stream or a
+waiting submission while nothing says an event was written (:meth:`Store.event_signal`); also how often a
+lost PostgreSQL listener is tried again."""
 
 RACY_MTIME_NS = 50_000_000
 """A file changed this recently (50 ms) may change again within the same tick of its filesystem's clock
@@ -333,22 +334,42 @@ class Store:
         self._depth_cache = 0
         self._depth_at = -1e9
         self._watched = _sqlite_files(engine)
-        self._listener = (
-            QueueListener(engine, IDLE_RECHECK_S) if engine.dialect.name == "postgresql" else None
-        )
+        postgresql = engine.dialect.name == "postgresql"
+        # Each opens its connection at its first use only: an API process never listens to the queue, a
+        # worker never to the events.
+        self._listener = Listener(engine, QUEUE, IDLE_RECHECK_S) if postgresql else None
+        self._event_listener = Listener(engine, EVENTS, IDLE_RECHECK_S) if postgresql else None
         self._idle: _IdleLook | None = None
 
     def close(self) -> None:
-        """Release what the store holds beside its engine (the PostgreSQL queue listener's connection)."""
-        if self._listener is not None:
-            self._listener.close()
+        """Release what the store holds beside its engine (the PostgreSQL listeners' connections)."""
+        for listener in (self._listener, self._event_listener):
+            if listener is not None:
+                listener.close()
 
     def _changes(self) -> Hashable | None:
         """A value that changes whenever a commit may have queued a job, or None when nothing says: the SQLite
-        files' states (:func:`_file_states`), the PostgreSQL listener's (:class:`QueueListener`)."""
+        files' states (:func:`_file_states`), the PostgreSQL queue listener's (:class:`Listener`)."""
         if self._listener is not None:
             return self._listener.state()
         return _file_states(self._watched)
+
+    def event_signal(self) -> Hashable | None:
+        """A value that changes whenever a commit may have written a job's event (its status, progress or
+        end), or None when nothing says: the SQLite files' states, the PostgreSQL event listener's. A poller
+        that remembers it just before a read that found nothing new may skip its next reads while it stays
+        the same, for at most :data:`IDLE_RECHECK_S` (:class:`service.http.routes.jobs.Polls`: event streams
+        and waiting submissions)."""
+        if self._event_listener is not None:
+            return self._event_listener.state()
+        return _file_states(self._watched)
+
+    def event_signal_missed(self) -> None:
+        """A poller's recheck found what no notification announced: on PostgreSQL, listen on a new
+        connection (the old one may be dropped without a word and hear nothing); on SQLite, nothing (a
+        commit between the ``stat`` and the read is the known race)."""
+        if self._event_listener is not None:
+            self._event_listener.reopen()
 
     @contextmanager
     def _write(self) -> Iterator[Session]:
@@ -436,7 +457,7 @@ class Store:
             )
             session.add(job)
             self._event(session, job, "status", {"status": JobStatus.QUEUED})
-            notify_queued(session)
+            notify(session, QUEUE)
             self._audit(session, "job.created", job.id, job.tenant, actor)
             if new.parent_id is not None:
                 self._audit(session, "job.replanned", new.parent_id, job.tenant, actor)
@@ -926,7 +947,7 @@ class Store:
             job.lease_expires_at = None
             job.updated_at = self.clock()
             self._event(session, job, "status", {"status": JobStatus.QUEUED, "released": True})
-            notify_queued(session)
+            notify(session, QUEUE)
             return True
 
     def abandon_worker_jobs(self, worker_prefix: str, reason: str) -> list[str]:
@@ -966,7 +987,7 @@ class Store:
                     job.lease_expires_at = None
                     job.updated_at = self.clock()
                     self._event(session, job, "status", {"status": JobStatus.QUEUED, "reason": reason})
-                    notify_queued(session)
+                    notify(session, QUEUE)
                     log.warning("job %s queued again: %s (attempt %d)", job.id, reason, job.attempts)
         return settled
 
@@ -1246,12 +1267,14 @@ class Store:
         )
 
     def _event(self, session: Session, job: Job, kind: str, data: dict[str, Any]) -> None:
-        """Append the job's next numbered event (the caller holds the row's lock or the write lock)."""
+        """Append the job's next numbered event (the caller holds the row's lock or the write lock), and on
+        PostgreSQL tell the event listeners at commit (:meth:`event_signal`)."""
         job.event_seq += 1
         session.add(job)
         session.add(
             JobEvent(job_id=job.id, seq=job.event_seq, type=kind, data=_dumps(data), created_at=self.clock())
         )
+        notify(session, EVENTS)
 
 
 _QUEUED_TENANTS = text(

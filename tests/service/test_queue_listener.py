@@ -15,7 +15,7 @@ from sqlalchemy import Engine, event, text
 
 from service.jobs import store as store_module
 from service.jobs.db import make_engine
-from service.jobs.listen import CHANNEL
+from service.jobs.listen import QUEUE
 from service.jobs.store import Store
 from service.settings import Settings
 from tests.service.conftest import admin_connection, postgres_database
@@ -40,7 +40,7 @@ class Pair:
         with admin_connection() as admin:
             rows = admin.execute(
                 "SELECT pid FROM pg_stat_activity WHERE datname = %s AND query = %s",
-                (database, f"LISTEN {CHANNEL}"),
+                (database, f"LISTEN {QUEUE}"),
             ).fetchall()
         return [row[0] for row in rows]
 
@@ -120,7 +120,7 @@ def test_each_way_a_job_is_queued_wakes_an_idle_worker(pair: Pair, queue: Any) -
 def test_a_notification_of_a_rolled_back_transaction_never_comes(pair: Pair) -> None:
     pair.idle()
     with pair.api_engine.connect() as conn:
-        conn.execute(text(f"NOTIFY {CHANNEL}"))
+        conn.execute(text(f"NOTIFY {QUEUE}"))
         conn.rollback()
     reads = counting_reads(pair.worker_engine)
     for _ in range(20):
@@ -136,7 +136,7 @@ def test_a_commit_that_does_not_notify_is_seen_within_the_recheck(
     job is seen once the last read is ``IDLE_RECHECK_S`` old, as on SQLite."""
     monkeypatch.setattr(store_module, "IDLE_RECHECK_S", 1.0)
     pair.idle()
-    monkeypatch.setattr(store_module, "notify_queued", lambda session: None)
+    monkeypatch.setattr(store_module, "notify", lambda session, channel: None)
     pair.api.create(new_job())
     time.sleep(0.2)  # where a notification would have come by now
     remembered = pair.worker._idle

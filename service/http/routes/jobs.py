@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import math
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Hashable
 from typing import Annotated
 
 from fastapi import APIRouter, Body, Depends, Header, Path, Query, Response
@@ -20,6 +21,7 @@ from service.http.responses import SVG_CSP, SVG_MEDIA_TYPE, SvgResponse
 from service.http.routes import error_responses
 from service.http.schemas import JobOut, JobPage, ReplanRequest, case_study
 from service.jobs import operations
+from service.jobs import store as jobs_store
 from service.jobs.status import TERMINAL_STATUSES, JobStatus
 from service.jobs.store import Store
 from service.jobs.tables import Job
@@ -142,12 +144,48 @@ def _job_out(store: Store, job: Job) -> JobOut:
     return JobOut.of(job, *store.webhook(job.id))
 
 
+class Polls:
+    """Whether a poller of a job's events (an event stream, a waiting submission) must read the database
+    now, or may skip the read: nothing says an event was written since its last read found nothing new
+    (:meth:`Store.event_signal`: the SQLite files unchanged, no PostgreSQL notification), and that read is
+    less than :data:`service.jobs.store.IDLE_RECHECK_S` old. A stream polled with two queries four times a
+    second, and a submission waiting with ``?wait=`` once every 10 ms in its first second, each whatever
+    happened."""
+
+    def __init__(self, store: Store) -> None:
+        self._store = store
+        self._remembered: Hashable | None = None
+        """The signal just before the last read that found nothing new (None: nothing to trust)."""
+        self._read_at = -math.inf
+        self._signal: Hashable | None = None
+        self._quiet = False
+
+    async def due(self) -> bool:
+        """Whether to read now; the signal is taken here, before the read."""
+        # In the thread pool: on PostgreSQL the listener may have to open its connection, which can wait.
+        self._signal = await run_in_threadpool(self._store.event_signal)
+        self._quiet = self._signal is not None and self._signal == self._remembered
+        return not self._quiet or time.monotonic() - self._read_at >= jobs_store.IDLE_RECHECK_S
+
+    def read(self, found: bool) -> None:
+        """After a read: whether it ``found`` what the poller waits for (new events, the job's end)."""
+        if found:
+            if self._quiet:  # found on a recheck, though the signal had not changed: it missed a write
+                self._store.event_signal_missed()
+            self._remembered = None
+            return
+        self._remembered, self._read_at = self._signal, time.monotonic()
+
+
 async def _wait_for(store: Store, job_id: str, seconds: float, draining: Draining) -> Job:
     """The job once it finished, or as it is when ``seconds`` have passed or the server began to stop
     (``draining``: a wait held the stop for uvicorn's 5 s grace, and was then cut with the job unnamed)."""
     deadline = time.monotonic() + seconds
     started = time.monotonic()
+    polls = Polls(store)
+    await polls.due()
     job = await run_in_threadpool(store.get, job_id)
+    polls.read(job.status in TERMINAL_STATUSES)
     while job.status not in TERMINAL_STATUSES and not draining.is_set():
         remaining = deadline - time.monotonic()
         if remaining <= 0:
@@ -155,7 +193,9 @@ async def _wait_for(store: Store, job_id: str, seconds: float, draining: Drainin
         # Every 10 ms for the first second (a trivial job finishes within it), then backing off to 0.5 s.
         delay = 0.01 if time.monotonic() - started < 1.0 else 0.5
         await draining.wait(min(delay, remaining))
-        job = await run_in_threadpool(store.get, job_id)
+        if await polls.due():
+            job = await run_in_threadpool(store.get, job_id)
+            polls.read(job.status in TERMINAL_STATUSES)
     return job
 
 
@@ -311,23 +351,26 @@ async def _events(
     """
     yield "retry: 2000\n\n"
     last_sent = time.monotonic()
+    polls = Polls(store)
     while True:
         if draining.is_set():
             yield ": the server is stopping: reconnect with Last-Event-ID\n\n"
             return
-        events = await run_in_threadpool(store.events_after, job_id, after)
-        for event in events:
-            after = event.seq
-            yield f"id: {event.seq}\nevent: {event.type}\ndata: {event.data}\n\n"
-            if event.type == "end":
-                return
+        if await polls.due():
+            events = await run_in_threadpool(store.events_after, job_id, after)
+            for event in events:
+                after = event.seq
+                yield f"id: {event.seq}\nevent: {event.type}\ndata: {event.data}\n\n"
+                if event.type == "end":
+                    return
+            polls.read(bool(events))
+            if events:
+                last_sent = time.monotonic()
+                continue
+            job = await run_in_threadpool(store.get, job_id)
+            if job.status in TERMINAL_STATUSES and job.event_seq <= after:
+                return  # resumed after the end: nothing more will come
         now = time.monotonic()
-        if events:
-            last_sent = now
-            continue
-        job = await run_in_threadpool(store.get, job_id)
-        if job.status in TERMINAL_STATUSES and job.event_seq <= after:
-            return  # resumed after the end: nothing more will come
         if now - last_sent >= keepalive_s:
             yield ": keep-alive\n\n"
             last_sent = now
