@@ -170,8 +170,8 @@ class Settings(BaseSettings):
         default=10,
         ge=1,
         description=(
-            "Connections kept open per process (a worker process on PostgreSQL holds one more, its queue "
-            "listener's)."
+            "Connections kept open per process (on PostgreSQL a worker process holds one more, its queue "
+            "listener's, and an API process one while it has event streams or waiting submissions)."
         ),
     )
     db_max_overflow: int = Field(

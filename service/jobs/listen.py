@@ -1,4 +1,4 @@
-"""Wake-up calls on PostgreSQL (docs/design.md §6.4 and §6.5): a commit that queues a job sends a
+"""Wake-up calls on PostgreSQL (docs/design.md §6.4): a commit that queues a job sends a
 notification on :data:`QUEUE`, one that writes a job's event on :data:`EVENTS`, and a reader that polls
 reads the database only once one has come since its last read found nothing (:class:`Listener`; an idle
 worker's look, :meth:`service.jobs.store.Store._claimable`; an event stream or a waiting submission,
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import select
 import threading
 import time
@@ -37,6 +38,13 @@ EVENTS = "catplan_events"
 """The channel of the jobs' events: some job has a new event (its status, its progress, its end)."""
 
 _NOTIFY = {channel: text(f"NOTIFY {channel}") for channel in (QUEUE, EVENTS)}
+
+UNUSED_CLOSE_S = 30.0
+"""A listener nobody has asked for this long closes its connection (the next poll opens another)."""
+REOPEN_EVERY_S = 10.0
+"""Least time between two connections replaced because one missed a notification."""
+_DRAIN_READS = 64
+"""Socket reads one drain takes at most (a look stays short; the next one reads on)."""
 
 
 def notify(session: Session, channel: str) -> None:
@@ -68,6 +76,7 @@ class Listener:
         self.channel = channel
         self._retry_s = retry_s
         self._lock = threading.Lock()
+        """Held for the drain and the bookkeeping, never while a connection is being opened."""
         # Its connection is the engine's too, though out of its pool: disposing of the engine closes it. (A
         # weak reference: the engine does not keep a dropped store's listener alive.)
         listener = weakref.ref(self)
@@ -80,28 +89,53 @@ class Listener:
         event.listen(engine, "engine_disposed", disposed)
         self._connection: Any = None
         """The psycopg connection that listens (detached from the engine's pool), or None."""
+        self._opening = False
+        """Whether a thread is opening a connection now (the others answer None meanwhile)."""
         self._opened = 0
         """How many times a connection was opened: part of the state, so a new one never matches the old."""
         self._heard = 0
         """Notifications heard on the present connection."""
         self._next_try = 0.0
         """``time.monotonic`` before which no new connection is tried."""
+        self._reopened_at = -math.inf
+        """When :meth:`reopen` last replaced a connection (at most once every :data:`REOPEN_EVERY_S`)."""
+        self._used_at = 0.0
+        """When :meth:`state` was last asked (the reaper closes a connection nobody asks of)."""
+        self._reaper: threading.Thread | None = None
         self._failing = False
         """Whether the last try to connect failed (the next failures are logged at debug level only)."""
 
     def state(self) -> tuple[int, int] | None:
         """``(connections opened, notifications heard)``, or None where nothing can be trusted (see class)."""
         with self._lock:
+            self._used_at = time.monotonic()
             if self._connection is None:
-                self._open()
-                return None
-            try:
-                self._drain()
-            except Exception as lost:  # the connection is gone (a restart, a terminated session): read
-                log.warning("the %s listener lost its connection: %s", self.channel, describe_error(lost))
-                self._close()
-                return None
-            return self._opened, self._heard
+                if self._opening or self._used_at < self._next_try:
+                    return None
+                self._opening = True
+            else:
+                try:
+                    self._drain()
+                except Exception as lost:  # the connection is gone (a restart, a terminated session): read
+                    log.warning("the %s listener lost its connection: %s", self.channel, describe_error(lost))
+                    self._close()
+                    return None
+                return self._opened, self._heard
+        # Opened outside the lock: a connect can wait its whole timeout, and every other caller (the event
+        # streams of an API share one listener) answers None meanwhile instead of queueing for its turn.
+        connection = None
+        try:
+            connection = self._connect()
+        finally:
+            with self._lock:
+                self._opening = False
+                self._next_try = time.monotonic() + self._retry_s  # from the end of this try, not its start
+                if connection is not None:
+                    self._connection = connection
+                    self._opened += 1
+                    self._heard = 0
+                    self._reap_when_unused()
+        return None  # just opened: what was sent before its LISTEN was not heard
 
     def __del__(self) -> None:
         # A store dropped without close() (its engine kept): its listener's connection goes with it.
@@ -117,20 +151,21 @@ class Listener:
 
     def reopen(self) -> None:
         """Listen on a new connection from the next :meth:`state` on: this one missed a notification (a
-        recheck found what none announced). A connection that a firewall or a NAT dropped
-        without a word to either side looks alive and hears nothing; so does a listener of a server that
-        was failed over to another one."""
+        recheck found what none announced). A connection that a firewall or a NAT dropped without a word to
+        either side looks alive and hears nothing; so does a listener of a server that was failed over to
+        another one. At most once every :data:`REOPEN_EVERY_S`: a writer that never notifies (an older
+        release) makes every recheck a miss, and the streams of an API share one listener."""
         with self._lock:
-            if self._connection is not None:
-                log.info("the %s listener missed a notification: listening on a new connection", self.channel)
+            now = time.monotonic()
+            if self._connection is None or now - self._reopened_at < REOPEN_EVERY_S:
+                return
+            log.info("the %s listener missed a notification: listening on a new connection", self.channel)
+            self._reopened_at = now
             self._close()
             self._next_try = 0.0
 
-    def _open(self) -> None:
-        now = time.monotonic()
-        if now < self._next_try:
-            return
-        self._next_try = now + self._retry_s
+    def _connect(self) -> Any:
+        """A new listening connection, or None (logged) where it cannot be had."""
         try:
             # Through the engine, so the connection has its arguments (timeouts, TLS); detached from the pool,
             # which neither lends it out nor closes it behind this listener's back.
@@ -141,7 +176,7 @@ class Listener:
                 raise ConnectionError("the pool gave no connection")
         except Exception as failed:
             self._failed(failed)
-            return
+            return None
         try:
             connection.rollback()  # out of any transaction the pool's ping began, so autocommit can be set
             connection.autocommit = True
@@ -150,13 +185,38 @@ class Listener:
             with contextlib.suppress(Exception):
                 connection.close()
             self._failed(failed)
-            return
+            return None
         if self._failing:
             log.info("the %s listener is connected again", self.channel)
         self._failing = False
-        self._connection = connection
-        self._opened += 1
-        self._heard = 0
+        return connection
+
+    def _reap_when_unused(self) -> None:
+        """Start the thread that closes the connection once nobody has asked :meth:`state` for
+        :data:`UNUSED_CLOSE_S` (called with the lock held). A listener nobody drains holds back the
+        server's notification queue, which every listener of the database shares: an API whose last stream
+        ended, a worker busy with a long job."""
+        if self._reaper is not None and self._reaper.is_alive():
+            return
+        listener = weakref.ref(self)
+
+        def reap() -> None:
+            while True:
+                time.sleep(UNUSED_CLOSE_S / 2)
+                alive = listener()
+                if alive is None or not alive._close_if_unused():
+                    return
+
+        self._reaper = threading.Thread(target=reap, name=f"catplan-{self.channel}-reaper", daemon=True)
+        self._reaper.start()
+
+    def _close_if_unused(self) -> bool:
+        """Close the connection if nobody asked for :data:`UNUSED_CLOSE_S`; whether one is still open."""
+        with self._lock:
+            if self._connection is not None and time.monotonic() - self._used_at >= UNUSED_CLOSE_S:
+                log.debug("the %s listener was not asked for %g s: closed", self.channel, UNUSED_CLOSE_S)
+                self._close()
+            return self._connection is not None
 
     def _failed(self, failed: Exception) -> None:
         level = logging.DEBUG if self._failing else logging.WARNING
@@ -165,14 +225,15 @@ class Listener:
 
     def _drain(self) -> None:
         pgconn = self._connection.pgconn
-        readable, _, _ = select.select([pgconn.socket], [], [], 0)
-        if not readable:
-            return
-        pgconn.consume_input()  # raises once the server has closed the connection
-        while pgconn.notifies() is not None:
-            self._heard += 1
-        if pgconn.status != 0:  # libpq's CONNECTION_OK is 0: anything else is a connection gone bad
-            raise ConnectionError(f"connection status {pgconn.status}")
+        for _ in range(_DRAIN_READS):  # each read takes what the socket holds: a backlog takes several
+            readable, _, _ = select.select([pgconn.socket], [], [], 0)
+            if not readable:
+                return
+            pgconn.consume_input()  # raises once the server has closed the connection
+            while pgconn.notifies() is not None:
+                self._heard += 1
+            if pgconn.status != 0:  # libpq's CONNECTION_OK is 0: anything else is a connection gone bad
+                raise ConnectionError(f"connection status {pgconn.status}")
 
     def _close(self) -> None:
         connection, self._connection = self._connection, None

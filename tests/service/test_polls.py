@@ -1,5 +1,5 @@
 """What an event stream and a waiting submission read while nothing happens (service/http/routes/jobs.py,
-``Polls``; docs/design.md §6.5): the database about once a second, not at every poll, on SQLite (the files
+``Polls``; docs/design.md §6.4): the database about once a second, not at every poll, on SQLite (the files
 unchanged) and on PostgreSQL (no notification on the events' channel); and what another process writes still
 reaches them within a poll or two. The app is served by a real uvicorn in this process, so that the test can
 count its statements; there is no worker: the job stays queued until another store (as another process
@@ -152,6 +152,10 @@ def due(polls: Polls) -> bool:
     return asyncio.run(polls.due())
 
 
+def read(polls: Polls, found: bool) -> None:
+    asyncio.run(polls.read(found))
+
+
 def test_polls_read_when_the_signal_changes_is_unknown_or_the_recheck_is_due(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
@@ -159,24 +163,24 @@ def test_polls_read_when_the_signal_changes_is_unknown_or_the_recheck_is_due(
     fake = FakeStore()
     polls = Polls(fake)  # type: ignore[arg-type]
     assert due(polls)  # never read yet
-    polls.read(found=False)
+    read(polls, found=False)
     assert not due(polls)  # the same signal, the last read 0 s old
     fake.signal = ("files", 2)
     assert due(polls)  # a commit changed it
-    polls.read(found=False)
+    read(polls, found=False)
     assert not due(polls)
     fake.signal = None
     assert due(polls)  # nothing to trust: a file just written, a listener not connected
-    polls.read(found=False)
+    read(polls, found=False)
     assert due(polls)  # and a read under None remembers nothing
     fake.signal = ("files", 3)
     assert due(polls)
-    polls.read(found=False)
+    read(polls, found=False)
     assert not due(polls)
     time.sleep(0.25)
     assert due(polls)  # the recheck
     assert fake.missed == 0
-    polls.read(found=True)  # found on the recheck though nothing had changed: the signal missed a write
+    read(polls, found=True)  # found on the recheck though nothing had changed: the signal missed a write
     assert fake.missed == 1
     assert due(polls)  # found: nothing remembered, the next poll reads
 
@@ -185,8 +189,8 @@ def test_a_read_that_found_something_after_a_change_is_no_miss(monkeypatch: pyte
     fake = FakeStore()
     polls = Polls(fake)  # type: ignore[arg-type]
     assert due(polls)
-    polls.read(found=False)
+    read(polls, found=False)
     fake.signal = ("files", 2)
     assert due(polls)
-    polls.read(found=True)
+    read(polls, found=True)
     assert fake.missed == 0

@@ -6,6 +6,7 @@ required with CI=true); the SQLite side of the idle look is in test_store.py."""
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -13,9 +14,10 @@ from typing import Any
 import pytest
 from sqlalchemy import Engine, event, text
 
+from service.jobs import listen as listen_module
 from service.jobs import store as store_module
 from service.jobs.db import make_engine
-from service.jobs.listen import QUEUE
+from service.jobs.listen import EVENTS, QUEUE, Listener
 from service.jobs.store import Store
 from service.settings import Settings
 from tests.service.conftest import admin_connection, postgres_database
@@ -216,3 +218,58 @@ def test_a_listener_that_hears_nothing_is_opened_again_once_the_recheck_finds_a_
     heard = pair.api.create(new_job("heard"))[0].id
     claim = claimed_within(pair.worker, 5.0)
     assert claim is not None and claim.job_id == heard
+
+
+def test_a_listener_nobody_asks_of_closes_its_connection(pair: Pair, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Undrained, a listener holds back the server's notification queue (shared by every listener of the
+    database): a worker busy with a long job, an API whose last stream ended. Once nobody has asked for
+    ``UNUSED_CLOSE_S`` its connection closes, and the next look opens another."""
+    monkeypatch.setattr(listen_module, "UNUSED_CLOSE_S", 0.4)
+    pair.idle()
+    assert len(pair.listeners()) == 1
+    listener = pair.worker._listener
+    assert listener is not None
+    deadline = time.monotonic() + 5
+    while listener._connection is not None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert listener._connection is None
+    job_id = pair.api.create(new_job())[0].id  # its notification goes to nobody: the look reads anyway
+    claim = claimed_within(pair.worker, 5.0)
+    assert claim is not None and claim.job_id == job_id
+
+
+def test_opening_a_listener_makes_no_other_caller_wait(pair: Pair, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The event streams of an API share one listener: while one caller opens its connection (which can wait
+    the whole connect timeout on a server that does not answer), the others answer None at once and read."""
+    listener = Listener(pair.api_engine, EVENTS, 1.0)
+    connect = Listener._connect
+    opening = threading.Event()
+
+    def slow_connect(self: Listener) -> Any:
+        opening.set()
+        time.sleep(1.0)
+        return connect(self)
+
+    monkeypatch.setattr(Listener, "_connect", slow_connect)
+    first = threading.Thread(target=listener.state)
+    first.start()
+    assert opening.wait(5)
+    started = time.monotonic()
+    assert listener.state() is None
+    assert time.monotonic() - started < 0.5
+    first.join(5)
+    assert listener.state() is not None  # opened by the first caller
+    listener.close()
+
+
+def test_a_listener_is_opened_again_for_a_miss_at_most_every_ten_seconds(pair: Pair) -> None:
+    """A writer that never notifies makes every recheck a miss: one new connection, not one per miss."""
+    pair.idle()
+    listener = pair.worker._listener
+    assert listener is not None
+    listener.reopen()
+    assert pair.worker.claim_next("w1", 30) is None  # opens the new connection
+    opened = listener._opened
+    assert listener._connection is not None
+    listener.reopen()  # a second miss within the ten seconds
+    assert listener._connection is not None and listener._opened == opened

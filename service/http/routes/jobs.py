@@ -167,11 +167,11 @@ class Polls:
         self._quiet = self._signal is not None and self._signal == self._remembered
         return not self._quiet or time.monotonic() - self._read_at >= jobs_store.IDLE_RECHECK_S
 
-    def read(self, found: bool) -> None:
+    async def read(self, found: bool) -> None:
         """After a read: whether it ``found`` what the poller waits for (new events, the job's end)."""
         if found:
             if self._quiet:  # found on a recheck, though the signal had not changed: it missed a write
-                self._store.event_signal_missed()
+                await run_in_threadpool(self._store.event_signal_missed)  # it takes the listener's lock
             self._remembered = None
             return
         self._remembered, self._read_at = self._signal, time.monotonic()
@@ -185,7 +185,7 @@ async def _wait_for(store: Store, job_id: str, seconds: float, draining: Drainin
     polls = Polls(store)
     await polls.due()
     job = await run_in_threadpool(store.get, job_id)
-    polls.read(job.status in TERMINAL_STATUSES)
+    await polls.read(job.status in TERMINAL_STATUSES)
     while job.status not in TERMINAL_STATUSES and not draining.is_set():
         remaining = deadline - time.monotonic()
         if remaining <= 0:
@@ -195,7 +195,7 @@ async def _wait_for(store: Store, job_id: str, seconds: float, draining: Drainin
         await draining.wait(min(delay, remaining))
         if await polls.due():
             job = await run_in_threadpool(store.get, job_id)
-            polls.read(job.status in TERMINAL_STATUSES)
+            await polls.read(job.status in TERMINAL_STATUSES)
     return job
 
 
@@ -363,7 +363,7 @@ async def _events(
                 yield f"id: {event.seq}\nevent: {event.type}\ndata: {event.data}\n\n"
                 if event.type == "end":
                     return
-            polls.read(bool(events))
+            await polls.read(bool(events))
             if events:
                 last_sent = time.monotonic()
                 continue
