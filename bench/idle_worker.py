@@ -35,7 +35,6 @@ import sys
 import tempfile
 import threading
 import time
-import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,7 +44,7 @@ import httpx
 from sqlalchemy.engine import make_url
 
 from bench.common import machine, write
-from bench.service_load import children, cpu_seconds, free_port
+from bench.service_load import children, cpu_seconds, free_port, fresh_postgres
 
 HERE = Path(__file__).resolve().parent.parent
 
@@ -82,23 +81,18 @@ def _database(data: Path, postgres: str | None) -> Iterator[tuple[str, Callable[
         return
     import psycopg  # the postgres extra: only for this option
 
-    name = f"catplan_bench_{uuid.uuid4().hex[:12]}"
-    admin_url = make_url(postgres).set(drivername="postgresql")
-    admin = psycopg.connect(admin_url.render_as_string(hide_password=False), autocommit=True)
+    admin_url = make_url(postgres).set(drivername="postgresql").render_as_string(hide_password=False)
+    with fresh_postgres(postgres) as url, psycopg.connect(admin_url, autocommit=True) as admin:
+        name = make_url(url).database
 
-    def transactions() -> int:
-        row = admin.execute(
-            "SELECT xact_commit + xact_rollback FROM pg_stat_database WHERE datname = %s", (name,)
-        ).fetchone()
-        admin.execute("SELECT pg_stat_clear_snapshot()")  # the next read sees the counts of then
-        return int(row[0]) if row is not None else 0
+        def transactions() -> int:
+            row = admin.execute(
+                "SELECT xact_commit + xact_rollback FROM pg_stat_database WHERE datname = %s", (name,)
+            ).fetchone()
+            admin.execute("SELECT pg_stat_clear_snapshot()")  # the next read sees the counts of then
+            return int(row[0]) if row is not None else 0
 
-    try:
-        admin.execute(f'CREATE DATABASE "{name}"')
-        yield admin_url.set(database=name).render_as_string(hide_password=False), transactions
-    finally:
-        admin.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
-        admin.close()
+        yield url, transactions
 
 
 def measure(tree: Path, seconds: float, settle: float, postgres: str | None = None, streams: int = 0) -> Run:
