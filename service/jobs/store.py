@@ -347,22 +347,24 @@ class Store:
             if listener is not None:
                 listener.close()
 
-    def _changes(self) -> Hashable | None:
-        """A value that changes whenever a commit may have queued a job, or None when nothing says: the SQLite
-        files' states (:func:`_file_states`), the PostgreSQL queue listener's (:class:`Listener`)."""
-        if self._listener is not None:
-            return self._listener.state()
+    def _signal(self, listener: Listener | None) -> Hashable | None:
+        """A value that changes whenever a commit may have written what ``listener``'s channel announces, or
+        None when nothing says: the PostgreSQL listener's state, else the SQLite files' (:func:`_file_states`:
+        every commit writes them, whatever it wrote)."""
+        if listener is not None:
+            return listener.state()
         return _file_states(self._watched)
 
+    def _changes(self) -> Hashable | None:
+        """:meth:`_signal` of the queue: whether a commit may have queued a job."""
+        return self._signal(self._listener)
+
     def event_signal(self) -> Hashable | None:
-        """A value that changes whenever a commit may have written a job's event (its status, progress or
-        end), or None when nothing says: the SQLite files' states, the PostgreSQL event listener's. A poller
-        that remembers it just before a read that found nothing new may skip its next reads while it stays
-        the same, for at most :data:`IDLE_RECHECK_S` (:class:`service.http.routes.jobs.Polls`: event streams
-        and waiting submissions)."""
-        if self._event_listener is not None:
-            return self._event_listener.state()
-        return _file_states(self._watched)
+        """:meth:`_signal` of the jobs' events (their status, progress or end). A poller that remembers it
+        just before a read that found nothing new may skip its next reads while it stays the same, for at
+        most :data:`IDLE_RECHECK_S` (:class:`service.http.routes.jobs.Polls`: event streams and waiting
+        submissions)."""
+        return self._signal(self._event_listener)
 
     def event_signal_missed(self) -> None:
         """A poller's recheck found what no notification announced: on PostgreSQL, listen on a new
