@@ -459,7 +459,6 @@ class Store:
             )
             session.add(job)
             self._event(session, job, "status", {"status": JobStatus.QUEUED})
-            notify(session, QUEUE)
             self._audit(session, "job.created", job.id, job.tenant, actor)
             if new.parent_id is not None:
                 self._audit(session, "job.replanned", new.parent_id, job.tenant, actor)
@@ -949,7 +948,6 @@ class Store:
             job.lease_expires_at = None
             job.updated_at = self.clock()
             self._event(session, job, "status", {"status": JobStatus.QUEUED, "released": True})
-            notify(session, QUEUE)
             return True
 
     def abandon_worker_jobs(self, worker_prefix: str, reason: str) -> list[str]:
@@ -989,7 +987,6 @@ class Store:
                     job.lease_expires_at = None
                     job.updated_at = self.clock()
                     self._event(session, job, "status", {"status": JobStatus.QUEUED, "reason": reason})
-                    notify(session, QUEUE)
                     log.warning("job %s queued again: %s (attempt %d)", job.id, reason, job.attempts)
         return settled
 
@@ -1270,13 +1267,17 @@ class Store:
 
     def _event(self, session: Session, job: Job, kind: str, data: dict[str, Any]) -> None:
         """Append the job's next numbered event (the caller holds the row's lock or the write lock), and on
-        PostgreSQL tell the event listeners at commit (:meth:`event_signal`)."""
+        PostgreSQL tell the listeners at commit: the events' (:meth:`event_signal`), and the queue's for a
+        job queued (:meth:`_claimable`). Every way of queueing a job (a submission, a release, the jobs of a
+        lost worker process put back) writes that status event, so none is left out."""
         job.event_seq += 1
         session.add(job)
         session.add(
             JobEvent(job_id=job.id, seq=job.event_seq, type=kind, data=_dumps(data), created_at=self.clock())
         )
         notify(session, EVENTS)
+        if kind == "status" and job.status == JobStatus.QUEUED:
+            notify(session, QUEUE)
 
 
 _QUEUED_TENANTS = text(
